@@ -1,0 +1,214 @@
+"""Theory of Sections 4-5 and 7: H_crit, H_min, Fig. 9 regions, contact loss, closed-form amplitude.
+
+All quantities are non-dimensional (Eq. 36, ``tau = Omega t``): ``delta`` damping, ``H``, ``J``
+interface forcing of Eq. 43, ``beta`` the half backlash in rad (the paper's ``beta / r_b``).
+
+Corrections to the OCR text, each checked in ``tests/analysis/test_theory.py``:
+
+* Eq. 62: the free-flight particular solution of Eq. 49 is
+  ``H / (2 pi sqrt(4 pi^2 + delta^2)) sin(2 pi tau + J + arctan(-2 pi/delta))`` (minus sign,
+  as in ``W`` of Eqs. 53-56; the printed ``+ arctan(2 pi/delta)`` does not satisfy Eq. 49).
+* Eq. 64: ``C2 = exp(+delta tau_loss) / delta [2 pi + H/sqrt(4 pi^2+delta^2) cos(W_loss)]``
+  (the printed ``exp(-delta tau_loss)`` does not satisfy ``x'(tau_loss) = 0``).
+* Eq. 65 uses the same ``W_loss`` (``arctan(-2 pi/delta)``).
+* Eq. 60 needs the absolute value of the bracket (``|cos W| <= 1``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "h_crit",
+    "h_crit_exact",
+    "eps_crit",
+    "h_min",
+    "fig9_region",
+    "periodic_impact_orbit",
+    "contact_loss_tau",
+    "FreeFlight",
+    "free_flight",
+    "closed_form_amplitude",
+]
+
+TWO_PI = 2.0 * math.pi
+
+
+def h_crit(delta: float) -> float:
+    """Eq. 48: ``H_crit ~ 2 pi delta``, the kappa -> infinity limit of Eq. 47."""
+    return TWO_PI * delta
+
+
+def h_crit_exact(delta: float, kappa: float) -> float:
+    """Eq. 47 solved for H: ``H_crit = (2 pi delta / kappa) sqrt((kappa - 4 pi^2)^2 + 4 pi^2 delta^2)``.
+
+    The steady contact solution of Eq. 45 has amplitude Eq. 46; contact is permanent while
+    that amplitude stays below the recentring offset ``2 pi delta / kappa``.
+    """
+    return (TWO_PI * delta / kappa) * math.sqrt((kappa - 4 * math.pi**2) ** 2 + 4 * math.pi**2 * delta**2)
+
+
+def eps_crit(delta: float) -> float:
+    """Drive amplitude at which ``H = H_crit`` without eccentricity: ``delta / sqrt(4 pi^2 + delta^2)``.
+
+    From Eq. 42 (``H = 2 pi eps sqrt(4 pi^2 + delta^2)``) and Eq. 48; 0.3948 rad at delta = 2.7.
+    """
+    return delta / math.sqrt(TWO_PI**2 + delta**2)
+
+
+def _bracket(delta: float, m: int, restitution: float) -> float:
+    em = math.exp(-delta * m)
+    return m * delta / (1.0 + restitution) + m * delta * em / (1.0 - em) - 1.0
+
+
+def h_min(delta: float, m: int = 1, restitution: float = 1.0) -> float:
+    """Eq. 60: least H for which 'one impact per M forcing periods' solutions can exist."""
+    if delta <= 0:
+        raise ValueError(f"delta must be positive, got {delta}")
+    return TWO_PI * math.sqrt(TWO_PI**2 + delta**2) * abs(_bracket(delta, m, restitution))
+
+
+def fig9_region(h: float, delta: float, m: int = 1, restitution: float = 1.0) -> str:
+    """Fig. 9 region of ``(delta, H)``.
+
+    ``A``: permanent contact (H < H_crit) and periodic impacting (H > H_min) coexist;
+    ``B``: H above both, the gears always lose contact; ``C``: H below both, never lose
+    contact; ``D``: contact is lost (H > H_crit) but no one-impact-per-period orbit (H < H_min).
+    """
+    above_crit = h > h_crit(delta)
+    above_min = h > h_min(delta, m, restitution)
+    if above_min and not above_crit:
+        return "A"
+    if above_min and above_crit:
+        return "B"
+    if not above_crit:
+        return "C"
+    return "D"
+
+
+def periodic_impact_orbit(h: float, j_rad: float, delta: float, m: int = 1, restitution: float = 1.0):
+    """Eqs. 57-59: the 'one impact per M periods' orbit on the positive flank, if it exists.
+
+    Returns ``(tau_impact, v_impact, c1_minus_beta, c2)`` for the branch with
+    ``arccos`` in ``[0, pi]``, or None when ``|argument| > 1`` (H below H_min, Eq. 60).
+    ``c1_minus_beta`` is ``C1 - beta`` so that the orbit is independent of beta.
+    """
+    root = math.sqrt(TWO_PI**2 + delta**2)
+    arg = TWO_PI * root / h * _bracket(delta, m, restitution)
+    if abs(arg) > 1.0:
+        return None
+    w = math.acos(arg)
+    phase = j_rad + math.atan(-TWO_PI / delta)
+    tau = (w - phase) / TWO_PI
+    tau -= math.floor(tau)
+    v = TWO_PI * m * delta / (1.0 + restitution)  # Eq. 58
+    c2 = TWO_PI * m * math.exp(delta * tau) / (1.0 - math.exp(-delta * m))  # Eq. 57
+    amp = h / (TWO_PI * root)
+    c1_minus_beta = -amp * math.sin(TWO_PI * tau + phase) - TWO_PI * tau - c2 * math.exp(-delta * tau)  # Eq. 53
+    return tau, v, c1_minus_beta, c2
+
+
+def contact_loss_tau(h: float, j_rad: float, delta: float) -> float | None:
+    """Eq. 61: the time in [0, 1) at which ``2 pi delta + H cos(2 pi tau + J)`` turns negative.
+
+    None when ``H <= 2 pi delta`` (no loss of contact).  The root taken is the one where the
+    force decreases through zero, ``2 pi tau + J = arccos(-2 pi delta / H)`` in ``(0, pi)``.
+    """
+    if h <= TWO_PI * delta:
+        return None
+    tau = (math.acos(-TWO_PI * delta / h) - j_rad) / TWO_PI
+    return tau - math.floor(tau)
+
+
+@dataclass(frozen=True)
+class FreeFlight:
+    """Eq. 62 with the constants of Eqs. 64-65 (corrected): ``x(tau)`` in free flight."""
+
+    h: float
+    j_rad: float
+    delta: float
+    c1: float
+    c2: float
+
+    def _phase(self, tau):
+        return TWO_PI * tau + self.j_rad + math.atan(-TWO_PI / self.delta)
+
+    def x(self, tau):
+        tau = np.asarray(tau, dtype=float)
+        amp = self.h / (TWO_PI * math.sqrt(TWO_PI**2 + self.delta**2))
+        return TWO_PI * tau + amp * np.sin(self._phase(tau)) + self.c1 + self.c2 * np.exp(-self.delta * tau)
+
+    def v(self, tau):
+        tau = np.asarray(tau, dtype=float)
+        amp = self.h / math.sqrt(TWO_PI**2 + self.delta**2)
+        return TWO_PI + amp * np.cos(self._phase(tau)) - self.delta * self.c2 * np.exp(-self.delta * tau)
+
+    def a(self, tau):
+        tau = np.asarray(tau, dtype=float)
+        amp = TWO_PI * self.h / math.sqrt(TWO_PI**2 + self.delta**2)
+        return -amp * np.sin(self._phase(tau)) + self.delta**2 * self.c2 * np.exp(-self.delta * tau)
+
+
+def free_flight(h: float, j_rad: float, delta: float, tau0: float, x0: float, v0: float) -> FreeFlight:
+    """Free flight of Eq. 49 from ``x(tau0) = x0``, ``x'(tau0) = v0`` (Eqs. 62-65, and Eq. 67).
+
+    With ``x0 = beta``, ``v0 = 0`` these are Eqs. 63-65; with ``x0 = beta - S``, ``v0 = V`` they are
+    the perturbed initial conditions of Eq. 67.
+    """
+    root = math.sqrt(TWO_PI**2 + delta**2)
+    w = TWO_PI * tau0 + j_rad + math.atan(-TWO_PI / delta)
+    c2 = math.exp(delta * tau0) / delta * (TWO_PI + h / root * math.cos(w) - v0)  # Eq. 64 (corrected)
+    c1 = x0 - c2 * math.exp(-delta * tau0) - TWO_PI * tau0 - h / (TWO_PI * root) * math.sin(w)  # Eq. 65
+    return FreeFlight(h, j_rad, delta, c1, c2)
+
+
+def closed_form_amplitude(
+    h: float,
+    j_rad: float,
+    delta: float,
+    half_backlash_rad: float,
+    loss_perturbation: tuple[float, float] | None = None,
+    n_samples: int = 2001,
+) -> float:
+    """Section 5: the disconnection amplitude ``a = |x_min - beta|`` of Eq. 66.
+
+    The gears sit on the positive flank until the contact force vanishes (Eq. 61), then fly
+    freely (Eq. 62 from the conditions of Eq. 63, or Eq. 67 when ``loss_perturbation = (S, V)``
+    with S in rad and V in rad per unit tau, i.e. rad/s divided by Omega) until they return to
+    the flank; ``a`` is the largest excursion below the flank, at most the full backlash
+    ``2 beta`` (reached when the free flight hits the far flank).  The minimum is found on a
+    grid of ``n_samples`` over one period and refined at the root of ``x' = 0``.
+    """
+    tau_loss = contact_loss_tau(h, j_rad, delta)
+    if tau_loss is None:
+        return 0.0
+    beta = half_backlash_rad
+    s, v = loss_perturbation if loss_perturbation is not None else (0.0, 0.0)
+    flight = free_flight(h, j_rad, delta, tau_loss, beta - s, v)
+    tau = tau_loss + np.linspace(0.0, 1.0, n_samples)
+    x = flight.x(tau)
+    # The flight ends at the first return to the flank at which the contact force
+    # 2 pi delta + H cos(2 pi tau + J) is positive (a contact that holds).  A return while the
+    # force is still negative (possible with V > 0 in Eq. 67) would separate again at once,
+    # so the trajectory is followed through it, as the paper's evaluation of Eq. 62 does.
+    force = TWO_PI * delta + h * np.cos(TWO_PI * tau + j_rad)
+    crossing = (x[1:] >= beta) & (x[:-1] < beta) & (force[1:] > 0.0)
+    stop = int(np.argmax(crossing)) + 1 if crossing.any() else n_samples
+    seg = x[: max(stop, 2)]
+    i = int(np.argmin(seg))
+    x_min = float(seg[i])
+    if 0 < i < len(seg) - 1:
+        lo, hi = tau[i - 1], tau[i + 1]
+        vlo, vhi = float(flight.v(lo)), float(flight.v(hi))
+        if vlo < 0 < vhi:
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                if flight.v(mid) < 0:
+                    lo = mid
+                else:
+                    hi = mid
+            x_min = min(x_min, float(flight.x(0.5 * (lo + hi))))
+    return float(min(max(beta - x_min, 0.0), 2.0 * beta))
