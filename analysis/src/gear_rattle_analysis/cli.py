@@ -1,0 +1,169 @@
+"""``./rattle map`` and ``./rattle analyse``: the analysis commands (no ROS needed).
+
+Errors in user input (rig files, run-sets, bags, options) end in one line naming the file,
+the field and the value, and exit status 2; nothing partial is left looking complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+class _Progress:
+    """A progress bar on stderr (tqdm) that stays quiet when asked to."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.bar = None
+        self.stage = None
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if self.quiet:
+            return
+        from tqdm import tqdm
+
+        if stage != self.stage:
+            if self.bar is not None:
+                self.bar.close()
+            self.bar = tqdm(total=total, desc=f"{stage:<24}", file=sys.stderr, leave=True, dynamic_ncols=True)
+            self.stage = stage
+        self.bar.n = done
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _alignment(text: str, rig) -> float:
+    from .maps import ALIGNMENTS, MapError
+
+    if text.upper() in ALIGNMENTS:
+        return ALIGNMENTS[text.upper()]
+    if text.lower() == "rig":
+        if rig.alignment_rad is None:
+            raise MapError("option --alignment = 'rig': the rig file's alignment_rad is null")
+        return rig.alignment_rad
+    try:
+        return float(text)
+    except ValueError:
+        raise MapError(f"option --alignment = {text!r}: expected A, B, C, rig or a number in rad") from None
+
+
+def cmd_map(args: argparse.Namespace) -> int:
+    from .maps import MapError, parse_range, theory_map, write_map
+    from .params import load_rig
+
+    config = load_rig(args.rig)
+    psi = _alignment(args.alignment, config.rig)
+    eps = parse_range(args.eps, "--eps")
+    phase = parse_range(args.phase, "--phase")
+    if eps.min() < 0 or eps.max() > config.drive.max_eps_rad:
+        raise MapError(f"option --eps = {args.eps!r}: amplitudes must lie in [0, {config.drive.max_eps_rad}] rad")
+    sv = None
+    if args.sv:
+        try:
+            s, v = (float(p) for p in args.sv.split(","))
+        except ValueError:
+            raise MapError(f"option --sv = {args.sv!r}: expected S_RAD,V_RAD_PER_S") from None
+        sv = (s, v)
+    out = Path(args.out)
+    methods = ["closed_form", "simulation"] if args.method == "both" else [args.method]
+    prog = _Progress(args.quiet)
+    written = []
+    for m in methods:
+        t0 = time.perf_counter()
+        amap = theory_map(config.rig, config.model, psi, eps, phase, args.rotation_hz, m, args.interface,
+                          sv if m == "closed_form" else None, args.periods,
+                          progress=lambda i, n, m=m: prog(f"map {m}", i, n))
+        stem = f"map_{m}_psi{psi:.3f}" + (f"_S{sv[0]:g}_V{sv[1]:+g}" if sv and m == "closed_form" else "")
+        written += write_map(amap, out, stem)
+        prog.close()
+        prog.stage = None
+        print(f"{m}: {eps.size} x {phase.size} points in {time.perf_counter() - t0:.2f} s", file=sys.stderr)
+    for p in written:
+        print(p)
+    return 0
+
+
+def cmd_analyse(args: argparse.Namespace) -> int:
+    from .discrepancy import analyse_runs
+    from .inputs import load_measurements
+    from .params import ModelChoices
+    from .report import write_report
+
+    t0 = time.perf_counter()
+    data = load_measurements(Path(args.input))
+    prog = _Progress(args.quiet)
+    result = analyse_runs(data.runs, data.rig, ModelChoices(), n_steady_periods=args.model_periods, progress=prog)
+    prog.close()
+    js = write_report(result, Path(args.out), str(args.input))
+    dt = time.perf_counter() - t0
+    print(f"cause: {js['cause']}  gain: {js['gain']:.3f}  "
+          f"error baseline {1e3 * js['error_baseline_rad']:.3f} mrad -> extended {1e3 * js['error_extended_rad']:.3f} "
+          f"mrad  ({len(data.runs)} runs, {dt:.1f} s)", file=sys.stderr)
+    print(Path(args.out) / "report.json")
+    print(Path(args.out) / "report.md")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rattle", description="Gear rattle analysis commands (no ROS needed).")
+    sub = p.add_subparsers(dest="command", required=True)
+    m = sub.add_parser("map", help="theoretical contour maps of disconnection amplitude (Figs. 10, 16)",
+                       description="Closed-form (Section 5) and/or full-simulation (Eq. 43) maps of disconnection "
+                       "amplitude over forcing amplitude and phase relative to the eccentricity sinusoid, for one "
+                       "rig file and alignment. Writes NPZ, CSV and PNG per map into --out.")
+    m.add_argument("--rig", required=True, help="rig file (YAML), e.g. rigs/seed_rig.yaml")
+    m.add_argument("--alignment", default="C", help="A (Psi=0), B (pi/2), C (pi), 'rig', or Psi in rad (default C)")
+    m.add_argument("--eps", default="0.39:0.46:64", help="START:STOP:N forcing amplitudes, rad (default 0.39:0.46:64)")
+    m.add_argument("--phase", default="0:6.2832:64", help="START:STOP:N phases relative to the sinusoid, rad")
+    m.add_argument("--method", default="both", choices=["closed_form", "simulation", "both"])
+    m.add_argument("--interface", default="ste", choices=["ste", "paper"],
+                   help="interface forcing from the Eq. 7 sinusoid (ste) or the seed's Eqs. 38-41 with runout (paper)")
+    m.add_argument("--sv", default=None, help="Eq. 67 perturbation S_RAD,V_RAD_PER_S for the closed form, e.g. 1e-3,-0.06")
+    m.add_argument("--periods", type=int, default=60, help="forcing periods per simulated point (default 60)")
+    m.add_argument("--rotation-hz", type=float, default=1.0, help="gross rotation rate Omega, Hz (default 1)")
+    m.add_argument("--out", required=True, help="output directory")
+    m.add_argument("--quiet", action="store_true", help="no progress bar")
+    m.set_defaults(func=cmd_map)
+    a = sub.add_parser("analyse", aliases=["analyze"], help="what the model gets wrong, from a bag or a run-set",
+                       description="Identify, predict, compare, name the cause, extend the model and measure the gain "
+                       "on held-out runs. INPUT is a gear-rattle-runset/1 directory (runset.json + CSV files) or a bag "
+                       "recorded by the suite. Writes report.json, report.md, figures and data into --out.")
+    a.add_argument("input", help="run-set directory (or its runset.json) or rosbag2 directory / .mcap file")
+    a.add_argument("--out", required=True, help="output directory")
+    a.add_argument("--model-periods", type=int, default=30, help="steady periods simulated per run and model (30)")
+    a.add_argument("--quiet", action="store_true", help="no progress bars")
+    a.set_defaults(func=cmd_analyse)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from .inputs import InputError
+    from .maps import MapError
+    from .params import RigFileError
+    from .runset import RunsetError
+
+    user_errors: tuple[type[BaseException], ...] = (RigFileError, RunsetError, MapError, InputError)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("rattle: interrupted; no report written", file=sys.stderr)
+        return 130
+    except user_errors as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"rattle {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+

@@ -1,0 +1,435 @@
+"""What the model gets wrong: the science loop of issue 5 (DESIGN.md, "The science loop").
+
+Given measured runs and the rig file only:
+
+1. **identify** per run: the eccentricity sinusoid and flank level from the baseline
+   (:func:`gear_rattle_analysis.dte.fit_eccentricity`), the STE left beyond it
+   (:func:`~gear_rattle_analysis.identify.tooth_error_profile`), the drive motion achieved
+   (:func:`~gear_rattle_analysis.identify.drive_tracking`), and the driven gear's free flight
+   during disconnections (:func:`~gear_rattle_analysis.identify.identify_free_flight`);
+2. **predict** every run with the paper's model (Eq. 43, stiff contact, rig-file damping, the
+   commanded Eq. 1 forcing and the run's own eccentricity sinusoid): the *baseline model*;
+3. **compare** per run and per period (measured mean amplitude over the steady periods);
+4. **score** each candidate effect by 2-fold cross-validation: the runs are split into two
+   folds (alternating over the (eps, phase) ordering); every parameter fitted across runs
+   (damping, friction, the servo's tracking ratio) is identified on one fold and used to
+   predict the other, so every extended prediction is of a run not used to fit it.  Per-run
+   measured inputs (the run's own eccentricity sinusoid and tooth-error profile, both from its
+   unforced baseline, never from the forced response) are used as measured boundary data.
+   ``score = 1 - RMS error(extended) / RMS error(baseline)`` over all runs;
+5. **name** the cause: a candidate is eligible when its identified parameter departs from the
+   nominal model by more than its detection limit (statistically, 4 standard errors, and
+   practically, a stated fraction) and its score is at least ``min_gain``; the eligible one
+   with the highest score is named, otherwise ``none``;
+6. **extend** the model with it (parameters identified on all runs for the report) and give
+   the gain on held-out predictions.
+
+Detection limits (the smallest effects this analysis names; below them it says ``none``):
+damping differing by 5 % from the rig file; dry friction above 3 % of the viscous drag at the
+gross rotation speed; drive tracking ratio off unity by 0.5 %; tooth-error STE more than 8
+standard deviations above noise in the chi-square of its Fourier profile and at least
+0.3 encoder counts RMS (4.7e-5 rad on the seed rig: at an integer number of counts per sample the
+quantisation error is not white and leaves a repeatable pattern of ~0.15 counts RMS).  Runs whose measured and predicted amplitudes are both at the full backlash carry no
+information on the cause but are kept in the error (they are predicted correctly).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from . import dte, identify
+from .params import GearRig, ModelChoices
+from .predict import DriveMotion, RunModelInputs, RunPrediction, gravity_angle_offset, predict_run
+
+__all__ = [
+    "CANDIDATES",
+    "MeasuredRun",
+    "RunAnalysis",
+    "CandidateResult",
+    "DiscrepancyResult",
+    "analyse_run",
+    "analyse_runs",
+]
+
+TWO_PI = 2.0 * math.pi
+CANDIDATES = ("tooth_errors", "servo_tracking", "coulomb_friction", "damping")
+METRIC = (
+    "RMS over runs of (predicted - measured) run amplitude, rad; a run's amplitude is the mean over its "
+    "steady-state forcing periods (from the 4th complete period after the ramp: periods are delimited at "
+    "forcing phase 2 pi Omega t + phi = -2.0 rad) of the largest excursion away from the positive-drive flank "
+    "of the 12-sample moving average of the dynamic transmission error; extended-model predictions are 2-fold "
+    "cross-validated (parameters identified on the other fold)"
+)
+
+
+@dataclass(frozen=True)
+class MeasuredRun:
+    """One measured run: commanded forcing (Eq. 1 with the run-set's eps(t) profile) and both angles."""
+
+    id: str
+    eps_rad: float
+    phase_rad: float
+    rotation_hz: float
+    baseline_s: float
+    ramp_s: float
+    forcing_s: float
+    time_s: np.ndarray = field(repr=False)
+    drive_angle_rad: np.ndarray = field(repr=False)
+    driven_angle_rad: np.ndarray = field(repr=False)
+
+    @property
+    def forcing_start_s(self) -> float:
+        return self.baseline_s + self.ramp_s
+
+    @property
+    def end_s(self) -> float:
+        return min(self.baseline_s + self.ramp_s + self.forcing_s, float(self.time_s[-1]))
+
+
+@dataclass
+class RunAnalysis:
+    """What the data alone say about one run."""
+
+    run: MeasuredRun
+    fit: dte.EccentricityFit
+    phase_rel_rad: float
+    periods: list[dte.PeriodMeasurement]
+    mean_amplitude_rad: float
+    standard_error_rad: float
+    n_steady_periods: int
+    tracking: identify.DriveTracking
+    tooth: identify.ToothErrorProfile
+    flights: list[tuple[np.ndarray, np.ndarray]]
+    drive_zero_rad: float
+    dte_rad: np.ndarray = field(repr=False)
+    min_driven_speed_rad_per_s: float = float("nan")
+
+    @property
+    def amplitudes_rad(self) -> np.ndarray:
+        return np.array([p.amplitude_rad for p in self.periods if p.period_index >= dte.DEFAULT_TRANSIENT_PERIODS])
+
+
+def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
+    """Step 1 for one run: baseline fit, DTE, per-period amplitudes, STE residual, tracking, free flights."""
+    t, th1, th2 = run.time_s, run.drive_angle_rad, run.driven_angle_rad
+    base = t < run.baseline_s
+    fit = dte.fit_eccentricity(th1[base], (th1 - th2)[base], t[base], run.rotation_hz)
+    x = dte.dynamic_transmission_error(fit, th1, th2)
+    exc = dte.moving_average(-x)
+    periods = dte.per_period_amplitudes(t, exc, run.forcing_start_s, run.rotation_hz, run.phase_rad,
+                                        rig.backlash_rad, end_s=run.end_s)
+    mean, se, n = dte.steady_state_mean(periods)
+    residual = x[base]
+    tooth = identify.tooth_error_profile(th1[base], residual - residual.mean(), rig.teeth)
+    steady_start = run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / run.rotation_hz
+    forced = (t >= steady_start) & (t <= run.end_s)
+    if forced.sum() < 16:
+        forced = t >= run.forcing_start_s
+    tracking = identify.drive_tracking(t[forced], th1[forced], run.rotation_hz, run.eps_rad, run.phase_rad)
+    margin = max(8.0 * rig.encoder_resolution_rad, 5.0 * fit.residual_rms_rad, 0.02 * rig.backlash_rad)
+    flights = []
+    idx = np.nonzero(t >= run.forcing_start_s)[0]
+    if idx.size:
+        i0 = idx[0]
+        segs = identify.free_flight_segments(t[i0:], exc[i0:], rig.backlash_rad, margin)
+        # gravity regressors need the driven angle on a zero common to all runs: the eccentricity
+        # sinusoid's phase registers the drive angle, the flank level the relative angle
+        reg = fit.phase_rad + fit.offset_rad
+        flights = [(t[i0 + a:i0 + b], th2[i0 + a:i0 + b], th2[i0 + a:i0 + b] + reg) for a, b in segs]
+    drive_zero = float(np.mean(th1[base] - TWO_PI * run.rotation_hz * t[base]))
+    dt = np.diff(t[forced])
+    speed = np.diff(th2[forced]) / np.where(dt > 0, dt, np.nan)
+    min_speed = float(np.nanpercentile(dte.moving_average(speed, 25), 0.5)) if speed.size > 50 else float("nan")
+    return RunAnalysis(run, fit, dte.relative_phase(run.phase_rad, fit), periods, mean, se, n, tracking, tooth,
+                       flights, drive_zero, x, min_speed)
+
+
+@dataclass
+class CandidateResult:
+    """One candidate effect: its identified parameters, evidence, significance and held-out score."""
+
+    name: str
+    parameters: dict
+    significant: bool
+    evidence: str
+    score: float = float("nan")
+    error_rad: float = float("nan")
+    predictions: dict = field(default_factory=dict)  # run id -> RunPrediction (cross-validated)
+
+
+@dataclass
+class DiscrepancyResult:
+    """Everything the report is made from."""
+
+    rig: GearRig
+    choices: ModelChoices
+    analyses: list[RunAnalysis]
+    baseline: dict  # run id -> RunPrediction
+    candidates: dict  # name -> CandidateResult
+    cause: str
+    error_baseline_rad: float
+    error_extended_rad: float
+    gain: float
+    folds: dict  # run id -> fold index
+    free_flight: identify.FreeFlightFit | None
+    notes: list[str]
+
+    @property
+    def extended(self) -> dict:
+        if self.cause == "none":
+            return self.baseline
+        return self.candidates[self.cause].predictions
+
+    def to_json(self) -> dict:
+        """The ``report.json`` structure of issue 5."""
+        cand = {}
+        for name, c in self.candidates.items():
+            cand[name] = {
+                "score": _finite(c.score),
+                "evidence": c.evidence,
+                "significant": bool(c.significant),
+                "parameters": c.parameters,
+                "error_rad": _finite(c.error_rad),
+            }
+        cand["none"] = {
+            "score": 0.0,
+            "evidence": "the baseline model itself; named when no candidate is both significant in the data and "
+            "explains at least {:.0%} of the held-out error".format(MIN_GAIN),
+            "significant": self.cause == "none",
+            "parameters": {},
+            "error_rad": _finite(self.error_baseline_rad),
+        }
+        runs = []
+        for a in self.analyses:
+            rid = a.run.id
+            runs.append({
+                "id": rid,
+                "held_out": True,
+                "fold": self.folds[rid],
+                "epsilon_rad": a.run.eps_rad,
+                "phase_rad": a.run.phase_rad,
+                "phase_rel_rad": a.phase_rel_rad,
+                "n_steady_periods": a.n_steady_periods,
+                "measured_amplitude_rad": _finite(a.mean_amplitude_rad),
+                "measured_standard_error_rad": _finite(a.standard_error_rad),
+                "baseline_amplitude_rad": _finite(self.baseline[rid].mean_amplitude_rad),
+                "extended_amplitude_rad": _finite(self.extended[rid].mean_amplitude_rad),
+                "eccentricity_amplitude_rad": a.fit.amplitude_rad,
+                "eccentricity_time_phase_rad": a.fit.time_phase_rad,
+                "drive_tracking_gain": a.tracking.gain,
+                "drive_tracking_lag_rad": a.tracking.lag_rad,
+                "ste_residual_rms_rad": a.tooth.rms_debiased_rad,
+            })
+        params = dict(self.candidates[self.cause].parameters) if self.cause != "none" else {}
+        noise = [a.standard_error_rad for a in self.analyses if math.isfinite(a.standard_error_rad)]
+        return {
+            "format": "gear-rattle-report/1",
+            "cause": self.cause,
+            "candidates": cand,
+            "parameters": params,
+            "metric": METRIC,
+            "error_baseline_rad": _finite(self.error_baseline_rad),
+            "error_extended_rad": _finite(self.error_extended_rad),
+            "gain": _finite(self.gain),
+            "measurement_noise_rms_rad": _finite(float(np.sqrt(np.mean(np.square(noise)))) if noise else float("nan")),
+            "validation": "2-fold cross-validation over runs; every run is held out once",
+            "notes": self.notes,
+            "runs": runs,
+        }
+
+
+MIN_GAIN = 0.2
+
+
+def _finite(v: float):
+    return float(v) if v is not None and math.isfinite(v) else None
+
+
+def _rms_error(pred: dict, analyses: list[RunAnalysis]) -> float:
+    errs = []
+    for a in analyses:
+        p = pred[a.run.id]
+        if math.isfinite(a.mean_amplitude_rad) and math.isfinite(p.mean_amplitude_rad):
+            errs.append(p.mean_amplitude_rad - a.mean_amplitude_rad)
+    return float(np.sqrt(np.mean(np.square(errs)))) if errs else float("nan")
+
+
+def _inputs(a: RunAnalysis, rig: GearRig, choices: ModelChoices) -> RunModelInputs:
+    r = a.run
+    return RunModelInputs(rig, choices, r.rotation_hz, r.eps_rad, r.phase_rad, a.fit.amplitude_rad,
+                          a.fit.time_phase_rad, drive_zero_rad=a.drive_zero_rad,
+                          gravity_angle_offset_rad=gravity_angle_offset(rig, a.fit.time_phase_rad))
+
+
+def _folds(analyses: list[RunAnalysis]) -> dict:
+    order = sorted(analyses, key=lambda a: (round(a.run.eps_rad, 6), a.phase_rel_rad, a.run.id))
+    return {a.run.id: i % 2 for i, a in enumerate(order)}
+
+
+def _free_flight(analyses: Sequence[RunAnalysis]) -> identify.FreeFlightFit | None:
+    segs = [s for a in analyses for s in a.flights]
+    return identify.identify_free_flight(segs)
+
+
+def _mean_ratio(analyses: Sequence[RunAnalysis]) -> tuple[complex, float]:
+    ratios = np.array([a.tracking.ratio for a in analyses if a.run.eps_rad > 0 and np.isfinite(a.tracking.ratio)])
+    if ratios.size == 0:
+        return complex(1.0), float("nan")
+    mean = complex(np.mean(ratios))
+    sd = float(np.std(np.abs(ratios - mean), ddof=1) / math.sqrt(ratios.size)) if ratios.size > 1 else float("nan")
+    return mean, sd
+
+
+def analyse_runs(
+    runs: Sequence[MeasuredRun],
+    rig: GearRig,
+    choices: ModelChoices | None = None,
+    n_steady_periods: int = 30,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> DiscrepancyResult:
+    """Steps 1-6 on a set of measured runs.  ``progress(stage, done, total)`` is called as work proceeds.
+
+    BLAS runs single-threaded inside (threadpoolctl): the matrices here are small, and a
+    multi-threaded BLAS on a loaded 2-core machine was measured 30x slower on them.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _analyse_runs(runs, rig, choices, n_steady_periods, progress)
+
+
+def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> DiscrepancyResult:
+    choices = choices or ModelChoices()
+    notes: list[str] = []
+    total = len(runs)
+
+    def tick(stage, i, n):
+        if progress is not None:
+            progress(stage, i, n)
+
+    analyses = []
+    for i, r in enumerate(runs):
+        analyses.append(analyse_run(r, rig))
+        tick("identify", i + 1, total)
+    folds = _folds(analyses)
+    inertia = rig.driven_inertia_kgm2
+    omega = float(np.median([a.run.rotation_hz for a in analyses]))
+    a_nom = rig.damping_nms_per_rad / inertia
+
+    def predict_all(stage: str, make: Callable[[RunAnalysis, int], RunModelInputs]) -> dict:
+        out = {}
+        for i, a in enumerate(analyses):
+            out[a.run.id] = predict_run(make(a, folds[a.run.id]), n_steady_periods=n_steady_periods)
+            tick(stage, i + 1, total)
+        return out
+
+    baseline = predict_all("baseline model", lambda a, f: _inputs(a, rig, choices))
+    err_base = _rms_error(baseline, analyses)
+
+    # ---- cross-run parameters per training fold -------------------------------------------
+    by_fold = {f: [a for a in analyses if folds[a.run.id] != f] for f in (0, 1)}  # training set for fold f
+    ff_all = _free_flight(analyses)
+    ff_fold = {f: _free_flight(by_fold[f]) for f in (0, 1)}
+    ratio_all, ratio_sd = _mean_ratio(analyses)
+    ratio_fold = {f: _mean_ratio(by_fold[f])[0] for f in (0, 1)}
+    if min((a.min_driven_speed_rad_per_s for a in analyses), default=1.0) <= 0:
+        notes.append("the driven shaft reverses in some runs: the Coulomb term is not a constant drag there")
+
+    candidates: dict[str, CandidateResult] = {}
+
+    # damping ------------------------------------------------------------------------------
+    if ff_all is not None:
+        ratio = ff_all.a_per_s / a_nom
+        sig = abs(ff_all.a_per_s - a_nom) > max(4 * ff_all.a_sigma, 0.05 * a_nom)
+        evidence = (f"free flight over {ff_all.n_segments} disconnections ({ff_all.n_samples} samples, driven speed "
+                    f"{ff_all.speed_range_rad_per_s[0]:.2f}-{ff_all.speed_range_rad_per_s[1]:.2f} rad/s): "
+                    f"c/I = {ff_all.a_per_s:.4f} +- {ff_all.a_sigma:.4f} 1/s against {a_nom:.4f} from the rig file "
+                    f"(ratio {ratio:.3f})")
+        cand = CandidateResult("damping", {
+            "damping_nms_per_rad": ff_all.a_per_s * inertia,
+            "damping_sigma_nms_per_rad": ff_all.a_sigma * inertia,
+            "rig_file_damping_nms_per_rad": rig.damping_nms_per_rad,
+            "delta": ff_all.a_per_s / omega,
+        }, sig, evidence)
+        cand.predictions = predict_all("candidate damping", lambda a, f: replace(
+            _inputs(a, rig, choices),
+            damping_nms_per_rad=(ff_fold[f].a_per_s if ff_fold[f] is not None else a_nom) * inertia))
+        candidates["damping"] = cand
+        # friction -------------------------------------------------------------------------
+        drag = a_nom * TWO_PI * omega
+        sig_f = ff_all.b_rad_per_s2 > max(4 * ff_all.b_sigma, 0.03 * drag)
+        evidence_f = (f"free flight: dry deceleration T_f/I = {ff_all.b_rad_per_s2:.3f} +- {ff_all.b_sigma:.3f} "
+                      f"rad/s^2 (viscous drag at the gross speed: {drag:.2f} rad/s^2)")
+        cand_f = CandidateResult("coulomb_friction", {
+            "friction_torque_nm": ff_all.b_rad_per_s2 * inertia,
+            "friction_sigma_nm": ff_all.b_sigma * inertia,
+        }, sig_f, evidence_f)
+        cand_f.predictions = predict_all("candidate friction", lambda a, f: replace(
+            _inputs(a, rig, choices),
+            friction_nm=max(ff_fold[f].b_rad_per_s2, 0.0) * inertia if ff_fold[f] is not None else 0.0))
+        candidates["coulomb_friction"] = cand_f
+    else:
+        notes.append("no free-flight segments long enough: damping and friction cannot be identified "
+                     "(no run disconnects beyond the contact margin)")
+        for name in ("damping", "coulomb_friction"):
+            candidates[name] = CandidateResult(name, {}, False, "not identifiable: no free flight in the data",
+                                               0.0, err_base, dict(baseline))
+
+    # servo tracking -----------------------------------------------------------------------
+    off = abs(ratio_all - 1.0)
+    sig_s = off > max(4 * ratio_sd if math.isfinite(ratio_sd) else 0.0, 0.005)
+    cand_s = CandidateResult("servo_tracking", {
+        "drive_tracking_gain": abs(ratio_all),
+        "drive_tracking_lag_rad": float(-np.angle(ratio_all)),
+        "drive_tracking_ratio_sigma": ratio_sd,
+    }, sig_s, (f"achieved/commanded drive fluctuation at the rotation frequency: gain {abs(ratio_all):.4f}, "
+               f"lag {-np.angle(ratio_all):.4f} rad (standard error {ratio_sd:.1e}) over {len(analyses)} runs"))
+    cand_s.predictions = predict_all("candidate servo", lambda a, f: replace(
+        _inputs(a, rig, choices), drive=DriveMotion((complex(ratio_fold[f] * a.run.eps_rad * np.exp(1j * a.run.phase_rad)),))))
+    candidates["servo_tracking"] = cand_s
+
+    # tooth errors -------------------------------------------------------------------------
+    sigmas = np.array([a.tooth.significance_sigma for a in analyses])
+    rms = np.array([a.tooth.rms_debiased_rad for a in analyses])
+    # quantisation at an integer number of counts per sample is not white: it leaves a repeatable
+    # pattern of about 0.15 counts RMS (seen on the simulated rig with no tooth errors), hence the floor
+    floor_t = max(1.5e-5, 0.3 * rig.encoder_resolution_rad)
+    sig_t = bool(np.median(sigmas) > 8.0 and np.median(rms) > floor_t)
+    k_peak = []
+    for a in analyses:
+        spec = a.tooth.amplitude_spectrum()
+        k_peak.append(int(a.tooth.harmonics[int(np.argmax(spec))]) if spec.size else 0)
+    cand_t = CandidateResult("tooth_errors", {
+        "tooth_error_rms_rad": float(np.median(rms)),
+        "strongest_harmonic_per_rev": int(np.median(k_peak)) if k_peak else 0,
+        "teeth": rig.teeth,
+    }, sig_t, (f"baseline STE beyond the eccentricity sinusoid: median RMS {np.median(rms):.2e} rad (noise "
+               f"{np.median([a.tooth.noise_rms_rad for a in analyses]):.1e} rad per sample), chi-square "
+               f"{np.median(sigmas):.1f} sigma above noise, strongest at harmonic {int(np.median(k_peak)) if k_peak else 0}"
+               f" per revolution ({rig.teeth} teeth)"))
+
+    def tooth_inputs(a: RunAnalysis, f: int) -> RunModelInputs:
+        inp = _inputs(a, rig, choices)
+        if a.tooth.significance_sigma > 4.0 and a.tooth.rms_debiased_rad > floor_t:
+            inp = replace(inp, tooth_profile=a.tooth)
+        return inp
+
+    cand_t.predictions = predict_all("candidate tooth errors", tooth_inputs)
+    candidates["tooth_errors"] = cand_t
+
+    # ---- scores and the decision ----------------------------------------------------------
+    for c in candidates.values():
+        c.error_rad = _rms_error(c.predictions, analyses)
+        c.score = 1.0 - c.error_rad / err_base if err_base > 0 else 0.0
+    eligible = [c for c in candidates.values() if c.significant and c.score >= MIN_GAIN]
+    if eligible:
+        best = max(eligible, key=lambda c: c.score)
+        cause, err_ext, gain = best.name, best.error_rad, best.score
+    else:
+        cause, err_ext, gain = "none", err_base, 0.0
+    return DiscrepancyResult(rig, choices, analyses, baseline, candidates, cause, err_base, err_ext, gain, folds,
+                             ff_all, notes)

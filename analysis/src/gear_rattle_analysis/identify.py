@@ -1,0 +1,327 @@
+"""Identification from measured data alone (issue 5, step 1).
+
+Everything here reads only what a rig records (time, both shaft angles, the commanded forcing
+and the rig file); nothing reads a simulated rig's hidden settings.
+
+* :func:`tooth_error_profile` - the static transmission error left on the positive flank after
+  removing the eccentricity sinusoid, over the unforced baseline, as a Fourier series in the
+  drive angle (harmonics 2..K), with a chi-square test against measurement noise (Figs. 2, 12).
+* :func:`drive_tracking` - the drive motion actually achieved during forcing: harmonics of
+  ``theta1 - 2 pi Omega t`` and the complex ratio of its fundamental to the commanded Eq. 1.
+* :func:`free_flight_segments`, :func:`identify_free_flight` - during disconnections the driven
+  gear flies freely, ``I theta2'' = -c theta2' - T_f + m g E2 cos(theta2 + psi_g)`` (Eq. 25 with
+  b = 0 and a Coulomb term).  Integrating twice over each segment gives a model that is linear
+  in the unknowns: per segment a start angle and speed, globally ``a = c/I``, ``b = T_f/I`` and
+  the two gravity components.  Per-segment unknowns are projected out; the global ones are
+  solved by least squares with standard errors from a bootstrap over segments.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import dte
+
+__all__ = [
+    "ToothErrorProfile",
+    "tooth_error_profile",
+    "DriveTracking",
+    "drive_tracking",
+    "FreeFlightFit",
+    "free_flight_segments",
+    "identify_free_flight",
+]
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class ToothErrorProfile:
+    """STE beyond the eccentricity sinusoid, ``g(theta1) = sum_k c_k cos(k theta1) + s_k sin(k theta1)``.
+
+    Attributes
+    ----------
+    harmonics : ndarray of int
+        k = 2..K (per revolution of the drive).
+    cos, sin : ndarray
+        Coefficients, rad.
+    noise_rms_rad : float
+        RMS of what is left after the fit (measurement noise).
+    coefficient_sigma_rad : float
+        Standard error of one coefficient under white noise.
+    chi2, dof : float, int
+        ``sum (c^2 + s^2) / sigma^2`` and its degrees of freedom under the no-profile hypothesis.
+    rms_rad : float
+        RMS of the fitted profile over a revolution.
+    rms_debiased_rad : float
+        The same with the expected noise contribution removed (0 if it is all noise).
+    n_samples : int
+    """
+
+    harmonics: np.ndarray
+    cos: np.ndarray
+    sin: np.ndarray
+    noise_rms_rad: float
+    coefficient_sigma_rad: float
+    chi2: float
+    dof: int
+    rms_rad: float
+    rms_debiased_rad: float
+    n_samples: int
+
+    @property
+    def significance_sigma(self) -> float:
+        """How many standard deviations the chi-square lies above its expectation."""
+        return (self.chi2 - self.dof) / math.sqrt(2.0 * self.dof)
+
+    def __call__(self, drive_angle_rad) -> np.ndarray:
+        th = np.asarray(drive_angle_rad, dtype=float)
+        k = self.harmonics.astype(float)
+        arg = np.multiply.outer(th, k)
+        return np.cos(arg) @ self.cos + np.sin(arg) @ self.sin
+
+    def amplitude_spectrum(self) -> np.ndarray:
+        return np.hypot(self.cos, self.sin)
+
+
+def _least_squares(design: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Normal equations (fast for the well-conditioned Fourier designs here), lstsq if ill-conditioned."""
+    ata = design.T @ design
+    if np.linalg.cond(ata) < 1e10:
+        return np.linalg.solve(ata, design.T @ y)
+    return np.linalg.lstsq(design, y, rcond=None)[0]
+
+
+def tooth_error_profile(
+    drive_angle_rad: np.ndarray, residual_rad: np.ndarray, teeth: int, max_harmonic: int | None = None
+) -> ToothErrorProfile:
+    """Least-squares Fourier profile of the baseline STE residual in the drive angle.
+
+    Parameters
+    ----------
+    drive_angle_rad, residual_rad : array
+        Baseline samples: drive angle and ``theta1 - theta2 - (offset + a sin(theta1 + d))``.
+    teeth : int
+        Teeth per gear; harmonics up to ``3 teeth + teeth // 2`` by default (profile errors at
+        the mesh frequency and two of its harmonics with sidebands, pitch errors below it).
+    """
+    th = np.asarray(drive_angle_rad, dtype=float)
+    r = np.asarray(residual_rad, dtype=float)
+    kmax = max_harmonic if max_harmonic is not None else 3 * teeth + teeth // 2
+    revolutions = (th.max() - th.min()) / TWO_PI if th.size else 0.0
+    # need several samples per period of the highest harmonic and more samples than unknowns
+    kmax = int(max(2, min(kmax, th.size // 8)))
+    ks = np.arange(2, kmax + 1)
+    arg = np.multiply.outer(th, ks.astype(float))
+    design = np.hstack([np.ones((th.size, 1)), np.cos(arg), np.sin(arg)])
+    coef = _least_squares(design, r)
+    fitted = design @ coef
+    resid = r - fitted
+    dof_noise = max(th.size - design.shape[1], 1)
+    sigma = float(math.sqrt(resid @ resid / dof_noise))
+    c = coef[1 : 1 + ks.size]
+    s = coef[1 + ks.size :]
+    # coefficient standard error for (nearly) uniformly covered angles: sigma sqrt(2/N)
+    coef_sigma = sigma * math.sqrt(2.0 / max(th.size, 1))
+    chi2 = float(np.sum(c * c + s * s) / coef_sigma**2) if coef_sigma > 0 else float("inf")
+    dof = 2 * ks.size
+    power = 0.5 * float(np.sum(c * c + s * s))
+    noise_power = 0.5 * dof * coef_sigma**2
+    del revolutions
+    return ToothErrorProfile(ks, c, s, sigma, coef_sigma, chi2, dof, math.sqrt(power),
+                             math.sqrt(max(power - noise_power, 0.0)), int(th.size))
+
+
+@dataclass(frozen=True)
+class DriveTracking:
+    """Achieved drive fluctuation of one run and its ratio to the command.
+
+    ``phasors[k-1]`` is harmonic k of ``theta1 - 2 pi Omega t - theta0`` in the cosine
+    convention (see :class:`gear_rattle_analysis.predict.DriveMotion`); ``ratio`` is
+    ``phasors[0] / (eps e^{i phi})``: 1 for perfect tracking.
+    """
+
+    phasors: np.ndarray
+    ratio: complex
+    residual_rms_rad: float
+    rate_error_rad_per_s: float
+    n_samples: int
+
+    @property
+    def gain(self) -> float:
+        return float(abs(self.ratio))
+
+    @property
+    def lag_rad(self) -> float:
+        return float(-np.angle(self.ratio))
+
+
+def drive_tracking(
+    time_s: np.ndarray, drive_angle_rad: np.ndarray, rotation_hz: float, eps_rad: float, phase_rad: float,
+    n_harmonics: int = 5,
+) -> DriveTracking:
+    """Fit ``theta1 = theta0 + w t + sum_k Re(Y_k e^{2 pi i k Omega t})`` over a forcing window."""
+    t = np.asarray(time_s, dtype=float)
+    y = np.asarray(drive_angle_rad, dtype=float) - TWO_PI * rotation_hz * t
+    ks = np.arange(1, n_harmonics + 1)
+    arg = TWO_PI * rotation_hz * np.multiply.outer(t, ks.astype(float))
+    tc = t - t.mean()
+    design = np.hstack([np.ones((t.size, 1)), tc[:, None], np.cos(arg), np.sin(arg)])
+    coef = _least_squares(design, y)
+    resid = y - design @ coef
+    phasors = coef[2 : 2 + ks.size] - 1j * coef[2 + ks.size :]
+    command = eps_rad * np.exp(1j * phase_rad)
+    ratio = complex(phasors[0] / command) if abs(command) > 0 else complex("nan")
+    return DriveTracking(phasors, ratio, float(np.sqrt(np.mean(resid**2))), float(coef[1]), int(t.size))
+
+
+@dataclass(frozen=True)
+class FreeFlightFit:
+    """Driven-shaft free flight: ``theta2'' = -a theta2' - b + g_c cos theta2 + g_s sin theta2``.
+
+    ``a = c / I`` (1/s), ``b = T_f / I`` (rad/s^2); ``*_sigma`` are bootstrap standard errors
+    over segments.  ``speed_range_rad_per_s`` is the spread of driven speeds covered, which is
+    what separates viscous from dry friction.
+    """
+
+    a_per_s: float
+    b_rad_per_s2: float
+    gravity_cos_rad_per_s2: float
+    gravity_sin_rad_per_s2: float
+    a_sigma: float
+    b_sigma: float
+    n_segments: int
+    n_samples: int
+    speed_range_rad_per_s: tuple[float, float]
+    residual_rms_rad: float
+
+    def damping_nms_per_rad(self, inertia_kgm2: float) -> float:
+        return self.a_per_s * inertia_kgm2
+
+    def friction_nm(self, inertia_kgm2: float) -> float:
+        return self.b_rad_per_s2 * inertia_kgm2
+
+
+def free_flight_segments(
+    time_s: np.ndarray,
+    excursion_rad: np.ndarray,
+    backlash_rad: float,
+    contact_margin_rad: float,
+    trim_samples: int = 10,
+    min_samples: int = 40,
+) -> list[tuple[int, int]]:
+    """Index ranges ``[i0, i1)`` where the gears are clearly apart (free flight).
+
+    ``excursion_rad`` is the smoothed ``-x``.  A sample is in free flight when it is more than
+    ``contact_margin_rad`` away from both flanks; segments are trimmed by ``trim_samples`` at
+    each end (contact transients and the smoothing window) and kept if long enough.
+    """
+    e = np.asarray(excursion_rad, dtype=float)
+    mask = (e > contact_margin_rad) & (e < backlash_rad - contact_margin_rad)
+    if not mask.any():
+        return []
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    starts = np.nonzero(edges == 1)[0]
+    stops = np.nonzero(edges == -1)[0]
+    out = []
+    for s, e_ in zip(starts, stops, strict=True):
+        s2, e2 = s + trim_samples, e_ - trim_samples
+        if e2 - s2 >= min_samples:
+            out.append((int(s2), int(e2)))
+    del time_s
+    return out
+
+
+def _cumtrapz(y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    out = np.zeros_like(y)
+    out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))
+    return out
+
+
+def identify_free_flight(
+    segments: list[tuple[np.ndarray, np.ndarray]],
+    n_bootstrap: int = 200,
+    seed: int = 0,
+    fit_gravity: bool = True,
+) -> FreeFlightFit | None:
+    """Least-squares identification of ``a, b`` (and gravity) from free-flight segments.
+
+    Parameters
+    ----------
+    segments : list of (time_s, driven_angle_rad) or (time_s, driven_angle_rad, gravity_angle_rad)
+        Free-flight pieces of the driven shaft's angle (raw, quantised).  The optional third array is
+        the angle to evaluate the gravity regressors at (the driven angle registered to a common
+        zero across runs, since each run's encoder zero is arbitrary).
+
+    Returns
+    -------
+    FreeFlightFit or None when fewer than two usable segments exist.
+
+    Notes
+    -----
+    Over a segment starting at ``t0`` (``s = t - t0``), twice integrating the equation gives
+    ``theta2(s) = p0 + v0 s - a Int_0^s (theta2 - theta2(0)) - b s^2/2 + g_c IIcos + g_s IIsin``;
+    ``p0, v0`` are projected out per segment (their absorption of ``a (theta2(0) - p0) s`` makes the
+    noisy start angle harmless).  Checked in the tests on synthetic flights with known a, b.
+    """
+    n_glob = 4 if fit_gravity else 2
+    mats = []
+    samples = 0
+    speeds = []
+    resid_ss = 0.0
+    for seg in segments:
+        t = np.asarray(seg[0], dtype=float)
+        th = np.asarray(seg[1], dtype=float)
+        th_g = np.asarray(seg[2], dtype=float) if len(seg) > 2 else th
+        if t.size < 8:
+            continue
+        s = t - t[0]
+        cols = [-_cumtrapz(th - th[0], s), -0.5 * s * s]
+        if fit_gravity:
+            cols.append(_cumtrapz(_cumtrapz(np.cos(th_g), s), s))
+            cols.append(_cumtrapz(_cumtrapz(np.sin(th_g), s), s))
+        g = np.column_stack(cols)
+        nuis = np.column_stack([np.ones_like(s), s])
+        q, _ = np.linalg.qr(nuis)
+        g_p = g - q @ (q.T @ g)
+        y_p = th - q @ (q.T @ th)
+        mats.append((g_p.T @ g_p, g_p.T @ y_p, float(y_p @ y_p)))
+        samples += t.size
+        v = np.polyfit(s, th, 2)
+        speeds.extend([v[1], 2 * v[0] * s[-1] + v[1]])
+    if len(mats) < 2:
+        return None
+    mat_a = np.array([m[0] for m in mats])
+    mat_b = np.array([m[1] for m in mats])
+    mat_c = np.array([m[2] for m in mats])
+    ata = mat_a.sum(axis=0)
+    atb = mat_b.sum(axis=0)
+    try:
+        sol = np.linalg.solve(ata, atb)
+    except np.linalg.LinAlgError:
+        return None
+    resid_ss = float(mat_c.sum() - 2 * sol @ atb + sol @ ata @ sol)
+    rng = np.random.default_rng(seed)
+    boots = []
+    n = len(mats)
+    for _ in range(n_bootstrap):
+        w = np.bincount(rng.integers(0, n, n), minlength=n).astype(float)
+        try:
+            boots.append(np.linalg.solve(np.einsum("i,ijk->jk", w, mat_a), w @ mat_b))
+        except np.linalg.LinAlgError:
+            continue
+    boots = np.array(boots) if boots else np.full((1, n_glob), np.nan)
+    sd = np.std(boots, axis=0, ddof=1) if len(boots) > 2 else np.full(n_glob, np.nan)
+    gc, gs = (float(sol[2]), float(sol[3])) if fit_gravity else (0.0, 0.0)
+    return FreeFlightFit(
+        float(sol[0]), float(sol[1]), gc, gs, float(sd[0]), float(sd[1]), n, samples,
+        (float(np.min(speeds)), float(np.max(speeds))), float(math.sqrt(max(resid_ss, 0.0) / max(samples, 1))),
+    )
+
+
+def excursion_for_identification(fit: dte.EccentricityFit, drive_angle_rad, driven_angle_rad) -> np.ndarray:
+    """Smoothed ``-x`` used to find free-flight segments."""
+    return dte.moving_average(-dte.dynamic_transmission_error(fit, drive_angle_rad, driven_angle_rad))

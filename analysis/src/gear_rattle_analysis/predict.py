@@ -1,0 +1,317 @@
+"""From measured quantities to the model and its predicted disconnection amplitude.
+
+This is where a run's physical description (rig file values, the eccentricity sinusoid
+identified from its baseline, the commanded or achieved drive motion, and the optional
+extensions) becomes the non-dimensional :class:`~gear_rattle_analysis.solver.ModelSpec` of
+Eq. 43, and where the model's trajectory is turned into per-period amplitudes **with the same
+code that processes measurements** (:mod:`gear_rattle_analysis.dte`), so that measured and
+predicted amplitudes mean the same thing.
+
+Time origin: the model's ``tau = 0`` is placed on a period boundary of
+:func:`gear_rattle_analysis.dte.per_period_amplitudes` (forcing phase
+``2 pi Omega t + phi = boundary``), so model period k is measured period k.  All time
+functions (drive fluctuation, STE, tooth-error boundary) are sampled over one period in that
+frame and converted to Fourier series by FFT, which keeps the frequency modulation of a
+tooth-error profile by the drive fluctuation exact (``g(theta1(tau))`` with
+``theta1 = 2 pi tau + eps cos(...)``: harmonic 18 of theta1 spreads over harmonics ~10-30 of tau).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from . import dte
+from .params import GearRig, ModelChoices
+from .solver import FourierSeries, ModelSpec, simulate
+
+__all__ = [
+    "DriveMotion",
+    "RunModelInputs",
+    "RunPrediction",
+    "PredictionResult",
+    "build_model_spec",
+    "gravity_angle_offset",
+    "predict_run",
+    "predict_amplitude",
+    "fourier_from_samples",
+]
+
+TWO_PI = 2.0 * math.pi
+_N_FFT = 4096
+
+
+@dataclass(frozen=True)
+class DriveMotion:
+    """Periodic drive fluctuation ``theta1 - 2 pi Omega t - theta0`` as harmonics of the rotation.
+
+    ``phasors[k-1]`` is the complex amplitude ``Y_k`` of harmonic k in the cosine convention,
+    ``fluct(t) = sum_k Re(Y_k exp(i 2 pi k Omega t))``.  Eq. 1 is ``Y_1 = eps e^{i phi}``.
+    """
+
+    phasors: tuple[complex, ...]
+
+    @classmethod
+    def commanded(cls, eps_rad: float, phase_rad: float) -> DriveMotion:
+        return cls((complex(eps_rad * np.exp(1j * phase_rad)),))
+
+    def __call__(self, time_s: np.ndarray, rotation_hz: float) -> np.ndarray:
+        t = np.asarray(time_s, dtype=float)
+        out = np.zeros_like(t)
+        for k, y in enumerate(self.phasors, start=1):
+            out += (y * np.exp(1j * TWO_PI * k * rotation_hz * t)).real
+        return out
+
+
+@dataclass(frozen=True)
+class RunModelInputs:
+    """Everything the model needs to predict one run (dimensional, SI).
+
+    Attributes
+    ----------
+    rig, choices : GearRig, ModelChoices
+        Rig-file values and the model's chosen contact parameters.
+    rotation_hz, eps_rad, phase_rad : float
+        The run's commanded forcing (Eq. 1).
+    ste_amplitude_rad, ste_time_phase_rad : float
+        Eccentricity sinusoid ``a sin(2 pi Omega t + d_t)`` identified from the baseline.
+    drive : DriveMotion or None
+        Achieved drive fluctuation (``servo_tracking``); None means the commanded Eq. 1.
+    damping_nms_per_rad : float or None
+        Viscous damping to use instead of the rig file's (``damping``).
+    friction_nm : float
+        Coulomb friction torque on the driven shaft (``coulomb_friction``); the driven shaft
+        turns forwards throughout (checked on the data), so it is a constant drag.
+    tooth_profile : callable or None
+        ``g(theta1_rad)``: static transmission error beyond the sinusoid on the positive
+        flank, as a function of the drive angle (``tooth_errors``).
+    drive_zero_rad : float
+        ``theta0``: the drive encoder's zero, theta1 = 2 pi Omega t + theta0 + fluctuation.
+    loss_perturbation : (S_rad, V_rad_per_s) or None
+        Eq. 67 perturbation (impact law only).
+    contact_law : "stiff" | "impact"
+    gravity_angle_offset_rad : float or None
+        The eta term of Eq. 37: the driven gear carries ``m g E2 cos(theta1(t) + offset)`` with
+        ``theta1(t) = 2 pi Omega t + fluctuation`` (see :func:`gravity_angle_offset`); None drops it (Eq. 43).
+    ste_linearised : bool
+        Evaluate the eccentricity sinusoid at ``2 pi Omega t`` as the seed does (Eq. 34: ``e(t) = U
+        sin(2 pi Omega t + d)``) instead of at the drive angle ``theta1(t)`` it is a function of.  The
+        seed's linearisation drops ``O(eps a)`` terms; at eps = 0.43 their mean part shifts the
+        contact-loss threshold by about half as much as the eccentricity term itself, with the
+        opposite phase dependence (found on the simulated rig, see docs/discrepancy.md), so the
+        default evaluates ``a sin(theta1(t) + d)`` exactly.
+    """
+
+    rig: GearRig
+    choices: ModelChoices
+    rotation_hz: float
+    eps_rad: float
+    phase_rad: float
+    ste_amplitude_rad: float = 0.0
+    ste_time_phase_rad: float = 0.0
+    drive: DriveMotion | None = None
+    damping_nms_per_rad: float | None = None
+    friction_nm: float = 0.0
+    tooth_profile: Callable[[np.ndarray], np.ndarray] | None = field(default=None, compare=False)
+    drive_zero_rad: float = 0.0
+    loss_perturbation: tuple[float, float] | None = None
+    contact_law: str = "stiff"
+    gravity_angle_offset_rad: float | None = None
+    ste_linearised: bool = False
+
+    @property
+    def damping(self) -> float:
+        return self.rig.damping_nms_per_rad if self.damping_nms_per_rad is None else self.damping_nms_per_rad
+
+    @property
+    def delta(self) -> float:
+        """Eq. 36 with the damping in use."""
+        return self.damping / (self.rig.driven_inertia_kgm2 * self.rotation_hz)
+
+    def boundary_time_s(self, boundary_phase_rad: float = dte.DEFAULT_BOUNDARY_PHASE_RAD) -> float:
+        """A run time at which the forcing phase equals the period boundary (the model's tau = 0)."""
+        return (boundary_phase_rad - self.phase_rad) / (TWO_PI * self.rotation_hz)
+
+
+def fourier_from_samples(values: np.ndarray, max_harmonics: int, rel_tol: float = 1e-9) -> FourierSeries:
+    """Fourier series (fundamental 1) of one period sampled at ``N`` equispaced points.
+
+    Harmonics above the last one whose magnitude exceeds ``rel_tol`` times the largest are
+    dropped (at most ``max_harmonics``).
+    """
+    v = np.asarray(values, dtype=float)
+    n = v.size
+    spec = np.fft.rfft(v) / n
+    mean = float(spec[0].real)
+    y = 2.0 * spec[1 : max_harmonics + 1]  # Y_k = cos_k - i sin_k
+    mag = np.abs(y)
+    if mag.size == 0 or mag.max() == 0.0:
+        return FourierSeries(mean)
+    keep = int(np.nonzero(mag > rel_tol * mag.max())[0][-1]) + 1
+    y = y[:keep]
+    return FourierSeries(mean, y.real, -y.imag)
+
+
+def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAULT_BOUNDARY_PHASE_RAD) -> ModelSpec:
+    """The :class:`ModelSpec` of Eq. 43 for one run, with tau = 0 on a period boundary.
+
+    Forcing ``f = (theta1 - s)'' + delta (theta1 - s)' + friction / (I Omega^2)`` (derivation in
+    :mod:`gear_rattle_analysis.geometry`), where ``theta1`` is the commanded or achieved drive
+    motion and ``s = a sin(2 pi Omega t + d_t)`` the eccentricity sinusoid (the paper's
+    linearisation, kept in every variant so that only the named effect differs).
+    """
+    rig, ch = inp.rig, inp.choices
+    omega = inp.rotation_hz
+    inertia = rig.driven_inertia_kgm2
+    delta = inp.delta
+    t_b = inp.boundary_time_s(boundary_phase_rad)
+    tau = np.arange(_N_FFT) / _N_FFT
+    t = t_b + tau / omega
+    drive = inp.drive if inp.drive is not None else DriveMotion.commanded(inp.eps_rad, inp.phase_rad)
+    fluct = drive(t, omega)
+    ste_arg = TWO_PI * omega * t + inp.ste_time_phase_rad + (0.0 if inp.ste_linearised else fluct)
+    z = fluct - inp.ste_amplitude_rad * np.sin(ste_arg)
+    zf = fourier_from_samples(z, max_harmonics=64)
+    f_fluct = zf.derivative(2) + FourierSeries(0.0, delta * zf.derivative(1).cos, delta * zf.derivative(1).sin)
+    mean = TWO_PI * delta + inp.friction_nm / (inertia * omega**2)
+    forcing = FourierSeries(mean, f_fluct.cos, f_fluct.sin)
+    if inp.gravity_angle_offset_rad is not None and rig.driven_mass_kg > 0 and rig.eccentricity_driven_m > 0:
+        # Eq. 37's eta cos(theta2) term moved to the right-hand side: f -= eta cos(theta2(t)), with
+        # theta2 following the drive (theta2 ~ theta1 - beta + const); sampled with the drive fluctuation
+        eta = rig.driven_mass_kg * ch.gravity_m_per_s2 * rig.eccentricity_driven_m / (inertia * omega**2)
+        grav = -eta * np.cos(TWO_PI * omega * t + drive(t, omega) + inp.gravity_angle_offset_rad)
+        forcing = forcing + fourier_from_samples(grav, max_harmonics=16)
+    boundary = None
+    if inp.tooth_profile is not None:
+        theta1 = TWO_PI * omega * t + inp.drive_zero_rad + drive(t, omega)
+        g = np.asarray(inp.tooth_profile(theta1), dtype=float)
+        gf = fourier_from_samples(g - g.mean(), max_harmonics=400, rel_tol=1e-4)
+        boundary = FourierSeries(0.0, gf.cos, gf.sin)
+    kappa = ch.contact_stiffness_nm_per_rad / (inertia * omega**2)
+    contact_damping = ch.contact_damping_nms_per_rad / (inertia * omega)
+    lp = None
+    if inp.loss_perturbation is not None:
+        s_rad, v_rad_per_s = inp.loss_perturbation
+        lp = (s_rad, v_rad_per_s / omega)
+    return ModelSpec(
+        delta=delta,
+        half_backlash_rad=rig.half_backlash_rad,
+        forcing=forcing,
+        contact_law=inp.contact_law,  # type: ignore[arg-type]
+        kappa=kappa,
+        contact_damping=contact_damping,
+        restitution=ch.restitution,
+        boundary_pos=boundary,
+        loss_perturbation=lp,
+    )
+
+
+@dataclass(frozen=True)
+class RunPrediction:
+    """The model's prediction for one run, processed like a measurement."""
+
+    mean_amplitude_rad: float
+    standard_error_rad: float
+    periods: list[dte.PeriodMeasurement]
+    time_s: np.ndarray
+    dte_rad: np.ndarray
+    status: int
+
+    @property
+    def amplitudes_rad(self) -> np.ndarray:
+        return np.array([p.amplitude_rad for p in self.periods])
+
+
+def predict_run(
+    inp: RunModelInputs,
+    n_steady_periods: int = 40,
+    transient_periods: int = dte.DEFAULT_TRANSIENT_PERIODS,
+    sample_rate_hz: float | None = None,
+    boundary_phase_rad: float = dte.DEFAULT_BOUNDARY_PHASE_RAD,
+    smoothing_samples: int = dte.SMOOTHING_SAMPLES,
+) -> RunPrediction:
+    """Simulate the model for one run and measure it with :mod:`gear_rattle_analysis.dte`.
+
+    The model starts at rest on the positive flank; the first ``transient_periods`` periods are
+    dropped as for measurements.  The trajectory is sampled at the rig's encoder rate and
+    smoothed by the same moving average as measured data.  Returned times are seconds from
+    the model's period-0 boundary.
+    """
+    spec = build_model_spec(inp, boundary_phase_rad)
+    n_periods = transient_periods + n_steady_periods
+    fs = sample_rate_hz if sample_rate_hz is not None else inp.rig.sample_rate_hz
+    per_period = max(int(round(fs / inp.rotation_hz)), 16)
+    sample_tau = np.arange(n_periods * per_period) / per_period
+    res = simulate(spec, n_periods, sample_tau=sample_tau)
+    x_eq = spec.half_backlash_rad + spec.forcing.mean / spec.kappa if spec.contact_law == "stiff" else spec.half_backlash_rad
+    x = np.nan_to_num(res.samples_x, nan=x_eq)
+    dte_rad = x - x_eq
+    exc = dte.moving_average(-dte_rad, smoothing_samples)
+    t = sample_tau / inp.rotation_hz
+    periods = dte.per_period_amplitudes(
+        t, exc, 0.0, inp.rotation_hz, boundary_phase_rad, inp.rig.backlash_rad,
+        end_s=n_periods / inp.rotation_hz, boundary_phase_rad=boundary_phase_rad,
+    )
+    mean, se, _ = dte.steady_state_mean(periods, transient_periods)
+    return RunPrediction(mean, se, periods, t, dte_rad, res.status)
+
+
+@dataclass(frozen=True)
+class PredictionResult:
+    """What the predictor node publishes."""
+
+    amplitude_rad: float
+    standard_error_rad: float
+    h: float
+    h_crit: float
+    j_rad: float
+    model_name: str
+
+
+def gravity_angle_offset(rig: GearRig, ste_time_phase_rad: float) -> float | None:
+    """Phase of the driven gear's eccentric mass in time, from the rig geometry and the measured STE.
+
+    In the seed's geometry (Section 3) the STE is ``a sin(theta1 + d)`` with ``d`` of Eq. 3 and the
+    driven gear's eccentricity points at ``theta2 = theta1 + Psi`` (Eq. 26), gravity acting as
+    ``m g E2 cos(theta2)`` (Eq. 25).  A measured STE phase in time ``d_t`` fixes the drive's
+    geometric angle ``theta1 = 2 pi Omega t + d_t - d``; with ``theta2 = theta1 - beta`` in contact the
+    offset is ``d_t - d + Psi - beta``.  None when the alignment is unknown.
+    """
+    if rig.alignment_rad is None:
+        return None
+    from .geometry import eccentricity_ste
+
+    _, d_geo = eccentricity_ste(rig)
+    return ste_time_phase_rad - d_geo + rig.alignment_rad - rig.half_backlash_rad
+
+
+def predict_amplitude(
+    rig: GearRig,
+    model: ModelChoices,
+    ste_amplitude_rad: float,
+    ste_phase_rad: float,
+    eps_rad: float,
+    phase_rad: float,
+    rotation_hz: float,
+    n_steady_periods: int = 30,
+) -> PredictionResult:
+    """The paper's model (Eq. 43, stiff contact) for a forcing setpoint and an eccentricity fit.
+
+    ``ste_phase_rad`` is the fit's phase in time (``EccentricityFit.time_phase_rad``).
+    """
+    from .geometry import interface_forcing
+
+    inp = RunModelInputs(rig, model, rotation_hz, eps_rad, phase_rad, ste_amplitude_rad, ste_phase_rad,
+                         gravity_angle_offset_rad=gravity_angle_offset(rig, ste_phase_rad))
+    pred = predict_run(inp, n_steady_periods=n_steady_periods)
+    hj = interface_forcing(eps_rad, phase_rad, ste_amplitude_rad, ste_phase_rad, inp.delta)
+    return PredictionResult(pred.mean_amplitude_rad, pred.standard_error_rad, hj.h, hj.h_crit, hj.j_rad,
+                            "eq37_stiff_eccentricity_gravity")
+
+
+def with_updates(inp: RunModelInputs, **changes) -> RunModelInputs:
+    """``dataclasses.replace`` for :class:`RunModelInputs` (kept for readability at call sites)."""
+    return replace(inp, **changes)

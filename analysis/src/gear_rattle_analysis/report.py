@@ -1,0 +1,318 @@
+"""The outputs of ``./rattle analyse``: report.json, report.md with figures, and the data behind them.
+
+Figures (issue 5, step 3; the seed's figure numbers in brackets):
+
+* ``maps.png`` - measured, baseline-model and extended-model amplitude over eps and phase
+  relative to the eccentricity sinusoid, and the residual map (Figs. 10, 11, 16);
+* ``period_distributions.png`` - per-period amplitudes of the worst-predicted runs;
+* ``trajectories.png`` - DTE over a few forcing periods and the state-space plot (x, x') of the
+  worst runs, measured against both models (Figs. 3-5, 14, 15);
+* ``ste_spectrum.png`` - spectrum of the static transmission error left after removing the
+  eccentricity sinusoid (Figs. 2, 12);
+* ``free_flight.png`` - driven-shaft deceleration against speed during disconnections.
+
+Data: ``maps.npz`` / ``maps.csv`` (per-run values and the gridded maps), ``periods.csv``
+(every period of every run), ``ste_profiles.csv``.  Everything is written to a temporary
+directory first and moved into place at the end, ``report.json`` last, so an interrupted run
+never leaves output that looks complete.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from . import dte
+from .discrepancy import DiscrepancyResult
+from .maps import AmplitudeMap, plot_map, scattered_map_grid
+
+__all__ = ["write_report"]
+
+TWO_PI = 2.0 * math.pi
+
+
+def _per_run(result: DiscrepancyResult):
+    ids = [a.run.id for a in result.analyses]
+    eps = np.array([a.run.eps_rad for a in result.analyses])
+    ph = np.array([np.mod(a.phase_rel_rad, TWO_PI) for a in result.analyses])
+    meas = np.array([a.mean_amplitude_rad for a in result.analyses])
+    base = np.array([result.baseline[i].mean_amplitude_rad for i in ids])
+    ext = np.array([result.extended[i].mean_amplitude_rad for i in ids])
+    return ids, eps, ph, meas, base, ext
+
+
+def _fig_maps(result: DiscrepancyResult, path: Path, data_dir: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    ids, eps, ph, meas, base, ext = _per_run(result)
+    vmax = float(np.nanmax(np.concatenate([meas, base, ext]))) if len(ids) else 1e-3
+    fields = {"measured": meas, "baseline model": base, f"extended model ({result.cause})": ext,
+              "residual: measured - baseline": meas - base}
+    fig, axes = plt.subplots(2, 2, figsize=(12, 9))
+    grids = {}
+    for ax, (name, vals) in zip(axes.ravel(), fields.items(), strict=True):
+        levels, grid_phase, grid = scattered_map_grid(eps, ph, vals)
+        grids[name] = grid
+        if levels.size >= 2:
+            if name.startswith("residual"):
+                lim = max(float(np.nanmax(np.abs(grid))), 1e-6) * 1e3
+                cs = ax.contourf(grid_phase, levels, grid * 1e3, levels=np.linspace(-lim, lim, 21), cmap="RdBu_r")
+                plt.colorbar(cs, ax=ax, label="measured - baseline (mrad)")
+                ax.set_xlabel("forcing phase relative to eccentricity sinusoid (rad)")
+                ax.set_ylabel("forcing amplitude eps (rad)")
+                ax.set_title(name, fontsize=9)
+            else:
+                plot_map(ax, AmplitudeMap(levels, grid_phase, grid, np.ones_like(grid), "runs", name,
+                                          result.rig.backlash_rad), vmax=vmax, show_hcrit=False)
+        else:
+            sc = ax.scatter(ph, eps, c=vals * 1e3, cmap="viridis")
+            plt.colorbar(sc, ax=ax, label="amplitude (mrad)")
+            ax.set_title(name, fontsize=9)
+            ax.set_xlabel("forcing phase relative to eccentricity sinusoid (rad)")
+            ax.set_ylabel("forcing amplitude eps (rad)")
+        ax.plot(ph, eps, "k.", ms=3)
+    fig.suptitle("Disconnection amplitude: data vs models (dots: runs)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    levels, grid_phase, _ = scattered_map_grid(eps, ph, meas)
+    np.savez(data_dir / "maps.npz", run_id=np.array(ids), eps_rad=eps, phase_rel_rad=ph, measured_rad=meas,
+             baseline_rad=base, extended_rad=ext, grid_eps_rad=levels, grid_phase_rel_rad=grid_phase,
+             **{f"grid_{k.split(' ')[0].replace(':', '')}_rad": v for k, v in grids.items()})
+    with (data_dir / "maps.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["run_id", "eps_rad", "phase_rel_rad", "measured_rad", "baseline_rad", "extended_rad"])
+        for row in zip(ids, eps, ph, meas, base, ext, strict=True):
+            w.writerow([row[0]] + [f"{v:.6e}" for v in row[1:]])
+
+
+def _worst(result: DiscrepancyResult, n: int = 3) -> list[int]:
+    _, _, _, meas, base, _ = _per_run(result)
+    err = np.abs(np.nan_to_num(base - meas))
+    return [int(i) for i in np.argsort(-err)[:n]]
+
+
+def _fig_periods(result: DiscrepancyResult, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    worst = _worst(result, 4)
+    fig, axes = plt.subplots(1, max(len(worst), 1), figsize=(4 * max(len(worst), 1), 4), squeeze=False)
+    for ax, i in zip(axes[0], worst, strict=False):
+        a = result.analyses[i]
+        data = [a.amplitudes_rad * 1e3, result.baseline[a.run.id].amplitudes_rad[dte.DEFAULT_TRANSIENT_PERIODS:] * 1e3,
+                result.extended[a.run.id].amplitudes_rad[dte.DEFAULT_TRANSIENT_PERIODS:] * 1e3]
+        ax.boxplot(data, tick_labels=["measured", "baseline", "extended"])
+        for k, d in enumerate(data, start=1):
+            ax.plot(np.full(d.size, k) + np.random.default_rng(k).uniform(-0.1, 0.1, d.size), d, ".", ms=3, alpha=0.6)
+        ax.set_ylabel("per-period amplitude (mrad)")
+        ax.set_title(f"{a.run.id}: eps {a.run.eps_rad:.3f}, phase_rel {a.phase_rel_rad:.2f}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _fig_trajectories(result: DiscrepancyResult, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    worst = _worst(result, 3)
+    fig, axes = plt.subplots(len(worst) or 1, 2, figsize=(12, 3.2 * max(len(worst), 1)), squeeze=False)
+    for row, i in enumerate(worst):
+        a = result.analyses[i]
+        r = a.run
+        first = next((p for p in a.periods if p.period_index == dte.DEFAULT_TRANSIENT_PERIODS), None)
+        if first is None:
+            continue
+        span = 3.0 / r.rotation_hz
+        sel = (r.time_s >= first.start_time_s) & (r.time_s < first.start_time_s + span)
+        tm = r.time_s[sel] - first.start_time_s
+        xm = dte.moving_average(a.dte_rad)[sel]
+        ax, ax2 = axes[row]
+        ax.plot(tm, xm * 1e3, "k-", lw=1, label="measured")
+        dt = np.gradient(r.time_s[sel]) if sel.sum() > 2 else np.ones(1)
+        ax2.plot(xm * 1e3, np.gradient(xm) / dt, "k-", lw=0.8, label="measured")
+        for name, pred, style in (("baseline", result.baseline[r.id], "C0--"), ("extended", result.extended[r.id], "C3-")):
+            t0 = dte.DEFAULT_TRANSIENT_PERIODS / r.rotation_hz
+            ps = (pred.time_s >= t0) & (pred.time_s < t0 + span)
+            xp = pred.dte_rad[ps]
+            ax.plot(pred.time_s[ps] - t0, xp * 1e3, style, lw=1, label=name)
+            ax2.plot(xp * 1e3, np.gradient(xp) / np.gradient(pred.time_s[ps]), style, lw=0.8, label=name)
+        ax.axhline(0, color="grey", lw=0.5)
+        ax.axhline(-r_backlash(result) * 1e3, color="grey", lw=0.5, ls=":")
+        ax.set_xlabel("time in steady state (s)")
+        ax.set_ylabel("DTE x rel. positive flank (mrad)")
+        ax.set_title(f"{r.id}: eps {r.eps_rad:.3f} rad, phase_rel {a.phase_rel_rad:.2f} rad", fontsize=9)
+        ax.legend(fontsize=7)
+        ax2.set_xlabel("x (mrad)")
+        ax2.set_ylabel("x' (rad/s)")
+        ax2.set_title("state space (eccentricity sinusoid removed)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def r_backlash(result: DiscrepancyResult) -> float:
+    return result.rig.backlash_rad
+
+
+def _fig_ste(result: DiscrepancyResult, path: Path, data_dir: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4))
+    specs = np.array([a.tooth.amplitude_spectrum() for a in result.analyses if a.tooth.cos.size])
+    if specs.size:
+        k = result.analyses[0].tooth.harmonics
+        ax.semilogy(k, np.median(specs, axis=0) * 1e6, "k.-", label="median over runs")
+        noise = np.median([a.tooth.coefficient_sigma_rad for a in result.analyses]) * 1e6
+        ax.axhline(2 * noise, color="r", ls="--", label="2 sigma noise per harmonic")
+        ax.axvline(result.rig.teeth, color="grey", ls=":", label="mesh frequency")
+        ax.set_xlabel("harmonic of the rotation (per revolution)")
+        ax.set_ylabel("STE amplitude beyond eccentricity (urad)")
+        ax.legend(fontsize=8)
+        ax.set_title("static transmission error spectrum, unforced baselines", fontsize=9)
+        a = result.analyses[0]
+        base = a.run.time_s < a.run.baseline_s
+        th = a.run.drive_angle_rad[base]
+        rev = (th - th[0]) / TWO_PI
+        one = rev < 2.0
+        ax2.plot(rev[one], dte.moving_average(a.dte_rad[base])[one] * 1e6, "k-", lw=0.7, label="measured (12-pt avg)")
+        ax2.plot(rev[one], a.tooth(th[one]) * 1e6, "C3-", lw=1, label="fitted profile")
+        ax2.set_xlabel("drive revolutions")
+        ax2.set_ylabel("STE residual (urad)")
+        ax2.set_title(f"{a.run.id}: baseline STE after removing the eccentricity sinusoid", fontsize=9)
+        ax2.legend(fontsize=8)
+        with (data_dir / "ste_profiles.csv").open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["run_id", "harmonic", "cos_rad", "sin_rad", "coefficient_sigma_rad"])
+            for an in result.analyses:
+                for kk, c, s in zip(an.tooth.harmonics, an.tooth.cos, an.tooth.sin, strict=True):
+                    w.writerow([an.run.id, int(kk), f"{c:.6e}", f"{s:.6e}", f"{an.tooth.coefficient_sigma_rad:.3e}"])
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _fig_free_flight(result: DiscrepancyResult, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    v_all, d_all = [], []
+    for a in result.analyses:
+        for t, th, *_ in a.flights:
+            s = t - t[0]
+            c = np.polyfit(s, th, 2)
+            v_all.append(c[1] + c[0] * s[-1])
+            d_all.append(-2 * c[0])
+    if v_all:
+        ax.plot(v_all, d_all, ".", ms=4, label="free-flight segments (quadratic fit)")
+        v = np.linspace(min(v_all), max(v_all), 10)
+        a_nom = result.rig.damping_nms_per_rad / result.rig.driven_inertia_kgm2
+        ax.plot(v, a_nom * v, "k--", label="rig file damping, no friction")
+        ff = result.free_flight
+        if ff is not None:
+            ax.plot(v, ff.a_per_s * v + ff.b_rad_per_s2, "C3-", label="identified c/I v + T_f/I")
+        ax.legend(fontsize=8)
+    ax.set_xlabel("driven shaft speed (rad/s)")
+    ax.set_ylabel("deceleration (rad/s^2)")
+    ax.set_title("driven gear free flight during disconnections", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _periods_csv(result: DiscrepancyResult, path: Path) -> None:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["run_id", "source", "period_index", "start_time_s", "amplitude_rad", "far_flank_hit"])
+        for a in result.analyses:
+            for p in a.periods:
+                w.writerow([a.run.id, "measured", p.period_index, f"{p.start_time_s:.4f}", f"{p.amplitude_rad:.6e}",
+                            int(p.far_flank_hit)])
+            for src, preds in (("baseline", result.baseline), ("extended", result.extended)):
+                for p in preds[a.run.id].periods:
+                    w.writerow([a.run.id, src, p.period_index, f"{p.start_time_s:.4f}", f"{p.amplitude_rad:.6e}",
+                                int(p.far_flank_hit)])
+
+
+def _markdown(result: DiscrepancyResult, js: dict, source: str) -> str:
+    lines = [f"# Gear rattle discrepancy report: {source}", ""]
+    lines += [f"**Named cause: `{result.cause}`**; held-out RMS error of the run amplitudes: baseline model "
+              f"{1e3 * (js['error_baseline_rad'] or float('nan')):.3f} mrad, extended model "
+              f"{1e3 * (js['error_extended_rad'] or float('nan')):.3f} mrad, gain {js['gain']:.3f}.", ""]
+    noise = js.get("measurement_noise_rms_rad")
+    if noise is not None:
+        lines += [f"Measurement noise (RMS standard error of a run's mean amplitude): {1e3 * noise:.3f} mrad.", ""]
+    lines += ["## How the cause was chosen", "",
+              "Each candidate's parameters were identified from the data by a physical measurement that does "
+              "not look at the amplitudes (baseline STE spectrum, achieved drive motion, driven-gear free flight), "
+              "then the model extended with it predicted runs it was not fitted to (2-fold cross-validation). "
+              "A candidate is named when its parameter is beyond its detection limit and it explains at least "
+              f"{100 * 0.2:.0f}% of the baseline model's error; the one explaining most wins.", "",
+              "| candidate | significant in data | score (held-out gain) | error (mrad) | evidence |",
+              "|---|---|---|---|---|"]
+    for name, c in js["candidates"].items():
+        score = c["score"]
+        err = c["error_rad"]
+        lines.append(f"| `{name}` | {'yes' if c['significant'] else 'no'} | "
+                     f"{score:.3f} | {1e3 * err:.3f} | {c['evidence']} |" if score is not None and err is not None
+                     else f"| `{name}` | {'yes' if c['significant'] else 'no'} | n/a | n/a | {c['evidence']} |")
+    lines += ["", "## Identified parameters of the named effect", ""]
+    if js["parameters"]:
+        lines += [f"- `{k}` = {v:.6g}" if isinstance(v, float) else f"- `{k}` = {v}" for k, v in js["parameters"].items()]
+    else:
+        lines += ["- none (the baseline model is kept)"]
+    if result.notes:
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in result.notes]
+    lines += ["", "## Figures", "",
+              "Measured, baseline and extended maps over forcing amplitude and phase relative to the eccentricity "
+              "sinusoid, and the residual (cf. the seed's Figs. 10, 11, 16):", "", "![maps](maps.png)", "",
+              "Per-period amplitude distributions of the worst-predicted runs:", "",
+              "![periods](period_distributions.png)", "",
+              "Trajectories and state space of the worst runs, measured against both models (cf. Figs. 3-5, 14, 15):",
+              "", "![trajectories](trajectories.png)", "",
+              "Static transmission error left after removing the eccentricity sinusoid (cf. Figs. 2, 12):", "",
+              "![ste](ste_spectrum.png)", "", "Driven-gear free flight during disconnections:", "",
+              "![free flight](free_flight.png)", "",
+              "## Data", "", "- `report.json`: the machine-readable summary; `maps.npz`, `maps.csv`: the map data;",
+              "- `periods.csv`: every period of every run (measured, baseline, extended);",
+              "- `ste_profiles.csv`: the fitted STE profiles.", "", f"Metric: {js['metric']}.", ""]
+    return "\n".join(lines)
+
+
+def write_report(result: DiscrepancyResult, out_dir: str | Path, source: str) -> dict:
+    """Write all outputs into ``out_dir`` (atomically per file set) and return the report dict."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
+    try:
+        js = result.to_json()
+        js["input"] = source
+        _fig_maps(result, tmp / "maps.png", tmp)
+        _fig_periods(result, tmp / "period_distributions.png")
+        _fig_trajectories(result, tmp / "trajectories.png")
+        _fig_ste(result, tmp / "ste_spectrum.png", tmp)
+        _fig_free_flight(result, tmp / "free_flight.png")
+        _periods_csv(result, tmp / "periods.csv")
+        (tmp / "report.md").write_text(_markdown(result, js, source))
+        (tmp / "report.json.tmp").write_text(json.dumps(js, indent=2))
+        out_dir.mkdir(parents=True, exist_ok=True)
+        stale = out_dir / "report.json"
+        if stale.exists():
+            stale.unlink()
+        for f in sorted(tmp.iterdir()):
+            if f.name == "report.json.tmp":
+                continue
+            os.replace(f, out_dir / f.name)
+        os.replace(tmp / "report.json.tmp", out_dir / "report.json")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return js

@@ -1,0 +1,64 @@
+"""Identification on synthetic signals with known parameters (each assertion could fail)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from gear_rattle_analysis import identify
+
+TWO_PI = 2 * math.pi
+RES = TWO_PI / 40000
+
+
+def _flight(v0, a, b, g, psi, duration, seed):
+    def rhs(t, y):
+        return [y[1], -a * y[1] - b + g * math.cos(y[0] + psi)]
+
+    t = np.arange(0, duration, 1e-3)
+    sol = solve_ivp(rhs, (0, duration), [seed * 0.7, v0], t_eval=t, rtol=1e-10, atol=1e-12)
+    return t, np.floor(sol.y[0] / RES) * RES
+
+
+@pytest.mark.parametrize("a,b", [(2.7, 0.0), (2.7, 3.0), (3.5, 0.0), (2.0, 1.5)])
+def test_free_flight_recovers_viscous_and_dry(a, b):
+    rng = np.random.default_rng(1)
+    segs = []
+    for i in range(40):
+        v0 = rng.uniform(4.0, 8.5)
+        segs.append(_flight(v0, a, b, 0.11, 0.4, rng.uniform(0.08, 0.25), i))
+    fit = identify.identify_free_flight(segs)
+    assert fit is not None
+    assert fit.a_per_s == pytest.approx(a, abs=max(4 * fit.a_sigma, 0.02))
+    assert fit.b_rad_per_s2 == pytest.approx(b, abs=max(4 * fit.b_sigma, 0.1))
+    assert fit.a_sigma < 0.1 and fit.b_sigma < 0.5
+
+
+def test_tooth_profile_detects_and_measures():
+    rng = np.random.default_rng(3)
+    th = TWO_PI * np.arange(8000) / 1000.0 + 0.2
+    true = 1e-4 * np.sin(18 * th + 0.3) + 5e-5 * np.cos(5 * th)
+    noise = rng.normal(0, 6.4e-5, th.size)
+    prof = identify.tooth_error_profile(th, true + noise, 18)
+    assert prof.significance_sigma > 10
+    rms_true = math.sqrt((1e-4**2 + 5e-5**2) / 2)
+    assert prof.rms_debiased_rad == pytest.approx(rms_true, rel=0.1)
+    k18 = list(prof.harmonics).index(18)
+    assert prof.amplitude_spectrum()[k18] == pytest.approx(1e-4, rel=0.05)
+    empty = identify.tooth_error_profile(th, noise, 18)
+    assert abs(empty.significance_sigma) < 4
+    assert empty.rms_debiased_rad < 0.25 * rms_true
+
+
+def test_drive_tracking_ratio():
+    t = np.arange(0, 10, 1e-3)
+    g = 0.9 * np.exp(-0.2j)
+    cmd = 0.43 * np.exp(1.1j)
+    th = TWO_PI * t + 3.0 + (g * cmd * np.exp(1j * TWO_PI * t)).real + 1e-3 * np.cos(2 * TWO_PI * t)
+    tr = identify.drive_tracking(t, np.floor(th / RES) * RES, 1.0, 0.43, 1.1)
+    assert tr.gain == pytest.approx(0.9, abs=1e-4)
+    assert tr.lag_rad == pytest.approx(0.2, abs=1e-4)
+    assert abs(tr.phasors[1]) == pytest.approx(1e-3, abs=1e-5)
