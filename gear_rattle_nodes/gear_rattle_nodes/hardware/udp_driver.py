@@ -1,0 +1,408 @@
+"""UDP driver of the rig's embedded I/O controller (GRIO protocol, ``docs/protocol.md``).
+
+:class:`UdpRigDriver` binds one UDP socket on the rig PC (``local_host:local_port``), receives
+ENCODER_SAMPLE and STATUS datagrams from the controller and sends TORQUE_COMMAND, HELLO and
+RESET datagrams to it (``controller_host:controller_port``).  The same class talks to the real
+controller and to :mod:`gear_rattle_nodes.hardware.sim_controller`.
+
+Every received datagram ends in exactly one of these counters, so that they always add up::
+
+    datagrams_received == samples_accepted + status_received + dropped_wrong_source
+                          + sum(rejected_<reason> for each protocol Reason)
+                          + rejected_wrong_direction + rejected_duplicate + rejected_stale
+
+(:meth:`UdpRigDriver.unaccounted` returns the difference, always 0).  Informational counters:
+``sequence_gaps``, ``samples_missing``, ``resyncs``, ``stamp_regressions`` (from the tracker),
+``commands_sent``, ``commands_non_finite`` (a NaN/inf torque replaced by zero torque with the
+motor disabled), ``send_errors``, ``socket_errors`` (receive errors, not datagrams), ``hellos_sent``, ``resets_sent``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import socket
+import time
+from collections.abc import Callable
+
+from ..protocol import (
+    EncoderSampleDatagram,
+    HelloDatagram,
+    ProtocolError,
+    Reason,
+    ResetDatagram,
+    StatusBits,
+    StatusDatagram,
+    TorqueCommandDatagram,
+    decode,
+    encode,
+    wrap_uint32,
+)
+from .encoder_tracker import TRACKER_REJECTIONS, EncoderTracker
+from .interface import DriverConfigError, DriverError, EncoderReading, RigDriver
+
+__all__ = ["DRIVER_REJECTIONS", "RECEIVE_BUFFER_BYTES", "UdpRigDriver"]
+
+RECEIVE_BUFFER_BYTES = 2048
+"""Receive buffer per datagram [bytes]; anything longer than the largest GRIO datagram
+(56 bytes) is rejected as ``LONG`` whether or not the kernel truncated it."""
+
+DRIVER_REJECTIONS = (
+    tuple(f"rejected_{r.value}" for r in Reason if r is not Reason.OUT_OF_RANGE)
+    + ("rejected_wrong_direction",)
+    + TRACKER_REJECTIONS
+)
+"""Names of the rejection counters; with ``samples_accepted``, ``status_received`` and
+``dropped_wrong_source`` they add up to ``datagrams_received``."""
+
+_TRACKER_INFO = ("sequence_gaps", "samples_missing", "resyncs", "stamp_regressions")
+
+
+def _resolve_ipv4(host: str, what: str) -> str:
+    try:
+        infos = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise DriverConfigError(f"{what} {host!r} does not resolve to an IPv4 address: {exc}") from None
+    return infos[0][4][0]
+
+
+def _check_port(port: int, what: str, allow_zero: bool) -> int:
+    if isinstance(port, bool) or not isinstance(port, int) or not (0 if allow_zero else 1) <= port <= 65535:
+        raise DriverConfigError(f"{what} must be an integer port in [{0 if allow_zero else 1}, 65535], got {port!r}")
+    return port
+
+
+class UdpRigDriver(RigDriver):
+    """GRIO-over-UDP rig driver.
+
+    Parameters
+    ----------
+    controller_host : str
+        Address of the I/O controller (resolved once, IPv4).  Datagrams from any other address
+        or port are dropped and counted (``dropped_wrong_source``).
+    controller_port : int
+        UDP port of the controller (it sends from and listens on this port).
+    local_host : str
+        Local address to bind (``"127.0.0.1"`` in tests; the rig network interface on the rig).
+    local_port : int
+        Local port to bind; 0 picks a free one (see :attr:`local_address` after :meth:`open`).
+    counts_per_rev : int
+        Encoder resolution [counts/rev] (40000 on the seed rig).
+    send_hello : bool
+        Send a HELLO datagram on :meth:`open` (starts a session on the controller).
+    receive_buffer_bytes : int or None
+        ``SO_RCVBUF`` to request; ``None`` keeps the system default.
+    clock_ns : callable
+        Monotonic clock for receive stamps and command stamps [ns].
+    """
+
+    driver_name = "udp"
+
+    def __init__(
+        self,
+        controller_host: str = "127.0.0.1",
+        controller_port: int = 17400,
+        local_host: str = "127.0.0.1",
+        local_port: int = 0,
+        counts_per_rev: int = 40000,
+        *,
+        send_hello: bool = True,
+        receive_buffer_bytes: int | None = 1 << 20,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self._controller = (
+            _resolve_ipv4(controller_host, "controller_host"),
+            _check_port(controller_port, "controller_port", False),
+        )
+        self._local_request = (_resolve_ipv4(local_host, "local_host"), _check_port(local_port, "local_port", True))
+        if isinstance(counts_per_rev, bool) or not isinstance(counts_per_rev, int) or counts_per_rev <= 0:
+            raise DriverConfigError(f"counts_per_rev must be a positive integer, got {counts_per_rev!r}")
+        self.counts_per_rev = counts_per_rev
+        self._send_hello = bool(send_hello)
+        self._rcvbuf = receive_buffer_bytes
+        self._clock_ns = clock_ns
+        self._sock: socket.socket | None = None
+        self._buffer = bytearray(RECEIVE_BUFFER_BYTES)
+        self._tracker = EncoderTracker(counts_per_rev)
+        self._counters: dict[str, int] = {}
+        self._tx_sequence = 0
+        self.session_id = int.from_bytes(os.urandom(4), "big")
+        self.last_status: StatusDatagram | None = None
+        self.last_reading: EncoderReading | None = None
+        self.last_rejection: Reason | str | None = None
+        self._status_callback: Callable[[StatusDatagram], None] | None = None
+        self._reset_counters()
+
+    # ------------------------------------------------------------------ configuration / state
+    def _reset_counters(self) -> None:
+        self._tracker.reset()
+        self._counters = {
+            "datagrams_received": 0,
+            "samples_accepted": 0,
+            "status_received": 0,
+            "dropped_wrong_source": 0,
+            **{name: 0 for name in DRIVER_REJECTIONS if name not in TRACKER_REJECTIONS},
+            "commands_sent": 0,
+            "commands_non_finite": 0,
+            "send_errors": 0,
+            "socket_errors": 0,
+            "hellos_sent": 0,
+            "resets_sent": 0,
+        }
+
+    @property
+    def controller_address(self) -> tuple[str, int]:
+        """(IPv4, port) datagrams are accepted from and sent to."""
+        return self._controller
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """Bound (IPv4, port); the requested one before :meth:`open`."""
+        if self._sock is not None:
+            return self._sock.getsockname()[:2]
+        return self._local_request
+
+    @property
+    def is_open(self) -> bool:
+        return self._sock is not None
+
+    def on_status(self, callback: Callable[[StatusDatagram], None] | None) -> None:
+        """Call ``callback(status)`` for every accepted STATUS datagram (``None`` removes it)."""
+        self._status_callback = callback
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """All counters (see the module docstring); a fresh dict on each access."""
+        out = dict(self._counters)
+        t = self._tracker.counters
+        out["samples_accepted"] = t["accepted"]
+        for name in TRACKER_REJECTIONS + _TRACKER_INFO:
+            out[name] = t[name]
+        out["datagrams_rejected"] = sum(out[name] for name in DRIVER_REJECTIONS)
+        return out
+
+    def unaccounted(self) -> int:
+        """``datagrams_received`` minus the sum of all outcome counters; 0 unless there is a bug."""
+        c = self.counters
+        return c["datagrams_received"] - (
+            c["samples_accepted"] + c["status_received"] + c["dropped_wrong_source"] + c["datagrams_rejected"]
+        )
+
+    # ------------------------------------------------------------------ lifecycle
+    def open(self) -> None:
+        """Bind the socket (non-blocking) and, if configured, say HELLO.
+
+        Raises
+        ------
+        DriverError
+            The socket cannot be created or bound.
+        """
+        if self._sock is not None:
+            return
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            if self._rcvbuf:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(self._rcvbuf))
+            sock.bind(self._local_request)
+            sock.setblocking(False)
+        except OSError as exc:
+            sock.close()
+            raise DriverError(f"cannot bind UDP {self._local_request[0]}:{self._local_request[1]}: {exc}") from exc
+        self._sock = sock
+        self._reset_counters()
+        if self._send_hello:
+            self.hello()
+
+    def close(self) -> None:
+        """Send one last zero-torque, motor-disabled command (best effort) and close the socket."""
+        if self._sock is None:
+            return
+        last = self._tracker.last_sequence
+        try:
+            self.write(0.0, False, last if last is not None else 0)
+        finally:
+            self._sock.close()
+            self._sock = None
+
+    def _require_open(self) -> socket.socket:
+        if self._sock is None:
+            raise DriverError("UdpRigDriver is not open (call open() first)")
+        return self._sock
+
+    # ------------------------------------------------------------------ receive path
+    def handle_datagram(self, data: bytes | bytearray | memoryview, source: tuple[str, int]) -> EncoderReading | None:
+        """Account for one received datagram; return a reading only for an accepted sample.
+
+        This is the whole receive logic without the socket (the fuzz tests drive it directly).
+
+        Parameters
+        ----------
+        data : bytes-like
+            The datagram as received.
+        source : tuple
+            ``(host, port)`` it came from.
+
+        Returns
+        -------
+        EncoderReading or None
+            The reading of a valid, in-sequence ENCODER_SAMPLE from the controller, else ``None``.
+        """
+        c = self._counters
+        c["datagrams_received"] += 1
+        if source[0] != self._controller[0] or source[1] != self._controller[1]:
+            c["dropped_wrong_source"] += 1
+            self.last_rejection = "wrong_source"
+            return None
+        try:
+            msg = decode(data)
+        except ProtocolError as exc:
+            c["rejected_" + exc.reason.value] += 1
+            self.last_rejection = exc.reason
+            return None
+        if isinstance(msg, EncoderSampleDatagram):
+            reading = self._tracker.update(msg, self._clock_ns())
+            if reading is None:
+                self.last_rejection = "sequence"
+            else:
+                self.last_reading = reading
+            return reading
+        if isinstance(msg, StatusDatagram):
+            c["status_received"] += 1
+            self.last_status = msg
+            if self._status_callback is not None:
+                self._status_callback(msg)
+            return None
+        c["rejected_wrong_direction"] += 1  # a PC -> controller message sent to the PC
+        self.last_rejection = "wrong_direction"
+        return None
+
+    def poll(self) -> list[EncoderReading]:
+        """Handle every datagram already waiting in the socket, without blocking."""
+        sock = self._require_open()
+        out = []
+        buf = self._buffer
+        while True:
+            try:
+                n, source = sock.recvfrom_into(buf)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:  # e.g. ICMP errors reported on the socket: not a datagram
+                self._counters["socket_errors"] += 1
+                return out
+            reading = self.handle_datagram(memoryview(buf)[:n], source)
+            if reading is not None:
+                out.append(reading)
+
+    def read(self, timeout_s: float) -> EncoderReading | None:
+        """Wait up to ``timeout_s`` [s] for the next accepted ENCODER_SAMPLE.
+
+        Rejected datagrams and STATUS datagrams are handled (counted, ``last_status``) while
+        waiting; the first accepted sample is returned at once, later ones stay queued.
+
+        Parameters
+        ----------
+        timeout_s : float
+            Longest wait [s]; 0 only looks at what is already queued.
+
+        Returns
+        -------
+        EncoderReading or None
+            ``None`` on timeout.
+        """
+        sock = self._require_open()
+        if not math.isfinite(timeout_s) or timeout_s < 0:
+            raise ValueError(f"timeout_s must be finite and >= 0, got {timeout_s!r}")
+        deadline = time.monotonic() + timeout_s
+        buf = self._buffer
+        while True:
+            try:
+                n, source = sock.recvfrom_into(buf)
+            except (BlockingIOError, InterruptedError):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                select.select([sock], [], [], remaining)
+                continue
+            except OSError:
+                self._counters["socket_errors"] += 1
+                if time.monotonic() >= deadline:
+                    return None
+                continue
+            reading = self.handle_datagram(memoryview(buf)[:n], source)
+            if reading is not None:
+                return reading
+
+    # ------------------------------------------------------------------ send path
+    def _next_tx_sequence(self) -> int:
+        seq = self._tx_sequence
+        self._tx_sequence = wrap_uint32(seq + 1)
+        return seq
+
+    def _send(self, payload: bytes) -> bool:
+        sock = self._require_open()
+        try:
+            sock.sendto(payload, self._controller)
+        except OSError:
+            self._counters["send_errors"] += 1
+            return False
+        return True
+
+    def write(self, torque_nm: float, enable: bool, answers_sequence: int) -> bool:
+        """Send one TORQUE_COMMAND.
+
+        Parameters
+        ----------
+        torque_nm : float
+            Motor torque demand [N m].  NaN or infinite: zero torque with ``enable=False`` is
+            sent instead and ``commands_non_finite`` is counted.
+        enable : bool
+            Amplifier enable.
+        answers_sequence : int
+            Sequence of the sample this command answers (uint32).
+
+        Returns
+        -------
+        bool
+            True if the datagram was handed to the kernel.
+        """
+        if isinstance(answers_sequence, bool) or not isinstance(answers_sequence, int):
+            raise TypeError(f"answers_sequence must be an int, got {answers_sequence!r}")
+        if not 0 <= answers_sequence <= 0xFFFFFFFF:
+            raise ValueError(f"answers_sequence must be a uint32, got {answers_sequence}")
+        try:
+            torque = float(torque_nm)
+        except (TypeError, ValueError):
+            torque = math.nan
+        if not math.isfinite(torque):
+            self._counters["commands_non_finite"] += 1
+            torque, enable = 0.0, False
+        if not enable:
+            torque = 0.0
+        msg = TorqueCommandDatagram(
+            sequence=self._next_tx_sequence(),
+            hardware_stamp_ns=self._clock_ns() & 0xFFFFFFFFFFFFFFFF,
+            torque_nm=torque,
+            enable=bool(enable),
+            answers_sequence=answers_sequence,
+        )
+        ok = self._send(encode(msg))
+        if ok:
+            self._counters["commands_sent"] += 1
+        return ok
+
+    def hello(self) -> bool:
+        """Send HELLO: the controller starts a session and re-sends STATUS and its current sample."""
+        msg = HelloDatagram(self._next_tx_sequence(), self._clock_ns() & 0xFFFFFFFFFFFFFFFF, self.session_id)
+        ok = self._send(encode(msg))
+        if ok:
+            self._counters["hellos_sent"] += 1
+        return ok
+
+    def reset_faults(self, clear_mask: StatusBits = StatusBits.NONE) -> bool:
+        """Send RESET to clear latched faults (all of them for ``StatusBits.NONE``)."""
+        msg = ResetDatagram(self._next_tx_sequence(), self._clock_ns() & 0xFFFFFFFFFFFFFFFF, clear_mask)
+        ok = self._send(encode(msg))
+        if ok:
+            self._counters["resets_sent"] += 1
+        return ok
