@@ -98,7 +98,12 @@ def cmd_analyse(args: argparse.Namespace) -> int:
     from .report import write_report
 
     t0 = time.perf_counter()
-    data = load_measurements(Path(args.input))
+    rig = None
+    if args.rig:
+        from .params import load_rig
+
+        rig = load_rig(args.rig).rig
+    data = load_measurements(Path(args.input), rig)
     prog = _Progress(args.quiet)
     result = analyse_runs(data.runs, data.rig, ModelChoices(), n_steady_periods=args.model_periods, progress=prog)
     prog.close()
@@ -138,6 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "recorded by the suite. Writes report.json, report.md, figures and data into --out.")
     a.add_argument("input", help="run-set directory (or its runset.json) or rosbag2 directory / .mcap file")
     a.add_argument("--out", required=True, help="output directory")
+    a.add_argument("--rig", default=None, help="rig file the bag was recorded with (bags only; default: the seed rig)")
     a.add_argument("--model-periods", type=int, default=30, help="steady periods simulated per run and model (30)")
     a.add_argument("--quiet", action="store_true", help="no progress bars")
     a.set_defaults(func=cmd_analyse)

@@ -30,7 +30,7 @@ gross rotation speed; drive tracking ratio off unity by 0.5 %; tooth-error STE m
 standard deviations above noise in the chi-square of its Fourier profile and at least
 0.3 encoder counts RMS (4.7e-5 rad on the seed rig: at an integer number of counts per sample the
 quantisation error is not white and leaves a repeatable pattern of ~0.15 counts RMS).  Runs whose measured and predicted amplitudes are both at the full backlash carry no
-information on the cause but are kept in the error (they are predicted correctly).
+information on the cause: amplitudes are compared up to 95 % of the backlash (the far-flank level).
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ import numpy as np
 
 from . import dte, identify
 from .params import GearRig, ModelChoices
-from .predict import DriveMotion, RunModelInputs, RunPrediction, gravity_angle_offset, predict_run
+from .predict import DriveMotion, RunModelInputs, gravity_angle_offset, predict_mean_fast, predict_run
 
 __all__ = [
     "CANDIDATES",
@@ -58,7 +58,7 @@ __all__ = [
 TWO_PI = 2.0 * math.pi
 CANDIDATES = ("tooth_errors", "servo_tracking", "coulomb_friction", "damping")
 METRIC = (
-    "RMS over runs of (predicted - measured) run amplitude, rad; a run's amplitude is the mean over its "
+    "RMS over runs of (predicted - measured) run amplitude, both clipped at 95 % of the backlash (far flank), rad; a run's amplitude is the mean over its "
     "steady-state forcing periods (from the 4th complete period after the ramp: periods are delimited at "
     "forcing phase 2 pi Omega t + phi = -2.0 rad) of the largest excursion away from the positive-drive flank "
     "of the 12-sample moving average of the dynamic transmission error; extended-model predictions are 2-fold "
@@ -107,6 +107,7 @@ class RunAnalysis:
     drive_zero_rad: float
     dte_rad: np.ndarray = field(repr=False)
     min_driven_speed_rad_per_s: float = float("nan")
+    run_half_backlash: float = 0.015
 
     @property
     def amplitudes_rad(self) -> np.ndarray:
@@ -145,7 +146,7 @@ def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
     speed = np.diff(th2[forced]) / np.where(dt > 0, dt, np.nan)
     min_speed = float(np.nanpercentile(dte.moving_average(speed, 25), 0.5)) if speed.size > 50 else float("nan")
     return RunAnalysis(run, fit, dte.relative_phase(run.phase_rad, fit), periods, mean, se, n, tracking, tooth,
-                       flights, drive_zero, x, min_speed)
+                       flights, drive_zero, x, min_speed, rig.half_backlash_rad)
 
 
 @dataclass
@@ -198,7 +199,7 @@ class DiscrepancyResult:
         cand["none"] = {
             "score": 0.0,
             "evidence": "the baseline model itself; named when no candidate is both significant in the data and "
-            "explains at least {:.0%} of the held-out error".format(MIN_GAIN),
+            f"explains at least {MIN_GAIN:.0%} of the held-out error",
             "significant": self.cause == "none",
             "parameters": {},
             "error_rad": _finite(self.error_baseline_rad),
@@ -249,12 +250,22 @@ def _finite(v: float):
     return float(v) if v is not None and math.isfinite(v) else None
 
 
+FAR_FLANK_FRACTION = 0.95
+
+
+def _clip(amplitude_rad: float, backlash_rad: float) -> float:
+    """Amplitudes are compared up to the far-flank level (95 % of the backlash): beyond it a run
+    traverses the backlash and its amplitude measures the backlash, not the dynamics."""
+    return min(amplitude_rad, FAR_FLANK_FRACTION * backlash_rad)
+
+
 def _rms_error(pred: dict, analyses: list[RunAnalysis]) -> float:
     errs = []
     for a in analyses:
         p = pred[a.run.id]
         if math.isfinite(a.mean_amplitude_rad) and math.isfinite(p.mean_amplitude_rad):
-            errs.append(p.mean_amplitude_rad - a.mean_amplitude_rad)
+            bl = 2.0 * a.run_half_backlash
+            errs.append(_clip(p.mean_amplitude_rad, bl) - _clip(a.mean_amplitude_rad, bl))
     return float(np.sqrt(np.mean(np.square(errs)))) if errs else float("nan")
 
 
@@ -341,43 +352,93 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
 
     candidates: dict[str, CandidateResult] = {}
 
-    # damping ------------------------------------------------------------------------------
-    if ff_all is not None:
+    # damping and dry friction -----------------------------------------------------------------
+    # Preferred evidence: the driven gear's free flight during disconnections (a physical
+    # measurement that does not look at amplitudes).  When there is too little of it (the effect
+    # itself may suppress rattle everywhere), the parameter is fitted to the training fold's
+    # amplitudes instead, and the evidence says so.
+    drag = a_nom * TWO_PI * omega
+
+    def ff_usable(ff) -> bool:
+        return ff is not None and ff.n_segments >= 8 and ff.a_sigma < 0.02 * a_nom
+
+    def amplitude_fit(make: Callable[[RunAnalysis, float], RunModelInputs], train: list[RunAnalysis],
+                      lo: float, hi: float, nominal: float) -> float:
+        """1-D coarse-to-fine search of the training error; ties go to the value nearest nominal."""
+        def err(v: float) -> float:
+            e = [_clip(predict_mean_fast(make(a, v)), rig.backlash_rad) - _clip(a.mean_amplitude_rad, rig.backlash_rad)
+                 for a in train if math.isfinite(a.mean_amplitude_rad)]
+            return float(np.sqrt(np.mean(np.square(e)))) if e else float("inf")
+
+        grid = np.linspace(lo, hi, 13)
+        for _ in range(2):
+            errs = np.array([err(v) for v in grid])
+            best = errs.min()
+            near = grid[errs <= best * 1.02 + 1e-7]
+            v0 = float(near[np.argmin(np.abs(near - nominal))])
+            step = grid[1] - grid[0]
+            grid = np.linspace(max(lo, v0 - step), min(hi, v0 + step), 9)
+        return v0
+
+    def damped(a: RunAnalysis, c_nms: float) -> RunModelInputs:
+        return replace(_inputs(a, rig, choices), damping_nms_per_rad=c_nms)
+
+    def rubbed(a: RunAnalysis, t_nm: float) -> RunModelInputs:
+        return replace(_inputs(a, rig, choices), friction_nm=t_nm)
+
+    c_nom = rig.damping_nms_per_rad
+    if ff_usable(ff_all):
         ratio = ff_all.a_per_s / a_nom
-        sig = abs(ff_all.a_per_s - a_nom) > max(4 * ff_all.a_sigma, 0.05 * a_nom)
-        evidence = (f"free flight over {ff_all.n_segments} disconnections ({ff_all.n_samples} samples, driven speed "
-                    f"{ff_all.speed_range_rad_per_s[0]:.2f}-{ff_all.speed_range_rad_per_s[1]:.2f} rad/s): "
-                    f"c/I = {ff_all.a_per_s:.4f} +- {ff_all.a_sigma:.4f} 1/s against {a_nom:.4f} from the rig file "
-                    f"(ratio {ratio:.3f})")
-        cand = CandidateResult("damping", {
-            "damping_nms_per_rad": ff_all.a_per_s * inertia,
-            "damping_sigma_nms_per_rad": ff_all.a_sigma * inertia,
-            "rig_file_damping_nms_per_rad": rig.damping_nms_per_rad,
-            "delta": ff_all.a_per_s / omega,
-        }, sig, evidence)
-        cand.predictions = predict_all("candidate damping", lambda a, f: replace(
-            _inputs(a, rig, choices),
-            damping_nms_per_rad=(ff_fold[f].a_per_s if ff_fold[f] is not None else a_nom) * inertia))
-        candidates["damping"] = cand
-        # friction -------------------------------------------------------------------------
-        drag = a_nom * TWO_PI * omega
+        sig_d = abs(ff_all.a_per_s - a_nom) > max(4 * ff_all.a_sigma, 0.05 * a_nom)
         sig_f = ff_all.b_rad_per_s2 > max(4 * ff_all.b_sigma, 0.03 * drag)
-        evidence_f = (f"free flight: dry deceleration T_f/I = {ff_all.b_rad_per_s2:.3f} +- {ff_all.b_sigma:.3f} "
-                      f"rad/s^2 (viscous drag at the gross speed: {drag:.2f} rad/s^2)")
-        cand_f = CandidateResult("coulomb_friction", {
-            "friction_torque_nm": ff_all.b_rad_per_s2 * inertia,
-            "friction_sigma_nm": ff_all.b_sigma * inertia,
-        }, sig_f, evidence_f)
-        cand_f.predictions = predict_all("candidate friction", lambda a, f: replace(
-            _inputs(a, rig, choices),
-            friction_nm=max(ff_fold[f].b_rad_per_s2, 0.0) * inertia if ff_fold[f] is not None else 0.0))
-        candidates["coulomb_friction"] = cand_f
+        c_all, t_all = ff_all.a_per_s * inertia, max(ff_all.b_rad_per_s2, 0.0) * inertia
+        ev_d = (f"free flight over {ff_all.n_segments} disconnections ({ff_all.n_samples} samples, driven speed "
+                f"{ff_all.speed_range_rad_per_s[0]:.2f}-{ff_all.speed_range_rad_per_s[1]:.2f} rad/s): "
+                f"c/I = {ff_all.a_per_s:.4f} +- {ff_all.a_sigma:.4f} 1/s against {a_nom:.4f} from the rig file "
+                f"(ratio {ratio:.3f})")
+        ev_f = (f"free flight: dry deceleration T_f/I = {ff_all.b_rad_per_s2:.3f} +- {ff_all.b_sigma:.3f} "
+                f"rad/s^2 (viscous drag at the gross speed: {drag:.2f} rad/s^2)")
+        c_sigma, t_sigma = ff_all.a_sigma * inertia, ff_all.b_sigma * inertia
     else:
-        notes.append("no free-flight segments long enough: damping and friction cannot be identified "
-                     "(no run disconnects beyond the contact margin)")
-        for name in ("damping", "coulomb_friction"):
-            candidates[name] = CandidateResult(name, {}, False, "not identifiable: no free flight in the data",
-                                               0.0, err_base, dict(baseline))
+        n_seg = 0 if ff_all is None else ff_all.n_segments
+        notes.append(f"only {n_seg} free-flight segments: damping and friction are fitted to the amplitudes of the "
+                     "training fold instead of measured in free flight, and cannot be told apart well")
+        c_all = amplitude_fit(damped, analyses, 0.5 * c_nom, 2.0 * c_nom, c_nom)
+        t_all = amplitude_fit(rubbed, analyses, 0.0, 0.5 * drag * inertia, 0.0)
+        sig_d = abs(c_all / c_nom - 1.0) > 0.05
+        sig_f = t_all > 0.03 * drag * inertia
+        ev_d = (f"no usable free flight ({n_seg} segments); damping fitted to the amplitudes: {c_all:.5f} N m s/rad "
+                f"against {c_nom:.5f} in the rig file (ratio {c_all / c_nom:.3f})")
+        ev_f = (f"no usable free flight ({n_seg} segments); friction fitted to the amplitudes: {t_all:.2e} N m "
+                f"(viscous drag at the gross speed {drag * inertia:.2e} N m)")
+        c_sigma = t_sigma = float("nan")
+
+    def fold_damping(f: int) -> float:
+        ff = ff_fold[f]
+        if ff_usable(ff_all) and ff_usable(ff):
+            return ff.a_per_s * inertia
+        return amplitude_fit(damped, by_fold[f], 0.5 * c_nom, 2.0 * c_nom, c_nom)
+
+    def fold_friction(f: int) -> float:
+        ff = ff_fold[f]
+        if ff_usable(ff_all) and ff_usable(ff):
+            return max(ff.b_rad_per_s2, 0.0) * inertia
+        return amplitude_fit(rubbed, by_fold[f], 0.0, 0.5 * drag * inertia, 0.0)
+
+    c_fold = {f: fold_damping(f) for f in (0, 1)} if sig_d else {f: c_nom for f in (0, 1)}
+    t_fold = {f: fold_friction(f) for f in (0, 1)} if sig_f else {f: 0.0 for f in (0, 1)}
+    cand = CandidateResult("damping", {
+        "damping_nms_per_rad": c_all,
+        "damping_sigma_nms_per_rad": c_sigma,
+        "rig_file_damping_nms_per_rad": c_nom,
+        "delta": c_all / (inertia * omega),
+    }, sig_d, ev_d)
+    cand.predictions = predict_all("candidate damping", lambda a, f: damped(a, c_fold[f]))
+    candidates["damping"] = cand
+    cand_f = CandidateResult("coulomb_friction", {"friction_torque_nm": t_all, "friction_sigma_nm": t_sigma},
+                             sig_f, ev_f)
+    cand_f.predictions = predict_all("candidate friction", lambda a, f: rubbed(a, t_fold[f]))
+    candidates["coulomb_friction"] = cand_f
 
     # servo tracking -----------------------------------------------------------------------
     off = abs(ratio_all - 1.0)
@@ -412,11 +473,43 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
                f"{np.median(sigmas):.1f} sigma above noise, strongest at harmonic {int(np.median(k_peak)) if k_peak else 0}"
                f" per revolution ({rig.teeth} teeth)"))
 
+    # The extension is the paper's own (Section 7, Eq. 67): contact is lost at beta - S with a
+    # relative velocity V (impact law), S and V identified per fold on the training runs from a grid
+    # scaled by the measured STE (S up to 5x its RMS, V up to 6x RMS x mesh frequency), so the
+    # perturbation stays within what the measured tooth errors make plausible.  The measured STE
+    # profile itself as the contact boundary (RunModelInputs.tooth_profile) was tried first: with a
+    # drive that is not a pure displacement source (servo compliance at the mesh frequency, as on
+    # the simulated rig) it mispredicted individual runs by up to 10 mrad, so it is reported as
+    # evidence but not used for prediction (docs/discrepancy.md).
+    rms_med = float(np.median(rms))
+    v_scale = rms_med * TWO_PI * rig.teeth * omega
+
+    def with_sv(a: RunAnalysis, sv: tuple[float, float]) -> RunModelInputs:
+        return replace(_inputs(a, rig, choices), contact_law="impact", loss_perturbation=sv)
+
+    def train_error(sv, train: list[RunAnalysis]) -> float:
+        errs = [_clip(predict_mean_fast(with_sv(a, sv)), rig.backlash_rad) - _clip(a.mean_amplitude_rad, rig.backlash_rad)
+                for a in train if math.isfinite(a.mean_amplitude_rad)]
+        return float(np.sqrt(np.mean(np.square(errs)))) if errs else float("inf")
+
+    tooth_choice: dict[int, tuple[float, float]] = {}
+    if sig_t:
+        grid = [(s_ * rms_med, -v_ * v_scale) for s_ in (0.0, 2.0, 5.0) for v_ in (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)]
+        for f in (0, 1):
+            errs = [train_error(sv, by_fold[f]) for sv in grid]
+            tooth_choice[f] = grid[int(np.argmin(errs))]
+            tick("candidate tooth errors (fit)", f + 1, 2)
+        all_errs = [train_error(sv, analyses) for sv in grid]
+        s_all, v_all = grid[int(np.argmin(all_errs))]
+        cand_t.parameters.update({"extension": "loss_perturbation_eq67", "loss_perturbation_s_rad": s_all,
+                                  "loss_perturbation_v_rad_per_s": v_all})
+        cand_t.evidence += "; Eq. 67 perturbation identified per training fold: " + ", ".join(
+            f"fold {f}: S {sv[0]:.1e} rad, V {sv[1]:+.4f} rad/s" for f, sv in sorted(tooth_choice.items()))
+
     def tooth_inputs(a: RunAnalysis, f: int) -> RunModelInputs:
-        inp = _inputs(a, rig, choices)
-        if a.tooth.significance_sigma > 4.0 and a.tooth.rms_debiased_rad > floor_t:
-            inp = replace(inp, tooth_profile=a.tooth)
-        return inp
+        if f in tooth_choice:
+            return with_sv(a, tooth_choice[f])
+        return _inputs(a, rig, choices)
 
     cand_t.predictions = predict_all("candidate tooth errors", tooth_inputs)
     candidates["tooth_errors"] = cand_t
@@ -429,6 +522,10 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
     if eligible:
         best = max(eligible, key=lambda c: c.score)
         cause, err_ext, gain = best.name, best.error_rad, best.score
+        close = [c.name for c in eligible if c is not best and best.score - c.score < 0.05]
+        if close:
+            notes.append(f"{', '.join(close)} explain(s) the held-out data almost as well as {best.name} "
+                         f"(scores within 0.05): the choice between them is weak")
     else:
         cause, err_ext, gain = "none", err_base, 0.0
     return DiscrepancyResult(rig, choices, analyses, baseline, candidates, cause, err_base, err_ext, gain, folds,

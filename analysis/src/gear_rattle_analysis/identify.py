@@ -105,12 +105,12 @@ def tooth_error_profile(
     drive_angle_rad, residual_rad : array
         Baseline samples: drive angle and ``theta1 - theta2 - (offset + a sin(theta1 + d))``.
     teeth : int
-        Teeth per gear; harmonics up to ``3 teeth + teeth // 2`` by default (profile errors at
-        the mesh frequency and two of its harmonics with sidebands, pitch errors below it).
+        Teeth per gear; harmonics up to ``4 teeth + teeth // 2`` by default (profile errors at
+        the mesh frequency and two of its harmonics with their sidebands, pitch errors below it).
     """
     th = np.asarray(drive_angle_rad, dtype=float)
     r = np.asarray(residual_rad, dtype=float)
-    kmax = max_harmonic if max_harmonic is not None else 3 * teeth + teeth // 2
+    kmax = max_harmonic if max_harmonic is not None else 4 * teeth + teeth // 2
     revolutions = (th.max() - th.min()) / TWO_PI if th.size else 0.0
     # need several samples per period of the highest harmonic and more samples than unknowns
     kmax = int(max(2, min(kmax, th.size // 8)))

@@ -8,7 +8,6 @@ the file, the field and the value.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .discrepancy import MeasuredRun
-from .params import GearRig, RigFileError, gear_rig_from_mapping
+from .params import GearRig
 
 __all__ = ["InputError", "Measurements", "load_measurements", "runs_from_runset", "runs_from_bag"]
 
@@ -25,7 +24,6 @@ TWO_PI = 2.0 * math.pi
 # topics written by the node suite (gear_rattle_nodes): encoder samples and the 1 kHz setpoints
 ENCODER_TOPIC = "/encoder/sample"
 SETPOINT_TOPICS = ("/servo/setpoint", "/forcing/setpoint")
-RIG_TOPIC = "/rig/description"
 
 
 class InputError(ValueError):
@@ -75,40 +73,43 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
     """Runs recorded by the suite: encoder samples + setpoints, grouped by run id.
 
     The run's clock ``t = 0`` is the start of its baseline segment, as for a run-set; the
-    commanded phase is the setpoint's ``phase_rad`` (Eq. 1 relative to that clock).  The rig
-    description comes from the bag's ``/rig/description`` topic (a std_msgs/String with the
-    rig block as JSON, written by the launcher) unless ``rig`` is given.
+    commanded phase is the setpoint's ``phase_rad``.  ``rig`` (the rig file the suite ran with)
+    defaults to the seed rig.  Times are the messages' header stamps (sim time in lockstep).
     """
     try:
-        from gear_rattle_nodes.bag.reader import BagError, read_topic_arrays
-    except ImportError as exc:  # analysis must import without ROS; bags need the node package's reader
+        from gear_rattle_nodes.bag import BagError
+        from gear_rattle_nodes.bag.reader import BagReader
+    except ImportError as exc:  # analysis imports without ROS; reading bags needs the node package's reader
         raise InputError(str(path), "<bag>", path.name, f"reading bags needs gear_rattle_nodes ({exc})") from None
+    rig = rig if rig is not None else GearRig()
     try:
-        enc = read_topic_arrays(path, ENCODER_TOPIC)
+        reader = BagReader(path)
+        enc = reader.topic_arrays(ENCODER_TOPIC, "gear_rattle_msgs/msg/EncoderSample")
         sp = None
+        errors = []
         for topic in SETPOINT_TOPICS:
             try:
-                sp = read_topic_arrays(path, topic)
+                sp = reader.topic_arrays(topic, "gear_rattle_msgs/msg/ForcingSetpoint")
                 break
-            except BagError:
-                continue
+            except BagError as exc:
+                errors.append(str(exc))
         if sp is None:
             raise InputError(str(path), "topic", SETPOINT_TOPICS[0], "the bag has no forcing setpoints")
-        if rig is None:
-            try:
-                desc = read_topic_arrays(path, RIG_TOPIC)
-                rig = gear_rig_from_mapping(json.loads(desc["data"][-1]), f"{path}:{RIG_TOPIC}")
-            except BagError:
-                rig = GearRig()
     except BagError as exc:
-        raise InputError(str(path), "<bag>", path.name, str(exc)) from None
-    except (RigFileError, json.JSONDecodeError) as exc:
-        raise InputError(str(path), RIG_TOPIC, "rig", str(exc)) from None
-    t_enc = np.asarray(enc["stamp_s"], dtype=float)
+        raise InputError(str(path), "<bag>", path.name, str(exc).splitlines()[0]) from None
+
+    def stamps(arr: dict) -> np.ndarray:
+        return np.asarray(arr["header.stamp.sec"], dtype=float) + 1e-9 * np.asarray(arr["header.stamp.nanosec"], dtype=float)
+
+    t_enc = stamps(enc)
     th1 = np.asarray(enc["drive_angle_rad"], dtype=float)
     th2 = np.asarray(enc["driven_angle_rad"], dtype=float)
-    t_sp = np.asarray(sp["stamp_s"], dtype=float)
-    segs = _segments_from_setpoints(t_sp, np.asarray(sp["segment"]), list(sp["run_id"]))
+    t_sp = stamps(sp)
+    order = np.argsort(t_sp, kind="stable")
+    t_sp = t_sp[order]
+    seg = np.asarray(sp["segment"])[order]
+    rids = [str(r) for r in np.asarray(sp["run_id"], dtype=object)[order]]
+    segs = _segments_from_setpoints(t_sp, seg, rids)
     runs = []
     for rid, d in segs.items():
         starts = d["start"]
@@ -116,8 +117,10 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
             continue
         t0 = starts[1]
         ramp0 = starts.get(2, starts[3])
-        i = int(np.searchsorted(t_sp, starts[3]))
-        eps, phase, rot = float(sp["eps_rad"][i]), float(sp["phase_rad"][i]), float(sp["rotation_hz"][i])
+        i = min(int(np.searchsorted(t_sp, starts[3])), t_sp.size - 1)
+        eps = float(np.asarray(sp["eps_rad"])[order][i])
+        phase = float(np.asarray(sp["phase_rad"])[order][i])
+        rot = float(np.asarray(sp["rotation_hz"])[order][i])
         sel = (t_enc >= t0) & (t_enc <= d["end"])
         if sel.sum() < 100:
             continue
@@ -128,7 +131,7 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
     return Measurements(rig, runs, str(path))
 
 
-def load_measurements(path: Path) -> Measurements:
+def load_measurements(path: Path, rig: GearRig | None = None) -> Measurements:
     """A run-set directory (or its runset.json), or a bag (rosbag2 directory with metadata.yaml, or .mcap)."""
     path = Path(path)
     if not path.exists():
@@ -138,6 +141,6 @@ def load_measurements(path: Path) -> Measurements:
     if path.is_dir() and (path / "runset.json").exists():
         return runs_from_runset(path)
     if path.suffix == ".mcap" or (path.is_dir() and (path / "metadata.yaml").exists()):
-        return runs_from_bag(path)
+        return runs_from_bag(path, rig)
     raise InputError(str(path), "<input>", path.name,
                      "neither a run-set (directory with runset.json) nor a bag (metadata.yaml or .mcap)")

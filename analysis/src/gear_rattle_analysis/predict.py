@@ -36,6 +36,7 @@ __all__ = [
     "build_model_spec",
     "gravity_angle_offset",
     "predict_run",
+    "predict_mean_fast",
     "predict_amplitude",
     "fourier_from_samples",
 ]
@@ -257,6 +258,20 @@ def predict_run(
     )
     mean, se, _ = dte.steady_state_mean(periods, transient_periods)
     return RunPrediction(mean, se, periods, t, dte_rad, res.status)
+
+
+def predict_mean_fast(inp: RunModelInputs, n_steady_periods: int = 12,
+                      transient_periods: int = dte.DEFAULT_TRANSIENT_PERIODS) -> float:
+    """Mean steady amplitude from the solver's exact per-period minima, without dense output.
+
+    The solver's periods start at tau = 0, which :func:`build_model_spec` puts on the period
+    boundary, so these are the same periods as :func:`predict_run`'s (without the 12-sample
+    smoothing, which lowers sharp peaks by less than 1e-4 rad here).  Used for parameter searches.
+    """
+    spec = build_model_spec(inp)
+    res = simulate(spec, transient_periods + n_steady_periods)
+    amps = np.minimum(res.amplitudes_rad[transient_periods:], inp.rig.backlash_rad)
+    return float(np.mean(amps))
 
 
 @dataclass(frozen=True)

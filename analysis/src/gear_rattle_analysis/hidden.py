@@ -1,0 +1,114 @@
+"""Hidden-effect scenarios: the simulated rig with one effect hidden, for blind tests and benchmarks.
+
+A scenario is drawn from a seed: the effect (one of :data:`EFFECTS`, ``none`` included) and its
+magnitude from the documented range below.  :func:`make_scenario_runset` writes the measured
+data as a ``gear-rattle-runset/1`` directory whose ``runset.json`` carries only the nominal rig
+block; the truth stays in the returned :class:`Scenario`, which the *test* keeps and the
+analysis never sees.
+
+Documented ranges (the seed's values where it gives them):
+
+==================  =================================================  ==========================
+effect              hidden magnitude                                   identified parameter, tolerance
+==================  =================================================  ==========================
+tooth_errors        STE RMS 8e-5 .. 1.5e-4 rad (seed: profile error    ``tooth_error_rms_rad``, +-30 %
+                    5.1e-6 m, pitch error 7.6e-6 m over r_b = 1.0e-4,
+                    1.5e-4 rad)
+servo_tracking      servo bandwidth 4 .. 8 Hz (heavier drive side)     ``drive_tracking_gain`` within
+                                                                       0.01 of the closed loop's
+coulomb_friction    3e-3 .. 8e-3 N m (7-18 % of the viscous drag)       ``friction_torque_nm``, +-25 %
+damping             0.75 .. 0.88 or 1.12 .. 1.3 x the rig file's        ``damping_nms_per_rad``, +-8 %
+none                -                                                  no cause, abs(gain) < 0.15
+==================  =================================================  ==========================
+
+The sweep covers eps 0.41 .. 0.51 rad in five levels at three phases (so that some runs rattle even with the damping or
+friction raised 30 %: eps_crit goes from 0.395 to about 0.49).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .params import RigConfig, SimulatedEffects
+
+__all__ = ["EFFECTS", "Scenario", "draw_scenario", "make_scenario_runset", "SWEEP_EPS_RAD", "SWEEP_PHASE_RAD"]
+
+EFFECTS = ("none", "tooth_errors", "servo_tracking", "coulomb_friction", "damping")
+SWEEP_EPS_RAD = (0.41, 0.43, 0.45, 0.48, 0.51)
+SWEEP_PHASE_RAD = (0.3, 2.4, 4.5)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """The hidden truth of one generated data set (kept by the test, never given to the analysis)."""
+
+    effect: str
+    magnitude: float
+    effects: SimulatedEffects
+    seed: int
+
+    def expected_parameter(self, config: RigConfig) -> tuple[str, float] | None:
+        """(report parameter name, value it should be identified as) for the hidden effect."""
+        if self.effect == "tooth_errors":
+            return "tooth_error_rms_rad", self.magnitude
+        if self.effect == "coulomb_friction":
+            return "friction_torque_nm", self.magnitude
+        if self.effect == "damping":
+            return "damping_nms_per_rad", self.magnitude * config.rig.damping_nms_per_rad
+        if self.effect == "servo_tracking":
+            from .rig_sim import closed_loop_response
+
+            cfg = dataclasses.replace(config, effects=self.effects)
+            return "drive_tracking_gain", float(abs(closed_loop_response(cfg, 1.0)))
+        return None
+
+
+def draw_scenario(effect: str, seed: int) -> Scenario:
+    """Draw the magnitude of ``effect`` from its documented range with ``seed``."""
+    if effect not in EFFECTS:
+        raise ValueError(f"effect {effect!r} is not one of {EFFECTS}")
+    rng = np.random.default_rng(seed)
+    if effect == "none":
+        return Scenario(effect, 0.0, SimulatedEffects(), seed)
+    if effect == "tooth_errors":
+        m = float(rng.uniform(8e-5, 1.5e-4))
+        return Scenario(effect, m, SimulatedEffects(tooth_error_rms_rad=m, tooth_error_seed=int(rng.integers(1, 2**30))),
+                        seed)
+    if effect == "servo_tracking":
+        m = float(rng.uniform(4.0, 8.0))
+        return Scenario(effect, m, SimulatedEffects(servo_bandwidth_hz=m), seed)
+    if effect == "coulomb_friction":
+        m = float(rng.uniform(3e-3, 8e-3))
+        return Scenario(effect, m, SimulatedEffects(coulomb_friction_nm=m), seed)
+    low = bool(rng.integers(0, 2))
+    m = float(rng.uniform(0.75, 0.88) if low else rng.uniform(1.12, 1.3))
+    return Scenario(effect, m, SimulatedEffects(actual_damping_nms_per_rad=m * RigConfig().rig.damping_nms_per_rad),
+                    seed)
+
+
+def make_scenario_runset(
+    scenario: Scenario,
+    out_dir: str | Path,
+    config: RigConfig | None = None,
+    baseline_s: float = 4.0,
+    ramp_s: float = 1.0,
+    forcing_s: float = 14.0,
+    eps_values=SWEEP_EPS_RAD,
+    phase_values=SWEEP_PHASE_RAD,
+) -> Path:
+    """Simulate the scenario's sweep and write it as a run-set (nominal rig block only)."""
+    from .synth import synthesize_runset
+
+    base = config or RigConfig()
+    cfg = dataclasses.replace(base, effects=scenario.effects,
+                              noise=dataclasses.replace(base.noise, seed=scenario.seed))
+    return synthesize_runset(cfg, list(eps_values), list(phase_values), 1.0, baseline_s, ramp_s, forcing_s,
+                             out_dir, seed=scenario.seed, description="hidden-effect scenario (truth withheld)")
+
+
+del math

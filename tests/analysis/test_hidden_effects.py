@@ -1,0 +1,49 @@
+"""Blind hidden-effect tests (issue 5): the simulated rig hides one effect; the analysis must find it.
+
+The test keeps the truth (:class:`gear_rattle_analysis.hidden.Scenario`); the analysis gets only the
+run-set directory, through the same command a rig engineer runs (``rattle analyse DIR --out OUT``).
+Magnitudes are drawn from the documented ranges of :mod:`gear_rattle_analysis.hidden` by the seed.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from gear_rattle_analysis import cli
+from gear_rattle_analysis.hidden import EFFECTS, draw_scenario, make_scenario_runset
+from gear_rattle_analysis.params import RigConfig
+
+TOLERANCE = {"tooth_errors": 0.30, "coulomb_friction": 0.25, "damping": 0.08}
+SEEDS = (11, 12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("effect", EFFECTS)
+def test_hidden_effect_is_found(effect, seed, tmp_path):
+    scenario = draw_scenario(effect, seed)
+    data = make_scenario_runset(scenario, tmp_path / "runset")
+    truth_text = json.dumps(scenario.effects.__dict__)
+    runset_json = (data / "runset.json").read_text()
+    assert "effects" not in runset_json and "actual_damping" not in runset_json and "tooth_error" not in runset_json
+    out = tmp_path / "report"
+    assert cli.main(["analyse", str(data), "--out", str(out), "--quiet"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert (out / "report.md").exists() and (out / "maps.npz").exists()
+    msg = f"hidden {effect} magnitude {scenario.magnitude:.4g}: report {report['cause']} gain {report['gain']}; {truth_text}"
+    if effect == "none":
+        assert report["cause"] == "none", msg
+        assert abs(report["gain"]) < 0.15, msg
+        return
+    assert report["cause"] == effect, msg
+    assert report["gain"] >= 0.3, msg
+    name, expected = scenario.expected_parameter(RigConfig())
+    got = report["parameters"][name]
+    if effect == "servo_tracking":
+        assert got == pytest.approx(expected, abs=0.01), msg
+    else:
+        assert got == pytest.approx(expected, rel=TOLERANCE[effect]), msg
+    held = [r for r in report["runs"] if r["held_out"]]
+    assert len(held) == len(report["runs"]) == 15
