@@ -1,0 +1,111 @@
+"""Bag tools of the gear rattle suite: rosbag2 bags in MCAP storage without the ``ros2`` CLI.
+
+ROS 2 Kilted from pip wheels has no ``rosbag2``; this package writes, reads, inspects and
+recovers rosbag2 bags itself. A bag is a directory ``<name>/`` holding ``metadata.yaml`` and
+``<name>_0.mcap`` (the layout ``ros2 bag record -s mcap`` writes), so ``ros2 bag``, Foxglove,
+PlotJuggler, rosbags and the mcap readers open it.
+
+Modules
+-------
+writer
+    :class:`~gear_rattle_nodes.bag.writer.BagWriter` (time-bounded chunks, rosbag2 metadata)
+    and :class:`~gear_rattle_nodes.bag.writer.TypeRegistry` (message definitions from the
+    installed ``.msg`` files).
+reader
+    :class:`~gear_rattle_nodes.bag.reader.BagReader`: iterate messages or load whole topics
+    as numpy arrays (vectorised CDR decoding).
+recover
+    ``bag recover``: rebuild a readable bag from what a killed recorder left on disk.
+info
+    ``bag info``: summary of a bag, one clear line for broken ones.
+
+This module imports nothing heavy; it only holds the error classes shared by the others.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "BagCorruptError",
+    "BagError",
+    "BagExistsError",
+    "BagNotFoundError",
+    "BagTopicError",
+    "BagTypeError",
+    "BagWriteError",
+]
+
+
+class BagError(Exception):
+    """Any problem with a bag; the message is one line naming file, topic/field and reason.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The bag directory or file concerned.
+    reason : str
+        What is wrong, as one sentence.
+    topic : str, optional
+        Topic (or field) concerned, if any.
+    """
+
+    def __init__(self, path: object, reason: str, topic: str | None = None) -> None:
+        self.path = str(path)
+        self.reason = reason
+        self.topic = topic
+        where = f"{self.path}: topic {topic}: " if topic else f"{self.path}: "
+        super().__init__(where + reason)
+
+
+class BagNotFoundError(BagError):
+    """The bag path does not exist or is not a bag."""
+
+
+class BagCorruptError(BagError):
+    """The bag is truncated or corrupt (unreadable records, missing summary, bad metadata)."""
+
+
+class BagTopicError(BagError):
+    """A requested topic is not in the bag."""
+
+
+class BagTypeError(BagError):
+    """A topic has another message type than requested, or its type is unknown."""
+
+
+class BagExistsError(BagError):
+    """The output bag exists already; bags are never overwritten."""
+
+
+class BagWriteError(BagError):
+    """Writing failed (disk full, unwritable path, I/O error)."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: ``rattle bag {info,recover} ...`` (dispatches to the submodules).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        ``[SUBCOMMAND, ARGS...]`` (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status of the subcommand; 2 for an unknown one.
+    """
+    import sys
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    commands = {"info": "summary of a bag (exit 2 for missing/corrupt bags)", "recover": "rebuild a torn bag"}
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in commands:
+        out = sys.stdout if argv and argv[0] in ("-h", "--help") else sys.stderr
+        print("usage: rattle bag {info,recover} BAG [options]", file=out)
+        for name, text in commands.items():
+            print(f"  {name:<8} {text}", file=out)
+        return 0 if out is sys.stdout else 2
+    if argv[0] == "info":
+        from .info import main as sub
+    else:
+        from .recover import main as sub
+    return sub(argv[1:])
+

@@ -1,0 +1,833 @@
+"""Read rosbag2 (MCAP) bags fast: raw messages for the player, numpy arrays for the analysis.
+
+:class:`BagReader` opens a bag directory (``metadata.yaml`` + ``*.mcap``) or a bare ``.mcap``
+file, checks that it is complete, and offers
+
+- :meth:`BagReader.raw_messages`: ``(topic, msgtype, log_time_ns, publish_time_ns, sequence,
+  data)`` in log-time order, CDR bytes untouched (the player republishes these);
+- :meth:`BagReader.messages`: the same decoded by the rosbags typestore;
+- :meth:`BagReader.topic_arrays`: a whole topic as a dict of numpy arrays, one per (flattened)
+  field, e.g. ``hardware_stamp_ns``, ``sequence``, ``drive_angle_rad``, ``header.stamp.sec``.
+
+Decoding ``topic_arrays`` is vectorised: the CDR bytes of all messages of the topic are
+concatenated into one buffer and each field is gathered for all messages at once, following
+the CDR alignment rules per message (so variable-length strings such as ``header.frame_id``
+are handled). Types with sequences of strings or of nested messages fall back to decoding
+message by message with rosbags. Both paths are tested against each other.
+
+Schemas embedded in the bag are the authority for decoding; the installed ``.msg`` files are
+used only when a bag has no schema. Every failure is a :class:`~gear_rattle_nodes.bag.BagError`
+naming file, topic and reason.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+import yaml
+
+from . import BagCorruptError, BagError, BagNotFoundError, BagTopicError, BagTypeError
+
+if TYPE_CHECKING:
+    import os
+    from collections.abc import Iterable, Iterator
+
+    from .writer import TypeRegistry
+
+__all__ = [
+    "MCAP_MAGIC",
+    "BagReader",
+    "RawMessage",
+    "TopicInfo",
+    "decode_chunk",
+    "iter_chunk_records",
+    "parse_channel",
+    "parse_schema",
+]
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_METADATA, OP_DATA_END = 0x07, 0x08, 0x09, 0x0C, 0x0F
+
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_OPLEN = struct.Struct("<BQ")
+_MSGHEAD = struct.Struct("<HIQQ")
+_CHUNKHEAD = struct.Struct("<QQQI")
+
+_PRIM = {
+    "bool": ("?", 1),
+    "byte": ("u1", 1),
+    "char": ("u1", 1),
+    "octet": ("u1", 1),
+    "int8": ("i1", 1),
+    "uint8": ("u1", 1),
+    "int16": ("<i2", 2),
+    "uint16": ("<u2", 2),
+    "int32": ("<i4", 4),
+    "uint32": ("<u4", 4),
+    "int64": ("<i8", 8),
+    "uint64": ("<u8", 8),
+    "float32": ("<f4", 4),
+    "float64": ("<f8", 8),
+}
+
+
+class RawMessage(NamedTuple):
+    """One message as stored: CDR bytes and times."""
+
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    data: bytes
+
+
+@dataclass
+class TopicInfo:
+    """A topic of a bag: type, count, MCAP channel, QoS and type hash."""
+
+    name: str
+    msgtype: str
+    message_count: int
+    channel_id: int
+    serialization_format: str
+    offered_qos_profiles: str
+    type_hash: str
+
+
+# -- low-level MCAP records (shared with recover) ----------------------------------------------
+def _string(buf: bytes | memoryview, pos: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(buf, pos)
+    pos += 4
+    if pos + n > len(buf):
+        raise ValueError("string runs past record end")
+    return bytes(buf[pos : pos + n]).decode("utf-8"), pos + n
+
+
+def parse_schema(body: bytes | memoryview) -> tuple[int, str, str, bytes]:
+    """Parse a Schema record body.
+
+    Parameters
+    ----------
+    body : bytes-like
+        Record body (after opcode and length).
+
+    Returns
+    -------
+    tuple
+        ``(id, name, encoding, data)``.
+    """
+    (sid,) = _U16.unpack_from(body, 0)
+    name, pos = _string(body, 2)
+    enc, pos = _string(body, pos)
+    (n,) = _U32.unpack_from(body, pos)
+    pos += 4
+    if pos + n > len(body):
+        raise ValueError("schema data runs past record end")
+    return sid, name, enc, bytes(body[pos : pos + n])
+
+
+def parse_channel(body: bytes | memoryview) -> tuple[int, int, str, str, dict[str, str]]:
+    """Parse a Channel record body.
+
+    Parameters
+    ----------
+    body : bytes-like
+        Record body.
+
+    Returns
+    -------
+    tuple
+        ``(id, schema_id, topic, message_encoding, metadata)``.
+    """
+    cid, sid = struct.unpack_from("<HH", body, 0)
+    topic, pos = _string(body, 4)
+    enc, pos = _string(body, pos)
+    (n,) = _U32.unpack_from(body, pos)
+    pos += 4
+    end = pos + n
+    meta: dict[str, str] = {}
+    while pos < end:
+        key, pos = _string(body, pos)
+        val, pos = _string(body, pos)
+        meta[key] = val
+    return cid, sid, topic, enc, meta
+
+
+def iter_chunk_records(data: bytes | memoryview) -> Iterator[tuple[int, memoryview]]:
+    """Iterate ``(opcode, body)`` over the records of a decompressed chunk.
+
+    Parameters
+    ----------
+    data : bytes-like
+        Uncompressed chunk records.
+
+    Yields
+    ------
+    tuple
+        Opcode and record body.
+
+    Raises
+    ------
+    ValueError
+        A record runs past the end of the data.
+    """
+    view = memoryview(data)
+    pos, end = 0, len(view)
+    while pos < end:
+        if pos + 9 > end:
+            raise ValueError(f"torn record header at chunk offset {pos}")
+        op, length = _OPLEN.unpack_from(view, pos)
+        pos += 9
+        if pos + length > end:
+            raise ValueError(f"record at chunk offset {pos - 9} runs past the chunk end")
+        yield op, view[pos : pos + length]
+        pos += length
+
+
+def decode_chunk(body: bytes | memoryview, *, check_crc: bool = True) -> tuple[int, int, bytes]:
+    """Decompress a Chunk record body and check size and CRC.
+
+    Parameters
+    ----------
+    body : bytes-like
+        Chunk record body.
+    check_crc : bool, optional
+        Verify the uncompressed CRC when the writer stored one.
+
+    Returns
+    -------
+    tuple
+        ``(message_start_time, message_end_time, records)``.
+
+    Raises
+    ------
+    ValueError
+        Unknown compression, size or CRC mismatch, torn compressed data.
+    """
+    start, end, usize, crc = _CHUNKHEAD.unpack_from(body, 0)
+    comp, pos = _string(body, 28)
+    (clen,) = _U64.unpack_from(body, pos)
+    pos += 8
+    if pos + clen > len(body):
+        raise ValueError("chunk data runs past record end")
+    raw = bytes(body[pos : pos + clen])
+    if comp == "":
+        data = raw
+    elif comp == "zstd":
+        import zstandard
+
+        try:
+            data = zstandard.ZstdDecompressor().decompress(raw, max_output_size=usize)
+        except zstandard.ZstdError as exc:
+            raise ValueError(f"zstd: {exc}") from None
+    elif comp == "lz4":
+        import lz4.frame
+
+        try:
+            data = lz4.frame.decompress(raw)
+        except RuntimeError as exc:
+            raise ValueError(f"lz4: {exc}") from None
+    else:
+        raise ValueError(f"unsupported chunk compression {comp!r}")
+    if len(data) != usize:
+        raise ValueError(f"chunk holds {len(data)} bytes, header says {usize}")
+    if check_crc and crc and zlib.crc32(data) != crc:
+        raise ValueError("chunk CRC mismatch")
+    return start, end, data
+
+
+# -- vectorised CDR decoding -------------------------------------------------------------------
+class _Unsupported(Exception):
+    """The vectorised decoder cannot handle this type; use the per-message path."""
+
+
+class _Cdr:
+    """Field-by-field CDR decoding of many messages at once (little endian)."""
+
+    def __init__(self, buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, where: str) -> None:
+        self.buf = buf
+        self.origin = starts + 4
+        self.ends = ends
+        self.rel = np.zeros(len(starts), dtype=np.int64)
+        self.where = where
+
+    def _check(self, size: np.ndarray | int) -> None:
+        if np.any(self.origin + self.rel + size > self.ends):
+            bad = int(np.argmax(self.origin + self.rel + size > self.ends))
+            raise BagCorruptError(self.where, f"message #{bad} is shorter than its type needs (truncated CDR)")
+
+    def align(self, n: int) -> None:
+        if n > 1:
+            self.rel = (self.rel + (n - 1)) & ~(n - 1)
+
+    def prim(self, typ: str, count: int = 1) -> np.ndarray:
+        dtype, size = _PRIM[typ]
+        self.align(size)
+        nbytes = size * count
+        self._check(nbytes)
+        idx = (self.origin + self.rel)[:, None] + np.arange(nbytes)
+        raw = self.buf[idx]
+        self.rel = self.rel + nbytes
+        out = (
+            raw.view(np.dtype(dtype)).reshape(len(self.rel), count)
+            if len(self.rel)
+            else np.zeros((0, count), dtype=np.dtype(dtype))
+        )
+        return out[:, 0] if count == 1 else out
+
+    def string(self) -> np.ndarray:
+        n = self.prim("uint32").astype(np.int64)
+        self._check(n)
+        pos = self.origin + self.rel
+        out = np.empty(len(n), dtype=object)
+        out[:] = ""
+        for k in np.unique(n):  # strings of one length at a time: gather, then decode each distinct value once
+            if k <= 1:
+                continue
+            sel = np.nonzero(n == k)[0]
+            raw = self.buf[pos[sel][:, None] + np.arange(k - 1)]
+            values, inverse = np.unique(raw.view(f"S{k - 1}").reshape(-1), return_inverse=True)
+            texts = np.array([v.decode("utf-8", "replace") for v in values], dtype=object)
+            out[sel] = texts[inverse.reshape(-1)]
+        self.rel = self.rel + n
+        return out
+
+    def prim_seq(self, typ: str) -> np.ndarray:
+        counts = self.prim("uint32").astype(np.int64)
+        dtype, size = _PRIM[typ]
+        if len(counts) and np.all(counts == counts[0]):
+            if counts[0] == 0:
+                return np.zeros((len(counts), 0), dtype=np.dtype(dtype))
+            return self.prim(typ, int(counts[0]))
+        out = np.empty(len(counts), dtype=object)
+        for i, k in enumerate(counts):
+            rel = int(self.rel[i])
+            if k:
+                rel = (rel + size - 1) & ~(size - 1)
+            a = int(self.origin[i]) + rel
+            if a + k * size > int(self.ends[i]):
+                raise BagCorruptError(self.where, f"message #{i} is shorter than its type needs (truncated CDR)")
+            out[i] = self.buf[a : a + k * size].view(np.dtype(dtype)).copy()
+            self.rel[i] = rel + k * size
+        return out
+
+
+def _decode_fields(cdr: _Cdr, fielddefs: dict[str, Any], msgtype: str, prefix: str, out: dict[str, np.ndarray]) -> None:
+    from rosbags.interfaces import Nodetype
+
+    for name, desc in fielddefs[msgtype][1]:
+        key = prefix + name
+        kind, detail = desc
+        if kind == Nodetype.BASE:
+            typ = detail[0]
+            if typ == "string":
+                out[key] = cdr.string()
+            elif typ in _PRIM:
+                out[key] = cdr.prim(typ)
+            else:
+                raise _Unsupported(typ)
+        elif kind == Nodetype.NAME:
+            _decode_fields(cdr, fielddefs, detail, key + ".", out)
+        else:
+            (ikind, idetail), count = detail
+            if ikind != Nodetype.BASE or idetail[0] not in _PRIM:
+                raise _Unsupported(key)
+            if kind == Nodetype.ARRAY:
+                out[key] = cdr.prim(idetail[0], count)
+            else:
+                out[key] = cdr.prim_seq(idetail[0])
+
+
+def _flatten(msg: object, fielddefs: dict[str, Any], msgtype: str, prefix: str, out: dict[str, list]) -> None:
+    from rosbags.interfaces import Nodetype
+    from rosbags.typesys.base import normalize_fieldname
+
+    for name, desc in fielddefs[msgtype][1]:
+        value = getattr(msg, normalize_fieldname(name))
+        key = prefix + name
+        if desc[0] == Nodetype.NAME:
+            _flatten(value, fielddefs, desc[1], key + ".", out)
+        else:
+            out.setdefault(key, []).append(value)
+
+
+# -- the reader --------------------------------------------------------------------------------
+class BagReader:
+    """Reader for one rosbag2 bag in MCAP storage (or a bare ``.mcap`` file).
+
+    Parameters
+    ----------
+    path : path-like
+        Bag directory or ``.mcap`` file.
+    registry : TypeRegistry, optional
+        Types for channels without an embedded schema.
+    check_crc : bool, optional
+        Verify chunk CRCs while reading messages.
+
+    Raises
+    ------
+    BagNotFoundError
+        Path missing or not a bag.
+    BagCorruptError
+        Truncated or corrupt file, missing or invalid ``metadata.yaml``.
+    """
+
+    def __init__(self, path: os.PathLike | str, registry: TypeRegistry | None = None, *, check_crc: bool = True):
+        self.path = Path(path)
+        self.check_crc = check_crc
+        self._registry = registry
+        self._types: TypeRegistry | None = None
+        self.metadata: dict[str, Any] = {}
+        self.files: list[Path] = []
+        self._resolve()
+        self._open_summary()
+
+    # -- opening -----------------------------------------------------------------------------
+    def _resolve(self) -> None:
+        path = self.path
+        if not path.exists():
+            raise BagNotFoundError(path, "no such file or directory")
+        if path.is_file():
+            if path.name == "metadata.yaml":
+                self.path = path = path.parent
+            else:
+                self.files = [path]
+                return
+        meta_path = path / "metadata.yaml"
+        mcaps = sorted(path.glob("*.mcap"))
+        if not meta_path.exists():
+            if mcaps:
+                raise BagCorruptError(
+                    path, f"metadata.yaml is missing (recording not closed?): run `rattle bag recover {path}`"
+                )
+            raise BagNotFoundError(path, "not a rosbag2 bag (no metadata.yaml, no .mcap file)")
+        try:
+            doc = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
+            meta = doc["rosbag2_bagfile_information"]
+            storage = meta["storage_identifier"]
+            rel = meta["relative_file_paths"]
+        except (yaml.YAMLError, OSError, UnicodeDecodeError) as exc:
+            raise BagCorruptError(meta_path, f"unreadable metadata: {str(exc).splitlines()[0]}") from None
+        except (KeyError, TypeError) as exc:
+            raise BagCorruptError(meta_path, f"invalid rosbag2 metadata: missing key {exc}") from None
+        if storage != "mcap":
+            raise BagCorruptError(meta_path, f"storage_identifier is {storage!r}; only mcap bags are supported")
+        self.metadata = meta
+        self.files = [path / Path(p).name for p in rel]
+        for f in self.files:
+            if not f.is_file():
+                raise BagCorruptError(f, "listed in metadata.yaml but missing: run `rattle bag recover` on the bag")
+
+    def _open_summary(self) -> None:
+        self.schemas: dict[tuple[int, int], tuple[str, str, bytes]] = {}
+        self.channels: dict[tuple[int, int], tuple[str, str, str, dict[str, str]]] = {}
+        self.chunks: list[tuple[int, int, int, int, int]] = []  # (file, start, end, offset, length)
+        self.stats_count = 0
+        self.start_ns = 2**63 - 1
+        self.end_ns = 0
+        counts: dict[tuple[int, int], int] = {}
+        self._schema_of: dict[tuple[int, int], int] = {}
+        for fi, f in enumerate(self.files):
+            self._read_summary(fi, f, counts)
+        if not self.chunks:
+            self.start_ns = self.end_ns = 0
+        self.topics: dict[str, TopicInfo] = {}
+        self._topic_channels: dict[str, list[tuple[int, int]]] = {}
+        for key, (topic, enc, _schema, meta) in self.channels.items():
+            msgtype = self.schemas.get((key[0], self._schema_of[key]), ("", "", b""))[0]
+            info = self.topics.get(topic)
+            if info is None:
+                info = TopicInfo(
+                    topic,
+                    msgtype,
+                    0,
+                    key[1],
+                    enc,
+                    meta.get("offered_qos_profiles", ""),
+                    meta.get("topic_type_hash", ""),
+                )
+                self.topics[topic] = info
+            elif msgtype and info.msgtype and msgtype != info.msgtype:
+                raise BagCorruptError(self.path, f"recorded with two types ({info.msgtype}, {msgtype})", topic)
+            info.message_count += counts.get(key, 0)
+            self._topic_channels.setdefault(topic, []).append(key)
+        for t in self.metadata.get("topics_with_message_count", []) or []:
+            tm = t.get("topic_metadata", {})
+            if tm.get("name") in self.topics and not self.topics[tm["name"]].msgtype:
+                self.topics[tm["name"]].msgtype = tm.get("type", "")
+
+    def _read_summary(self, fi: int, f: Path, counts: dict[tuple[int, int], int]) -> None:
+        from mcap.exceptions import McapError
+        from mcap.reader import make_reader
+
+        try:
+            size = f.stat().st_size
+            if size == 0:
+                raise BagCorruptError(f, "empty file (recording stopped before its first write?)")
+            with open(f, "rb") as fh:
+                if fh.read(8) != MCAP_MAGIC:
+                    raise BagCorruptError(f, "not an MCAP file (bad magic)")
+                if size < 8 + 9 + 37:
+                    raise BagCorruptError(f, f"truncated ({size} bytes): run `rattle bag recover`")
+                fh.seek(-8, 2)
+                if fh.read(8) != MCAP_MAGIC:
+                    raise BagCorruptError(
+                        f, "truncated or torn (no closing MCAP magic, recording killed?): run `rattle bag recover`"
+                    )
+                fh.seek(0)
+                summary = make_reader(fh).get_summary()
+        except BagError:
+            raise
+        except OSError as exc:
+            raise BagCorruptError(f, f"cannot read: {exc.strerror or exc}") from None
+        except (McapError, struct.error, ValueError, EOFError, KeyError, StopIteration) as exc:
+            raise BagCorruptError(
+                f, f"corrupt MCAP summary ({type(exc).__name__}: {exc}): run `rattle bag recover`"
+            ) from None
+        if summary is None or summary.statistics is None:
+            raise BagCorruptError(f, "MCAP file has no summary/statistics: run `rattle bag recover`")
+        for sid, s in summary.schemas.items():
+            self.schemas[(fi, sid)] = (s.name, s.encoding, bytes(s.data))
+        for cid, c in summary.channels.items():
+            self.channels[(fi, cid)] = (c.topic, c.message_encoding, "", dict(c.metadata))
+            self._schema_of[(fi, cid)] = c.schema_id
+        st = summary.statistics
+        for cid, n in st.channel_message_counts.items():
+            counts[(fi, cid)] = counts.get((fi, cid), 0) + n
+        self.stats_count += st.message_count
+        if st.message_count:
+            self.start_ns = min(self.start_ns, st.message_start_time)
+            self.end_ns = max(self.end_ns, st.message_end_time)
+        for ci in summary.chunk_indexes:
+            if ci.chunk_start_offset + ci.chunk_length > size:
+                raise BagCorruptError(f, f"chunk at offset {ci.chunk_start_offset} runs past the file end")
+            self.chunks.append((fi, ci.message_start_time, ci.message_end_time, ci.chunk_start_offset, ci.chunk_length))
+        self.chunks.sort(key=lambda c: (c[1], c[0], c[3]))
+
+    # -- properties --------------------------------------------------------------------------
+    @property
+    def message_count(self) -> int:
+        """int: total number of messages (from the MCAP statistics)."""
+        return self.stats_count
+
+    @property
+    def duration_ns(self) -> int:
+        """int: last minus first log time [ns]."""
+        return max(0, self.end_ns - self.start_ns) if self.stats_count else 0
+
+    @property
+    def types(self) -> TypeRegistry:
+        """TypeRegistry: types for decoding, from the bag's schemas first."""
+        if self._types is None:
+            from rosbags.typesys import Stores, get_typestore
+
+            from .writer import TypeRegistry
+
+            base = self._registry.prefixes if self._registry is not None else None
+            self._types = TypeRegistry(get_typestore(Stores.EMPTY), prefixes=base)
+            for name, enc, data in self.schemas.values():
+                if enc in ("ros2msg", "ros2idl") and data:
+                    try:
+                        self._types.register_schema(name, enc, data.decode("utf-8"))
+                    except BagError as exc:
+                        raise BagTypeError(self.path, exc.reason) from None
+        return self._types
+
+    def _ensure_type(self, topic: str, msgtype: str) -> None:
+        types = self.types
+        if not types.knows(msgtype):
+            try:
+                types.ensure(msgtype)
+            except BagError as exc:
+                raise BagTypeError(self.path, f"no schema in the bag and {exc.reason}", topic) from None
+
+    def topic(self, name: str, msgtype: str | None = None) -> TopicInfo:
+        """Return the info of topic ``name``, checking its type.
+
+        Parameters
+        ----------
+        name : str
+            Topic name.
+        msgtype : str, optional
+            Expected ``pkg/msg/Type``.
+
+        Returns
+        -------
+        TopicInfo
+            The topic.
+
+        Raises
+        ------
+        BagTopicError
+            Topic missing.
+        BagTypeError
+            Topic has another type.
+        """
+        info = self.topics.get(name)
+        if info is None:
+            have = ", ".join(sorted(self.topics)) or "none"
+            raise BagTopicError(self.path, f"not in bag (topics: {have})", name)
+        if msgtype is not None and info.msgtype != msgtype:
+            raise BagTypeError(self.path, f"has type {info.msgtype}, expected {msgtype}", name)
+        return info
+
+    # -- iteration ---------------------------------------------------------------------------
+    def _iter_chunk_messages(
+        self, wanted: set[tuple[int, int]] | None, start_ns: int | None, end_ns: int | None
+    ) -> Iterator[tuple[int, int, int, int, int, bytes]]:
+        """Yield (file, channel, log, publish, sequence, data) chunk by chunk, each chunk time-sorted."""
+        handles: dict[int, Any] = {}
+        try:
+            for fi, cstart, cend, offset, length in self.chunks:
+                if (start_ns is not None and cend < start_ns) or (end_ns is not None and cstart >= end_ns):
+                    continue
+                fh = handles.get(fi)
+                if fh is None:
+                    fh = handles[fi] = open(self.files[fi], "rb")
+                fh.seek(offset)
+                rec = fh.read(length)
+                where = self.files[fi]
+                if len(rec) != length or rec[0] != OP_CHUNK:
+                    raise BagCorruptError(where, f"no chunk record at offset {offset} (file truncated or corrupt)")
+                try:
+                    _, _, data = decode_chunk(memoryview(rec)[9:], check_crc=self.check_crc)
+                    batch = []
+                    for op, body in iter_chunk_records(data):
+                        if op != OP_MESSAGE:
+                            continue
+                        cid, seq, log, pub = _MSGHEAD.unpack_from(body, 0)
+                        if wanted is not None and (fi, cid) not in wanted:
+                            continue
+                        if (start_ns is not None and log < start_ns) or (end_ns is not None and log >= end_ns):
+                            continue
+                        batch.append((log, fi, cid, pub, seq, bytes(body[22:])))
+                except (ValueError, struct.error) as exc:
+                    raise BagCorruptError(
+                        where, f"corrupt chunk at offset {offset}: {exc}: run `rattle bag recover`"
+                    ) from None
+                batch.sort(key=lambda m: m[0])
+                for log, f, cid, pub, seq, payload in batch:
+                    yield f, cid, log, pub, seq, payload
+        finally:
+            for fh in handles.values():
+                fh.close()
+
+    def _wanted(self, topics: Iterable[str] | None) -> set[tuple[int, int]] | None:
+        if topics is None:
+            return None
+        wanted: set[tuple[int, int]] = set()
+        for t in topics:
+            self.topic(t)
+            wanted.update(self._topic_channels.get(t, []))
+        return wanted
+
+    def raw_messages(
+        self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[RawMessage]:
+        """Iterate stored messages in log-time order without decoding them.
+
+        Parameters
+        ----------
+        topics : iterable of str, optional
+            Topics to read (default all). Unknown topics raise :class:`BagTopicError`.
+        start_ns, end_ns : int, optional
+            Half-open log-time window ``[start_ns, end_ns)``.
+
+        Yields
+        ------
+        RawMessage
+            Topic, type, times, sequence and CDR bytes.
+        """
+        import heapq
+
+        wanted = self._wanted(topics)
+        names = {
+            k: (v[0], self.schemas.get((k[0], self._schema_of[k]), ("",))[0] or self.topics[v[0]].msgtype)
+            for k, v in self.channels.items()
+        }
+        # Chunks of one writer do not overlap in time; merge lazily in case another writer's do.
+        overlapping = any(b[1] < a[2] for a, b in zip(self.chunks, self.chunks[1:]))
+        it = self._iter_chunk_messages(wanted, start_ns, end_ns)
+        if overlapping:
+            it = iter(heapq.merge(*[iter([m]) for m in it], key=lambda m: m[2]))
+        for fi, cid, log, pub, seq, data in it:
+            topic, msgtype = names[(fi, cid)]
+            yield RawMessage(topic, msgtype, log, pub, seq, data)
+
+    def messages(
+        self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[tuple[str, int, object]]:
+        """Iterate decoded messages in log-time order.
+
+        Parameters
+        ----------
+        topics : iterable of str, optional
+            Topics to read (default all).
+        start_ns, end_ns : int, optional
+            Half-open log-time window.
+
+        Yields
+        ------
+        tuple
+            ``(topic, log_time_ns, message)`` with rosbags message objects.
+        """
+        from rosbags.serde import SerdeError
+
+        for m in self.raw_messages(topics, start_ns, end_ns):
+            self._ensure_type(m.topic, m.msgtype)
+            try:
+                yield m.topic, m.log_time_ns, self.types.typestore.deserialize_cdr(m.data, m.msgtype)
+            except SerdeError as exc:
+                raise BagCorruptError(
+                    self.path, f"message at {m.log_time_ns} ns does not decode as {m.msgtype}: {exc}", m.topic
+                ) from None
+
+    def _topic_buffer(self, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Gather all messages of ``topic``: one byte buffer, payload bounds and times, log-time sorted."""
+        wanted = self._topic_channels.get(topic, [])
+        bufs: list[np.ndarray] = []
+        pos_all: list[np.ndarray] = []
+        len_all: list[np.ndarray] = []
+        base = 0
+        handles: dict[int, Any] = {}
+        unpack_oplen = _OPLEN.unpack_from
+        unpack_u16 = _U16.unpack_from
+        try:
+            for fi, _cstart, _cend, offset, length in self.chunks:
+                cids = {cid for f, cid in wanted if f == fi}
+                if not cids:
+                    continue
+                fh = handles.get(fi)
+                if fh is None:
+                    fh = handles[fi] = open(self.files[fi], "rb")  # noqa: SIM115 - closed below
+                fh.seek(offset)
+                rec = fh.read(length)
+                where = self.files[fi]
+                if len(rec) != length or rec[0] != OP_CHUNK:
+                    raise BagCorruptError(where, f"no chunk record at offset {offset} (file truncated or corrupt)")
+                try:
+                    _, _, data = decode_chunk(memoryview(rec)[9:], check_crc=self.check_crc)
+                    positions: list[int] = []
+                    lengths: list[int] = []
+                    pos, end = 0, len(data)
+                    while pos < end:
+                        op, rlen = unpack_oplen(data, pos)
+                        if pos + 9 + rlen > end:
+                            raise ValueError(f"record at chunk offset {pos} runs past the chunk end")
+                        if op == OP_MESSAGE and unpack_u16(data, pos + 9)[0] in cids:
+                            positions.append(pos + 9)
+                            lengths.append(rlen)
+                        pos += 9 + rlen
+                except (ValueError, struct.error) as exc:
+                    raise BagCorruptError(
+                        where, f"corrupt chunk at offset {offset}: {exc}: run `rattle bag recover`"
+                    ) from None
+                bufs.append(np.frombuffer(data, dtype=np.uint8))
+                pos_all.append(np.asarray(positions, dtype=np.int64) + base)
+                len_all.append(np.asarray(lengths, dtype=np.int64))
+                base += len(data)
+        finally:
+            for fh in handles.values():
+                fh.close()
+        if not bufs:
+            empty = np.zeros(0, dtype=np.int64)
+            return np.zeros(0, dtype=np.uint8), empty, empty, empty, empty
+        buf = np.concatenate(bufs)
+        rec_pos = np.concatenate(pos_all)
+        rec_len = np.concatenate(len_all)
+        # Message record body: channel u16, sequence u32, log_time u64, publish_time u64, data
+        log = buf[(rec_pos + 6)[:, None] + np.arange(8)].view("<u8").reshape(-1).astype(np.int64)
+        pub = buf[(rec_pos + 14)[:, None] + np.arange(8)].view("<u8").reshape(-1).astype(np.int64)
+        starts = rec_pos + 22
+        ends = rec_pos + rec_len
+        order = np.argsort(log, kind="stable")
+        if np.any(order != np.arange(len(order))):
+            log, pub, starts, ends = log[order], pub[order], starts[order], ends[order]
+        return buf, starts, ends, log, pub
+
+    def topic_arrays(self, topic: str, msgtype: str | None = None, *, vectorized: bool = True) -> dict[str, np.ndarray]:
+        """Load a whole topic as numpy arrays, one per flattened field.
+
+        Parameters
+        ----------
+        topic : str
+            Topic name.
+        msgtype : str, optional
+            Expected type; a mismatch raises :class:`BagTypeError`.
+        vectorized : bool, optional
+            Use the vectorised CDR decoder when the type allows (default); False decodes
+            message by message with rosbags (reference path).
+
+        Returns
+        -------
+        dict of str to numpy.ndarray
+            ``log_time_ns``, ``publish_time_ns`` and every field, nested names joined with
+            dots (``header.stamp.sec``); strings and ragged sequences as object arrays,
+            fixed arrays as 2-D arrays. Sorted by log time.
+
+        Raises
+        ------
+        BagTopicError, BagTypeError, BagCorruptError
+            Missing topic, wrong type, undecodable data.
+        """
+        info = self.topic(topic, msgtype)
+        msgtype = info.msgtype
+        self._ensure_type(topic, msgtype)
+        buf, starts, ends, log, pub = self._topic_buffer(topic)
+        out: dict[str, np.ndarray] = {"log_time_ns": log, "publish_time_ns": pub}
+        fielddefs = self.types.typestore.fielddefs
+        where = f"{self.path}: topic {topic}"
+        if np.any(ends - starts < 4):
+            raise BagCorruptError(self.path, "message shorter than the CDR header", topic)
+        if vectorized and len(starts):
+            if np.all(buf[starts + 1] == 1) and np.all(buf[starts] == 0):
+                fields: dict[str, np.ndarray] = {}
+                try:
+                    _decode_fields(_Cdr(buf, starts, ends, where), fielddefs, msgtype, "", fields)
+                except _Unsupported:
+                    fields = {}
+                else:
+                    out.update(fields)
+                    return out
+        datas = [buf[a:b].tobytes() for a, b in zip(starts, ends)]
+        from rosbags.serde import SerdeError
+
+        lists: dict[str, list] = {}
+        deser = self.types.typestore.deserialize_cdr
+        for i, d in enumerate(datas):
+            try:
+                msg = deser(d, msgtype)
+            except SerdeError as exc:
+                raise BagCorruptError(self.path, f"message #{i} does not decode as {msgtype}: {exc}", topic) from None
+            _flatten(msg, fielddefs, msgtype, "", lists)
+        if not datas:
+            _flatten_empty(fielddefs, msgtype, "", lists)
+        for key, vals in lists.items():
+            try:
+                arr = np.array(vals)
+                if arr.dtype.kind in "US":
+                    arr = np.array(vals, dtype=object)
+            except ValueError:
+                arr = np.empty(len(vals), dtype=object)
+                arr[:] = vals
+            out[key] = arr
+        return out
+
+
+def _flatten_empty(fielddefs: dict[str, Any], msgtype: str, prefix: str, out: dict[str, list]) -> None:
+    from rosbags.interfaces import Nodetype
+
+    for name, desc in fielddefs[msgtype][1]:
+        if desc[0] == Nodetype.NAME:
+            _flatten_empty(fielddefs, desc[1], prefix + name + ".", out)
+        else:
+            out[prefix + name] = []

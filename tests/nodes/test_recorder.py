@@ -1,0 +1,263 @@
+"""Tests of the recorder node: clean stop on SIGINT/SIGTERM, topic selection, loss report, faults."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+_spec = importlib.util.spec_from_file_location("_bag_writer_tests", Path(__file__).with_name("test_bag_writer.py"))
+bw = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bw)
+
+from gear_rattle_nodes.bag.reader import BagReader  # noqa: E402
+
+pytestmark = [pytest.mark.ros, pytest.mark.integration]
+
+
+def _env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    return env
+
+
+class _Graph:
+    """In-process node (own context) with publishers and an optional status subscriber."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node("test_source", context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.running = True
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while self.running:
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def publisher(self, cls, topic):
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        return self.node.create_publisher(cls, topic, QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE))
+
+    def close(self) -> None:
+        self.running = False
+        self.thread.join(timeout=5)
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+
+
+def _wait(cond, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return cond()
+
+
+def _encoder(i: int):
+    from gear_rattle_msgs.msg import EncoderSample
+
+    m = EncoderSample()
+    m.header.frame_id = "sim" if i % 2 else "rig"
+    m.header.stamp.sec = i // 1000
+    m.sequence = i
+    m.hardware_stamp_ns = 1_000_000 * i
+    m.counts_drive = 4 * i
+    m.drive_angle_rad = 1e-3 * i
+    return m
+
+
+def _publish_1khz(pubs_and_makers, n: int) -> None:
+    t0 = time.monotonic()
+    for i in range(n):
+        target = t0 + i * 1e-3
+        while (now := time.monotonic()) < target:
+            time.sleep(max(0.0, target - now - 2e-4))
+        for pub, make in pubs_and_makers:
+            pub.publish(make(i))
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM])
+def test_record_then_stop_keeps_every_message(tmp_path, stop_signal, ros_domain_id):
+    pytest.importorskip("rclpy")
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import UInt32
+
+    domain = ros_domain_id
+    bag = tmp_path / "rec"
+    # SIGINT run: explicit --topics; SIGTERM run: the default selection (gear_rattle_msgs types only)
+    args = ["--topics", "/seq", "/encoder/sample"] if stop_signal == signal.SIGINT else []
+    g = _Graph(domain)
+    enc_pub = g.publisher(type(_encoder(0)), "/encoder/sample")
+    seq_pub = g.publisher(UInt32, "/seq")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gear_rattle_nodes.recorder", "-o", str(bag), *args],
+        env=_env(domain),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        want = [enc_pub, seq_pub] if stop_signal == signal.SIGINT else [enc_pub]
+        assert _wait(lambda: all(p.get_subscription_count() > 0 for p in want), 30), "recorder did not subscribe"
+        time.sleep(0.3)
+        n = 1000
+        _publish_1khz([(enc_pub, _encoder), (seq_pub, lambda i: UInt32(data=i))], n)
+        if stop_signal == signal.SIGINT:
+            time.sleep(0.3)
+        proc.send_signal(stop_signal)  # SIGTERM right after the burst: the queue must be drained
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        g.close()
+    assert proc.returncode == 0, out
+    assert "complete" in out and f"/encoder/sample [gear_rattle_msgs/msg/EncoderSample]: {n} written" in out, out
+    assert "0 dropped (queue full)" in out and "0 missing (sequence gaps)" in out
+    r = BagReader(bag)
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["relative_file_paths"] == ["rec_0.mcap"] and meta["message_count"] == r.message_count
+    enc = r.topic_arrays("/encoder/sample", "gear_rattle_msgs/msg/EncoderSample")
+    assert np.array_equal(enc["sequence"], np.arange(n))
+    assert np.allclose(enc["drive_angle_rad"], 1e-3 * np.arange(n))
+    stored = [m.data for m in r.raw_messages(["/encoder/sample"])]
+    cls = type(_encoder(0))  # compare decoded messages: CDR padding bytes are not defined
+    assert [deserialize_message(d, cls) for d in stored[:50]] == [_encoder(i) for i in range(50)]
+    if stop_signal == signal.SIGINT:
+        assert np.array_equal(r.topic_arrays("/seq")["data"], np.arange(n))
+    else:
+        assert "/seq" not in r.topics  # not a suite type: not in the default selection
+    hashes = {
+        t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
+        for t in meta["topics_with_message_count"]
+    }
+    assert hashes["/encoder/sample"] == bw.TypeRegistry().type_hash("gear_rattle_msgs/msg/EncoderSample")
+
+
+def test_unwritable_output_is_one_fault_line_exit_2(tmp_path, capsys, ros_domain_id):
+    pytest.importorskip("rclpy")
+    from gear_rattle_nodes import recorder as rec_mod
+
+    (tmp_path / "file").write_text("x")
+    assert rec_mod.main(["-o", str(tmp_path / "file" / "bag")]) == 2
+    faults = [ln for ln in capsys.readouterr().err.splitlines() if "FAULT" in ln]
+    assert len(faults) == 1 and "cannot create bag" in faults[0] and "file/bag" in faults[0]
+    (tmp_path / "exists").mkdir()
+    assert rec_mod.main(["-o", str(tmp_path / "exists")]) == 2
+    faults = [ln for ln in capsys.readouterr().err.splitlines() if "FAULT" in ln]
+    assert len(faults) == 1 and "exists already" in faults[0]
+
+
+def test_disk_full_mid_run_reports_fault_and_keeps_running(tmp_path, monkeypatch, ros_context):
+    pytest.importorskip("rclpy")
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full")
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from gear_rattle_msgs.msg import RigStatus
+    from gear_rattle_nodes import recorder as rec_mod
+    from gear_rattle_nodes.bag import writer as writer_mod
+
+    real_open = open
+    monkeypatch.setattr(
+        writer_mod,
+        "open",
+        lambda p, m="r", **k: real_open("/dev/full", "wb") if m == "xb" else real_open(p, m, **k),
+        raising=False,
+    )
+    rec = rec_mod.Recorder(
+        rec_mod.RecorderOptions(
+            output=tmp_path / "full", topics=("/encoder/sample",), chunk_interval_s=0.05, fsync=False
+        ),
+        context=ros_context,
+    )
+    statuses: list = []
+    src = rclpy.create_node("src", context=ros_context)
+    src.create_subscription(RigStatus, rec_mod.STATUS_TOPIC, statuses.append, 10)
+    pub = src.create_publisher(type(_encoder(0)), "/encoder/sample", 1000)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(rec.node)
+    ex.add_node(src)
+    rec.open()
+
+    def spin_until(cond, timeout):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not cond():
+            ex.spin_once(timeout_sec=0.02)
+        return cond()
+
+    assert spin_until(lambda: pub.get_subscription_count() > 0, 20)
+    for i in range(300):
+        pub.publish(_encoder(i))
+        ex.spin_once(timeout_sec=0.001)
+    assert spin_until(lambda: rec.fault is not None, 10)
+    assert "No space left on device" in rec.fault
+    assert spin_until(lambda: any(s.level == RigStatus.LEVEL_FAULT for s in statuses), 10)
+    fault = next(s for s in statuses if s.level == RigStatus.LEVEL_FAULT)
+    assert fault.node == "recorder" and "No space left on device" in fault.faults[0]
+    for i in range(300, 320):  # still alive, counting what it cannot write
+        pub.publish(_encoder(i))
+    spin_until(lambda: rec.topics["/encoder/sample"].received >= 320, 5)
+    assert rec.close() == 1
+    lost = rec.lost()["/encoder/sample"]
+    assert lost["dropped_fault"] > 0 and lost["written"] + lost["dropped_fault"] == lost["received"]
+    assert "FAULT" in rec.summary_lines()[0]
+    rec.node.destroy_node()
+    src.destroy_node()
+
+
+def test_loss_accounting_queue_overflow_and_sequence_gaps(tmp_path, ros_context):
+    """The callback and writer thread count queue overflow and publication-sequence gaps."""
+    pytest.importorskip("rclpy")
+
+    from gear_rattle_nodes import recorder as rec_mod
+
+    rec = rec_mod.Recorder(
+        rec_mod.RecorderOptions(output=tmp_path / "acc", topics=("/none",), status=False), context=ros_context
+    )
+    rec.open()
+    cid = rec.bag.add_topic("/fake", "std_msgs/msg/UInt32")
+    state = rec_mod._TopicState("/fake", "std_msgs/msg/UInt32", cid)
+    rec.topics["/fake"], rec._by_channel[cid] = state, state
+    callback = rec._make_callback(state)
+    gid = {"implementation_identifier": "x", "data": b"\x01" * 16}
+    for k, pseq in enumerate([1, 2, 5, 6, 7, 10]):  # 3, 4, 8, 9 never arrived
+        info = {
+            "received_timestamp": 1000 + k,
+            "source_timestamp": 900 + k,
+            "publication_sequence_number": pseq,
+            "publisher_gid": gid,
+        }
+        callback(b"\x00\x01\x00\x00" + pseq.to_bytes(4, "little"), info)
+    assert _wait(lambda: state.written == 6, 5)
+    rec.options.max_queue = 0  # from now on every message overflows the queue
+    full = rec._make_callback(state)
+    for k in range(5):
+        full(b"\x00\x01\x00\x00\x00\x00\x00\x00", {"received_timestamp": 2000 + k, "source_timestamp": 0})
+    assert rec.close() == 0
+    lost = rec.lost()["/fake"]
+    assert lost == {"received": 11, "written": 6, "dropped_queue": 5, "dropped_fault": 0, "gaps": 4}
+    assert "6 written, 5 dropped (queue full), 0 lost (fault), 4 missing (sequence gaps)" in rec.summary_lines()[1]
+    from gear_rattle_nodes.bag.reader import BagReader as _R
+
+    arr = _R(tmp_path / "acc").topic_arrays("/fake")
+    assert arr["data"].tolist() == [1, 2, 5, 6, 7, 10] and arr["publish_time_ns"].tolist() == list(range(900, 906))
+    rec.node.destroy_node()
