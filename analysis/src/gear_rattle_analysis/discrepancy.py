@@ -120,7 +120,7 @@ def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
     base = t < run.baseline_s
     fit = dte.fit_eccentricity(th1[base], (th1 - th2)[base], t[base], run.rotation_hz)
     x = dte.dynamic_transmission_error(fit, th1, th2)
-    exc = dte.moving_average(-x)
+    exc = dte.moving_average(-x, dte.smoothing_samples(rig.sample_rate_hz))
     periods = dte.per_period_amplitudes(t, exc, run.forcing_start_s, run.rotation_hz, run.phase_rad,
                                         rig.backlash_rad, end_s=run.end_s)
     mean, se, n = dte.steady_state_mean(periods)

@@ -50,12 +50,20 @@ __all__ = [
     "DEFAULT_BOUNDARY_PHASE_RAD",
     "DEFAULT_TRANSIENT_PERIODS",
     "SMOOTHING_SAMPLES",
+    "SMOOTHING_WINDOW_S",
+    "smoothing_samples",
 ]
 
 TWO_PI = 2.0 * math.pi
 DEFAULT_BOUNDARY_PHASE_RAD = -2.0
 DEFAULT_TRANSIENT_PERIODS = 3
 SMOOTHING_SAMPLES = 12
+SMOOTHING_WINDOW_S = 0.012
+
+
+def smoothing_samples(sample_rate_hz: float) -> int:
+    """Samples in the paper's 0.012 s moving-average window (12 at 1 kHz)."""
+    return max(1, int(round(SMOOTHING_WINDOW_S * sample_rate_hz)))
 
 
 def wrap_angle(angle_rad):

@@ -232,7 +232,7 @@ def predict_run(
     transient_periods: int = dte.DEFAULT_TRANSIENT_PERIODS,
     sample_rate_hz: float | None = None,
     boundary_phase_rad: float = dte.DEFAULT_BOUNDARY_PHASE_RAD,
-    smoothing_samples: int = dte.SMOOTHING_SAMPLES,
+    smoothing_samples: int | None = None,
 ) -> RunPrediction:
     """Simulate the model for one run and measure it with :mod:`gear_rattle_analysis.dte`.
 
@@ -250,7 +250,8 @@ def predict_run(
     x_eq = spec.half_backlash_rad + spec.forcing.mean / spec.kappa if spec.contact_law == "stiff" else spec.half_backlash_rad
     x = np.nan_to_num(res.samples_x, nan=x_eq)
     dte_rad = x - x_eq
-    exc = dte.moving_average(-dte_rad, smoothing_samples)
+    n_smooth = smoothing_samples if smoothing_samples is not None else dte.smoothing_samples(fs)
+    exc = dte.moving_average(-dte_rad, n_smooth)
     t = sample_tau / inp.rotation_hz
     periods = dte.per_period_amplitudes(
         t, exc, 0.0, inp.rotation_hz, boundary_phase_rad, inp.rig.backlash_rad,

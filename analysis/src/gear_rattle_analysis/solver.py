@@ -60,7 +60,7 @@ EVENT_NAMES = {
 # ----------------------------------------------------------------------------------------------
 # Fourier series
 # ----------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FourierSeries:
     """Real Fourier series in tau with fundamental 1: mean + sum_k cos_k cos(2 pi k tau) + sin_k sin(2 pi k tau).
 
@@ -93,6 +93,20 @@ class FourierSeries:
         object.__setattr__(self, "mean", float(self.mean))
         object.__setattr__(self, "cos", c)
         object.__setattr__(self, "sin", s)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, FourierSeries):
+            return NotImplemented
+        n = max(self.n_harmonics, other.n_harmonics)
+        return (
+            self.mean == other.mean
+            and np.array_equal(np.pad(self.cos, (0, n - self.n_harmonics)), np.pad(other.cos, (0, n - other.n_harmonics)))
+            and np.array_equal(np.pad(self.sin, (0, n - self.n_harmonics)), np.pad(other.sin, (0, n - other.n_harmonics)))
+        )
+
+    def __hash__(self) -> int:
+        k = self.highest_harmonic
+        return hash((self.mean, self.cos[:k].tobytes(), self.sin[:k].tobytes()))
 
     @property
     def n_harmonics(self) -> int:
@@ -411,6 +425,7 @@ def _pack(spec: ModelSpec, K: int | None = None) -> tuple[np.ndarray, np.ndarray
         mp[_core.MP_S] = float(spec.loss_perturbation[0])
         mp[_core.MP_V] = float(spec.loss_perturbation[1])
     mp[_core.MP_TOLH] = 1e-12 * beta
+    mp[_core.MP_TOLV] = 1e-12 * max(1.0, abs(m) / delta)
     mp[_core.MP_TOLR] = 1e-12 * (abs(m) + float(np.sum(np.abs(coef[7]))) + float(np.sum(np.abs(coef[8]))))
     k_eff = max(
         1,

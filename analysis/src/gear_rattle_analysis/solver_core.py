@@ -74,7 +74,8 @@ MP_DTCON = 22
 MP_HASGP = 23
 MP_HASGN = 24
 MP_SUMW1 = 25  # sum_k w_k |X_pos,k|: bound on the particular part of x' in positive contact
-MP_N = 26
+MP_TOLV = 26  # noise tolerance of event-function derivatives at a segment start
+MP_N = 27
 
 TWO_PI = 2.0 * math.pi
 
@@ -302,7 +303,9 @@ def _crossing(reg, j, ta, tb, ga, gda, gdda, gb, gdb, tol, seg, coef, mp, buf, e
     """
     idx = 3 + 3 * j
     # g(ta) >= 0 only at a segment start on the boundary just crossed: the sign after ta is sign(g'(ta))
-    start_out = ga >= 0.0 and gda > 0.0
+    # (g'(ta) must exceed a noise tolerance: after a loss of contact from the stuck state g, g' and
+    # g'' all vanish at ta and the rounding of g'(ta) must not count as leaving)
+    start_out = ga >= 0.0 and gda > mp[MP_TOLV]
     if start_out:
         return ta
     fa = -1.0  # sign of g just after ta
