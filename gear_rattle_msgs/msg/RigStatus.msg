@@ -1,0 +1,29 @@
+# Health of one node / driver of the rig suite, published periodically and on change.
+
+uint8 LEVEL_OK=0     # all fine
+uint8 LEVEL_WARN=1   # degraded (e.g. sequence gaps, rejected datagrams), still running
+uint8 LEVEL_FAULT=2  # stopped or unsafe, see faults
+
+# header.stamp: time of the status [s, ns].
+std_msgs/Header header
+
+# Overall level, one of the LEVEL_* constants above [enum].
+uint8 level
+
+# Name of the node (or driver) reporting [text].
+string node
+
+# Active faults / warnings, one short text each; empty when level == LEVEL_OK [text].
+string[] faults
+
+# Datagrams from the I/O controller accepted (valid checksum, in sequence) since start [1].
+uint64 datagrams_accepted
+
+# Datagrams rejected (bad checksum, malformed, stale) since start [1].
+uint64 datagrams_rejected
+
+# Number of gaps found in the sample sequence numbers since start [1].
+uint64 sequence_gaps
+
+# Free-form detail (e.g. driver endpoint, last error) [text].
+string detail
