@@ -90,7 +90,7 @@ def test_baseline_shows_eccentricity_sinusoid_from_geometry():
     assert abs(amp - a_geo) < RES / 4
     assert abs(amp * math.sin(ph) - a_geo * math.sin(d_geo)) < RES / 4
     assert abs(amp * math.cos(ph) - a_geo * math.cos(d_geo)) < RES / 4
-    assert abs(c0 - (BETA + 0.007 * W / 259.3)) < RES
+    assert abs(c0 - (BETA + 0.007 * W / CFG.model.contact_stiffness_nm_per_rad)) < RES
 
 
 @pytest.mark.parametrize("eps,disconnects", [(0.43, True), (0.30, False)])
@@ -227,7 +227,8 @@ def test_tooth_errors_show_in_baseline_relative_angle():
     coef = np.linalg.lstsq(x, resid, rcond=None)[0]
     meas = coef[: len(k)] - 1j * coef[len(k) :]
     w = k * W
-    kk, cc, ii, cv = 259.3, 0.185, CFG.rig.driven_inertia_kgm2, 0.007
+    kk, cc = CFG.model.contact_stiffness_nm_per_rad, CFG.model.contact_damping_nms_per_rad
+    ii, cv = CFG.rig.driven_inertia_kgm2, 0.007
     pred = (c[k] - 1j * s[k]) * (kk + 1j * cc * w) / (kk - ii * w**2 + 1j * (cv + cc) * w)
     assert np.sqrt(np.sum(np.abs(meas - pred) ** 2)) < 0.1 * np.sqrt(np.sum(np.abs(pred) ** 2))
 

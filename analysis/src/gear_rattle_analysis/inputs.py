@@ -57,15 +57,28 @@ def runs_from_runset(path: Path) -> Measurements:
     return Measurements(rs.rig, runs, str(path), getattr(rs, "description", ""))
 
 
-def _segments_from_setpoints(stamps_s: np.ndarray, segment: np.ndarray, run_ids: list[str]):
-    """Per run id: first time of each segment (1 baseline, 2 ramp, 3 forcing) and the run's end."""
+def _segments_from_setpoints(stamps_s: np.ndarray, segment: np.ndarray, run_ids: np.ndarray) -> dict[str, dict]:
+    """Per run id: first time of each segment (1 baseline, 2 ramp, 3 forcing) and the run's last time.
+
+    Vectorised over the (1 kHz) setpoint stream: runs are contiguous blocks of equal run id.
+    """
     out: dict[str, dict] = {}
-    for t, seg, rid in zip(stamps_s, segment, run_ids, strict=True):
+    if stamps_s.size == 0:
+        return out
+    change = np.nonzero(run_ids[1:] != run_ids[:-1])[0] + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [stamps_s.size]])
+    for i0, i1 in zip(starts, ends, strict=True):
+        rid = str(run_ids[i0])
         if not rid:
             continue
-        d = out.setdefault(rid, {"start": {}, "end": t})
-        d["start"].setdefault(int(seg), t)
-        d["end"] = t
+        seg = segment[i0:i1]
+        d = out.setdefault(rid, {"start": {}, "end": float(stamps_s[i1 - 1])})
+        d["end"] = float(stamps_s[i1 - 1])
+        for code in (1, 2, 3):
+            hit = np.nonzero(seg == code)[0]
+            if hit.size:
+                d["start"].setdefault(code, float(stamps_s[i0 + hit[0]]))
     return out
 
 
@@ -102,14 +115,19 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
         return np.asarray(arr["header.stamp.sec"], dtype=float) + 1e-9 * np.asarray(arr["header.stamp.nanosec"], dtype=float)
 
     t_enc = stamps(enc)
-    th1 = np.asarray(enc["drive_angle_rad"], dtype=float)
-    th2 = np.asarray(enc["driven_angle_rad"], dtype=float)
+    order_enc = np.argsort(t_enc, kind="stable")
+    t_enc = t_enc[order_enc]
+    th1 = np.asarray(enc["drive_angle_rad"], dtype=float)[order_enc]
+    th2 = np.asarray(enc["driven_angle_rad"], dtype=float)[order_enc]
     t_sp = stamps(sp)
     order = np.argsort(t_sp, kind="stable")
     t_sp = t_sp[order]
     seg = np.asarray(sp["segment"])[order]
-    rids = [str(r) for r in np.asarray(sp["run_id"], dtype=object)[order]]
+    rids = np.asarray(sp["run_id"], dtype=object)[order]
     segs = _segments_from_setpoints(t_sp, seg, rids)
+    eps_all = np.asarray(sp["eps_rad"], dtype=float)[order]
+    phase_all = np.asarray(sp["phase_rad"], dtype=float)[order]
+    rot_all = np.asarray(sp["rotation_hz"], dtype=float)[order]
     runs = []
     for rid, d in segs.items():
         starts = d["start"]
@@ -118,14 +136,12 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
         t0 = starts[1]
         ramp0 = starts.get(2, starts[3])
         i = min(int(np.searchsorted(t_sp, starts[3])), t_sp.size - 1)
-        eps = float(np.asarray(sp["eps_rad"])[order][i])
-        phase = float(np.asarray(sp["phase_rad"])[order][i])
-        rot = float(np.asarray(sp["rotation_hz"])[order][i])
-        sel = (t_enc >= t0) & (t_enc <= d["end"])
-        if sel.sum() < 100:
+        eps, phase, rot = float(eps_all[i]), float(phase_all[i]), float(rot_all[i])
+        j0, j1 = np.searchsorted(t_enc, [t0, d["end"]], side="left")
+        if j1 - j0 < 100:
             continue
         runs.append(MeasuredRun(rid, eps, phase, rot, ramp0 - t0, starts[3] - ramp0, d["end"] - starts[3],
-                                t_enc[sel] - t0, th1[sel], th2[sel]))
+                                t_enc[j0:j1] - t0, th1[j0:j1], th2[j0:j1]))
     if not runs:
         raise InputError(str(path), "topic", ENCODER_TOPIC, "no complete run (baseline and forcing) in the bag")
     return Measurements(rig, runs, str(path))
