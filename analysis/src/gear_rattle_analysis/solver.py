@@ -100,8 +100,12 @@ class FourierSeries:
         n = max(self.n_harmonics, other.n_harmonics)
         return (
             self.mean == other.mean
-            and np.array_equal(np.pad(self.cos, (0, n - self.n_harmonics)), np.pad(other.cos, (0, n - other.n_harmonics)))
-            and np.array_equal(np.pad(self.sin, (0, n - self.n_harmonics)), np.pad(other.sin, (0, n - other.n_harmonics)))
+            and np.array_equal(
+                np.pad(self.cos, (0, n - self.n_harmonics)), np.pad(other.cos, (0, n - other.n_harmonics))
+            )
+            and np.array_equal(
+                np.pad(self.sin, (0, n - self.n_harmonics)), np.pad(other.sin, (0, n - other.n_harmonics))
+            )
         )
 
     def __hash__(self) -> int:
@@ -166,12 +170,20 @@ def paper_forcing(delta: float, H: float, J_rad: float) -> FourierSeries:
     -------
     FourierSeries
         mean = 2 pi delta, cos_1 = H cos J, sin_1 = -H sin J (from cos(a + J) = cos a cos J - sin a sin J).
+
+    Notes
+    -----
+    Checked against direct evaluation of Eq. 43's right-hand side in ``test_paper_forcing_matches_eq43``.
     """
     return FourierSeries(2.0 * np.pi * delta, [H * math.cos(J_rad)], [-H * math.sin(J_rad)])
 
 
 def critical_forcing(delta: float) -> float:
-    """H_crit = 2 pi delta (Eq. 48, kappa -> infinity limit of Eq. 47)."""
+    """H_crit = 2 pi delta (Eq. 48, the kappa -> infinity limit of Eq. 47).
+
+    Below it the contact force f = 2 pi delta + H cos(2 pi tau + J) of Eq. 49 never changes sign
+    (Eq. 61 has no solution); checked by the permanent-contact tests of ``test_solver.py``.
+    """
     return 2.0 * np.pi * delta
 
 
@@ -264,6 +276,11 @@ class ModelSpec:
     stick_velocity : float
         Impact law: an impact whose rebound relative speed is below this value ends the Zeno
         chatter sequence and the gear sticks (if the contact force holds), rad per unit tau.
+
+    Notes
+    -----
+    Implements the parameters of Eqs. 36, 43, 49-50 and 67.  Validation (delta > 0, zero-mean
+    boundaries, restitution in [0, 1]) is checked in ``test_invalid_spec_rejected``.
     """
 
     delta: float
@@ -696,6 +713,11 @@ def simulate_reference(
     -------
     SimulationResult
         ``n_steps`` holds the number of right-hand-side evaluations.
+
+    Notes
+    -----
+    Implements Eq. 43 / Eqs. 49-50 / Eq. 67 by numerical integration.  Cross-checked against
+    :func:`simulate` (agreement 1e-10 to 1e-15 rad over two periods, ``test_solver.py``).
     """
     from scipy.integrate import solve_ivp
     from scipy.optimize import brentq

@@ -2,8 +2,9 @@
 
 Everything here is non-dimensional (time tau = Omega t, displacement x in rad).  The public,
 documented API lives in :mod:`gear_rattle_analysis.solver`; this module holds the compiled
-kernels only.  The layout of the packed arrays is documented in :func:`pack_model`'s caller
-(``solver._pack``) and in ``docs/solver.md``.
+kernels only.  The packed arrays are built by ``solver._pack`` (closed-form coefficients of
+every region, see below and ``docs/solver.md``).  Every kernel was checked against scipy
+``solve_ivp`` through ``solver.simulate`` (``tests/analysis/test_solver.py``).
 
 Regions (codes)
 ---------------
@@ -690,8 +691,24 @@ def batch_kernel(mp_all, coef_all, n_periods, tau0, max_events, amp_all, far_all
         lt = np.zeros(0)
         cnt = np.zeros(5, dtype=np.int64)
         simulate_kernel(
-            mp_all[i], coef_all[i], n_periods, tau0, 0, 0.0, 0.0, samp, max_events, amp, far, minx, sx, sv, evt, evk,
-            lt, cnt,
+            mp_all[i],
+            coef_all[i],
+            n_periods,
+            tau0,
+            0,
+            0.0,
+            0.0,
+            samp,
+            max_events,
+            amp,
+            far,
+            minx,
+            sx,
+            sv,
+            evt,
+            evk,
+            lt,
+            cnt,
         )
         amp_all[i, :] = amp
         far_all[i, :] = far
