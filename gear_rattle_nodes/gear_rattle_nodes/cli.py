@@ -26,22 +26,28 @@ def _module_exists(name: str) -> bool:
 
 #: subcommand -> "module:function".  Register only commands whose module exists.
 COMMANDS: dict[str, str] = {
-    # Replaced by the real demo (simulated rig + node graph) once gear_rattle_nodes.demo exists.
-    "demo": (
-        "gear_rattle_nodes.demo:main"
-        if _module_exists("gear_rattle_nodes.demo")
-        else "gear_rattle_nodes.cli:foundation_demo"
-    ),
+    "demo": "gear_rattle_nodes.demo:main",
+    "launch": "gear_rattle_nodes.launcher:main",
+    "sweep": "gear_rattle_nodes.sweep:main",
+    "record": "gear_rattle_nodes.recorder:main",
+    "play": "gear_rattle_nodes.player:main",
+    "bag": "gear_rattle_nodes.bag:main",
+    "sim-rig": "gear_rattle_nodes.hardware.sim_controller:main",
+    "foundation-demo": "gear_rattle_nodes.cli:foundation_demo",
 }
 
 #: subcommand -> one line of help.
 HELP: dict[str, str] = {
-    "demo": (
-        "run the main job on the simulated rig"
-        if _module_exists("gear_rattle_nodes.demo")
-        else "foundation demo: publish/receive one message of every gear_rattle_msgs topic type, write them to an MCAP bag"
-    ),
+    "demo": "the main job: launch the suite on the simulated rig (lockstep), run a small sweep, record it, draw the map",
+    "launch": "launch CONFIG.yaml: start the node processes (simulated rig by default), Ctrl-C stops the motor first",
+    "sweep": "run an amplitude x phase sweep on a running graph (action client) and record it",
+    "record": "record suite topics to a rosbag2 MCAP bag (-o BAG, --topics, --all)",
+    "play": "play BAG into the graph with /clock (--rate, --topics, --start-offset-s, --loop)",
+    "bag": "bag info BAG | bag recover BAG: summarise a bag, rebuild one after a crash",
+    "sim-rig": "run the simulated rig's I/O controller process (UDP, lockstep or real time)",
+    "foundation-demo": "publish/receive one message of every gear_rattle_msgs type and write them to an MCAP bag",
 }
+# (map and analyse are the analysis commands: ./rattle dispatches them to gear_rattle_analysis.cli)
 
 
 def _resolve(target: str):

@@ -240,3 +240,18 @@ def test_eq67_perturbation_brackets():
         pos = theory.closed_form_amplitude(h, 0.0, delta, beta, (1e-3, +0.06))
         assert neg > base
         assert pos < neg
+
+
+def test_closed_form_amplitude_equals_solver_first_disconnection():
+    """Eq. 66 against the exact event-driven solver (impact law, starting stuck on the flank)."""
+    from gear_rattle_analysis.solver import ModelSpec, paper_forcing, simulate
+
+    delta, beta = 2.7, 0.015
+    for ratio in (1.02, 1.05, 1.08):
+        h = ratio * TWO_PI * delta
+        j = 0.4
+        spec = ModelSpec(delta, beta, paper_forcing(delta, h, j), "impact", restitution=0.7)
+        tl = theory.contact_loss_tau(h, j, delta)
+        res = simulate(spec, 2, tau0=tl - 0.2)
+        first = float(res.amplitudes_rad[0])
+        assert first == pytest.approx(theory.closed_form_amplitude(h, j, delta, beta), rel=1e-6, abs=1e-9)

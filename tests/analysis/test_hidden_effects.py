@@ -46,4 +46,4 @@ def test_hidden_effect_is_found(effect, seed, tmp_path):
     else:
         assert got == pytest.approx(expected, rel=TOLERANCE[effect]), msg
     held = [r for r in report["runs"] if r["held_out"]]
-    assert len(held) == len(report["runs"]) == 15
+    assert len(held) == len(report["runs"]) == 20

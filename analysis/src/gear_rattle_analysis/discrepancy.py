@@ -473,10 +473,10 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
                f"{np.median(sigmas):.1f} sigma above noise, strongest at harmonic {int(np.median(k_peak)) if k_peak else 0}"
                f" per revolution ({rig.teeth} teeth)"))
 
-    # The extension is the paper's own (Section 7, Eq. 67): contact is lost at beta - S with a
-    # relative velocity V (impact law), S and V identified per fold on the training runs from a grid
-    # scaled by the measured STE (S up to 5x its RMS, V up to 6x RMS x mesh frequency), so the
-    # perturbation stays within what the measured tooth errors make plausible.  The measured STE
+    # The extension is the paper's own (Section 7, Eq. 67): contact is lost with a relative velocity
+    # V away from the flank (impact law, S = 0), V identified per fold on the training runs from a
+    # grid scaled by the measured STE (up to 6x its RMS x the mesh frequency), so the perturbation
+    # stays within what the measured tooth errors make plausible.  The measured STE
     # profile itself as the contact boundary (RunModelInputs.tooth_profile) was tried first: with a
     # drive that is not a pure displacement source (servo compliance at the mesh frequency, as on
     # the simulated rig) it mispredicted individual runs by up to 10 mrad, so it is reported as
@@ -494,7 +494,9 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
 
     tooth_choice: dict[int, tuple[float, float]] = {}
     if sig_t:
-        grid = [(s_ * rms_med, -v_ * v_scale) for s_ in (0.0, 2.0, 5.0) for v_ in (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)]
+        # one parameter (V, with S = 0): with a handful of informative runs per fold a two-parameter
+        # (S, V) grid over-fitted (held-out gain 0.10 against 0.31 for the best single V on one data set)
+        grid = [(0.0, -v_ * v_scale) for v_ in (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)]
         for f in (0, 1):
             errs = [train_error(sv, by_fold[f]) for sv in grid]
             tooth_choice[f] = grid[int(np.argmin(errs))]
