@@ -1,0 +1,87 @@
+# Launch config: the node suite on the REAL rig (embedded I/O controller over the GRIO UDP protocol).
+#   ./rattle launch gear_rattle_nodes/config/real_rig.yaml --set controller_host=192.168.10.2 [--set ...]
+# Same nodes as the simulated rig; no sim_controller, no /clock: every node runs on the wall clock and
+# the encoder bridge maps the controller's hardware stamps onto ROS time (stamp_source: synced).
+launch:
+  name: real_rig
+  use_sim_time: false
+  motor_stop_timeout_s: 1.0     # Ctrl-C: the servo process writes zero torque (motor disabled) first
+  stop_timeout_s: 8.0
+  safe_stop:                    # last resort if the servo process is dead: zero torque straight to the controller
+    controller_host: ${controller_host}
+    controller_port: ${controller_port}
+    pc_host: ${pc_host}
+    pc_port: ${pc_port}
+
+variables:
+  controller_host: 192.168.10.2   # the rig's I/O controller (a parameter: --set controller_host=...)
+  controller_port: 17400
+  pc_host: 0.0.0.0                # local address the bridge binds (the rig network interface)
+  pc_port: 17401
+  rig_file: ${repo_root}/rigs/seed_rig.yaml
+  watchdog_timeout_s: 0.005       # 5 control periods without a fresh sample while driving -> latched fault
+  bag: bags/rig_${stamp}
+  baseline_s: 20.0                # the seed's protocol: 20 s unforced baseline, then 60 s of forcing
+  ramp_s: 2.0
+  forcing_s: 60.0
+
+processes:
+  - name: recorder
+    module: gear_rattle_nodes.recorder
+    args: [-o, "${bag}", --qos-depth, "20000", --topics, /encoder/sample, /servo/command, /forcing/plan,
+           /analysis/eccentricity, /analysis/measurement, /analysis/prediction, /encoder/status, /servo/status]
+    ros_args: false
+    critical: true
+  - name: servo
+    module: gear_rattle_nodes.servo_process
+    nodes: [encoder_bridge, pd_servo]
+    critical: true
+    motor: true
+  - name: forcing
+    module: gear_rattle_nodes.forcing_generator
+    nodes: [forcing_generator]
+    critical: true
+  - name: analyser
+    module: gear_rattle_nodes.analyser
+    critical: false
+  - name: predictor
+    module: gear_rattle_nodes.predictor
+    critical: false
+
+parameters:
+  encoder_bridge:
+    ros__parameters:
+      driver: udp
+      controller_host: ${controller_host}
+      controller_port: ${controller_port}
+      local_host: ${pc_host}
+      local_port: ${pc_port}
+      counts_per_rev: 40000
+      stamp_source: synced        # hardware stamp + min(receipt - hardware) over a sliding window
+      frame_id: rig
+      reliable_streams: false     # real time: best effort keep-last. A reliable Fast DDS writer can block (up to
+                                  # max_blocking_time) when a reader falls behind: never on the 1 kHz loop
+      stream_depth: 1000
+  pd_servo:
+    ros__parameters:
+      rig_file: ${rig_file}
+      watchdog_timeout_s: ${watchdog_timeout_s}
+      reliable_streams: false
+      stream_depth: 1000
+  forcing_generator:
+    ros__parameters:
+      rig_file: ${rig_file}
+      rotation_hz: 1.0
+      baseline_s: ${baseline_s}
+      ramp_s: ${ramp_s}
+      forcing_s: ${forcing_s}
+      spinup_s: 2.0
+      rampdown_s: 2.0
+  analyser:
+    ros__parameters:
+      rig_file: ${rig_file}
+      reliable_streams: false
+      stream_depth: 5000
+  predictor:
+    ros__parameters:
+      rig_file: ${rig_file}

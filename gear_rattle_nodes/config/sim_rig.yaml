@@ -1,0 +1,111 @@
+# Launch config: the node suite on the SIMULATED rig (sim_controller, lockstep, sim time).
+#   ./rattle launch gear_rattle_nodes/config/sim_rig.yaml [--set NAME=VALUE ...]
+# Blocks: launch (launcher settings), variables (${NAME} substitutions, overridable with --set;
+# "auto_port" = a free UDP port), processes (one per OS process), parameters (a ROS parameter
+# file: node_name: ros__parameters: ...; the launcher hands each process the sections of its nodes).
+launch:
+  name: sim_rig
+  use_sim_time: true            # every node runs on /clock, published by the simulated rig
+  motor_stop_timeout_s: 2.0     # Ctrl-C: the servo process gets this long to write zero torque
+  drain_s: 4.0                  # then the observers get this long to work through their queues
+  stop_timeout_s: 8.0           # then the rest (the recorder closes its bag)
+  safe_stop:                    # last resort if the servo process is dead: zero torque straight to the rig
+    controller_host: 127.0.0.1
+    controller_port: ${controller_port}
+    pc_host: 127.0.0.1
+    pc_port: ${bridge_port}
+
+variables:
+  rig_file: ${repo_root}/rigs/seed_rig.yaml
+  controller_port: auto_port    # the simulated controller's UDP port
+  bridge_port: auto_port        # the encoder bridge's UDP port (the rig PC side)
+  clock_mode: lockstep          # lockstep (as fast as possible, deterministic) | realtime (1 kHz wall clock)
+  clock_every: 20               # /clock every N control periods (20 ms of sim time)
+  stamp_source: hardware        # lockstep: ROS time of a sample = its hardware stamp = /clock
+  watchdog_timeout_s: 1.0       # lockstep: wall-clock watchdog (the graph may pause); realtime: 0.005
+  reliable_streams: true        # lockstep: reliable 1 kHz streams, nothing lost to the recorder
+  flow_control_topic: /recorder/status   # "" switches the lockstep back-pressure off
+  seed: 0
+  bag: bags/sim_${stamp}           # the recorder refuses an existing bag: one per launch
+  baseline_s: 20.0
+  ramp_s: 2.0
+  forcing_s: 60.0
+
+processes:
+  - name: sim_rig
+    module: gear_rattle_nodes.hardware.sim_controller
+    args: [--rig, "${rig_file}", --listen, "127.0.0.1:${controller_port}", --peer, "127.0.0.1:${bridge_port}",
+           --clock-mode, "${clock_mode}", --publish-clock, --clock-every, "${clock_every}", --seed, "${seed}"]
+    ros_args: false
+    critical: true
+    last: true                  # stops after everything else
+  - name: recorder
+    module: gear_rattle_nodes.recorder
+    args: [-o, "${bag}", --use-sim-time, --qos-depth, "20000", --topics, /encoder/sample, /servo/command,
+           /servo/setpoint, /forcing/plan, /analysis/eccentricity, /analysis/measurement, /analysis/prediction,
+           /encoder/status, /servo/status]
+    ros_args: false
+    critical: true
+  - name: servo
+    module: gear_rattle_nodes.servo_process
+    nodes: [encoder_bridge, pd_servo]
+    critical: true
+    motor: true                 # stopped first on Ctrl-C or a critical death
+  - name: forcing
+    module: gear_rattle_nodes.forcing_generator
+    nodes: [forcing_generator]
+    critical: true
+  - name: analyser
+    module: gear_rattle_nodes.analyser
+    critical: false
+  - name: predictor
+    module: gear_rattle_nodes.predictor
+    critical: false
+
+parameters:
+  encoder_bridge:
+    ros__parameters:
+      use_sim_time: false       # stamps come from the controller's hardware clock (= /clock in lockstep);
+                                # no /clock subscription waking the 1 kHz process
+      driver: udp
+      controller_host: 127.0.0.1
+      controller_port: ${controller_port}
+      local_host: 127.0.0.1
+      local_port: ${bridge_port}
+      counts_per_rev: 40000
+      stamp_source: ${stamp_source}
+      frame_id: sim
+      reliable_streams: ${reliable_streams}
+      stream_depth: 20000
+  pd_servo:
+    ros__parameters:
+      use_sim_time: false       # see encoder_bridge
+      rig_file: ${rig_file}
+      watchdog_timeout_s: ${watchdog_timeout_s}
+      reliable_streams: ${reliable_streams}
+      stream_depth: 20000
+      # lockstep: hold the rig while the recorder is more than 2000 messages behind, so that the
+      # bag is complete (a reader lagging more than stream_depth would lose the oldest samples)
+      flow_control_status_topic: ${flow_control_topic}
+      flow_control_max_lag: 2000
+  forcing_generator:
+    ros__parameters:
+      rig_file: ${rig_file}
+      rotation_hz: 1.0
+      baseline_s: ${baseline_s}
+      ramp_s: ${ramp_s}
+      forcing_s: ${forcing_s}
+      spinup_s: 2.0
+      rampdown_s: 2.0
+      eps_values_rad: [0.39, 0.40, 0.41, 0.42, 0.43, 0.44, 0.45, 0.46]
+      phase_values_rad: [0.0, 0.7854, 1.5708, 2.3562, 3.1416, 3.9270, 4.7124, 5.4978]
+  analyser:
+    ros__parameters:
+      rig_file: ${rig_file}
+      baseline_skip_s: 1.0
+      reliable_streams: ${reliable_streams}
+      stream_depth: 20000
+  predictor:
+    ros__parameters:
+      rig_file: ${rig_file}
+      n_steady_periods: 30

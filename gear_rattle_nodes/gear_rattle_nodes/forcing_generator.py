@@ -1,0 +1,648 @@
+"""forcing_generator node: run protocol and sweep schedule of the drive motion (seed Eq. 1).
+
+The node owns *what* the drive does and *when*; it does not stream setpoints at 1 kHz.  A run
+(``~/set_forcing``) or a sweep (``~/run_sweep`` action) becomes one :class:`ForcingPlan`, a
+timeline in ROS time (sim time in lockstep)::
+
+    [spin-up] run 0 (baseline, ramp, forcing) [ramp-down] run 1 ... [ramp-down] [spin-down] idle
+
+published once (reliable, transient local) on ``/forcing/plan`` as JSON.  The servo process
+evaluates the plan locally at each encoder sample's time, so nothing crosses a process boundary
+at 1 kHz (docs/nodes.md, "servo path").  Run k follows Eq. 1 in its own clock
+``tau = t - T_k``: ``theta1 = Theta_k + 2 pi Omega tau + eps(tau) cos(2 pi Omega tau + phi_k)``
+(``gear_rattle_analysis.motion.RunSchedule``); the offsets ``Theta_k`` keep the gross rotation
+continuous, the ramp-down (eps back to 0 over ``rampdown_s``) keeps the angle continuous between
+runs, the spin-up / spin-down are the cosine-smoothed profile of ``RunSchedule.spinup_s``.
+
+Limits (amplitude, rotation rate, peak acceleration: ``motion.validate_limits``) are checked
+for every service request, action goal and parameter update; parameter updates are validated
+as a whole (the default run built from all the new values must pass).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gear_rattle_analysis.motion import (
+    BASELINE,
+    DONE,
+    FORCING,
+    IDLE,
+    RAMP,
+    SPINUP,
+    MotionError,
+    RunSchedule,
+    SweepSchedule,
+    run_id_for,
+    validate_limits,
+)
+
+__all__ = ["ForcingPlan", "PlanSetpoint", "SetpointCache", "ForcingGenerator", "main", "SEGMENT_TEXT"]
+
+SEGMENT_TEXT = {IDLE: "idle", BASELINE: "baseline", RAMP: "ramp", FORCING: "forcing", SPINUP: "spinup", DONE: "done"}
+"""Segment names as in the RunSweep feedback (spin-up / ramp-down / spin-down report 'spinup' / 'done')."""
+
+TWO_PI = 2.0 * math.pi
+
+
+# ============================================================================ the plan (no ROS)
+@dataclass(frozen=True)
+class PlanSetpoint:
+    """The commanded motion at one time, relative to the plan's angle origin ``theta0``."""
+
+    angle_rad: float
+    velocity_rad_per_s: float
+    acceleration_rad_per_s2: float
+    eps_now_rad: float
+    segment: int
+    run_index: int  # -1 outside runs
+    segment_time_s: float
+
+
+@dataclass(frozen=True)
+class ForcingPlan:
+    """A timeline of runs in ROS time; see the module docstring.
+
+    ``start_time_ns`` is the ROS time of the plan's t = 0 (beginning of the spin-up).
+    """
+
+    plan_id: str
+    start_time_ns: int
+    runs: tuple[RunSchedule, ...]
+    spinup_s: float = 2.0
+    rampdown_s: float = 2.0
+    cancel_after_run: int | None = None  # runs after this index are dropped (cancel)
+    _starts: tuple[float, ...] = field(init=False, repr=False, default=())
+    _theta: tuple[float, ...] = field(init=False, repr=False, default=())
+
+    def __post_init__(self) -> None:
+        if not self.runs:
+            raise MotionError("runs", [], "a plan needs at least one run")
+        rates = {r.rotation_hz for r in self.runs}
+        if len(rates) != 1:
+            raise MotionError("rotation_hz", sorted(rates), "all runs of a plan share one rotation rate")
+        for r in self.runs:
+            if r.spinup_s != 0.0:
+                raise MotionError("spinup_s", r.spinup_s, "runs of a plan have no spin-up of their own")
+        for name in ("spinup_s", "rampdown_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and 0.0 <= v <= 1e4):
+                raise MotionError(name, v, "expected a duration in [0, 1e4] s")
+        w = self.omega_rad_per_s
+        starts, theta = [], []
+        t, th = float(self.spinup_s), 0.5 * w * self.spinup_s
+        for r in self.runs:
+            starts.append(t)
+            theta.append(th)
+            t += r.end_s + self.rampdown_s
+            th += w * (r.end_s + self.rampdown_s)
+        object.__setattr__(self, "_starts", tuple(starts))
+        object.__setattr__(self, "_theta", tuple(theta))
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_sweep(cls, plan_id: str, start_time_ns: int, sweep: SweepSchedule, rampdown_s: float) -> ForcingPlan:
+        return cls(plan_id, int(start_time_ns), tuple(sweep.runs), float(sweep.spinup_s), float(rampdown_s))
+
+    def to_json(self) -> str:
+        return json.dumps(
+            {
+                "format": "gear-rattle-plan/1",
+                "plan_id": self.plan_id,
+                "start_time_ns": int(self.start_time_ns),
+                "spinup_s": self.spinup_s,
+                "rampdown_s": self.rampdown_s,
+                "cancel_after_run": self.cancel_after_run,
+                "runs": [
+                    {
+                        "run_id": r.run_id,
+                        "eps_rad": r.eps_rad,
+                        "phase_rad": r.phase_rad,
+                        "rotation_hz": r.rotation_hz,
+                        "baseline_s": r.baseline_s,
+                        "ramp_s": r.ramp_s,
+                        "forcing_s": r.forcing_s,
+                    }
+                    for r in self.runs
+                ],
+            }
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> ForcingPlan:
+        d = json.loads(text)
+        if d.get("format") != "gear-rattle-plan/1":
+            raise MotionError("format", d.get("format"), "expected 'gear-rattle-plan/1'")
+        runs = tuple(
+            RunSchedule(
+                r["eps_rad"], r["phase_rad"], r["rotation_hz"], r["baseline_s"], r["ramp_s"], r["forcing_s"], r["run_id"]
+            )
+            for r in d["runs"]
+        )
+        return cls(d["plan_id"], int(d["start_time_ns"]), runs, d["spinup_s"], d["rampdown_s"], d.get("cancel_after_run"))
+
+    def cancelled(self, after_run: int) -> ForcingPlan:
+        """The same plan ending after run ``after_run`` (its ramp-down, then the spin-down)."""
+        after_run = max(0, min(after_run, len(self.runs) - 1))
+        return ForcingPlan(self.plan_id, self.start_time_ns, self.runs, self.spinup_s, self.rampdown_s, after_run)
+
+    # ------------------------------------------------------------------ timeline [s since start]
+    @property
+    def omega_rad_per_s(self) -> float:
+        return TWO_PI * self.runs[0].rotation_hz
+
+    @property
+    def rotation_hz(self) -> float:
+        return self.runs[0].rotation_hz
+
+    @property
+    def active_runs(self) -> int:
+        return len(self.runs) if self.cancel_after_run is None else self.cancel_after_run + 1
+
+    def run_start_s(self, k: int) -> float:
+        """Start of run k (its Eq. 1 clock's tau = 0) [s since plan start]."""
+        return self._starts[k]
+
+    def run_start_ns(self, k: int) -> int:
+        return self.start_time_ns + int(round(self._starts[k] * 1e9))
+
+    @property
+    def spindown_start_s(self) -> float:
+        k = self.active_runs - 1
+        return self._starts[k] + self.runs[k].end_s + self.rampdown_s
+
+    @property
+    def end_s(self) -> float:
+        return self.spindown_start_s + self.spinup_s
+
+    @property
+    def end_time_ns(self) -> int:
+        return self.start_time_ns + int(round(self.end_s * 1e9))
+
+    def locate(self, t_s: float) -> tuple[int, int, float]:
+        """(segment, run index or -1, time in segment [s]) at ``t_s`` [s since plan start]."""
+        if t_s < 0.0:
+            return IDLE, -1, 0.0
+        if t_s < self.spinup_s:
+            return SPINUP, -1, t_s
+        if t_s >= self.spindown_start_s:
+            if t_s < self.end_s:
+                return DONE, -1, t_s - self.spindown_start_s
+            return IDLE, -1, t_s - self.end_s
+        k = int(np.searchsorted(self._starts[: self.active_runs], t_s, side="right")) - 1
+        k = max(k, 0)
+        r = self.runs[k]
+        tau = t_s - self._starts[k]
+        seg = int(r.segment_at(tau))
+        bounds = {BASELINE: 0.0, RAMP: r.ramp_start_s, FORCING: r.forcing_start_s, DONE: r.end_s}
+        return seg, k, tau - bounds.get(seg, 0.0)
+
+    def setpoints(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Vectorised (angle, velocity, acceleration, eps_now, segment) at times ``t_s`` [s since plan start].
+
+        Angles are relative to the plan's angle origin (the drive angle at the plan's start).
+        """
+        t = np.asarray(t_s, dtype=float)
+        ang = np.zeros_like(t)
+        vel = np.zeros_like(t)
+        acc = np.zeros_like(t)
+        eps = np.zeros_like(t)
+        seg = np.full(t.shape, IDLE, dtype=np.int64)
+        w = self.omega_rad_per_s
+        ts = self.spinup_s
+        # spin-up and spin-down (the RunSchedule spin-up profile, mirrored for the spin-down)
+        spin = RunSchedule(0.0, 0.0, self.rotation_hz, 0.0, 0.0, 0.0, "spin", ts) if ts > 0.0 else None
+        t_lo, t_hi = (float(t.min()), float(t.max())) if t.size else (0.0, -1.0)
+        m = (t >= 0.0) & (t < ts)
+        if spin is not None and t_lo < ts and m.any():
+            a, v, ac, _, _ = spin.setpoint(t[m])
+            ang[m], vel[m], acc[m], seg[m] = a, v, ac, SPINUP
+        t_sd = self.spindown_start_s
+        theta_sd = self._theta[self.active_runs - 1] + w * (self.runs[self.active_runs - 1].end_s + self.rampdown_s)
+        m = t >= t_sd
+        if t_hi >= t_sd and m.any():
+            u = np.minimum(t[m] - t_sd, ts)
+            if spin is not None:
+                a, v, ac, _, _ = spin.setpoint(u)
+                ang[m] = theta_sd + w * u - a
+                vel[m] = w - v
+                acc[m] = -ac
+            else:
+                ang[m] = theta_sd
+            seg[m] = np.where(t[m] < t_sd + ts, DONE, IDLE)
+            vel[m] = np.where(t[m] < t_sd + ts, vel[m], 0.0)
+            acc[m] = np.where(t[m] < t_sd + ts, acc[m], 0.0)
+        for k in range(self.active_runs):
+            r = self.runs[k]
+            t0 = self._starts[k]
+            t_end = t0 + r.end_s
+            if t_hi < t0 or t_lo >= t_end + self.rampdown_s:
+                continue
+            m = (t >= t0) & (t < t_end + self.rampdown_s) & (t < t_sd)
+            if not m.any():
+                continue
+            tau = t[m] - t0
+            a, v, ac, e, s = r.setpoint(np.minimum(tau, r.end_s))
+            a, v, ac, e, s = (np.array(x, dtype=float if i < 4 else np.int64) for i, x in enumerate((a, v, ac, e, s)))
+            down = tau >= r.end_s
+            if down.any() and self.rampdown_s > 0.0:
+                # ramp-down: eps(tau) falls linearly to 0; theta = Theta_k + w tau + eps(tau) cos(w tau + phi)
+                # = Theta_k + [full forcing] - [ramp-up of the same slope] + w tau (RunSchedule twice)
+                td = tau[down]
+                full = RunSchedule(r.eps_rad, r.phase_rad, r.rotation_hz, 0.0, 0.0, 1e6, "full")
+                up = RunSchedule(r.eps_rad, r.phase_rad, r.rotation_hz, r.end_s, self.rampdown_s, 1e6, "up")
+                fa, fv, fac, _, _ = full.setpoint(td)
+                ua, uv, uac, ue, _ = up.setpoint(td)
+                a[down] = fa - ua + w * td
+                v[down] = fv - uv + w
+                ac[down] = fac - uac
+                e[down] = r.eps_rad - ue
+                s[down] = DONE
+            ang[m] = self._theta[k] + a
+            vel[m], acc[m], eps[m], seg[m] = v, ac, e, s
+        return ang, vel, acc, eps, seg
+
+
+class SetpointCache:
+    """Plan setpoints on a regular time grid, evaluated in blocks (one numpy call per block).
+
+    A scalar ``RunSchedule.setpoint`` costs ~80 us in numpy; a block of 250 costs ~0.5 us per
+    sample.  A query between grid points is corrected by the second-order Taylor term from
+    the nearest grid point (error < jerk dt^3/48 ~ 3e-9 rad at the seed's forcing).
+    """
+
+    def __init__(self, plan: ForcingPlan, period_s: float = 1e-3, block: int = 250) -> None:
+        self.plan = plan
+        self.period_s = float(period_s)
+        self.block = int(block)
+        self._k0: int | None = None
+        self._rows: list[tuple] = []
+        self._next_k0: int | None = None
+        self._next_rows: list[tuple] = []
+
+    def _compute(self, k0: int) -> list[tuple]:
+        grid = (k0 + np.arange(self.block)) * self.period_s
+        a, v, ac, e, s = self.plan.setpoints(grid)
+        return list(zip(a.tolist(), v.tolist(), ac.tolist(), e.tolist(), s.tolist(), strict=True))
+
+    def prefetch(self) -> None:
+        """Compute the block after the current one if not done yet (call off the latency path)."""
+        if self._k0 is not None and self._next_k0 != self._k0 + self.block:
+            self._next_k0 = self._k0 + self.block
+            self._next_rows = self._compute(self._next_k0)
+
+    def at(self, t_s: float) -> tuple[float, float, float, float, int]:
+        """(angle, velocity, acceleration, eps_now, segment) at ``t_s`` [s since plan start]."""
+        k = int(round(t_s / self.period_s))
+        k0 = self._k0
+        if k0 is None or not (k0 <= k < k0 + self.block):
+            if self._next_k0 is not None and self._next_k0 <= k < self._next_k0 + self.block:
+                self._k0, self._rows = self._next_k0, self._next_rows
+            else:
+                self._k0, self._rows = k, self._compute(k)
+            k0 = self._k0
+        a, v, ac, e, s = self._rows[k - k0]
+        d = t_s - k * self.period_s
+        if d != 0.0:
+            a = a + v * d + 0.5 * ac * d * d
+            v = v + ac * d
+        return a, v, ac, e, s
+
+
+def build_sweep(
+    eps_values: list[float], phase_values: list[float], rotation_hz: float, baseline_s: float, ramp_s: float,
+    forcing_s: float, spinup_s: float, run_prefix: str = "",
+) -> SweepSchedule:
+    sweep = SweepSchedule(list(eps_values), list(phase_values), rotation_hz, baseline_s, ramp_s, forcing_s, 0.0)
+    if run_prefix:
+        runs = [r.with_id(f"{run_prefix}{i:03d}_{run_id_for(r.eps_rad, r.phase_rad)}") for i, r in enumerate(sweep)]
+        object.__setattr__(sweep, "runs", runs)
+    object.__setattr__(sweep, "spinup_s", float(spinup_s))
+    return sweep
+
+
+def check_plan_limits(
+    sweep: SweepSchedule, spinup_s: float, rampdown_s: float, max_eps: float, max_rate: float, max_acc: float
+) -> str | None:
+    """All limits of a plan: the runs (``validate_limits``), the spin-up and the ramp-down."""
+    reason = validate_limits(sweep, max_eps, max_rate, max_acc)
+    if reason:
+        return reason
+    if spinup_s > 0.0:
+        spin = RunSchedule(0.0, 0.0, sweep.rotation_hz, 0.0, 0.0, 0.0, "spinup", spinup_s)
+        reason = validate_limits(spin, max_eps, max_rate, max_acc)
+        if reason:
+            return reason.replace("run spinup", "spin-up") + " (lengthen spinup_s)"
+    elif spinup_s == 0.0:
+        return "spinup_s = 0 starts the drive from rest with a velocity step (unbounded acceleration)"
+    for r in sweep:
+        down = RunSchedule(r.eps_rad, r.phase_rad, r.rotation_hz, 0.0, rampdown_s, 0.0, r.run_id)
+        reason = validate_limits(down, max_eps, max_rate, max_acc)
+        if reason:
+            return reason.replace("ramp_s", "rampdown_s") + " (ramp-down)"
+    return None
+
+
+# ============================================================================ the node
+PARAMS: dict[str, Any] = {
+    "rotation_hz": 1.0,
+    "baseline_s": 20.0,
+    "ramp_s": 2.0,
+    "forcing_s": 60.0,
+    "spinup_s": 2.0,
+    "rampdown_s": 2.0,
+    "start_delay_s": 0.2,
+    "default_eps_rad": 0.43,
+    "default_phase_rad": 0.0,
+    "eps_values_rad": [0.39, 0.43, 0.46],
+    "phase_values_rad": [0.0, 1.5708, 3.1416, 4.7124],
+    "max_eps_rad": 0.8,
+    "max_rotation_hz": 5.0,
+    "max_acceleration_rad_per_s2": 200.0,
+    "feedback_period_s": 0.25,
+    "setpoint_publish_hz": 20.0,
+    "plan_republish_period_s": 1.0,
+    "rig_file": "",
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+
+    rclpy.init(args=argv)
+    node = ForcingGenerator()
+    executor = MultiThreadedExecutor(num_threads=3)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def _node_base():
+    from rclpy.node import Node
+
+    return Node
+
+
+class ForcingGenerator(_node_base()):  # type: ignore[misc]
+    """ROS node ``forcing_generator``: ``~/set_forcing``, ``~/run_sweep``, ``/forcing/plan``."""
+
+    def __init__(self, **kwargs) -> None:
+        from rcl_interfaces.msg import SetParametersResult
+        from rclpy.action import ActionServer, CancelResponse, GoalResponse
+        from rclpy.callback_groups import ReentrantCallbackGroup
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import String
+
+        from gear_rattle_msgs.action import RunSweep
+        from gear_rattle_msgs.msg import ForcingSetpoint
+        from gear_rattle_msgs.srv import SetForcing
+
+        super().__init__("forcing_generator", **kwargs)
+        self._SetParametersResult = SetParametersResult
+        self._ForcingSetpoint = ForcingSetpoint
+        self._String = String
+        self._RunSweep = RunSweep
+        rig_defaults = self._rig_limits()
+        for name, default in PARAMS.items():
+            self.declare_parameter(name, rig_defaults.get(name, default))
+        self._lock = threading.Lock()
+        self._plan: ForcingPlan | None = None
+        self._plan_count = 0
+        self._goal_active = False
+        latched = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self.plan_pub = self.create_publisher(String, "/forcing/plan", latched)
+        self.setpoint_pub = self.create_publisher(ForcingSetpoint, "/forcing/setpoint", 10)
+        cb = ReentrantCallbackGroup()
+        self.create_service(SetForcing, "~/set_forcing", self._on_set_forcing, callback_group=cb)
+        self._action = ActionServer(
+            self, RunSweep, "~/run_sweep", execute_callback=self._execute_sweep,
+            goal_callback=lambda _goal: GoalResponse.ACCEPT,
+            cancel_callback=lambda _h: CancelResponse.ACCEPT, callback_group=cb,
+        )
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        rate = float(self.get_parameter("setpoint_publish_hz").value)
+        if rate > 0:
+            self.create_timer(1.0 / rate, self._publish_setpoint, callback_group=cb)
+        # re-publish the active plan now and then (wall clock): a recorder that subscribed before the
+        # generator was discovered gets a volatile subscription and would miss the latched sample
+        from rclpy.clock import Clock, ClockType
+
+        self.create_timer(float(self.p("plan_republish_period_s")), self._republish, callback_group=cb,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        reason = self._validate_params({})
+        if reason:
+            raise SystemExit(f"forcing_generator: invalid parameters: {reason}")
+        self.get_logger().info("ready: ~/set_forcing, ~/run_sweep; plan on /forcing/plan")
+
+    # ------------------------------------------------------------------ parameters
+    def _rig_limits(self) -> dict[str, Any]:
+        """Drive limits from the rig file named by the ``rig_file`` parameter override, if any."""
+        overrides = getattr(self, "_parameter_overrides", {})
+        p = overrides.get("rig_file")
+        path = p.value if p is not None else ""
+        if not path:
+            return {}
+        from gear_rattle_analysis.params import load_rig
+
+        drive = load_rig(path).drive
+        return {
+            "max_eps_rad": drive.max_eps_rad,
+            "max_rotation_hz": drive.max_rotation_hz,
+            "max_acceleration_rad_per_s2": drive.max_acceleration_rad_per_s2,
+        }
+
+    def p(self, name: str) -> Any:
+        return self.get_parameter(name).value
+
+    def _validate_params(self, changes: dict[str, Any]) -> str | None:
+        """Validate the whole parameter set with ``changes`` applied; a reason or None."""
+        vals = {name: self.get_parameter(name).value for name in PARAMS}
+        vals.update(changes)
+        for name in ("max_eps_rad", "max_rotation_hz", "max_acceleration_rad_per_s2"):
+            v = vals[name]
+            if not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+                return f"{name} = {v!r}: must be a finite number > 0"
+        for name in ("start_delay_s", "feedback_period_s", "rampdown_s", "spinup_s"):
+            v = vals[name]
+            if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+                return f"{name} = {v!r}: must be a finite number >= 0"
+        try:
+            grid = build_sweep(
+                list(dict.fromkeys([float(vals["default_eps_rad"]), *map(float, vals["eps_values_rad"])])),
+                list(dict.fromkeys([float(vals["default_phase_rad"]), *map(float, vals["phase_values_rad"])])),
+                vals["rotation_hz"], vals["baseline_s"], vals["ramp_s"], vals["forcing_s"], vals["spinup_s"],
+            )
+        except (MotionError, TypeError, ValueError) as exc:
+            return str(exc)
+        return check_plan_limits(
+            grid, float(vals["spinup_s"]), float(vals["rampdown_s"]), vals["max_eps_rad"], vals["max_rotation_hz"],
+            vals["max_acceleration_rad_per_s2"],
+        )
+
+    def _on_set_parameters(self, params):
+        changes = {p.name: p.value for p in params if p.name in PARAMS}
+        reason = self._validate_params(changes)
+        if reason:
+            self.get_logger().warning(f"parameter update rejected: {reason}")
+            return self._SetParametersResult(successful=False, reason=reason)
+        return self._SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ plans
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _make_plan(
+        self, eps: list[float], phases: list[float], rotation_hz: float, baseline_s: float, ramp_s: float,
+        forcing_s: float, prefix: str = "", run_id: str = "",
+    ) -> tuple[ForcingPlan | None, str]:
+        try:
+            sweep = build_sweep(eps, phases, rotation_hz, baseline_s, ramp_s, forcing_s, self.p("spinup_s"), prefix)
+            if run_id and len(sweep) == 1:
+                object.__setattr__(sweep, "runs", [sweep.runs[0].with_id(run_id)])
+        except MotionError as exc:
+            return None, str(exc)
+        reason = check_plan_limits(
+            sweep, float(self.p("spinup_s")), float(self.p("rampdown_s")), self.p("max_eps_rad"),
+            self.p("max_rotation_hz"), self.p("max_acceleration_rad_per_s2"),
+        )
+        if reason:
+            return None, reason
+        with self._lock:
+            if self._plan is not None and self._now_ns() < self._plan.end_time_ns:
+                return None, f"busy: plan {self._plan.plan_id} runs until t = {self._plan.end_time_ns * 1e-9:.3f} s"
+            self._plan_count += 1
+            start = self._now_ns() + int(self.p("start_delay_s") * 1e9)
+            plan = ForcingPlan.from_sweep(f"plan{self._plan_count}", start, sweep, float(self.p("rampdown_s")))
+            self._plan = plan
+        self._publish_plan(plan)
+        return plan, ""
+
+    def _publish_plan(self, plan: ForcingPlan) -> None:
+        self.plan_pub.publish(self._String(data=plan.to_json()))
+        self.get_logger().info(
+            f"plan {plan.plan_id}: {plan.active_runs} run(s), t = {plan.start_time_ns * 1e-9:.3f} .. "
+            f"{plan.end_time_ns * 1e-9:.3f} s"
+        )
+
+    def _on_set_forcing(self, request, response):
+        def pick(value: float, name: str) -> float:
+            return float(value) if value > 0 else float(self.p(name))
+
+        if any(not math.isfinite(v) for v in (request.eps_rad, request.phase_rad, request.rotation_hz)):
+            response.accepted, response.reason = False, "eps_rad, phase_rad and rotation_hz must be finite"
+            return response
+        if min(request.baseline_s, request.ramp_s, request.forcing_s, request.eps_rad) < 0:
+            response.accepted, response.reason = False, "eps_rad and durations must be >= 0"
+            return response
+        plan, reason = self._make_plan(
+            [request.eps_rad], [request.phase_rad], pick(request.rotation_hz, "rotation_hz"),
+            pick(request.baseline_s, "baseline_s"), pick(request.ramp_s, "ramp_s"), pick(request.forcing_s, "forcing_s"),
+            run_id=request.run_id,
+        )
+        response.accepted = plan is not None
+        response.reason = plan.runs[0].run_id if plan is not None else reason
+        if plan is None:
+            self.get_logger().warning(f"set_forcing rejected: {reason}")
+        return response
+
+    def _execute_sweep(self, goal_handle):
+        goal = goal_handle.request
+        result = self._RunSweep.Result()
+
+        def pick(value: float, name: str) -> float:
+            return float(value) if value > 0 else float(self.p(name))
+
+        eps = list(goal.eps_values_rad) or list(self.p("eps_values_rad"))
+        phases = list(goal.phase_values_rad) or list(self.p("phase_values_rad"))
+        plan, reason = self._make_plan(
+            eps, phases, pick(goal.rotation_hz, "rotation_hz"), pick(goal.baseline_s, "baseline_s"),
+            pick(goal.ramp_s, "ramp_s"), pick(goal.forcing_s, "forcing_s"), goal.run_prefix,
+        )
+        if plan is None:
+            self.get_logger().warning(f"run_sweep rejected: {reason}")
+            result.success, result.message, result.runs_completed = False, f"rejected: {reason}", 0
+            goal_handle.abort()
+            return result
+        total = len(plan.runs)
+        period = max(float(self.p("feedback_period_s")), 0.02)
+        cancelled = False
+        while True:
+            now = self._now_ns()
+            t = (now - plan.start_time_ns) * 1e-9
+            if goal_handle.is_cancel_requested and not cancelled:
+                seg, k, _ = plan.locate(t)
+                plan = plan.cancelled(max(k, 0))
+                with self._lock:
+                    self._plan = plan
+                self._publish_plan(plan)
+                cancelled = True
+            if now >= plan.end_time_ns:
+                break
+            seg, k, _ = plan.locate(t)
+            fb = self._RunSweep.Feedback()
+            kk = k if k >= 0 else (0 if t < plan.spinup_s else plan.active_runs - 1)
+            fb.run_index, fb.runs_total = kk, total
+            fb.eps_rad, fb.phase_rad = plan.runs[kk].eps_rad, plan.runs[kk].phase_rad
+            fb.segment = SEGMENT_TEXT.get(seg, str(seg))
+            fb.fraction_done = float(min(max(t / plan.end_s, 0.0), 1.0))
+            goal_handle.publish_feedback(fb)
+            time.sleep(period)
+        done = plan.active_runs
+        result.runs_completed = done
+        if cancelled:
+            result.success, result.message = False, f"cancelled after run {done - 1} of {total}"
+            goal_handle.canceled()
+        else:
+            result.success, result.message = True, f"{done} run(s) of plan {plan.plan_id} completed"
+            goal_handle.succeed()
+        return result
+
+    def _republish(self) -> None:
+        plan = self._plan
+        if plan is not None and self._now_ns() < plan.end_time_ns + 2_000_000_000:
+            self.plan_pub.publish(self._String(data=plan.to_json()))
+
+    # ------------------------------------------------------------------ observer stream
+    def _publish_setpoint(self) -> None:
+        plan = self._plan
+        msg = self._ForcingSetpoint()
+        now = self.get_clock().now()
+        msg.header.stamp = now.to_msg()
+        if plan is None:
+            self.setpoint_pub.publish(msg)
+            return
+        t = (now.nanoseconds - plan.start_time_ns) * 1e-9
+        seg, k, tseg = plan.locate(t)
+        a, v, ac, e, _ = plan.setpoints(np.array([t]))
+        msg.drive_angle_rad, msg.drive_velocity_rad_per_s = float(a[0]), float(v[0])
+        msg.drive_acceleration_rad_per_s2, msg.eps_rad = float(ac[0]), float(e[0])
+        msg.rotation_hz = plan.rotation_hz
+        msg.segment = seg if seg <= FORCING else (RAMP if seg == DONE and k >= 0 else IDLE)
+        if k >= 0:
+            msg.phase_rad = float(plan.runs[k].phase_rad % TWO_PI)
+            msg.run_id = plan.runs[k].run_id
+        msg.segment_time_s = float(tseg)
+        self.setpoint_pub.publish(msg)
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main(sys.argv))

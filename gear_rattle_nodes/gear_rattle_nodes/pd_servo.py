@@ -1,0 +1,343 @@
+"""pd_servo node: PD position control of the drive gear at the encoder rate (seed Section 2.1).
+
+The control law, saturation and fault latch are ``gear_rattle_analysis.servo.PDServo`` (the same
+law the offline simulated rig uses).  The node adds: parameters (gains and limits default to the
+rig file's ``drive`` section), the forcing plan (``/forcing/plan``, evaluated locally at each
+sample's time with velocity and acceleration feedforward, so no setpoint crosses a process
+boundary at 1 kHz), the watchdog on wall-clock time, the ``~/reset_fault`` service and the
+observer topics ``/servo/command`` (ServoCommand per sample), ``/servo/setpoint`` (the
+ForcingSetpoint actually applied, per sample) and ``/servo/status`` (RigStatus).
+
+Safety: no fresh encoder sample within ``watchdog_timeout_s`` (wall clock) while the motor is driven,
+a non-finite input, a
+non-increasing or gapped hardware time, or the controller announcing its shutdown gives zero torque
+with the amplifier disabled and a latched fault until ``~/reset_fault``.  After a reset the servo
+stays idle until the next plan (re-engaging a half-run plan would jump the setpoint).  Outside a
+plan the motor is disabled (STATE_IDLE, zero torque).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+
+from rclpy.node import Node
+
+from gear_rattle_analysis.params import DriveParameters, load_rig
+from gear_rattle_analysis.servo import PDServo, ServoState
+
+from .encoder_bridge import stream_qos
+from .forcing_generator import DONE, FORCING, IDLE, RAMP, ForcingPlan, SetpointCache
+from .hardware.interface import EncoderReading
+
+__all__ = ["PdServoNode", "TickResult", "main"]
+
+
+class TickResult:
+    __slots__ = ("torque_nm", "enable", "out", "sp", "run_index", "segment", "segment_time_s")
+
+    def __init__(self, torque_nm, enable, out, sp, run_index, segment, segment_time_s):
+        self.torque_nm = torque_nm
+        self.enable = enable
+        self.out = out
+        self.sp = sp
+        self.run_index = run_index
+        self.segment = segment
+        self.segment_time_s = segment_time_s
+
+
+class PdServoNode(Node):
+    """ROS node ``pd_servo`` (runs in the servo process, driven by the bridge's reads)."""
+
+    PARAMS = {
+        "rig_file": "",
+        "kp_nm_per_rad": -1.0,  # < 0: from the rig file (drive.servo_kp_nm_per_rad)
+        "kd_nms_per_rad": -1.0,
+        "torque_limit_nm": -1.0,
+        "velocity_filter_hz": -1.0,
+        "feedforward_inertia_kgm2": -1.0,  # < 0: drive + driven inertia of the rig file
+        "feedforward_damping_nms_per_rad": 0.0,
+        "watchdog_timeout_s": 0.005,
+        "control_period_s": 0.001,
+        "reliable_streams": True,
+        "stream_depth": 5000,
+        "publish_setpoint": False,  # the applied setpoint per sample on /servo/setpoint (costs a publish per tick)
+        "status_period_s": 1.0,
+        # lockstep flow control: hold the answer to the rig while the recorder is more than
+        # flow_control_max_lag messages behind (its RigStatus on this topic, 1 Hz); "" = off
+        "flow_control_status_topic": "",
+        "flow_control_max_lag": 6000,
+        "flow_control_max_wait_s": 10.0,
+        "realtime_priority": 0,  # > 0: SCHED_FIFO priority of the servo loop thread (real rig: e.g. 80)
+    }
+
+    def __init__(self, **kwargs) -> None:
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import String
+
+        from gear_rattle_msgs.msg import ForcingSetpoint, RigStatus, ServoCommand
+        from gear_rattle_msgs.srv import ResetFault
+
+        super().__init__("pd_servo", **kwargs)
+        for name, default in self.PARAMS.items():
+            self.declare_parameter(name, default)
+        g = lambda n: self.get_parameter(n).value  # noqa: E731
+        rig_file = str(g("rig_file"))
+        rig = load_rig(rig_file) if rig_file else None
+        drive = rig.drive if rig else DriveParameters()
+        over = {}
+        for pname, field in (
+            ("kp_nm_per_rad", "servo_kp_nm_per_rad"),
+            ("kd_nms_per_rad", "servo_kd_nms_per_rad"),
+            ("torque_limit_nm", "torque_limit_nm"),
+            ("velocity_filter_hz", "velocity_filter_hz"),
+        ):
+            if float(g(pname)) >= 0:
+                over[field] = float(g(pname))
+        if over:
+            import dataclasses
+
+            drive = dataclasses.replace(drive, **over)
+        jff = float(g("feedforward_inertia_kgm2"))
+        if jff < 0:
+            jff = drive.drive_inertia_kgm2 + (rig.rig.driven_inertia_kgm2 if rig else 0.0)
+        self.watchdog_timeout_s = float(g("watchdog_timeout_s"))
+        self.period_s = float(g("control_period_s"))
+        self.servo = PDServo(drive, jff, float(g("feedforward_damping_nms_per_rad")), self.watchdog_timeout_s)
+        self.torque_limit_nm = self.servo.torque_limit_nm
+        self.publish_setpoint = bool(g("publish_setpoint"))
+        self._ServoCommand, self._ForcingSetpoint, self._RigStatus = ServoCommand, ForcingSetpoint, RigStatus
+        qos = stream_qos(bool(g("reliable_streams")), int(g("stream_depth")))
+        self.command_pub = self.create_publisher(ServoCommand, "/servo/command", qos)
+        self.setpoint_pub = self.create_publisher(ForcingSetpoint, "/servo/setpoint", qos)
+        self.status_pub = self.create_publisher(RigStatus, "/servo/status", 10)
+        latched = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self.create_subscription(String, "/forcing/plan", self._on_plan, latched)
+        self.create_service(ResetFault, "~/reset_fault", self._on_reset)
+        self.flow_topic = str(g("flow_control_status_topic"))
+        self.flow_max_lag = int(g("flow_control_max_lag"))
+        self.flow_max_wait_s = float(g("flow_control_max_wait_s"))
+        self.flow_received: int | None = None  # messages the recorder has taken (written + queued)
+        self.flow_offset: int | None = None
+        self.flow_waits = 0
+        self.flow_wait_s = 0.0
+        self.published_streams = 0  # 1 kHz messages published by this process (bridge + servo)
+        if self.flow_topic:
+            self.create_subscription(RigStatus, self.flow_topic, self._on_flow_status, 10)
+        period = float(g("status_period_s"))
+        if period > 0:
+            self.create_timer(period, self.publish_status)
+        self._plan_text = ""
+        self.plan: ForcingPlan | None = None
+        self.cache: SetpointCache | None = None
+        self.theta0: float | None = None
+        self.aborted_plan: str | None = None
+        self.engaged = False
+        self.last_hw_t: float | None = None
+        self.last_rx_mono: float | None = None
+        self.fault_published = False
+        self.reset_hook = None  # callable() that resets the controller's latches (driver RESET)
+        self._cmd = ServoCommand()
+        self._sp = ForcingSetpoint()
+        self._last_state = None
+        self.lock = threading.Lock()
+        self.get_logger().info(
+            f"PD servo: kp {drive.servo_kp_nm_per_rad:g} N m/rad, kd {drive.servo_kd_nms_per_rad:g} N m s/rad, "
+            f"J_ff {jff:g} kg m^2, torque limit {drive.torque_limit_nm:g} N m, watchdog {self.watchdog_timeout_s:g} s"
+        )
+
+    # ------------------------------------------------------------------ inputs
+    def _on_plan(self, msg) -> None:
+        if msg.data == self._plan_text:
+            return  # the generator re-publishes its plan (late joiners): nothing new
+        self._plan_text = msg.data
+        try:
+            plan = ForcingPlan.from_json(msg.data)
+        except Exception as exc:  # noqa: BLE001 - a bad plan is logged and ignored
+            self.get_logger().error(f"ignored malformed plan: {exc}")
+            return
+        same = self.plan is not None and plan.plan_id == self.plan.plan_id and plan.start_time_ns == self.plan.start_time_ns
+        cache = SetpointCache(plan, self.period_s, 1000)
+        with self.lock:
+            self.plan, self.cache = plan, cache
+            if not same:
+                self.theta0 = None
+                self.engaged = False
+        self.get_logger().info(f"plan {plan.plan_id} received ({plan.active_runs} runs)")
+
+    def _on_flow_status(self, msg) -> None:
+        import re
+
+        m = re.search(r"queue (\d+)", msg.detail)
+        received = int(msg.datagrams_accepted) + (int(m.group(1)) if m else 0)
+        if self.flow_offset is None:  # messages published before the recorder subscribed never count
+            self.flow_offset = self.published_streams - received
+        self.flow_received = received
+
+    def flow_lag(self) -> int:
+        if self.flow_received is None or self.flow_offset is None:
+            return 0
+        return self.published_streams - self.flow_offset - self.flow_received
+
+    def flow_gate(self) -> None:
+        """Lockstep back-pressure: wait (the rig waits for our answer) until the recorder catches up."""
+        if not self.flow_topic or self.flow_lag() <= self.flow_max_lag:
+            return
+        t0 = time.monotonic()
+        self.flow_waits += 1
+        while self.flow_lag() > self.flow_max_lag // 2 and time.monotonic() - t0 < self.flow_max_wait_s:
+            time.sleep(0.002)
+        self.flow_wait_s += time.monotonic() - t0
+        if self.flow_lag() > self.flow_max_lag // 2:
+            self.get_logger().warning(f"recorder still {self.flow_lag()} messages behind after {self.flow_max_wait_s} s")
+            self.flow_offset = self.published_streams - (self.flow_received or 0)  # re-base, go on
+
+    def _on_reset(self, request, response):
+        with self.lock:
+            was = self.servo.fault_reason
+            if self.servo.faulted:
+                self.aborted_plan = self.plan.plan_id if self.plan is not None else None
+            self.servo.reset()
+            self.engaged = False
+            self.fault_published = False
+        if self.reset_hook is not None:
+            self.reset_hook()
+        response.success = True
+        response.message = f"cleared: {was}" if was else "no fault"
+        self.get_logger().info(f"reset_fault: {response.message}")
+        self.publish_status()
+        return response
+
+    def controller_shutdown(self, reason: str) -> None:
+        with self.lock:
+            self.servo._fault(reason)  # noqa: SLF001 - latch through the library's own fault path
+
+    # ------------------------------------------------------------------ the tick (on the loop thread)
+    def update(self, reading: EncoderReading, stamp_ns: int) -> TickResult:
+        """One servo step for a fresh sample; returns what to write to the driver."""
+        with self.lock:
+            return self._update(reading, stamp_ns)
+
+    def _update(self, reading: EncoderReading, stamp_ns: int) -> TickResult:
+        self.last_rx_mono = time.monotonic()
+        t_hw = reading.hardware_stamp_ns * 1e-9
+        self.last_hw_t = t_hw
+        plan = self.plan
+        sp = None
+        k, seg, tseg = -1, IDLE, 0.0
+        active = plan is not None and plan.plan_id != self.aborted_plan
+        if active:
+            t_plan = (stamp_ns - plan.start_time_ns) * 1e-9
+            active = 0.0 <= t_plan < plan.end_s
+        if self.servo.faulted:
+            out = self.servo.update(t_hw, reading.drive_angle_rad, 0.0, 0.0, 0.0)
+            return TickResult(0.0, False, out, None, -1, IDLE, 0.0)
+        if not active:
+            if self.engaged:  # plan over: motor off, filter state kept fresh for the next plan
+                self.engaged = False
+            self.servo.reset() if self.servo.state != ServoState.READY else None
+            out = self.servo.check_watchdog(t_hw)
+            return TickResult(0.0, False, out, None, -1, IDLE, 0.0)
+        if self.theta0 is None:
+            self.theta0 = reading.drive_angle_rad
+        seg, k, tseg = plan.locate(t_plan)
+        a, v, acc, e, s = self.cache.at(t_plan)
+        sp = (self.theta0 + a, v, acc, e)
+        out = self.servo.update(t_hw, reading.drive_angle_rad, sp[0], v, acc)
+        self.engaged = True
+        if out.state == ServoState.FAULT:
+            return TickResult(0.0, False, out, sp, k, seg, tseg)
+        torque = out.torque_nm
+        if not math.isfinite(torque) or abs(torque) > self.torque_limit_nm:  # defence in depth
+            torque = 0.0
+        return TickResult(torque, True, out, sp, k, seg, tseg)
+
+    def on_timeout(self) -> TickResult | None:
+        """No sample within the read timeout: the watchdog (wall clock) latches a fault once armed."""
+        if self.last_rx_mono is None or self.servo.faulted or not self.engaged:
+            return None  # armed while the motor is driven (idle: torque already zero, motor disabled)
+        elapsed = time.monotonic() - self.last_rx_mono
+        if elapsed <= self.watchdog_timeout_s:
+            return None
+        if self.servo.state == ServoState.READY:
+            self.servo._fault(f"watchdog: no encoder sample for {elapsed:.6f} s > {self.watchdog_timeout_s:g} s")  # noqa: SLF001
+        else:
+            self.servo.check_watchdog(self.last_hw_t + elapsed)
+        if not self.servo.faulted:  # hardware-time bookkeeping disagreed: latch anyway
+            self.servo._fault(f"watchdog: no encoder sample for {elapsed:.6f} s")  # noqa: SLF001
+        out = self.servo.update(self.last_hw_t, 0.0, 0.0, 0.0, 0.0)
+        return TickResult(0.0, False, out, None, -1, IDLE, 0.0)
+
+    def fault_tick(self) -> TickResult:
+        """The zero-torque output of a latched fault (for announcing it between samples)."""
+        out = self.servo.update(self.last_hw_t or 0.0, 0.0, 0.0, 0.0, 0.0)
+        return TickResult(0.0, False, out, None, -1, IDLE, 0.0)
+
+    # ------------------------------------------------------------------ publishing (observers only)
+    def publish(self, tick: TickResult, stamp_ns: int, encoder_sequence: int) -> None:
+        c = self._cmd
+        out = tick.out
+        c.header.stamp.sec, c.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        c.torque_nm = float(tick.torque_nm)
+        c.unsaturated_torque_nm = float(out.unsaturated_torque_nm) if tick.enable else 0.0
+        c.tracking_error_rad = float(out.tracking_error_rad) if tick.enable else 0.0
+        c.saturated = bool(out.saturated) if tick.enable else False
+        if out.state == ServoState.FAULT:
+            c.state, c.fault_reason = c.STATE_FAULT, out.fault_reason
+        else:
+            c.state, c.fault_reason = (c.STATE_RUNNING if tick.enable else c.STATE_IDLE), ""
+        c.encoder_sequence = encoder_sequence
+        self.command_pub.publish(c)
+        self.published_streams += 2  # this command and the bridge's EncoderSample
+        if c.state != self._last_state:
+            self._last_state = c.state
+            self.publish_status()
+        if not self.publish_setpoint:
+            return
+        m = self._sp
+        m.header.stamp = c.header.stamp
+        plan = self.plan
+        if tick.sp is not None and plan is not None:
+            m.drive_angle_rad, m.drive_velocity_rad_per_s, m.drive_acceleration_rad_per_s2, m.eps_rad = tick.sp
+            m.rotation_hz = plan.rotation_hz
+            seg = tick.segment
+            m.segment = seg if seg <= FORCING else (RAMP if seg == DONE and tick.run_index >= 0 else IDLE)
+            if tick.run_index >= 0:
+                run = plan.runs[tick.run_index]
+                m.phase_rad = float(run.phase_rad % (2 * math.pi))
+                m.run_id = run.run_id
+            else:
+                m.phase_rad, m.run_id = 0.0, ""
+            m.segment_time_s = float(tick.segment_time_s)
+        else:
+            m.drive_angle_rad = m.drive_velocity_rad_per_s = m.drive_acceleration_rad_per_s2 = m.eps_rad = 0.0
+            m.segment, m.run_id, m.segment_time_s, m.phase_rad = IDLE, "", 0.0, 0.0
+        self.setpoint_pub.publish(m)
+
+    def publish_status(self) -> None:
+        msg = self._RigStatus()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.node = self.get_name()
+        if self.servo.faulted:
+            msg.level, msg.faults = msg.LEVEL_FAULT, [self.servo.fault_reason]
+        else:
+            msg.level = msg.LEVEL_OK
+        plan = self.plan
+        msg.detail = f"state {self.servo.state.name}" + (f", plan {plan.plan_id}" if plan else "")
+        self.status_pub.publish(msg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """pd_servo runs inside the servo process with the encoder bridge."""
+    from .servo_process import main as servo_main
+
+    return servo_main(argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

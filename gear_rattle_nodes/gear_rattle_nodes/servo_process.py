@@ -1,0 +1,198 @@
+"""The servo process: ``encoder_bridge`` and ``pd_servo``, two ROS nodes in ONE process and ONE loop.
+
+Why (docs/nodes.md, "servo path"): rclpy over Fast DDS across processes has a round trip of
+p50 ~0.5 ms, p99 1.4-2.8 ms, max 6-12 ms on this machine, and its timers skip missed ticks.  A
+1 kHz loop with two process hops per cycle would miss deadlines.  So the only hop on the servo
+path is the rig's own UDP datagram; inside the process the loop is::
+
+    reading = bridge.read(timeout=watchdog)      # UDP datagram from the controller (driver)
+    tick    = servo.update(reading, stamp)       # PD + feedforward from the locally evaluated plan
+    bridge.write(tick.torque, ...)               # UDP torque command back: latency path ends here
+    bridge.publish(...); servo.publish(...)      # ROS messages for observers, after the write
+    executor.spin_once(0) every few ticks        # plan subscription, reset service, status timers
+
+all on the main thread: no GIL hand-over, no executor wake-up between read and write.
+
+Run: ``python -m gear_rattle_nodes.servo_process --ros-args --params-file FILE`` (the launcher
+does this with the ``encoder_bridge`` and ``pd_servo`` sections of the launch config).
+SIGINT / SIGTERM: zero torque with the motor disabled is written first, then the nodes close.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+
+__all__ = ["ServoLoop", "main"]
+
+
+class ServoLoop:
+    """The read - update - write loop of one bridge and one servo (no thread of its own)."""
+
+    def __init__(self, bridge, servo, executor=None, spin_every: int = 0, spin_max_interval_s: float = 0.01) -> None:
+        self.bridge = bridge
+        self.servo = servo
+        self.executor = executor  # spun from the loop only when spin_every > 0 (no executor thread)
+        self.spin_every = int(spin_every)
+        self.spin_max_interval_s = spin_max_interval_s
+        self.stop_requested = False
+        self.ticks = 0
+        self.publish_errors = 0
+        self.last_sequence = 0
+        self.loop_latency_ns: list[int] | None = None  # set to [] to record receive -> write latencies
+        bridge.on_controller_shutdown = servo.controller_shutdown
+        servo.reset_hook = bridge.driver.reset_faults
+
+    def _spin(self) -> None:
+        if self.spin_every > 0 and self.executor is not None:
+            self.executor.spin_once(timeout_sec=0.0)
+
+    def run(self) -> None:
+        bridge, servo = self.bridge, self.servo
+        # short reads: a fault latched while waiting (controller STATUS SHUTDOWN, seen inside read)
+        # is announced within one control period, not after a whole watchdog timeout
+        timeout = max(min(servo.watchdog_timeout_s, servo.period_s), 1e-4)
+        last_spin = time.monotonic()
+        fault_announced = False
+        last_stamp = 0
+        while not self.stop_requested:
+            reading = bridge.read(timeout)
+            if reading is None:
+                tick = servo.on_timeout()
+                if tick is None and servo.servo.faulted and not fault_announced:
+                    tick = servo.fault_tick()
+                if tick is not None and not fault_announced:
+                    bridge.write(0.0, False, self.last_sequence)
+                    elapsed = time.monotonic() - (servo.last_rx_mono or time.monotonic())
+                    stamp = last_stamp + int(elapsed * 1e9) if last_stamp else bridge.get_clock().now().nanoseconds
+                    servo.publish(tick, stamp, self.last_sequence)
+                    servo.get_logger().error(f"FAULT: {tick.out.fault_reason}: zero torque, motor disabled")
+                    fault_announced = True
+                continue
+            stamp = bridge.stamp_ns(reading)
+            last_stamp = stamp
+            servo.flow_gate()  # lockstep only: the rig waits while the recorder catches up
+            tick = servo.update(reading, stamp)
+            bridge.write(tick.torque_nm, tick.enable, reading.sequence)
+            if self.loop_latency_ns is not None:
+                self.loop_latency_ns.append(time.monotonic_ns() - reading.receive_time_ns)
+            self.last_sequence = reading.sequence
+            try:
+                bridge.publish(reading, stamp)
+                servo.publish(tick, stamp, reading.sequence)
+            except Exception as exc:  # noqa: BLE001 - an observer problem must never stop the loop
+                self.publish_errors += 1
+                if self.publish_errors in (1, 10, 100) or self.publish_errors % 1000 == 0:
+                    servo.get_logger().warning(f"publish failed ({self.publish_errors} so far): {exc}")
+            if tick.out.state == 2 and not fault_announced:
+                servo.get_logger().error(f"FAULT: {tick.out.fault_reason}: zero torque, motor disabled")
+                fault_announced = True
+            elif tick.out.state != 2:
+                fault_announced = False
+            if servo.cache is not None:
+                servo.cache.prefetch()  # next block of setpoints, off the latency path
+            self.ticks += 1
+            if self.spin_every > 0:
+                now = time.monotonic()
+                if self.ticks % self.spin_every == 0 or now - last_spin > self.spin_max_interval_s:
+                    self._spin()
+                    last_spin = now
+
+    def safe_stop(self) -> None:
+        """Zero torque, motor disabled (called first on shutdown)."""
+        try:
+            self.bridge.write(0.0, False, self.last_sequence)
+        except Exception:  # noqa: BLE001 - the socket may be gone
+            pass
+
+
+def _set_realtime_priority(servo) -> None:
+    """``pd_servo.realtime_priority`` > 0: SCHED_FIFO for the loop thread (needs CAP_SYS_NICE)."""
+    import os
+
+    prio = int(servo.get_parameter("realtime_priority").value)
+    if prio <= 0:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        servo.get_logger().info(f"loop thread: SCHED_FIFO priority {prio}")
+    except (OSError, AttributeError) as exc:
+        servo.get_logger().warning(f"cannot set SCHED_FIFO {prio}: {exc}; running at normal priority")
+
+
+def _spin_forever(executor, loop) -> None:
+    while not loop.stop_requested:
+        try:
+            executor.spin_once(timeout_sec=0.1)
+        except Exception:  # noqa: BLE001 - shutdown races end the thread
+            if loop.stop_requested:
+                return
+            raise
+
+
+def main(argv: list[str] | None = None) -> int:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from .encoder_bridge import EncoderBridge
+    from .pd_servo import PdServoNode
+
+    rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    sys.setswitchinterval(2e-4)
+    bridge = EncoderBridge(start_parameter_services=False)
+    servo = PdServoNode(start_parameter_services=False)
+    executor = SingleThreadedExecutor()
+    executor.add_node(bridge)
+    executor.add_node(servo)
+    loop = ServoLoop(bridge, servo)
+    spinner = threading.Thread(target=_spin_forever, args=(executor, loop), name="ros-executor", daemon=True)
+
+    def on_signal(_signum, _frame):
+        loop.stop_requested = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    rc = 0
+    try:
+        bridge.open()
+        # let the plan subscription and discovery settle before the first sample is answered
+        for _ in range(5):
+            executor.spin_once(timeout_sec=0.01)
+        spinner.start()
+        _set_realtime_priority(servo)  # the loop thread only (threads started before keep theirs)
+        loop.run()
+    except Exception as exc:  # noqa: BLE001 - any crash still stops the motor first
+        servo.get_logger().fatal(f"servo loop crashed: {exc!r}")
+        rc = 1
+        raise
+    finally:
+        loop.safe_stop()
+        servo.get_logger().info("stopped: zero torque written, motor disabled")
+        try:
+            from .pd_servo import TickResult
+
+            out = servo.servo.update(servo.last_hw_t or 0.0, 0.0, 0.0, 0.0, 0.0) if servo.servo.faulted else None
+            if out is None:
+                from gear_rattle_analysis.servo import ServoOutput, ServoState
+
+                out = ServoOutput(0.0, 0.0, 0.0, False, ServoState.READY, "")
+            stamp = bridge.get_clock().now().nanoseconds
+            servo.publish(TickResult(0.0, False, out, None, -1, 0, 0.0), stamp, loop.last_sequence)
+            bridge.publish_status()
+            servo.publish_status()
+            time.sleep(0.05)  # the executor thread is still spinning: let the last messages go out
+        except Exception:  # noqa: BLE001
+            pass
+        loop.stop_requested = True
+        bridge.close()
+        executor.shutdown(timeout_sec=0.5)
+        servo.destroy_node()
+        bridge.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

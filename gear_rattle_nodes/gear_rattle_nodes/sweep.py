@@ -1,0 +1,225 @@
+"""``./rattle sweep``: run an amplitude x phase sweep on a running graph (RunSweep action client).
+
+By default the sweep is also recorded: a recorder process (``gear_rattle_nodes.recorder``) is
+started for the suite topics before the goal is sent and stopped (bag closed) after the result.
+While it runs, the action feedback is shown as a progress line, and at the end of every run the
+live measured mean disconnection amplitude is printed beside the predictor's value.
+
+Example::
+
+    ./rattle launch gear_rattle_nodes/config/sim_rig.yaml &      # the graph
+    ./rattle sweep --eps 0.40 0.43 0.46 --phases 0 1.5708 3.1416 4.7124 --forcing-s 20 -o bags/my_sweep
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+__all__ = ["SweepClient", "RECORDED_TOPICS", "start_recorder", "stop_recorder", "main"]
+
+RECORDED_TOPICS = (
+    "/encoder/sample", "/servo/command", "/servo/setpoint", "/forcing/plan", "/forcing/setpoint",
+    "/analysis/eccentricity", "/analysis/measurement", "/analysis/prediction", "/encoder/status", "/servo/status",
+)
+ACTION = "/forcing_generator/run_sweep"
+
+
+def start_recorder(bag: Path, use_sim_time: bool = True, env: dict | None = None) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "gear_rattle_nodes.recorder", "-o", str(bag), "--qos-depth", "20000",
+           "--topics", *RECORDED_TOPICS]
+    if use_sim_time:
+        cmd.append("--use-sim-time")
+    return subprocess.Popen(cmd, env=env, start_new_session=True)
+
+
+def stop_recorder(proc: subprocess.Popen, timeout_s: float = 20.0) -> int:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+    try:
+        return proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        return proc.wait()
+
+
+class SweepClient:
+    """A small node: the RunSweep action client plus the live measurement / prediction listener."""
+
+    def __init__(self, node_name: str = "rattle_sweep", context=None) -> None:
+        import rclpy
+        from rclpy.action import ActionClient
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        from gear_rattle_msgs.action import RunSweep
+        from gear_rattle_msgs.msg import DisconnectionMeasurement, Prediction
+
+        self.rclpy = rclpy
+        self.RunSweep = RunSweep
+        self.context = context
+        self.node = rclpy.create_node(node_name, context=context)
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.client = ActionClient(self.node, RunSweep, ACTION)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.measurements: dict[str, list] = defaultdict(list)
+        self.predictions: dict[str, object] = {}
+        self.node.create_subscription(DisconnectionMeasurement, "/analysis/measurement",
+                                      lambda m: self.measurements[m.run_id].append(m), qos)
+        self.node.create_subscription(Prediction, "/analysis/prediction",
+                                      lambda m: self.predictions.__setitem__(m.run_id, m), qos)
+        self.feedback = None
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.05, max(end - time.monotonic(), 0.0)))
+
+    def wait_for_server(self, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if self.client.wait_for_server(timeout_sec=0.2):
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return False
+
+    def run(self, eps, phases, rotation_hz, baseline_s, ramp_s, forcing_s, prefix="", timeout_s=3600.0,
+            progress=None, transient_periods: int = 3):
+        """Send the goal, spin until the result; returns (accepted, result, per-run summary rows)."""
+        goal = self.RunSweep.Goal()
+        goal.eps_values_rad = [float(e) for e in eps]
+        goal.phase_values_rad = [float(p) for p in phases]
+        goal.rotation_hz, goal.baseline_s, goal.ramp_s, goal.forcing_s = rotation_hz, baseline_s, ramp_s, forcing_s
+        goal.run_prefix = prefix
+
+        def on_feedback(fb):
+            self.feedback = fb.feedback
+            if progress is not None:
+                progress(fb.feedback, self)
+
+        fut = self.client.send_goal_async(goal, feedback_callback=on_feedback)
+        end = time.monotonic() + timeout_s
+        while not fut.done() and time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.05)
+        handle = fut.result() if fut.done() else None
+        if handle is None or not handle.accepted:
+            return False, None
+        rfut = handle.get_result_async()
+        while not rfut.done() and time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.05)
+        if not rfut.done():
+            handle.cancel_goal_async()
+            self.spin_for(1.0)
+            return True, None
+        return True, rfut.result().result
+
+    def summary(self, transient_periods: int = 3) -> list[tuple[str, float, float, int, float]]:
+        """(run id, eps, phase_rel, n steady periods, mean measured, predicted) per run seen."""
+        rows = []
+        for run_id, ms in self.measurements.items():
+            steady = [m.amplitude_rad for m in ms if m.period_index >= transient_periods]
+            mean = sum(steady) / len(steady) if steady else math.nan
+            p = self.predictions.get(run_id)
+            rows.append((run_id, ms[0].eps_rad, ms[0].phase_rel_rad, len(steady), mean,
+                         p.predicted_amplitude_rad if p is not None else math.nan))
+        return rows
+
+    def close(self) -> None:
+        self.client.destroy()
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+
+
+def progress_printer(stream=sys.stdout):
+    state = {"last": None, "t": 0.0}
+
+    def show(fb, client) -> None:
+        key = (fb.run_index, fb.segment)
+        now = time.monotonic()
+        if key == state["last"] and now - state["t"] < 2.0:
+            return
+        state["last"], state["t"] = key, now
+        bar = "#" * int(30 * fb.fraction_done)
+        n_meas = sum(len(v) for v in client.measurements.values())
+        stream.write(
+            f"[sweep] [{bar:<30}] {100 * fb.fraction_done:5.1f}%  run {fb.run_index + 1}/{fb.runs_total} "
+            f"eps {fb.eps_rad:.3f} phi {fb.phase_rad:.3f} {fb.segment:<8}  {n_meas} periods measured, "
+            f"{len(client.predictions)} predictions\n"
+        )
+        stream.flush()
+
+    return show
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="rattle sweep", description=__doc__.splitlines()[0])
+    p.add_argument("--eps", type=float, nargs="+", default=[], help="forcing amplitudes [rad] (default: node parameter)")
+    p.add_argument("--phases", type=float, nargs="+", default=[], help="forcing phases [rad] (default: node parameter)")
+    p.add_argument("--rotation-hz", type=float, default=0.0, help="0: node parameter")
+    p.add_argument("--baseline-s", type=float, default=0.0, help="0: node parameter")
+    p.add_argument("--ramp-s", type=float, default=0.0, help="0: node parameter")
+    p.add_argument("--forcing-s", type=float, default=0.0, help="0: node parameter")
+    p.add_argument("--prefix", default="", help="run id prefix")
+    p.add_argument("-o", "--output", default=None, help="bag to record (default bags/sweep_<UTC time>)")
+    p.add_argument("--no-record", action="store_true", help="do not start a recorder")
+    p.add_argument("--wall-clock", action="store_true", help="record with wall-clock stamps (graph not on sim time)")
+    p.add_argument("--server-timeout-s", type=float, default=30.0)
+    p.add_argument("--timeout-s", type=float, default=7200.0)
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    import rclpy
+
+    rclpy.init()
+    client = SweepClient()
+    rec = None
+    bag = None
+    try:
+        if not client.wait_for_server(args.server_timeout_s):
+            print(f"rattle sweep: no action server {ACTION} (is the graph running? ./rattle launch ...)",
+                  file=sys.stderr)
+            return 2
+        if not args.no_record:
+            stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+            bag = Path(args.output or f"bags/sweep_{stamp}")
+            bag.parent.mkdir(parents=True, exist_ok=True)
+            rec = start_recorder(bag, use_sim_time=not args.wall_clock)
+            client.spin_for(2.5)  # the recorder discovers the topics (polls the graph every 0.5 s)
+        accepted, result = client.run(args.eps, args.phases, args.rotation_hz, args.baseline_s, args.ramp_s,
+                                      args.forcing_s, args.prefix, args.timeout_s, progress_printer())
+        if not accepted:
+            print("rattle sweep: goal not accepted", file=sys.stderr)
+            return 1
+        if result is None:
+            print("rattle sweep: timed out; goal cancelled", file=sys.stderr)
+            return 1
+        client.spin_for(1.0)
+        print(f"[sweep] result: success={result.success} runs={result.runs_completed}: {result.message}")
+        for run_id, eps, phase_rel, n, mean, pred in client.summary():
+            print(f"[sweep]   {run_id}: eps {eps:.3f} phase_rel {phase_rel:.3f}: measured {mean:.4e} rad "
+                  f"({n} periods), predicted {pred:.4e} rad")
+        return 0 if result.success else 1
+    finally:
+        if rec is not None:
+            rc = stop_recorder(rec)
+            print(f"[sweep] bag: {bag} (recorder exit {rc})")
+        client.close()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

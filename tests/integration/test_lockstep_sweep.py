@@ -1,0 +1,197 @@
+"""A lockstep sweep on the simulated rig, end to end through the production UDP driver.
+
+One graph (``config/sim_rig.yaml``: sim_controller in lockstep publishing /clock, the servo
+process, forcing generator, analyser, predictor, recorder) runs a 2-run sweep once per module;
+the tests then check the drive tracking, one measurement per forcing period, one prediction per
+setpoint, live == offline from the bag, the replay through the player into a fresh analyser,
+and the agreement of measurement and model on a rig without hidden effects.
+"""
+
+from __future__ import annotations
+
+import math
+
+import it_support as support
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.ros
+
+EPS = [0.43]
+PHASES = [0.5, 3.6]
+BASELINE_S, RAMP_S, FORCING_S = 3.0, 1.0, 8.0
+TRANSIENT_PERIODS = 3
+# stated bounds
+TRACKING_MAX_RAD = 5e-3  # |setpoint - encoder| during the forcing segments (PD 30 Hz + feedforward)
+TRACKING_RMS_RAD = 1.5e-3
+PREDICTION_TOL_REL, PREDICTION_TOL_ABS_RAD = 0.35, 1.5e-3  # |measured mean - predicted| <= rel * pred + abs
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory, it_domains):
+    from gear_rattle_nodes.sweep import SweepClient
+
+    out = tmp_path_factory.mktemp("lockstep_sweep")
+    domain = it_domains()
+    bag = out / "bag"
+    run = support.GraphRun(
+        support.SIM_CONFIG,
+        {"bag": str(bag), "baseline_s": str(BASELINE_S), "ramp_s": str(RAMP_S), "forcing_s": str(FORCING_S)},
+        domain, out / "launch.log",
+    ).start()
+    result = None
+    with support.ros_context(domain) as ctx:
+        client = SweepClient("it_sweep", context=ctx)
+        try:
+            assert client.wait_for_server(90.0), support.tail(run.log_path)
+            # the recorder (and the analyser) subscribe to the 1 kHz stream before the sweep starts
+            for _ in range(300):
+                if client.node.count_subscribers("/encoder/sample") >= 2:
+                    break
+                client.spin_for(0.2)
+            client.spin_for(1.0)
+            accepted, result = client.run(EPS, PHASES, 1.0, BASELINE_S, RAMP_S, FORCING_S, "", 600.0)
+            assert accepted
+            n_runs = len(EPS) * len(PHASES)
+            for _ in range(600):
+                if len(client.predictions) >= n_runs:
+                    break
+                client.spin_for(0.2)
+            client.spin_for(0.5)
+            measurements = {k: list(v) for k, v in client.measurements.items()}
+            predictions = dict(client.predictions)
+        finally:
+            client.close()
+    rc = run.stop()
+    run.close()
+    from gear_rattle_analysis.params import load_rig
+    from gear_rattle_nodes.demo import analyse_bag
+
+    rig = load_rig(support.SEED_RIG)
+    res = analyse_bag(bag, rig.rig.backlash_rad)
+    return {"result": result, "rc": rc, "bag": bag, "out": out, "domain": domain, "measurements": measurements,
+            "predictions": predictions, "analysis": res, "rig": rig, "log": run.log_path}
+
+
+def test_sweep_completes_and_the_graph_stops_cleanly(sweep):
+    assert sweep["result"] is not None and sweep["result"].success, support.tail(sweep["log"])
+    assert sweep["result"].runs_completed == len(EPS) * len(PHASES)
+    assert sweep["rc"] == 0, support.tail(sweep["log"])
+    text = sweep["log"].read_text()
+    assert "motor stopped (zero torque)" in text
+    assert "complete" in text  # the recorder closed its bag
+
+
+def test_recorder_lost_no_encoder_sample(sweep):
+    from gear_rattle_nodes.bag.reader import BagReader
+
+    enc = BagReader(sweep["bag"]).topic_arrays("/encoder/sample")
+    seq = enc["sequence"].astype(np.int64)
+    seq.sort()
+    assert seq.size > 20000
+    assert np.all(np.diff(seq) == 1), f"gaps in the recorded encoder sequence: {np.unique(np.diff(seq))}"
+
+
+def test_drive_tracks_the_forcing(sweep):
+    from gear_rattle_nodes.bag.reader import BagReader
+
+    plan = sweep["analysis"]["plan"]
+    cmd = BagReader(sweep["bag"]).topic_arrays("/servo/command")
+    stamp = cmd["header.stamp.sec"].astype(np.int64) * 1_000_000_000 + cmd["header.stamp.nanosec"]
+    err = cmd["tracking_error_rad"]
+    forcing = np.zeros(stamp.size, dtype=bool)
+    for k in range(plan.active_runs):
+        r = plan.runs[k]
+        tau = (stamp - plan.run_start_ns(k)) * 1e-9
+        forcing |= (tau >= r.forcing_start_s) & (tau < r.end_s)
+    assert forcing.sum() > 0.9 * FORCING_S * 1000 * plan.active_runs
+    e = err[forcing]
+    max_e, rms_e = float(np.max(np.abs(e))), float(np.sqrt(np.mean(e * e)))
+    print(f"tracking error during forcing: max {max_e:.3e} rad, rms {rms_e:.3e} rad; "
+          f"saturated {int(cmd['saturated'][forcing].sum())} of {int(forcing.sum())} samples")
+    assert max_e < TRACKING_MAX_RAD
+    assert rms_e < TRACKING_RMS_RAD
+    assert np.all(np.abs(cmd["torque_nm"]) <= sweep["rig"].drive.torque_limit_nm)
+    assert np.all(np.isfinite(cmd["torque_nm"]))
+
+
+def test_one_measurement_per_forcing_period(sweep):
+    plan = sweep["analysis"]["plan"]
+    for k in range(plan.active_runs):
+        r = plan.runs[k]
+        live = sorted(m.period_index for m in sweep["measurements"][r.run_id])
+        # complete periods between the end of the ramp and the end of the run (dte period boundaries)
+        assert len(live) in (int(FORCING_S) - 1, int(FORCING_S)), live
+        assert live == list(range(len(live))), live
+        offline = sweep["analysis"]["offline"][r.run_id][1]
+        assert len(offline) == len(live)
+
+
+def test_one_prediction_per_setpoint(sweep):
+    plan = sweep["analysis"]["plan"]
+    assert sorted(sweep["predictions"]) == sorted(r.run_id for r in plan.runs)
+    for r in plan.runs:
+        p = sweep["predictions"][r.run_id]
+        assert p.eps_rad == pytest.approx(r.eps_rad)
+        assert math.isfinite(p.predicted_amplitude_rad) and p.predicted_amplitude_rad >= 0.0
+
+
+def test_live_amplitudes_equal_offline_from_the_bag(sweep):
+    for run_id, (_fit, periods) in sweep["analysis"]["offline"].items():
+        live = {m.period_index: m.amplitude_rad for m in sweep["measurements"][run_id]}
+        assert len(live) == len(periods)
+        for p in periods:
+            assert live[p.period_index] == pytest.approx(p.amplitude_rad, abs=1e-9)
+    # the recorded live topic is the same as what the listener saw
+    for run_id, rows in sweep["analysis"]["live"].items():
+        listened = {m.period_index: m.amplitude_rad for m in sweep["measurements"][run_id]}
+        assert {k: a for k, a, _ in rows} == listened
+
+
+def test_replay_through_player_into_fresh_analyser(sweep, tmp_path, it_domains):
+    from gear_rattle_msgs.msg import DisconnectionMeasurement
+
+    domain = it_domains()
+    analyser = support.start_module(
+        "gear_rattle_nodes.analyser", [], domain, tmp_path / "analyser.log",
+        {"analyser": {"rig_file": str(support.SEED_RIG), "use_sim_time": False, "stream_depth": 50000}}, ["analyser"],
+    )
+    try:
+        with support.ros_context(domain) as ctx:
+            listener = support.Listener(ctx, {"/analysis/measurement": (DisconnectionMeasurement,
+                                                                        support.reliable_qos(5000))})
+            try:
+                import time
+
+                time.sleep(3.0)  # the fresh analyser starts and discovers
+                player = support.start_module(
+                    "gear_rattle_nodes.player",
+                    [str(sweep["bag"]), "--rate", "1.5", "--no-clock", "--topics", "/forcing/plan", "/encoder/sample",
+                     "--delay-s", "1.5"],
+                    domain, tmp_path / "player.log",
+                )
+                n_expected = sum(len(v) for v in sweep["measurements"].values())
+                rc = player.wait(timeout=240)
+                assert rc == 0, support.tail(tmp_path / "player.log")
+                assert listener.wait_for(lambda m: len(m["/analysis/measurement"]) >= n_expected, 30.0), (
+                    support.tail(tmp_path / "analyser.log"))
+                replayed = {(m.run_id, m.period_index): m.amplitude_rad for m in listener.msgs["/analysis/measurement"]}
+            finally:
+                listener.close()
+    finally:
+        support.stop_process(analyser)
+    live = {(m.run_id, m.period_index): m.amplitude_rad for v in sweep["measurements"].values() for m in v}
+    assert set(replayed) == set(live)
+    for key, amp in live.items():
+        assert replayed[key] == pytest.approx(amp, abs=1e-12)
+
+
+def test_effects_off_measurement_agrees_with_the_predictor(sweep):
+    rows = sweep["analysis"]["rows"]
+    assert rows
+    for r in rows:
+        meas, pred = r["mean_amplitude_rad"], r["predicted_amplitude_rad"]
+        print(f"{r['run_id']}: phase_rel {r['phase_rel_rad']:.3f}: measured {meas:.4e} rad over {r['n_periods']} "
+              f"periods, predicted {pred:.4e} rad")
+        assert math.isfinite(meas) and math.isfinite(pred)
+        assert abs(meas - pred) <= PREDICTION_TOL_REL * pred + PREDICTION_TOL_ABS_RAD
