@@ -24,6 +24,7 @@ TWO_PI = 2.0 * math.pi
 # topics written by the node suite (gear_rattle_nodes): encoder samples and the 1 kHz setpoints
 ENCODER_TOPIC = "/encoder/sample"
 SETPOINT_TOPICS = ("/servo/setpoint", "/forcing/setpoint")
+PLAN_TOPIC = "/forcing/plan"
 
 
 class InputError(ValueError):
@@ -82,6 +83,43 @@ def _segments_from_setpoints(stamps_s: np.ndarray, segment: np.ndarray, run_ids:
     return out
 
 
+def _runs_from_plans(texts, source: str) -> list[dict]:
+    """Run windows from the forcing generator's plans (``gear-rattle-plan/1`` JSON, docs/nodes.md).
+
+    A plan's t = 0 is ``start_time_ns`` (ROS time); a spin-up of ``spinup_s`` comes first, then each
+    run (its own Eq. 1 clock starts at its baseline) followed by a ramp-down of ``rampdown_s``.
+    The last version of each plan id counts (a cancelled sweep drops its later runs).
+    """
+    import json
+
+    plans: dict[str, dict] = {}
+    for text in texts:
+        try:
+            d = json.loads(str(text))
+        except json.JSONDecodeError:
+            raise InputError(source, PLAN_TOPIC, str(text)[:40], "not a JSON plan") from None
+        if d.get("format") != "gear-rattle-plan/1":
+            continue
+        plans[str(d.get("plan_id"))] = d
+    out = []
+    for d in plans.values():
+        try:
+            t = float(d["spinup_s"])
+            t0_ns = int(d["start_time_ns"])
+            last = d.get("cancel_after_run")
+            for k, r in enumerate(d["runs"]):
+                end = float(r["baseline_s"]) + float(r["ramp_s"]) + float(r["forcing_s"])
+                if last is None or k <= int(last):
+                    out.append({"id": str(r["run_id"]), "start_s": t0_ns * 1e-9 + t, "eps_rad": float(r["eps_rad"]),
+                                "phase_rad": float(r["phase_rad"]), "rotation_hz": float(r["rotation_hz"]),
+                                "baseline_s": float(r["baseline_s"]), "ramp_s": float(r["ramp_s"]),
+                                "forcing_s": float(r["forcing_s"])})
+                t += end + float(d["rampdown_s"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(source, PLAN_TOPIC, d.get("plan_id"), f"malformed plan ({exc})") from None
+    return out
+
+
 def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
     """Runs recorded by the suite: encoder samples + setpoints, grouped by run id.
 
@@ -98,6 +136,13 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
     try:
         reader = BagReader(path)
         enc = reader.topic_arrays(ENCODER_TOPIC, "gear_rattle_msgs/msg/EncoderSample")
+        plan_runs = []
+        try:
+            plan_runs = _runs_from_plans(reader.topic_arrays(PLAN_TOPIC, "std_msgs/msg/String")["data"], str(path))
+        except BagError:
+            plan_runs = []
+        if plan_runs:
+            return _measurements_from_plan(path, rig, enc, plan_runs)
         sp = None
         errors = []
         for topic in SETPOINT_TOPICS:
@@ -144,6 +189,26 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
                                 t_enc[j0:j1] - t0, th1[j0:j1], th2[j0:j1]))
     if not runs:
         raise InputError(str(path), "topic", ENCODER_TOPIC, "no complete run (baseline and forcing) in the bag")
+    return Measurements(rig, runs, str(path))
+
+
+def _measurements_from_plan(path: Path, rig: GearRig, enc: dict, plan_runs: list[dict]) -> Measurements:
+    t_enc = np.asarray(enc["header.stamp.sec"], dtype=float) + 1e-9 * np.asarray(enc["header.stamp.nanosec"], dtype=float)
+    order = np.argsort(t_enc, kind="stable")
+    t_enc = t_enc[order]
+    th1 = np.asarray(enc["drive_angle_rad"], dtype=float)[order]
+    th2 = np.asarray(enc["driven_angle_rad"], dtype=float)[order]
+    runs = []
+    for r in plan_runs:
+        t0 = r["start_s"]
+        end = t0 + r["baseline_s"] + r["ramp_s"] + r["forcing_s"]
+        j0, j1 = np.searchsorted(t_enc, [t0, end + 1e-9], side="left")
+        if j1 - j0 < 100 or t_enc[j1 - 1] < end - 1.0 / r["rotation_hz"]:
+            continue  # run not (completely) recorded
+        runs.append(MeasuredRun(r["id"], r["eps_rad"], r["phase_rad"], r["rotation_hz"], r["baseline_s"], r["ramp_s"],
+                                r["forcing_s"], t_enc[j0:j1] - t0, th1[j0:j1], th2[j0:j1]))
+    if not runs:
+        raise InputError(str(path), "topic", ENCODER_TOPIC, "no planned run is completely recorded in the bag")
     return Measurements(rig, runs, str(path))
 
 
