@@ -295,8 +295,13 @@ class Recorder:
     def _subscribe(self, topic: str, msgtype: str) -> None:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-        cls = import_message_class(msgtype)
         pubs = self.node.get_publishers_info_by_topic(topic)
+        if not pubs:
+            # Seen only through a subscriber so far: wait for a publisher (the graph is re-checked
+            # every 0.5 s), or a RELIABLE guess would never match a best-effort 1 kHz publisher
+            # and the topic would be recorded empty (found by benchmarks/soak.py).
+            return
+        cls = import_message_class(msgtype)
         offered = [qos_profile_to_dict(p.qos_profile) for p in pubs]
         hashes = {h for p in pubs if (h := _type_hash_text(getattr(p, "topic_type_hash", None)))}
         type_hash = hashes.pop() if len(hashes) == 1 else None
