@@ -15,7 +15,6 @@ Needs no ROS (the bag is written with the suite's own writer and rosbags' CDR se
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import sys
 import tempfile
@@ -30,15 +29,11 @@ SETPOINT = "gear_rattle_msgs/msg/ForcingSetpoint"
 
 
 def _registry(tmp: Path):
-    from gear_rattle_nodes.bag.writer import TypeRegistry
+    """The gear_rattle_msgs types for the writer (same set-up as benchmarks/bench_bag_decode.py)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_bag_decode import _registry as registry
 
-    prefix = tmp / "prefix"
-    dst = prefix / "share" / "gear_rattle_msgs" / "msg"
-    dst.mkdir(parents=True)
-    for f in (REPO / "gear_rattle_msgs" / "msg").glob("*.msg"):
-        shutil.copy(f, dst / f.name)
-    env = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    return TypeRegistry(prefixes=[prefix, *env])
+    return registry(tmp)
 
 
 def write_bag(bag: Path, n_runs: int, run_s: float, tmp: Path) -> int:

@@ -270,12 +270,13 @@ def make_executor():
     return SingleThreadedExecutor()
 
 
-def main(argv: list[str] | None = None) -> int:
+def spin_node(make_node, argv: list[str] | None = None) -> int:
+    """Init rclpy, spin the node ``make_node()`` until shutdown or Ctrl-C, clean up; exit code 0."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=argv)
-    node = AnalyserNode()
+    node = make_node()
     executor = make_executor()
     executor.add_node(node)
     try:
@@ -287,6 +288,10 @@ def main(argv: list[str] | None = None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return spin_node(AnalyserNode, argv)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import queue
 import sys
 import threading
 
-from .analyser import fit_time_phase, make_executor
+from .analyser import fit_time_phase, spin_node
 from .forcing_generator import ForcingPlan
 
 __all__ = ["PredictorNode", "main"]
@@ -138,22 +138,7 @@ class PredictorNode(_node_base()):  # type: ignore[misc]
 
 
 def main(argv: list[str] | None = None) -> int:
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
-    rclpy.init(args=argv)
-    node = PredictorNode()
-    executor = make_executor()
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(PredictorNode, argv)
 
 
 if __name__ == "__main__":
