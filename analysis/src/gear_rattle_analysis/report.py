@@ -249,9 +249,12 @@ def _markdown(result: DiscrepancyResult, js: dict, source: str) -> str:
     if noise is not None:
         lines += [f"Measurement noise (RMS standard error of a run's mean amplitude): {1e3 * noise:.3f} mrad.", ""]
     lines += ["## How the cause was chosen", "",
-              "Each candidate's parameters were identified from the data by a physical measurement that does "
-              "not look at the amplitudes (baseline STE spectrum, achieved drive motion, driven-gear free flight), "
-              "then the model extended with it predicted runs it was not fitted to (2-fold cross-validation). "
+              "Each candidate's evidence comes from a physical measurement that does not look at the amplitudes "
+              "(baseline STE spectrum, achieved drive motion, driven-gear free flight); its model parameter is "
+              "that measurement where it can be (damping, friction, tracking ratio), else fitted to the training "
+              "fold's amplitudes (the tooth-error contact-loss velocity V of Eq. 67; damping and friction when "
+              "there is no free flight). The extended model then predicted runs it was not fitted to "
+              "(2-fold cross-validation). "
               "A candidate is named when its parameter is beyond its detection limit and it explains at least "
               f"{100 * 0.2:.0f}% of the baseline model's error; the one explaining most wins.", "",
               "| candidate | significant in data | score (held-out gain) | error (mrad) | evidence |",
