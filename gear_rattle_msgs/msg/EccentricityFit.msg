@@ -13,6 +13,10 @@ float64 amplitude_rad
 # Fitted phase of the eccentricity sinusoid relative to the drive shaft angle origin [rad].
 float64 phase_rad
 
+# Phase of the same sinusoid in the run's time, a sin(2 pi Omega t + time_phase_rad) with t the run's
+# Eq. 1 clock; the forcing phase relative to the eccentricity sinusoid is phi - time_phase_rad [rad].
+float64 time_phase_rad
+
 # Fitted constant offset of the relative displacement [rad].
 float64 offset_rad
 

@@ -220,8 +220,7 @@ class AnalyserNode(_node_base()):  # type: ignore[misc]
         m.run_id = w.run_id
         m.amplitude_rad, m.phase_rad, m.offset_rad = fit.amplitude_rad, fit.phase_rad, fit.offset_rad
         m.residual_rms_rad, m.n_samples, m.rotation_hz = fit.residual_rms_rad, fit.n_samples, w.rotation_hz
-        # the time phase (dte's time_phase_rad) travels in header.frame_id: the message has no field for it
-        m.header.frame_id = f"time_phase_rad={fit.time_phase_rad!r}"
+        m.time_phase_rad = float(fit.time_phase_rad)
         self.fit_pub.publish(m)
         self.get_logger().info(
             f"{w.run_id}: eccentricity fit a = {fit.amplitude_rad:.3e} rad, time phase {fit.time_phase_rad:.3f} rad, "
@@ -247,14 +246,8 @@ class AnalyserNode(_node_base()):  # type: ignore[misc]
 
 
 def fit_time_phase(msg) -> float:
-    """The dte time phase carried in an EccentricityFit message's ``header.frame_id``."""
-    text = msg.header.frame_id
-    if text.startswith("time_phase_rad="):
-        try:
-            return float(text.split("=", 1)[1])
-        except ValueError:
-            pass
-    return float("nan")
+    """The dte time phase of an EccentricityFit message."""
+    return float(msg.time_phase_rad)
 
 
 def make_executor():
