@@ -6,7 +6,8 @@
 launch:
   name: sim_rig
   use_sim_time: true            # every node runs on /clock, published by the simulated rig
-  motor_stop_timeout_s: 2.0     # Ctrl-C: the servo process gets this long to write zero torque
+  motor_stop_timeout_s: 6.0     # Ctrl-C: the servo writes zero torque at once; this bounds its whole exit (a loaded
+                                #   2-core machine once needed more than 2 s + 2 s to tear down rclpy)
   drain_s: 4.0                  # then the observers get this long to work through their queues
   stop_timeout_s: 8.0           # then the rest (the recorder closes its bag)
   safe_stop:                    # last resort if the servo process is dead: zero torque straight to the rig

@@ -187,6 +187,8 @@ def main(argv: list[str] | None = None) -> int:
             pass
         loop.stop_requested = True
         bridge.close()
+        if spinner.is_alive():
+            spinner.join(timeout=1.0)  # it leaves spin_once within 0.1 s; destroying nodes under it races
         executor.shutdown(timeout_sec=0.5)
         servo.destroy_node()
         bridge.destroy_node()
