@@ -18,7 +18,9 @@ and the same node fed by the player reproduces it.
 
 from __future__ import annotations
 
+import faulthandler
 import math
+import signal
 import sys
 from dataclasses import dataclass
 
@@ -268,6 +270,7 @@ def spin_node(make_node, argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # stacks on request (the launcher, before a SIGKILL)
     rclpy.init(args=argv)
     node = make_node()
     executor = make_executor()

@@ -377,7 +377,13 @@ class Launcher:
             self._signal(child, signal.SIGTERM)
         alive = self._wait(alive, 2.0)
         for child in alive:
-            self.log(f"{child.spec.name} did not stop on SIGTERM: SIGKILL")
+            # the suite's processes dump the stacks of all their threads on SIGUSR1 (faulthandler),
+            # so the log says where a hang was; anything else is ended by SIGUSR1's default action
+            self.log(f"{child.spec.name} did not stop on SIGTERM: stack dump (SIGUSR1), then SIGKILL")
+            self._signal(child, signal.SIGUSR1)
+        if alive:
+            time.sleep(0.5)
+        for child in alive:
             self._signal(child, signal.SIGKILL)
         self._wait(alive, 2.0)
         return clean

@@ -184,13 +184,21 @@ class PdServoNode(Node):
             return 0
         return self.published_streams - self.flow_offset - self.flow_received
 
-    def flow_gate(self) -> None:
-        """Lockstep back-pressure: wait (the rig waits for our answer) until the recorder catches up."""
+    def flow_gate(self, should_stop=None) -> None:
+        """Lockstep back-pressure: wait (the rig waits for our answer) until the recorder catches up.
+
+        ``should_stop`` (a callable) ends the wait at once when it returns true: a stop request
+        must never sit behind the recorder (the launcher's motor-stop deadline is a few seconds,
+        ``flow_control_max_wait_s`` may be longer).
+        """
         if not self.flow_topic or self.flow_lag() <= self.flow_max_lag:
             return
         t0 = time.monotonic()
         self.flow_waits += 1
         while self.flow_lag() > self.flow_max_lag // 2 and time.monotonic() - t0 < self.flow_max_wait_s:
+            if should_stop is not None and should_stop():
+                self.flow_wait_s += time.monotonic() - t0
+                return
             time.sleep(0.002)
         self.flow_wait_s += time.monotonic() - t0
         if self.flow_lag() > self.flow_max_lag // 2:

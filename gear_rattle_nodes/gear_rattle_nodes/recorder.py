@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import faulthandler
 import importlib
 import os
 import signal
@@ -598,6 +599,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # stacks on request (the launcher, before a SIGKILL)
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:

@@ -16,16 +16,37 @@ all on the main thread: no GIL hand-over, no executor wake-up between read and w
 Run: ``python -m gear_rattle_nodes.servo_process --ros-args --params-file FILE`` (the launcher
 does this with the ``encoder_bridge`` and ``pd_servo`` sections of the launch config).
 SIGINT / SIGTERM: zero torque with the motor disabled is written first, then the nodes close.
+
+Signals are taken by a dedicated thread (``signal.sigwait``; blocked in every other thread, the
+DDS threads included, so no system call of theirs is interrupted), not by a Python handler that
+would need the loop thread to run bytecode.  Exit deadlines after the first signal:
+
+- the loop must leave within ``LOOP_EXIT_DEADLINE_S``; otherwise the stacks of all threads are
+  dumped to stderr, zero torque is written from the signal thread and the process exits 1;
+- the rclpy teardown (after zero torque and the last status messages) gets
+  ``TEARDOWN_DEADLINE_S``; otherwise the stacks are dumped and the process exits with the
+  loop's status, saying so (the motor is already safe);
+- a second signal: zero torque, stacks, exit 1 at once;
+- a C-level ``faulthandler`` timer ends the process (status 1, stacks) after
+  ``HARD_EXIT_DEADLINE_S`` whatever holds the interpreter.
+
+``SIGUSR1`` dumps the stacks of all threads (the launcher sends it before a SIGKILL).
 """
 
 from __future__ import annotations
 
+import faulthandler
+import os
 import signal
 import sys
 import threading
 import time
 
-__all__ = ["ServoLoop", "main"]
+__all__ = ["ServoLoop", "main", "LOOP_EXIT_DEADLINE_S", "TEARDOWN_DEADLINE_S", "HARD_EXIT_DEADLINE_S"]
+
+LOOP_EXIT_DEADLINE_S = 1.0  # [s] signal -> the loop has written zero torque and left
+TEARDOWN_DEADLINE_S = 2.5  # [s] loop left -> rclpy closed
+HARD_EXIT_DEADLINE_S = 4.5  # [s] signal -> process gone, enforced below the interpreter (launcher allows 6 s)
 
 
 class ServoLoop:
@@ -73,7 +94,7 @@ class ServoLoop:
                 continue
             stamp = bridge.stamp_ns(reading)
             last_stamp = stamp
-            servo.flow_gate()  # lockstep only: the rig waits while the recorder catches up
+            servo.flow_gate(lambda: self.stop_requested)  # lockstep only: the rig waits for the recorder
             tick = servo.update(reading, stamp)
             bridge.write(tick.torque_nm, tick.enable, reading.sequence)
             if self.loop_latency_ns is not None:
@@ -132,7 +153,68 @@ def _spin_forever(executor, loop) -> None:
             raise
 
 
+class _SignalGuard:
+    """SIGINT/SIGTERM on a dedicated thread, with exit deadlines (see the module docstring)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, loop: ServoLoop | None = None) -> None:
+        self.loop = loop
+        self.loop_exited = threading.Event()
+        self.teardown_done = threading.Event()
+        self.exit_status = 0
+        self.first_signal: int | None = None
+
+    @classmethod
+    def block_signals(cls) -> None:
+        """Block SIGINT/SIGTERM in this thread and in every thread started after (call first)."""
+        signal.pthread_sigmask(signal.SIG_BLOCK, set(cls.SIGNALS))
+
+    def start(self) -> None:
+        threading.Thread(target=self._wait_signals, name="signals", daemon=True).start()
+
+    @staticmethod
+    def _say(text: str) -> None:
+        sys.stderr.write(f"[servo_process] {text}\n")
+        sys.stderr.flush()
+
+    def _safe_stop(self) -> None:
+        if self.loop is not None:
+            self.loop.safe_stop()
+
+    def _wait_signals(self) -> None:
+        while True:
+            signum = signal.sigwait(set(self.SIGNALS))
+            if self.first_signal is None:
+                self.first_signal = signum
+                faulthandler.dump_traceback_later(HARD_EXIT_DEADLINE_S, exit=True)
+                if self.loop is not None:
+                    self.loop.stop_requested = True
+                threading.Thread(target=self._enforce_deadlines, name="exit-deadlines", daemon=True).start()
+                continue
+            self._say(f"second signal ({signal.Signals(signum).name}): zero torque and exit now; stacks follow")
+            self._safe_stop()
+            faulthandler.dump_traceback(all_threads=True)
+            os._exit(1)
+
+    def _enforce_deadlines(self) -> None:
+        if not self.loop_exited.wait(LOOP_EXIT_DEADLINE_S):
+            self._say(f"the servo loop did not stop within {LOOP_EXIT_DEADLINE_S} s of the signal: "
+                      "zero torque from the signal thread, exit 1; stacks follow")
+            self._safe_stop()
+            faulthandler.dump_traceback(all_threads=True)
+            os._exit(1)
+        if not self.teardown_done.wait(TEARDOWN_DEADLINE_S):
+            self._say(f"rclpy teardown did not finish within {TEARDOWN_DEADLINE_S} s (zero torque was written "
+                      f"before it); exiting without it, status {self.exit_status}; stacks follow")
+            faulthandler.dump_traceback(all_threads=True)
+            os._exit(self.exit_status)
+
+
 def main(argv: list[str] | None = None) -> int:
+    guard = _SignalGuard()
+    guard.block_signals()  # before rclpy starts its DDS threads: they inherit the mask
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -147,13 +229,9 @@ def main(argv: list[str] | None = None) -> int:
     executor.add_node(bridge)
     executor.add_node(servo)
     loop = ServoLoop(bridge, servo)
+    guard.loop = loop
+    guard.start()
     spinner = threading.Thread(target=_spin_forever, args=(executor, loop), name="ros-executor", daemon=True)
-
-    def on_signal(_signum, _frame):
-        loop.stop_requested = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
     rc = 0
     try:
         bridge.open()
@@ -166,9 +244,11 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - any crash still stops the motor first
         servo.get_logger().fatal(f"servo loop crashed: {exc!r}")
         rc = 1
+        guard.exit_status = 1
         raise
     finally:
         loop.safe_stop()
+        guard.loop_exited.set()
         servo.get_logger().info("stopped: zero torque written, motor disabled")
         try:
             from .pd_servo import TickResult
@@ -193,6 +273,8 @@ def main(argv: list[str] | None = None) -> int:
         servo.destroy_node()
         bridge.destroy_node()
         rclpy.try_shutdown()
+        guard.teardown_done.set()
+        faulthandler.cancel_dump_traceback_later()
     return rc
 
 

@@ -332,6 +332,8 @@ class UdpRigDriver(RigDriver):
             reading = self.handle_datagram(memoryview(buf)[:n], source)
             if reading is not None:
                 return reading
+            if time.monotonic() >= deadline:  # a flood of rejected datagrams must not hold the caller
+                return None
 
     # ------------------------------------------------------------------ send path
     def _next_tx_sequence(self) -> int:
