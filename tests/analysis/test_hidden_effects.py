@@ -47,7 +47,9 @@ def test_hidden_effect_is_found(effect, seed, tmp_path):
     held = [r for r in report["runs"] if r["held_out"]]
     assert len(held) == len(report["runs"]) == 20
     if effect == "tooth_errors" and report["gain"] < 0.3:
-        # Known shortfall, reported in docs/discrepancy.md and the closing note: the Eq. 67 extension
-        # explains 0.2-0.35 of the held-out error for tooth errors of 1.0-1.5e-4 rad, not always 0.3.
+        # Known shortfall, reported in docs/discrepancy.md and the closing note: the measured-profile
+        # extension's held-out gain over seeds has a median above 0.3 but single seeds fall below it
+        # (the amplitudes of near-threshold runs are very sensitive to the profile).  The cause must
+        # still be named (asserted above).
         pytest.xfail(f"tooth-error extension gain {report['gain']:.3f} < 0.3 (documented shortfall); {msg}")
     assert report["gain"] >= 0.3, msg

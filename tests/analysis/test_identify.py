@@ -62,3 +62,47 @@ def test_drive_tracking_ratio():
     assert tr.gain == pytest.approx(0.9, abs=1e-4)
     assert tr.lag_rad == pytest.approx(0.2, abs=1e-4)
     assert abs(tr.phasors[1]) == pytest.approx(1e-3, abs=1e-5)
+
+
+def test_contact_boundary_profile_inverts_the_models_contact_deflection():
+    """A known profile simulated at constant speed (the baseline) through the model's compliant
+    contact, measured like data and corrected by ``contact_boundary_profile``, is recovered to 2 %
+    of its RMS; uncorrected, the contact mode near the 2nd and 3rd mesh harmonics distorts it by
+    more than 20 % (so the correction is needed, and the test could fail either way)."""
+    from gear_rattle_analysis.params import ModelChoices, RigConfig
+    from gear_rattle_analysis.predict import RunModelInputs, build_model_spec
+    from gear_rattle_analysis.solver import simulate
+
+    rig, choices = RigConfig().rig, ModelChoices()
+    omega_hz, zero = 1.0, 0.4
+    z = rig.teeth
+    harmonics = np.array([3, z, 2 * z, 3 * z])
+    amps = np.array([2e-5, 6e-5, 6e-5, 3e-5])
+    phases = np.array([0.3, 1.1, -2.0, 2.5])
+
+    def g_true(theta1):
+        th = np.asarray(theta1, dtype=float)
+        return np.cos(np.multiply.outer(th, harmonics) + phases) @ amps
+
+    inp = RunModelInputs(rig, choices, omega_hz, 0.0, 0.0, tooth_profile=g_true, drive_zero_rad=zero)
+    spec = build_model_spec(inp)
+    tau = 20.0 + np.arange(4000) / 1000.0  # 4 revolutions at 1 kHz after the start transient
+    res = simulate(spec, 25, sample_tau=tau)
+    t = inp.boundary_time_s() + tau / omega_hz
+    theta1 = 2.0 * math.pi * omega_hz * t + zero
+    x = res.samples_x - res.samples_x.mean()
+    measured = identify.tooth_error_profile(theta1, x, z)
+    corrected = identify.contact_boundary_profile(measured, omega_hz, rig.driven_inertia_kgm2, rig.damping_nms_per_rad,
+                                                  choices.contact_stiffness_nm_per_rad,
+                                                  choices.contact_damping_nms_per_rad)
+    grid = np.linspace(0.0, 2.0 * math.pi, 2048, endpoint=False)
+    truth = g_true(grid)
+    rms_truth = float(np.sqrt(np.mean(truth**2)))
+    raw_err = float(np.sqrt(np.mean((measured(grid) - truth) ** 2))) / rms_truth
+    corr_err = float(np.sqrt(np.mean((corrected(grid) - truth) ** 2))) / rms_truth
+    print(f"profile error: uncorrected {raw_err:.3f}, corrected {corr_err:.4f} of the RMS")
+    assert raw_err > 0.2, raw_err
+    assert corr_err < 0.02, corr_err
+    # the rigid limit leaves the profile unchanged
+    assert identify.contact_boundary_profile(measured, omega_hz, rig.driven_inertia_kgm2, rig.damping_nms_per_rad,
+                                             None) is measured

@@ -19,8 +19,12 @@ Given measured runs and the rig file only:
    ``score = 1 - RMS error(extended) / RMS error(baseline)`` over all runs;
 5. **name** the cause: a candidate is eligible when its identified parameter departs from the
    nominal model by more than its detection limit (statistically, 4 standard errors, and
-   practically, a stated fraction) and its score is at least ``min_gain``; the eligible one
-   with the highest score is named, otherwise ``none``;
+   practically, a stated fraction) and its score is at least ``MIN_GAIN``; the eligible one
+   with the highest score is named.  Failing that, a candidate measured *directly* in the data
+   (the STE spectrum, the drive encoder against the command, or the free flight; not a fit to
+   the amplitudes) beyond its detection limit is named if it is the only one and its extension
+   does not make the held-out error worse by more than ``MIN_GAIN``, with a note that its
+   extension does not confirm it; otherwise ``none``;
 6. **extend** the model with it (parameters identified on all runs for the report) and give
    the gain on held-out predictions.
 
@@ -160,6 +164,7 @@ class CandidateResult:
     score: float = float("nan")
     error_rad: float = float("nan")
     predictions: dict = field(default_factory=dict)  # run id -> RunPrediction (cross-validated)
+    direct: bool = False  # significance measured directly in the data, not inferred from the amplitudes
 
 
 @dataclass
@@ -199,7 +204,8 @@ class DiscrepancyResult:
         cand["none"] = {
             "score": 0.0,
             "evidence": "the baseline model itself; named when no candidate is both significant in the data and "
-            f"explains at least {MIN_GAIN:.0%} of the held-out error",
+            f"explains at least {MIN_GAIN:.0%} of the held-out error, and no single candidate is measured directly "
+            "(STE spectrum, drive encoder, free flight) beyond its detection limit",
             "significant": self.cause == "none",
             "parameters": {},
             "error_rad": _finite(self.error_baseline_rad),
@@ -244,6 +250,12 @@ class DiscrepancyResult:
 
 
 MIN_GAIN = 0.2
+TOOTH_PROFILE_SCALES = (0.5, 0.75, 1.0)  # beta grid of the tooth-error extension (see _analyse_runs)
+
+
+def choices_contact_is_compliant(choices: ModelChoices) -> bool:
+    """The baseline model's contact is the compliant (stiff piecewise-linear) law of Eq. 43."""
+    return math.isfinite(choices.contact_stiffness_nm_per_rad) and choices.contact_stiffness_nm_per_rad > 0
 
 
 def _finite(v: float):
@@ -473,54 +485,91 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
                f"{np.median(sigmas):.1f} sigma above noise, strongest at harmonic {int(np.median(k_peak)) if k_peak else 0}"
                f" per revolution ({rig.teeth} teeth)"))
 
-    # The extension is the paper's own (Section 7, Eq. 67): contact is lost with a relative velocity
-    # V away from the flank (impact law, S = 0), V identified per fold on the training runs from a
-    # grid scaled by the measured STE (up to 6x its RMS x the mesh frequency), so the perturbation
-    # stays within what the measured tooth errors make plausible.  The measured STE
-    # profile itself as the contact boundary (RunModelInputs.tooth_profile) was tried first: with a
-    # drive that is not a pure displacement source (servo compliance at the mesh frequency, as on
-    # the simulated rig) it mispredicted individual runs by up to 10 mrad, so it is reported as
-    # evidence but not used for prediction (docs/discrepancy.md).
+    # The extension: each run's measured STE profile (from its own unforced baseline) as the
+    # contact boundary, corrected for the model's contact deflection (identify.contact_boundary_profile:
+    # the baseline measures the profile *through* the contact, and a model fed the raw profile
+    # counts that deflection twice), scaled by a factor beta fitted per training fold from a short
+    # grid.  beta < 1 stands for a drive that yields to the mesh torque at the tooth frequencies
+    # (above the servo bandwidth a free drive inertia J1 passes J1 / (J1 + J2) of the profile to the
+    # driven gear); beta = 1 is a drive that is a pure displacement source.  The paper's Eq. 67
+    # (contact-loss velocity V, S = 0, V fitted per fold) is scored alongside as an alternative.
+    # Measured on the simulated rig (docs/discrepancy.md): the raw profile mispredicted runs by up to
+    # 10 mrad; corrected, with beta per fold, the held-out gain was 0.29-0.51 over 8 seeds against
+    # 0.01-0.48 for Eq. 67.
     rms_med = float(np.median(rms))
     v_scale = rms_med * TWO_PI * rig.teeth * omega
+    contact_k = choices.contact_stiffness_nm_per_rad if choices_contact_is_compliant(choices) else None
+    boundary = {a.run.id: identify.contact_boundary_profile(
+        a.tooth, a.run.rotation_hz, inertia, rig.damping_nms_per_rad, contact_k, choices.contact_damping_nms_per_rad)
+        for a in analyses}
+
+    def with_profile(a: RunAnalysis, beta: float) -> RunModelInputs:
+        return replace(_inputs(a, rig, choices), tooth_profile=identify.scaled_profile(boundary[a.run.id], beta))
 
     def with_sv(a: RunAnalysis, sv: tuple[float, float]) -> RunModelInputs:
         return replace(_inputs(a, rig, choices), contact_law="impact", loss_perturbation=sv)
 
-    def train_error(sv, train: list[RunAnalysis]) -> float:
-        errs = [_clip(predict_mean_fast(with_sv(a, sv)), rig.backlash_rad) - _clip(a.mean_amplitude_rad, rig.backlash_rad)
+    def train_error(make, value, train: list[RunAnalysis]) -> float:
+        errs = [_clip(predict_mean_fast(make(a, value)), rig.backlash_rad) - _clip(a.mean_amplitude_rad, rig.backlash_rad)
                 for a in train if math.isfinite(a.mean_amplitude_rad)]
         return float(np.sqrt(np.mean(np.square(errs)))) if errs else float("inf")
 
-    tooth_choice: dict[int, tuple[float, float]] = {}
-    if sig_t:
-        # one parameter (V, with S = 0): with a handful of informative runs per fold a two-parameter
-        # (S, V) grid over-fitted (held-out gain 0.10 against 0.31 for the best single V on one data set)
-        grid = [(0.0, -v_ * v_scale) for v_ in (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)]
+    def fit_per_fold(make, grid, stage):
+        chosen = {}
         for f in (0, 1):
-            errs = [train_error(sv, by_fold[f]) for sv in grid]
-            tooth_choice[f] = grid[int(np.argmin(errs))]
-            tick("candidate tooth errors (fit)", f + 1, 2)
-        all_errs = [train_error(sv, analyses) for sv in grid]
-        s_all, v_all = grid[int(np.argmin(all_errs))]
-        cand_t.parameters.update({"extension": "loss_perturbation_eq67", "loss_perturbation_s_rad": s_all,
-                                  "loss_perturbation_v_rad_per_s": v_all})
-        cand_t.evidence += "; Eq. 67 perturbation identified per training fold: " + ", ".join(
-            f"fold {f}: S {sv[0]:.1e} rad, V {sv[1]:+.4f} rad/s" for f, sv in sorted(tooth_choice.items()))
+            errs = [train_error(make, v, by_fold[f]) for v in grid]
+            chosen[f] = grid[int(np.argmin(errs))]
+            tick(stage, f + 1, 2)
+        all_errs = [train_error(make, v, analyses) for v in grid]
+        return chosen, grid[int(np.argmin(all_errs))]
+
+    beta_fold: dict[int, float] = {}
+    sv_fold: dict[int, tuple[float, float]] = {}
+    if sig_t:
+        beta_fold, beta_all = fit_per_fold(with_profile, list(TOOTH_PROFILE_SCALES), "candidate tooth errors (fit)")
+        cand_t.parameters.update({
+            "extension": "measured_ste_profile_boundary",
+            "profile_scale": beta_all,
+            "profile_scale_per_fold": [beta_fold[0], beta_fold[1]],
+            "contact_correction": "none (rigid contact)" if contact_k is None else
+            f"inverse of the model's contact (k {contact_k:g} N m/rad, c_c {choices.contact_damping_nms_per_rad:g} N m s/rad)",
+            "boundary_profile_rms_rad": float(np.median([boundary[a.run.id].rms_rad for a in analyses])),
+        })
+        cand_t.evidence += ("; extension: each run's measured STE profile as the contact boundary, corrected for the "
+                            "model's contact deflection, scaled by " + ", ".join(
+                                f"{beta_fold[f]:g} (fold {f})" for f in (0, 1)) + " fitted on the other fold")
+        # the paper's Eq. 67 as the alternative (one parameter, S = 0: with a handful of informative runs
+        # per fold a two-parameter (S, V) grid over-fitted)
+        v_grid = [(0.0, -v_ * v_scale) for v_ in (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)]
+        sv_fold, sv_all = fit_per_fold(with_sv, v_grid, "alternative Eq. 67 (fit)")
+        cand_t.parameters.update({"eq67_alternative_s_rad": sv_all[0], "eq67_alternative_v_rad_per_s": sv_all[1]})
 
     def tooth_inputs(a: RunAnalysis, f: int) -> RunModelInputs:
-        if f in tooth_choice:
-            return with_sv(a, tooth_choice[f])
+        if f in beta_fold:
+            return with_profile(a, beta_fold[f])
         return _inputs(a, rig, choices)
 
     cand_t.predictions = predict_all("candidate tooth errors", tooth_inputs)
     candidates["tooth_errors"] = cand_t
+    if sv_fold:
+        alt = predict_all("alternative Eq. 67", lambda a, f: with_sv(a, sv_fold[f]))
+        alt_err = _rms_error(alt, analyses)
+        alt_score = 1.0 - alt_err / err_base if err_base > 0 else 0.0
+        cand_t.parameters["eq67_alternative_score"] = alt_score
+        cand_t.evidence += ("; the paper's Eq. 67 alternative (contact-loss velocity V per fold: "
+                            + ", ".join(f"{sv_fold[f][1]:+.4f} rad/s" for f in (0, 1))
+                            + f") scores {alt_score:.2f} on the same held-out runs")
 
     # ---- scores and the decision ----------------------------------------------------------
     for c in candidates.values():
         c.error_rad = _rms_error(c.predictions, analyses)
         c.score = 1.0 - c.error_rad / err_base if err_base > 0 else 0.0
+    candidates["tooth_errors"].direct = True  # the STE spectrum of the baseline, not the amplitudes
+    candidates["servo_tracking"].direct = True  # the drive encoder against the command
+    for name in ("damping", "coulomb_friction"):
+        candidates[name].direct = ff_usable(ff_all)  # free flight; otherwise fitted to the amplitudes
     eligible = [c for c in candidates.values() if c.significant and c.score >= MIN_GAIN]
+    direct = [c for c in candidates.values() if c.significant and c.direct]
     if eligible:
         best = max(eligible, key=lambda c: c.score)
         cause, err_ext, gain = best.name, best.error_rad, best.score
@@ -528,6 +577,14 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
         if close:
             notes.append(f"{', '.join(close)} explain(s) the held-out data almost as well as {best.name} "
                          f"(scores within 0.05): the choice between them is weak")
+    elif len(direct) == 1 and direct[0].score > -MIN_GAIN:
+        # one effect measured directly in the data (not inferred from the amplitudes) and nothing else:
+        # it is the cause even though its extension explains little of the error; say so
+        best = direct[0]
+        cause, err_ext, gain = best.name, best.error_rad, best.score
+        notes.append(f"{best.name} is named on its direct evidence alone (the only effect measured beyond its "
+                     f"detection limit); its extension explains only {best.score:.0%} of the held-out error, "
+                     f"under the {MIN_GAIN:.0%} that would confirm it")
     else:
         cause, err_ext, gain = "none", err_base, 0.0
     return DiscrepancyResult(rig, choices, analyses, baseline, candidates, cause, err_base, err_ext, gain, folds,

@@ -6,6 +6,9 @@ and the rig file); nothing reads a simulated rig's hidden settings.
 * :func:`tooth_error_profile` - the static transmission error left on the positive flank after
   removing the eccentricity sinusoid, over the unforced baseline, as a Fourier series in the
   drive angle (harmonics 2..K), with a chi-square test against measurement noise (Figs. 2, 12).
+* :func:`contact_boundary_profile` - the contact-boundary profile that the model's own compliant
+  contact must be given so that, in steady contact at constant speed, it reproduces the measured
+  profile (the measurement includes the contact's dynamic deflection).
 * :func:`drive_tracking` - the drive motion actually achieved during forcing: harmonics of
   ``theta1 - 2 pi Omega t`` and the complex ratio of its fundamental to the commanded Eq. 1.
 * :func:`free_flight_segments`, :func:`identify_free_flight` - during disconnections the driven
@@ -28,6 +31,8 @@ from . import dte
 __all__ = [
     "ToothErrorProfile",
     "tooth_error_profile",
+    "contact_boundary_profile",
+    "scaled_profile",
     "DriveTracking",
     "drive_tracking",
     "FreeFlightFit",
@@ -133,6 +138,73 @@ def tooth_error_profile(
     del revolutions
     return ToothErrorProfile(ks, c, s, sigma, coef_sigma, chi2, dof, math.sqrt(power),
                              math.sqrt(max(power - noise_power, 0.0)), int(th.size))
+
+
+def contact_boundary_profile(
+    measured: ToothErrorProfile,
+    rotation_hz: float,
+    driven_inertia_kgm2: float,
+    damping_nms_per_rad: float,
+    contact_stiffness_nm_per_rad: float | None,
+    contact_damping_nms_per_rad: float = 0.0,
+) -> ToothErrorProfile:
+    """The boundary profile ``g`` that makes the model's contact reproduce a measured in-contact STE.
+
+    What a rig measures in the unforced baseline is the relative displacement *in contact*, which
+    is the static transmission error profile ``g`` plus the contact's dynamic deflection: the
+    driven gear has to follow ``g`` with its inertia, through the contact spring.  Feeding the
+    measured profile straight into a model with the same compliant contact counts that deflection
+    twice (near the contact mode the measured profile is already amplified, and the model
+    amplifies it again).  This returns the ``g`` for which the model's own contact law gives back
+    the measurement.
+
+    Derivation (Eq. 43 in positive contact, drive at constant speed ``theta1 = 2 pi Omega t``,
+    ``y = theta1 - theta2``, contact torque ``k (y - g) + c_c (y' - g')`` on the driven gear)::
+
+        I theta2'' = k (y - g) + c_c (y' - g') - c theta2',    theta2 = 2 pi Omega t - y
+        harmonic h (omega = 2 pi h Omega):  Y (k + i omega (c_c + c) - I omega^2) = G (k + i omega c_c)
+        =>  G_h = Y_h (k + i omega (c_c + c) - I omega^2) / (k + i omega c_c)
+
+    so ``G = Y`` in the rigid limit ``k -> inf`` (impact law: pass ``contact_stiffness_nm_per_rad``
+    None) and the correction grows as ``(omega / omega_contact)^2``.  Checked against the
+    event-driven solver: a known profile simulated at constant speed, measured with
+    :func:`tooth_error_profile` and corrected here, is recovered to 2 % of its RMS (``test_identify.py``).
+
+    Parameters
+    ----------
+    measured : ToothErrorProfile
+        Baseline profile in the drive angle (harmonic ``h`` per revolution).
+    rotation_hz : float
+        Gross rotation rate Omega of the baseline [Hz].
+    driven_inertia_kgm2, damping_nms_per_rad : float
+        Driven gear inertia I [kg m^2] and viscous damping c [N m s/rad].
+    contact_stiffness_nm_per_rad : float or None
+        The model's contact stiffness k [N m/rad]; None for a rigid contact (no correction).
+    contact_damping_nms_per_rad : float
+        The model's contact damping c_c [N m s/rad].
+
+    Returns
+    -------
+    ToothErrorProfile
+        The same fit statistics with the coefficients corrected.
+    """
+    if contact_stiffness_nm_per_rad is None or not math.isfinite(contact_stiffness_nm_per_rad):
+        return measured
+    k, cc, c, inertia = contact_stiffness_nm_per_rad, contact_damping_nms_per_rad, damping_nms_per_rad, driven_inertia_kgm2
+    w = measured.harmonics.astype(float) * TWO_PI * rotation_hz
+    factor = (k + 1j * w * (cc + c) - inertia * w**2) / (k + 1j * w * cc)
+    z = (measured.cos - 1j * measured.sin) * factor  # g = Re{(cos - i sin) e^{i h theta}}
+    return ToothErrorProfile(measured.harmonics, z.real, -z.imag, measured.noise_rms_rad,
+                             measured.coefficient_sigma_rad, measured.chi2, measured.dof,
+                             math.sqrt(0.5 * float(np.sum(np.abs(z) ** 2))), measured.rms_debiased_rad,
+                             measured.n_samples)
+
+
+def scaled_profile(profile: ToothErrorProfile, factor: float) -> ToothErrorProfile:
+    """``factor * g`` (the fit statistics kept)."""
+    return ToothErrorProfile(profile.harmonics, factor * profile.cos, factor * profile.sin, profile.noise_rms_rad,
+                             profile.coefficient_sigma_rad, profile.chi2, profile.dof, abs(factor) * profile.rms_rad,
+                             abs(factor) * profile.rms_debiased_rad, profile.n_samples)
 
 
 @dataclass(frozen=True)
