@@ -12,7 +12,14 @@ import json
 import pytest
 
 from gear_rattle_analysis import cli
-from gear_rattle_analysis.hidden import EFFECTS, draw_scenario, make_scenario_runset
+from gear_rattle_analysis.hidden import (
+    EFFECTS,
+    OTHER_RIG_EPS_RAD,
+    OTHER_RIG_ROTATION_HZ,
+    draw_scenario,
+    make_scenario_runset,
+    other_rig_config,
+)
 from gear_rattle_analysis.params import RigConfig
 
 TOLERANCE = {"tooth_errors": 0.30, "coulomb_friction": 0.25, "damping": 0.08}
@@ -52,4 +59,30 @@ def test_hidden_effect_is_found(effect, seed, tmp_path):
         # (the amplitudes of near-threshold runs are very sensitive to the profile).  The cause must
         # still be named (asserted above).
         pytest.xfail(f"tooth-error extension gain {report['gain']:.3f} < 0.3 (documented shortfall); {msg}")
+    assert report["gain"] >= 0.3, msg
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("effect", ["none", "damping", "coulomb_friction"])
+def test_hidden_effect_is_found_on_another_rig(effect, tmp_path):
+    """The same blind test on a rig unlike the seed's (24 teeth, 0.02 rad backlash, 1.5 Hz, 16384
+    counts, Psi not given): the cause, the parameter and the gain; friction from free flight."""
+    config = other_rig_config()
+    scenario = draw_scenario(effect, 21, config)
+    data = make_scenario_runset(scenario, tmp_path / "runset", config, baseline_s=6.0, ramp_s=1.5, forcing_s=16.0,
+                                eps_values=OTHER_RIG_EPS_RAD, rotation_hz=OTHER_RIG_ROTATION_HZ,
+                                alignment_in_runset=False)
+    out = tmp_path / "report"
+    assert cli.main(["analyse", str(data), "--out", str(out), "--quiet"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    msg = f"other rig, hidden {effect} magnitude {scenario.magnitude:.4g}: report {report['cause']} gain {report['gain']}"
+    if effect == "none":
+        assert report["cause"] == "none", msg
+        assert abs(report["gain"]) < 0.15, msg
+        return
+    assert report["cause"] == effect, msg
+    if effect == "coulomb_friction":  # identified from free flight, not fitted to the amplitudes
+        assert not report["candidates"][effect]["evidence"].startswith("no usable free flight"), report["candidates"][effect]
+    name, expected = scenario.expected_parameter(config)
+    assert report["parameters"][name] == pytest.approx(expected, rel=TOLERANCE[effect]), msg
     assert report["gain"] >= 0.3, msg

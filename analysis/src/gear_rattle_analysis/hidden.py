@@ -27,6 +27,12 @@ lower end at which this analysis meets the issue's gain requirement.
 
 The sweep covers eps 0.41 .. 0.51 rad in five levels at four phases (so that some runs rattle even with the damping or
 friction raised 30 %: eps_crit goes from 0.395 to about 0.49).
+
+A second rig, :func:`other_rig_config` (24 teeth, module 4 mm, 0.02 rad backlash, twice the
+inertia and three times the damping, 16384 counts per revolution, 1.5 Hz rotation, alignment not
+given in the run-set), checks that nothing in the analysis is tuned to the seed rig: on it the
+free-flight identification first found no segment at all (every flight crossed the small backlash
+in ~50 samples, under the 40-sample minimum after trimming), which the tests now guard.
 """
 
 from __future__ import annotations
@@ -40,7 +46,8 @@ import numpy as np
 
 from .params import RigConfig, SimulatedEffects
 
-__all__ = ["EFFECTS", "Scenario", "draw_scenario", "make_scenario_runset", "SWEEP_EPS_RAD", "SWEEP_PHASE_RAD"]
+__all__ = ["EFFECTS", "Scenario", "draw_scenario", "make_scenario_runset", "SWEEP_EPS_RAD", "SWEEP_PHASE_RAD",
+           "other_rig_config", "OTHER_RIG_ROTATION_HZ", "OTHER_RIG_EPS_RAD"]
 
 EFFECTS = ("none", "tooth_errors", "servo_tracking", "coulomb_friction", "damping")
 SWEEP_EPS_RAD = (0.41, 0.43, 0.45, 0.48, 0.51)
@@ -72,8 +79,22 @@ class Scenario:
         return None
 
 
-def draw_scenario(effect: str, seed: int) -> Scenario:
-    """Draw the magnitude of ``effect`` from its documented range with ``seed``."""
+def other_rig_config() -> RigConfig:
+    """A second simulated rig, unlike the seed's (see the module docstring); run it at 1.5 Hz."""
+    base = RigConfig()
+    r = base.rig
+    rig = dataclasses.replace(r, teeth=24, module_m=0.004, centre_distance_m=24 * 0.004 + 0.0005, backlash_rad=0.02,
+                              driven_inertia_kgm2=2.0 * r.driven_inertia_kgm2, damping_nms_per_rad=3.0 * r.damping_nms_per_rad,
+                              encoder_counts_per_rev=16384, alignment_rad=1.0)
+    return dataclasses.replace(base, rig=rig)
+
+
+OTHER_RIG_ROTATION_HZ = 1.5
+OTHER_RIG_EPS_RAD = (0.407, 0.422, 0.442, 0.474)  # 1.03 .. 1.2 x eps_crit (delta = 2.7 at 1.5 Hz)
+
+
+def draw_scenario(effect: str, seed: int, config: RigConfig | None = None) -> Scenario:
+    """Draw the magnitude of ``effect`` from its documented range with ``seed`` (damping relative to ``config``)."""
     if effect not in EFFECTS:
         raise ValueError(f"effect {effect!r} is not one of {EFFECTS}")
     rng = np.random.default_rng(seed)
@@ -91,8 +112,8 @@ def draw_scenario(effect: str, seed: int) -> Scenario:
         return Scenario(effect, m, SimulatedEffects(coulomb_friction_nm=m), seed)
     low = bool(rng.integers(0, 2))
     m = float(rng.uniform(0.75, 0.88) if low else rng.uniform(1.12, 1.3))
-    return Scenario(effect, m, SimulatedEffects(actual_damping_nms_per_rad=m * RigConfig().rig.damping_nms_per_rad),
-                    seed)
+    c_rig = (config or RigConfig()).rig.damping_nms_per_rad
+    return Scenario(effect, m, SimulatedEffects(actual_damping_nms_per_rad=m * c_rig), seed)
 
 
 def make_scenario_runset(
@@ -104,15 +125,28 @@ def make_scenario_runset(
     forcing_s: float = 14.0,
     eps_values=SWEEP_EPS_RAD,
     phase_values=SWEEP_PHASE_RAD,
+    rotation_hz: float = 1.0,
+    alignment_in_runset: bool = True,
 ) -> Path:
-    """Simulate the scenario's sweep and write it as a run-set (nominal rig block only)."""
+    """Simulate the scenario's sweep and write it as a run-set (nominal rig block only).
+
+    ``alignment_in_runset=False`` writes ``alignment_rad: null`` (Psi unknown to the analysis).
+    """
+    import json
+
     from .synth import synthesize_runset
 
     base = config or RigConfig()
     cfg = dataclasses.replace(base, effects=scenario.effects,
                               noise=dataclasses.replace(base.noise, seed=scenario.seed))
-    return synthesize_runset(cfg, list(eps_values), list(phase_values), 1.0, baseline_s, ramp_s, forcing_s,
-                             out_dir, seed=scenario.seed, description="hidden-effect scenario (truth withheld)")
+    out = synthesize_runset(cfg, list(eps_values), list(phase_values), rotation_hz, baseline_s, ramp_s, forcing_s,
+                            out_dir, seed=scenario.seed, description="hidden-effect scenario (truth withheld)")
+    if not alignment_in_runset:
+        path = Path(out) / "runset.json"
+        doc = json.loads(path.read_text())
+        doc["rig"]["alignment_rad"] = None
+        path.write_text(json.dumps(doc, indent=1))
+    return out
 
 
 del math

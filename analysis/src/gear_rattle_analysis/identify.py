@@ -283,13 +283,16 @@ def free_flight_segments(
     backlash_rad: float,
     contact_margin_rad: float,
     trim_samples: int = 10,
-    min_samples: int = 40,
+    min_samples: int = 20,
 ) -> list[tuple[int, int]]:
     """Index ranges ``[i0, i1)`` where the gears are clearly apart (free flight).
 
     ``excursion_rad`` is the smoothed ``-x``.  A sample is in free flight when it is more than
     ``contact_margin_rad`` away from both flanks; segments are trimmed by ``trim_samples`` at
-    each end (contact transients and the smoothing window) and kept if long enough.
+    each end (contact transients and the smoothing window) and kept if at least ``min_samples``
+    long (20: a flight across a small backlash at a higher rotation rate lasts only ~50 samples
+    at 1 kHz; 40 discarded every flight of a 0.02 rad, 1.5 Hz rig, leaving damping and friction
+    to the weaker amplitude fit).
     """
     e = np.asarray(excursion_rad, dtype=float)
     mask = (e > contact_margin_rad) & (e < backlash_rad - contact_margin_rad)
