@@ -98,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     ref_eps = 0.43
     ref_phases = [0.3654, 1.9503, 4.3072][:n_ref]
     rows = []
+    work = []
     ts = np.linspace(0.0, 2.0, 2001)
     for ph in ref_phases:
         h, j = forcing_from_eps(np.array([ref_eps]), np.array([ph]))
@@ -116,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
         se = math.sqrt(a1.var(ddof=1) / n_last + a2.var(ddof=1) / n_last)
         diff = abs(a1.mean() - a2.mean())
         rows.append((ph, float(h[0]) / hc, t_ev, t_ivp, t_ivp / t_ev, dx, a1.mean(), a2.mean(), se, diff))
+        work.append(r.n_evaluations / max(1, r.n_events))
 
     print()
     print(f"reference: solve_ivp RK45 rtol 1e-9 atol 1e-12, events + restart, eps = {ref_eps}, {n_periods} periods")
@@ -141,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"  max |dx| first 2 periods : {max(r[5] for r in rows):.2e} rad")
     print(f"  mean-amplitude agreement : max |diff|/SE = {max(r[9] / r[8] if r[8] > 0 else 0.0 for r in rows):.2f}")
+    print(f"  closed-form evaluations  : {min(work):.1f} .. {max(work):.1f} per event (reference points)")
+    print(f"  load average at the end  : {os.getloadavg()[0]:.2f}")
     return 0
 
 

@@ -156,6 +156,36 @@ def test_matches_solve_ivp_both_boundaries_far_flank(law: str) -> None:
     assert np.max(np.abs(r.samples_x - rr.samples_x)) < 1e-7
 
 
+@pytest.mark.parametrize(
+    ("fac", "J"),
+    [
+        (1.012404622129998, -0.26120848232955485),
+        (1.0024544892659526, 1.1398767371251055),
+        (1.103769212411057, 1.139888301083548),
+        (1.1150390512937478, 1.2400753267702376),
+    ],
+)
+def test_near_critical_flights_with_several_extrema_per_step(fac: float, J: float) -> None:
+    """Near H_crit a flight barely leaves the flank (x' ~ 0) and x'' = f - delta x' changes sign twice
+    within ~0.05 period, so x' changes sign several times inside one 1/16-period free step.
+
+    Regression (four points of the benchmark map): the first two lost a return to the flank
+    (0.47 -> 0.545 tau) and the deeper of two minima of one flight without dense output during the
+    rework of the event search; the last two had a wrong period-0 amplitude without dense output
+    in the previous solver (0.01547 instead of 0.01687 rad, 0.03089 instead of 0.02063 rad).  Same
+    events and amplitudes as solve_ivp (DOP853, max_step 1e-3) with and without dense output.
+    """
+    spec = ModelSpec(DELTA, BETA, paper_forcing(DELTA, fac * HC, J), "stiff")
+    r = simulate(spec, 2)
+    rs = simulate(spec, 2, sample_tau=TS2)
+    rr = simulate_reference(spec, 2, sample_tau=TS2, method="DOP853", rtol=1e-11, atol=1e-13, max_step=1e-3)
+    assert r.n_events == rs.n_events == rr.n_events
+    assert np.allclose(r.event_tau, rr.event_tau, rtol=0, atol=1e-7)
+    assert np.allclose(r.amplitudes_rad, rr.amplitudes_rad, rtol=0, atol=1e-9)
+    assert np.allclose(rs.amplitudes_rad, rr.amplitudes_rad, rtol=0, atol=1e-9)
+    assert np.max(np.abs(rs.samples_x - rr.samples_x)) < 1e-7
+
+
 @slow
 @pytest.mark.parametrize("fac", [0.9, 1.0, 1.02, 1.1])
 @pytest.mark.parametrize("law", ["stiff", "impact"])

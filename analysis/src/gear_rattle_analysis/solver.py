@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numba
 import numpy as np
 
 from . import solver_core as _core
@@ -343,7 +344,8 @@ class SimulationResult:
     n_steps : int
         Number of bracketing steps taken.
     n_evaluations : int
-        Number of closed-form state evaluations (work measure).
+        Number of closed-form state evaluations (work measure; the state at a segment start
+        comes from the fit and is not counted).
     """
 
     amplitudes_rad: np.ndarray
@@ -459,6 +461,11 @@ def _pack(spec: ModelSpec, K: int | None = None) -> tuple[np.ndarray, np.ndarray
     mp[_core.MP_HASGP] = 1.0 if np.any(Gp != 0) else 0.0
     mp[_core.MP_HASGN] = 1.0 if np.any(Gn != 0) else 0.0
     return mp, coef
+
+
+#: points per work item of the dynamic schedule of :func:`simulate_batch` (small against a
+#: 64 x 64 map, large against the ~1 us cost of taking one)
+_BATCH_CHUNK = 4
 
 
 # ----------------------------------------------------------------------------------------------
@@ -656,6 +663,8 @@ def simulate_batch(
             amp,
             far,
             status,
+            _BATCH_CHUNK,
+            int(numba.get_num_threads()),
         )
     return (amp, far) if return_far_flank else amp
 
