@@ -45,6 +45,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Prediction.msg"
   "msg/EccentricityFit.msg"
   "msg/RigStatus.msg"
+  "msg/EncoderSampleBatch.msg"
+  "msg/ServoCommandBatch.msg"
   "srv/SetForcing.srv"
   "srv/ResetFault.srv"
   "action/RunSweep.action"

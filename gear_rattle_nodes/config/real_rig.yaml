@@ -21,6 +21,8 @@ variables:
   rig_file: ${repo_root}/rigs/seed_rig.yaml
   watchdog_timeout_s: 0.005       # 5 control periods without a fresh sample while driving -> latched fault
   bag: bags/rig_${stamp}
+  batch_size: 1                   # one EncoderSample / ServoCommand per sample; > 1: batches on /encoder/samples,
+                                  #   /servo/commands (fewer messages, batch_size ms later to the observers)
   baseline_s: 20.0                # the seed's protocol: 20 s unforced baseline, then 60 s of forcing
   ramp_s: 2.0
   forcing_s: 60.0
@@ -28,7 +30,8 @@ variables:
 processes:
   - name: recorder
     module: gear_rattle_nodes.recorder
-    args: [-o, "${bag}", --qos-depth, "20000", --topics, /encoder/sample, /servo/command, /forcing/plan,
+    args: [-o, "${bag}", --qos-depth, "20000", --topics, /encoder/sample, /servo/command, /encoder/samples,
+           /servo/commands, /forcing/plan,
            /analysis/eccentricity, /analysis/measurement, /analysis/prediction, /encoder/status, /servo/status]
     ros_args: false
     critical: true
@@ -62,12 +65,14 @@ parameters:
       reliable_streams: false     # real time: best effort keep-last. A reliable Fast DDS writer can block (up to
                                   # max_blocking_time) when a reader falls behind: never on the 1 kHz loop
       stream_depth: 1000
+      batch_size: ${batch_size}
   pd_servo:
     ros__parameters:
       rig_file: ${rig_file}
       watchdog_timeout_s: ${watchdog_timeout_s}
       reliable_streams: false
       stream_depth: 1000
+      batch_size: ${batch_size}
   forcing_generator:
     ros__parameters:
       rig_file: ${rig_file}

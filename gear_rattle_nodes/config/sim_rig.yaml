@@ -21,11 +21,19 @@ variables:
   controller_port: auto_port    # the simulated controller's UDP port
   bridge_port: auto_port        # the encoder bridge's UDP port (the rig PC side)
   clock_mode: lockstep          # lockstep (as fast as possible, deterministic) | realtime (1 kHz wall clock)
-  clock_every: 20               # /clock every N control periods (20 ms of sim time)
+  clock_every: 100              # /clock every N control periods (100 ms of sim time; each publish costs the rig
+                                #   ~1 ms and wakes every sim-time node: 20 took ~5 % of the lockstep step budget)
   stamp_source: hardware        # lockstep: ROS time of a sample = its hardware stamp = /clock
   watchdog_timeout_s: 1.0       # lockstep: wall-clock watchdog (the graph may pause); realtime: 0.005
   reliable_streams: true        # lockstep: reliable 1 kHz streams, nothing lost to the recorder
+  batch_size: 50                # lockstep: 50 samples (commands) per EncoderSampleBatch (ServoCommandBatch) on
+                                #   /encoder/samples (/servo/commands); 1 = one EncoderSample (ServoCommand) per
+                                #   sample on /encoder/sample (/servo/command), as on the real rig
+  flow_control_max_lag: 1000    # stream messages the recorder may be behind before the rig is held (batches
+                                #   with batch_size > 1: 1000 = 25 s of sim time per stream at 50; use 2000 at 1)
   flow_control_topic: /recorder/status   # "" switches the lockstep back-pressure off
+  observer_nice: 5              # analyser and predictor run at this lower CPU priority: in lockstep the rig and
+                                #   the servo loop (one ping-pong, the critical path) set the graph's speed
   seed: 0
   bag: bags/sim_${stamp}           # the recorder refuses an existing bag: one per launch
   baseline_s: 20.0
@@ -43,7 +51,7 @@ processes:
   - name: recorder
     module: gear_rattle_nodes.recorder
     args: [-o, "${bag}", --use-sim-time, --qos-depth, "20000", --topics, /encoder/sample, /servo/command,
-           /servo/setpoint, /forcing/plan, /analysis/eccentricity, /analysis/measurement, /analysis/prediction,
+           /encoder/samples, /servo/commands, /servo/setpoint, /forcing/plan, /analysis/eccentricity, /analysis/measurement, /analysis/prediction,
            /encoder/status, /servo/status]
     ros_args: false
     critical: true
@@ -58,9 +66,11 @@ processes:
     critical: true
   - name: analyser
     module: gear_rattle_nodes.analyser
+    args: [--nice, "${observer_nice}"]
     critical: false
   - name: predictor
     module: gear_rattle_nodes.predictor
+    args: [--nice, "${observer_nice}"]   # its model runs take seconds of CPU during the sweep
     critical: false
 
 parameters:
@@ -77,7 +87,8 @@ parameters:
       stamp_source: ${stamp_source}
       frame_id: sim
       reliable_streams: ${reliable_streams}
-      stream_depth: 20000
+      stream_depth: 20000       # [samples]; a batched stream keeps stream_depth / batch_size messages
+      batch_size: ${batch_size}
   pd_servo:
     ros__parameters:
       use_sim_time: false       # see encoder_bridge
@@ -85,10 +96,11 @@ parameters:
       watchdog_timeout_s: ${watchdog_timeout_s}
       reliable_streams: ${reliable_streams}
       stream_depth: 20000
-      # lockstep: hold the rig while the recorder is more than 2000 messages behind, so that the
-      # bag is complete (a reader lagging more than stream_depth would lose the oldest samples)
+      # lockstep: hold the rig while the recorder is more than flow_control_max_lag stream messages behind,
+      # so that the bag is complete (a reader lagging more than its history would lose the oldest samples)
       flow_control_status_topic: ${flow_control_topic}
-      flow_control_max_lag: 2000
+      flow_control_max_lag: ${flow_control_max_lag}
+      batch_size: ${batch_size}
   forcing_generator:
     ros__parameters:
       rig_file: ${rig_file}
@@ -106,6 +118,7 @@ parameters:
       baseline_skip_s: 1.0
       reliable_streams: ${reliable_streams}
       stream_depth: 20000
+      batch_size: ${batch_size}  # sizes its /encoder/samples history (it takes both forms)
   predictor:
     ros__parameters:
       rig_file: ${rig_file}

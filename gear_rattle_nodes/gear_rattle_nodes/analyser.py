@@ -1,7 +1,9 @@
 """analyser node (online): eccentricity fit, dynamic transmission error, one measurement per period.
 
 For every run of the forcing plan (``/forcing/plan``) the node feeds the encoder samples
-(``/encoder/sample``) in the run's own Eq. 1 clock ``tau = stamp - T_k`` into
+(``/encoder/sample``, one EncoderSample per message, and ``/encoder/samples``, EncoderSampleBatch:
+it subscribes to both, so it follows a servo process with or without batching and replays of
+either kind of bag) in the run's own Eq. 1 clock ``tau = stamp - T_k`` into
 ``gear_rattle_analysis.dte.OnlineDisconnectionTracker`` (Section 6 of the seed):
 
 * over the baseline (after ``baseline_skip_s``, which lets the previous run's rattle die out) the
@@ -18,9 +20,8 @@ and the same node fed by the player reproduces it.
 
 from __future__ import annotations
 
-import faulthandler
 import math
-import signal
+import os
 import sys
 from dataclasses import dataclass
 
@@ -106,16 +107,17 @@ class AnalyserNode(_node_base()):  # type: ignore[misc]
         "baseline_skip_s": 1.0,
         "boundary_phase_rad": dte.DEFAULT_BOUNDARY_PHASE_RAD,
         "reliable_streams": True,
-        "stream_depth": 20000,
+        "stream_depth": 20000,  # [samples]: the batch subscription holds this many samples' worth of batches
+        "batch_size": 50,  # expected samples per EncoderSampleBatch (sizes the batch subscription's history only)
     }
 
     def __init__(self, **kwargs) -> None:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import String
 
-        from gear_rattle_msgs.msg import DisconnectionMeasurement, EccentricityFit, EncoderSample
+        from gear_rattle_msgs.msg import DisconnectionMeasurement, EccentricityFit, EncoderSample, EncoderSampleBatch
 
-        from .encoder_bridge import stream_qos
+        from .encoder_bridge import SAMPLE_BATCH_TOPIC, SAMPLE_TOPIC, batch_stream_depth, stream_qos
 
         super().__init__("analyser", **kwargs)
         for name, default in self.PARAMS.items():
@@ -144,8 +146,11 @@ class AnalyserNode(_node_base()):  # type: ignore[misc]
         # volatile: also matches the player's publisher (a bag may carry the plan without its offered
         # QoS); the generator re-publishes the active plan every second for late joiners
         self.create_subscription(String, "/forcing/plan", self._on_plan, plan_qos)
+        reliable, depth = bool(g("reliable_streams")), int(g("stream_depth"))
+        self.create_subscription(EncoderSample, SAMPLE_TOPIC, self._on_sample, stream_qos(reliable, depth))
         self.create_subscription(
-            EncoderSample, "/encoder/sample", self._on_sample, stream_qos(bool(g("reliable_streams")), int(g("stream_depth")))
+            EncoderSampleBatch, SAMPLE_BATCH_TOPIC, self._on_batch,
+            stream_qos(reliable, batch_stream_depth(depth, max(int(g("batch_size")), 1))),
         )
         self._plan_text = ""
         self.plan: ForcingPlan | None = None
@@ -185,6 +190,16 @@ class AnalyserNode(_node_base()):  # type: ignore[misc]
                 self.pending.append((stamp, msg.drive_angle_rad, msg.driven_angle_rad))
             return
         self._push(stamp, msg.drive_angle_rad, msg.driven_angle_rad)
+
+    def _on_batch(self, msg) -> None:
+        stamps, drive, driven = msg.stamp_ns, msg.drive_angle_rad, msg.driven_angle_rad
+        if self.plan is None:
+            room = 100000 - len(self.pending)
+            self.pending.extend(list(zip(stamps, drive, driven))[:max(room, 0)])
+            return
+        push = self._push
+        for stamp, a, b in zip(stamps, drive, driven):
+            push(stamp, a, b)
 
     def _window_at(self, stamp: int) -> RunWindow | None:
         for w in self.windows:
@@ -265,12 +280,35 @@ def make_executor():
     return SingleThreadedExecutor()
 
 
+def _apply_nice(argv: list[str] | None) -> list[str] | None:
+    """``--nice N`` (before ``--ros-args``): lower this process's CPU priority by N (observers yield
+    the CPU to the servo loop and the simulated rig; in lockstep these set the graph's speed)."""
+    if not argv or "--nice" not in argv:
+        return argv
+    argv = list(argv)
+    i = argv.index("--nice")
+    if i + 1 < len(argv):
+        try:
+            os.nice(int(argv[i + 1]))
+        except (ValueError, OSError) as exc:
+            print(f"[{argv[0]}] --nice {argv[i + 1]} ignored: {exc}", file=sys.stderr)
+        del argv[i:i + 2]
+    return argv
+
+
 def spin_node(make_node, argv: list[str] | None = None) -> int:
-    """Init rclpy, spin the node ``make_node()`` until shutdown or Ctrl-C, clean up; exit code 0."""
+    """Init rclpy, spin the node ``make_node()`` until shutdown or Ctrl-C, clean up; exit code 0.
+
+    ``argv`` may hold ``--nice N`` (see :func:`_apply_nice`).
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    faulthandler.register(signal.SIGUSR1, all_threads=True)  # stacks on request (the launcher, before a SIGKILL)
+    argv = _apply_nice(argv)
+
+    from .diagnostics import enable_stack_dumps
+
+    enable_stack_dumps()  # stacks on SIGUSR1 (the launcher, before a SIGKILL)
     rclpy.init(args=argv)
     node = make_node()
     executor = make_executor()

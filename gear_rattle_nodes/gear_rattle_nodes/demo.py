@@ -27,14 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["analyse_bag", "draw_map", "main"]
+__all__ = ["analyse_bag", "client_sees_observers", "draw_map", "main"]
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "sim_rig.yaml"
 TWO_PI = 2.0 * math.pi
-
-
-def _stamps(a: dict, prefix: str = "header.stamp") -> np.ndarray:
-    return a[f"{prefix}.sec"].astype(np.int64) * 1_000_000_000 + a[f"{prefix}.nanosec"].astype(np.int64)
 
 
 def analyse_bag(bag: Path | str, backlash_rad: float, baseline_skip_s: float = 1.0, transient_periods: int = 3):
@@ -56,8 +52,8 @@ def analyse_bag(bag: Path | str, backlash_rad: float, baseline_skip_s: float = 1
     if len(plans) == 0:
         raise RuntimeError(f"{bag}: no /forcing/plan message: cannot tell the runs apart")
     plan = ForcingPlan.from_json(plans[-1])  # the last one (a cancel shortens the plan)
-    enc = reader.topic_arrays("/encoder/sample")
-    stamp = _stamps(enc)
+    enc = reader.encoder_samples()  # per-sample /encoder/sample or batched /encoder/samples, or both
+    stamp = enc["stamp_ns"]
     order = np.argsort(stamp, kind="stable")
     offline = offline_measurements(plan, stamp[order], enc["drive_angle_rad"][order], enc["driven_angle_rad"][order],
                                    backlash_rad, baseline_skip_s)
@@ -90,6 +86,15 @@ def analyse_bag(bag: Path | str, backlash_rad: float, baseline_skip_s: float = 1
             "h_over_h_crit": float(pr["interface_forcing_h"] / pr["interface_forcing_h_crit"]) if pr else math.nan,
         })
     return {"plan": plan, "offline": offline, "live": live, "predicted": predicted, "rows": rows}
+
+
+def client_sees_observers(node, n: int = 2) -> bool:
+    """The encoder stream the servo process publishes (per sample or batched) has ``n`` subscribers
+    (recorder and analyser); the analyser also subscribes to the other form, which is not enough."""
+    for topic in ("/encoder/samples", "/encoder/sample"):
+        if node.count_publishers(topic) > 0:
+            return node.count_subscribers(topic) >= n
+    return False
 
 
 def _topic_names(reader) -> list[str]:
@@ -190,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         # the recorder subscribes when it discovers the topics: wait for it on the 1 kHz stream
         deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and client.node.count_subscribers("/encoder/sample") < 2:
+        while time.monotonic() < deadline and not client_sees_observers(client.node):
             client.spin_for(0.2)
         client.spin_for(1.0)
         print(f"[demo] graph up after {time.monotonic() - t_start:.1f} s; sweep starts")

@@ -4,8 +4,10 @@ The bridge owns a :class:`~gear_rattle_nodes.hardware.interface.RigDriver` (``ma
 ``"udp"``, the GRIO protocol of docs/protocol.md, spoken by the real rig's I/O controller and by
 ``sim_controller``).  The driver does the datagram work (checksum, sequence gaps, duplicates,
 int32 counter wrap, unwrapping counts to angles); the bridge adds ROS: it stamps each reading
-with ROS time, publishes it as ``gear_rattle_msgs/EncoderSample`` and its health as
-``RigStatus``, and forwards torque commands to the driver.
+with ROS time, publishes it as ``gear_rattle_msgs/EncoderSample`` on ``/encoder/sample`` (or, with
+``batch_size`` > 1, ``batch_size`` samples at a time as ``EncoderSampleBatch`` on ``/encoder/samples``:
+docs/nodes.md, "Batched streams") and its health as ``RigStatus``, and forwards torque commands
+to the driver.
 
 The bridge does not spin a loop of its own: :mod:`gear_rattle_nodes.servo_process` runs the
 read - update - write loop, calling :meth:`EncoderBridge.read` and :meth:`EncoderBridge.write`
@@ -24,6 +26,7 @@ Time stamps (parameter ``stamp_source``):
 from __future__ import annotations
 
 import sys
+from array import array
 from collections import deque
 
 from rclpy.node import Node
@@ -31,7 +34,17 @@ from rclpy.node import Node
 from .hardware.interface import EncoderReading, make_driver
 from .protocol import StatusBits, StatusDatagram, StatusEvent
 
-__all__ = ["EncoderBridge", "main", "stream_qos"]
+__all__ = ["EncoderBridge", "main", "stream_qos", "batch_stream_depth", "SAMPLE_TOPIC", "SAMPLE_BATCH_TOPIC"]
+
+SAMPLE_TOPIC = "/encoder/sample"  # EncoderSample, one per control period (batch_size 0 or 1)
+SAMPLE_BATCH_TOPIC = "/encoder/samples"  # EncoderSampleBatch, batch_size samples per message
+
+
+def batch_stream_depth(stream_depth: int, batch_size: int) -> int:
+    """History depth of a batched stream: ``stream_depth`` samples' worth of batches (at least 64)."""
+    if batch_size <= 1:
+        return int(stream_depth)
+    return max(-(-int(stream_depth) // int(batch_size)), 64)
 
 
 def stream_qos(reliable: bool, depth: int):
@@ -64,10 +77,13 @@ class EncoderBridge(Node):
         "reliable_streams": True,
         "stream_depth": 5000,
         "status_period_s": 1.0,
+        # > 1: publish EncoderSampleBatch on /encoder/samples, one per batch_size samples, instead of
+        # one EncoderSample per sample on /encoder/sample (0 or 1; the default, the real-time rig's)
+        "batch_size": 1,
     }
 
     def __init__(self, **kwargs) -> None:
-        from gear_rattle_msgs.msg import EncoderSample, RigStatus
+        from gear_rattle_msgs.msg import EncoderSample, EncoderSampleBatch, RigStatus
 
         super().__init__("encoder_bridge", **kwargs)
         for name, default in self.PARAMS.items():
@@ -92,8 +108,16 @@ class EncoderBridge(Node):
         self._msg = EncoderSample()
         self._msg.header.frame_id = self.frame_id
         self._msg.counts_per_rev = self.counts_per_rev
-        qos = stream_qos(bool(g("reliable_streams")), int(g("stream_depth")))
-        self.sample_pub = self.create_publisher(EncoderSample, "/encoder/sample", qos)
+        self.batch_size = max(int(g("batch_size")), 1)
+        self._EncoderSampleBatch = EncoderSampleBatch
+        self.stream_messages = 0  # messages published on the sample stream (flow control counts these)
+        if self.batch_size > 1:
+            qos = stream_qos(bool(g("reliable_streams")), batch_stream_depth(int(g("stream_depth")), self.batch_size))
+            self.sample_pub = self.create_publisher(EncoderSampleBatch, SAMPLE_BATCH_TOPIC, qos)
+        else:
+            qos = stream_qos(bool(g("reliable_streams")), int(g("stream_depth")))
+            self.sample_pub = self.create_publisher(EncoderSample, SAMPLE_TOPIC, qos)
+        self._new_batch()
         self.status_pub = self.create_publisher(RigStatus, "/encoder/status", 10)
         self._sync: deque[int] = deque(maxlen=max(int(g("sync_window")), 1))
         self._sync_min: int | None = None
@@ -154,7 +178,29 @@ class EncoderBridge(Node):
         return reading.hardware_stamp_ns + self._sync_min
 
     # ------------------------------------------------------------------ publishing (observers only)
+    def _new_batch(self) -> None:
+        self._b_stamp, self._b_hw, self._b_seq = array("q"), array("Q"), array("I")
+        self._b_cdrive, self._b_cdriven = array("q"), array("q")
+        self._b_drive, self._b_driven = array("d"), array("d")
+
+    @property
+    def batch_pending(self) -> int:
+        """Samples held for the next batch (0 without batching)."""
+        return len(self._b_stamp)
+
     def publish(self, reading: EncoderReading, stamp_ns: int) -> None:
+        """Publish one sample (``batch_size`` <= 1) or add it to the batch, sent when full."""
+        if self.batch_size > 1:
+            self._b_stamp.append(stamp_ns)
+            self._b_hw.append(reading.hardware_stamp_ns)
+            self._b_seq.append(reading.sequence & 0xFFFFFFFF)
+            self._b_cdrive.append(reading.counts_drive)
+            self._b_cdriven.append(reading.counts_driven)
+            self._b_drive.append(reading.drive_angle_rad)
+            self._b_driven.append(reading.driven_angle_rad)
+            if len(self._b_stamp) >= self.batch_size:
+                self.flush_batch()
+            return
         m = self._msg
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         m.hardware_stamp_ns = reading.hardware_stamp_ns
@@ -164,6 +210,23 @@ class EncoderBridge(Node):
         m.drive_angle_rad = reading.drive_angle_rad
         m.driven_angle_rad = reading.driven_angle_rad
         self.sample_pub.publish(m)
+        self.stream_messages += 1
+
+    def flush_batch(self) -> bool:
+        """Publish the samples held for the batch now (if any); True when a batch went out."""
+        if not len(self._b_stamp):
+            return False
+        b = self._EncoderSampleBatch()
+        b.header.frame_id = self.frame_id
+        b.header.stamp.sec, b.header.stamp.nanosec = divmod(self._b_stamp[-1], 1_000_000_000)
+        b.counts_per_rev = self.counts_per_rev
+        b.stamp_ns, b.hardware_stamp_ns, b.sequence = self._b_stamp, self._b_hw, self._b_seq
+        b.counts_drive, b.counts_driven = self._b_cdrive, self._b_cdriven
+        b.drive_angle_rad, b.driven_angle_rad = self._b_drive, self._b_driven
+        self._new_batch()  # before publishing: a failed publish drops this batch, never repeats it
+        self.sample_pub.publish(b)
+        self.stream_messages += 1
+        return True
 
     def publish_status(self) -> None:
         c = self.driver.counters if self.driver.is_open else {}

@@ -5,8 +5,10 @@ law the offline simulated rig uses).  The node adds: parameters (gains and limit
 rig file's ``drive`` section), the forcing plan (``/forcing/plan``, evaluated locally at each
 sample's time with velocity and acceleration feedforward, so no setpoint crosses a process
 boundary at 1 kHz), the watchdog on wall-clock time, the ``~/reset_fault`` service and the
-observer topics ``/servo/command`` (ServoCommand per sample), ``/servo/setpoint`` (the
-ForcingSetpoint actually applied, per sample) and ``/servo/status`` (RigStatus).
+observer topics ``/servo/command`` (ServoCommand per sample; with ``batch_size`` > 1 instead
+``ServoCommandBatch`` on ``/servo/commands``, ``batch_size`` commands per message, docs/nodes.md
+"Batched streams"), ``/servo/setpoint`` (the ForcingSetpoint actually applied, per sample) and
+``/servo/status`` (RigStatus).
 
 Safety: no fresh encoder sample within ``watchdog_timeout_s`` (wall clock) while the motor is driven,
 a non-finite input, a
@@ -22,17 +24,21 @@ import math
 import sys
 import threading
 import time
+from array import array
 
 from rclpy.node import Node
 
 from gear_rattle_analysis.params import DriveParameters, load_rig
 from gear_rattle_analysis.servo import PDServo, ServoState
 
-from .encoder_bridge import stream_qos
+from .encoder_bridge import batch_stream_depth, stream_qos
 from .forcing_generator import DONE, FORCING, IDLE, RAMP, ForcingPlan, SetpointCache
 from .hardware.interface import EncoderReading
 
-__all__ = ["PdServoNode", "TickResult", "main"]
+__all__ = ["PdServoNode", "TickResult", "main", "COMMAND_TOPIC", "COMMAND_BATCH_TOPIC"]
+
+COMMAND_TOPIC = "/servo/command"  # ServoCommand, one per control period (batch_size 0 or 1)
+COMMAND_BATCH_TOPIC = "/servo/commands"  # ServoCommandBatch, batch_size commands per message
 
 
 class TickResult:
@@ -71,13 +77,16 @@ class PdServoNode(Node):
         "flow_control_max_lag": 6000,
         "flow_control_max_wait_s": 10.0,
         "realtime_priority": 0,  # > 0: SCHED_FIFO priority of the servo loop thread (real rig: e.g. 80)
+        # > 1: ServoCommandBatch on /servo/commands, one per batch_size commands, instead of one
+        # ServoCommand per command on /servo/command (0 or 1; the default, the real-time rig's)
+        "batch_size": 1,
     }
 
     def __init__(self, **kwargs) -> None:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import String
 
-        from gear_rattle_msgs.msg import ForcingSetpoint, RigStatus, ServoCommand
+        from gear_rattle_msgs.msg import ForcingSetpoint, RigStatus, ServoCommand, ServoCommandBatch
         from gear_rattle_msgs.srv import ResetFault
 
         super().__init__("pd_servo", **kwargs)
@@ -110,7 +119,16 @@ class PdServoNode(Node):
         self.publish_setpoint = bool(g("publish_setpoint"))
         self._ServoCommand, self._ForcingSetpoint, self._RigStatus = ServoCommand, ForcingSetpoint, RigStatus
         qos = stream_qos(bool(g("reliable_streams")), int(g("stream_depth")))
-        self.command_pub = self.create_publisher(ServoCommand, "/servo/command", qos)
+        self.batch_size = max(int(g("batch_size")), 1)
+        self._ServoCommandBatch = ServoCommandBatch
+        if self.batch_size > 1:
+            bqos = stream_qos(bool(g("reliable_streams")), batch_stream_depth(int(g("stream_depth")), self.batch_size))
+            self.command_pub = self.create_publisher(ServoCommandBatch, COMMAND_BATCH_TOPIC, bqos)
+        else:
+            self.command_pub = self.create_publisher(ServoCommand, COMMAND_TOPIC, qos)
+        self.stream_messages = 0  # messages published on /servo/command(s) and /servo/setpoint
+        self.batch_flush_due = False  # a state change: the loop sends both batches at once
+        self._new_batch()
         self.setpoint_pub = self.create_publisher(ForcingSetpoint, "/servo/setpoint", qos)
         self.status_pub = self.create_publisher(RigStatus, "/servo/status", 10)
         latched = QoSProfile(
@@ -126,7 +144,7 @@ class PdServoNode(Node):
         self.flow_offset: int | None = None
         self.flow_waits = 0
         self.flow_wait_s = 0.0
-        self.published_streams = 0  # 1 kHz messages published by this process (bridge + servo)
+        self.stream_peers: list = []  # nodes of this process whose stream_messages count too (the bridge)
         if self.flow_topic:
             self.create_subscription(RigStatus, self.flow_topic, self._on_flow_status, 10)
         period = float(g("status_period_s"))
@@ -178,6 +196,11 @@ class PdServoNode(Node):
         if self.flow_offset is None:  # messages published before the recorder subscribed never count
             self.flow_offset = self.published_streams - received
         self.flow_received = received
+
+    @property
+    def published_streams(self) -> int:
+        """Stream messages published by this process (servo + bridge), what the recorder must take."""
+        return self.stream_messages + sum(p.stream_messages for p in self.stream_peers)
 
     def flow_lag(self) -> int:
         if self.flow_received is None or self.flow_offset is None:
@@ -253,7 +276,8 @@ class PdServoNode(Node):
             return TickResult(0.0, False, out, None, -1, IDLE, 0.0)
         if self.theta0 is None:
             self.theta0 = reading.drive_angle_rad
-        seg, k, tseg = plan.locate(t_plan)
+        # run index, segment and segment time only label /servo/setpoint: ``publish`` finds them
+        # (plan.locate, ~50 us) off the latency path, and only when setpoints are published
         a, v, acc, e, s = self.cache.at(t_plan)
         sp = (self.theta0 + a, v, acc, e)
         out = self.servo.update(t_hw, reading.drive_angle_rad, sp[0], v, acc)
@@ -288,29 +312,58 @@ class PdServoNode(Node):
 
     # ------------------------------------------------------------------ publishing (observers only)
     def publish(self, tick: TickResult, stamp_ns: int, encoder_sequence: int) -> None:
-        c = self._cmd
+        """Publish the command of one tick (``batch_size`` <= 1) or add it to the batch.
+
+        A full batch, or a state change, sets ``batch_flush_due``: the loop then sends this
+        batch and the bridge's together (:meth:`flush_batch`).
+        """
         out = tick.out
-        c.header.stamp.sec, c.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-        c.torque_nm = float(tick.torque_nm)
-        c.unsaturated_torque_nm = float(out.unsaturated_torque_nm) if tick.enable else 0.0
-        c.tracking_error_rad = float(out.tracking_error_rad) if tick.enable else 0.0
-        c.saturated = bool(out.saturated) if tick.enable else False
+        enable = tick.enable
         if out.state == ServoState.FAULT:
-            c.state, c.fault_reason = c.STATE_FAULT, out.fault_reason
+            state, reason = 2, out.fault_reason  # ServoCommand.STATE_FAULT
         else:
-            c.state, c.fault_reason = (c.STATE_RUNNING if tick.enable else c.STATE_IDLE), ""
-        c.encoder_sequence = encoder_sequence
-        self.command_pub.publish(c)
-        self.published_streams += 2  # this command and the bridge's EncoderSample
-        if c.state != self._last_state:
-            self._last_state = c.state
+            state, reason = (1 if enable else 0), ""  # STATE_RUNNING / STATE_IDLE
+        if self.batch_size > 1:  # plain arrays: no rclpy message field setters on the loop thread
+            self._b_stamp.append(stamp_ns)
+            self._b_torque.append(float(tick.torque_nm))
+            if enable:
+                self._b_unsat.append(float(out.unsaturated_torque_nm))
+                self._b_err.append(float(out.tracking_error_rad))
+                self._b_sat.append(bool(out.saturated))
+            else:
+                self._b_unsat.append(0.0)
+                self._b_err.append(0.0)
+                self._b_sat.append(False)
+            self._b_state.append(state)
+            self._b_seq.append(encoder_sequence)
+            if state == 2 and not self._b_fault:
+                self._b_fault = reason
+            if len(self._b_stamp) >= self.batch_size:
+                self.batch_flush_due = True
+        else:
+            c = self._cmd
+            c.header.stamp.sec, c.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+            c.torque_nm = float(tick.torque_nm)
+            c.unsaturated_torque_nm = float(out.unsaturated_torque_nm) if enable else 0.0
+            c.tracking_error_rad = float(out.tracking_error_rad) if enable else 0.0
+            c.saturated = bool(out.saturated) if enable else False
+            c.state, c.fault_reason = state, reason
+            c.encoder_sequence = encoder_sequence
+            self.command_pub.publish(c)
+            self.stream_messages += 1
+        if state != self._last_state:
+            self._last_state = state
+            if self.batch_size > 1:
+                self.batch_flush_due = True  # observers see a state change without waiting for the batch
             self.publish_status()
         if not self.publish_setpoint:
             return
         m = self._sp
-        m.header.stamp = c.header.stamp
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         plan = self.plan
         if tick.sp is not None and plan is not None:
+            if tick.run_index < 0 and tick.segment == IDLE:  # not located yet (see _update)
+                tick.segment, tick.run_index, tick.segment_time_s = plan.locate((stamp_ns - plan.start_time_ns) * 1e-9)
             m.drive_angle_rad, m.drive_velocity_rad_per_s, m.drive_acceleration_rad_per_s2, m.eps_rad = tick.sp
             m.rotation_hz = plan.rotation_hz
             seg = tick.segment
@@ -326,6 +379,33 @@ class PdServoNode(Node):
             m.drive_angle_rad = m.drive_velocity_rad_per_s = m.drive_acceleration_rad_per_s2 = m.eps_rad = 0.0
             m.segment, m.run_id, m.segment_time_s, m.phase_rad = IDLE, "", 0.0, 0.0
         self.setpoint_pub.publish(m)
+        self.stream_messages += 1
+
+    def _new_batch(self) -> None:
+        self._b_stamp, self._b_torque, self._b_unsat, self._b_err = array("q"), array("d"), array("d"), array("d")
+        self._b_sat: list[bool] = []
+        self._b_state, self._b_seq = array("B"), array("I")
+        self._b_fault = ""
+
+    @property
+    def batch_pending(self) -> int:
+        """Commands held for the next batch (0 without batching)."""
+        return len(self._b_stamp)
+
+    def flush_batch(self) -> bool:
+        """Publish the commands held for the batch now (if any); True when a batch went out."""
+        self.batch_flush_due = False
+        if not len(self._b_stamp):
+            return False
+        b = self._ServoCommandBatch()
+        b.header.stamp.sec, b.header.stamp.nanosec = divmod(self._b_stamp[-1], 1_000_000_000)
+        b.stamp_ns, b.torque_nm, b.unsaturated_torque_nm = self._b_stamp, self._b_torque, self._b_unsat
+        b.tracking_error_rad, b.saturated, b.state = self._b_err, self._b_sat, self._b_state
+        b.encoder_sequence, b.fault_reason = self._b_seq, self._b_fault
+        self._new_batch()  # before publishing: a failed publish drops this batch, never repeats it
+        self.command_pub.publish(b)
+        self.stream_messages += 1
+        return True
 
     def publish_status(self) -> None:
         msg = self._RigStatus()

@@ -9,9 +9,16 @@ path is the rig's own UDP datagram; inside the process the loop is::
     tick    = servo.update(reading, stamp)       # PD + feedforward from the locally evaluated plan
     bridge.write(tick.torque, ...)               # UDP torque command back: latency path ends here
     bridge.publish(...); servo.publish(...)      # ROS messages for observers, after the write
+                                                 # (batch_size > 1: added to a batch, sent when full)
     executor.spin_once(0) every few ticks        # plan subscription, reset service, status timers
 
 all on the main thread: no GIL hand-over, no executor wake-up between read and write.
+
+Batched streams (``batch_size`` > 1 on both nodes, docs/nodes.md): the bridge's samples and the
+servo's commands go out together as one EncoderSampleBatch and one ServoCommandBatch per
+``batch_size`` ticks, at once on a servo state change, when no sample came for
+``batch_idle_flush_s`` (the rig paused or stopped), and at shutdown (after the final zero-torque
+command).  The flow gate counts messages, batches or not.
 
 Run: ``python -m gear_rattle_nodes.servo_process --ros-args --params-file FILE`` (the launcher
 does this with the ``encoder_bridge`` and ``pd_servo`` sections of the launch config).
@@ -63,8 +70,22 @@ class ServoLoop:
         self.publish_errors = 0
         self.last_sequence = 0
         self.loop_latency_ns: list[int] | None = None  # set to [] to record receive -> write latencies
+        # batched streams: held samples go out when no sample came for this long (a read timeout
+        # alone is no reason: in lockstep a descheduled rig process often takes > 1 ms per step)
+        self.batch_idle_flush_s = 0.02
         bridge.on_controller_shutdown = servo.controller_shutdown
         servo.reset_hook = bridge.driver.reset_faults
+        servo.stream_peers = [bridge]  # flow control counts the bridge's stream messages too
+
+    def flush_batches(self) -> None:
+        """Send the samples and commands held for the batched streams now (both, so they stay aligned)."""
+        try:
+            self.bridge.flush_batch()
+            self.servo.flush_batch()
+        except Exception as exc:  # noqa: BLE001 - an observer problem must never stop the loop
+            self.publish_errors += 1
+            if self.publish_errors in (1, 10, 100) or self.publish_errors % 1000 == 0:
+                self.servo.get_logger().warning(f"publish failed ({self.publish_errors} so far): {exc}")
 
     def _spin(self) -> None:
         if self.spin_every > 0 and self.executor is not None:
@@ -81,6 +102,9 @@ class ServoLoop:
         while not self.stop_requested:
             reading = bridge.read(timeout)
             if reading is None:
+                if (servo.batch_pending or bridge.batch_pending) and (
+                        time.monotonic() - (servo.last_rx_mono or 0.0) > self.batch_idle_flush_s):
+                    self.flush_batches()  # the rig paused: observers get what is held, not at the next sample
                 tick = servo.on_timeout()
                 if tick is None and servo.servo.faulted and not fault_announced:
                     tick = servo.fault_tick()
@@ -89,6 +113,7 @@ class ServoLoop:
                     elapsed = time.monotonic() - (servo.last_rx_mono or time.monotonic())
                     stamp = last_stamp + int(elapsed * 1e9) if last_stamp else bridge.get_clock().now().nanoseconds
                     servo.publish(tick, stamp, self.last_sequence)
+                    self.flush_batches()
                     servo.get_logger().error(f"FAULT: {tick.out.fault_reason}: zero torque, motor disabled")
                     fault_announced = True
                 continue
@@ -103,6 +128,9 @@ class ServoLoop:
             try:
                 bridge.publish(reading, stamp)
                 servo.publish(tick, stamp, reading.sequence)
+                if servo.batch_flush_due:  # batch full, or a state change (flushed at once)
+                    bridge.flush_batch()
+                    servo.flush_batch()
             except Exception as exc:  # noqa: BLE001 - an observer problem must never stop the loop
                 self.publish_errors += 1
                 if self.publish_errors in (1, 10, 100) or self.publish_errors % 1000 == 0:
@@ -214,7 +242,9 @@ class _SignalGuard:
 def main(argv: list[str] | None = None) -> int:
     guard = _SignalGuard()
     guard.block_signals()  # before rclpy starts its DDS threads: they inherit the mask
-    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    from .diagnostics import enable_stack_dumps
+
+    enable_stack_dumps()  # stacks on SIGUSR1 (the launcher, before a SIGKILL)
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -260,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
                 out = ServoOutput(0.0, 0.0, 0.0, False, ServoState.READY, "")
             stamp = bridge.get_clock().now().nanoseconds
             servo.publish(TickResult(0.0, False, out, None, -1, 0, 0.0), stamp, loop.last_sequence)
+            loop.flush_batches()  # the last samples and commands (and this zero-torque command) go out
             bridge.publish_status()
             servo.publish_status()
             time.sleep(0.05)  # the executor thread is still spinning: let the last messages go out

@@ -18,7 +18,8 @@ def test_all_interfaces_present():
     assert {
         "msg/EncoderSample.msg", "msg/ForcingSetpoint.msg", "msg/ServoCommand.msg",
         "msg/DisconnectionMeasurement.msg", "msg/Prediction.msg", "msg/EccentricityFit.msg",
-        "msg/RigStatus.msg", "srv/SetForcing.srv", "action/RunSweep.action",
+        "msg/RigStatus.msg", "msg/EncoderSampleBatch.msg", "msg/ServoCommandBatch.msg", "srv/SetForcing.srv",
+        "action/RunSweep.action",
     } <= names
     cmake = (MSGS_DIR / "CMakeLists.txt").read_text()
     for name in names:

@@ -1,6 +1,7 @@
 """Fixtures of the integration tests: real processes, loopback only, one ROS domain per graph.
 
-The domain ids of these tests come from 30-59 (``RATTLE_IT_DOMAIN_RANGE`` overrides), each held
+The domain ids of these tests come from 30-59 (``RATTLE_IT_DOMAIN_RANGE`` overrides, else
+``RATTLE_ROS_DOMAIN_RANGE`` when set, the root conftest's range), each held
 with an exclusive flock on ``/tmp/gear_rattle_ros_domain_<id>.lock`` (the same lock files as the
 root conftest's pool, so the two never hand out the same id at the same time).
 """
@@ -18,7 +19,8 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 
 class _Pool:
     def __init__(self) -> None:
-        lo, hi = (int(x) for x in os.environ.get("RATTLE_IT_DOMAIN_RANGE", "30-59").split("-"))
+        text = os.environ.get("RATTLE_IT_DOMAIN_RANGE") or os.environ.get("RATTLE_ROS_DOMAIN_RANGE") or "30-59"
+        lo, hi = (int(x) for x in text.split("-"))
         self.ids = range(lo, hi + 1)
         self.held: dict[int, int] = {}
 

@@ -5,6 +5,11 @@ process, forcing generator, analyser, predictor, recorder) runs a 2-run sweep on
 the tests then check the drive tracking, one measurement per forcing period, one prediction per
 setpoint, live == offline from the bag, the replay through the player into a fresh analyser,
 and the agreement of measurement and model on a rig without hidden effects.
+
+The config batches the 1 kHz streams in lockstep (``batch_size``: EncoderSampleBatch on
+``/encoder/samples``, ServoCommandBatch on ``/servo/commands``).  The same bag rewritten in the
+per-sample form of older bags (EncoderSample on ``/encoder/sample``, ServoCommand on
+``/servo/command``) must give the same offline results and the same replayed measurements.
 """
 
 from __future__ import annotations
@@ -45,8 +50,10 @@ def sweep(tmp_path_factory, it_domains):
         try:
             assert client.wait_for_server(90.0), support.tail(run.log_path)
             # the recorder (and the analyser) subscribe to the 1 kHz stream before the sweep starts
+            from gear_rattle_nodes.demo import client_sees_observers
+
             for _ in range(300):
-                if client.node.count_subscribers("/encoder/sample") >= 2:
+                if client_sees_observers(client.node):
                     break
                 client.spin_for(0.2)
             client.spin_for(1.0)
@@ -85,19 +92,30 @@ def test_sweep_completes_and_the_graph_stops_cleanly(sweep):
 def test_recorder_lost_no_encoder_sample(sweep):
     from gear_rattle_nodes.bag.reader import BagReader
 
-    enc = BagReader(sweep["bag"]).topic_arrays("/encoder/sample")
-    seq = enc["sequence"].astype(np.int64)
+    reader = BagReader(sweep["bag"])
+    # lockstep config: batched streams only
+    assert {"/encoder/samples", "/servo/commands"} <= set(reader.topics), sorted(reader.topics)
+    assert not {"/encoder/sample", "/servo/command"} & set(reader.topics), sorted(reader.topics)
+    seq = reader.encoder_samples()["sequence"].astype(np.int64)
     seq.sort()
     assert seq.size > 20000
     assert np.all(np.diff(seq) == 1), f"gaps in the recorded encoder sequence: {np.unique(np.diff(seq))}"
+    # every sample has its command (from the first recorded command on: the recorder may subscribe
+    # to the two topics a moment apart at start-up, before the sweep)
+    cmd_seq = np.sort(reader.servo_commands()["encoder_sequence"].astype(np.int64))
+    assert set(seq[seq >= cmd_seq[0]].tolist()) <= set(cmd_seq.tolist())
+    text = sweep["log"].read_text()
+    for topic in ("/encoder/samples", "/servo/commands"):
+        line = next(ln for ln in text.splitlines() if f"[recorder]   {topic} [" in ln)
+        assert "0 dropped (queue full), 0 lost (fault), 0 missing (sequence gaps)" in line, line
 
 
 def test_drive_tracks_the_forcing(sweep):
     from gear_rattle_nodes.bag.reader import BagReader
 
     plan = sweep["analysis"]["plan"]
-    cmd = BagReader(sweep["bag"]).topic_arrays("/servo/command")
-    stamp = cmd["header.stamp.sec"].astype(np.int64) * 1_000_000_000 + cmd["header.stamp.nanosec"]
+    cmd = BagReader(sweep["bag"]).servo_commands()
+    stamp = cmd["stamp_ns"]
     err = cmd["tracking_error_rad"]
     forcing = np.zeros(stamp.size, dtype=bool)
     for k in range(plan.active_runs):
@@ -148,8 +166,105 @@ def test_live_amplitudes_equal_offline_from_the_bag(sweep):
         assert {k: a for k, a, _ in rows} == listened
 
 
-def test_replay_through_player_into_fresh_analyser(sweep, tmp_path, it_domains):
+def _per_sample_copy(bag, out):
+    """The bag in the form of bags recorded before batching: every EncoderSampleBatch and
+    ServoCommandBatch written as one EncoderSample / ServoCommand per sample, logged at the
+    sample's own stamp (sim time: what a recorder on a /clock of every step would log; the
+    batches' log times are /clock's, 0.1 s apart, and a per-sample replay must not come in
+    bursts of a hundred), every other message copied unchanged."""
+    import yaml
+    from rclpy.serialization import serialize_message
+
+    from gear_rattle_msgs.msg import EncoderSample, ServoCommand
+    from gear_rattle_nodes.bag.reader import BagReader
+    from gear_rattle_nodes.bag.writer import BagWriter
+
+    reader = BagReader(bag)
+    renamed = {"/encoder/samples": ("/encoder/sample", "gear_rattle_msgs/msg/EncoderSample"),
+               "/servo/commands": ("/servo/command", "gear_rattle_msgs/msg/ServoCommand")}
+
+    def qos(info):
+        parsed = yaml.safe_load(info.offered_qos_profiles) if info.offered_qos_profiles else []
+        parsed = yaml.safe_load(parsed) if isinstance(parsed, str) else parsed
+        return parsed if isinstance(parsed, list) else []
+
+    def samples(msgtype, batch):  # (stamp, CDR) per sample
+        from rclpy.serialization import deserialize_message
+
+        from gear_rattle_msgs.msg import EncoderSampleBatch, ServoCommandBatch
+
+        if msgtype.endswith("EncoderSampleBatch"):
+            b = deserialize_message(batch, EncoderSampleBatch)
+            for i, stamp in enumerate(b.stamp_ns):
+                m = EncoderSample()
+                m.header.frame_id, m.counts_per_rev = b.header.frame_id, b.counts_per_rev
+                m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+                m.hardware_stamp_ns, m.sequence = b.hardware_stamp_ns[i], b.sequence[i]
+                m.counts_drive, m.counts_driven = b.counts_drive[i], b.counts_driven[i]
+                m.drive_angle_rad, m.driven_angle_rad = b.drive_angle_rad[i], b.driven_angle_rad[i]
+                yield stamp, serialize_message(m)
+        else:
+            b = deserialize_message(batch, ServoCommandBatch)
+            for i, stamp in enumerate(b.stamp_ns):
+                m = ServoCommand()
+                m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+                m.torque_nm, m.unsaturated_torque_nm = b.torque_nm[i], b.unsaturated_torque_nm[i]
+                m.tracking_error_rad, m.saturated, m.state = b.tracking_error_rad[i], b.saturated[i], b.state[i]
+                m.fault_reason = b.fault_reason if m.state == ServoCommand.STATE_FAULT else ""
+                m.encoder_sequence = b.encoder_sequence[i]
+                yield stamp, serialize_message(m)
+
+    with BagWriter(out) as w:
+        cids = {}
+        for name, info in reader.topics.items():
+            topic, msgtype = renamed.get(name, (name, info.msgtype))
+            offered = qos(info)
+            if name in renamed:  # the per-sample publishers offered a history of stream_depth (20000) samples
+                offered = [dict(q, depth=20000) for q in offered]  # (the player's history follows it)
+            cids[name] = w.add_topic(topic, msgtype, qos=offered)
+        for m in reader.raw_messages():
+            if m.topic in renamed:
+                for stamp, data in samples(m.msgtype, m.data):
+                    w.write(cids[m.topic], max(stamp, 0), data, m.publish_time_ns)
+            else:
+                w.write(cids[m.topic], m.log_time_ns, m.data, m.publish_time_ns, m.sequence)
+    return out
+
+
+@pytest.fixture(scope="module")
+def per_sample_bag(sweep):
+    return _per_sample_copy(sweep["bag"], sweep["out"] / "bag_per_sample")
+
+
+def test_a_per_sample_bag_gives_the_same_offline_results(sweep, per_sample_bag):
+    from gear_rattle_analysis.inputs import runs_from_bag
+    from gear_rattle_nodes.bag.reader import BagReader
+    from gear_rattle_nodes.demo import analyse_bag
+
+    old = BagReader(per_sample_bag)
+    assert {"/encoder/sample", "/servo/command"} <= set(old.topics)
+    assert not {"/encoder/samples", "/servo/commands"} & set(old.topics)
+    res = analyse_bag(per_sample_bag, sweep["rig"].rig.backlash_rad)
+    assert repr(res["rows"]) == repr(sweep["analysis"]["rows"])  # (repr: NaN where nothing was predicted)
+    for run_id, (fit, periods) in sweep["analysis"]["offline"].items():
+        fit2, periods2 = res["offline"][run_id]
+        assert fit2 == fit and periods2 == periods
+    a, b = runs_from_bag(sweep["bag"]), runs_from_bag(per_sample_bag)
+    assert [r.id for r in a.runs] == [r.id for r in b.runs] and a.runs
+    for ra, rb in zip(a.runs, b.runs):
+        for f in ("time_s", "drive_angle_rad", "driven_angle_rad"):
+            assert np.array_equal(getattr(ra, f), getattr(rb, f)), (ra.id, f)
+    enc_a, enc_b = BagReader(sweep["bag"]).encoder_samples(), old.encoder_samples()
+    ia, ib = np.argsort(enc_a["stamp_ns"], kind="stable"), np.argsort(enc_b["stamp_ns"], kind="stable")
+    for key in ("stamp_ns", "sequence", "hardware_stamp_ns", "drive_angle_rad", "driven_angle_rad"):
+        assert np.array_equal(enc_a[key][ia], enc_b[key][ib]), key
+
+
+@pytest.mark.parametrize("form", ["batched", "per_sample"])
+def test_replay_through_player_into_fresh_analyser(sweep, per_sample_bag, form, tmp_path, it_domains):
     from gear_rattle_msgs.msg import DisconnectionMeasurement
+
+    bag, stream = (sweep["bag"], "/encoder/samples") if form == "batched" else (per_sample_bag, "/encoder/sample")
 
     domain = it_domains()
     analyser = support.start_module(
@@ -166,8 +281,7 @@ def test_replay_through_player_into_fresh_analyser(sweep, tmp_path, it_domains):
                 time.sleep(3.0)  # the fresh analyser starts and discovers
                 player = support.start_module(
                     "gear_rattle_nodes.player",
-                    [str(sweep["bag"]), "--rate", "1.5", "--no-clock", "--topics", "/forcing/plan", "/encoder/sample",
-                     "--delay-s", "1.5"],
+                    [str(bag), "--rate", "1.5", "--no-clock", "--topics", "/forcing/plan", stream, "--delay-s", "1.5"],
                     domain, tmp_path / "player.log",
                 )
                 n_expected = sum(len(v) for v in sweep["measurements"].values())

@@ -261,3 +261,154 @@ def test_loss_accounting_queue_overflow_and_sequence_gaps(tmp_path, ros_context)
     arr = _R(tmp_path / "acc").topic_arrays("/fake")
     assert arr["data"].tolist() == [1, 2, 5, 6, 7, 10] and arr["publish_time_ns"].tolist() == list(range(900, 906))
     rec.node.destroy_node()
+
+
+# -- batched streams ------------------------------------------------------------------------------
+def _batches(n: int, sizes: list[int]):
+    """EncoderSampleBatch and ServoCommandBatch messages holding samples 0..n-1 in batches of ``sizes``,
+    and the equal per-sample EncoderSample / ServoCommand messages."""
+    from gear_rattle_msgs.msg import EncoderSample, EncoderSampleBatch, ServoCommand, ServoCommandBatch
+
+    singles_e, singles_c, batches_e, batches_c = [], [], [], []
+    for i in range(n):
+        stamp = 5_000_000_000 + 1_000_000 * i
+        e = EncoderSample()
+        e.header.frame_id = "sim"
+        e.header.stamp.sec, e.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        e.hardware_stamp_ns, e.sequence, e.counts_per_rev = 1_000_000 * i, 7 + i, 40000
+        e.counts_drive, e.counts_driven = 3 * i, -2 * i
+        e.drive_angle_rad, e.driven_angle_rad = 1e-3 * i, -5e-4 * i
+        c = ServoCommand()
+        c.header.stamp = e.header.stamp
+        c.torque_nm, c.unsaturated_torque_nm, c.tracking_error_rad = 0.01 * i, 0.02 * i, 1e-5 * i
+        c.saturated = i % 3 == 0
+        c.state = ServoCommand.STATE_FAULT if i >= n - 5 else ServoCommand.STATE_RUNNING
+        c.fault_reason = "watchdog" if c.state == ServoCommand.STATE_FAULT else ""
+        c.encoder_sequence = e.sequence
+        singles_e.append(e)
+        singles_c.append(c)
+    k = 0
+    for size in sizes:
+        es, cs = singles_e[k:k + size], singles_c[k:k + size]
+        k += size
+        b = EncoderSampleBatch()
+        b.header.frame_id, b.header.stamp, b.counts_per_rev = "sim", es[-1].header.stamp, 40000
+        b.stamp_ns = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in es]
+        for f in ("hardware_stamp_ns", "sequence", "counts_drive", "counts_driven", "drive_angle_rad",
+                  "driven_angle_rad"):
+            setattr(b, f, [getattr(m, f) for m in es])
+        batches_e.append(b)
+        bc = ServoCommandBatch()
+        bc.header.stamp = cs[-1].header.stamp
+        bc.stamp_ns = list(b.stamp_ns)
+        for f in ("torque_nm", "unsaturated_torque_nm", "tracking_error_rad", "saturated", "state",
+                  "encoder_sequence"):
+            setattr(bc, f, [getattr(m, f) for m in cs])
+        bc.fault_reason = next((m.fault_reason for m in cs if m.fault_reason), "")
+        batches_c.append(bc)
+    assert k == n
+    return singles_e, singles_c, batches_e, batches_c
+
+
+def _write_bag(path: Path, topics: dict[str, tuple[str, list]]) -> Path:
+    from rclpy.serialization import serialize_message
+
+    from gear_rattle_nodes.bag.writer import BagWriter
+
+    with BagWriter(path) as w:
+        cids = {t: w.add_topic(t, typ) for t, (typ, _) in topics.items()}
+        t = 1_000_000_000
+        for topic, (_typ, msgs) in topics.items():
+            for k, m in enumerate(msgs):
+                w.write(cids[topic], t + k, serialize_message(m), t + k, k)
+    return path
+
+
+ENC_KEYS = ("stamp_ns", "header.stamp.sec", "header.stamp.nanosec", "header.frame_id", "hardware_stamp_ns",
+            "sequence", "counts_drive", "counts_driven", "counts_per_rev", "drive_angle_rad", "driven_angle_rad")
+CMD_KEYS = ("stamp_ns", "header.stamp.sec", "header.stamp.nanosec", "torque_nm", "unsaturated_torque_nm",
+            "tracking_error_rad", "saturated", "state", "fault_reason", "encoder_sequence")
+
+
+@pytest.mark.parametrize("sizes", [[50] * 6, [50, 50, 13, 50, 1, 36]], ids=["equal", "ragged"])
+def test_batched_and_per_sample_bags_read_the_same_per_sample(tmp_path, sizes):
+    """BagReader.encoder_samples / servo_commands: a bag of batches (all of one size, which the
+    vectorised decoder reads as 2-D arrays, or ragged ones) gives exactly the arrays of the same
+    samples recorded one message per sample; a bag with both forms gives both."""
+    pytest.importorskip("rclpy")
+    from gear_rattle_nodes.bag.streams import encoder_samples, servo_commands
+
+    n = sum(sizes)
+    se, sc, be, bc = _batches(n, sizes)
+    single = BagReader(_write_bag(tmp_path / "single", {
+        "/encoder/sample": ("gear_rattle_msgs/msg/EncoderSample", se),
+        "/servo/command": ("gear_rattle_msgs/msg/ServoCommand", sc)}))
+    batched = BagReader(_write_bag(tmp_path / "batched", {
+        "/encoder/samples": ("gear_rattle_msgs/msg/EncoderSampleBatch", be),
+        "/servo/commands": ("gear_rattle_msgs/msg/ServoCommandBatch", bc)}))
+    for read, keys in ((encoder_samples, ENC_KEYS), (servo_commands, CMD_KEYS)):
+        a, b = read(single), read(batched)
+        for key in keys:
+            assert a[key].shape == (n,) and b[key].shape == (n,), key
+            assert a[key].tolist() == b[key].tolist(), key
+    assert batched.encoder_samples()["sequence"].tolist() == list(range(7, 7 + n))
+    assert servo_commands(batched)["fault_reason"].tolist()[-6:] == [""] + ["watchdog"] * 5
+    both = BagReader(_write_bag(tmp_path / "both", {
+        "/encoder/sample": ("gear_rattle_msgs/msg/EncoderSample", se[:10]),
+        "/encoder/samples": ("gear_rattle_msgs/msg/EncoderSampleBatch", be)}))
+    assert sorted(both.encoder_samples()["sequence"].tolist()) == sorted(list(range(7, 17)) + list(range(7, 7 + n)))
+    from gear_rattle_nodes.bag import BagTopicError
+
+    with pytest.raises(BagTopicError, match="/encoder/sample.*nor /encoder/samples"):
+        encoder_samples(BagReader(_write_bag(tmp_path / "none", {
+            "/servo/command": ("gear_rattle_msgs/msg/ServoCommand", sc[:3])})))
+
+
+def test_recorder_records_batched_streams_without_loss(tmp_path, ros_context):
+    """The recorder is generic: EncoderSampleBatch / ServoCommandBatch arrive complete, in order,
+    and read back per sample equal to what was published."""
+    pytest.importorskip("rclpy")
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from gear_rattle_nodes import recorder as rec_mod
+
+    sizes = [50] * 40 + [17]
+    n = sum(sizes)
+    _se, _sc, be, bc = _batches(n, sizes)
+    rec = rec_mod.Recorder(rec_mod.RecorderOptions(output=tmp_path / "rec", topics=("/encoder/samples", "/servo/commands"),
+                                                   chunk_interval_s=0.05, fsync=False, status=False),
+                           context=ros_context)
+    src = rclpy.create_node("src", context=ros_context)
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    pe = src.create_publisher(type(be[0]), "/encoder/samples", qos)
+    pc = src.create_publisher(type(bc[0]), "/servo/commands", qos)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(rec.node)
+    ex.add_node(src)
+    rec.open()
+
+    def spin_until(cond, timeout):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not cond():
+            ex.spin_once(timeout_sec=0.02)
+        return cond()
+
+    assert spin_until(lambda: rec.discover() or (pe.get_subscription_count() > 0 and pc.get_subscription_count() > 0), 20)
+    for e, c in zip(be, bc):
+        pe.publish(e)
+        pc.publish(c)
+        ex.spin_once(timeout_sec=0.0)
+    assert spin_until(lambda: all(s.received == len(sizes) for s in rec.topics.values()), 20)
+    assert rec.close() == 0
+    assert {t: (v["written"], v["gaps"], v["dropped_queue"]) for t, v in rec.lost().items()} == {
+        "/encoder/samples": (len(sizes), 0, 0), "/servo/commands": (len(sizes), 0, 0)}
+    r = BagReader(tmp_path / "rec")
+    enc, cmd = r.encoder_samples(), r.servo_commands()
+    assert enc["sequence"].tolist() == list(range(7, 7 + n))
+    assert np.allclose(enc["drive_angle_rad"], 1e-3 * np.arange(n))
+    assert cmd["encoder_sequence"].tolist() == list(range(7, 7 + n))
+    assert cmd["saturated"].tolist() == [i % 3 == 0 for i in range(n)]
+    rec.node.destroy_node()
+    src.destroy_node()

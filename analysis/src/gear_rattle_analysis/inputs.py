@@ -21,7 +21,8 @@ __all__ = ["InputError", "Measurements", "load_measurements", "runs_from_runset"
 
 TWO_PI = 2.0 * math.pi
 
-# topics written by the node suite (gear_rattle_nodes): encoder samples and the 1 kHz setpoints
+# topics written by the node suite (gear_rattle_nodes): encoder samples (one per message, or batched
+# on /encoder/samples: BagReader.encoder_samples reads both) and the 1 kHz setpoints
 ENCODER_TOPIC = "/encoder/sample"
 SETPOINT_TOPICS = ("/servo/setpoint", "/forcing/setpoint")
 PLAN_TOPIC = "/forcing/plan"
@@ -135,7 +136,7 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
     rig = rig if rig is not None else GearRig()
     try:
         reader = BagReader(path)
-        enc = reader.topic_arrays(ENCODER_TOPIC, "gear_rattle_msgs/msg/EncoderSample")
+        enc = reader.encoder_samples()  # /encoder/sample and/or the batched /encoder/samples, per sample
         plan_runs = []
         try:
             plan_runs = _runs_from_plans(reader.topic_arrays(PLAN_TOPIC, "std_msgs/msg/String")["data"], str(path))

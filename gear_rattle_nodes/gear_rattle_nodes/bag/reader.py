@@ -7,7 +7,9 @@ file, checks that it is complete, and offers
   data)`` in log-time order, CDR bytes untouched (the player republishes these);
 - :meth:`BagReader.messages`: the same decoded by the rosbags typestore;
 - :meth:`BagReader.topic_arrays`: a whole topic as a dict of numpy arrays, one per (flattened)
-  field, e.g. ``hardware_stamp_ns``, ``sequence``, ``drive_angle_rad``, ``header.stamp.sec``.
+  field, e.g. ``hardware_stamp_ns``, ``sequence``, ``drive_angle_rad``, ``header.stamp.sec``;
+- :meth:`BagReader.encoder_samples` / :meth:`BagReader.servo_commands`: the 1 kHz streams per
+  sample, whether recorded one message per sample or batched (:mod:`.streams`).
 
 Decoding ``topic_arrays`` is vectorised: the CDR bytes of all messages of the topic are
 concatenated into one buffer and each field is gathered for all messages at once, following
@@ -821,6 +823,21 @@ class BagReader:
                 arr[:] = vals
             out[key] = arr
         return out
+
+
+    def encoder_samples(self) -> dict[str, np.ndarray]:
+        """Every encoder sample, per sample, from ``/encoder/sample`` and/or the batched
+        ``/encoder/samples`` (:func:`gear_rattle_nodes.bag.streams.encoder_samples`)."""
+        from .streams import encoder_samples
+
+        return encoder_samples(self)
+
+    def servo_commands(self) -> dict[str, np.ndarray]:
+        """Every servo command, per command, from ``/servo/command`` and/or the batched
+        ``/servo/commands`` (:func:`gear_rattle_nodes.bag.streams.servo_commands`)."""
+        from .streams import servo_commands
+
+        return servo_commands(self)
 
 
 def _flatten_empty(fielddefs: dict[str, Any], msgtype: str, prefix: str, out: dict[str, list]) -> None:
