@@ -94,8 +94,12 @@ MODE_OVERRIDES = {
         # 2-core machine) and a tripped servo stays idle for the rest of its run: no forcing would be
         # soaked. --set watchdog_timeout_s=0.005 for the real-rig value.
         "watchdog_timeout_s": "0.25",
+        "batch_size": "1",  # one message per sample, as on the real rig (real_rig.yaml)
+        "clock_every": "20",
     },
-    "lockstep": {"clock_mode": "lockstep"},
+    # per-sample streams in lockstep too: the soak checks the 1 kHz message path and reads
+    # /encoder/sample and /servo/command back from the bag by sequence number
+    "lockstep": {"clock_mode": "lockstep", "batch_size": "1", "clock_every": "20", "flow_control_max_lag": "2000"},
 }
 PHASES = [0.0, 0.7854, 1.5708, 2.3562, 3.1416, 3.9270, 4.7124, 5.4978]
 

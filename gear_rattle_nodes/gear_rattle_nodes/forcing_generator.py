@@ -21,10 +21,8 @@ as a whole (the default run built from all the new values must pass).
 
 from __future__ import annotations
 
-import faulthandler
 import json
 import math
-import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -379,7 +377,9 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
-    faulthandler.register(signal.SIGUSR1, all_threads=True)  # stacks on request (the launcher, before a SIGKILL)
+    from .diagnostics import enable_stack_dumps
+
+    enable_stack_dumps()  # stacks on SIGUSR1 (the launcher, before a SIGKILL)
     rclpy.init(args=argv)
     node = ForcingGenerator()
     executor = MultiThreadedExecutor(num_threads=3)

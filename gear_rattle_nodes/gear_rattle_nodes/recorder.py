@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import faulthandler
 import importlib
 import os
 import signal
@@ -599,7 +598,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    faulthandler.register(signal.SIGUSR1, all_threads=True)  # stacks on request (the launcher, before a SIGKILL)
+    from .diagnostics import enable_stack_dumps
+
+    enable_stack_dumps()  # stacks on SIGUSR1 (the launcher, before a SIGKILL)
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:

@@ -27,7 +27,7 @@ from pathlib import Path
 __all__ = ["SweepClient", "RECORDED_TOPICS", "start_recorder", "stop_recorder", "main"]
 
 RECORDED_TOPICS = (
-    "/encoder/sample", "/servo/command", "/servo/setpoint", "/forcing/plan", "/forcing/setpoint",
+    "/encoder/sample", "/servo/command", "/encoder/samples", "/servo/commands", "/servo/setpoint", "/forcing/plan", "/forcing/setpoint",
     "/analysis/eccentricity", "/analysis/measurement", "/analysis/prediction", "/encoder/status", "/servo/status",
 )
 ACTION = "/forcing_generator/run_sweep"

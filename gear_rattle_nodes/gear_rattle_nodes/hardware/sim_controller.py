@@ -41,7 +41,6 @@ STATUS(SHUTDOWN) with SHUTTING_DOWN set, the counters as one JSON line on stdout
 from __future__ import annotations
 
 import argparse
-import faulthandler
 import json
 import math
 import os
@@ -594,7 +593,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point; returns the exit code (0 on a clean stop, 2 on bad arguments)."""
     args = build_parser().parse_args(argv)
-    faulthandler.register(signal.SIGUSR1, all_threads=True)  # stacks on request (the launcher, before a SIGKILL)
+    from ..diagnostics import enable_stack_dumps
+
+    enable_stack_dumps()  # stacks on SIGUSR1 (the launcher, before a SIGKILL)
     from gear_rattle_analysis.params import RigFileError, load_rig
 
     try:
