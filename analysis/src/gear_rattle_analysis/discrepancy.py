@@ -253,11 +253,6 @@ MIN_GAIN = 0.2
 TOOTH_PROFILE_SCALES = (0.5, 0.75, 1.0)  # beta grid of the tooth-error extension (see _analyse_runs)
 
 
-def choices_contact_is_compliant(choices: ModelChoices) -> bool:
-    """The baseline model's contact is the compliant (stiff piecewise-linear) law of Eq. 43."""
-    return math.isfinite(choices.contact_stiffness_nm_per_rad) and choices.contact_stiffness_nm_per_rad > 0
-
-
 def _finite(v: float):
     return float(v) if v is not None and math.isfinite(v) else None
 
@@ -498,7 +493,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
     # 0.01-0.48 for Eq. 67.
     rms_med = float(np.median(rms))
     v_scale = rms_med * TWO_PI * rig.teeth * omega
-    contact_k = choices.contact_stiffness_nm_per_rad if choices_contact_is_compliant(choices) else None
+    contact_k = choices.contact_stiffness_nm_per_rad  # the baseline model's compliant contact (validated > 0)
     boundary = {a.run.id: identify.contact_boundary_profile(
         a.tooth, a.run.rotation_hz, inertia, rig.damping_nms_per_rad, contact_k, choices.contact_damping_nms_per_rad)
         for a in analyses}
@@ -531,8 +526,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
             "extension": "measured_ste_profile_boundary",
             "profile_scale": beta_all,
             "profile_scale_per_fold": [beta_fold[0], beta_fold[1]],
-            "contact_correction": "none (rigid contact)" if contact_k is None else
-            f"inverse of the model's contact (k {contact_k:g} N m/rad, c_c {choices.contact_damping_nms_per_rad:g} N m s/rad)",
+            "contact_correction": f"inverse of the model's contact (k {contact_k:g} N m/rad, c_c {choices.contact_damping_nms_per_rad:g} N m s/rad)",
             "boundary_profile_rms_rad": float(np.median([boundary[a.run.id].rms_rad for a in analyses])),
         })
         cand_t.evidence += ("; extension: each run's measured STE profile as the contact boundary, corrected for the "
