@@ -110,6 +110,11 @@ parameters:
       forcing_s: ${forcing_s}
       spinup_s: 2.0
       rampdown_s: 2.0
+      # lead of a plan's start over the generator's clock: in lockstep its clock is the last /clock
+      # (every clock_every steps, 0.1 s) and sim time runs ~2-3x faster than the wall clock, so the
+      # plan must reach the servo within (start_delay_s - 0.1 s) / 3 of wall time (pd_servo refuses
+      # a plan first seen more than max_late_start_s after its start)
+      start_delay_s: 1.0
       eps_values_rad: [0.39, 0.40, 0.41, 0.42, 0.43, 0.44, 0.45, 0.46]
       phase_values_rad: [0.0, 0.7854, 1.5708, 2.3562, 3.1416, 3.9270, 4.7124, 5.4978]
   analyser:

@@ -359,6 +359,9 @@ PARAMS: dict[str, Any] = {
     "spinup_s": 2.0,
     "rampdown_s": 2.0,
     "start_delay_s": 0.2,
+    # use_sim_time: a plan is made only once /clock has been received (before that the node's
+    # time is 0 and the plan would start in the past of the rig); how long a request waits for it
+    "clock_wait_s": 5.0,
     "default_eps_rad": 0.43,
     "default_phase_rad": 0.0,
     "eps_values_rad": [0.39, 0.43, 0.46],
@@ -482,7 +485,7 @@ class ForcingGenerator(_node_base()):  # type: ignore[misc]
             v = vals[name]
             if not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
                 return f"{name} = {v!r}: must be a finite number > 0"
-        for name in ("start_delay_s", "feedback_period_s", "rampdown_s", "spinup_s"):
+        for name in ("start_delay_s", "feedback_period_s", "rampdown_s", "spinup_s", "clock_wait_s"):
             v = vals[name]
             if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
                 return f"{name} = {v!r}: must be a finite number >= 0"
@@ -511,6 +514,24 @@ class ForcingGenerator(_node_base()):  # type: ignore[misc]
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
+    def _wait_for_clock(self) -> str:
+        """"" when the node's clock runs; else the reason no plan can be made.
+
+        With ``use_sim_time`` the node's time is 0 until the first ``/clock`` message arrives.  A
+        plan made then would start at t = 0.2 s while the rig's clock is already seconds further:
+        the servo would find it half run (and refuse it, see ``pd_servo.max_late_start_s``).  So a
+        request waits up to ``clock_wait_s`` (wall clock) for the first ``/clock``.
+        """
+        if not bool(self.get_parameter("use_sim_time").value):
+            return ""
+        deadline = time.monotonic() + float(self.p("clock_wait_s"))
+        while self._now_ns() <= 0:
+            if time.monotonic() >= deadline:
+                return (f"no /clock received within clock_wait_s = {self.p('clock_wait_s'):g} s (use_sim_time is "
+                        "true): is the simulated rig running and publishing /clock?")
+            time.sleep(0.01)
+        return ""
+
     def _make_plan(
         self, eps: list[float], phases: list[float], rotation_hz: float, baseline_s: float, ramp_s: float,
         forcing_s: float, prefix: str = "", run_id: str = "",
@@ -525,6 +546,9 @@ class ForcingGenerator(_node_base()):  # type: ignore[misc]
             sweep, float(self.p("spinup_s")), float(self.p("rampdown_s")), self.p("max_eps_rad"),
             self.p("max_rotation_hz"), self.p("max_acceleration_rad_per_s2"),
         )
+        if reason:
+            return None, reason
+        reason = self._wait_for_clock()
         if reason:
             return None, reason
         with self._lock:

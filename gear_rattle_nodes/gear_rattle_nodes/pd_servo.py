@@ -14,8 +14,11 @@ Safety: no fresh encoder sample within ``watchdog_timeout_s`` (wall clock) while
 a non-finite input, a
 non-increasing or gapped hardware time, or the controller announcing its shutdown gives zero torque
 with the amplifier disabled and a latched fault until ``~/reset_fault``.  After a reset the servo
-stays idle until the next plan (re-engaging a half-run plan would jump the setpoint).  Outside a
-plan the motor is disabled (STATE_IDLE, zero torque).
+stays idle until the next plan (re-engaging a half-run plan would jump the setpoint).  For the same
+reason a plan first seen more than ``max_late_start_s`` after its start (a generator whose clock
+was not running, a plan delivered late) is refused: the servo stays idle for the whole plan, logs
+the reason and reports it in ``/servo/status``.  Outside a plan the motor is disabled (STATE_IDLE,
+zero torque).
 """
 
 from __future__ import annotations
@@ -66,6 +69,9 @@ class PdServoNode(Node):
         "feedforward_inertia_kgm2": -1.0,  # < 0: drive + driven inertia of the rig file
         "feedforward_damping_nms_per_rad": 0.0,
         "watchdog_timeout_s": 0.005,
+        # a plan first engaged later than this after its start is refused (the setpoint would jump
+        # by the motion already due: several rad once the spin-up is under way)
+        "max_late_start_s": 0.25,
         "control_period_s": 0.001,
         "reliable_streams": True,
         "stream_depth": 5000,
@@ -113,6 +119,10 @@ class PdServoNode(Node):
         if jff < 0:
             jff = drive.drive_inertia_kgm2 + (rig.rig.driven_inertia_kgm2 if rig else 0.0)
         self.watchdog_timeout_s = float(g("watchdog_timeout_s"))
+        self.max_late_start_s = float(g("max_late_start_s"))
+        if not (math.isfinite(self.max_late_start_s) and self.max_late_start_s >= 0.0):
+            raise SystemExit(f"pd_servo: max_late_start_s = {self.max_late_start_s!r}: must be a finite number >= 0")
+        self.refused_plan: str = ""  # the reason the last plan was refused, for /servo/status
         self.period_s = float(g("control_period_s"))
         self.servo = PDServo(drive, jff, float(g("feedforward_damping_nms_per_rad")), self.watchdog_timeout_s)
         self.torque_limit_nm = self.servo.torque_limit_nm
@@ -186,6 +196,7 @@ class PdServoNode(Node):
             if not same:
                 self.theta0 = None
                 self.engaged = False
+                self.aborted_plan = None  # a new plan (a restarted generator may reuse an id)
         self.get_logger().info(f"plan {plan.plan_id} received ({plan.active_runs} runs)")
 
     def _on_flow_status(self, msg) -> None:
@@ -275,6 +286,14 @@ class PdServoNode(Node):
             out = self.servo.check_watchdog(t_hw)
             return TickResult(0.0, False, out, None, -1, IDLE, 0.0)
         if self.theta0 is None:
+            if t_plan > self.max_late_start_s:
+                # first seen half run: engaging would step the setpoint by the motion already due
+                self.aborted_plan = plan.plan_id
+                self.refused_plan = (f"plan {plan.plan_id} refused: first engaged {t_plan:.3f} s after its start "
+                                     f"(> max_late_start_s = {self.max_late_start_s:g} s)")
+                self.get_logger().error(self.refused_plan + "; the motor stays off for this plan")
+                self.servo.reset() if self.servo.state != ServoState.READY else None
+                return TickResult(0.0, False, self.servo.check_watchdog(t_hw), None, -1, IDLE, 0.0)
             self.theta0 = reading.drive_angle_rad
         # run index, segment and segment time only label /servo/setpoint: ``publish`` finds them
         # (plan.locate, ~50 us) off the latency path, and only when setpoints are published
@@ -417,6 +436,10 @@ class PdServoNode(Node):
             msg.level = msg.LEVEL_OK
         plan = self.plan
         msg.detail = f"state {self.servo.state.name}" + (f", plan {plan.plan_id}" if plan else "")
+        if self.refused_plan and plan is not None and plan.plan_id == self.aborted_plan:
+            if msg.level == msg.LEVEL_OK:
+                msg.level = msg.LEVEL_WARN
+            msg.faults = [*msg.faults, self.refused_plan]
         self.status_pub.publish(msg)
 
 

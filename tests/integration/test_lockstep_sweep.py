@@ -110,6 +110,22 @@ def test_recorder_lost_no_encoder_sample(sweep):
         assert "0 dropped (queue full), 0 lost (fault), 0 missing (sequence gaps)" in line, line
 
 
+def test_the_plan_starts_in_the_rigs_future_and_the_servo_engages_at_its_start(sweep):
+    """A plan made before the generator had /clock started at t = 0.2 s, seconds in the rig's past (a CI
+    failure: the servo engaged half-way through run 0, whose fit and measurements were then wrong)."""
+    from gear_rattle_nodes.bag.reader import BagReader
+
+    plan = sweep["analysis"]["plan"]
+    reader = BagReader(sweep["bag"])
+    first_sample_ns = int(reader.encoder_samples()["stamp_ns"].min())
+    assert plan.start_time_ns > first_sample_ns, (plan.start_time_ns, first_sample_ns)
+    cmd = reader.servo_commands()
+    running = cmd["state"] == 1  # ServoCommand.STATE_RUNNING
+    assert running.any()
+    late_s = (int(cmd["stamp_ns"][running].min()) - plan.start_time_ns) * 1e-9
+    assert 0.0 <= late_s <= 0.002, f"the servo engaged {late_s:.3f} s after the plan's start"
+
+
 def test_drive_tracks_the_forcing(sweep):
     from gear_rattle_nodes.bag.reader import BagReader
 
