@@ -14,8 +14,9 @@ Given measured runs and the rig file only:
    folds (alternating over the (eps, phase) ordering); every parameter fitted across runs
    (damping, friction, the servo's tracking ratio) is identified on one fold and used to
    predict the other, so every extended prediction is of a run not used to fit it.  Per-run
-   measured inputs (the run's own eccentricity sinusoid and tooth-error profile, both from its
-   unforced baseline, never from the forced response) are used as measured boundary data.
+   measured inputs (the run's own eccentricity sinusoid; the tooth-error profile and the drive's
+   response to the mesh, pooled over the runs' unforced baselines; never the forced response)
+   are used as measured boundary data.
    ``score = 1 - RMS error(extended) / RMS error(baseline)`` over all runs;
 5. **name** the cause: a candidate is eligible when its identified parameter departs from the
    nominal model by more than its detection limit (statistically, 4 standard errors, and
@@ -251,6 +252,9 @@ class DiscrepancyResult:
 
 MIN_GAIN = 0.2
 TOOTH_PROFILE_SCALES = (0.5, 0.75, 1.0)  # beta grid of the tooth-error extension (see _analyse_runs)
+# the runs' baseline STE profiles are pooled (identify.pooled_tooth_error_profile) when each run's own
+# profile correlates with the pooled one at least this well (median over runs; identify.profile_correlation)
+PROFILE_POOL_MIN_CORRELATION = 0.7
 
 
 def _finite(v: float):
@@ -318,6 +322,75 @@ def analyse_runs(
 
     with threadpool_limits(limits=1, user_api="blas"):
         return _analyse_runs(runs, rig, choices, n_steady_periods, progress)
+
+
+@dataclass
+class _BaselineProfiles:
+    """The baselines' tooth-harmonic content, per run in its own drive-angle frame.
+
+    ``relative``: the STE residual ``Y`` (pooled over runs at the same rotation rate, or each
+    run's own when the runs disagree); ``drive``: the drive's deviation from uniform rotation
+    ``Theta1`` (likewise); ``single_*``: each run's own fits; ``correlation`` and
+    ``consistency_sigma``: per run, how well its own ``Y`` agrees with the pooled one
+    (``identify.profile_correlation``, ``identify.profile_consistency_sigma``);
+    ``compliance``: rotation rate -> the drive's fitted dynamic stiffness or None.
+    """
+
+    relative: dict
+    drive: dict
+    single_relative: dict
+    single_drive: dict
+    consistency_sigma: np.ndarray
+    correlation: np.ndarray
+    pooled: bool
+    compliance: dict
+
+
+def _baseline_profiles(analyses: list[RunAnalysis], rig: GearRig) -> _BaselineProfiles:
+    """Pool the runs' baseline profiles per rotation rate (``identify.pooled_tooth_error_profile``).
+
+    Runs are pooled per rotation rate: the baseline measures the profile through the contact and
+    the drive, whose responses depend on the speed.  The registration is each run's eccentricity
+    phase.  Pooling is used when the runs' own profiles agree with the pooled one (median
+    correlation at least ``PROFILE_POOL_MIN_CORRELATION``).
+    """
+    from .compliant_drive import identify_drive_compliance
+
+    groups: dict[float, list[RunAnalysis]] = {}
+    for a in analyses:
+        groups.setdefault(round(a.run.rotation_hz, 6), []).append(a)
+    rel, drv, s_rel, s_drv, sig, corr, comp_pooled, comp_single = {}, {}, {}, {}, [], [], {}, {}
+    for key, group in groups.items():
+        th, res, dev, reg = [], [], [], []
+        for a in group:
+            base = a.run.time_s < a.run.baseline_s
+            t = a.run.time_s[base]
+            th1 = a.run.drive_angle_rad[base]
+            u1 = th1 - TWO_PI * a.run.rotation_hz * t
+            th.append(th1)
+            res.append(a.dte_rad[base])
+            dev.append(u1 - u1.mean())
+            reg.append(a.fit.phase_rad)
+        kmax = max((int(x.tooth.harmonics.max()) for x in group if x.tooth.harmonics.size), default=None)
+        pooled_y = identify.pooled_tooth_error_profile(th, res, reg, rig.teeth, kmax)  # the runs' own harmonics
+        pooled_d = identify.pooled_tooth_error_profile(th, dev, reg, rig.teeth, kmax)
+        for a, t_, d_ in zip(group, th, dev, strict=True):
+            rel[a.run.id] = identify.rotated_profile(pooled_y, a.fit.phase_rad)
+            drv[a.run.id] = identify.rotated_profile(pooled_d, a.fit.phase_rad)
+            s_rel[a.run.id] = a.tooth
+            s_drv[a.run.id] = identify.tooth_error_profile(t_, d_, rig.teeth, kmax)
+            sig.append(identify.profile_consistency_sigma(a.tooth, rel[a.run.id]))
+            corr.append(identify.profile_correlation(a.tooth, rel[a.run.id]))
+        rot = group[0].run.rotation_hz
+        comp_pooled[key] = identify_drive_compliance(pooled_y, pooled_d, rot, rig.driven_inertia_kgm2,
+                                                     rig.damping_nms_per_rad)
+        comp_single[key] = identify_drive_compliance(group[0].tooth, s_drv[group[0].run.id], rot,
+                                                     rig.driven_inertia_kgm2, rig.damping_nms_per_rad)
+    sig_arr, corr_arr = np.asarray(sig, dtype=float), np.asarray(corr, dtype=float)
+    pooled = bool(corr_arr.size) and float(np.median(corr_arr)) >= PROFILE_POOL_MIN_CORRELATION
+    if not pooled:
+        rel, drv = s_rel, s_drv
+    return _BaselineProfiles(rel, drv, s_rel, s_drv, sig_arr, corr_arr, pooled, comp_pooled if pooled else comp_single)
 
 
 def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> DiscrepancyResult:
@@ -480,23 +553,39 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
                f"{np.median(sigmas):.1f} sigma above noise, strongest at harmonic {int(np.median(k_peak)) if k_peak else 0}"
                f" per revolution ({rig.teeth} teeth)"))
 
-    # The extension: each run's measured STE profile (from its own unforced baseline) as the
-    # contact boundary, corrected for the model's contact deflection (identify.contact_boundary_profile:
-    # the baseline measures the profile *through* the contact, and a model fed the raw profile
-    # counts that deflection twice), scaled by a factor beta fitted per training fold from a short
-    # grid.  beta < 1 stands for a drive that yields to the mesh torque at the tooth frequencies
-    # (above the servo bandwidth a free drive inertia J1 passes J1 / (J1 + J2) of the profile to the
-    # driven gear); beta = 1 is a drive that is a pure displacement source.  The paper's Eq. 67
-    # (contact-loss velocity V, S = 0, V fitted per fold) is scored alongside as an alternative.
-    # Measured on the simulated rig (docs/discrepancy.md): the raw profile mispredicted runs by up to
-    # 10 mrad; corrected, with beta per fold, the held-out gain was 0.29-0.51 over 8 seeds against
-    # 0.01-0.48 for Eq. 67.
+    # The extension (docs/discrepancy.md, "tooth errors"): the STE profile measured in the unforced
+    # baselines, pooled over runs (registered by each run's eccentricity phase), as the contact
+    # boundary, in a model whose drive yields to the mesh (compliant_drive: the drive an inertia on
+    # its servo, its dynamic stiffness fitted to the baselines' tooth harmonics).  The boundary is
+    # corrected for what the baseline measures through: G = Y - T / Kc, T the mesh torque from the
+    # driven gear's measured motion.  Nothing is fitted to the amplitudes, so the held-out score
+    # needs no training fold.  When the drive's response cannot be identified (too few harmonics
+    # with a measured drive motion) the earlier 1-DOF extension is used: the profile corrected for
+    # the contact alone, scaled by beta fitted per training fold.  The paper's Eq. 67 (contact-loss
+    # velocity V, S = 0, V fitted per fold) is scored alongside as an alternative.
+    # Measured on the simulated rig: the 1-DOF model with the *true* profile mispredicts as badly as
+    # the baseline (2.6 against 2.6 mrad RMS on seed 101); the held-out gain over 8 seeds went from
+    # median 0.36 (min 0.05) with the 1-DOF extension to 0.53 (min 0.14).
     rms_med = float(np.median(rms))
     v_scale = rms_med * TWO_PI * rig.teeth * omega
     contact_k = choices.contact_stiffness_nm_per_rad  # the baseline model's compliant contact (validated > 0)
-    boundary = {a.run.id: identify.contact_boundary_profile(
-        a.tooth, a.run.rotation_hz, inertia, rig.damping_nms_per_rad, contact_k, choices.contact_damping_nms_per_rad)
-        for a in analyses}
+    bp = _baseline_profiles(analyses, rig)
+    pooled, pool_sigma, pool_corr = bp.pooled, bp.consistency_sigma, bp.correlation
+    # the drive yields to the mesh at the tooth frequencies (compliant_drive): identified from the
+    # baselines, it replaces the 1-DOF model's displacement-source drive in the extension
+    compliance = {a.run.id: bp.compliance.get(round(a.run.rotation_hz, 6)) for a in analyses}
+    use_compliant = all(c is not None for c in compliance.values())
+    if use_compliant:
+        from .compliant_drive import boundary_from_baseline
+
+        boundary = {a.run.id: boundary_from_baseline(
+            bp.relative[a.run.id], bp.drive[a.run.id], a.run.rotation_hz, inertia, rig.damping_nms_per_rad,
+            contact_k, choices.contact_damping_nms_per_rad) for a in analyses}
+    else:
+        boundary = {a.run.id: identify.contact_boundary_profile(
+            bp.relative[a.run.id], a.run.rotation_hz, inertia, rig.damping_nms_per_rad, contact_k,
+            choices.contact_damping_nms_per_rad)
+            for a in analyses}
 
     def with_profile(a: RunAnalysis, beta: float) -> RunModelInputs:
         return replace(_inputs(a, rig, choices), tooth_profile=identify.scaled_profile(boundary[a.run.id], beta))
@@ -520,18 +609,57 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
 
     beta_fold: dict[int, float] = {}
     sv_fold: dict[int, tuple[float, float]] = {}
+    compliant_pred: dict | None = None
     if sig_t:
-        beta_fold, beta_all = fit_per_fold(with_profile, list(TOOTH_PROFILE_SCALES), "candidate tooth errors (fit)")
+        corr_med = float(np.median(pool_corr)) if pool_corr.size else float("nan")
+        source = ("the STE profile pooled over all runs' baselines (registered by each run's eccentricity phase; "
+                  f"each run's own profile correlates {corr_med:.2f} with it, median)" if pooled else
+                  "each run's own baseline STE profile (the runs' profiles disagree: median correlation "
+                  f"{corr_med:.2f} with the pooled one, not pooled)")
         cand_t.parameters.update({
-            "extension": "measured_ste_profile_boundary",
-            "profile_scale": beta_all,
-            "profile_scale_per_fold": [beta_fold[0], beta_fold[1]],
-            "contact_correction": f"inverse of the model's contact (k {contact_k:g} N m/rad, c_c {choices.contact_damping_nms_per_rad:g} N m s/rad)",
             "boundary_profile_rms_rad": float(np.median([boundary[a.run.id].rms_rad for a in analyses])),
+            "profile_source": "pooled over runs" if pooled else "each run's own baseline",
+            "profile_pool_consistency_sigma": float(np.median(pool_sigma)) if pool_sigma.size else float("nan"),
+            "profile_pool_correlation": corr_med,
         })
-        cand_t.evidence += ("; extension: each run's measured STE profile as the contact boundary, corrected for the "
-                            "model's contact deflection, scaled by " + ", ".join(
-                                f"{beta_fold[f]:g} (fold {f})" for f in (0, 1)) + " fitted on the other fold")
+        if use_compliant:
+            from .compliant_drive import predict_run_compliant
+
+            dc = next(iter(compliance.values()))
+            cand_t.parameters.update({
+                "extension": "measured_ste_profile_boundary_compliant_drive",
+                "drive_inertia_kgm2": dc.inertia_kgm2,
+                "drive_inertia_sigma_kgm2": dc.inertia_sigma_kgm2,
+                "drive_stiffness_nm_per_rad": dc.stiffness_nm_per_rad,
+                "drive_damping_nms_per_rad": dc.damping_nms_per_rad,
+                "drive_fit_harmonics": dc.n_harmonics,
+                "drive_fit_relative_residual": dc.relative_residual,
+                "contact_correction": (f"G = Y - T / (k + i w c_c) with the mesh torque T from the driven gear's measured "
+                                       f"motion (k {contact_k:g} N m/rad, c_c {choices.contact_damping_nms_per_rad:g} N m s/rad)"),
+            })
+            cand_t.evidence += (f"; extension: {source} as the contact boundary (corrected for the contact's and the "
+                                f"drive's deflection), and the drive as an inertia on its servo, identified from the "
+                                f"baselines' tooth harmonics ({dc.n_harmonics} harmonics): J1 {dc.inertia_kgm2:.3g} kg m^2, "
+                                f"Kp {dc.stiffness_nm_per_rad:.3g} N m/rad, Kd {dc.damping_nms_per_rad:.3g} N m s/rad "
+                                f"(fit residual {100 * dc.relative_residual:.0f} %); nothing fitted to amplitudes")
+            compliant_pred = {}
+            for i, a in enumerate(analyses):
+                compliant_pred[a.run.id] = predict_run_compliant(
+                    replace(_inputs(a, rig, choices), tooth_profile=boundary[a.run.id]), compliance[a.run.id],
+                    n_steady_periods=n_steady_periods)
+                tick("candidate tooth errors", i + 1, total)
+        else:
+            beta_fold, beta_all = fit_per_fold(with_profile, list(TOOTH_PROFILE_SCALES), "candidate tooth errors (fit)")
+            cand_t.parameters.update({
+                "extension": "measured_ste_profile_boundary",
+                "profile_scale": beta_all,
+                "profile_scale_per_fold": [beta_fold[0], beta_fold[1]],
+                "contact_correction": f"inverse of the model's contact (k {contact_k:g} N m/rad, c_c {choices.contact_damping_nms_per_rad:g} N m s/rad)",
+            })
+            cand_t.evidence += (f"; extension: {source} as the contact boundary, corrected for the "
+                                "model's contact deflection, scaled by " + ", ".join(
+                                    f"{beta_fold[f]:g} (fold {f})" for f in (0, 1)) + " fitted on the other fold"
+                                " (the drive's response to the mesh could not be identified from the baselines)")
         # the paper's Eq. 67 as the alternative (one parameter, S = 0: with a handful of informative runs
         # per fold a two-parameter (S, V) grid over-fitted)
         v_grid = [(0.0, -v_ * v_scale) for v_ in (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)]
@@ -543,7 +671,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
             return with_profile(a, beta_fold[f])
         return _inputs(a, rig, choices)
 
-    cand_t.predictions = predict_all("candidate tooth errors", tooth_inputs)
+    cand_t.predictions = compliant_pred if compliant_pred is not None else predict_all("candidate tooth errors", tooth_inputs)
     candidates["tooth_errors"] = cand_t
     if sv_fold:
         alt = predict_all("alternative Eq. 67", lambda a, f: with_sv(a, sv_fold[f]))

@@ -6,6 +6,10 @@ and the rig file); nothing reads a simulated rig's hidden settings.
 * :func:`tooth_error_profile` - the static transmission error left on the positive flank after
   removing the eccentricity sinusoid, over the unforced baseline, as a Fourier series in the
   drive angle (harmonics 2..K), with a chi-square test against measurement noise (Figs. 2, 12).
+* :func:`pooled_tooth_error_profile` - the same profile from the baselines of many runs at once,
+  each run's drive angle registered by its own eccentricity phase (a 1:1 pair always meshes the
+  same teeth, so the profile is one function of the gear angle; the encoder zero is arbitrary per
+  run), with :func:`profile_consistency_sigma` testing that the runs agree.
 * :func:`contact_boundary_profile` - the contact-boundary profile that the model's own compliant
   contact must be given so that, in steady contact at constant speed, it reproduces the measured
   profile (the measurement includes the contact's dynamic deflection).
@@ -33,6 +37,10 @@ __all__ = [
     "tooth_error_profile",
     "contact_boundary_profile",
     "scaled_profile",
+    "rotated_profile",
+    "pooled_tooth_error_profile",
+    "profile_consistency_sigma",
+    "profile_correlation",
     "DriveTracking",
     "drive_tracking",
     "FreeFlightFit",
@@ -138,6 +146,82 @@ def tooth_error_profile(
     del revolutions
     return ToothErrorProfile(ks, c, s, sigma, coef_sigma, chi2, dof, math.sqrt(power),
                              math.sqrt(max(power - noise_power, 0.0)), int(th.size))
+
+
+def rotated_profile(profile: ToothErrorProfile, shift_rad: float) -> ToothErrorProfile:
+    """``h(theta) = g(theta + shift)``: the profile in a frame whose angle lags by ``shift_rad``.
+
+    ``cos k(theta + s) = cos ks cos k theta - sin ks sin k theta`` (and the sine likewise), so
+    ``c'_k = c_k cos ks + s_k sin ks`` and ``s'_k = s_k cos ks - c_k sin ks``.  Checked in
+    ``test_identify.py`` by evaluating both sides at random angles (round-off).
+    """
+    ks = profile.harmonics.astype(float) * float(shift_rad)
+    cs, sn = np.cos(ks), np.sin(ks)
+    c = profile.cos * cs + profile.sin * sn
+    s = profile.sin * cs - profile.cos * sn
+    return ToothErrorProfile(profile.harmonics, c, s, profile.noise_rms_rad, profile.coefficient_sigma_rad,
+                             profile.chi2, profile.dof, profile.rms_rad, profile.rms_debiased_rad, profile.n_samples)
+
+
+def pooled_tooth_error_profile(
+    drive_angles_rad: list[np.ndarray], residuals_rad: list[np.ndarray], registration_rad: list[float], teeth: int,
+    max_harmonic: int | None = None,
+) -> ToothErrorProfile:
+    """One STE profile from the baselines of several runs, in the registered angle ``psi``.
+
+    A 1:1 pair meshes the same tooth pairs in every revolution and every run, so the STE beyond
+    the eccentricity sinusoid is one periodic function of the gear angle; what differs between
+    runs is the encoder's arbitrary zero.  Each run's eccentricity fit ``a sin(theta1 + d_j)``
+    fixes it: in ``psi = theta1 + d_j`` the sinusoid is ``a sin(psi)`` in every run.  The profile is
+    fitted (as :func:`tooth_error_profile`) to all runs' residuals in ``psi``; run j's own profile
+    is then ``rotated_profile(pooled, d_j)``.  With N runs the coefficient noise falls by ``sqrt(N)``
+    against one run's baseline (a few revolutions, encoder quantisation of the same order as the
+    profile itself); :func:`profile_consistency_sigma` tells whether the runs agree at all.
+
+    Parameters
+    ----------
+    drive_angles_rad, residuals_rad : list of array
+        Per run: baseline drive angles and the STE residual (each run's own mean removed here).
+    registration_rad : list of float
+        Per run: the eccentricity fit's phase ``d_j`` (``EccentricityFit.phase_rad``).
+    teeth, max_harmonic : int
+        As :func:`tooth_error_profile`.
+    """
+    if not (len(drive_angles_rad) == len(residuals_rad) == len(registration_rad)) or not drive_angles_rad:
+        raise ValueError("pooled_tooth_error_profile needs equal, non-empty lists of runs")
+    th = np.concatenate([np.asarray(t, dtype=float) + float(d) for t, d in zip(drive_angles_rad, registration_rad)])
+    r = np.concatenate([np.asarray(x, dtype=float) - float(np.mean(x)) for x in residuals_rad])
+    return tooth_error_profile(th, r, teeth, max_harmonic)
+
+
+def profile_consistency_sigma(own: ToothErrorProfile, pooled_in_own_frame: ToothErrorProfile) -> float:
+    """How many standard deviations a run's own profile lies from the pooled one (chi-square test).
+
+    ``chi2 = sum |z_own - z_pooled|^2 / sigma_own^2`` over the common harmonics, against its
+    expectation ``2 K`` under "the same profile plus the run's noise": ``(chi2 - 2K) / sqrt(4K)``.
+    Near 0 (within a few units) when the runs share one profile; large when a run differs (gears
+    remounted, a different mesh).  The pooled profile's own noise is neglected (N runs: 1/N of it).
+    """
+    n = min(own.harmonics.size, pooled_in_own_frame.harmonics.size)
+    if n == 0 or not own.coefficient_sigma_rad > 0:
+        return 0.0
+    d = (own.cos[:n] - pooled_in_own_frame.cos[:n]) ** 2 + (own.sin[:n] - pooled_in_own_frame.sin[:n]) ** 2
+    chi2 = float(np.sum(d)) / own.coefficient_sigma_rad**2
+    return (chi2 - 2 * n) / math.sqrt(4.0 * n)
+
+
+def profile_correlation(a: ToothErrorProfile, b: ToothErrorProfile) -> float:
+    """Normalised correlation of two profiles over a revolution (1: the same shape, 0: unrelated).
+
+    ``sum(c_a c_b + s_a s_b) / sqrt(sum(c_a^2 + s_a^2) sum(c_b^2 + s_b^2))`` over the common
+    harmonics.  Unlike :func:`profile_consistency_sigma` it does not grow with the profile's
+    strength: a registration jitter of 1e-3 rad moves harmonic 54 by 5 %, many standard errors of a
+    strong profile, but leaves the correlation near 1; a remounted gear pair gives about 0.
+    """
+    n = min(a.harmonics.size, b.harmonics.size)
+    num = float(np.sum(a.cos[:n] * b.cos[:n] + a.sin[:n] * b.sin[:n]))
+    den = math.sqrt(float(np.sum(a.cos[:n] ** 2 + a.sin[:n] ** 2)) * float(np.sum(b.cos[:n] ** 2 + b.sin[:n] ** 2)))
+    return num / den if den > 0 else 0.0
 
 
 def contact_boundary_profile(

@@ -1,0 +1,333 @@
+"""The drive as an inertia on its servo: the two-degree-of-freedom extension for tooth errors (issue 5).
+
+The paper's model (Eq. 43) treats the drive gear as a displacement source: it follows Eq. 1
+exactly whatever the mesh does.  A real drive is an inertia ``J1`` held on its command by a
+servo.  At the once-per-revolution forcing that is a fine approximation (the loop is some 30x
+faster), but the tooth errors excite the mesh at 18-60 harmonics of the rotation, near and
+above the servo bandwidth, where the drive yields to the mesh torque.  Measured on the
+simulated rig (docs/discrepancy.md): a one-degree-of-freedom model fed the *true* tooth profile
+mispredicts the amplitudes as badly as the model without it (2.6 mrad RMS against 2.6); the
+same profile in a model whose drive yields predicts them to 0.17 mrad.
+
+Model (non-dimensional as :mod:`gear_rattle_analysis.solver`, ``tau = Omega t``, ``' = d/dtau``)::
+
+    drive deviation from its command e:   e'' = -d1 e' - k1 e - mu C
+    relative displacement x:              x'' + delta x' = f(tau) - (1 + mu) C - (d1 - delta) e' - k1 e
+    contact (stiff law of Eq. 43):        C = kappa (x - b_pos) + delta_c (x' - b_pos')   for x > b_pos,
+                                          the same with b_neg for x < b_neg, else 0
+
+with ``mu = I / J1``, ``k1 = Kp / (J1 Omega^2)``, ``d1 = Kd / (J1 Omega)`` and ``f``, ``b_pos`` of
+:func:`gear_rattle_analysis.predict.build_model_spec`.  Derivation: with ``theta1 = theta1_cmd + e``
+and ``x = theta1 - theta2`` (less the eccentricity sinusoid, moved into ``f`` as in the 1-DOF
+model), the driven gear obeys ``theta2'' + delta theta2' = C`` and the drive deviation
+``J1 e'' + Kd e' + Kp e = -I Omega^2 C`` (the servo's feedforward makes the commanded motion
+exact without mesh torque); eliminating ``theta2`` gives the two lines above.  ``mu -> 0`` (an
+infinitely stiff or heavy drive) is the 1-DOF model exactly: checked against the event-driven
+solver in ``tests/analysis/test_compliant_drive.py``.
+
+Identification from the unforced baseline (:func:`identify_drive_compliance`): at constant
+speed in contact, every tooth harmonic ``h`` (``w = 2 pi h Omega``) of the drive's deviation
+``Theta1`` and of the relative displacement ``Y`` is measured (drive encoder, both encoders);
+the driven gear moves by ``Theta2 = Theta1 - Y`` and so carries the mesh torque
+``T = (-I w^2 + i w c) Theta2``; the drive's dynamic stiffness is ``D1 = -T / Theta1 = Kp - J1 w^2
++ i w Kd`` - linear in (Kp, J1, Kd), fitted by weighted least squares over the harmonics where
+the drive's motion is measured above its noise.  The contact boundary follows from the same
+torque: ``T = Kc (Y - G)`` with ``Kc = k + i w c_c`` gives ``G = Y - T / Kc``
+(:func:`boundary_from_baseline`; with ``Theta1 = 0`` this is
+:func:`gear_rattle_analysis.identify.contact_boundary_profile`).  On the simulated rig the pooled
+boundary correlates 0.99 with the true profile and has its RMS to 0.5 %.
+
+The integrator is classical RK4 at a fixed step (default 4000 steps per forcing period: about
+60 per period of the contact mode), with the contact switch evaluated at every stage like the
+simulated rig's own integrator; the forcing and boundary are tabulated at half steps once per
+run.  It is not event-exact like :mod:`gear_rattle_analysis.solver`; its agreement with it in
+the 1-DOF limit is the stated check.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from .solver import FourierSeries, ModelSpec
+
+__all__ = [
+    "DriveCompliance",
+    "identify_drive_compliance",
+    "boundary_from_baseline",
+    "simulate_compliant",
+    "CompliantResult",
+]
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class DriveCompliance:
+    """The drive as ``J1 e'' + Kd e' + Kp e = -T`` (T the mesh torque on the driven gear).
+
+    Attributes
+    ----------
+    inertia_kgm2, stiffness_nm_per_rad, damping_nms_per_rad : float
+        J1 [kg m^2], Kp [N m/rad], Kd [N m s/rad] of the fit.
+    n_harmonics : int
+        Harmonics used in the fit.
+    relative_residual : float
+        Weighted RMS of the fit's residual over that of the fitted dynamic stiffness (0 = exact).
+    inertia_sigma_kgm2 : float
+        Standard error of J1 from the fit's residual.
+    """
+
+    inertia_kgm2: float
+    stiffness_nm_per_rad: float
+    damping_nms_per_rad: float
+    n_harmonics: int = 0
+    relative_residual: float = 0.0
+    inertia_sigma_kgm2: float = float("nan")
+
+    def nondimensional(self, driven_inertia_kgm2: float, rotation_hz: float) -> tuple[float, float, float]:
+        """(mu, d1, k1) of the model at the rotation rate Omega [Hz] (tau = Omega t)."""
+        j1 = self.inertia_kgm2
+        return (driven_inertia_kgm2 / j1, self.damping_nms_per_rad / (j1 * rotation_hz),
+                self.stiffness_nm_per_rad / (j1 * rotation_hz**2))
+
+
+def _complex(profile) -> np.ndarray:
+    """Profile coefficients as ``Z_h = cos_h - i sin_h`` (``g = Re{Z e^{i h theta}}``)."""
+    return np.asarray(profile.cos, dtype=float) - 1j * np.asarray(profile.sin, dtype=float)
+
+
+def identify_drive_compliance(
+    relative_profile, drive_profile, rotation_hz: float, driven_inertia_kgm2: float, damping_nms_per_rad: float,
+    min_snr: float = 4.0, strong_fraction: float = 0.1,
+) -> DriveCompliance | None:
+    """Fit the drive's dynamic stiffness ``D1 = Kp - J1 w^2 + i w Kd`` to the baseline's tooth harmonics.
+
+    Parameters
+    ----------
+    relative_profile, drive_profile : ToothErrorProfile
+        Baseline Fourier profiles (same harmonics, same angle frame) of the relative displacement
+        ``Y`` (the STE residual) and of the drive's deviation from uniform rotation ``Theta1``.
+    rotation_hz : float
+        Omega of the baseline [Hz].
+    driven_inertia_kgm2, damping_nms_per_rad : float
+        I and c of the driven gear (rig file).
+    min_snr : float
+        A harmonic enters the fit when ``|Theta1_h|`` exceeds ``min_snr`` coefficient standard errors
+    strong_fraction : float
+        ... and ``|Y_h|`` is at least this fraction of the strongest harmonic of ``Y``.
+
+    Returns
+    -------
+    DriveCompliance or None
+        None when fewer than 3 harmonics qualify or the fit is unphysical (J1 <= 0).
+    """
+    zy, z1 = _complex(relative_profile), _complex(drive_profile)
+    h = np.asarray(relative_profile.harmonics, dtype=float)
+    n = min(zy.size, z1.size)
+    zy, z1, h = zy[:n], z1[:n], h[:n]
+    w = TWO_PI * rotation_hz * h
+    z2 = z1 - zy  # the driven gear's motion
+    torque = (-driven_inertia_kgm2 * w**2 + 1j * w * damping_nms_per_rad) * z2
+    sigma1 = max(float(drive_profile.coefficient_sigma_rad), 1e-300)
+    # harmonics where the mesh drives the drive: a strong relative profile (the drive also moves by
+    # itself - torque noise, the servo acting on a quantised encoder - at a floor of a few 1e-6 rad
+    # per harmonic, which dominates where the profile is weak) and the drive's motion measured
+    mag_y = np.abs(zy)
+    use = (np.abs(z1) > min_snr * sigma1 * math.sqrt(2.0)) & (mag_y >= strong_fraction * (mag_y.max() if mag_y.size else 0.0))
+    if int(use.sum()) < 3:
+        return None
+    d1 = -torque[use] / z1[use]
+    ww = w[use]
+    # weights: the mesh-driven part of Theta1 grows with the mesh torque, i.e. with |Y|
+    wt = mag_y[use] / max(float(mag_y[use].max()), 1e-300)
+    # real part: Kp - J1 w^2 ; imaginary part: Kd w
+    a_re = np.column_stack([np.ones_like(ww), -ww**2]) * wt[:, None]
+    coef_re, *_ = np.linalg.lstsq(a_re, d1.real * wt, rcond=None)
+    a_im = (ww * wt)[:, None]
+    coef_im, *_ = np.linalg.lstsq(a_im, d1.imag * wt, rcond=None)
+    kp, j1 = float(coef_re[0]), float(coef_re[1])
+    kd = float(coef_im[0])
+    if not (j1 > 0.0 and math.isfinite(j1)):
+        return None
+    fitted = kp - j1 * ww**2 + 1j * ww * kd
+    resid = (d1 - fitted) * wt
+    rel = float(np.sqrt(np.sum(np.abs(resid) ** 2)) / max(np.sqrt(np.sum(np.abs(fitted * wt) ** 2)), 1e-300))
+    # J1's standard error from the weighted residual of the real part
+    r_re = a_re @ coef_re - d1.real * wt
+    dof = max(a_re.shape[0] - 2, 1)
+    s2 = float(r_re @ r_re) / dof
+    try:
+        cov = s2 * np.linalg.inv(a_re.T @ a_re)
+        j_sigma = float(math.sqrt(max(cov[1, 1], 0.0)))
+    except np.linalg.LinAlgError:
+        j_sigma = float("nan")
+    return DriveCompliance(j1, max(kp, 0.0), max(kd, 0.0), int(use.sum()), rel, j_sigma)
+
+
+def boundary_from_baseline(
+    relative_profile, drive_profile, rotation_hz: float, driven_inertia_kgm2: float, damping_nms_per_rad: float,
+    contact_stiffness_nm_per_rad: float, contact_damping_nms_per_rad: float,
+):
+    """The contact-boundary profile G for which the model's contact carries the measured mesh torque.
+
+    ``G = Y - T / Kc`` per harmonic with ``T = (-I w^2 + i w c)(Theta1 - Y)`` and ``Kc = k + i w c_c``
+    (module docstring).  Returns a :class:`~gear_rattle_analysis.identify.ToothErrorProfile` with the
+    relative profile's statistics.
+    """
+    from .identify import ToothErrorProfile
+
+    zy, z1 = _complex(relative_profile), _complex(drive_profile)
+    n = min(zy.size, z1.size)
+    h = np.asarray(relative_profile.harmonics[:n], dtype=float)
+    w = TWO_PI * rotation_hz * h
+    torque = (-driven_inertia_kgm2 * w**2 + 1j * w * damping_nms_per_rad) * (z1[:n] - zy[:n])
+    zg = zy[:n] - torque / (contact_stiffness_nm_per_rad + 1j * w * contact_damping_nms_per_rad)
+    rp = relative_profile
+    return ToothErrorProfile(rp.harmonics[:n], zg.real, -zg.imag, rp.noise_rms_rad, rp.coefficient_sigma_rad,
+                             rp.chi2, rp.dof, math.sqrt(0.5 * float(np.sum(np.abs(zg) ** 2))), rp.rms_debiased_rad,
+                             rp.n_samples)
+
+
+# ----------------------------------------------------------------------------------------------
+# integrator
+# ----------------------------------------------------------------------------------------------
+@numba.njit(cache=True, nogil=True)
+def _contact(x, v, bp, dbp, bn, dbn, kappa, dc):
+    if x > bp:
+        return kappa * (x - bp) + dc * (v - dbp)
+    if x < bn:
+        return kappa * (x - bn) + dc * (v - dbn)
+    return 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _deriv(x, v, e, w, f, bp, dbp, bn, dbn, delta, kappa, dc, mu, d1, k1):
+    c = _contact(x, v, bp, dbp, bn, dbn, kappa, dc)
+    de = -d1 * w - k1 * e - mu * c
+    dv = f - delta * v - (1.0 + mu) * c - (d1 - delta) * w - k1 * e
+    return v, dv, w, de
+
+
+@numba.njit(cache=True, nogil=True)
+def _run(state, n_steps_total, steps_per_period, h, f_tab, bp_tab, dbp_tab, bn_tab, dbn_tab,
+         delta, kappa, dc, mu, d1, k1, sample_every, out_x, out_e):
+    x, v, e, w = state[0], state[1], state[2], state[3]
+    n_out = 0
+    for n in range(n_steps_total):
+        if n % sample_every == 0:
+            out_x[n_out] = x
+            out_e[n_out] = e
+            n_out += 1
+        j = 2 * (n % steps_per_period)
+        f0, f1, f2 = f_tab[j], f_tab[j + 1], f_tab[j + 2]
+        b0, b1, b2 = bp_tab[j], bp_tab[j + 1], bp_tab[j + 2]
+        db0, db1, db2 = dbp_tab[j], dbp_tab[j + 1], dbp_tab[j + 2]
+        n0, n1, n2 = bn_tab[j], bn_tab[j + 1], bn_tab[j + 2]
+        dn0, dn1, dn2 = dbn_tab[j], dbn_tab[j + 1], dbn_tab[j + 2]
+        k1x, k1v, k1e, k1w = _deriv(x, v, e, w, f0, b0, db0, n0, dn0, delta, kappa, dc, mu, d1, k1)
+        k2x, k2v, k2e, k2w = _deriv(x + 0.5 * h * k1x, v + 0.5 * h * k1v, e + 0.5 * h * k1e, w + 0.5 * h * k1w,
+                                    f1, b1, db1, n1, dn1, delta, kappa, dc, mu, d1, k1)
+        k3x, k3v, k3e, k3w = _deriv(x + 0.5 * h * k2x, v + 0.5 * h * k2v, e + 0.5 * h * k2e, w + 0.5 * h * k2w,
+                                    f1, b1, db1, n1, dn1, delta, kappa, dc, mu, d1, k1)
+        k4x, k4v, k4e, k4w = _deriv(x + h * k3x, v + h * k3v, e + h * k3e, w + h * k3w,
+                                    f2, b2, db2, n2, dn2, delta, kappa, dc, mu, d1, k1)
+        x += h / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+        v += h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        e += h / 6.0 * (k1e + 2.0 * k2e + 2.0 * k3e + k4e)
+        w += h / 6.0 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
+    state[0], state[1], state[2], state[3] = x, v, e, w
+    return n_out
+
+
+@dataclass(frozen=True)
+class CompliantResult:
+    """Samples of one simulation: ``x`` (relative displacement) and ``e`` (drive deviation), rad."""
+
+    sample_tau: np.ndarray
+    x_rad: np.ndarray
+    drive_deviation_rad: np.ndarray
+
+
+def _table(series: FourierSeries | None, n_half: int, constant: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Values and tau-derivatives of a series at tau = j / n_half, j = 0..n_half (one period)."""
+    tau = np.arange(n_half + 1) / n_half
+    if series is None:
+        return np.full(tau.size, constant), np.zeros(tau.size)
+    return constant + np.asarray(series(tau), dtype=float), np.asarray(series.derivative(1)(tau), dtype=float)
+
+
+def simulate_compliant(
+    spec: ModelSpec, mu: float, d1: float, k1: float, n_periods: int, samples_per_period: int,
+    steps_per_sample: int = 4,
+) -> CompliantResult:
+    """Integrate the 2-DOF model from rest on the positive flank (drive on its command).
+
+    Parameters
+    ----------
+    spec : ModelSpec
+        The 1-DOF model of the run (stiff contact law; ``build_model_spec``): delta, beta,
+        forcing, kappa, contact damping, boundary profiles.
+    mu, d1, k1 : float
+        ``I / J1``, ``Kd / (J1 Omega)``, ``Kp / (J1 Omega^2)`` (:meth:`DriveCompliance.nondimensional`).
+    n_periods, samples_per_period : int
+        Length of the run and the output sampling (samples at ``tau = i / samples_per_period``).
+    steps_per_sample : int
+        RK4 steps per output sample (default 4: 4000 steps per period at 1000 samples).
+    """
+    if spec.contact_law != "stiff":
+        raise ValueError("the compliant-drive model uses the stiff contact law")
+    if not (mu >= 0.0 and math.isfinite(mu) and math.isfinite(d1) and math.isfinite(k1)):
+        raise ValueError(f"drive parameters must be finite and mu >= 0, got mu={mu!r}, d1={d1!r}, k1={k1!r}")
+    steps = int(samples_per_period) * int(steps_per_sample)
+    h = 1.0 / steps
+    n_half = 2 * steps
+    tau = np.arange(n_half + 1) / n_half
+    f_tab = np.asarray(spec.forcing(tau), dtype=float)
+    beta = spec.half_backlash_rad
+    bp, dbp = _table(spec.boundary_pos, n_half, beta)
+    bn, dbn = _table(spec.boundary_neg, n_half, -beta)
+    x0 = beta + spec.forcing.mean / spec.kappa  # static contact on the positive flank
+    state = np.array([x0, 0.0, 0.0, 0.0])
+    n_total = int(n_periods) * steps
+    n_out = n_total // int(steps_per_sample)
+    out_x = np.empty(n_out)
+    out_e = np.empty(n_out)
+    _run(state, n_total, steps, h, f_tab, bp, dbp, bn, dbn, spec.delta, spec.kappa, spec.contact_damping,
+         float(mu), float(d1), float(k1), int(steps_per_sample), out_x, out_e)
+    return CompliantResult(np.arange(n_out) / samples_per_period, out_x, out_e)
+
+
+def predict_run_compliant(inp, drive: DriveCompliance, n_steady_periods: int = 40, transient_periods: int | None = None,
+                          boundary_phase_rad: float | None = None):
+    """:func:`gear_rattle_analysis.predict.predict_run` with the compliant drive (the same processing).
+
+    The run's :class:`~gear_rattle_analysis.predict.RunModelInputs` give the 1-DOF model
+    (forcing, eccentricity, tooth profile as the positive-flank boundary); ``drive`` adds the
+    drive's yield.  Sampled at the rig's encoder rate, smoothed and cut into periods exactly as
+    a measurement (and as ``predict_run``).
+    """
+    from . import dte
+    from .predict import RunPrediction, build_model_spec
+
+    tp = dte.DEFAULT_TRANSIENT_PERIODS if transient_periods is None else int(transient_periods)
+    bp = dte.DEFAULT_BOUNDARY_PHASE_RAD if boundary_phase_rad is None else float(boundary_phase_rad)
+    if inp.contact_law != "stiff":
+        raise ValueError("the compliant-drive model uses the stiff contact law")
+    spec = build_model_spec(inp, bp)
+    n_periods = tp + int(n_steady_periods)
+    fs = inp.rig.sample_rate_hz
+    per_period = max(int(round(fs / inp.rotation_hz)), 16)
+    mu, d1, k1 = drive.nondimensional(inp.rig.driven_inertia_kgm2, inp.rotation_hz)
+    res = simulate_compliant(spec, mu, d1, k1, n_periods, per_period)
+    x_eq = spec.half_backlash_rad + spec.forcing.mean / spec.kappa
+    dte_rad = res.x_rad - x_eq
+    exc = dte.moving_average(-dte_rad, dte.smoothing_samples(fs))
+    t = res.sample_tau / inp.rotation_hz
+    periods = dte.per_period_amplitudes(t, exc, 0.0, inp.rotation_hz, bp, inp.rig.backlash_rad,
+                                        end_s=n_periods / inp.rotation_hz, boundary_phase_rad=bp)
+    mean, se, _ = dte.steady_state_mean(periods, tp)
+    return RunPrediction(mean, se, periods, t, dte_rad, 0)

@@ -1,0 +1,154 @@
+"""The compliant-drive (2-DOF) extension: its limits, its linear response, its identification.
+
+Stated tolerances:
+* 1-DOF limit (mu = 0) against the event-driven solver over two periods: median |dx| < 1e-6 rad,
+  max |dx| < 1e-4 rad (the fixed-step integrator is O(h) at a contact switch), and the steady
+  mean amplitude within 1e-5 rad;
+* linear response in steady contact to one profile harmonic: drive deviation and relative
+  displacement within 1 % of the closed-form 2x2 frequency response;
+* identification from exact synthetic profiles: J1, Kp, Kd and the boundary to 1e-9 relative.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gear_rattle_analysis import identify
+from gear_rattle_analysis.compliant_drive import (
+    DriveCompliance,
+    boundary_from_baseline,
+    identify_drive_compliance,
+    predict_run_compliant,
+    simulate_compliant,
+)
+from gear_rattle_analysis.params import RigConfig
+from gear_rattle_analysis.predict import RunModelInputs, build_model_spec, predict_run
+from gear_rattle_analysis.solver import FourierSeries, ModelSpec, simulate
+
+TWO_PI = 2 * math.pi
+J1, KP, KD = 4.0e-3, 142.0, 1.06  # the seed rig's drive
+
+
+def _inputs(eps=0.43, phase=1.0, profile=None):
+    cfg = RigConfig()
+    return cfg, RunModelInputs(cfg.rig, cfg.model, 1.0, eps, phase, 2.0e-3, 0.3, tooth_profile=profile)
+
+
+def test_the_one_dof_limit_is_the_papers_model():
+    _cfg, inp = _inputs()
+    spec = build_model_spec(inp)
+    exact = simulate(spec, 2, sample_tau=np.arange(2000) / 1000.0).samples_x
+    rk4 = simulate_compliant(spec, 0.0, 0.0, 0.0, 2, 1000).x_rad
+    d = np.abs(rk4 - exact)
+    print(f"1-DOF limit: median {np.median(d):.2e} rad, max {d.max():.2e} rad")
+    assert np.median(d) < 1e-6
+    assert d.max() < 1e-4
+    a = predict_run(inp, n_steady_periods=20).mean_amplitude_rad
+    b = predict_run_compliant(inp, DriveCompliance(1e9, 0.0, 0.0), n_steady_periods=20).mean_amplitude_rad
+    assert a > 5e-3  # a rattling point: the comparison means something
+    assert abs(a - b) < 1e-5, (a, b)
+
+
+def test_the_linear_response_to_a_profile_harmonic_matches_the_frequency_response():
+    cfg, _ = _inputs()
+    rig, model = cfg.rig, cfg.model
+    omega_hz = 1.0
+    delta = rig.damping_nms_per_rad / (rig.driven_inertia_kgm2 * omega_hz)
+    kappa = model.contact_stiffness_nm_per_rad / (rig.driven_inertia_kgm2 * omega_hz**2)
+    dc = model.contact_damping_nms_per_rad / (rig.driven_inertia_kgm2 * omega_hz)
+    h, amp = 36, 5e-5
+    cos = np.zeros(h)
+    cos[h - 1] = amp
+    spec = ModelSpec(delta=delta, half_backlash_rad=rig.half_backlash_rad, forcing=FourierSeries(TWO_PI * delta),
+                     kappa=kappa, contact_damping=dc, boundary_pos=FourierSeries(0.0, cos, np.zeros(h)))
+    drive = DriveCompliance(J1, KP, KD)
+    mu, d1, k1 = drive.nondimensional(rig.driven_inertia_kgm2, omega_hz)
+    res = simulate_compliant(spec, mu, d1, k1, 12, 1000)
+    tail = slice(10000, 12000)  # the last two periods (the transient has died out)
+    tau = res.sample_tau[tail]
+    basis = np.exp(-1j * TWO_PI * h * tau)
+
+    def harmonic(sig):
+        return 2.0 * np.mean((sig - sig.mean()) * basis)
+
+    x_h, e_h = harmonic(res.x_rad[tail]), harmonic(res.drive_deviation_rad[tail])
+    # closed form: s = i 2 pi h; b = amp e^{s tau}; unknowns X, E
+    s = 1j * TWO_PI * h
+    kc = kappa + dc * s
+    a = np.array([[s**2 + delta * s + (1 + mu) * kc, (d1 - delta) * s + k1],
+                  [mu * kc, s**2 + d1 * s + k1]])
+    rhs = np.array([(1 + mu) * kc * amp, mu * kc * amp])
+    x_th, e_th = np.linalg.solve(a, rhs)
+    print(f"x: {abs(x_h):.4e} vs {abs(x_th):.4e}; e: {abs(e_h):.4e} vs {abs(e_th):.4e}")
+    assert abs(e_th) > 0.05 * amp  # the drive really yields at this harmonic
+    assert abs(x_h - x_th) < 0.01 * abs(x_th)
+    assert abs(e_h - e_th) < 0.01 * abs(e_th)
+
+
+def _profile(harmonics, z):
+    return identify.ToothErrorProfile(np.asarray(harmonics), z.real.copy(), -z.imag.copy(), 0.0, 1e-9, 0.0, 1, 0.0,
+                                      0.0, 0)
+
+
+def test_identification_inverts_the_two_dof_contact_exactly():
+    """Y and Theta1 made by the 2-DOF linear theory from a known G and drive give them back."""
+    cfg, _ = _inputs()
+    rig, model = cfg.rig, cfg.model
+    inertia, c = rig.driven_inertia_kgm2, rig.damping_nms_per_rad
+    k, cc = model.contact_stiffness_nm_per_rad, model.contact_damping_nms_per_rad
+    rng = np.random.default_rng(4)
+    h = np.arange(2, 60)
+    g = (rng.standard_normal(h.size) + 1j * rng.standard_normal(h.size)) * 1e-5
+    w = TWO_PI * h
+    d1 = KP - J1 * w**2 + 1j * w * KD
+    d2 = -inertia * w**2 + 1j * w * c
+    kc = k + 1j * w * cc
+    torque = -kc * g / (1.0 + kc / d1 + kc / d2)
+    theta1, theta2 = -torque / d1, torque / d2
+    y = theta1 - theta2
+    y_prof, d_prof = _profile(h, y), _profile(h, theta1)
+    fit = identify_drive_compliance(y_prof, d_prof, 1.0, inertia, c, strong_fraction=0.0)
+    assert fit is not None
+    assert fit.inertia_kgm2 == pytest.approx(J1, rel=1e-9)
+    assert fit.stiffness_nm_per_rad == pytest.approx(KP, rel=1e-9)
+    assert fit.damping_nms_per_rad == pytest.approx(KD, rel=1e-9)
+    back = boundary_from_baseline(y_prof, d_prof, 1.0, inertia, c, k, cc)
+    np.testing.assert_allclose(back.cos - 1j * back.sin, g, rtol=1e-9, atol=1e-18)
+    # a rigid drive (Theta1 = 0) reduces to the 1-DOF contact correction
+    zero = _profile(h, np.zeros(h.size, dtype=complex))
+    one_dof = identify.contact_boundary_profile(y_prof, 1.0, inertia, c, k, cc)
+    rigid = boundary_from_baseline(y_prof, zero, 1.0, inertia, c, k, cc)
+    np.testing.assert_allclose(rigid.cos, one_dof.cos, rtol=1e-12, atol=1e-18)
+    # too few harmonics with a measured drive motion: no fit
+    assert identify_drive_compliance(y_prof, zero, 1.0, inertia, c) is None
+
+
+def test_rotated_and_pooled_profiles():
+    rng = np.random.default_rng(7)
+    h = np.array([2, 5, 18, 36])
+    z = (rng.standard_normal(4) + 1j * rng.standard_normal(4)) * 1e-4
+    prof = _profile(h, z)
+    th = rng.uniform(0, TWO_PI, 50)
+    shift = 0.731
+    np.testing.assert_allclose(identify.rotated_profile(prof, shift)(th), prof(th + shift), atol=1e-15)
+    # runs with arbitrary encoder zeros d_j, registered by them, pool to the common profile
+    angles, residuals, regs = [], [], []
+    for _ in range(6):
+        d = rng.uniform(-math.pi, math.pi)  # the run's eccentricity phase = its encoder zero
+        theta = np.linspace(0, 4 * TWO_PI, 4000)
+        angles.append(theta)
+        residuals.append(prof(theta + d) + 2e-6 * rng.standard_normal(theta.size))
+        regs.append(d)
+    pooled = identify.pooled_tooth_error_profile(angles, residuals, regs, 18, 40)
+    grid = np.linspace(0, TWO_PI, 512, endpoint=False)
+    err = np.sqrt(np.mean((pooled(grid) - prof(grid)) ** 2)) / np.sqrt(np.mean(prof(grid) ** 2))
+    assert err < 0.01, err
+    own = identify.tooth_error_profile(angles[0], residuals[0], 18, 40)
+    same = identify.profile_consistency_sigma(own, identify.rotated_profile(pooled, regs[0]))
+    other = identify.profile_consistency_sigma(own, identify.rotated_profile(pooled, regs[0] + 0.5))
+    print(f"consistency: same profile {same:.1f} sigma, misregistered {other:.1f} sigma")
+    assert abs(same) < 6.0
+    assert other > 50.0
