@@ -435,6 +435,7 @@ def _pack(spec: ModelSpec, K: int | None = None) -> tuple[np.ndarray, np.ndarray
     mp[_core.MP_MEAN] = m
     mp[_core.MP_P1] = m / delta
     mp[_core.MP_CPOS] = beta + m / kappa
+    mp[_core.MP_QS] = m / kappa
     mp[_core.MP_CNEG] = -beta + m / kappa
     mp[_core.MP_E] = spec.restitution
     mp[_core.MP_VSTICK] = spec.stick_velocity
@@ -458,6 +459,12 @@ def _pack(spec: ModelSpec, K: int | None = None) -> tuple[np.ndarray, np.ndarray
         min(dt_free, 2.0 * np.pi / (8.0 * math.sqrt(kappa))) if spec.contact_law == "stiff" else dt_free
     )
     mp[_core.MP_SUMW1] = float(np.sum(w * np.abs(coef[1])))
+    mp[_core.MP_M6P] = float(np.sum(w**6 * (np.abs(coef[0]) + np.abs(Gp))))
+    mp[_core.MP_M6N] = float(np.sum(w**6 * (np.abs(coef[0]) + np.abs(Gn))))
+    mp[_core.MP_M4F] = float(np.sum(w**4 * np.abs(coef[0])))
+    mp[_core.MP_M4P] = float(np.sum(w**4 * np.abs(coef[1])))
+    mp[_core.MP_M4N] = float(np.sum(w**4 * np.abs(coef[2])))
+    mp[_core.MP_SQK] = math.sqrt(kappa)
     mp[_core.MP_HASGP] = 1.0 if np.any(Gp != 0) else 0.0
     mp[_core.MP_HASGN] = 1.0 if np.any(Gn != 0) else 0.0
     return mp, coef
@@ -636,7 +643,12 @@ def simulate_batch(
         coef_all[:, 2, 0] += dF / den
         coef_all[:, 7, 0] += dF
         coef_all[:, 8, 0] += dF
-        mp_all[:, _core.MP_SUMW1] = np.sum(w * np.arange(1, K + 1) * np.abs(coef_all[:, 1, :]), axis=1)
+        wk = w * np.arange(1, K + 1)
+        mp_all[:, _core.MP_SUMW1] = np.sum(wk * np.abs(coef_all[:, 1, :]), axis=1)
+        mp_all[:, _core.MP_M6P] = np.sum(wk**6 * (np.abs(coef_all[:, 0, :]) + np.abs(coef_all[:, 5, :])), axis=1)
+        mp_all[:, _core.MP_M6N] = np.sum(wk**6 * (np.abs(coef_all[:, 0, :]) + np.abs(coef_all[:, 6, :])), axis=1)
+        for col, row in ((_core.MP_M4F, 0), (_core.MP_M4P, 1), (_core.MP_M4N, 2)):
+            mp_all[:, col] = np.sum(wk**4 * np.abs(coef_all[:, row, :]), axis=1)
         tolr = np.abs(mp0[_core.MP_MEAN]) + np.sum(np.abs(coef_all[:, 7, :]), axis=1)
         tolr += np.sum(np.abs(coef_all[:, 8, :]), axis=1)
         mp_all[:, _core.MP_TOLR] = 1e-12 * tolr

@@ -77,7 +77,14 @@ MP_HASGP = 23
 MP_HASGN = 24
 MP_SUMW1 = 25  # sum_k w_k |X_pos,k|: bound on the particular part of x' in positive contact
 MP_TOLV = 26  # noise tolerance of event-function derivatives at a segment start
-MP_N = 27
+MP_QS = 27  # static contact deflection mean/kappa (q = mean/kappa + P(tau), see _pos_safe_step)
+MP_M6P = 28  # sum_k w_k^6 (|X_free,k| + |G_pos,k|): bound on the particular part of g_0^(6) in free flight
+MP_M6N = 29  # the same with G_neg (g_1)
+MP_M4F = 30  # sum_k w_k^4 |X_k| of free flight (row 0): bound on P^(4) (Taylor state of _root)
+MP_M4P = 31  # the same for positive contact (row 1)
+MP_M4N = 32  # the same for negative contact (row 2)
+MP_SQK = 33  # sqrt(kappa)
+MP_N = 34
 
 TWO_PI = 2.0 * math.pi
 
@@ -108,8 +115,33 @@ def _unmanaged(a):
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _mx(a, b):
+    """max(a, b) with Python's semantics (a unless b > a), inlined (the builtin is a star-args call)."""
+    return b if b > a else a
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _mn(a, b):
+    """min(a, b) with Python's semantics (a unless b < a), inlined."""
+    return b if b < a else a
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _sign_var5(b0, b1, b2, b3, b4):
+    """Number of sign changes in the sequence b0..b4 (zeros skipped)."""
+    n = 0
+    last = 0.0
+    for b in (b0, b1, b2, b3, b4):
+        if b != 0.0:
+            if last != 0.0 and (b > 0.0) != (last > 0.0):
+                n += 1
+            last = b
+    return n
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _fsum(coef, row, t):
-    """Return sum_k Re(Y_k e^{i w_k t}) and its first two tau derivatives, w_k = 2 pi k."""
+    """Return sum_k Re(Y_k e^{i w_k t}) and its first three tau derivatives, w_k = 2 pi k."""
     tr = t - math.floor(t)
     th = TWO_PI * tr
     c1 = math.cos(th)
@@ -119,6 +151,7 @@ def _fsum(coef, row, t):
     v = 0.0
     d1 = 0.0
     d2 = 0.0
+    d3 = 0.0
     K = coef.shape[1]
     for k in range(K):
         zr, zi = zr * c1 - zi * s1, zr * s1 + zi * c1
@@ -133,12 +166,16 @@ def _fsum(coef, row, t):
         v += re
         d1 -= w * im
         d2 -= w * w * re
-    return v, d1, d2
+        d3 += w * w * w * im
+    return v, d1, d2, d3
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _hom(s, A, B, mp):
-    """Homogeneous contact solution and two derivatives at local time s (roots of s^2 + D s + kappa)."""
+    """Homogeneous contact solution, three derivatives and the decay factor e^{-D s/2} at local time s.
+
+    Roots of s^2 + D s + kappa; the decay factor is returned for the underdamped case only (1 else).
+    """
     ht = mp[MP_HOMTYPE]
     if ht == 0.0:
         a = mp[MP_A]
@@ -150,40 +187,64 @@ def _hom(s, A, B, mp):
         B1 = -a * B - om * A
         A2 = -a * A1 + om * B1
         B2 = -a * B1 - om * A1
-        return e * (A * c + B * sn), e * (A1 * c + B1 * sn), e * (A2 * c + B2 * sn)
+        A3 = -a * A2 + om * B2
+        B3 = -a * B2 - om * A2
+        return e * (A * c + B * sn), e * (A1 * c + B1 * sn), e * (A2 * c + B2 * sn), e * (A3 * c + B3 * sn), e
     elif ht == 1.0:
         r1 = mp[MP_R1]
         r2 = mp[MP_R2]
         e1 = math.exp(r1 * s)
         e2 = math.exp(r2 * s)
-        return A * e1 + B * e2, r1 * A * e1 + r2 * B * e2, r1 * r1 * A * e1 + r2 * r2 * B * e2
+        return (
+            A * e1 + B * e2,
+            r1 * A * e1 + r2 * B * e2,
+            r1 * r1 * A * e1 + r2 * r2 * B * e2,
+            r1 * r1 * r1 * A * e1 + r2 * r2 * r2 * B * e2,
+            1.0,
+        )
     else:
         r = mp[MP_R1]
         e = math.exp(r * s)
-        return (A + B * s) * e, (B + r * (A + B * s)) * e, (2.0 * r * B + r * r * (A + B * s)) * e
+        return (
+            (A + B * s) * e,
+            (B + r * (A + B * s)) * e,
+            (2.0 * r * B + r * r * (A + B * s)) * e,
+            (3.0 * r * r * B + r * r * r * (A + B * s)) * e,
+            1.0,
+        )
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(cache=True, fastmath=False, error_model="numpy", _nrt=False)
 def _init_seg(reg, t0, x0, v0, seg, coef, mp):
-    """Fit the constants of the closed-form solution of region ``reg`` to x(t0) = x0, x'(t0) = v0."""
+    """Fit the constants of the closed-form solution of region ``reg`` to x(t0) = x0, x'(t0) = v0.
+
+    Segment layout: seg[0] t0, seg[1] x0, seg[2], seg[3] the constants (free flight: seg[3] = B,
+    seg[4] = P(t0); contact: A, B of the homogeneous part), seg[5] v0, seg[6] sqrt(kappa) rho,
+    seg[7] the evaluation counter, seg[8] rho = |A + i B|, seg[9] phi = atan2(A, B) (underdamped
+    contact: A cos(w s) + B sin(w s) = rho sin(w s + phi)).  Returns the value and the second
+    derivative of the region's Fourier sum at t0 (contact; zeros otherwise).
+    """
     seg[0] = t0
     seg[1] = x0
     seg[5] = v0
     if reg == FREE:
-        v, d1, _ = _fsum(coef, 0, t0)
+        v, d1, _, _ = _fsum(coef, 0, t0)
         seg[4] = v
         # x = x0 + p1 s + (P(t) - P(t0)) + B expm1(-delta s)  ->  x'(t0) = p1 + P'(t0) - delta B
         seg[3] = (mp[MP_P1] + d1 - v0) / mp[MP_DELTA]
     elif reg == POS or reg == NEG:
         c = mp[MP_CPOS] if reg == POS else mp[MP_CNEG]
-        v, d1, _ = _fsum(coef, reg, t0)
+        v, d1, d2, _ = _fsum(coef, reg, t0)
         h0 = x0 - c - v
         hv0 = v0 - d1
         ht = mp[MP_HOMTYPE]
         if ht == 0.0:
             seg[2] = h0
             seg[3] = (hv0 + mp[MP_A] * h0) / mp[MP_OM]
-            seg[6] = math.sqrt(seg[2] * seg[2] + seg[3] * seg[3]) * math.sqrt(mp[MP_KAPPA])
+            rho = math.sqrt(seg[2] * seg[2] + seg[3] * seg[3])
+            seg[6] = rho * mp[MP_SQK]
+            seg[8] = rho
+            seg[9] = math.atan2(seg[2], seg[3])
         elif ht == 1.0:
             r1 = mp[MP_R1]
             r2 = mp[MP_R2]
@@ -193,6 +254,8 @@ def _init_seg(reg, t0, x0, v0, seg, coef, mp):
         else:
             seg[2] = h0
             seg[3] = hv0 - mp[MP_R1] * h0
+        return v, d2
+    return 0.0, 0.0
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", inline="always")
@@ -209,7 +272,7 @@ def _gfun(reg, t, x, xd, xdd, coef, mp, out):
     out[9] = t
     if reg == FREE or reg == POS:
         if mp[MP_HASGP] != 0.0:
-            gv, gd1, gd2 = _fsum(coef, 5, t)
+            gv, gd1, gd2, _ = _fsum(coef, 5, t)
         else:
             gv, gd1, gd2 = 0.0, 0.0, 0.0
         sg = 1.0 if reg == FREE else -1.0
@@ -220,7 +283,7 @@ def _gfun(reg, t, x, xd, xdd, coef, mp, out):
             return 1
     if reg == FREE or reg == NEG:
         if mp[MP_HASGN] != 0.0:
-            gv, gd1, gd2 = _fsum(coef, 6, t)
+            gv, gd1, gd2, _ = _fsum(coef, 6, t)
         else:
             gv, gd1, gd2 = 0.0, 0.0, 0.0
         sg = 1.0 if reg == NEG else -1.0
@@ -231,7 +294,7 @@ def _gfun(reg, t, x, xd, xdd, coef, mp, out):
         return 2 if reg == FREE else 1
     # stuck: g = -R (SPOS) or +R (SNEG)
     row = 7 if reg == SPOS else 8
-    rv, rd1, rd2 = _fsum(coef, row, t)
+    rv, rd1, rd2, _ = _fsum(coef, row, t)
     sg = -1.0 if reg == SPOS else 1.0
     out[3] = sg * (mp[MP_MEAN] + rv)
     out[4] = sg * rd1
@@ -239,40 +302,63 @@ def _gfun(reg, t, x, xd, xdd, coef, mp, out):
     return 1
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(cache=True, fastmath=False, error_model="numpy", _nrt=False)
 def _probe(reg, t, seg, coef, mp, out):
     """Evaluate the closed form of region ``reg`` at t: x, x', x'' and the event functions (see :func:`_gfun`).
 
+    Also out[10] = x^(3) and out[11] = a bound M4 on |x^(4)| near t (free flight:
+    sum_k w_k^4 |X_k| + delta^4 |B| e^{-delta s}; underdamped contact: sum_k w_k^4 |X_k| +
+    kappa^2 rho e^{-a s}, since every derivative of the damped rotation multiplies its amplitude
+    by |-a + i w| = sqrt(kappa); +inf where no Taylor state is used), for :func:`_root`.
     Returns the number of event functions of the region; counts one evaluation in seg[7].
     """
     s = t - seg[0]
     seg[7] += 1.0  # work counter (number of closed-form evaluations)
     if reg == FREE:
         delta = mp[MP_DELTA]
-        v, d1, d2 = _fsum(coef, 0, t)
+        v, d1, d2, d3 = _fsum(coef, 0, t)
         B = seg[3]
         em1 = math.expm1(-delta * s)
         e = 1.0 + em1
         x = seg[1] + mp[MP_P1] * s + (v - seg[4]) + B * em1
         xd = mp[MP_P1] + d1 - delta * B * e
         xdd = d2 + delta * delta * B * e
+        n = _gfun(reg, t, x, xd, xdd, coef, mp, out)
+        d2e = delta * delta * e
+        out[10] = d3 - delta * d2e * B
+        out[11] = mp[MP_M4F] + d2e * delta * delta * abs(B)
+        return n
     elif reg == POS or reg == NEG:
         c = mp[MP_CPOS] if reg == POS else mp[MP_CNEG]
-        v, d1, d2 = _fsum(coef, reg, t)
-        h, hd, hdd = _hom(s, seg[2], seg[3], mp)
+        v, d1, d2, d3 = _fsum(coef, reg, t)
+        h, hd, hdd, hddd, e = _hom(s, seg[2], seg[3], mp)
         x = c + v + h
         xd = d1 + hd
         xdd = d2 + hdd
+        n = _gfun(reg, t, x, xd, xdd, coef, mp, out)
+        # contact regions have one event function: out[6], out[7] hold q = mean/kappa + P(t) and
+        # the decay factor e^{-D s/2} for _pos_safe_step
+        out[6] = mp[MP_QS] + v
+        out[7] = e
+        out[10] = d3 + hddd
+        if mp[MP_HOMTYPE] == 0.0:
+            out[11] = mp[MP_M4P if reg == POS else MP_M4N] + mp[MP_KAPPA] * mp[MP_KAPPA] * seg[8] * e
+        else:
+            out[11] = np.inf
+        return n
     else:
         c = mp[MP_BETA] if reg == SPOS else -mp[MP_BETA]
-        v, d1, d2 = _fsum(coef, reg, t)
+        v, d1, d2, d3 = _fsum(coef, reg, t)
         x = c + v
         xd = d1
         xdd = d2
-    return _gfun(reg, t, x, xd, xdd, coef, mp, out)
+        n = _gfun(reg, t, x, xd, xdd, coef, mp, out)
+        out[10] = d3
+        out[11] = np.inf
+        return n
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(cache=True, fastmath=False, error_model="numpy", _nrt=False)
 def _start(reg, t0, x0, v0, seg, coef, mp, out):
     """Fit a new segment (:func:`_init_seg`) and store its state at t0 as :func:`_probe` would.
 
@@ -284,15 +370,14 @@ def _start(reg, t0, x0, v0, seg, coef, mp, out):
     seg[1] = x0
     seg[5] = v0
     if reg == FREE:
-        v, d1, d2 = _fsum(coef, 0, t0)
+        v, d1, d2, _ = _fsum(coef, 0, t0)
         seg[4] = v
         delta = mp[MP_DELTA]
         B = (mp[MP_P1] + d1 - v0) / delta
         seg[3] = B
         xdd = d2 + delta * delta * B
     elif reg == POS or reg == NEG:
-        _init_seg(reg, t0, x0, v0, seg, coef, mp)
-        _, _, d2 = _fsum(coef, reg, t0)
+        v, d2 = _init_seg(reg, t0, x0, v0, seg, coef, mp)
         A = seg[2]
         B = seg[3]
         ht = mp[MP_HOMTYPE]
@@ -308,12 +393,16 @@ def _start(reg, t0, x0, v0, seg, coef, mp, out):
             r = mp[MP_R1]
             hdd = 2.0 * r * B + r * r * A
         xdd = d2 + hdd
+        n = _gfun(reg, t0, x0, v0, xdd, coef, mp, out)
+        out[6] = mp[MP_QS] + v  # as in _probe
+        out[7] = 1.0
+        return n
     else:
         return _probe(reg, t0, seg, coef, mp, out)
     return _gfun(reg, t0, x0, v0, xdd, coef, mp, out)
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _herm(f0, d0, e0, f1, d1, e1, h):
     """Coefficients c0..c5 (in u = (t - ta) / h) of the quintic Hermite interpolant of f, f', f'' at both step ends."""
     c1 = h * d0
@@ -327,13 +416,18 @@ def _herm(f0, d0, e0, f1, d1, e1, h):
     return f0, c1, c2, c3, c4, c5
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _hroot(c0, c1, c2, c3, c4, c5, der, u, lo, hi):
     """Root in (lo, hi) of the Hermite polynomial (der = 0) or of its derivative (der = 1).
 
     The function is assumed negative just after ``lo`` and positive at ``hi`` (one sign change);
-    safeguarded Newton from ``u``.  Used only as the first iterate of :func:`_root`, where the
-    true closed form takes over, so its accuracy (the interpolation error) never enters a result.
+    safeguarded Newton from ``u`` (inside (lo, hi)).  Converged when the Newton step is below 1e-5
+    with the function rising (the root sought; a flat start at a segment boundary, f ~ 0 with
+    f' < 0, is not it); the returned u - f/f' is then within ~C 1e-10 of the polynomial's root
+    (C = f''/2f'), at or below its interpolation error: a first iterate of the closed-form
+    Halley step of _root, which is exact to rounding from ~1e-7 tau off.
+    Used only as a first iterate (of :func:`_root`, where the true closed form takes over, and of
+    the minimum bookkeeping), so its accuracy (the interpolation error) never enters a result.
     """
     for _ in range(60):
         if der == 0:
@@ -346,16 +440,67 @@ def _hroot(c0, c1, c2, c3, c4, c5, der, u, lo, hi):
             lo = u
         else:
             hi = u
-        un = u - f / df if df != 0.0 else 0.5 * (lo + hi)
+        if df != 0.0:
+            du = f / df
+            if abs(du) <= 1e-5 and df > 0.0:
+                # converged; tested before the bracket check, since a Newton step below the
+                # resolution of u lands on the bracket end (u itself) and would be taken for a
+                # failed step (measured: ~10 iterations per call instead of ~4 on the map)
+                return _mn(_mx(u - du, lo), hi)
+            un = u - du
+        else:
+            un = 0.5 * (lo + hi)
         if not (lo < un < hi):
             un = 0.5 * (lo + hi)
-        if abs(un - u) <= 1e-12 or hi - lo <= 1e-12:
+        if hi - lo <= 1e-12:
             return un
         u = un
     return u
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
+def _bern_max(c0, c1, c2, c3, c4, c5, um):
+    """Upper bound of the quintic c0 + c1 u + ... + c5 u^5 on [0, 1] (rigorous in exact arithmetic).
+
+    The largest Bernstein coefficient of the two pieces [0, um] and [um, 1] (de Casteljau
+    subdivision at um; convex-hull property of the Bernstein form).  Split at the interpolant's
+    maximum the bound is the maximum itself plus a second-order term.
+    """
+    b0 = c0
+    b1 = c0 + 0.2 * c1
+    b2 = c0 + 0.4 * c1 + 0.1 * c2
+    b3 = c0 + 0.6 * c1 + 0.3 * c2 + 0.1 * c3
+    b4 = c0 + 0.8 * c1 + 0.6 * c2 + 0.4 * c3 + 0.2 * c4
+    b5 = c0 + c1 + c2 + c3 + c4 + c5
+    v = 1.0 - um
+    m = _mx(b0, b5)
+    # level 1
+    a0 = v * b0 + um * b1
+    a1 = v * b1 + um * b2
+    a2 = v * b2 + um * b3
+    a3 = v * b3 + um * b4
+    a4 = v * b4 + um * b5
+    m = _mx(_mx(m, a0), a4)
+    # level 2
+    a0 = v * a0 + um * a1
+    a1 = v * a1 + um * a2
+    a2 = v * a2 + um * a3
+    a3 = v * a3 + um * a4
+    m = _mx(_mx(m, a0), a3)
+    # level 3
+    a0 = v * a0 + um * a1
+    a1 = v * a1 + um * a2
+    a2 = v * a2 + um * a3
+    m = _mx(_mx(m, a0), a2)
+    # level 4
+    a0 = v * a0 + um * a1
+    a1 = v * a1 + um * a2
+    m = _mx(_mx(m, a0), a1)
+    # level 5: the value at um
+    return _mx(m, v * a0 + um * a1)
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _secant(a, b, fa, fb):
     """Secant (regula falsi) point of a bracket, the first Newton iterate of :func:`_root`."""
     den = fb - fa
@@ -364,26 +509,44 @@ def _secant(a, b, fa, fb):
     return a - fa * (b - a) / den
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(cache=True, fastmath=False, error_model="numpy", _nrt=False)
 def _root(reg, idx, a, b, fa, seg, coef, mp, buf, ta_guess):
-    """Root of out[idx] (derivative out[idx+1]) in [a, b]: Newton with bisection safeguard.
+    """Root of out[idx] (derivative out[idx+1]) in [a, b]: Newton / Halley with bisection safeguard.
 
     ``fa`` gives the sign of the function at ``a`` (the bracket must have a single sign change);
     ``ta_guess`` is the first iterate if inside (a, b) (else the midpoint).  The
     returned time is within ~4 ulp of the root and on the far side of it (where the function
     has the sign opposite to ``fa``), so that the state there already belongs to the new region.
-    Newton iterates are biased by half the time resolution towards the far side, so that from a
-    good first iterate (the Hermite estimate of :func:`_crossing`) two evaluations usually suffice.
+    Iterates are biased by half the time resolution towards the far side.  For x' (idx = 1, with
+    x^(3) = out[10]) and the displacement event functions (idx = 3, 6, with g'' = out[idx+2]) the
+    step is Halley's (cubic convergence: the first iterates of :func:`_crossing`, 1e-7 - 1e-11 tau
+    off on the benchmark map, are exact to rounding after one step; Newton needed a third
+    evaluation from 1e-8 tau in free flight).
     On return ``buf`` holds the state at the returned time if ``buf[9]`` equals it.
+
+    Taylor state (displacement event functions in free flight or underdamped contact): when the
+    last Halley step d from an evaluation at t satisfies M4 |d|^3 <= 6e-17 (M4 = 1.01 out[11]
+    bounds |x^(4)| over [t, t + d]; also |d| max(delta, a) <= 1e-3 so that the decay factors
+    change by < 0.1 %), the state at t + d is the Taylor polynomial x + x' d + x'' d^2/2 + x^(3) d^3/6,
+    x' + x'' d + x^(3) d^2/2, x'' + x^(3) d instead of a new evaluation.  Its error, below
+    M4 |d|^4 / 24 in x and 1e-17 in x', is under the rounding of the closed form itself
+    (~1e-17 rad in x, ~1e-15 in x'); x'' (error <= M4 d^2 / 2) only enters the Hermite
+    interpolant of the minimum search, a first iterate.  The far-side and convergence tests use
+    the event functions of that state (:func:`_gfun`, boundaries evaluated directly), as for an
+    evaluation.  Checked: same events, amplitudes to 1e-12 rad over periods 0-2 at all 4096 points
+    of the benchmark map, and the solve_ivp tests.
     """
     sgn = 1.0 if fa < 0.0 else -1.0  # oriented so that f(lo) < 0 < f(hi)
     lo = a
     hi = b
-    tol = 4.0 * 2.220446049250313e-16 * max(1.0, abs(b))
+    tol = 4.0 * 2.220446049250313e-16 * _mx(1.0, abs(b))
     t = 0.5 * (a + b)
     if ta_guess > a and ta_guess < b:
         t = ta_guess
     dx_old = hi - lo
+    halley = idx == 1 or idx == 3 or idx == 6
+    taylor = (idx == 3 or idx == 6) and (reg == FREE or reg == POS or reg == NEG)
+    rate = _mx(mp[MP_DELTA], mp[MP_A])
     for _ in range(200):
         _probe(reg, t, seg, coef, mp, buf)
         f = sgn * buf[idx]
@@ -399,15 +562,41 @@ def _root(reg, idx, a, b, fa, seg, coef, mp, buf, ta_guess):
             # on the far side of the root, stepping up in ulp-sized increments
             if f >= 0.0:
                 return t
-            step = max(0.5 * tol, -f / df + 0.5 * tol) if df > 0.0 else tol
+            step = _mx(0.5 * tol, -f / df + 0.5 * tol) if df > 0.0 else tol
             for _k in range(8):
-                t = min(hi, t + step)
+                t = _mn(hi, t + step)
                 _probe(reg, t, seg, coef, mp, buf)
                 if sgn * buf[idx] >= 0.0:
                     return t
                 step = 2.0 * tol if _k == 0 else 2.0 * step
             return hi
-        tn = t - f / df + 0.5 * tol if df != 0.0 else 0.5 * (lo + hi)
+        if df != 0.0:
+            nd = -f / df
+            tn = t + nd + 0.5 * tol
+            if halley:
+                d2f = sgn * (buf[10] if idx == 1 else buf[idx + 2])
+                den = 1.0 + 0.5 * nd * d2f / df
+                if 0.5 < den < 2.0:
+                    tn = t + nd / den + 0.5 * tol
+            d = tn - t
+            if taylor and lo < tn < hi and 1.01 * buf[11] * abs(d) ** 3 <= 6e-17 and abs(d) * rate <= 1e-3:
+                x0 = buf[0]
+                v0 = buf[1]
+                a0 = buf[2]
+                j0 = buf[10]
+                x1 = x0 + d * (v0 + d * (0.5 * a0 + d * (j0 / 6.0)))
+                v1 = v0 + d * (a0 + d * (0.5 * j0))
+                a1 = a0 + d * j0
+                _gfun(reg, tn, x1, v1, a1, coef, mp, buf)
+                f1 = sgn * buf[idx]
+                df1 = sgn * buf[idx + 1]
+                if f1 >= 0.0 and abs(f1) <= tol * abs(df1):
+                    buf[10] = j0
+                    buf[11] = np.inf  # (no Taylor step from this state)
+                    return tn
+                # not converged: evaluate at tn as usual (buf is rewritten there)
+        else:
+            tn = 0.5 * (lo + hi)
         if not (lo < tn < hi) or abs(tn - t) > 0.5 * dx_old:
             tn = 0.5 * (lo + hi)
         dx_old = abs(tn - t)
@@ -415,7 +604,7 @@ def _root(reg, idx, a, b, fa, seg, coef, mp, buf, ta_guess):
     return hi
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _crossing(reg, j, ta, tb, ga, gda, gdda, gb, gdb, gddb, tol, seg, coef, mp, buf, ext):
     """Earliest crossing of event function j from <= 0 to > tol in [ta, tb], with grazing detection.
 
@@ -425,9 +614,18 @@ def _crossing(reg, j, ta, tb, ga, gda, gdda, gb, gdb, gddb, tol, seg, coef, mp, 
       after ta (g falls, then rises through zero), so [ta, tb] is a valid bracket;
     * g has a maximum inside and g(tb) > tol: the only sign change is on the rising part;
     * g has a maximum inside and g(tb) <= tol: a graze (crossing and return inside the step) is
-      possible; it is ruled out by the concave tangent-line bound or else by locating the
-      extremum (root of g') and testing its value;
+      possible; it is ruled out by the concave tangent-line bound, in free flight by a rigorous
+      bound (below), or else by locating the extremum (root of g') and testing its value;
     * monotonic: a crossing iff g(tb) > tol.
+
+    Free-flight graze bound: the quintic Hermite interpolant H of g on the step obeys
+    |g - H| <= M6 h^6 / 46080 (the Hermite remainder g^(6)(xi) / 6! (t - ta)^3 (t - tb)^3), with
+    M6 = sum_k w_k^6 (|X_k| + |G_k|) + delta^6 |B| >= |g^(6)| from the closed form
+    (x = x0 + p1 s + P(t) - P(t0) + B expm1(-delta s)); max H <= the largest Bernstein coefficient
+    of H split at its maximum (:func:`_bern_max`).  If that plus the remainder, max(g_a, 0) (the
+    interpolated g_a is clipped at 0) and 1e-14 sum |c_j| (rounding) is below -tol, g < -tol on
+    the step and no closed-form evaluation is needed.  On the benchmark map this removes ~95 % of
+    the free-flight extremum evaluations (~0.9 per event).
 
     First iterates come from the quintic Hermite interpolant of g, g', g'' at the step ends
     (error ~h^6 g^(6) / 46080, ~1e-11 rad in free flight, ~1e-8 relative in contact), so the
@@ -448,11 +646,18 @@ def _crossing(reg, j, ta, tb, ga, gda, gdda, gb, gdb, gddb, tol, seg, coef, mp, 
         if not maxin:
             return np.inf  # monotonic or a minimum inside, no crossing at the end
         # maximum inside: the tangent lines bound a concave g from above; skip if clearly negative
-        if min(ga + 1.5 * gda * h, gb - 1.5 * gdb * h) < 0.0:
+        if _mn(ga + 1.5 * gda * h, gb - 1.5 * gdb * h) < 0.0:
             return np.inf
-        c0, c1, c2, c3, c4, c5 = _herm(min(ga, 0.0), gda, gdda, gb, gdb, gddb, h)
+        c0, c1, c2, c3, c4, c5 = _herm(_mn(ga, 0.0), gda, gdda, gb, gdb, gddb, h)
         # root of g' (positive before, negative after): the Hermite derivative with flipped sign
         um = _hroot(-c0, -c1, -c2, -c3, -c4, -c5, 1, _secant(0.0, 1.0, -gda, -gdb), 0.0, 1.0)
+        if reg == FREE:
+            d6 = mp[MP_DELTA] ** 6
+            h6 = (h * h * h) ** 2
+            eb = (mp[MP_M6P if j == 0 else MP_M6N] + d6 * abs(seg[3])) * h6 / 46080.0
+            eb += _mx(ga, 0.0) + 1e-14 * (abs(c0) + abs(c1) + abs(c2) + abs(c3) + abs(c4) + abs(c5))
+            if _bern_max(c0, c1, c2, c3, c4, c5, um) + eb < -tol:
+                return np.inf
         tm = _root(reg, idx + 1, ta, tb, gda, seg, coef, mp, buf, ta + um * h)
         if buf[9] != tm:
             _probe(reg, tm, seg, coef, mp, buf)
@@ -465,14 +670,93 @@ def _crossing(reg, j, ta, tb, ga, gda, gdda, gb, gdb, gddb, tol, seg, coef, mp, 
             ur = _hroot(c0, c1, c2, c3, c4, c5, 0, 0.5 * um, 0.0, um)
             return _root(reg, idx, ta, tm, -1.0, seg, coef, mp, buf, ta + ur * h)
         return np.inf
-    # a crossing in the step: the only sign change after ta (see above)
-    c0, c1, c2, c3, c4, c5 = _herm(min(ga, 0.0), gda, gdda, gb, gdb, gddb, h)
-    u0 = 0.5 * _secant(0.0, 1.0, gda, gdb) if maxin else 1.0
-    ur = _hroot(c0, c1, c2, c3, c4, c5, 0, u0, 0.0, 1.0)
+    # a crossing in the step: the only sign change after ta (see above).  First iterate: the
+    # first of u = 1/4, 1/2, 3/4, 1 where the interpolant is positive brackets its sign change
+    # (Newton from u = 1 took ~6 iterations: the crossing is often early in a long free step)
+    c0, c1, c2, c3, c4, c5 = _herm(_mn(ga, 0.0), gda, gdda, gb, gdb, gddb, h)
+    lo = 0.0
+    flo = c0
+    hi = 1.0
+    fhi = gb
+    for k in range(1, 4):
+        u = 0.25 * k
+        f = c0 + u * (c1 + u * (c2 + u * (c3 + u * (c4 + u * c5))))
+        if f > 0.0:
+            hi = u
+            fhi = f
+            break
+        lo = u
+        flo = f
+    u0 = _secant(lo, hi, flo, fhi)
+    if not (lo < u0 < hi):
+        u0 = 0.5 * (lo + hi)
+    ur = _hroot(c0, c1, c2, c3, c4, c5, 0, u0, lo, hi)
     return _root(reg, idx, ta, tb, -1.0, seg, coef, mp, buf, ta + ur * h)
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
+def _pos_safe_step(sa, qa, env, ga, S1, om, a, phi, tol, dt_max):
+    """Length of a step from local time ``sa`` of an underdamped positive contact with a flat
+    boundary over which a contact exit is impossible (0 if none of the certificates below holds).
+
+    In this case x = beta + q(tau) + h(s), q = mean/kappa + P(tau) (P the particular solution of
+    row 1, |P'| <= S1 = sum_k w_k |X_k| exactly), h = rho e^{-a s} sin(w s + phi), and the event
+    function is g = b_pos - x = -(q + h).  Given q_a = q(ta), env = rho e^{-a sa} >= |h(s)| for
+    s >= sa and g_a = g(ta) <= tol, every bound below is a strict inequality of the exact
+    functions on the whole step [ta, ta + dt]:
+
+    * envelope: q >= q_a - S1 dt > env >= |h|, so g < 0 (the decayed oscillation of a lasting contact);
+    * phase window: with th = asin(0.8 q_a / env) and the phase u = w s + phi (mod 2 pi) of h at ta,
+      a step that ends at phase pi + th (from u < pi + th) or 3 pi + th (from u >= 3 pi / 2) has
+      h >= 0 on its phases in [0, pi] (mod 2 pi) and h >= -env sin(th) on those in [pi, pi + th],
+      so g <= -(q_a - S1 dt - env sin th) < 0 if that is positive (tested with sin(th + eps) <= r + eps); the part [u, 2 pi] of a step from
+      u >= 3 pi / 2 has h' = rho e^{-a s} (w cos - a sin) >= env (1 - a (2 pi - u) / w) w cos(u) > S1
+      >= |q'|, so g decreases there from g_a <= tol (a bounce: from the entry to the far side of
+      the oscillation, the exit comes only after phase pi + th).
+
+    All margins exceed rounding: phases are widened by eps = 1e-9 + 1e-15 |w s + phi| rad (the
+    rounding of w s is ~1e-16 |w s|), bounds on g must be below -2 tol (tol = 1e-12 beta, against
+    ~1e-18 rad rounding of q, h), and a crossing is an event only above +tol.  Such a step needs no
+    event search; its end state is evaluated as usual, so the trajectory is unchanged (only the
+    step points move).  Checked on the 64 x 64 benchmark map (same events as without these steps
+    over periods 0-2 at all 4096 points; amplitudes to 1e-12 rad) and by the tests against solve_ivp.
+    """
+    margin = 2.0 * tol
+    best = 0.0
+    if qa - env > margin:
+        best = dt_max if S1 <= 0.0 else _mn(dt_max, 0.9 * (qa - env - margin) / S1)
+        if best >= dt_max:
+            return best
+    if qa <= margin or env <= 0.0:
+        return best
+    r = 0.8 * qa / env
+    if r >= 1.0:
+        return best
+    th = r  # end phase pi + r: sin(r) <= r, so every bound below holds (asin(r) - r < 1 % of r here)
+    psi = om * sa + phi
+    eps = 1e-9 + 1e-15 * abs(psi)
+    u = psi - TWO_PI * math.floor(psi / TWO_PI)
+    down = False
+    if u + eps < math.pi + th:
+        dpsi = math.pi + th - u
+    elif u >= 1.5 * math.pi + eps and u < TWO_PI:
+        dpsi = 3.0 * math.pi + th - u
+        down = True
+    else:
+        return best
+    dt = _mn(dpsi / om, dt_max)
+    if dt <= best:
+        return best
+    if qa - S1 * dt - env * (r + eps) <= margin:  # sin(th + eps) <= sin(th) + eps
+        return best
+    if down:
+        fac = 1.0 - a * (TWO_PI - u + eps) / om
+        if not (ga <= tol and fac > 0.0 and env * fac * om * math.cos(u - eps) > S1 * (1.0 + 1e-9)):
+            return best
+    return dt
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", _nrt=False)
 def _xmin_at(reg, tm, lo, hi, hh, seg, coef, mp, buf):
     """Value of a local minimum of x near the estimate tm (x' < 0 at lo, > 0 at hi).
 
@@ -489,33 +773,33 @@ def _xmin_at(reg, tm, lo, hi, hh, seg, coef, mp, buf):
     t2 = _root(reg, 1, lo, hi, -1.0, seg, coef, mp, buf, tm - xdm / xddm if xddm != 0.0 else tm)
     if buf[9] != t2:
         _probe(reg, t2, seg, coef, mp, buf)
-    return min(xm, buf[0])
+    return _mn(xm, buf[0])
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(cache=True, fastmath=False, error_model="numpy", _nrt=False)
 def _bval(which, t, coef, mp):
     """Boundary b_pos (which=1) or b_neg (which=2) and its derivative at t."""
     if which == 1:
         if mp[MP_HASGP] != 0.0:
-            v, d1, _ = _fsum(coef, 5, t)
+            v, d1, _, _ = _fsum(coef, 5, t)
         else:
             v, d1 = 0.0, 0.0
         return mp[MP_BETA] + v, d1
     if mp[MP_HASGN] != 0.0:
-        v, d1, _ = _fsum(coef, 6, t)
+        v, d1, _, _ = _fsum(coef, 6, t)
     else:
         v, d1 = 0.0, 0.0
     return -mp[MP_BETA] + v, d1
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(cache=True, fastmath=False, error_model="numpy", _nrt=False)
 def _force(which, t, coef, mp):
     """R(t) = f - b'' - delta b' on the positive (which=1) or negative (which=2) flank."""
-    v, _, _ = _fsum(coef, 7 if which == 1 else 8, t)
+    v, _, _, _ = _fsum(coef, 7 if which == 1 else 8, t)
     return mp[MP_MEAN] + v
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(cache=True, fastmath=False, error_model="numpy", _nrt=False)
 def _impact(which, t, vrel, coef, mp, st):
     """Impact law Eq. 50 on flank ``which`` at t with approach relative velocity vrel.
 
@@ -580,12 +864,12 @@ def simulate_kernel(
     coef_own = np.ascontiguousarray(coef)
     mp = _unmanaged(mp_own)
     coef = _unmanaged(coef_own)
-    work = np.zeros(8 + 4 * 10 + 4 + 2)
-    seg = _unmanaged(work[0:8])
-    buf = _unmanaged(work[8:18])
-    bufa = _unmanaged(work[18:28])
-    bufe = _unmanaged(work[28:38])
-    st = _unmanaged(work[48:52])
+    work = np.zeros(10 + 3 * 12 + 4 + 2)
+    seg = _unmanaged(work[0:10])
+    buf = _unmanaged(work[10:22])
+    bufa = _unmanaged(work[22:34])
+    bufe = _unmanaged(work[34:46])
+    st = _unmanaged(work[46:50])
     beta = mp[MP_BETA]
     impact_mode = mp[MP_MODE] == 1.0
     t = tau0
@@ -654,7 +938,7 @@ def simulate_kernel(
     gb = np.zeros(2)
     gdb = np.zeros(2)
     gddb = np.zeros(2)
-    ext = _unmanaged(work[52:54])
+    ext = _unmanaged(work[50:52])
     nev = _probe(reg, t, seg, coef, mp, bufa)
     for j in range(nev):
         ga[j] = bufa[3 + 3 * j]
@@ -663,26 +947,42 @@ def simulate_kernel(
     xa = bufa[0]
     xda = bufa[1]
     xdda = bufa[2]
+    qa = bufa[6]  # contact: q and decay factor at ta (see _probe)
+    ea = bufa[7]
     minx = xa
     ta = t
     status = 0
     nsteps = 0
     dt_cap = np.inf  # step cap after a rejected free-flight step (several extrema in it)
+    # after a safe step that reached its end phase pi + th the next one would start outside the
+    # windows: skip the attempt (and the first-order bound, ~1 dt_con) for one step
+    after_safe = False
+    flat = mp[MP_HASGP] == 0.0 and mp[MP_HASGN] == 0.0
     while True:
         nsteps += 1
         dt = dt_free if (reg == FREE or reg == SPOS or reg == SNEG) else dt_con
-        if reg == POS and bound_step:
+        safe = False  # the step is proven free of events (no event search)
+        if reg == POS and bound_step and not after_safe:
             # rigorous no-crossing step: |g'| <= sum_k w_k |X_k| + sqrt(kappa) |hom| envelope
-            m1 = mp[MP_SUMW1] + seg[6] * math.exp(-mp[MP_A] * (ta - seg[0]))
+            m1 = mp[MP_SUMW1] + seg[6] * ea
             if m1 > 0.0:
                 dtb = -0.9 * ga[0] / m1
                 if dtb > dt:
-                    dt = min(dtb, dt_free)
-        tb = ta + min(dt, dt_cap)
+                    dt = _mn(dtb, dt_free)
+            # phase-window / envelope certificates (a bounce in ~2 steps instead of ~6)
+            dts = _pos_safe_step(
+                ta - seg[0], qa, seg[8] * ea, ga[0], mp[MP_SUMW1], mp[MP_OM], mp[MP_A], seg[9], tol_h, dt_free
+            )
+            if dts >= dt:
+                dt = dts
+                safe = True
+        after_safe = False
+        tb = ta + _mn(dt, dt_cap)
         if tb >= t_next:
             tb = t_next
         if isamp < nsamp and sample_tau[isamp] <= tb:
             tb = sample_tau[isamp]
+        uncut = tb == ta + dt
         nev = _probe(reg, tb, seg, coef, mp, buf)
         for j in range(nev):
             gb[j] = buf[3 + 3 * j]
@@ -694,24 +994,26 @@ def simulate_kernel(
             # and a crossing-and-return would be invisible to the extremum test of _crossing.
             # Count the sign changes of the Hermite g_j' on 8 sub-intervals; with two or more,
             # retry with the step cut after the sub-interval of the first one
+            # (with flat boundaries g_1' = -g_0': one count serves both; the signs of h g' are compared)
+            # A Bernstein form of the quartic h g' with at most one sign variation has at most one
+            # root in the step (Descartes' rule for the Bernstein basis), so the sampling is skipped
+            # (on the benchmark map ~99 % of the free steps); the decisions are the same.
             u_cut = 2.0
-            for j in range(nev):
+            for j in range(1 if flat else nev):
                 c0, c1, c2, c3, c4, c5 = _herm(ga[j], gda[j], gdda[j], gb[j], gdb[j], gddb[j], tb - ta)
+                if _sign_var5(c1, c1 + 0.5 * c2, c1 + c2 + 0.5 * c3, c1 + 1.5 * c2 + 1.5 * c3 + c4, (tb - ta) * gdb[j]) <= 1:
+                    continue
                 nch = 0
                 dl = gda[j]
                 for k in range(1, 9):
                     u = k / 8.0
-                    dr = (
-                        gdb[j]
-                        if k == 8
-                        else (c1 + u * (2.0 * c2 + u * (3.0 * c3 + u * (4.0 * c4 + u * 5.0 * c5)))) / (tb - ta)
-                    )
+                    dr = gdb[j] if k == 8 else c1 + u * (2.0 * c2 + u * (3.0 * c3 + u * (4.0 * c4 + u * 5.0 * c5)))
                     if (dl < 0.0 and dr > 0.0) or (dl > 0.0 and dr < 0.0):
                         nch += 1
                         if nch == 1:
                             u1 = u
                         elif nch == 2:
-                            u_cut = min(u_cut, u1 if u1 < u else 0.5 * u)
+                            u_cut = _mn(u_cut, u1 if u1 < u else 0.5 * u)
                     dl = dr
             if u_cut < 1.0:
                 dt_cap = (tb - ta) * u_cut
@@ -724,7 +1026,7 @@ def simulate_kernel(
         j_ev = -1
         ext[0] = -np.inf
         tol = tol_r if (reg == SPOS or reg == SNEG) else tol_h
-        for j in range(nev):
+        for j in range(0 if safe else nev):
             te = _crossing(
                 reg, j, ta, tb, ga[j], gda[j], gdda[j], gb[j], gdb[j], gddb[j], tol, seg, coef, mp, bufa, ext
             )
@@ -732,7 +1034,8 @@ def simulate_kernel(
                 t_ev = te
                 j_ev = j
                 if bufa[9] == te:
-                    bufe[:] = bufa[:]  # the root search ended with an evaluation at the event
+                    for k in range(12):  # the root search ended with an evaluation at the event
+                        bufe[k] = bufa[k]
                 else:
                     bufe[9] = np.nan
         if j_ev >= 0:
@@ -760,9 +1063,16 @@ def simulate_kernel(
             # interpolant (error < ~1e-10 rad at this step) puts it within 1e-9 rad of the minimum
             c0, c1, c2, c3, c4, c5 = _herm(xa, xda, xdda, xe, ve, xdde, hh)
             margin = 1e-9 + 1e-6 * (abs(c3) + abs(c4) + abs(c5))
+            # skip the search when a rigorous lower bound of x on the step cannot lower minx: the
+            # Bernstein bound of the interpolant minus its remainder bound (see _crossing; M6P
+            # bounds the particular part of x^(6) as well) and a rounding margin
+            h3 = hh * hh * hh
+            eb = (mp[MP_M6P] + mp[MP_DELTA] ** 6 * abs(seg[3])) * h3 * h3 / 46080.0
+            eb += 1e-14 * (abs(c0) + abs(c1) + abs(c2) + abs(c3) + abs(c4) + abs(c5))
+            skip = -_bern_max(-c0, -c1, -c2, -c3, -c4, -c5, 0.5) - eb >= minx
             ul = 0.0
             dl = c1
-            for k in range(1, 9):
+            for k in range(1, 0 if skip else 9):
                 ur = k / 8.0
                 dr = hh * ve if k == 8 else c1 + ur * (2.0 * c2 + ur * (3.0 * c3 + ur * (4.0 * c4 + ur * 5.0 * c5)))
                 if dl < 0.0 and dr > 0.0:
@@ -774,7 +1084,8 @@ def simulate_kernel(
                             minx = xm
                 ul = ur
                 dl = dr
-        elif xda < 0.0 and ve > 0.0 and hh > 0.0 and max(xa + 1.5 * xda * hh, xe - 1.5 * ve * hh) <= minx:
+        elif not safe and xda < 0.0 and ve > 0.0 and hh > 0.0 and _mx(xa + 1.5 * xda * hh, xe - 1.5 * ve * hh) <= minx:
+            # (a safe step keeps x > beta, see _pos_safe_step: its minimum cannot enter a_k)
             # a local minimum inside a short (contact) step: refine it unless the tangent-line
             # lower bound (convex x) shows it cannot lower the period minimum
             if ta <= ext[0] <= t_hi:
@@ -855,6 +1166,8 @@ def simulate_kernel(
             xa = bufa[0]
             xda = bufa[1]
             xdda = bufa[2]
+            qa = bufa[6]
+            ea = bufa[7]
             ta = t_ev
             continue
         # ---- no event in (ta, tb]: stops
@@ -863,7 +1176,7 @@ def simulate_kernel(
             samp_v[isamp] = xdb
             isamp += 1
         if tb >= t_next:
-            amp[period] = max(0.0, beta - minx)
+            amp[period] = _mx(0.0, beta - minx)
             minx_out[period] = minx
             period += 1
             if period >= n_periods:
@@ -877,6 +1190,9 @@ def simulate_kernel(
         xa = xb
         xda = xdb
         xdda = xddb
+        qa = buf[6]
+        ea = buf[7]
+        after_safe = safe and uncut
         ta = tb
     if status != 0:
         for k in range(period, n_periods):
