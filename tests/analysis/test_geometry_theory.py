@@ -255,3 +255,22 @@ def test_closed_form_amplitude_equals_solver_first_disconnection():
         res = simulate(spec, 2, tau0=tl - 0.2)
         first = float(res.amplitudes_rad[0])
         assert first == pytest.approx(theory.closed_form_amplitude(h, j, delta, beta), rel=1e-6, abs=1e-9)
+
+
+def test_closed_form_amplitudes_vectorised_equals_points_one_at_a_time():
+    """The map's vectorised Eq. 66 (chunks of points) gives each point's own value to 1e-15 rad,
+    zero where H <= 2 pi delta, and keeps the input's shape."""
+    delta, beta = 2.7, 0.015
+    rng = np.random.default_rng(3)
+    h = rng.uniform(0.8 * TWO_PI * delta, 3.0 * TWO_PI * delta, (7, 9))
+    j = rng.uniform(-4.0, 8.0, h.shape)
+    for lp in (None, (1e-3, -0.06), (1e-3, 0.06)):
+        grid = theory.closed_form_amplitudes(h, j, delta, beta, lp, chunk_points=5)
+        assert grid.shape == h.shape
+        one = np.array([[theory.closed_form_amplitude(a, b, delta, beta, lp) for a, b in zip(ra, rb)]
+                        for ra, rb in zip(h, j)])
+        assert np.max(np.abs(grid - one)) <= 1e-15
+        assert np.all(grid[h <= TWO_PI * delta] == 0.0)
+        assert np.count_nonzero(grid) > 0 and np.all((grid >= 0) & (grid <= 2 * beta))
+    with pytest.raises(ValueError, match="shape"):
+        theory.closed_form_amplitudes(h, j[:, :3], delta, beta)

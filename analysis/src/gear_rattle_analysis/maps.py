@@ -3,7 +3,7 @@
 Two theoretical maps for a rig file and an alignment:
 
 * ``closed_form``: Section 5 - loss of contact at Eq. 61, free flight Eq. 62 (corrected) from
-  Eq. 63 or the perturbed Eq. 67, amplitude Eq. 66 (:func:`gear_rattle_analysis.theory.closed_form_amplitude`);
+  Eq. 63 or the perturbed Eq. 67, amplitude Eq. 66 (:func:`gear_rattle_analysis.theory.closed_form_amplitudes`);
 * ``simulation``: the exact event-driven solution of Eq. 43 (stiff contact) over
   ``n_periods`` forcing periods, amplitude = mean over the steady periods.
 
@@ -103,8 +103,7 @@ def theory_map(
         if loss_perturbation is not None:
             lp = (loss_perturbation[0], loss_perturbation[1] / rotation_hz)
         for i in range(eps_rad.size):
-            for k in range(phase_rel_rad.size):
-                amp[i, k] = theory.closed_form_amplitude(h[i, k], j[i, k], delta, beta, lp)
+            amp[i] = theory.closed_form_amplitudes(h[i], j[i], delta, beta, lp)
             if progress:
                 progress(i + 1, eps_rad.size)
     else:

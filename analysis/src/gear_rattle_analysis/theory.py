@@ -32,6 +32,7 @@ __all__ = [
     "FreeFlight",
     "free_flight",
     "closed_form_amplitude",
+    "closed_form_amplitudes",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -173,42 +174,126 @@ def closed_form_amplitude(
     loss_perturbation: tuple[float, float] | None = None,
     n_samples: int = 2001,
 ) -> float:
-    """Section 5: the disconnection amplitude ``a = |x_min - beta|`` of Eq. 66.
+    """Section 5: the disconnection amplitude ``a = |x_min - beta|`` of Eq. 66 at one point.
+
+    One point of :func:`closed_form_amplitudes` (which holds the equations and their checks).
+    """
+    out = closed_form_amplitudes(np.array([h], dtype=float), np.array([j_rad], dtype=float), delta,
+                                 half_backlash_rad, loss_perturbation, n_samples)
+    return float(out[0])
+
+
+def closed_form_amplitudes(
+    h: np.ndarray,
+    j_rad: np.ndarray,
+    delta: float,
+    half_backlash_rad: float,
+    loss_perturbation: tuple[float, float] | None = None,
+    n_samples: int = 2001,
+    chunk_points: int = 256,
+) -> np.ndarray:
+    """Section 5: the disconnection amplitude ``a = |x_min - beta|`` of Eq. 66, vectorised over points.
 
     The gears sit on the positive flank until the contact force vanishes (Eq. 61), then fly
     freely (Eq. 62 from the conditions of Eq. 63, or Eq. 67 when ``loss_perturbation = (S, V)``
     with S in rad and V in rad per unit tau, i.e. rad/s divided by Omega) until they return to
     the flank; ``a`` is the largest excursion below the flank, at most the full backlash
     ``2 beta`` (reached when the free flight hits the far flank).  The minimum is found on a
-    grid of ``n_samples`` over one period and refined at the root of ``x' = 0``.
+    grid of ``n_samples`` over one period and refined by 60 bisections of ``x' = 0`` between the
+    grid neighbours of the grid minimum.
+
+    The flight ends at the first return to the flank at which the contact force
+    ``2 pi delta + H cos(2 pi tau + J)`` is positive (a contact that holds).  A return while the
+    force is still negative (possible with V > 0 in Eq. 67) would separate again at once, so the
+    trajectory is followed through it, as the paper's evaluation of Eq. 62 does.
+
+    Parameters
+    ----------
+    h, j_rad : array_like
+        Interface forcing magnitude H and phase J [rad] (Eqs. 38-41), same shape.
+    delta : float
+        Non-dimensional damping (Eq. 36).
+    half_backlash_rad : float
+        beta [rad].
+    loss_perturbation : (float, float), optional
+        (S [rad], V [rad per unit tau]) of Eq. 67.
+    n_samples : int
+        Grid points over the period after the loss of contact.
+    chunk_points : int
+        Points evaluated together (memory: ``chunk_points * n_samples`` doubles a few times).
+
+    Returns
+    -------
+    numpy.ndarray
+        Amplitudes [rad] in the shape of ``h``; 0 where H <= 2 pi delta (no loss of contact).
+
+    Notes
+    -----
+    Checked (tests/analysis/test_geometry_theory.py): against ``solve_ivp`` integration of Eq. 49
+    from the loss of contact, against the event-driven solver's first disconnection (rel 1e-6),
+    the limits (0 below 2 pi delta, 2 beta for large H), the Fig. 16 ordering of Eq. 67, and a
+    vectorised map equal to its points evaluated one at a time (to 1e-15 rad).
     """
-    tau_loss = contact_loss_tau(h, j_rad, delta)
-    if tau_loss is None:
-        return 0.0
+    h = np.asarray(h, dtype=float)
+    j_rad = np.asarray(j_rad, dtype=float)
+    if h.shape != j_rad.shape:
+        raise ValueError(f"h and j_rad differ in shape: {h.shape} vs {j_rad.shape}")
     beta = half_backlash_rad
-    s, v = loss_perturbation if loss_perturbation is not None else (0.0, 0.0)
-    flight = free_flight(h, j_rad, delta, tau_loss, beta - s, v)
-    tau = tau_loss + np.linspace(0.0, 1.0, n_samples)
-    x = flight.x(tau)
-    # The flight ends at the first return to the flank at which the contact force
-    # 2 pi delta + H cos(2 pi tau + J) is positive (a contact that holds).  A return while the
-    # force is still negative (possible with V > 0 in Eq. 67) would separate again at once,
-    # so the trajectory is followed through it, as the paper's evaluation of Eq. 62 does.
-    force = TWO_PI * delta + h * np.cos(TWO_PI * tau + j_rad)
-    crossing = (x[1:] >= beta) & (x[:-1] < beta) & (force[1:] > 0.0)
-    stop = int(np.argmax(crossing)) + 1 if crossing.any() else n_samples
-    seg = x[: max(stop, 2)]
-    i = int(np.argmin(seg))
-    x_min = float(seg[i])
-    if 0 < i < len(seg) - 1:
-        lo, hi = tau[i - 1], tau[i + 1]
-        vlo, vhi = float(flight.v(lo)), float(flight.v(hi))
-        if vlo < 0 < vhi:
+    s_pert, v_pert = loss_perturbation if loss_perturbation is not None else (0.0, 0.0)
+    hf = h.ravel()
+    jf = j_rad.ravel()
+    out = np.zeros(hf.size)
+    root = math.sqrt(TWO_PI**2 + delta**2)
+    ph0 = math.atan(-TWO_PI / delta)
+    grid = np.linspace(0.0, 1.0, n_samples)
+    cos_g, sin_g, exp_g = np.cos(TWO_PI * grid)[None, :], np.sin(TWO_PI * grid)[None, :], np.exp(-delta * grid)[None, :]
+    loss = np.flatnonzero(hf > TWO_PI * delta)
+    for c0 in range(0, loss.size, max(int(chunk_points), 1)):
+        idx = loss[c0 : c0 + chunk_points]
+        hh, jj = hf[idx], jf[idx]
+        # Eq. 61: the root where the force decreases through zero, 2 pi tau + J in (0, pi)
+        t0 = (np.arccos(-TWO_PI * delta / hh) - jj) / TWO_PI
+        t0 -= np.floor(t0)
+        # Eqs. 64-65 (corrected) from x(t0) = beta - S, x'(t0) = V (Eq. 63 with S = V = 0, Eq. 67)
+        w0 = TWO_PI * t0 + jj + ph0
+        c2 = np.exp(delta * t0) / delta * (TWO_PI + hh / root * np.cos(w0) - v_pert)
+        c1 = (beta - s_pert) - c2 * np.exp(-delta * t0) - TWO_PI * t0 - hh / (TWO_PI * root) * np.sin(w0)
+        ax, av = (hh / (TWO_PI * root))[:, None], (hh / root)[:, None]
+
+        def xv(tau, c1=c1, c2=c2, jj=jj, ax=ax, av=av):  # Eq. 62 and its derivative
+            ph = TWO_PI * tau + jj[:, None] + ph0
+            e = c2[:, None] * np.exp(-delta * tau)
+            return TWO_PI * tau + ax * np.sin(ph) + c1[:, None] + e, TWO_PI + av * np.cos(ph) - delta * e
+
+        tau = t0[:, None] + grid[None, :]
+        # x on the grid without transcendental calls per sample (angle addition, exp of a sum):
+        # sin(w0 + 2 pi g), cos(...) and e^{-delta (t0 + g)} from per-point and per-sample factors
+        sw, cw = np.sin(w0)[:, None], np.cos(w0)[:, None]
+        x = (TWO_PI * tau + ax * (sw * cos_g + cw * sin_g) + c1[:, None]
+             + (c2 * np.exp(-delta * t0))[:, None] * exp_g)
+        wf = TWO_PI * t0 + jj  # force phase at t0
+        force = TWO_PI * delta + hh[:, None] * (np.cos(wf)[:, None] * cos_g - np.sin(wf)[:, None] * sin_g)
+        crossing = (x[:, 1:] >= beta) & (x[:, :-1] < beta) & (force[:, 1:] > 0.0)
+        stop = np.where(crossing.any(axis=1), np.argmax(crossing, axis=1) + 1, n_samples)
+        seg_len = np.maximum(stop, 2)
+        col = np.arange(n_samples)[None, :]
+        i = np.argmin(np.where(col < seg_len[:, None], x, np.inf), axis=1)
+        rows = np.arange(idx.size)
+        x_min = x[rows, i]
+        inner = (i > 0) & (i < seg_len - 1)
+        if inner.any():
+            r = rows[inner]
+            lo = tau[r, i[inner] - 1][:, None]
+            hi = tau[r, i[inner] + 1][:, None]
+            sub = (c1[r], c2[r], jj[r], ax[r], av[r])
+            f = lambda t, sub=sub: xv(t, *sub)  # noqa: E731
+            ok = (f(lo)[1] < 0.0) & (f(hi)[1] > 0.0)
             for _ in range(60):
                 mid = 0.5 * (lo + hi)
-                if flight.v(mid) < 0:
-                    lo = mid
-                else:
-                    hi = mid
-            x_min = min(x_min, float(flight.x(0.5 * (lo + hi))))
-    return float(min(max(beta - x_min, 0.0), 2.0 * beta))
+                neg = f(mid)[1] < 0.0
+                lo = np.where(neg, mid, lo)
+                hi = np.where(neg, hi, mid)
+            xr = f(0.5 * (lo + hi))[0]
+            x_min[r] = np.where(ok[:, 0], np.minimum(x_min[r], xr[:, 0]), x_min[r])
+        out[idx] = np.minimum(np.maximum(beta - x_min, 0.0), 2.0 * beta)
+    return out.reshape(h.shape)
