@@ -10,7 +10,7 @@ RSS of every process of the launcher's tree once per second (psutil; processes i
 the recorded bag::
 
     ./rattle exec python benchmarks/soak.py [--minutes 10] [--clock-mode realtime|lockstep]
-        [--out DIR] [--domain-id 80..89] [--set NAME=VALUE ...]
+        [--out DIR] [--domain-id ID] [--batch-size N] [--realtime-priority P] [--set NAME=VALUE ...]
 
 Clock modes:
 
@@ -29,7 +29,13 @@ Clock modes:
 
 ``--basis wall|sim`` overrides what ``--minutes`` counts in either mode.
 
-If the recorder subscribed to the best-effort ``/encoder/sample`` as RELIABLE (it does when it sees the
+Streams: ``--batch-size`` samples per message, default the shipped configs' value (real time 20, as
+``real_rig.yaml``: EncoderSampleBatch on ``/encoder/samples``, ServoCommandBatch on ``/servo/commands``;
+lockstep 50); ``--batch-size 1`` gives the per-sample topics (``/encoder/sample``, ``/servo/command``, with
+``/clock`` every 20 steps). The bag is read back per sample either way (``BagReader.encoder_samples``).
+``--realtime-priority N`` runs the servo loop thread SCHED_FIFO (pd_servo ``realtime_priority``).
+
+If the recorder subscribed to the best-effort encoder stream as RELIABLE (it does when it sees the
 topic through the analyser's subscription before the bridge's publisher: nothing gets recorded), the
 graph is relaunched (``--start-attempts``, 3) and the retry is reported.
 
@@ -49,9 +55,9 @@ Exit status 0 when both pass, 1 when one fails, 2 when the soak could not run (n
 unreadable). ``--out DIR`` keeps bag, launch log, ``rss.csv`` and ``summary.json`` (else a temporary
 directory is removed at the end).
 
-ROS: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; the domain id is the first free one of 80-89 (held with
-the same ``/tmp/gear_rattle_ros_domain_<id>.lock`` flock as the test fixtures) unless
-``--domain-id`` is given.
+ROS: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; the domain id is the first free one of 80-89, or
+``--domain-id`` (any of 0-232), held with the same ``/tmp/gear_rattle_ros_domain_<id>.lock`` flock as
+the test fixtures.
 """
 
 from __future__ import annotations
@@ -94,13 +100,14 @@ MODE_OVERRIDES = {
         # 2-core machine) and a tripped servo stays idle for the rest of its run: no forcing would be
         # soaked. --set watchdog_timeout_s=0.005 for the real-rig value.
         "watchdog_timeout_s": "0.25",
-        "batch_size": "1",  # one message per sample, as on the real rig (real_rig.yaml)
-        "clock_every": "20",
     },
-    # per-sample streams in lockstep too: the soak checks the 1 kHz message path and reads
-    # /encoder/sample and /servo/command back from the bag by sequence number
-    "lockstep": {"clock_mode": "lockstep", "batch_size": "1", "clock_every": "20", "flow_control_max_lag": "2000"},
+    "lockstep": {"clock_mode": "lockstep"},
 }
+#: ``--batch-size`` default per clock mode: the shipped configs' (real_rig.yaml 20, sim_rig.yaml 50)
+DEFAULT_BATCH = {"realtime": 20, "lockstep": 50}
+#: per-sample streams (``--batch-size 1``) also need these (see docs/nodes.md, "Batched streams")
+PER_SAMPLE_OVERRIDES = {"realtime": {"clock_every": "20"},
+                        "lockstep": {"clock_every": "20", "flow_control_max_lag": "2000"}}
 PHASES = [0.0, 0.7854, 1.5708, 2.3562, 3.1416, 3.9270, 4.7124, 5.4978]
 
 
@@ -113,8 +120,8 @@ def acquire_domain(requested: int | None) -> tuple[int, int | None]:
     """A ROS domain id in 80-89, held by an exclusive flock (released when the process exits)."""
     ids = [requested] if requested is not None else list(DOMAIN_RANGE)
     for domain_id in ids:
-        if domain_id not in DOMAIN_RANGE:
-            raise SystemExit(f"soak: --domain-id must be in {DOMAIN_RANGE.start}-{DOMAIN_RANGE.stop - 1}")
+        if not 0 <= domain_id <= 232:
+            raise SystemExit("soak: --domain-id must be in 0-232 (ROS_DOMAIN_ID)")
         fd = os.open(f"/tmp/gear_rattle_ros_domain_{domain_id}.lock", os.O_CREAT | os.O_RDWR, 0o666)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -281,6 +288,7 @@ def parse_launch_log(text: str) -> dict:
     out: dict = {
         "recorder_topics": {},
         "sim_controller_exit": None,
+        "servo_loop_exit": None,
         "killed": [],
         "exits": [],
         "recorder_bag_line": None,
@@ -295,6 +303,11 @@ def parse_launch_log(text: str) -> dict:
         if '"event": "sim_controller_exit"' in line:
             try:
                 out["sim_controller_exit"] = json.loads(line[line.index("{") :])
+            except ValueError:
+                pass
+        if '"event": "servo_loop_exit"' in line:
+            try:
+                out["servo_loop_exit"] = json.loads(line[line.index("{") :])
             except ValueError:
                 pass
         if "did not stop on" in line:
@@ -439,7 +452,8 @@ def main(argv: list[str] | None = None) -> int:
         "minute; auto: wall in realtime, sim in lockstep",
     )
     p.add_argument("--out", type=Path, default=None, help="keep bag, launch log, rss.csv, summary.json here")
-    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (80-89; default: first free)")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID (0-232, held with the same lock files; default: the first free one of 80-89)")
     p.add_argument("--eps", type=float, default=0.43, help="forcing amplitude of every run [rad]")
     p.add_argument("--rotation-hz", type=float, default=1.0)
     p.add_argument("--baseline-s", type=float, default=20.0, help="per run")
@@ -462,10 +476,27 @@ def main(argv: list[str] | None = None) -> int:
         "--start-attempts",
         type=int,
         default=3,
-        help="relaunch when the recorder subscribed to /encoder/sample with incompatible QoS",
+        help="relaunch when the recorder subscribed to the encoder stream with incompatible QoS",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        help="samples per stream message (1: per-sample /encoder/sample, /servo/command; > 1: batches on "
+        "/encoder/samples, /servo/commands); default the shipped value: 20 in realtime (real_rig.yaml), 50 in lockstep",
+    )
+    p.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=0,
+        help="pd_servo realtime_priority: SCHED_FIFO priority of the servo loop thread (0: normal scheduling)",
     )
     p.add_argument("--config", type=Path, default=CONFIG, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.batch_size is None:
+        args.batch_size = DEFAULT_BATCH[args.clock_mode]
+    if args.batch_size < 1:
+        p.error("--batch-size must be >= 1")
     basis = args.basis if args.basis != "auto" else ("wall" if args.clock_mode == "realtime" else "sim")
 
     t_script = time.monotonic()
@@ -484,7 +515,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"soak: {bag} exists (the recorder refuses an existing bag): choose another --out", file=sys.stderr)
         return 2
     overrides = dict(MODE_OVERRIDES[args.clock_mode])
+    overrides["batch_size"] = str(args.batch_size)
+    if args.batch_size == 1:
+        overrides.update(PER_SAMPLE_OVERRIDES[args.clock_mode])
+    overrides["realtime_priority"] = str(args.realtime_priority)
     overrides["bag"] = str(bag)
+    sample_topic = "/encoder/sample" if args.batch_size == 1 else "/encoder/samples"
     try:
         overrides.update(parse_overrides(args.set))
         config = load_config(args.config, overrides)  # validates and gives module -> launch name
@@ -527,11 +563,11 @@ def main(argv: list[str] | None = None) -> int:
         return proc, smp, fh
 
     def recorder_qos_race(cl) -> str | None:
-        """The recorder subscribed RELIABLE to a best-effort /encoder/sample: nothing will be recorded."""
+        """The recorder subscribed RELIABLE to the best-effort encoder stream: nothing will be recorded."""
         from rclpy.qos import ReliabilityPolicy
 
-        pubs = cl.node.get_publishers_info_by_topic("/encoder/sample")
-        subs = [i for i in cl.node.get_subscriptions_info_by_topic("/encoder/sample") if i.node_name == "recorder"]
+        pubs = cl.node.get_publishers_info_by_topic(sample_topic)
+        subs = [i for i in cl.node.get_subscriptions_info_by_topic(sample_topic) if i.node_name == "recorder"]
         if (
             pubs
             and subs
@@ -539,7 +575,7 @@ def main(argv: list[str] | None = None) -> int:
             and any(ss.qos_profile.reliability == ReliabilityPolicy.RELIABLE for ss in subs)
         ):
             return (
-                "recorder subscribed /encoder/sample RELIABLE, the bridge publishes BEST_EFFORT (incompatible "
+                f"recorder subscribed {sample_topic} RELIABLE, the bridge publishes BEST_EFFORT (incompatible "
                 "QoS: the recorder saw the topic through a subscriber before the publisher, recorder._subscribe)"
             )
         return None
@@ -564,8 +600,8 @@ def main(argv: list[str] | None = None) -> int:
             race = None
             subs = 0
             while not interrupted.is_set() and launcher.poll() is None:
-                subs = client.node.count_subscribers("/encoder/sample")
-                pubs = client.node.count_publishers("/encoder/sample")
+                subs = client.node.count_subscribers(sample_topic)
+                pubs = client.node.count_publishers(sample_topic)
                 if client.forcing_cli.service_is_ready() and subs >= 2 and pubs >= 1 and client.sim_now_ns() > 0:
                     time.sleep(1.0)  # discovery settles, then check what the recorder asked for
                     race = recorder_qos_race(client)
@@ -753,10 +789,10 @@ def main(argv: list[str] | None = None) -> int:
         from gear_rattle_nodes.bag.reader import BagReader
 
         reader = BagReader(bag)
-        enc = reader.topic_arrays("/encoder/sample", "gear_rattle_msgs/msg/EncoderSample")
+        enc = reader.encoder_samples()  # per sample, from /encoder/sample and/or the batched /encoder/samples
         seq = sequence_stats(enc["sequence"])
         counts = {name: info.message_count for name, info in reader.topics.items()}
-        cmd_arr = reader.topic_arrays("/servo/command", "gear_rattle_msgs/msg/ServoCommand")
+        cmd_arr = reader.servo_commands()
         state = cmd_arr["state"]
         activity = {
             "servo_commands": int(len(state)),
@@ -793,7 +829,7 @@ def main(argv: list[str] | None = None) -> int:
     order = {n: i for i, n in enumerate(["launcher", *expected])}
     rows.sort(key=lambda r: (order.get(r["process"], 99), r["pid"] or 0))
 
-    rec_enc = parsed["recorder_topics"].get("/encoder/sample")
+    rec_enc = parsed["recorder_topics"].get(sample_topic)
     rec_all_lost = None
     if parsed["recorder_topics"]:
         rec_all_lost = sum(v["queue"] + v["fault"] + v["gaps"] for v in parsed["recorder_topics"].values())
@@ -850,7 +886,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"bag                                   {bag}" + ("" if keep else " (temporary, removed)"))
         print(
-            f"EncoderSample messages in the bag     {seq['count']}  (sequence {seq['first']} .. {seq['last']}, "
+            f"encoder samples in the bag            {seq['count']}  ({counts.get(sample_topic, 0)} messages on {sample_topic}; sequence {seq['first']} .. {seq['last']}, "
             f"hardware-stamp span {bag_sim_span_s:.1f} s, {seq['count'] / bag_sim_span_s if bag_sim_span_s else 0:.1f} per sim s)"
         )
         print(
@@ -869,7 +905,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     if rec_enc is not None:
         print(
-            f"recorder, /encoder/sample             {rec_enc['written']} written, {rec_enc['queue']} dropped (queue), "
+            f"recorder, {sample_topic:<27s}{rec_enc['written']} messages written, {rec_enc['queue']} dropped (queue), "
             f"{rec_enc['fault']} lost (fault), {rec_enc['gaps']} missing (DDS sequence gaps)"
         )
         print(f"recorder, all topics lost             {rec_all_lost}")
@@ -908,6 +944,21 @@ def main(argv: list[str] | None = None) -> int:
             if k in sc
         ]
         print("sim controller exit                   " + ", ".join(f"{k} {fmt(sc[k])}" for k in keys))
+    sl = parsed["servo_loop_exit"]
+    if sl:
+        t = sl["total"]
+        drv = sl.get("driver", {})
+        print(
+            f"servo loop (its own figures)          {sl['ticks']} ticks, {sl['late']} late (> {sl['period_ms']:g} ms); "
+            f"kernel arrival -> command sent p50 {t['p50_ms']:.2f} / p99 {t['p99_ms']:.2f} / max {t['max_ms']:.2f} ms "
+            f"(socket wait max {sl['socket']['max_ms']:.2f}, compute max {sl['compute']['max_ms']:.2f}, after write max "
+            f"{sl['after_write']['max_ms']:.2f} ms)"
+        )
+        print(
+            f"bridge driver at exit                 {drv.get('samples_accepted', 0)} accepted, "
+            f"{drv.get('samples_missing', 0)} missing in {drv.get('sequence_gaps', 0)} gap(s) (lost before the "
+            f"bridge: controller send / UDP socket), {drv.get('datagrams_rejected', 0)} rejected"
+        )
     for line in parsed["killed"] + parsed["exits"]:
         print(f"launch log: {line}")
     print()
@@ -930,7 +981,7 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(
         f"{'PASS' if lost_ok else 'FAIL'}: zero lost samples (bag sequence numbers contiguous: "
-        f"{'n/a' if seq is None else seq['missing']} missing; recorder lost on /encoder/sample: {fmt(rec_enc_lost)})"
+        f"{'n/a' if seq is None else seq['missing']} missing; recorder lost on {sample_topic}: {fmt(rec_enc_lost)} messages)"
     )
     worst = max((s for s in slopes if not math.isnan(s)), default=float("nan"))
     print(
@@ -959,6 +1010,9 @@ def main(argv: list[str] | None = None) -> int:
         "recorder_topics": parsed["recorder_topics"],
         "recorder_lost_all_topics": rec_all_lost,
         "sim_controller_exit": sc,
+        "servo_loop_exit": parsed["servo_loop_exit"],
+        "batch_size": args.batch_size,
+        "realtime_priority": args.realtime_priority,
         "launcher_exit_code": launcher_rc,
         "processes": rows,
         "pass_zero_lost": lost_ok,

@@ -21,8 +21,13 @@ variables:
   rig_file: ${repo_root}/rigs/seed_rig.yaml
   watchdog_timeout_s: 0.005       # 5 control periods without a fresh sample while driving -> latched fault
   bag: bags/rig_${stamp}
-  batch_size: 1                   # one EncoderSample / ServoCommand per sample; > 1: batches on /encoder/samples,
-                                  #   /servo/commands (fewer messages, batch_size ms later to the observers)
+  batch_size: 20                  # samples (commands) per EncoderSampleBatch (ServoCommandBatch) on /encoder/samples
+                                  #   (/servo/commands): 50 + 50 messages per second instead of 1000 + 1000; observers
+                                  #   get samples up to 20 ms later (at once on a servo state change). 1 = one
+                                  #   EncoderSample / ServoCommand per sample on /encoder/sample, /servo/command
+  realtime_priority: 80           # SCHED_FIFO priority of the servo loop thread (needs CAP_SYS_NICE or an rtprio limit;
+                                  #   refused: a warning, normal scheduling); 0 = normal scheduling
+  cpu_affinity: ""                # CPUs of the servo loop thread, e.g. "3" for a core kept free for it; "" = any
   baseline_s: 20.0                # the seed's protocol: 20 s unforced baseline, then 60 s of forcing
   ramp_s: 2.0
   forcing_s: 60.0
@@ -73,6 +78,8 @@ parameters:
       reliable_streams: false
       stream_depth: 1000
       batch_size: ${batch_size}
+      realtime_priority: ${realtime_priority}
+      cpu_affinity: "${cpu_affinity}"
   forcing_generator:
     ros__parameters:
       rig_file: ${rig_file}
@@ -87,6 +94,7 @@ parameters:
       rig_file: ${rig_file}
       reliable_streams: false
       stream_depth: 5000
+      batch_size: ${batch_size}   # sizes its /encoder/samples history (it takes both forms)
   predictor:
     ros__parameters:
       rig_file: ${rig_file}

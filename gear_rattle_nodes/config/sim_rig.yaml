@@ -32,6 +32,9 @@ variables:
   flow_control_max_lag: 1000    # stream messages the recorder may be behind before the rig is held (batches
                                 #   with batch_size > 1: 1000 = 25 s of sim time per stream at 50; use 2000 at 1)
   flow_control_topic: /recorder/status   # "" switches the lockstep back-pressure off
+  realtime_priority: 0          # pd_servo: > 0 runs the servo loop thread SCHED_FIFO at this priority (needs
+                                #   CAP_SYS_NICE; else a warning and normal scheduling); realtime on a shared machine: 80
+  cpu_affinity: ""              # pd_servo: CPUs of the servo loop thread ("1", "2,3"); "" = any
   observer_nice: 5              # analyser and predictor run at this lower CPU priority: in lockstep the rig and
                                 #   the servo loop (one ping-pong, the critical path) set the graph's speed
   seed: 0
@@ -101,6 +104,8 @@ parameters:
       flow_control_status_topic: ${flow_control_topic}
       flow_control_max_lag: ${flow_control_max_lag}
       batch_size: ${batch_size}
+      realtime_priority: ${realtime_priority}
+      cpu_affinity: "${cpu_affinity}"
   forcing_generator:
     ros__parameters:
       rig_file: ${rig_file}

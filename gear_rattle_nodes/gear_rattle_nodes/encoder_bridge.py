@@ -125,8 +125,10 @@ class EncoderBridge(Node):
         self.on_controller_shutdown = None  # callable(reason) set by the servo process
         self.driver.on_status(self._on_status)
         period = float(g("status_period_s"))
-        if period > 0:
-            self.create_timer(period, self.publish_status)
+        self.status_period_s = period
+        # a timer on the executor; the servo process cancels it and publishes from its loop instead
+        # (after a torque write: no executor wake-up, no GIL hand-over on the loop's latency path)
+        self.status_timer = self.create_timer(period, self.publish_status) if period > 0 else None
         self._faults: list[str] = []
 
     # ------------------------------------------------------------------ driver

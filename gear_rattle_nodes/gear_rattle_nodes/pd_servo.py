@@ -12,7 +12,9 @@ observer topics ``/servo/command`` (ServoCommand per sample; with ``batch_size``
 
 Safety: no fresh encoder sample within ``watchdog_timeout_s`` (wall clock) while the motor is driven,
 a non-finite input, a
-non-increasing or gapped hardware time, or the controller announcing its shutdown gives zero torque
+non-increasing or gapped hardware time, the controller announcing its shutdown, or (while a plan
+runs) a sample whose status word shows a latched controller fault or controller watchdog trip
+(``CONTROLLER_FAULT``, ``WATCHDOG_TRIPPED``: the controller applies no torque until RESET) gives zero torque
 with the amplifier disabled and a latched fault until ``~/reset_fault``.  After a reset the servo
 stays idle until the next plan (re-engaging a half-run plan would jump the setpoint).  For the same
 reason a plan first seen more than ``max_late_start_s`` after its start (a generator whose clock
@@ -37,6 +39,10 @@ from gear_rattle_analysis.servo import PDServo, ServoState
 from .encoder_bridge import batch_stream_depth, stream_qos
 from .forcing_generator import DONE, FORCING, IDLE, RAMP, ForcingPlan, SetpointCache
 from .hardware.interface import EncoderReading
+from .protocol import StatusBits
+
+# controller status bits that mean "the commanded torque is not applied until RESET"
+_CONTROLLER_LATCHES = StatusBits.CONTROLLER_FAULT | StatusBits.WATCHDOG_TRIPPED
 
 __all__ = ["PdServoNode", "TickResult", "main", "COMMAND_TOPIC", "COMMAND_BATCH_TOPIC"]
 
@@ -83,6 +89,7 @@ class PdServoNode(Node):
         "flow_control_max_lag": 6000,
         "flow_control_max_wait_s": 10.0,
         "realtime_priority": 0,  # > 0: SCHED_FIFO priority of the servo loop thread (real rig: e.g. 80)
+        "cpu_affinity": "",  # CPUs of the servo loop thread: "1", "2,3" or [2, 3] ("": any, the default)
         # > 1: ServoCommandBatch on /servo/commands, one per batch_size commands, instead of one
         # ServoCommand per command on /servo/command (0 or 1; the default, the real-time rig's)
         "batch_size": 1,
@@ -96,8 +103,13 @@ class PdServoNode(Node):
         from gear_rattle_msgs.srv import ResetFault
 
         super().__init__("pd_servo", **kwargs)
+        from rcl_interfaces.msg import ParameterDescriptor
+
         for name, default in self.PARAMS.items():
-            self.declare_parameter(name, default)
+            if name == "cpu_affinity":  # "1", 1, [2, 3] or "2,3": a launch variable "1" arrives as an integer
+                self.declare_parameter(name, default, ParameterDescriptor(dynamic_typing=True))
+            else:
+                self.declare_parameter(name, default)
         g = lambda n: self.get_parameter(n).value  # noqa: E731
         rig_file = str(g("rig_file"))
         rig = load_rig(rig_file) if rig_file else None
@@ -158,8 +170,10 @@ class PdServoNode(Node):
         if self.flow_topic:
             self.create_subscription(RigStatus, self.flow_topic, self._on_flow_status, 10)
         period = float(g("status_period_s"))
-        if period > 0:
-            self.create_timer(period, self.publish_status)
+        self.status_period_s = period
+        # a timer on the executor; the servo process cancels it and publishes from its loop instead
+        # (after a torque write: no executor wake-up, no GIL hand-over on the loop's latency path)
+        self.status_timer = self.create_timer(period, self.publish_status) if period > 0 else None
         self._plan_text = ""
         self.plan: ForcingPlan | None = None
         self.cache: SetpointCache | None = None
@@ -173,6 +187,7 @@ class PdServoNode(Node):
         self._cmd = ServoCommand()
         self._sp = ForcingSetpoint()
         self._last_state = None
+        self.loop_stats = None  # servo_process.LoopStats of the loop driving this node (one line in /servo/status)
         self.lock = threading.Lock()
         self.get_logger().info(
             f"PD servo: kp {drive.servo_kp_nm_per_rad:g} N m/rad, kd {drive.servo_kd_nms_per_rad:g} N m s/rad, "
@@ -190,7 +205,9 @@ class PdServoNode(Node):
             self.get_logger().error(f"ignored malformed plan: {exc}")
             return
         same = self.plan is not None and plan.plan_id == self.plan.plan_id and plan.start_time_ns == self.plan.start_time_ns
-        cache = SetpointCache(plan, self.period_s, 1000)
+        # blocks of 250 setpoints: one prefetch costs ~0.12 ms (1000: ~0.3-0.55 ms, once per second, which
+        # delayed the pick-up of the next sample on a loaded machine)
+        cache = SetpointCache(plan, self.period_s, 250)
         with self.lock:
             self.plan, self.cache = plan, cache
             if not same:
@@ -276,6 +293,13 @@ class PdServoNode(Node):
         if active:
             t_plan = (stamp_ns - plan.start_time_ns) * 1e-9
             active = 0.0 <= t_plan < plan.end_s
+        if active and not self.servo.faulted and reading.status & _CONTROLLER_LATCHES:
+            # the controller latched a fault or its own watchdog (e.g. a loop stall longer than its 20 ms):
+            # it applies no torque until RESET, whatever we send. Driving on would silently run a plan on
+            # a rig that does not move as commanded: latch our fault too (~/reset_fault RESETs both)
+            bits = StatusBits(int(reading.status) & int(_CONTROLLER_LATCHES))
+            self.servo._fault(f"rig controller latched {bits.name or int(bits)}: it applies no torque "  # noqa: SLF001
+                              "until RESET (~/reset_fault)")
         if self.servo.faulted:
             out = self.servo.update(t_hw, reading.drive_angle_rad, 0.0, 0.0, 0.0)
             return TickResult(0.0, False, out, None, -1, IDLE, 0.0)
@@ -436,6 +460,8 @@ class PdServoNode(Node):
             msg.level = msg.LEVEL_OK
         plan = self.plan
         msg.detail = f"state {self.servo.state.name}" + (f", plan {plan.plan_id}" if plan else "")
+        if self.loop_stats is not None:
+            msg.detail += "; " + self.loop_stats.brief()
         if self.refused_plan and plan is not None and plan.plan_id == self.aborted_plan:
             if msg.level == msg.LEVEL_OK:
                 msg.level = msg.LEVEL_WARN

@@ -10,9 +10,15 @@ path is the rig's own UDP datagram; inside the process the loop is::
     bridge.write(tick.torque, ...)               # UDP torque command back: latency path ends here
     bridge.publish(...); servo.publish(...)      # ROS messages for observers, after the write
                                                  # (batch_size > 1: added to a batch, sent when full)
-    executor.spin_once(0) every few ticks        # plan subscription, reset service, status timers
+    cache.prefetch(); publish_status_due()       # next setpoint block; the 1 Hz RigStatus, one node per tick
 
-all on the main thread: no GIL hand-over, no executor wake-up between read and write.
+all on the main thread: no GIL hand-over, no executor wake-up between read and write.  The ROS
+executor (plan subscription, reset service, the recorder's status in lockstep) spins in a second
+thread that sleeps in ``rcl_wait`` (1 s timeout, woken at teardown by a guard condition); the
+nodes' status timers are cancelled so that it wakes as rarely as possible.  ``LoopStats`` measures
+the loop (kernel arrival -> pick-up -> command sent, the rest of the tick, garbage collections):
+one line in ``/servo/status``, one JSON line (``"event": "servo_loop_exit"``) on stdout at exit.
+``pd_servo.realtime_priority`` / ``cpu_affinity``: SCHED_FIFO / CPU pinning of the loop thread.
 
 Batched streams (``batch_size`` > 1 on both nodes, docs/nodes.md): the bridge's samples and the
 servo's commands go out together as one EncoderSampleBatch and one ServoCommandBatch per
@@ -43,17 +49,138 @@ would need the loop thread to run bytecode.  Exit deadlines after the first sign
 from __future__ import annotations
 
 import faulthandler
+import math
 import os
 import signal
 import sys
 import threading
 import time
+from array import array
 
-__all__ = ["ServoLoop", "main", "LOOP_EXIT_DEADLINE_S", "TEARDOWN_DEADLINE_S", "HARD_EXIT_DEADLINE_S"]
+__all__ = ["LoopStats", "ServoLoop", "main", "LOOP_EXIT_DEADLINE_S", "TEARDOWN_DEADLINE_S", "HARD_EXIT_DEADLINE_S"]
 
 LOOP_EXIT_DEADLINE_S = 1.0  # [s] signal -> the loop has written zero torque and left
 TEARDOWN_DEADLINE_S = 2.5  # [s] loop left -> rclpy closed
 HARD_EXIT_DEADLINE_S = 4.5  # [s] signal -> process gone, enforced below the interpreter (launcher allows 6 s)
+
+
+class LoopStats:
+    """Where the loop's time goes, always on (a few clock reads per tick, ~2 us; no allocation).
+
+    Per accepted sample, three histograms of 10 us bins up to 50 ms (the last bin holds the rest):
+
+    * ``socket``: the datagram's kernel arrival -> picked up by ``driver.read`` (scheduling /
+      wake-up of the loop thread, the GIL, a tick still busy with the previous sample); only with a
+      driver that reports kernel receive stamps (``UdpRigDriver.last_socket_delay_ns``), else 0;
+    * ``compute``: picked up -> torque command handed to the kernel (decode, servo update, write);
+    * ``total``: kernel arrival -> command sent, the PC's share of the control period.
+
+    A tick is *late* when ``total`` exceeds the control period.  ``after_write``: the rest of the
+    tick (observer publishing, batch flushes, prefetch, executor spin), as a maximum and a mean.
+    Garbage collections that ran during the loop are counted and timed per generation
+    (``gc.callbacks``), since a full collection of an rclpy + numpy interpreter can take
+    milliseconds.
+    """
+
+    BIN_NS = 10_000
+    BINS = 5000
+
+    def __init__(self, period_s: float) -> None:
+        import gc
+
+        self.period_ns = int(round(period_s * 1e9))
+        self.hist = {name: array("I", bytes(4 * self.BINS)) for name in ("socket", "compute", "total")}
+        self.max_ns = {name: 0 for name in ("socket", "compute", "total", "after_write", "publish")}
+        self.ticks = 0
+        self.late = 0
+        self.after_write_total_ns = 0
+        self.gc_runs = [0, 0, 0]
+        self.gc_max_ns = [0, 0, 0]
+        self.gc_total_ns = [0, 0, 0]
+        self._gc_t0 = 0
+        self._gc = gc
+
+    def start(self) -> None:
+        """Count garbage collections from now on (the loop calls this when it starts)."""
+        if self._on_gc not in self._gc.callbacks:
+            self._gc.callbacks.append(self._on_gc)
+
+    def close(self) -> None:
+        try:
+            self._gc.callbacks.remove(self._on_gc)
+        except ValueError:
+            pass
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._gc_t0 = time.perf_counter_ns()
+            return
+        g = int(info.get("generation", 0))
+        if 0 <= g <= 2 and self._gc_t0:
+            dt = time.perf_counter_ns() - self._gc_t0
+            self.gc_runs[g] += 1
+            self.gc_total_ns[g] += dt
+            if dt > self.gc_max_ns[g]:
+                self.gc_max_ns[g] = dt
+
+    def tick(self, socket_ns: int, compute_ns: int) -> None:
+        """One sample: kernel arrival -> pick-up ``socket_ns``, pick-up -> command sent ``compute_ns``."""
+        socket_ns = max(int(socket_ns), 0)
+        total = socket_ns + compute_ns
+        last = self.BINS - 1
+        h, m = self.hist, self.max_ns
+        h["socket"][min(socket_ns // self.BIN_NS, last)] += 1
+        h["compute"][min(compute_ns // self.BIN_NS, last)] += 1
+        h["total"][min(total // self.BIN_NS, last)] += 1
+        if socket_ns > m["socket"]:
+            m["socket"] = socket_ns
+        if compute_ns > m["compute"]:
+            m["compute"] = compute_ns
+        if total > m["total"]:
+            m["total"] = total
+        if total > self.period_ns:
+            self.late += 1
+        self.ticks += 1
+
+    def after_write(self, ns: int, publish_ns: int = 0) -> None:
+        """The rest of a tick after the write: ``ns`` in all, of which ``publish_ns`` observer publishing."""
+        if publish_ns > self.max_ns["publish"]:
+            self.max_ns["publish"] = publish_ns
+        self.after_write_total_ns += ns
+        if ns > self.max_ns["after_write"]:
+            self.max_ns["after_write"] = ns
+
+    def percentile_ms(self, name: str, q: float) -> float:
+        """Upper edge of the bin holding quantile ``q`` (0..1) [ms] (resolution 10 us)."""
+        h = self.hist[name]
+        n = sum(h)
+        if not n:
+            return math.nan
+        want = q * n
+        acc = 0
+        for i, c in enumerate(h):
+            acc += c
+            if acc >= want:
+                return (i + 1) * self.BIN_NS / 1e6
+        return self.BINS * self.BIN_NS / 1e6
+
+    def brief(self) -> str:
+        """One line for ``/servo/status`` (cheap: no percentiles)."""
+        return (f"loop: {self.ticks} ticks, {self.late} late (> {self.period_ns / 1e6:g} ms), max socket "
+                f"{self.max_ns['socket'] / 1e6:.2f} ms, compute {self.max_ns['compute'] / 1e6:.2f} ms, after write "
+                f"{self.max_ns['after_write'] / 1e6:.2f} ms")
+
+    def summary(self) -> dict:
+        out: dict = {"ticks": self.ticks, "late": self.late, "period_ms": self.period_ns / 1e6}
+        for name in ("socket", "compute", "total"):
+            out[name] = {"p50_ms": self.percentile_ms(name, 0.5), "p99_ms": self.percentile_ms(name, 0.99),
+                         "p999_ms": self.percentile_ms(name, 0.999), "max_ms": self.max_ns[name] / 1e6}
+        out["after_write"] = {"mean_ms": self.after_write_total_ns / max(self.ticks, 1) / 1e6,
+                              "max_ms": self.max_ns["after_write"] / 1e6,
+                              "publish_max_ms": self.max_ns["publish"] / 1e6}
+        out["gc"] = [{"generation": g, "runs": self.gc_runs[g], "max_ms": self.gc_max_ns[g] / 1e6,
+                      "total_ms": self.gc_total_ns[g] / 1e6} for g in range(3)]
+        return out
 
 
 class ServoLoop:
@@ -70,12 +197,39 @@ class ServoLoop:
         self.publish_errors = 0
         self.last_sequence = 0
         self.loop_latency_ns: list[int] | None = None  # set to [] to record receive -> write latencies
+        self.stats = LoopStats(servo.period_s)
+        servo.loop_stats = self.stats  # a one-line summary goes into /servo/status
         # batched streams: held samples go out when no sample came for this long (a read timeout
         # alone is no reason: in lockstep a descheduled rig process often takes > 1 ms per step)
         self.batch_idle_flush_s = 0.02
         bridge.on_controller_shutdown = servo.controller_shutdown
         servo.reset_hook = bridge.driver.reset_faults
         servo.stream_peers = [bridge]  # flow control counts the bridge's stream messages too
+        # the 1 Hz RigStatus of both nodes is published from this loop, after a torque write (their
+        # executor timers are cancelled): the executor thread then wakes only for the plan, a reset
+        # request or the recorder's status, never to run Python next to the loop once a second
+        self._status: list[list] = []  # [node, period_s, next_due_monotonic_s]
+        now = time.monotonic()
+        for i, node in enumerate((bridge, servo)):
+            timer = getattr(node, "status_timer", None)
+            period = float(getattr(node, "status_period_s", 0.0) or 0.0)
+            if timer is not None and period > 0:
+                node.destroy_timer(timer)
+                node.status_timer = None
+                self._status.append([node, period, now + period * (1 + 0.5 * i)])  # staggered: one per tick
+
+    def publish_status_due(self, now: float) -> None:
+        """Publish the RigStatus of at most one node whose period has elapsed (called after a write)."""
+        for entry in self._status:
+            if now >= entry[2]:
+                entry[2] = max(entry[2] + entry[1], now + 0.5 * entry[1])
+                try:
+                    entry[0].publish_status()
+                except Exception as exc:  # noqa: BLE001 - an observer problem must never stop the loop
+                    self.publish_errors += 1
+                    if self.publish_errors in (1, 10, 100) or self.publish_errors % 1000 == 0:
+                        self.servo.get_logger().warning(f"status publish failed ({self.publish_errors} so far): {exc}")
+                return
 
     def flush_batches(self) -> None:
         """Send the samples and commands held for the batched streams now (both, so they stay aligned)."""
@@ -92,7 +246,9 @@ class ServoLoop:
             self.executor.spin_once(timeout_sec=0.0)
 
     def run(self) -> None:
-        bridge, servo = self.bridge, self.servo
+        bridge, servo, stats = self.bridge, self.servo, self.stats
+        stats.start()
+        driver = _SocketDelay(bridge.driver)
         # short reads: a fault latched while waiting (controller STATUS SHUTDOWN, seen inside read)
         # is announced within one control period, not after a whole watchdog timeout
         timeout = max(min(servo.watchdog_timeout_s, servo.period_s), 1e-4)
@@ -116,14 +272,17 @@ class ServoLoop:
                     self.flush_batches()
                     servo.get_logger().error(f"FAULT: {tick.out.fault_reason}: zero torque, motor disabled")
                     fault_announced = True
+                self.publish_status_due(time.monotonic())
                 continue
             stamp = bridge.stamp_ns(reading)
             last_stamp = stamp
             servo.flow_gate(lambda: self.stop_requested)  # lockstep only: the rig waits for the recorder
             tick = servo.update(reading, stamp)
             bridge.write(tick.torque_nm, tick.enable, reading.sequence)
+            t_write = time.monotonic_ns()
+            stats.tick(driver.last_socket_delay_ns, t_write - reading.receive_time_ns)
             if self.loop_latency_ns is not None:
-                self.loop_latency_ns.append(time.monotonic_ns() - reading.receive_time_ns)
+                self.loop_latency_ns.append(t_write - reading.receive_time_ns)
             self.last_sequence = reading.sequence
             try:
                 bridge.publish(reading, stamp)
@@ -135,6 +294,7 @@ class ServoLoop:
                 self.publish_errors += 1
                 if self.publish_errors in (1, 10, 100) or self.publish_errors % 1000 == 0:
                     servo.get_logger().warning(f"publish failed ({self.publish_errors} so far): {exc}")
+            t_published = time.monotonic_ns()
             if tick.out.state == 2 and not fault_announced:
                 servo.get_logger().error(f"FAULT: {tick.out.fault_reason}: zero torque, motor disabled")
                 fault_announced = True
@@ -143,11 +303,14 @@ class ServoLoop:
             if servo.cache is not None:
                 servo.cache.prefetch()  # next block of setpoints, off the latency path
             self.ticks += 1
+            now = time.monotonic()
+            if self._status:
+                self.publish_status_due(now)
             if self.spin_every > 0:
-                now = time.monotonic()
                 if self.ticks % self.spin_every == 0 or now - last_spin > self.spin_max_interval_s:
                     self._spin()
                     last_spin = now
+            stats.after_write(time.monotonic_ns() - t_write, t_published - t_write)
 
     def safe_stop(self) -> None:
         """Zero torque, motor disabled (called first on shutdown)."""
@@ -157,10 +320,32 @@ class ServoLoop:
             pass
 
 
-def _set_realtime_priority(servo) -> None:
-    """``pd_servo.realtime_priority`` > 0: SCHED_FIFO for the loop thread (needs CAP_SYS_NICE)."""
-    import os
+class _SocketDelay:
+    """``last_socket_delay_ns`` of a driver that reports kernel receive stamps, else 0."""
 
+    def __init__(self, driver) -> None:
+        self._driver = driver if hasattr(driver, "last_socket_delay_ns") else None
+
+    @property
+    def last_socket_delay_ns(self) -> int:
+        return self._driver.last_socket_delay_ns if self._driver is not None else 0
+
+
+def _set_realtime_priority(servo) -> None:
+    """``pd_servo.realtime_priority`` > 0: SCHED_FIFO for the loop thread (needs CAP_SYS_NICE);
+    ``pd_servo.cpu_affinity`` (e.g. ``"1"``): the CPUs the loop thread may run on."""
+    value = servo.get_parameter("cpu_affinity").value
+    if isinstance(value, (list, tuple, array)):
+        cpus_text = ",".join(str(v) for v in value)
+    else:
+        cpus_text = "" if value is None else str(value).strip()  # an integer 0 is CPU 0
+    if cpus_text:
+        try:
+            cpus = {int(c) for c in cpus_text.replace(" ", "").split(",") if c}
+            os.sched_setaffinity(0, cpus)
+            servo.get_logger().info(f"loop thread: CPU affinity {sorted(cpus)}")
+        except (OSError, ValueError, AttributeError) as exc:
+            servo.get_logger().warning(f"cannot set CPU affinity {cpus_text!r}: {exc}; running on any CPU")
     prio = int(servo.get_parameter("realtime_priority").value)
     if prio <= 0:
         return
@@ -171,10 +356,26 @@ def _set_realtime_priority(servo) -> None:
         servo.get_logger().warning(f"cannot set SCHED_FIFO {prio}: {exc}; running at normal priority")
 
 
-def _spin_forever(executor, loop) -> None:
+def _print_loop_summary(loop: ServoLoop) -> None:
+    """One JSON line on stdout: the loop's latency figures and counters (benchmarks read it)."""
+    import json
+
+    try:
+        out = {"event": "servo_loop_exit", **loop.stats.summary(), "publish_errors": loop.publish_errors}
+        c = loop.bridge.driver.counters if loop.bridge.driver.is_open else {}
+        out["driver"] = {k: v for k, v in c.items() if v}
+        sys.stdout.write(json.dumps(out) + "\n")
+        sys.stdout.flush()
+    except Exception:  # noqa: BLE001 - a report must never stand in the way of the exit
+        pass
+
+
+def _spin_forever(executor, loop, timeout_s: float = 1.0) -> None:
+    # long waits: each spin_once builds a timeout timer and a wait set in Python (0.2-0.7 ms of
+    # interpreter time next to the loop); the teardown wakes it through a guard condition
     while not loop.stop_requested:
         try:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=timeout_s)
         except Exception:  # noqa: BLE001 - shutdown races end the thread
             if loop.stop_requested:
                 return
@@ -259,6 +460,7 @@ def main(argv: list[str] | None = None) -> int:
     executor.add_node(bridge)
     executor.add_node(servo)
     loop = ServoLoop(bridge, servo)
+    wake = servo.create_guard_condition(lambda: None)  # ends the executor thread's wait at teardown
     guard.loop = loop
     guard.start()
     spinner = threading.Thread(target=_spin_forever, args=(executor, loop), name="ros-executor", daemon=True)
@@ -270,6 +472,10 @@ def main(argv: list[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.01)
         spinner.start()
         _set_realtime_priority(servo)  # the loop thread only (threads started before keep theirs)
+        import gc
+
+        gc.collect()
+        gc.freeze()  # what exists now (rclpy, numpy, the nodes) is never traversed again by a collection
         loop.run()
     except Exception as exc:  # noqa: BLE001 - any crash still stops the motor first
         servo.get_logger().fatal(f"servo loop crashed: {exc!r}")
@@ -280,6 +486,8 @@ def main(argv: list[str] | None = None) -> int:
         loop.safe_stop()
         guard.loop_exited.set()
         servo.get_logger().info("stopped: zero torque written, motor disabled")
+        _print_loop_summary(loop)
+        loop.stats.close()
         try:
             from .pd_servo import TickResult
 
@@ -299,7 +507,11 @@ def main(argv: list[str] | None = None) -> int:
         loop.stop_requested = True
         bridge.close()
         if spinner.is_alive():
-            spinner.join(timeout=1.0)  # it leaves spin_once within 0.1 s; destroying nodes under it races
+            try:
+                wake.trigger()
+            except Exception:  # noqa: BLE001
+                pass
+            spinner.join(timeout=1.5)  # it leaves spin_once on the guard (else within 1 s); destroying nodes under it races
         executor.shutdown(timeout_sec=0.5)
         servo.destroy_node()
         bridge.destroy_node()

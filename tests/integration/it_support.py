@@ -151,6 +151,26 @@ def start_module(module: str, args: list[str], domain_id: int, log: Path, ros_pa
     return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=ros_env(domain_id), start_new_session=True)
 
 
+def free_udp_port() -> int:
+    """A UDP port on loopback that is free now (bound and released)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_realtime_sim_controller(controller_port: int, bridge_port: int, domain_id: int, log: Path,
+                                  extra_args: tuple[str, ...] = ()) -> subprocess.Popen:
+    """The simulated rig's I/O controller in real time on loopback (seed rig, 200 ms watchdog)."""
+    return start_module(
+        "gear_rattle_nodes.hardware.sim_controller",
+        ["--rig", str(SEED_RIG), "--listen", f"127.0.0.1:{controller_port}", "--peer", f"127.0.0.1:{bridge_port}",
+         "--clock-mode", "realtime", "--watchdog-ms", "200", *extra_args],
+        domain_id, log,
+    )
+
+
 def stop_process(proc: subprocess.Popen, sig=None, timeout_s: float = 15.0) -> int:
     import signal
 

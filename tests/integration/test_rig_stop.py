@@ -36,13 +36,6 @@ WATCHDOG_BOUND_NS = int((WATCHDOG_S + 1.0) * 1e9)
 # and timing targets are measured by benchmarks, never asserted in tests (a 25 ms bound failed by 16 us).
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 def _stamp(m) -> int:
     return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
@@ -58,7 +51,7 @@ def test_stopping_the_rig_zeroes_torque_and_faults(how, tmp_path, it_domains):
     from gear_rattle_nodes.forcing_generator import ForcingPlan
 
     domain = it_domains()
-    cport, bport = _free_port(), _free_port()
+    cport, bport = support.free_udp_port(), support.free_udp_port()
     servo = support.start_module(
         "gear_rattle_nodes.servo_process", [], domain, tmp_path / "servo.log",
         {
@@ -68,12 +61,7 @@ def test_stopping_the_rig_zeroes_torque_and_faults(how, tmp_path, it_domains):
         },
         ["encoder_bridge", "pd_servo"],
     )
-    sim = support.start_module(
-        "gear_rattle_nodes.hardware.sim_controller",
-        ["--rig", str(support.SEED_RIG), "--listen", f"127.0.0.1:{cport}", "--peer", f"127.0.0.1:{bport}",
-         "--clock-mode", "realtime", "--watchdog-ms", "200"],
-        domain, tmp_path / "sim.log",
-    )
+    sim = support.start_realtime_sim_controller(cport, bport, domain, tmp_path / "sim.log")
     try:
         with support.ros_context(domain) as ctx:
             listener = support.Listener(ctx, {

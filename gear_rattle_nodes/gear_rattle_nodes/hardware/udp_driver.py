@@ -23,6 +23,8 @@ import math
 import os
 import select
 import socket
+import struct
+import sys
 import time
 from collections.abc import Callable
 
@@ -43,6 +45,11 @@ from .encoder_tracker import TRACKER_REJECTIONS, EncoderTracker
 from .interface import DriverConfigError, DriverError, EncoderReading, RigDriver
 
 __all__ = ["DRIVER_REJECTIONS", "RECEIVE_BUFFER_BYTES", "UdpRigDriver"]
+
+#: ``SO_TIMESTAMPNS`` (Linux, not exported by Python's socket module): the kernel stamps each
+#: datagram on arrival (CLOCK_REALTIME) and hands the stamp over as ancillary data
+_SO_TIMESTAMPNS = 35 if sys.platform.startswith("linux") else None
+_CMSG_SPACE = socket.CMSG_SPACE(16) if hasattr(socket, "CMSG_SPACE") else 0
 
 RECEIVE_BUFFER_BYTES = 2048
 """Receive buffer per datagram [bytes]; anything longer than the largest GRIO datagram
@@ -95,6 +102,11 @@ class UdpRigDriver(RigDriver):
         ``SO_RCVBUF`` to request; ``None`` keeps the system default.
     clock_ns : callable
         Monotonic clock for receive stamps and command stamps [ns].
+    kernel_timestamps : bool
+        Ask the kernel to stamp each datagram on arrival (``SO_TIMESTAMPNS``, Linux); then
+        :attr:`last_socket_delay_ns` is how long the last accepted sample waited in the socket
+        before :meth:`read` picked it up (the loop's wake-up / scheduling delay).  Elsewhere, or
+        when the option is refused, it stays 0.
     """
 
     driver_name = "udp"
@@ -110,6 +122,7 @@ class UdpRigDriver(RigDriver):
         send_hello: bool = True,
         receive_buffer_bytes: int | None = 1 << 20,
         clock_ns: Callable[[], int] = time.monotonic_ns,
+        kernel_timestamps: bool = True,
     ) -> None:
         self._controller = (
             _resolve_ipv4(controller_host, "controller_host"),
@@ -132,6 +145,10 @@ class UdpRigDriver(RigDriver):
         self.last_reading: EncoderReading | None = None
         self.last_rejection: Reason | str | None = None
         self._status_callback: Callable[[StatusDatagram], None] | None = None
+        self._kernel_timestamps = bool(kernel_timestamps) and _SO_TIMESTAMPNS is not None and _CMSG_SPACE > 0
+        self._stamped = False  # SO_TIMESTAMPNS accepted on the open socket
+        self.last_socket_delay_ns = 0
+        """Kernel arrival -> picked up by :meth:`read` of the last accepted sample [ns] (0: not known)."""
         self._reset_counters()
 
     # ------------------------------------------------------------------ configuration / state
@@ -209,6 +226,14 @@ class UdpRigDriver(RigDriver):
         except OSError as exc:
             sock.close()
             raise DriverError(f"cannot bind UDP {self._local_request[0]}:{self._local_request[1]}: {exc}") from exc
+        self._stamped = False
+        if self._kernel_timestamps:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self._stamped = True
+            except OSError:
+                pass
+        self.last_socket_delay_ns = 0
         self._sock = sock
         self._reset_counters()
         if self._send_hello:
@@ -315,9 +340,15 @@ class UdpRigDriver(RigDriver):
             raise ValueError(f"timeout_s must be finite and >= 0, got {timeout_s!r}")
         deadline = time.monotonic() + timeout_s
         buf = self._buffer
+        stamped = self._stamped
+        bufs = [buf]
         while True:
             try:
-                n, source = sock.recvfrom_into(buf)
+                if stamped:
+                    n, ancdata, _flags, source = sock.recvmsg_into(bufs, _CMSG_SPACE)
+                    now_rt = time.time_ns()
+                else:
+                    n, source = sock.recvfrom_into(buf)
             except (BlockingIOError, InterruptedError):
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
@@ -331,9 +362,19 @@ class UdpRigDriver(RigDriver):
                 continue
             reading = self.handle_datagram(memoryview(buf)[:n], source)
             if reading is not None:
+                if stamped:
+                    self.last_socket_delay_ns = self._socket_delay(ancdata, now_rt)
                 return reading
             if time.monotonic() >= deadline:  # a flood of rejected datagrams must not hold the caller
                 return None
+
+    @staticmethod
+    def _socket_delay(ancdata, now_realtime_ns: int) -> int:
+        for level, kind, data in ancdata:
+            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= 16:
+                sec, nsec = struct.unpack_from("qq", data)
+                return max(now_realtime_ns - (sec * 1_000_000_000 + nsec), 0)
+        return 0
 
     # ------------------------------------------------------------------ send path
     def _next_tx_sequence(self) -> int:
