@@ -280,6 +280,46 @@ def _rms_error(pred: dict, analyses: list[RunAnalysis]) -> float:
     return float(np.sqrt(np.mean(np.square(errs)))) if errs else float("nan")
 
 
+def loo_fit_error(errors: np.ndarray, rows: Sequence[int], per_run: bool = False):
+    """Leave-one-out error of a model with one parameter chosen from a grid, and the grid choice.
+
+    ``errors[i, v]`` is the signed error of run ``i`` with grid value ``v`` (NaN: run unusable).
+    Over the training ``rows``: each run is predicted with the value that minimises the summed
+    squared error of the *other* training runs, and the RMS of those errors is returned with the
+    value chosen on all training rows (ties: the first).  A model without a parameter (one column)
+    gets its plain RMS error: comparing models by this figure does not favour the one fitted to
+    the same runs it is judged on.  ``per_run=True`` also returns the squared leave-one-out error
+    of every training row (NaN where the row is unusable), for paired comparisons.
+    """
+    rows = list(rows)
+    e_all = np.asarray(errors, dtype=float)[rows]
+    ok = np.all(np.isfinite(e_all), axis=1)
+    e = e_all[ok]
+    sq_rows = np.full(len(rows), np.nan)
+    if e.shape[0] == 0:
+        return (float("inf"), 0, sq_rows) if per_run else (float("inf"), 0)
+    sq = np.square(e)
+    total = sq.sum(axis=0)
+    choice = int(np.argmin(total))
+    if e.shape[0] == 1 or e.shape[1] == 1:
+        loo = sq[:, choice]
+    else:
+        loo = np.array([sq[i, int(np.argmin(total - sq[i]))] for i in range(e.shape[0])])
+    sq_rows[ok] = loo
+    err = float(np.sqrt(np.mean(loo)))
+    return (err, choice, sq_rows) if per_run else (err, choice)
+
+
+def clearly_better(sq_a: np.ndarray, sq_b: np.ndarray, n_sigma: float = 2.0) -> bool:
+    """True when model b's squared errors are lower than model a's on the same runs by more than
+    ``n_sigma`` standard errors of the paired mean difference (runs NaN in either are left out)."""
+    d = np.asarray(sq_a, dtype=float) - np.asarray(sq_b, dtype=float)
+    d = d[np.isfinite(d)]
+    if d.size < 3:
+        return False
+    return bool(np.mean(d) > n_sigma * np.std(d, ddof=1) / math.sqrt(d.size))
+
+
 def _inputs(a: RunAnalysis, rig: GearRig, choices: ModelChoices) -> RunModelInputs:
     r = a.run
     return RunModelInputs(rig, choices, r.rotation_hz, r.eps_rad, r.phase_rad, a.fit.amplitude_rad,
@@ -593,19 +633,24 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
     def with_sv(a: RunAnalysis, sv: tuple[float, float]) -> RunModelInputs:
         return replace(_inputs(a, rig, choices), contact_law="impact", loss_perturbation=sv)
 
-    def train_error(make, value, train: list[RunAnalysis]) -> float:
-        errs = [_clip(predict_mean_fast(make(a, value)), rig.backlash_rad) - _clip(a.mean_amplitude_rad, rig.backlash_rad)
-                for a in train if math.isfinite(a.mean_amplitude_rad)]
-        return float(np.sqrt(np.mean(np.square(errs)))) if errs else float("inf")
+    index = {a.run.id: i for i, a in enumerate(analyses)}
+    fold_rows = {f: [index[a.run.id] for a in by_fold[f]] for f in (0, 1)}  # training rows for test fold f
 
-    def fit_per_fold(make, grid, stage):
-        chosen = {}
-        for f in (0, 1):
-            errs = [train_error(make, v, by_fold[f]) for v in grid]
-            chosen[f] = grid[int(np.argmin(errs))]
-            tick(stage, f + 1, 2)
-        all_errs = [train_error(make, v, analyses) for v in grid]
-        return chosen, grid[int(np.argmin(all_errs))]
+    def error_matrix(make, grid, stage) -> np.ndarray:
+        """Signed errors (runs x grid) of the fast prediction, clipped as in the scores (NaN: unusable run)."""
+        out = np.full((len(analyses), len(grid)), np.nan)
+        for k, v in enumerate(grid):
+            for i, a in enumerate(analyses):
+                if math.isfinite(a.mean_amplitude_rad):
+                    out[i, k] = (_clip(predict_mean_fast(make(a, v)), rig.backlash_rad)
+                                 - _clip(a.mean_amplitude_rad, rig.backlash_rad))
+            tick(stage, k + 1, len(grid))
+        return out
+
+    def fit_per_fold(errors: np.ndarray, grid):
+        """The grid value minimising the training fold's error, per test fold, and on all runs."""
+        chosen = {f: grid[loo_fit_error(errors, fold_rows[f])[1]] for f in (0, 1)}
+        return chosen, grid[loo_fit_error(errors, range(len(analyses)))[1]]
 
     beta_fold: dict[int, float] = {}
     sv_fold: dict[int, tuple[float, float]] = {}
@@ -649,7 +694,9 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
                     n_steady_periods=n_steady_periods)
                 tick("candidate tooth errors", i + 1, total)
         else:
-            beta_fold, beta_all = fit_per_fold(with_profile, list(TOOTH_PROFILE_SCALES), "candidate tooth errors (fit)")
+            beta_grid = list(TOOTH_PROFILE_SCALES)
+            beta_errors = error_matrix(with_profile, beta_grid, "candidate tooth errors (fit)")
+            beta_fold, beta_all = fit_per_fold(beta_errors, beta_grid)
             cand_t.parameters.update({
                 "extension": "measured_ste_profile_boundary",
                 "profile_scale": beta_all,
@@ -663,7 +710,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
         # the paper's Eq. 67 as the alternative (one parameter, S = 0: with a handful of informative runs
         # per fold a two-parameter (S, V) grid over-fitted)
         v_grid = [(0.0, -v_ * v_scale) for v_ in (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)]
-        sv_fold, sv_all = fit_per_fold(with_sv, v_grid, "alternative Eq. 67 (fit)")
+        sv_errors = error_matrix(with_sv, v_grid, "alternative Eq. 67 (fit)")
+        sv_fold, sv_all = fit_per_fold(sv_errors, v_grid)
         cand_t.parameters.update({"eq67_alternative_s_rad": sv_all[0], "eq67_alternative_v_rad_per_s": sv_all[1]})
 
     def tooth_inputs(a: RunAnalysis, f: int) -> RunModelInputs:
@@ -671,7 +719,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
             return with_profile(a, beta_fold[f])
         return _inputs(a, rig, choices)
 
-    cand_t.predictions = compliant_pred if compliant_pred is not None else predict_all("candidate tooth errors", tooth_inputs)
+    profile_pred = compliant_pred if compliant_pred is not None else predict_all("candidate tooth errors", tooth_inputs)
+    cand_t.predictions = profile_pred
     candidates["tooth_errors"] = cand_t
     if sv_fold:
         alt = predict_all("alternative Eq. 67", lambda a, f: with_sv(a, sv_fold[f]))
@@ -681,6 +730,34 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
         cand_t.evidence += ("; the paper's Eq. 67 alternative (contact-loss velocity V per fold: "
                             + ", ".join(f"{sv_fold[f][1]:+.4f} rad/s" for f in (0, 1))
                             + f") scores {alt_score:.2f} on the same held-out runs")
+        # Which extension predicts each held-out fold is decided on its training fold alone: the
+        # profile extension (the measured physics; it fits nothing to the amplitudes, or one scale)
+        # unless Eq. 67 (V fitted, so judged by its leave-one-out errors) is better on those runs
+        # by more than two standard errors of the paired difference (clearly_better).
+        if compliant_pred is not None:
+            prof_errors = np.array([[(_clip(compliant_pred[a.run.id].mean_amplitude_rad, rig.backlash_rad)
+                                      - _clip(a.mean_amplitude_rad, rig.backlash_rad))
+                                     if math.isfinite(a.mean_amplitude_rad) else np.nan] for a in analyses])
+        else:
+            prof_errors = beta_errors
+        profile_name = cand_t.parameters["extension"]
+        chosen_ext, loo_text = {}, []
+        for f in (0, 1):
+            e_prof, _, sq_prof = loo_fit_error(prof_errors, fold_rows[f], per_run=True)
+            e_alt, _, sq_alt = loo_fit_error(sv_errors, fold_rows[f], per_run=True)
+            chosen_ext[f] = "eq67_contact_loss_velocity" if clearly_better(sq_prof, sq_alt) else profile_name
+            loo_text.append(f"fold {f}: profile {1e3 * e_prof:.2f}, Eq. 67 {1e3 * e_alt:.2f} mrad -> "
+                            + ("Eq. 67" if chosen_ext[f] != profile_name else "profile"))
+        cand_t.parameters["extension_per_fold"] = [chosen_ext[0], chosen_ext[1]]
+        cand_t.parameters["extension_selection"] = ("leave-one-out error on the training fold of each held-out fold "
+                                                    "(" + "; ".join(loo_text) + ")")
+        if any(chosen_ext[f] != profile_name for f in (0, 1)):
+            cand_t.predictions = {a.run.id: (alt if chosen_ext[folds[a.run.id]] != profile_name else profile_pred)[a.run.id]
+                                  for a in analyses}
+            cand_t.parameters["profile_extension_score"] = (
+                1.0 - _rms_error(profile_pred, analyses) / err_base if err_base > 0 else 0.0)
+            cand_t.evidence += ("; per held-out fold the extension with the lower leave-one-out error on its training "
+                                "fold predicts it (" + "; ".join(loo_text) + ")")
 
     # ---- scores and the decision ----------------------------------------------------------
     for c in candidates.values():
