@@ -661,12 +661,22 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
                   f"each run's own profile correlates {corr_med:.2f} with it, median)" if pooled else
                   "each run's own baseline STE profile (the runs' profiles disagree: median correlation "
                   f"{corr_med:.2f} with the pooled one, not pooled)")
+        boundary_rms = float(np.median([boundary[a.run.id].rms_rad for a in analyses]))
+        # The identified tooth error is the boundary's RMS: the static transmission error with the
+        # contact's (and the drive's) deflection under the mesh torque taken out.  The baseline STE
+        # itself also holds the dynamic response to it, which grows as the tooth frequency nears the
+        # drive's resonance (measured on the simulated rig: baseline RMS +5..+22 % over 8 seeds and
+        # +16 / +45 % on a 30-tooth rig at 0.8 Hz, the boundary -12..+1 % and -1 / +16 %).
         cand_t.parameters.update({
-            "boundary_profile_rms_rad": float(np.median([boundary[a.run.id].rms_rad for a in analyses])),
+            "tooth_error_rms_rad": boundary_rms,
+            "baseline_ste_rms_rad": rms_med,
+            "boundary_profile_rms_rad": boundary_rms,
             "profile_source": "pooled over runs" if pooled else "each run's own baseline",
             "profile_pool_consistency_sigma": float(np.median(pool_sigma)) if pool_sigma.size else float("nan"),
             "profile_pool_correlation": corr_med,
         })
+        cand_t.evidence += (f"; the static transmission error behind it (the contact boundary, the mesh's dynamic "
+                            f"deflection removed): RMS {boundary_rms:.2e} rad")
         if use_compliant:
             from .compliant_drive import predict_run_compliant
 
