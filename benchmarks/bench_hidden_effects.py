@@ -23,9 +23,20 @@ from pathlib import Path
 
 import numpy as np
 
-from gear_rattle_analysis import cli
+from gear_rattle_analysis import cli, hidden
 from gear_rattle_analysis.hidden import EFFECTS, draw_scenario, make_scenario_runset
 from gear_rattle_analysis.params import RigConfig
+
+#: --rig: (config, make_scenario_runset keywords); "other" as in tests/analysis/test_hidden_effects.py
+RIGS = {
+    "seed": (RigConfig, {}),
+    "other": (hidden.other_rig_config, {"baseline_s": 6.0, "ramp_s": 1.5, "forcing_s": 16.0,
+                                        "eps_values": hidden.OTHER_RIG_EPS_RAD,
+                                        "rotation_hz": hidden.OTHER_RIG_ROTATION_HZ, "alignment_in_runset": False}),
+    "third": (hidden.third_rig_config, {"baseline_s": 6.0, "ramp_s": 1.5, "forcing_s": 16.0,
+                                        "eps_values": hidden.THIRD_RIG_EPS_RAD,
+                                        "rotation_hz": hidden.THIRD_RIG_ROTATION_HZ}),
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,7 +45,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--first-seed", type=int, default=100, help="first seed (default 100)")
     p.add_argument("--out", default=None, help="keep run-sets and reports here (default: a temporary directory)")
     p.add_argument("--effects", default=",".join(EFFECTS), help="comma-separated subset of effects")
+    p.add_argument("--rig", choices=sorted(RIGS), default="seed",
+                   help="simulated rig: seed (default, 20 runs), other (24 teeth, 1.5 Hz, alignment not given, "
+                   "16 runs) or third (30 teeth, 0.8 Hz, 16 runs; alignment given for even seeds)")
     args = p.parse_args(argv)
+    make_config, run_kw = RIGS[args.rig]
+    config = make_config()
     effects = [e for e in args.effects.split(",") if e]
     base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_hidden_"))
     confusion = {h: {n: 0 for n in EFFECTS} for h in effects}
@@ -45,9 +61,12 @@ def main(argv: list[str] | None = None) -> int:
     for effect in effects:
         for k in range(args.seeds):
             seed = args.first_seed + k
-            sc = draw_scenario(effect, seed)
+            sc = draw_scenario(effect, seed, config)
             t0 = time.perf_counter()
-            data = make_scenario_runset(sc, base / f"{effect}_{seed}" / "runset")
+            kw = dict(run_kw)
+            if args.rig == "third":
+                kw["alignment_in_runset"] = seed % 2 == 0
+            data = make_scenario_runset(sc, base / f"{effect}_{seed}" / "runset", config, **kw)
             out = base / f"{effect}_{seed}" / "report"
             rc = cli.main(["analyse", str(data), "--out", str(out), "--quiet"])
             dt = time.perf_counter() - t0
@@ -59,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             named = rep["cause"]
             confusion[effect][named] += 1
             gains[effect].append(rep["gain"])
-            exp = sc.expected_parameter(RigConfig())
+            exp = sc.expected_parameter(config, run_kw.get("rotation_hz", 1.0))
             err = float("nan")
             if exp is not None and named == effect and exp[0] in rep["parameters"]:
                 got = rep["parameters"][exp[0]]

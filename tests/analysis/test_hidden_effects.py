@@ -90,7 +90,7 @@ def test_hidden_effect_is_found_on_another_rig(effect, tmp_path):
     assert report["cause"] == effect, msg
     if effect == "coulomb_friction":  # identified from free flight, not fitted to the amplitudes
         assert not report["candidates"][effect]["evidence"].startswith("no usable free flight"), report["candidates"][effect]
-    name, expected = scenario.expected_parameter(config)
+    name, expected = scenario.expected_parameter(config, OTHER_RIG_ROTATION_HZ)
     assert report["parameters"][name] == pytest.approx(expected, rel=TOLERANCE[effect]), msg
     if effect == "tooth_errors" and report["gain"] < 0.3:
         _tooth_gain_shortfall(report, msg)

@@ -47,7 +47,8 @@ import numpy as np
 from .params import RigConfig, SimulatedEffects
 
 __all__ = ["EFFECTS", "Scenario", "draw_scenario", "make_scenario_runset", "SWEEP_EPS_RAD", "SWEEP_PHASE_RAD",
-           "other_rig_config", "OTHER_RIG_ROTATION_HZ", "OTHER_RIG_EPS_RAD"]
+           "other_rig_config", "OTHER_RIG_ROTATION_HZ", "OTHER_RIG_EPS_RAD", "third_rig_config",
+           "THIRD_RIG_ROTATION_HZ", "THIRD_RIG_EPS_RAD"]
 
 EFFECTS = ("none", "tooth_errors", "servo_tracking", "coulomb_friction", "damping")
 SWEEP_EPS_RAD = (0.41, 0.43, 0.45, 0.48, 0.51)
@@ -63,8 +64,12 @@ class Scenario:
     effects: SimulatedEffects
     seed: int
 
-    def expected_parameter(self, config: RigConfig) -> tuple[str, float] | None:
-        """(report parameter name, value it should be identified as) for the hidden effect."""
+    def expected_parameter(self, config: RigConfig, rotation_hz: float = 1.0) -> tuple[str, float] | None:
+        """(report parameter name, value it should be identified as) for the hidden effect.
+
+        ``rotation_hz``: the run-set's rotation rate (the servo's tracking gain is that of the
+        closed loop at the forcing frequency, which is the rotation frequency).
+        """
         if self.effect == "tooth_errors":
             return "tooth_error_rms_rad", self.magnitude
         if self.effect == "coulomb_friction":
@@ -75,7 +80,7 @@ class Scenario:
             from .rig_sim import closed_loop_response
 
             cfg = dataclasses.replace(config, effects=self.effects)
-            return "drive_tracking_gain", float(abs(closed_loop_response(cfg, 1.0)))
+            return "drive_tracking_gain", float(abs(closed_loop_response(cfg, rotation_hz)))
         return None
 
 
@@ -91,6 +96,22 @@ def other_rig_config() -> RigConfig:
 
 OTHER_RIG_ROTATION_HZ = 1.5
 OTHER_RIG_EPS_RAD = (0.407, 0.422, 0.442, 0.474)  # 1.03 .. 1.2 x eps_crit (delta = 2.7 at 1.5 Hz)
+
+
+def third_rig_config() -> RigConfig:
+    """A third simulated rig for benchmarks (not in the tests): 30 teeth, module 5 mm, 0.04 rad
+    backlash, 0.7 x the inertia and 0.6 x the damping of the seed rig, run at 0.8 Hz, where the
+    mesh frequency (24 Hz) sits near the drive's servo resonance."""
+    base = RigConfig()
+    r = base.rig
+    rig = dataclasses.replace(r, teeth=30, module_m=0.005, centre_distance_m=30 * 0.005 + 0.0004, backlash_rad=0.04,
+                              driven_inertia_kgm2=0.7 * r.driven_inertia_kgm2,
+                              damping_nms_per_rad=0.6 * r.damping_nms_per_rad, alignment_rad=2.2)
+    return dataclasses.replace(base, rig=rig)
+
+
+THIRD_RIG_ROTATION_HZ = 0.8
+THIRD_RIG_EPS_RAD = (0.4307, 0.4516, 0.4767, 0.5018)  # 1.03 .. 1.2 x eps_crit (delta 2.89 at 0.8 Hz)
 
 
 def draw_scenario(effect: str, seed: int, config: RigConfig | None = None) -> Scenario:
