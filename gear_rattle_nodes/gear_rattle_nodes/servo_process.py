@@ -255,8 +255,18 @@ class ServoLoop:
         last_spin = time.monotonic()
         fault_announced = False
         last_stamp = 0
+        wd_s = servo.watchdog_timeout_s + 5e-5  # checked just after the deadline (on_timeout: elapsed > W)
         while not self.stop_requested:
-            reading = bridge.read(timeout)
+            read_timeout = timeout
+            rx = servo.last_rx_mono
+            if rx is not None and servo.engaged and not servo.servo.faulted:
+                # wake at the watchdog deadline itself, not at the first whole read timeout after it
+                # (measured with benchmarks/bench_watchdog.py: the fault came ~1 ms after W, the fifth
+                # 1 ms timeout plus five timer overshoots)
+                left = rx + wd_s - time.monotonic()
+                if left < read_timeout:
+                    read_timeout = left if left > 1e-4 else 1e-4
+            reading = bridge.read(read_timeout)
             if reading is None:
                 if (servo.batch_pending or bridge.batch_pending) and (
                         time.monotonic() - (servo.last_rx_mono or 0.0) > self.batch_idle_flush_s):
