@@ -244,9 +244,40 @@ def _kernel_stamp(ancdata) -> int | None:
     return None
 
 
+def controller_socket() -> tuple[socket.socket, int]:
+    """This script's "controller" socket on loopback (non-blocking, command arrivals stamped by the
+    kernel) and a port that is free for the servo's bridge."""
+    ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ctrl.bind(("127.0.0.1", 0))
+    ctrl.setblocking(False)
+    ctrl.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+    pc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    pc.bind(("127.0.0.1", 0))
+    pc_port = pc.getsockname()[1]
+    pc.close()
+    return ctrl, pc_port
+
+
+def servo_params_file(tmp: Path, controller_port: int, bridge_port: int, rig_file: Path, watchdog_s: float,
+                      prio: int, batch_size: int, servo_cpus=()) -> Path:
+    """ROS parameter file of the servo process: best-effort streams, the given watchdog, priority, batches."""
+    import yaml
+
+    params = tmp / "servo.params.yaml"
+    params.write_text(yaml.safe_dump({
+        "encoder_bridge": {"ros__parameters": {"controller_port": controller_port, "local_port": bridge_port,
+                                               "stamp_source": "synced", "reliable_streams": False,
+                                               "stream_depth": 1000, "batch_size": batch_size}},
+        "pd_servo": {"ros__parameters": {"rig_file": str(rig_file), "watchdog_timeout_s": watchdog_s,
+                                         "reliable_streams": False, "stream_depth": 1000,
+                                         "realtime_priority": prio, "batch_size": batch_size,
+                                         "cpu_affinity": ",".join(str(c) for c in servo_cpus or [])}},
+    }))
+    return params
+
+
 def bench_servo(duration_s: float, rig_file: Path, prio: int, batch_size: int = 1, servo_cpus: list[int] | None = None,
                 bench_cpus: list[int] | None = None, stall_probe: bool = True) -> dict:
-    import yaml
 
     from gear_rattle_analysis.params import load_rig
     from gear_rattle_nodes import protocol as P
@@ -254,25 +285,9 @@ def bench_servo(duration_s: float, rig_file: Path, prio: int, batch_size: int = 
     rig = load_rig(rig_file)
     cpr = rig.rig.encoder_counts_per_rev
     inertia = rig.drive.drive_inertia_kgm2 + rig.rig.driven_inertia_kgm2
-    ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    ctrl.bind(("127.0.0.1", 0))
-    ctrl.setblocking(False)
-    ctrl.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)  # command arrival stamped by the kernel
-    pc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    pc.bind(("127.0.0.1", 0))
-    pc_port = pc.getsockname()[1]
-    pc.close()
+    ctrl, pc_port = controller_socket()
     tmp = Path(tempfile.mkdtemp(prefix="bench_servo_"))
-    params = tmp / "servo.params.yaml"
-    params.write_text(yaml.safe_dump({
-        "encoder_bridge": {"ros__parameters": {"controller_port": ctrl.getsockname()[1], "local_port": pc_port,
-                                               "stamp_source": "synced", "reliable_streams": False,
-                                               "stream_depth": 1000, "batch_size": batch_size}},
-        "pd_servo": {"ros__parameters": {"rig_file": str(rig_file), "watchdog_timeout_s": 0.5,
-                                         "reliable_streams": False, "stream_depth": 1000,
-                                         "realtime_priority": prio, "batch_size": batch_size,
-                                         "cpu_affinity": ",".join(str(c) for c in servo_cpus or [])}},
-    }))
+    params = servo_params_file(tmp, ctrl.getsockname()[1], pc_port, rig_file, 0.5, prio, batch_size, servo_cpus)
     servo = subprocess.Popen([sys.executable, "-m", "gear_rattle_nodes.servo_process", "--ros-args", "--params-file",
                               str(params)], start_new_session=True, stdout=subprocess.PIPE, text=True)
     # publish a long forcing plan so that the servo is RUNNING the whole time

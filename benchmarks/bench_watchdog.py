@@ -192,31 +192,15 @@ def _servo_elapsed_ms(text: str) -> float | None:
 
 
 def run(args) -> dict:
-    import yaml
 
     from gear_rattle_analysis.params import load_rig
     from gear_rattle_nodes import protocol as P
 
     W = float(args.watchdog_s)
     rig = load_rig(args.rig)
-    ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    ctrl.bind(("127.0.0.1", 0))
-    ctrl.setblocking(False)
-    ctrl.setsockopt(socket.SOL_SOCKET, bsl._SO_TIMESTAMPNS, 1)  # command arrival stamped by the kernel
-    pc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    pc.bind(("127.0.0.1", 0))
-    pc_port = pc.getsockname()[1]
-    pc.close()
+    ctrl, pc_port = bsl.controller_socket()
     tmp = Path(tempfile.mkdtemp(prefix="bench_watchdog_"))
-    params = tmp / "servo.params.yaml"
-    params.write_text(yaml.safe_dump({
-        "encoder_bridge": {"ros__parameters": {"controller_port": ctrl.getsockname()[1], "local_port": pc_port,
-                                               "stamp_source": "synced", "reliable_streams": False,
-                                               "stream_depth": 1000, "batch_size": args.batch_size}},
-        "pd_servo": {"ros__parameters": {"rig_file": str(args.rig), "watchdog_timeout_s": W,
-                                         "reliable_streams": False, "stream_depth": 1000,
-                                         "realtime_priority": args.rt_priority, "batch_size": args.batch_size}},
-    }))
+    params = bsl.servo_params_file(tmp, ctrl.getsockname()[1], pc_port, args.rig, W, args.rt_priority, args.batch_size)
     servo_out, servo_err = tmp / "servo.stdout", tmp / "servo.stderr"
     # stdout / stderr to files: a pipe nobody reads during the run could fill and block the servo
     with open(servo_out, "w") as fo, open(servo_err, "w") as fe:

@@ -160,6 +160,38 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def start_servo_process(domain_id: int, log: Path, controller_port: int, bridge_port: int,
+                        bridge: dict | None = None, servo: dict | None = None) -> subprocess.Popen:
+    """The production servo process (encoder_bridge + pd_servo, seed rig) on loopback against a
+    controller at ``controller_port``; ``bridge`` / ``servo`` add or override node parameters."""
+    return start_module(
+        "gear_rattle_nodes.servo_process", [], domain_id, log,
+        {"encoder_bridge": {"controller_port": controller_port, "local_port": bridge_port, "stamp_source": "synced",
+                            **(bridge or {})},
+         "pd_servo": {"rig_file": str(SEED_RIG), **(servo or {})}},
+        ["encoder_bridge", "pd_servo"],
+    )
+
+
+def publish_one_run_plan(pub, node, plan_id: str, run_id: str, forcing_s: float, lead_ns: int,
+                         wait_subscriber_s: float = 20.0) -> None:
+    """Publish a one-run forcing plan (eps 0.3, 1 s baseline and ramp) starting ``lead_ns`` from now,
+    once the servo subscribes (or after ``wait_subscriber_s``)."""
+    import time
+
+    from std_msgs.msg import String
+
+    from gear_rattle_analysis.motion import RunSchedule
+    from gear_rattle_nodes.forcing_generator import ForcingPlan
+
+    end = time.monotonic() + wait_subscriber_s
+    while pub.get_subscription_count() < 1 and time.monotonic() < end:
+        time.sleep(0.05)
+    now = node.get_clock().now().nanoseconds
+    run = RunSchedule(0.3, 0.0, 1.0, forcing_s, 1.0, forcing_s, run_id)
+    pub.publish(String(data=ForcingPlan(plan_id, now + lead_ns, (run,), 1.0, 1.0).to_json()))
+
+
 def start_realtime_sim_controller(controller_port: int, bridge_port: int, domain_id: int, log: Path,
                                   extra_args: tuple[str, ...] = ()) -> subprocess.Popen:
     """The simulated rig's I/O controller in real time on loopback (seed rig, 200 ms watchdog)."""

@@ -43,23 +43,16 @@ def test_realtime_batches_and_watchdog_fault(tmp_path, it_domains):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from gear_rattle_analysis.motion import RunSchedule
     from gear_rattle_msgs.msg import EncoderSampleBatch, RigStatus, ServoCommand, ServoCommandBatch
-    from gear_rattle_nodes.forcing_generator import ForcingPlan
 
     domain = it_domains()
     cport, bport = support.free_udp_port(), support.free_udp_port()
     log = tmp_path / "servo.log"
-    servo = support.start_module(
-        "gear_rattle_nodes.servo_process", [], domain, log,
-        {
-            "encoder_bridge": {"controller_port": cport, "local_port": bport, "stamp_source": "synced",
-                               "reliable_streams": False, "stream_depth": 1000, "batch_size": BATCH},
-            "pd_servo": {"rig_file": str(support.SEED_RIG), "watchdog_timeout_s": WATCHDOG_S,
-                         "reliable_streams": False, "stream_depth": 1000, "batch_size": BATCH,
-                         "realtime_priority": 80, "cpu_affinity": 0},
-        },
-        ["encoder_bridge", "pd_servo"],
+    servo = support.start_servo_process(
+        domain, log, cport, bport,
+        bridge={"reliable_streams": False, "stream_depth": 1000, "batch_size": BATCH},
+        servo={"watchdog_timeout_s": WATCHDOG_S, "reliable_streams": False, "stream_depth": 1000, "batch_size": BATCH,
+               "realtime_priority": 80, "cpu_affinity": 0},
     )
     sim = support.start_realtime_sim_controller(cport, bport, domain, tmp_path / "sim.log")
     be = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -73,12 +66,7 @@ def test_realtime_batches_and_watchdog_fault(tmp_path, it_domains):
             try:
                 pub = listener.node.create_publisher(String, "/forcing/plan", support.reliable_qos(1))
                 assert listener.wait_for(lambda m: len(m["/servo/commands"]) > 5, 60.0), support.tail(log)
-                end = time.monotonic() + 20.0
-                while pub.get_subscription_count() < 1 and time.monotonic() < end:
-                    time.sleep(0.05)
-                now = listener.node.get_clock().now().nanoseconds
-                run = RunSchedule(0.3, 0.0, 1.0, 20.0, 1.0, 20.0, "rt_batches")
-                pub.publish(String(data=ForcingPlan("rtbatch", now + 500_000_000, (run,), 1.0, 1.0).to_json()))
+                support.publish_one_run_plan(pub, listener.node, "rtbatch", "rt_batches", 20.0, 500_000_000)
 
                 def driving(m):
                     return any(ServoCommand.STATE_RUNNING in b.state and max(abs(t) for t in b.torque_nm) > 1e-3
@@ -154,22 +142,14 @@ def test_a_latched_controller_fault_faults_the_servo(tmp_path, it_domains):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from gear_rattle_analysis.motion import RunSchedule
     from gear_rattle_msgs.msg import RigStatus, ServoCommand, ServoCommandBatch
-    from gear_rattle_nodes.forcing_generator import ForcingPlan
 
     domain = it_domains()
     cport, bport = support.free_udp_port(), support.free_udp_port()
     log = tmp_path / "servo.log"
-    servo = support.start_module(
-        "gear_rattle_nodes.servo_process", [], domain, log,
-        {
-            "encoder_bridge": {"controller_port": cport, "local_port": bport, "stamp_source": "synced",
-                               "reliable_streams": False, "batch_size": BATCH},
-            "pd_servo": {"rig_file": str(support.SEED_RIG), "watchdog_timeout_s": 0.25, "reliable_streams": False,
-                         "batch_size": BATCH},
-        },
-        ["encoder_bridge", "pd_servo"],
+    servo = support.start_servo_process(
+        domain, log, cport, bport, bridge={"reliable_streams": False, "batch_size": BATCH},
+        servo={"watchdog_timeout_s": 0.25, "reliable_streams": False, "batch_size": BATCH},
     )
     sim = support.start_realtime_sim_controller(cport, bport, domain, tmp_path / "sim.log", ("--fault-at-s", "12"))
     be = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -182,12 +162,7 @@ def test_a_latched_controller_fault_faults_the_servo(tmp_path, it_domains):
             try:
                 pub = listener.node.create_publisher(String, "/forcing/plan", support.reliable_qos(1))
                 assert listener.wait_for(lambda m: len(m["/servo/commands"]) > 5, 60.0), support.tail(log)
-                end = time.monotonic() + 20.0
-                while pub.get_subscription_count() < 1 and time.monotonic() < end:
-                    time.sleep(0.05)
-                now = listener.node.get_clock().now().nanoseconds
-                run = RunSchedule(0.3, 0.0, 1.0, 30.0, 1.0, 30.0, "rt_fault")
-                pub.publish(String(data=ForcingPlan("rtfault", now + 300_000_000, (run,), 1.0, 1.0).to_json()))
+                support.publish_one_run_plan(pub, listener.node, "rtfault", "rt_fault", 30.0, 300_000_000)
                 assert listener.wait_for(
                     lambda m: any(ServoCommand.STATE_RUNNING in b.state for b in m["/servo/commands"]), 30.0
                 ), support.tail(log)

@@ -52,14 +52,9 @@ def test_stopping_the_rig_zeroes_torque_and_faults(how, tmp_path, it_domains):
 
     domain = it_domains()
     cport, bport = support.free_udp_port(), support.free_udp_port()
-    servo = support.start_module(
-        "gear_rattle_nodes.servo_process", [], domain, tmp_path / "servo.log",
-        {
-            "encoder_bridge": {"controller_port": cport, "local_port": bport, "stamp_source": "synced",
-                               "reliable_streams": True},
-            "pd_servo": {"rig_file": str(support.SEED_RIG), "watchdog_timeout_s": WATCHDOG_S if how == "sigkill" else 0.05},
-        },
-        ["encoder_bridge", "pd_servo"],
+    servo = support.start_servo_process(
+        domain, tmp_path / "servo.log", cport, bport, bridge={"reliable_streams": True},
+        servo={"watchdog_timeout_s": WATCHDOG_S if how == "sigkill" else 0.05},
     )
     sim = support.start_realtime_sim_controller(cport, bport, domain, tmp_path / "sim.log")
     try:
