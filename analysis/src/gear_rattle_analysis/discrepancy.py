@@ -636,14 +636,17 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
     index = {a.run.id: i for i, a in enumerate(analyses)}
     fold_rows = {f: [index[a.run.id] for a in by_fold[f]] for f in (0, 1)}  # training rows for test fold f
 
+    def signed_error(predicted_rad: float, a: RunAnalysis) -> float:
+        """Predicted minus measured run amplitude, both clipped as in the scores."""
+        return _clip(predicted_rad, rig.backlash_rad) - _clip(a.mean_amplitude_rad, rig.backlash_rad)
+
     def error_matrix(make, grid, stage) -> np.ndarray:
-        """Signed errors (runs x grid) of the fast prediction, clipped as in the scores (NaN: unusable run)."""
+        """Signed errors (runs x grid) of the fast prediction (NaN: unusable run)."""
         out = np.full((len(analyses), len(grid)), np.nan)
         for k, v in enumerate(grid):
             for i, a in enumerate(analyses):
                 if math.isfinite(a.mean_amplitude_rad):
-                    out[i, k] = (_clip(predict_mean_fast(make(a, v)), rig.backlash_rad)
-                                 - _clip(a.mean_amplitude_rad, rig.backlash_rad))
+                    out[i, k] = signed_error(predict_mean_fast(make(a, v)), a)
             tick(stage, k + 1, len(grid))
         return out
 
@@ -745,8 +748,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
         # unless Eq. 67 (V fitted, so judged by its leave-one-out errors) is better on those runs
         # by more than two standard errors of the paired difference (clearly_better).
         if compliant_pred is not None:
-            prof_errors = np.array([[(_clip(compliant_pred[a.run.id].mean_amplitude_rad, rig.backlash_rad)
-                                      - _clip(a.mean_amplitude_rad, rig.backlash_rad))
+            prof_errors = np.array([[signed_error(compliant_pred[a.run.id].mean_amplitude_rad, a)
                                      if math.isfinite(a.mean_amplitude_rad) else np.nan] for a in analyses])
         else:
             prof_errors = beta_errors
@@ -759,15 +761,16 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
             loo_text.append(f"fold {f}: profile {1e3 * e_prof:.2f}, Eq. 67 {1e3 * e_alt:.2f} mrad -> "
                             + ("Eq. 67" if chosen_ext[f] != profile_name else "profile"))
         cand_t.parameters["extension_per_fold"] = [chosen_ext[0], chosen_ext[1]]
-        cand_t.parameters["extension_selection"] = ("leave-one-out error on the training fold of each held-out fold "
+        cand_t.parameters["extension_selection"] = ("leave-one-out RMS error on the training fold of each held-out fold; "
+                                                    "Eq. 67 only where clearly better (paired, > 2 standard errors) "
                                                     "(" + "; ".join(loo_text) + ")")
         if any(chosen_ext[f] != profile_name for f in (0, 1)):
             cand_t.predictions = {a.run.id: (alt if chosen_ext[folds[a.run.id]] != profile_name else profile_pred)[a.run.id]
                                   for a in analyses}
             cand_t.parameters["profile_extension_score"] = (
                 1.0 - _rms_error(profile_pred, analyses) / err_base if err_base > 0 else 0.0)
-            cand_t.evidence += ("; per held-out fold the extension with the lower leave-one-out error on its training "
-                                "fold predicts it (" + "; ".join(loo_text) + ")")
+            cand_t.evidence += ("; Eq. 67 predicts a held-out fold where its leave-one-out errors on the training fold "
+                                "are lower than the profile's by more than two standard errors (" + "; ".join(loo_text) + ")")
 
     # ---- scores and the decision ----------------------------------------------------------
     for c in candidates.values():

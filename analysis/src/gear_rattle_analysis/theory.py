@@ -120,13 +120,21 @@ def contact_loss_tau(h: float, j_rad: float, delta: float) -> float | None:
     """
     if h <= TWO_PI * delta:
         return None
-    tau = (math.acos(-TWO_PI * delta / h) - j_rad) / TWO_PI
-    return tau - math.floor(tau)
+    return float(_loss_tau(h, j_rad, delta))
+
+
+def _loss_tau(h, j_rad, delta: float):
+    """Eq. 61 elementwise (arrays or scalars with H > 2 pi delta): the root in [0, 1) of the falling force."""
+    tau = (np.arccos(-TWO_PI * delta / np.asarray(h, dtype=float)) - j_rad) / TWO_PI
+    return tau - np.floor(tau)
 
 
 @dataclass(frozen=True)
 class FreeFlight:
-    """Eq. 62 with the constants of Eqs. 64-65 (corrected): ``x(tau)`` in free flight."""
+    """Eq. 62 with the constants of Eqs. 64-65 (corrected): ``x(tau)`` in free flight.
+
+    ``h``, ``j_rad``, ``c1``, ``c2`` may also be arrays (one flight per element, broadcast with ``tau``).
+    """
 
     h: float
     j_rad: float
@@ -159,11 +167,17 @@ def free_flight(h: float, j_rad: float, delta: float, tau0: float, x0: float, v0
     With ``x0 = beta``, ``v0 = 0`` these are Eqs. 63-65; with ``x0 = beta - S``, ``v0 = V`` they are
     the perturbed initial conditions of Eq. 67.
     """
+    c1, c2 = _free_flight_constants(h, j_rad, delta, tau0, x0, v0)
+    return FreeFlight(h, j_rad, delta, float(c1), float(c2))
+
+
+def _free_flight_constants(h, j_rad, delta: float, tau0, x0, v0):
+    """Eqs. 64-65 (corrected) elementwise: C1, C2 of Eq. 62 from x(tau0) = x0, x'(tau0) = v0."""
     root = math.sqrt(TWO_PI**2 + delta**2)
     w = TWO_PI * tau0 + j_rad + math.atan(-TWO_PI / delta)
-    c2 = math.exp(delta * tau0) / delta * (TWO_PI + h / root * math.cos(w) - v0)  # Eq. 64 (corrected)
-    c1 = x0 - c2 * math.exp(-delta * tau0) - TWO_PI * tau0 - h / (TWO_PI * root) * math.sin(w)  # Eq. 65
-    return FreeFlight(h, j_rad, delta, c1, c2)
+    c2 = np.exp(delta * tau0) / delta * (TWO_PI + h / root * np.cos(w) - v0)  # Eq. 64 (corrected)
+    c1 = x0 - c2 * np.exp(-delta * tau0) - TWO_PI * tau0 - h / (TWO_PI * root) * np.sin(w)  # Eq. 65
+    return c1, c2
 
 
 def closed_form_amplitude(
@@ -251,25 +265,15 @@ def closed_form_amplitudes(
     for c0 in range(0, loss.size, max(int(chunk_points), 1)):
         idx = loss[c0 : c0 + chunk_points]
         hh, jj = hf[idx], jf[idx]
-        # Eq. 61: the root where the force decreases through zero, 2 pi tau + J in (0, pi)
-        t0 = (np.arccos(-TWO_PI * delta / hh) - jj) / TWO_PI
-        t0 -= np.floor(t0)
-        # Eqs. 64-65 (corrected) from x(t0) = beta - S, x'(t0) = V (Eq. 63 with S = V = 0, Eq. 67)
-        w0 = TWO_PI * t0 + jj + ph0
-        c2 = np.exp(delta * t0) / delta * (TWO_PI + hh / root * np.cos(w0) - v_pert)
-        c1 = (beta - s_pert) - c2 * np.exp(-delta * t0) - TWO_PI * t0 - hh / (TWO_PI * root) * np.sin(w0)
-        ax, av = (hh / (TWO_PI * root))[:, None], (hh / root)[:, None]
-
-        def xv(tau, c1=c1, c2=c2, jj=jj, ax=ax, av=av):  # Eq. 62 and its derivative
-            ph = TWO_PI * tau + jj[:, None] + ph0
-            e = c2[:, None] * np.exp(-delta * tau)
-            return TWO_PI * tau + ax * np.sin(ph) + c1[:, None] + e, TWO_PI + av * np.cos(ph) - delta * e
-
+        t0 = _loss_tau(hh, jj, delta)  # Eq. 61
+        # Eqs. 64-65 from x(t0) = beta - S, x'(t0) = V (Eq. 63 with S = V = 0, Eq. 67)
+        c1, c2 = _free_flight_constants(hh, jj, delta, t0, beta - s_pert, v_pert)
         tau = t0[:, None] + grid[None, :]
-        # x on the grid without transcendental calls per sample (angle addition, exp of a sum):
-        # sin(w0 + 2 pi g), cos(...) and e^{-delta (t0 + g)} from per-point and per-sample factors
+        # Eq. 62 (FreeFlight.x) on the grid without transcendental calls per sample (angle addition,
+        # exp of a sum: sin(w0 + 2 pi g) and e^{-delta (t0 + g)} from per-point and per-sample factors)
+        w0 = TWO_PI * t0 + jj + ph0
         sw, cw = np.sin(w0)[:, None], np.cos(w0)[:, None]
-        x = (TWO_PI * tau + ax * (sw * cos_g + cw * sin_g) + c1[:, None]
+        x = (TWO_PI * tau + (hh / (TWO_PI * root))[:, None] * (sw * cos_g + cw * sin_g) + c1[:, None]
              + (c2 * np.exp(-delta * t0))[:, None] * exp_g)
         wf = TWO_PI * t0 + jj  # force phase at t0
         force = TWO_PI * delta + hh[:, None] * (np.cos(wf)[:, None] * cos_g - np.sin(wf)[:, None] * sin_g)
@@ -285,15 +289,14 @@ def closed_form_amplitudes(
             r = rows[inner]
             lo = tau[r, i[inner] - 1][:, None]
             hi = tau[r, i[inner] + 1][:, None]
-            sub = (c1[r], c2[r], jj[r], ax[r], av[r])
-            f = lambda t, sub=sub: xv(t, *sub)  # noqa: E731
-            ok = (f(lo)[1] < 0.0) & (f(hi)[1] > 0.0)
+            flight = FreeFlight(hh[r][:, None], jj[r][:, None], delta, c1[r][:, None], c2[r][:, None])
+            ok = (flight.v(lo) < 0.0) & (flight.v(hi) > 0.0)
             for _ in range(60):
                 mid = 0.5 * (lo + hi)
-                neg = f(mid)[1] < 0.0
+                neg = flight.v(mid) < 0.0
                 lo = np.where(neg, mid, lo)
                 hi = np.where(neg, hi, mid)
-            xr = f(0.5 * (lo + hi))[0]
+            xr = flight.x(0.5 * (lo + hi))
             x_min[r] = np.where(ok[:, 0], np.minimum(x_min[r], xr[:, 0]), x_min[r])
         out[idx] = np.minimum(np.maximum(beta - x_min, 0.0), 2.0 * beta)
     return out.reshape(h.shape)
