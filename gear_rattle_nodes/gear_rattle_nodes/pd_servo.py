@@ -41,7 +41,7 @@ from .forcing_generator import DONE, FORCING, IDLE, RAMP, ForcingPlan, SetpointC
 from .hardware.interface import EncoderReading
 from .protocol import StatusBits
 
-# controller status bits that mean "the commanded torque is not applied until RESET"
+# controller status bits that mean "the commanded torque is not applied until RESET" (EncoderReading.faulted)
 _CONTROLLER_LATCHES = StatusBits.CONTROLLER_FAULT | StatusBits.WATCHDOG_TRIPPED
 
 __all__ = ["PdServoNode", "TickResult", "main", "COMMAND_TOPIC", "COMMAND_BATCH_TOPIC"]
@@ -293,11 +293,11 @@ class PdServoNode(Node):
         if active:
             t_plan = (stamp_ns - plan.start_time_ns) * 1e-9
             active = 0.0 <= t_plan < plan.end_s
-        if active and not self.servo.faulted and reading.status & _CONTROLLER_LATCHES:
+        if active and not self.servo.faulted and reading.faulted:
             # the controller latched a fault or its own watchdog (e.g. a loop stall longer than its 20 ms):
             # it applies no torque until RESET, whatever we send. Driving on would silently run a plan on
             # a rig that does not move as commanded: latch our fault too (~/reset_fault RESETs both)
-            bits = StatusBits(int(reading.status) & int(_CONTROLLER_LATCHES))
+            bits = reading.status & _CONTROLLER_LATCHES
             self.servo._fault(f"rig controller latched {bits.name or int(bits)}: it applies no torque "  # noqa: SLF001
                               "until RESET (~/reset_fault)")
         if self.servo.faulted:

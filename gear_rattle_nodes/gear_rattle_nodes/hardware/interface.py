@@ -32,6 +32,8 @@ from typing import Any, Self
 
 from ..protocol import StatusBits
 
+_LATCHED_BITS = int(StatusBits.CONTROLLER_FAULT | StatusBits.WATCHDOG_TRIPPED)
+
 __all__ = [
     "DriverConfigError",
     "DriverError",
@@ -116,8 +118,10 @@ class EncoderReading:
 
     @property
     def faulted(self) -> bool:
-        """Controller fault or watchdog trip latched."""
-        return bool(self.status & (StatusBits.CONTROLLER_FAULT | StatusBits.WATCHDOG_TRIPPED))
+        """Controller fault or watchdog trip latched (the controller applies no torque until RESET).
+
+        Read per sample on the 1 kHz path: ``int & int`` (~0.2 us) instead of an IntFlag operation (~2 us)."""
+        return bool(int(self.status) & _LATCHED_BITS)
 
 
 class RigDriver(abc.ABC):
