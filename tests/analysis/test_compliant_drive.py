@@ -6,12 +6,15 @@ Stated tolerances:
   mean amplitude within 1e-5 rad;
 * linear response in steady contact to one profile harmonic: drive deviation and relative
   displacement within 1 % of the closed-form 2x2 frequency response;
-* identification from exact synthetic profiles: J1, Kp, Kd and the boundary to 1e-9 relative.
+* identification from exact synthetic profiles: J1, Kp, Kd and the boundary to 1e-9 relative;
+* boundary ensemble: antithetic factors with their RMS within 0.01 of the stated 0.2 (12,000 draws),
+  the ensemble prediction equal to the mean of its members to 1e-15 rad.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -19,9 +22,12 @@ import pytest
 from gear_rattle_analysis import identify
 from gear_rattle_analysis.compliant_drive import (
     DriveCompliance,
+    boundary_ensemble_factors,
     boundary_from_baseline,
     identify_drive_compliance,
+    perturbed_profile,
     predict_run_compliant,
+    predict_run_compliant_ensemble,
     simulate_compliant,
 )
 from gear_rattle_analysis.params import RigConfig
@@ -152,3 +158,50 @@ def test_rotated_and_pooled_profiles():
     print(f"consistency: same profile {same:.1f} sigma, misregistered {other:.1f} sigma")
     assert abs(same) < 6.0
     assert other > 50.0
+
+
+def _polar_profile(harmonics, amplitudes_rad, phases_rad):
+    """sum_k A_k cos(k theta + phi_k)"""
+    return _profile(harmonics, np.asarray(amplitudes_rad) * np.exp(1j * np.asarray(phases_rad)))
+
+
+def test_the_boundary_ensemble_factors_are_antithetic_with_the_stated_spread():
+    f = boundary_ensemble_factors(4000, n_pairs=3, relative_sigma=0.2, seed=5)
+    assert f.shape == (6, 4000)
+    np.testing.assert_allclose(f[:3] + f[3:], 2.0, atol=1e-15)  # pairs 1 + d, 1 - d
+    d = f[:3] - 1.0
+    rms = float(np.sqrt(np.mean(np.abs(d) ** 2)))
+    assert abs(rms - 0.2) < 0.01, rms  # 12,000 complex draws: relative SE ~0.6 %
+    assert abs(float(np.mean(d.real))) < 0.01 and abs(float(np.mean(d.imag))) < 0.01
+    np.testing.assert_array_equal(f, boundary_ensemble_factors(4000, 3, 0.2, seed=5))  # the same for every run
+    with pytest.raises(ValueError, match="relative_sigma"):
+        boundary_ensemble_factors(4, 1, float("nan"))
+
+
+def test_a_perturbed_profile_scales_each_harmonic_by_its_complex_factor():
+    p = _polar_profile([18, 36], [8e-5, 4e-5], [0.3, -1.1])
+    q = perturbed_profile(p, np.array([1.1 * np.exp(0.2j), 0.5]))
+    th = np.linspace(0.0, TWO_PI, 997)
+    # factor a e^{i phi} on c - i s: the harmonic's amplitude times a, its phase advanced by phi
+    want = 1.1 * 8e-5 * np.cos(18 * th + 0.3 + 0.2) + 0.5 * 4e-5 * np.cos(36 * th - 1.1)
+    np.testing.assert_allclose(p(th), 8e-5 * np.cos(18 * th + 0.3) + 4e-5 * np.cos(36 * th - 1.1), atol=1e-18)
+    np.testing.assert_allclose(q(th), want, atol=1e-18)
+    assert abs(q.rms_rad - math.sqrt(0.5 * ((1.1 * 8e-5) ** 2 + (0.5 * 4e-5) ** 2))) < 1e-18
+
+
+def test_the_ensemble_prediction_is_the_mean_of_its_members():
+    p = _polar_profile([18, 36, 54], [8e-5, 6e-5, 3e-5], [0.3, -1.1, 2.0])
+    _cfg, inp = _inputs(eps=0.43, profile=p)
+    drive = DriveCompliance(J1, KP, KD)
+    ens = predict_run_compliant_ensemble(inp, drive, n_steady_periods=8, n_pairs=1, relative_sigma=0.2, seed=3)
+    nominal = predict_run_compliant(inp, drive, n_steady_periods=8)
+    members = [predict_run_compliant(replace(inp, tooth_profile=perturbed_profile(p, f)), drive,
+                                     n_steady_periods=8).mean_amplitude_rad
+               for f in boundary_ensemble_factors(p.cos.size, 1, 0.2, seed=3)]
+    assert nominal.mean_amplitude_rad > 2e-3  # rattling: the members differ
+    assert abs(ens.mean_amplitude_rad - np.mean([nominal.mean_amplitude_rad, *members])) < 1e-15
+    assert ens.periods == nominal.periods  # trajectory and per-period amplitudes: the identified boundary's
+    assert ens.standard_error_rad >= nominal.standard_error_rad
+    # no uncertainty, or no profile: the plain prediction
+    same = predict_run_compliant_ensemble(inp, drive, n_steady_periods=8, relative_sigma=0.0)
+    assert same.mean_amplitude_rad == nominal.mean_amplitude_rad

@@ -605,7 +605,9 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
     # velocity V, S = 0, V fitted per fold) is scored alongside as an alternative.
     # Measured on the simulated rig: the 1-DOF model with the *true* profile mispredicts as badly as
     # the baseline (2.6 against 2.6 mrad RMS on seed 101); the held-out gain over 8 seeds went from
-    # median 0.36 (min 0.05) with the 1-DOF extension to 0.53 (min 0.14).
+    # median 0.36 (min 0.05) with the 1-DOF extension to 0.53 (min 0.14), and to 0.575 (min 0.317)
+    # predicting each run as the mean over boundaries within the identified one's uncertainty
+    # (compliant_drive.predict_run_compliant_ensemble).
     rms_med = float(np.median(rms))
     v_scale = rms_med * TWO_PI * rig.teeth * omega
     contact_k = choices.contact_stiffness_nm_per_rad  # the baseline model's compliant contact (validated > 0)
@@ -681,7 +683,11 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
         cand_t.evidence += (f"; the static transmission error behind it (the contact boundary, the mesh's dynamic "
                             f"deflection removed): RMS {boundary_rms:.2e} rad")
         if use_compliant:
-            from .compliant_drive import predict_run_compliant
+            from .compliant_drive import (
+                BOUNDARY_ENSEMBLE_PAIRS,
+                BOUNDARY_RELATIVE_UNCERTAINTY,
+                predict_run_compliant_ensemble,
+            )
 
             dc = next(iter(compliance.values()))
             cand_t.parameters.update({
@@ -694,15 +700,19 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
                 "drive_fit_relative_residual": dc.relative_residual,
                 "contact_correction": (f"G = Y - T / (k + i w c_c) with the mesh torque T from the driven gear's measured "
                                        f"motion (k {contact_k:g} N m/rad, c_c {choices.contact_damping_nms_per_rad:g} N m s/rad)"),
+                "boundary_ensemble_members": 1 + 2 * BOUNDARY_ENSEMBLE_PAIRS,
+                "boundary_relative_uncertainty": BOUNDARY_RELATIVE_UNCERTAINTY,
             })
             cand_t.evidence += (f"; extension: {source} as the contact boundary (corrected for the contact's and the "
                                 f"drive's deflection), and the drive as an inertia on its servo, identified from the "
                                 f"baselines' tooth harmonics ({dc.n_harmonics} harmonics): J1 {dc.inertia_kgm2:.3g} kg m^2, "
                                 f"Kp {dc.stiffness_nm_per_rad:.3g} N m/rad, Kd {dc.damping_nms_per_rad:.3g} N m s/rad "
-                                f"(fit residual {100 * dc.relative_residual:.0f} %); nothing fitted to amplitudes")
+                                f"(fit residual {100 * dc.relative_residual:.0f} %); each run predicted as the mean over the identified "
+                                f"boundary and {2 * BOUNDARY_ENSEMBLE_PAIRS} boundaries within its uncertainty "
+                                f"({100 * BOUNDARY_RELATIVE_UNCERTAINTY:.0f} % per harmonic); nothing fitted to amplitudes")
             compliant_pred = {}
             for i, a in enumerate(analyses):
-                compliant_pred[a.run.id] = predict_run_compliant(
+                compliant_pred[a.run.id] = predict_run_compliant_ensemble(
                     replace(_inputs(a, rig, choices), tooth_profile=boundary[a.run.id]), compliance[a.run.id],
                     n_steady_periods=n_steady_periods)
                 tick("candidate tooth errors", i + 1, total)
