@@ -106,3 +106,24 @@ def test_contact_boundary_profile_inverts_the_models_contact_deflection():
     # the rigid limit leaves the profile unchanged
     assert identify.contact_boundary_profile(measured, omega_hz, rig.driven_inertia_kgm2, rig.damping_nms_per_rad,
                                              None) is measured
+
+
+@pytest.mark.parametrize("a,b,expected", [(2.7, 3.0, "coulomb_friction"), (3.5, 0.0, "damping"), (2.0, 0.0, "damping"),
+                                          (2.7, 0.0, None)])
+def test_few_free_flights_still_tell_dry_from_viscous_drag(a, b, expected):
+    # four short flights over a narrow speed range (a heavily damped rig rattling little): the joint
+    # fit cannot separate a and b, the two one-parameter hypotheses can
+    rng = np.random.default_rng(7)
+    segs = [_flight(rng.uniform(3.0, 4.5), a, b, 0.11, 0.4, rng.uniform(0.10, 0.16), i) for i in range(4)]
+    joint = identify.identify_free_flight(segs)
+    assert joint is not None and joint.n_segments == 4
+    h = identify.compare_drag_hypotheses(segs, a_nominal_per_s=2.7)
+    assert h is not None and h.n_segments == 4
+    print(f"a {a} b {b}: joint a {joint.a_per_s:.2f} +- {joint.a_sigma:.2f}, b {joint.b_rad_per_s2:.2f} +- "
+          f"{joint.b_sigma:.2f}; delta chi2 {h.delta_chi2:.1f}, {h.segments_favouring_friction}/4 for friction")
+    assert h.preferred() == expected
+    if expected == "coulomb_friction":
+        assert h.b_friction_only_rad_per_s2 == pytest.approx(b, rel=0.25)
+    if expected == "damping":
+        assert h.a_damping_only_per_s == pytest.approx(a, rel=0.1)
+    assert identify.compare_drag_hypotheses(segs[:1], 2.7) is None

@@ -533,16 +533,53 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
                 f"(viscous drag at the gross speed {drag * inertia:.2e} N m)")
         c_sigma = t_sigma = float("nan")
 
+    # Too few flights to separate a and b jointly can still say which one drag explains them
+    # (identify.compare_drag_hypotheses: damping alone, or dry friction with the rig file's damping).
+    # When the amplitudes alone cannot tell the two apart (both significant), that decides, and the
+    # favoured parameter is the free-flight one (a direct measurement) instead of the amplitude fit.
+    drag_pref: str | None = None
+    hyp_fold: dict[int, identify.DragHypotheses | None] = {}
+    if not ff_usable(ff_all) and sig_d and sig_f:
+        hyp = identify.compare_drag_hypotheses([fl for a in analyses for fl in a.flights], a_nom)
+        drag_pref = hyp.preferred() if hyp is not None else None
+        if hyp is not None:
+            text = (f"; the {hyp.n_segments} free flights, fitted with one drag at a time: damping alone c/I = "
+                    f"{hyp.a_damping_only_per_s:.4f} 1/s, or friction alone T_f = "
+                    f"{hyp.b_friction_only_rad_per_s2 * inertia:.2e} N m with the rig file's damping; friction "
+                    f"fits them better by chi-square {hyp.delta_chi2:+.1f} ({hyp.segments_favouring_friction} of "
+                    f"{hyp.n_segments} segments)")
+            ev_d += text
+            ev_f += text
+        if drag_pref == "coulomb_friction":
+            sig_d = False
+            t_all = max(hyp.b_friction_only_rad_per_s2, 0.0) * inertia
+            ev_f += f" -> friction, {t_all:.2e} N m from the free flights"
+            notes.append("damping and friction both explain the amplitudes; the few free flights favour dry friction "
+                         "(the deceleration is offset, not scaled with the speed): friction is taken from them")
+        elif drag_pref == "damping":
+            sig_f = False
+            c_all = hyp.a_damping_only_per_s * inertia
+            ev_d += f" -> damping, {c_all:.5f} N m s/rad from the free flights"
+            notes.append("damping and friction both explain the amplitudes; the few free flights favour viscous damping "
+                         "(the deceleration scales with the speed): damping is taken from them")
+        if drag_pref is not None:
+            hyp_fold = {f: identify.compare_drag_hypotheses([fl for a in by_fold[f] for fl in a.flights], a_nom)
+                        for f in (0, 1)}
+
     def fold_damping(f: int) -> float:
         ff = ff_fold[f]
         if ff_usable(ff_all) and ff_usable(ff):
             return ff.a_per_s * inertia
+        if drag_pref == "damping" and hyp_fold.get(f) is not None:
+            return hyp_fold[f].a_damping_only_per_s * inertia
         return amplitude_fit(damped, by_fold[f], 0.5 * c_nom, 2.0 * c_nom, c_nom)
 
     def fold_friction(f: int) -> float:
         ff = ff_fold[f]
         if ff_usable(ff_all) and ff_usable(ff):
             return max(ff.b_rad_per_s2, 0.0) * inertia
+        if drag_pref == "coulomb_friction" and hyp_fold.get(f) is not None:
+            return max(hyp_fold[f].b_friction_only_rad_per_s2, 0.0) * inertia
         return amplitude_fit(rubbed, by_fold[f], 0.0, 0.5 * drag * inertia, 0.0)
 
     c_fold = {f: fold_damping(f) for f in (0, 1)} if sig_d else {f: c_nom for f in (0, 1)}
@@ -789,7 +826,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
     candidates["tooth_errors"].direct = True  # the STE spectrum of the baseline, not the amplitudes
     candidates["servo_tracking"].direct = True  # the drive encoder against the command
     for name in ("damping", "coulomb_friction"):
-        candidates[name].direct = ff_usable(ff_all)  # free flight; otherwise fitted to the amplitudes
+        # free flight; otherwise fitted to the amplitudes (or, when the few flights decide, from them)
+        candidates[name].direct = ff_usable(ff_all) or drag_pref == name
     eligible = [c for c in candidates.values() if c.significant and c.score >= MIN_GAIN]
     direct = [c for c in candidates.values() if c.significant and c.direct]
     if eligible:

@@ -44,6 +44,8 @@ __all__ = [
     "DriveTracking",
     "drive_tracking",
     "FreeFlightFit",
+    "DragHypotheses",
+    "compare_drag_hypotheses",
     "free_flight_segments",
     "identify_free_flight",
 ]
@@ -400,6 +402,35 @@ def _cumtrapz(y: np.ndarray, t: np.ndarray) -> np.ndarray:
     return out
 
 
+def _free_flight_normal_equations(segments, fit_gravity: bool = True):
+    """Per segment ``(G^T G, G^T y, y^T y)`` of :func:`identify_free_flight`'s regression (the
+    per-segment start angle and speed projected out), with the sample count and the speeds covered."""
+    mats = []
+    samples = 0
+    speeds: list[float] = []
+    for seg in segments:
+        t = np.asarray(seg[0], dtype=float)
+        th = np.asarray(seg[1], dtype=float)
+        th_g = np.asarray(seg[2], dtype=float) if len(seg) > 2 else th
+        if t.size < 8:
+            continue
+        s = t - t[0]
+        cols = [-_cumtrapz(th - th[0], s), -0.5 * s * s]
+        if fit_gravity:
+            cols.append(_cumtrapz(_cumtrapz(np.cos(th_g), s), s))
+            cols.append(_cumtrapz(_cumtrapz(np.sin(th_g), s), s))
+        g = np.column_stack(cols)
+        nuis = np.column_stack([np.ones_like(s), s])
+        q, _ = np.linalg.qr(nuis)
+        g_p = g - q @ (q.T @ g)
+        y_p = th - q @ (q.T @ th)
+        mats.append((g_p.T @ g_p, g_p.T @ y_p, float(y_p @ y_p)))
+        samples += t.size
+        v = np.polyfit(s, th, 2)
+        speeds.extend([v[1], 2 * v[0] * s[-1] + v[1]])
+    return mats, samples, speeds
+
+
 def identify_free_flight(
     segments: list[tuple[np.ndarray, np.ndarray]],
     n_bootstrap: int = 200,
@@ -427,30 +458,8 @@ def identify_free_flight(
     noisy start angle harmless).  Checked in the tests on synthetic flights with known a, b.
     """
     n_glob = 4 if fit_gravity else 2
-    mats = []
-    samples = 0
-    speeds = []
+    mats, samples, speeds = _free_flight_normal_equations(segments, fit_gravity)
     resid_ss = 0.0
-    for seg in segments:
-        t = np.asarray(seg[0], dtype=float)
-        th = np.asarray(seg[1], dtype=float)
-        th_g = np.asarray(seg[2], dtype=float) if len(seg) > 2 else th
-        if t.size < 8:
-            continue
-        s = t - t[0]
-        cols = [-_cumtrapz(th - th[0], s), -0.5 * s * s]
-        if fit_gravity:
-            cols.append(_cumtrapz(_cumtrapz(np.cos(th_g), s), s))
-            cols.append(_cumtrapz(_cumtrapz(np.sin(th_g), s), s))
-        g = np.column_stack(cols)
-        nuis = np.column_stack([np.ones_like(s), s])
-        q, _ = np.linalg.qr(nuis)
-        g_p = g - q @ (q.T @ g)
-        y_p = th - q @ (q.T @ th)
-        mats.append((g_p.T @ g_p, g_p.T @ y_p, float(y_p @ y_p)))
-        samples += t.size
-        v = np.polyfit(s, th, 2)
-        speeds.extend([v[1], 2 * v[0] * s[-1] + v[1]])
     if len(mats) < 2:
         return None
     mat_a = np.array([m[0] for m in mats])
@@ -484,3 +493,79 @@ def identify_free_flight(
 def excursion_for_identification(fit: dte.EccentricityFit, drive_angle_rad, driven_angle_rad) -> np.ndarray:
     """Smoothed ``-x`` used to find free-flight segments."""
     return dte.moving_average(-dte.dynamic_transmission_error(fit, drive_angle_rad, driven_angle_rad))
+
+
+@dataclass(frozen=True)
+class DragHypotheses:
+    """Free flight explained by one drag at a time: which of the two does the data prefer?
+
+    ``a_damping_only_per_s``: ``a`` fitted with ``b = 0``; ``b_friction_only_rad_per_s2``: ``b``
+    fitted with ``a`` held at the rig file's value.  ``delta_chi2``: residual sum of squares of the
+    damping-only fit minus the friction-only fit, in units of the full fit's residual variance
+    (> 0: friction explains the flights better).  ``segments_favouring_friction`` of
+    ``n_segments``: the same difference segment by segment.
+    """
+
+    a_damping_only_per_s: float
+    b_friction_only_rad_per_s2: float
+    delta_chi2: float
+    segments_favouring_friction: int
+    n_segments: int
+
+    def preferred(self, min_delta_chi2: float = 9.0, min_agreement: float = 0.75) -> str | None:
+        """``"coulomb_friction"``, ``"damping"`` or None (undecided): decided when the total
+        difference exceeds ``min_delta_chi2`` and at least ``min_agreement`` of the segments agree."""
+        if self.n_segments < 2 or not math.isfinite(self.delta_chi2):
+            return None
+        share_f = self.segments_favouring_friction / self.n_segments
+        if self.delta_chi2 >= min_delta_chi2 and share_f >= min_agreement:
+            return "coulomb_friction"
+        if self.delta_chi2 <= -min_delta_chi2 and 1.0 - share_f >= min_agreement:
+            return "damping"
+        return None
+
+
+def compare_drag_hypotheses(segments, a_nominal_per_s: float, fit_gravity: bool = True) -> DragHypotheses | None:
+    """Fit the free flights twice, damping only (``b = 0``) and friction only (``a = a_nominal``).
+
+    For flights too few or too short to separate ``a`` and ``b`` jointly (their regressors are
+    nearly collinear over a narrow speed range, so the joint fit's standard errors are large),
+    the two one-parameter hypotheses can still be told apart: a viscous change scales the
+    deceleration with the speed, a dry torque offsets it.  Same regression as
+    :func:`identify_free_flight` (gravity terms free in both); the residual difference is
+    measured in units of the full fit's residual variance, per segment and in total.  Checked in
+    ``tests/analysis/test_identify.py`` on synthetic flights (friction only, damping only,
+    neither).  Returns None with fewer than two segments.
+    """
+    mats, samples, _ = _free_flight_normal_equations(segments, fit_gravity)
+    if len(mats) < 2:
+        return None
+    n_glob = 4 if fit_gravity else 2
+    ata = sum(m[0] for m in mats)
+    atb = sum(m[1] for m in mats)
+
+    def solve(fixed: dict[int, float]) -> np.ndarray:
+        free = [i for i in range(n_glob) if i not in fixed]
+        p = np.zeros(n_glob)
+        for i, v in fixed.items():
+            p[i] = v
+        rhs = atb[free] - ata[np.ix_(free, list(fixed))] @ np.array(list(fixed.values()), dtype=float)
+        p[free] = np.linalg.solve(ata[np.ix_(free, free)], rhs)
+        return p
+
+    def rss(p: np.ndarray, m) -> float:
+        return float(m[2] - 2.0 * p @ m[1] + p @ m[0] @ p)
+
+    try:
+        full = np.linalg.solve(ata, atb)
+        p_d = solve({1: 0.0})
+        p_f = solve({0: float(a_nominal_per_s)})
+    except np.linalg.LinAlgError:
+        return None
+    dof = max(samples - n_glob - 2 * len(mats), 1)
+    sigma2 = sum(rss(full, m) for m in mats) / dof
+    if not sigma2 > 0.0:
+        return None
+    diff = np.array([rss(p_d, m) - rss(p_f, m) for m in mats])
+    return DragHypotheses(float(p_d[0]), float(p_f[1]), float(diff.sum() / sigma2), int(np.count_nonzero(diff > 0)),
+                          len(mats))
