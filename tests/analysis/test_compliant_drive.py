@@ -22,16 +22,21 @@ import pytest
 from gear_rattle_analysis import identify
 from gear_rattle_analysis.compliant_drive import (
     DriveCompliance,
-    boundary_ensemble_factors,
     boundary_from_baseline,
     identify_drive_compliance,
-    perturbed_profile,
     predict_run_compliant,
     predict_run_compliant_ensemble,
     simulate_compliant,
 )
 from gear_rattle_analysis.params import RigConfig
-from gear_rattle_analysis.predict import RunModelInputs, build_model_spec, predict_run
+from gear_rattle_analysis.predict import (
+    RunModelInputs,
+    boundary_ensemble_factors,
+    build_model_spec,
+    mean_over_boundary_uncertainty,
+    perturbed_profile,
+    predict_run,
+)
 from gear_rattle_analysis.solver import FourierSeries, ModelSpec, simulate
 
 TWO_PI = 2 * math.pi
@@ -205,3 +210,14 @@ def test_the_ensemble_prediction_is_the_mean_of_its_members():
     # no uncertainty, or no profile: the plain prediction
     same = predict_run_compliant_ensemble(inp, drive, n_steady_periods=8, relative_sigma=0.0)
     assert same.mean_amplitude_rad == nominal.mean_amplitude_rad
+
+
+
+def test_the_one_dof_extension_is_averaged_the_same_way():
+    p = _polar_profile([18, 36], [8e-5, 6e-5], [0.3, -1.1])
+    _cfg, inp = _inputs(eps=0.43, profile=p)
+    ens = mean_over_boundary_uncertainty(lambda i: predict_run(i, n_steady_periods=8), inp, n_pairs=1, seed=2)
+    members = [predict_run(inp, n_steady_periods=8).mean_amplitude_rad] + [
+        predict_run(replace(inp, tooth_profile=perturbed_profile(p, f)), n_steady_periods=8).mean_amplitude_rad
+        for f in boundary_ensemble_factors(p.cos.size, 1, seed=2)]
+    assert abs(ens.mean_amplitude_rad - np.mean(members)) < 1e-15

@@ -127,3 +127,18 @@ def test_few_free_flights_still_tell_dry_from_viscous_drag(a, b, expected):
     if expected == "damping":
         assert h.a_damping_only_per_s == pytest.approx(a, rel=0.1)
     assert identify.compare_drag_hypotheses(segs[:1], 2.7) is None
+
+
+def test_a_short_flank_contact_hidden_by_the_smoothing_splits_the_flight():
+    # a flight across the backlash with a 2 ms re-mesh bounce on the drive flank in the middle: the
+    # 12-sample average stays clear of the flank, the raw relative angle does not
+    t = np.arange(600) * 1e-3
+    raw = 0.015 + 0.012 * np.sin(np.pi * t / 0.6)  # clear of both flanks (0 and 0.03)
+    raw[298:300] = 0.0  # the bounce
+    smooth = np.convolve(raw, np.ones(12) / 12, mode="same")
+    margin = 0.0015
+    assert smooth[290:310].min() > margin  # the average hides it
+    one = identify.free_flight_segments(t, smooth, 0.03, margin)
+    two = identify.free_flight_segments(t, smooth, 0.03, margin, raw_excursion_rad=raw)
+    assert len(one) == 1
+    assert len(two) == 2 and all(b <= 298 - 10 or a >= 300 + 10 for a, b in two)

@@ -60,20 +60,10 @@ __all__ = [
     "boundary_from_baseline",
     "simulate_compliant",
     "CompliantResult",
-    "BOUNDARY_RELATIVE_UNCERTAINTY",
-    "BOUNDARY_ENSEMBLE_PAIRS",
-    "boundary_ensemble_factors",
-    "perturbed_profile",
     "predict_run_compliant_ensemble",
 ]
 
 TWO_PI = 2.0 * math.pi
-
-# The identified boundary's uncertainty (see predict_run_compliant_ensemble): per harmonic, a complex
-# relative error of this RMS.  Measured on the simulated rig, identified G against the true profile
-# (power-weighted relative error, seeds 100-107): 0.17-0.26, median 0.20.
-BOUNDARY_RELATIVE_UNCERTAINTY = 0.2
-BOUNDARY_ENSEMBLE_PAIRS = 4  # antithetic pairs (1 + d, 1 - d) besides the identified boundary itself
 
 
 @dataclass(frozen=True)
@@ -344,67 +334,13 @@ def predict_run_compliant(inp, drive: DriveCompliance, n_steady_periods: int = 4
     return RunPrediction(mean, se, periods, t, dte_rad, 0)
 
 
-def boundary_ensemble_factors(n_harmonics: int, n_pairs: int = BOUNDARY_ENSEMBLE_PAIRS,
-                              relative_sigma: float = BOUNDARY_RELATIVE_UNCERTAINTY, seed: int = 0) -> np.ndarray:
-    """Complex per-harmonic factors ``1 +- d_j`` of the boundary ensemble, shape ``(2 n_pairs, n_harmonics)``.
-
-    ``d_j`` is circular complex Gaussian with RMS ``relative_sigma`` (real and imaginary parts each
-    ``relative_sigma / sqrt(2)``), drawn from ``seed``; the pairs are antithetic, so the ensemble's
-    first-order (linear) response to the perturbation cancels exactly and only the curvature of the
-    amplitude over the boundary - what makes one identified boundary a biased predictor - is left.
-    The same seed gives every run the same factors: the members are alternative boundaries of the
-    one gear pair, applied consistently to all runs.
-    """
-    if n_pairs < 0 or not (math.isfinite(relative_sigma) and relative_sigma >= 0.0):
-        raise ValueError(f"boundary ensemble: n_pairs {n_pairs!r}, relative_sigma {relative_sigma!r}")
-    rng = np.random.default_rng(seed)
-    d = relative_sigma * (rng.standard_normal((n_pairs, n_harmonics))
-                          + 1j * rng.standard_normal((n_pairs, n_harmonics))) / math.sqrt(2.0)
-    return np.concatenate([1.0 + d, 1.0 - d])
-
-
-def perturbed_profile(profile, factor: np.ndarray):
-    """The profile with each harmonic's complex amplitude ``c - i s`` multiplied by ``factor``."""
-    import dataclasses
-
-    z = (np.asarray(profile.cos) - 1j * np.asarray(profile.sin)) * np.asarray(factor)
-    return dataclasses.replace(profile, cos=z.real.copy(), sin=(-z.imag).copy(),
-                               rms_rad=math.sqrt(0.5 * float(np.sum(np.abs(z) ** 2))))
-
 
 def predict_run_compliant_ensemble(inp, drive: DriveCompliance, n_steady_periods: int = 40,
-                                   n_pairs: int = BOUNDARY_ENSEMBLE_PAIRS,
-                                   relative_sigma: float = BOUNDARY_RELATIVE_UNCERTAINTY, seed: int = 0):
-    """The compliant-drive prediction averaged over the identified boundary's uncertainty.
+                                   n_pairs: int | None = None, relative_sigma: float | None = None, seed: int = 0):
+    """:func:`predict_run_compliant` averaged over the identified boundary's uncertainty
+    (:func:`gear_rattle_analysis.predict.mean_over_boundary_uncertainty`, which says why and what
+    it gained)."""
+    from .predict import mean_over_boundary_uncertainty
 
-    Why: in the rattle regime near and above the onset, the mean amplitude is a steep and
-    irregular function of the contact boundary (chaotic and coexisting motions).  The boundary
-    identified from the baselines carries an error no longer run removes (encoder quantisation of
-    sub-count harmonics, the linear contact and drive corrections of :func:`boundary_from_baseline`):
-    on the simulated rig 0.17-0.26 of its power-weighted RMS against the true profile (seeds
-    100-107, median 0.20, hence :data:`BOUNDARY_RELATIVE_UNCERTAINTY`).  One simulation with that
-    boundary is then one draw of an irregular function; the mean over boundaries within the
-    uncertainty is its expectation, the prediction of least expected squared error.  Measured on
-    seeds 100-107 (held-out gain): one boundary median 0.527, min 0.142; this ensemble (4 pairs,
-    0.2) median 0.575, min 0.317; with 0.1 median 0.56, min 0.24 (docs/discrepancy.md).
-
-    Returns the identified boundary's :class:`~gear_rattle_analysis.predict.RunPrediction`
-    (trajectory and per-period amplitudes: that member) with ``mean_amplitude_rad`` the mean over
-    it and the ``2 n_pairs`` perturbed members, and ``standard_error_rad`` its own combined with
-    the ensemble's (standard deviation over the members / sqrt(members)).
-    """
-    import dataclasses
-
-    nominal = predict_run_compliant(inp, drive, n_steady_periods=n_steady_periods)
-    profile = inp.tooth_profile
-    if profile is None or n_pairs == 0 or relative_sigma == 0.0:
-        return nominal
-    factors = boundary_ensemble_factors(len(profile.cos), n_pairs, relative_sigma, seed)
-    means = [nominal.mean_amplitude_rad]
-    for f in factors:
-        member = dataclasses.replace(inp, tooth_profile=perturbed_profile(profile, f))
-        means.append(predict_run_compliant(member, drive, n_steady_periods=n_steady_periods).mean_amplitude_rad)
-    m = np.asarray(means, dtype=float)
-    spread = float(np.std(m, ddof=1) / math.sqrt(m.size)) if m.size > 1 else 0.0
-    return dataclasses.replace(nominal, mean_amplitude_rad=float(np.mean(m)),
-                               standard_error_rad=math.hypot(nominal.standard_error_rad, spread))
+    return mean_over_boundary_uncertainty(
+        lambda i: predict_run_compliant(i, drive, n_steady_periods=n_steady_periods), inp, n_pairs, relative_sigma, seed)

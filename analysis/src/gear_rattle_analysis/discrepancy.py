@@ -48,7 +48,16 @@ import numpy as np
 
 from . import dte, identify
 from .params import GearRig, ModelChoices
-from .predict import DriveMotion, RunModelInputs, gravity_angle_offset, predict_mean_fast, predict_run
+from .predict import (
+    BOUNDARY_ENSEMBLE_PAIRS,
+    BOUNDARY_RELATIVE_UNCERTAINTY,
+    DriveMotion,
+    RunModelInputs,
+    gravity_angle_offset,
+    mean_over_boundary_uncertainty,
+    predict_mean_fast,
+    predict_run,
+)
 
 __all__ = [
     "CANDIDATES",
@@ -141,7 +150,7 @@ def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
     idx = np.nonzero(t >= run.forcing_start_s)[0]
     if idx.size:
         i0 = idx[0]
-        segs = identify.free_flight_segments(t[i0:], exc[i0:], rig.backlash_rad, margin)
+        segs = identify.free_flight_segments(t[i0:], exc[i0:], rig.backlash_rad, margin, raw_excursion_rad=-x[i0:])
         # gravity regressors need the driven angle on a zero common to all runs: the eccentricity
         # sinusoid's phase registers the drive angle, the flank level the relative angle
         reg = fit.phase_rad + fit.offset_rad
@@ -720,11 +729,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
         cand_t.evidence += (f"; the static transmission error behind it (the contact boundary, the mesh's dynamic "
                             f"deflection removed): RMS {boundary_rms:.2e} rad")
         if use_compliant:
-            from .compliant_drive import (
-                BOUNDARY_ENSEMBLE_PAIRS,
-                BOUNDARY_RELATIVE_UNCERTAINTY,
-                predict_run_compliant_ensemble,
-            )
+            from .compliant_drive import predict_run_compliant_ensemble
 
             dc = next(iter(compliance.values()))
             cand_t.parameters.update({
@@ -762,11 +767,15 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
                 "profile_scale": beta_all,
                 "profile_scale_per_fold": [beta_fold[0], beta_fold[1]],
                 "contact_correction": f"inverse of the model's contact (k {contact_k:g} N m/rad, c_c {choices.contact_damping_nms_per_rad:g} N m s/rad)",
+                "boundary_ensemble_members": 1 + 2 * BOUNDARY_ENSEMBLE_PAIRS,
+                "boundary_relative_uncertainty": BOUNDARY_RELATIVE_UNCERTAINTY,
             })
             cand_t.evidence += (f"; extension: {source} as the contact boundary, corrected for the "
                                 "model's contact deflection, scaled by " + ", ".join(
                                     f"{beta_fold[f]:g} (fold {f})" for f in (0, 1)) + " fitted on the other fold"
-                                " (the drive's response to the mesh could not be identified from the baselines)")
+                                " (the drive's response to the mesh could not be identified from the baselines); each "
+                                f"run predicted as the mean over that boundary and {2 * BOUNDARY_ENSEMBLE_PAIRS} within "
+                                f"its uncertainty ({100 * BOUNDARY_RELATIVE_UNCERTAINTY:.0f} % per harmonic)")
         # the paper's Eq. 67 as the alternative (one parameter, S = 0: with a handful of informative runs
         # per fold a two-parameter (S, V) grid over-fitted)
         v_grid = [(0.0, -v_ * v_scale) for v_ in (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)]
@@ -779,7 +788,14 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
             return with_profile(a, beta_fold[f])
         return _inputs(a, rig, choices)
 
-    profile_pred = compliant_pred if compliant_pred is not None else predict_all("candidate tooth errors", tooth_inputs)
+    if compliant_pred is not None:
+        profile_pred = compliant_pred
+    else:  # the 1-DOF extension, likewise averaged over the boundary's uncertainty
+        profile_pred = {}
+        for i, a in enumerate(analyses):
+            profile_pred[a.run.id] = mean_over_boundary_uncertainty(
+                lambda inp: predict_run(inp, n_steady_periods=n_steady_periods), tooth_inputs(a, folds[a.run.id]))
+            tick("candidate tooth errors", i + 1, total)
     cand_t.predictions = profile_pred
     candidates["tooth_errors"] = cand_t
     if sv_fold:

@@ -370,6 +370,7 @@ def free_flight_segments(
     contact_margin_rad: float,
     trim_samples: int = 10,
     min_samples: int = 20,
+    raw_excursion_rad: np.ndarray | None = None,
 ) -> list[tuple[int, int]]:
     """Index ranges ``[i0, i1)`` where the gears are clearly apart (free flight).
 
@@ -379,9 +380,16 @@ def free_flight_segments(
     long (20: a flight across a small backlash at a higher rotation rate lasts only ~50 samples
     at 1 kHz; 40 discarded every flight of a 0.02 rad, 1.5 Hz rig, leaving damping and friction
     to the weaker amplitude fit).
+
+    ``raw_excursion_rad`` (the unsmoothed ``-x``), when given, must be clear of both flanks too: a
+    stiff contact's re-mesh bounce lasts 1-2 ms, which the moving average hides (on a rig with a
+    312 Hz contact mode 20 % of the flights so found touched a flank and biased the free-flight fit).
     """
     e = np.asarray(excursion_rad, dtype=float)
     mask = (e > contact_margin_rad) & (e < backlash_rad - contact_margin_rad)
+    if raw_excursion_rad is not None:
+        r = np.asarray(raw_excursion_rad, dtype=float)
+        mask &= (r > contact_margin_rad) & (r < backlash_rad - contact_margin_rad)
     if not mask.any():
         return []
     edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))

@@ -39,6 +39,11 @@ __all__ = [
     "predict_mean_fast",
     "predict_amplitude",
     "fourier_from_samples",
+    "BOUNDARY_RELATIVE_UNCERTAINTY",
+    "BOUNDARY_ENSEMBLE_PAIRS",
+    "boundary_ensemble_factors",
+    "perturbed_profile",
+    "mean_over_boundary_uncertainty",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -331,3 +336,78 @@ def predict_amplitude(
 def with_updates(inp: RunModelInputs, **changes) -> RunModelInputs:
     """``dataclasses.replace`` for :class:`RunModelInputs` (kept for readability at call sites)."""
     return replace(inp, **changes)
+
+
+# The identified boundary's uncertainty (mean_over_boundary_uncertainty): per harmonic, a complex
+# relative error of this RMS.  Measured on the simulated rig, identified G against the true profile
+# (power-weighted relative error, seeds 100-107): 0.17-0.26, median 0.20.
+BOUNDARY_RELATIVE_UNCERTAINTY = 0.2
+BOUNDARY_ENSEMBLE_PAIRS = 4  # antithetic pairs (1 + d, 1 - d) besides the identified boundary itself
+
+def boundary_ensemble_factors(n_harmonics: int, n_pairs: int = BOUNDARY_ENSEMBLE_PAIRS,
+                              relative_sigma: float = BOUNDARY_RELATIVE_UNCERTAINTY, seed: int = 0) -> np.ndarray:
+    """Complex per-harmonic factors ``1 +- d_j`` of the boundary ensemble, shape ``(2 n_pairs, n_harmonics)``.
+
+    ``d_j`` is circular complex Gaussian with RMS ``relative_sigma`` (real and imaginary parts each
+    ``relative_sigma / sqrt(2)``), drawn from ``seed``; the pairs are antithetic, so the ensemble's
+    first-order (linear) response to the perturbation cancels exactly and only the curvature of the
+    amplitude over the boundary - what makes one identified boundary a biased predictor - is left.
+    The same seed gives every run the same factors: the members are alternative boundaries of the
+    one gear pair, applied consistently to all runs.
+    """
+    if n_pairs < 0 or not (math.isfinite(relative_sigma) and relative_sigma >= 0.0):
+        raise ValueError(f"boundary ensemble: n_pairs {n_pairs!r}, relative_sigma {relative_sigma!r}")
+    rng = np.random.default_rng(seed)
+    d = relative_sigma * (rng.standard_normal((n_pairs, n_harmonics))
+                          + 1j * rng.standard_normal((n_pairs, n_harmonics))) / math.sqrt(2.0)
+    return np.concatenate([1.0 + d, 1.0 - d])
+
+
+def perturbed_profile(profile, factor: np.ndarray):
+    """The profile with each harmonic's complex amplitude ``c - i s`` multiplied by ``factor``."""
+    z = (np.asarray(profile.cos) - 1j * np.asarray(profile.sin)) * np.asarray(factor)
+    return replace(profile, cos=z.real.copy(), sin=(-z.imag).copy(),
+                   rms_rad=math.sqrt(0.5 * float(np.sum(np.abs(z) ** 2))))
+
+
+def mean_over_boundary_uncertainty(predict: Callable[[RunModelInputs], RunPrediction], inp: RunModelInputs,
+                                   n_pairs: int | None = None, relative_sigma: float | None = None,
+                                   seed: int = 0) -> RunPrediction:
+    """A prediction averaged over the uncertainty of the run's contact boundary (``inp.tooth_profile``).
+
+    ``predict`` is the model (the compliant-drive extension's, or :func:`predict_run` for the 1-DOF
+    one); defaults: :data:`BOUNDARY_ENSEMBLE_PAIRS`, :data:`BOUNDARY_RELATIVE_UNCERTAINTY`.
+
+    Why: in the rattle regime near and above the onset, the mean amplitude is a steep and
+    irregular function of the contact boundary (chaotic and coexisting motions).  The boundary
+    identified from the baselines carries an error no longer run removes (encoder quantisation of
+    sub-count harmonics, the linear contact and drive corrections of
+    :func:`gear_rattle_analysis.compliant_drive.boundary_from_baseline`):
+    on the simulated rig 0.17-0.26 of its power-weighted RMS against the true profile (seeds
+    100-107, median 0.20, hence :data:`BOUNDARY_RELATIVE_UNCERTAINTY`).  One simulation with that
+    boundary is then one draw of an irregular function; the mean over boundaries within the
+    uncertainty is its expectation, the prediction of least expected squared error.  Measured on
+    seeds 100-107 (held-out gain): one boundary median 0.527, min 0.142; this ensemble (4 pairs,
+    0.2) median 0.585, min 0.345; with 0.1 (8 random members) median 0.56, min 0.24; in the 1-DOF
+    extension on a foreign simulator with an ideal drive (benchmarks/foreign_rig.py) two sets
+    went from -0.08 to -0.03 and 0.14 to 0.21 (docs/discrepancy.md).
+
+    Returns the identified boundary's :class:`RunPrediction`
+    (trajectory and per-period amplitudes: that member) with ``mean_amplitude_rad`` the mean over
+    it and the ``2 n_pairs`` perturbed members, and ``standard_error_rad`` its own combined with
+    the ensemble's (standard deviation over the members / sqrt(members)).
+    """
+    n_pairs = BOUNDARY_ENSEMBLE_PAIRS if n_pairs is None else int(n_pairs)
+    relative_sigma = BOUNDARY_RELATIVE_UNCERTAINTY if relative_sigma is None else float(relative_sigma)
+    nominal = predict(inp)
+    profile = inp.tooth_profile
+    if profile is None or n_pairs == 0 or relative_sigma == 0.0:
+        return nominal
+    factors = boundary_ensemble_factors(len(profile.cos), n_pairs, relative_sigma, seed)
+    means = [nominal.mean_amplitude_rad]
+    for f in factors:
+        means.append(predict(replace(inp, tooth_profile=perturbed_profile(profile, f))).mean_amplitude_rad)
+    m = np.asarray(means, dtype=float)
+    spread = float(np.std(m, ddof=1) / math.sqrt(m.size)) if m.size > 1 else 0.0
+    return replace(nominal, mean_amplitude_rad=float(np.mean(m)),
+                   standard_error_rad=math.hypot(nominal.standard_error_rad, spread))
