@@ -491,6 +491,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
     def ff_usable(ff) -> bool:
         return ff is not None and ff.n_segments >= 8 and ff.a_sigma < 0.02 * a_nom
 
+    fit_bounds: dict = {}  # (id(training list), make) -> "lower" / "upper" when the amplitudes only bound the value
+
     def amplitude_fit(make: Callable[[RunAnalysis, float], RunModelInputs], train: list[RunAnalysis],
                       lo: float, hi: float, nominal: float) -> float:
         """1-D coarse-to-fine search of the training error; ties go to the value nearest nominal."""
@@ -500,13 +502,21 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
             return float(np.sqrt(np.mean(np.square(e)))) if e else float("inf")
 
         grid = np.linspace(lo, hi, 13)
-        for _ in range(2):
+        bound = None
+        for it in range(2):
             errs = np.array([err(v) for v in grid])
             best = errs.min()
             near = grid[errs <= best * 1.02 + 1e-7]
             v0 = float(near[np.argmin(np.abs(near - nominal))])
+            if it == 0 and v0 != nominal:
+                # the error as flat as at the best all the way to the range's end away from nominal:
+                # the data bound the parameter (e.g. every training run suppressed) but do not fix it
+                far = float(hi if v0 > nominal else lo)
+                if float(errs[np.argmin(np.abs(grid - far))]) <= best * 1.02 + 1e-7 and abs(far - v0) > 0:
+                    bound = "lower" if v0 > nominal else "upper"
             step = grid[1] - grid[0]
             grid = np.linspace(max(lo, v0 - step), min(hi, v0 + step), 9)
+        fit_bounds[id(train), make] = bound
         return v0
 
     def damped(a: RunAnalysis, c_nms: float) -> RunModelInputs:
@@ -540,6 +550,19 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
                 f"against {c_nom:.5f} in the rig file (ratio {c_all / c_nom:.3f})")
         ev_f = (f"no usable free flight ({n_seg} segments); friction fitted to the amplitudes: {t_all:.2e} N m "
                 f"(viscous drag at the gross speed {drag * inertia:.2e} N m)")
+        for what, key, unit_v in (("damping", (id(analyses), damped), f"{c_all:.5f} N m s/rad"),
+                                  ("friction", (id(analyses), rubbed), f"{t_all:.2e} N m")):
+            b_ = fit_bounds.get(key)
+            if b_ is not None:
+                text = (f" - a {b_} bound, not a measurement: the amplitudes fit equally well "
+                        f"{'above' if b_ == 'lower' else 'below'} it up to the end of the searched range")
+                if what == "damping":
+                    ev_d += text
+                else:
+                    ev_f += text
+                notes.append(f"the {what} fitted to the amplitudes ({unit_v}) is a {b_} bound: the amplitudes fit "
+                             f"equally well {'above' if b_ == 'lower' else 'below'} it (e.g. when the effect suppresses "
+                             "the rattle of every run)")
         c_sigma = t_sigma = float("nan")
 
     # Too few flights to separate a and b jointly can still say which one drag explains them
@@ -596,12 +619,18 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
     cand = CandidateResult("damping", {
         "damping_nms_per_rad": c_all,
         "damping_sigma_nms_per_rad": c_sigma,
+        "damping_amplitude_fit_bound": (fit_bounds.get((id(analyses), damped))
+                                        if not ff_usable(ff_all) and drag_pref != "damping" else None),
         "rig_file_damping_nms_per_rad": c_nom,
         "delta": c_all / (inertia * omega),
     }, sig_d, ev_d)
     cand.predictions = predict_all("candidate damping", lambda a, f: damped(a, c_fold[f]))
     candidates["damping"] = cand
-    cand_f = CandidateResult("coulomb_friction", {"friction_torque_nm": t_all, "friction_sigma_nm": t_sigma},
+    cand_f = CandidateResult("coulomb_friction", {"friction_torque_nm": t_all, "friction_sigma_nm": t_sigma,
+                                                 "friction_amplitude_fit_bound": (
+                                                     fit_bounds.get((id(analyses), rubbed))
+                                                     if not ff_usable(ff_all) and drag_pref != "coulomb_friction"
+                                                     else None)},
                              sig_f, ev_f)
     cand_f.predictions = predict_all("candidate friction", lambda a, f: rubbed(a, t_fold[f]))
     candidates["coulomb_friction"] = cand_f
