@@ -142,3 +142,40 @@ def test_a_short_flank_contact_hidden_by_the_smoothing_splits_the_flight():
     two = identify.free_flight_segments(t, smooth, 0.03, margin, raw_excursion_rad=raw)
     assert len(one) == 1
     assert len(two) == 2 and all(b <= 298 - 10 or a >= 300 + 10 for a, b in two)
+
+
+@pytest.mark.parametrize("k_true", [259.3, 2000.0])
+def test_the_contact_stiffness_is_measured_in_forced_contact(k_true):
+    # steady forced motion in permanent contact through a linear contact k + i w c_c, quantised
+    inertia, c, cc, omega_hz, eps = 2.593e-3, 0.007, 0.185, 1.0, 0.35
+    w = TWO_PI * omega_hz
+    rng = np.random.default_rng(3)
+    windows = []
+    for phase in (0.3, 1.9, 3.5):
+        t = np.arange(0.0, 12.0, 1e-3)
+        e = eps * np.exp(1j * phase)
+        d = -inertia * w * w + 1j * w * c
+        x_ph = d * e / (k_true + 1j * w * cc + d)
+        th1 = w * t + (e * np.exp(1j * w * t)).real
+        x = 1e-4 + (x_ph * np.exp(1j * w * t)).real + rng.normal(0.0, 4e-5, t.size)
+        windows.append((t, np.floor(th1 / RES) * RES, np.round(x / RES * 4) * RES / 4))
+    fit = identify.contact_stiffness_from_forced_contact(windows, omega_hz, inertia, c)
+    assert fit is not None and fit.n_runs == 3
+    print(f"k {k_true}: measured {fit.stiffness_nm_per_rad}, compliance {fit.compliance_rad_per_nm:.3e} "
+          f"+- {fit.compliance_sigma_rad_per_nm:.1e}")
+    assert fit.stiffness_nm_per_rad == pytest.approx(k_true, rel=0.05)
+
+
+def test_a_stiff_contact_gives_a_lower_bound():
+    inertia, c, omega_hz = 2.593e-3, 0.007, 1.0
+    w = TWO_PI * omega_hz
+    rng = np.random.default_rng(4)
+    windows = []
+    for phase in (0.3, 1.9):
+        t = np.arange(0.0, 12.0, 1e-3)
+        th1 = w * t + 0.35 * np.cos(w * t + phase)
+        windows.append((t, th1, rng.normal(0.0, 1e-4, t.size)))  # no measurable deflection
+    fit = identify.contact_stiffness_from_forced_contact(windows, omega_hz, inertia, c)
+    assert fit is not None and fit.stiffness_nm_per_rad is None
+    assert fit.stiffness_lower_bound_nm_per_rad > 1e4  # 3 sigma of a 1e-4 rad noise over 24,000 samples
+    assert identify.contact_stiffness_from_forced_contact([], omega_hz, inertia, c) is None

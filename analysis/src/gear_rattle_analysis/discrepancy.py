@@ -193,6 +193,7 @@ class DiscrepancyResult:
     folds: dict  # run id -> fold index
     free_flight: identify.FreeFlightFit | None
     notes: list[str]
+    contact: identify.ContactStiffnessFit | None = None
 
     @property
     def extended(self) -> dict:
@@ -255,11 +256,29 @@ class DiscrepancyResult:
             "measurement_noise_rms_rad": _finite(float(np.sqrt(np.mean(np.square(noise)))) if noise else float("nan")),
             "validation": "2-fold cross-validation over runs; every run is held out once",
             "notes": self.notes,
+            "contact_stiffness": self._contact_json(),
             "runs": runs,
         }
 
+    def _contact_json(self) -> dict:
+        """The model's contact: measured in the forced runs that stayed in contact, or assumed."""
+        c = self.contact
+        out = {"used_nm_per_rad": self.choices.contact_stiffness_nm_per_rad,
+               "contact_damping_used_nms_per_rad": self.choices.contact_damping_nms_per_rad,
+               "source": "assumed (the seed's value; no forced run stayed in contact)" if c is None else
+               ("measured in forced runs in permanent contact" if c.stiffness_nm_per_rad is not None else
+                "lower bound from forced runs in permanent contact (the deflection is below 3 standard errors)")}
+        if c is not None:
+            out.update({"compliance_rad_per_nm": c.compliance_rad_per_nm,
+                        "compliance_sigma_rad_per_nm": c.compliance_sigma_rad_per_nm,
+                        "measured_nm_per_rad": _finite(c.stiffness_nm_per_rad) if c.stiffness_nm_per_rad else None,
+                        "lower_bound_nm_per_rad": c.stiffness_lower_bound_nm_per_rad,
+                        "n_runs": c.n_runs})
+        return out
+
 
 MIN_GAIN = 0.2
+FREE_FLIGHT_FRICTION_FLOOR = 0.02  # dry deceleration detection floor, share of the viscous drag (see sig_f)
 TOOTH_PROFILE_SCALES = (0.5, 0.75, 1.0)  # beta grid of the tooth-error extension (see _analyse_runs)
 # the runs' baseline STE profiles are pooled (identify.pooled_tooth_error_profile) when each run's own
 # profile correlates with the pooled one at least this well (median over runs; identify.profile_correlation)
@@ -361,8 +380,13 @@ def analyse_runs(
     choices: ModelChoices | None = None,
     n_steady_periods: int = 30,
     progress: Callable[[str, int, int], None] | None = None,
+    identify_contact: bool = True,
 ) -> DiscrepancyResult:
     """Steps 1-6 on a set of measured runs.  ``progress(stage, done, total)`` is called as work proceeds.
+
+    ``identify_contact``: measure the contact stiffness in the forced runs that stay in contact
+    (:func:`_contact_stiffness`) and use it in place of ``choices``' (with the contact damping scaled
+    to the same damping ratio); ``choices`` is used as given when False or when no two runs qualify.
 
     BLAS runs single-threaded inside (threadpoolctl): the matrices here are small, and a
     multi-threaded BLAS on a loaded 2-core machine was measured 30x slower on them.
@@ -370,7 +394,7 @@ def analyse_runs(
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
-        return _analyse_runs(runs, rig, choices, n_steady_periods, progress)
+        return _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_contact)
 
 
 @dataclass
@@ -442,7 +466,41 @@ def _baseline_profiles(analyses: list[RunAnalysis], rig: GearRig) -> _BaselinePr
     return _BaselineProfiles(rel, drv, s_rel, s_drv, sig_arr, corr_arr, pooled, comp_pooled if pooled else comp_single)
 
 
-def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> DiscrepancyResult:
+CONTACT_RUN_MAX_AMPLITUDE = 0.02  # share of the backlash: a forced run in permanent contact for the stiffness
+
+
+def _contact_stiffness(analyses: list[RunAnalysis], rig: GearRig) -> identify.ContactStiffnessFit | None:
+    """``identify.contact_stiffness_from_forced_contact`` over the forced runs that stayed in contact.
+
+    A run qualifies when every steady forced period's disconnection amplitude is under
+    ``CONTACT_RUN_MAX_AMPLITUDE`` of the backlash (at least 4 periods); its window is the steady
+    forced part, the run's own baseline STE profile removed from the DTE.  Runs at the median
+    rotation rate only.  Measured (session 5): the simulated rig 259.0 N m/rad (true 259.3) and
+    244 with tooth errors; the foreign rig 1.18e4 (true 1e4), 257 (true 259.3), and 1.0-3.0e3 with
+    its tooth errors (micro-separations under the amplitude threshold: still nearer the truth than
+    the assumed 259).  None with fewer than 2 such runs.
+    """
+    if not analyses:
+        return None
+    omega = float(np.median([a.run.rotation_hz for a in analyses]))
+    windows = []
+    for a in analyses:
+        if abs(a.run.rotation_hz - omega) > 1e-6:
+            continue
+        amps = np.array([p.amplitude_rad for p in a.periods[dte.DEFAULT_TRANSIENT_PERIODS:]])
+        if amps.size < 4 or not np.all(np.isfinite(amps)) or amps.max() >= CONTACT_RUN_MAX_AMPLITUDE * rig.backlash_rad:
+            continue
+        t = a.run.time_s
+        sel = (t >= a.run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / a.run.rotation_hz) & (t <= a.run.end_s)
+        th1 = a.run.drive_angle_rad[sel]
+        windows.append((t[sel], th1, a.dte_rad[sel] - a.tooth(th1)))
+    if len(windows) < 2:
+        return None
+    return identify.contact_stiffness_from_forced_contact(windows, omega, rig.driven_inertia_kgm2,
+                                                          rig.damping_nms_per_rad)
+
+
+def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_contact=True) -> DiscrepancyResult:
     choices = choices or ModelChoices()
     notes: list[str] = []
     total = len(runs)
@@ -455,6 +513,16 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
     for i, r in enumerate(runs):
         analyses.append(analyse_run(r, rig))
         tick("identify", i + 1, total)
+    contact = _contact_stiffness(analyses, rig) if identify_contact else None
+    if contact is not None:
+        k_used = contact.stiffness_nm_per_rad or contact.stiffness_lower_bound_nm_per_rad
+        k0 = choices.contact_stiffness_nm_per_rad
+        # the same contact damping ratio (restitution) as the assumed contact: c_c scales with sqrt(k)
+        choices = replace(choices, contact_stiffness_nm_per_rad=k_used,
+                          contact_damping_nms_per_rad=choices.contact_damping_nms_per_rad * math.sqrt(k_used / k0))
+        notes.append(f"contact stiffness {'measured' if contact.stiffness_nm_per_rad else 'at least'} "
+                     f"{k_used:.4g} N m/rad in {contact.n_runs} forced runs that stayed in contact (the seed's "
+                     f"assumption: {k0:.4g}); the model and the boundary correction use it")
     folds = _folds(analyses)
     inertia = rig.driven_inertia_kgm2
     omega = float(np.median([a.run.rotation_hz for a in analyses]))
@@ -529,7 +597,9 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
     if ff_usable(ff_all):
         ratio = ff_all.a_per_s / a_nom
         sig_d = abs(ff_all.a_per_s - a_nom) > max(4 * ff_all.a_sigma, 0.05 * a_nom)
-        sig_f = ff_all.b_rad_per_s2 > max(4 * ff_all.b_sigma, 0.03 * drag)
+        # floor 2 % of the viscous drag at the gross speed: without friction the free-flight dry term
+        # stayed within 0.64 % of it (16 sets without friction on four rigs, two simulators; session 5)
+        sig_f = ff_all.b_rad_per_s2 > max(4 * ff_all.b_sigma, FREE_FLIGHT_FRICTION_FLOOR * drag)
         c_all, t_all = ff_all.a_per_s * inertia, max(ff_all.b_rad_per_s2, 0.0) * inertia
         ev_d = (f"free flight over {ff_all.n_segments} disconnections ({ff_all.n_samples} samples, driven speed "
                 f"{ff_all.speed_range_rad_per_s[0]:.2f}-{ff_all.speed_range_rad_per_s[1]:.2f} rad/s): "
@@ -582,6 +652,9 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
                     f"{hyp.n_segments} segments)")
             ev_d += text
             ev_f += text
+        if drag_pref is not None and hyp.delta_chi2 ** 2 < 81.0:
+            notes.append(f"the free flights' preference between damping and friction is weak (chi-square "
+                         f"{hyp.delta_chi2:+.1f}, {hyp.segments_favouring_friction} of {hyp.n_segments} segments for friction)")
         if drag_pref == "coulomb_friction":
             sig_d = False
             t_all = max(hyp.b_friction_only_rad_per_s2, 0.0) * inertia
@@ -893,4 +966,4 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress) -> Discrepancy
     else:
         cause, err_ext, gain = "none", err_base, 0.0
     return DiscrepancyResult(rig, choices, analyses, baseline, candidates, cause, err_base, err_ext, gain, folds,
-                             ff_all, notes)
+                             ff_all, notes, contact)

@@ -45,6 +45,8 @@ __all__ = [
     "drive_tracking",
     "FreeFlightFit",
     "DragHypotheses",
+    "ContactStiffnessFit",
+    "contact_stiffness_from_forced_contact",
     "compare_drag_hypotheses",
     "free_flight_segments",
     "identify_free_flight",
@@ -381,15 +383,19 @@ def free_flight_segments(
     at 1 kHz; 40 discarded every flight of a 0.02 rad, 1.5 Hz rig, leaving damping and friction
     to the weaker amplitude fit).
 
-    ``raw_excursion_rad`` (the unsmoothed ``-x``), when given, must be clear of both flanks too: a
+    ``raw_excursion_rad`` (the unsmoothed ``-x``), when given, must be clear of both flanks too (by
+    half the margin): a
     stiff contact's re-mesh bounce lasts 1-2 ms, which the moving average hides (on a rig with a
     312 Hz contact mode 20 % of the flights so found touched a flank and biased the free-flight fit).
     """
     e = np.asarray(excursion_rad, dtype=float)
     mask = (e > contact_margin_rad) & (e < backlash_rad - contact_margin_rad)
     if raw_excursion_rad is not None:
+        # half the margin: a contact reaches the flank, while encoder noise near the band's edge
+        # should not chop flights (with the full margin 10 % of the samples were lost, and with them
+        # the dry-friction estimate of a 16384-count rig moved by 1 sigma)
         r = np.asarray(raw_excursion_rad, dtype=float)
-        mask &= (r > contact_margin_rad) & (r < backlash_rad - contact_margin_rad)
+        mask &= (r > 0.5 * contact_margin_rad) & (r < backlash_rad - 0.5 * contact_margin_rad)
     if not mask.any():
         return []
     edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
@@ -520,9 +526,11 @@ class DragHypotheses:
     segments_favouring_friction: int
     n_segments: int
 
-    def preferred(self, min_delta_chi2: float = 9.0, min_agreement: float = 0.75) -> str | None:
+    def preferred(self, min_delta_chi2: float = 4.0, min_agreement: float = 0.6) -> str | None:
         """``"coulomb_friction"``, ``"damping"`` or None (undecided): decided when the total
-        difference exceeds ``min_delta_chi2`` and at least ``min_agreement`` of the segments agree."""
+        difference exceeds ``min_delta_chi2`` (2 sigma for one parameter) and at least
+        ``min_agreement`` of the segments agree.  Used only where the amplitudes cannot tell the
+        two apart at all, so a 2-sigma preference is better than the coin toss of equal scores."""
         if self.n_segments < 2 or not math.isfinite(self.delta_chi2):
             return None
         share_f = self.segments_favouring_friction / self.n_segments
@@ -577,3 +585,77 @@ def compare_drag_hypotheses(segments, a_nominal_per_s: float, fit_gravity: bool 
     diff = np.array([rss(p_d, m) - rss(p_f, m) for m in mats])
     return DragHypotheses(float(p_d[0]), float(p_f[1]), float(diff.sum() / sigma2), int(np.count_nonzero(diff > 0)),
                           len(mats))
+
+
+@dataclass(frozen=True)
+class ContactStiffnessFit:
+    """The mesh's compliance measured in forced runs that stay in contact.
+
+    ``compliance_rad_per_nm``: real part of ``X / T`` at the forcing frequency (contact deflection
+    per mesh torque); ``compliance_sigma_rad_per_nm`` its standard error; ``stiffness_nm_per_rad``
+    ``1 / compliance`` when the compliance is measured (> 3 sigma), else None with
+    ``stiffness_lower_bound_nm_per_rad`` ``1 / (compliance + 3 sigma)``.
+    """
+
+    compliance_rad_per_nm: float
+    compliance_sigma_rad_per_nm: float
+    stiffness_nm_per_rad: float | None
+    stiffness_lower_bound_nm_per_rad: float
+    n_runs: int
+    n_samples: int
+
+
+def _phasor(t: np.ndarray, y: np.ndarray, omega_rad_per_s: float) -> tuple[complex, float]:
+    """``Y`` with ``y ~ c0 + Re(Y e^{i w t})`` by least squares, and the residual RMS."""
+    design = np.column_stack([np.ones_like(t), np.cos(omega_rad_per_s * t), np.sin(omega_rad_per_s * t)])
+    coef = _least_squares(design, y)
+    resid = y - design @ coef
+    return complex(coef[1], -coef[2]), float(np.sqrt(np.mean(resid**2)))
+
+
+def contact_stiffness_from_forced_contact(
+    windows: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    rotation_hz: float,
+    driven_inertia_kgm2: float,
+    damping_nms_per_rad: float,
+) -> ContactStiffnessFit | None:
+    """The contact's stiffness from forced runs in permanent contact (no disconnection).
+
+    Each window is ``(time_s, drive_angle_rad, x_rad)`` of a run's steady forced part in contact,
+    ``x`` the dynamic transmission error (:func:`gear_rattle_analysis.dte.dynamic_transmission_error`,
+    0 on the positive flank, larger when the flank is pressed harder).  At the forcing frequency
+    ``w = 2 pi Omega`` the drive moves by the phasor ``E`` (drive encoder, gross rotation removed),
+    the driven gear by ``E - X``, so the mesh carries ``T = (-I w^2 + i w c)(E - X)`` and deflects by
+    ``X = T / (k + i w c_c)``; pooled over the windows by least squares, ``Re(X / T)`` is the
+    compliance ``1/k`` (``w c_c`` is 1e-3 of ``k`` here).  Everything the baseline's eccentricity
+    fit already holds (its sinusoid in theta1, gravity, the 1/rev torques at constant speed) is
+    removed in ``x``; what the forcing adds at ``w`` is the mesh torque of the forced motion.  The
+    signal is 1.7e-4 rad for the seed's 259 N m/rad and eps = 0.43 (about a count), 4e-6 rad for
+    1e4 N m/rad: a stiff contact gives a lower bound.  Checked in ``tests/analysis/test_identify.py``
+    on a synthetic linear contact and against the simulated rig's stiffness.
+    """
+    w = TWO_PI * rotation_hz
+    num = 0.0 + 0.0j
+    den = 0.0
+    var = 0.0
+    n_used = samples = 0
+    for t, th1, x in windows:
+        t = np.asarray(t, dtype=float)
+        if t.size < 200:
+            continue
+        u1 = np.asarray(th1, dtype=float) - w * t
+        e, _ = _phasor(t, u1, w)
+        xp, x_rms = _phasor(t, np.asarray(x, dtype=float), w)
+        torque = (-driven_inertia_kgm2 * w * w + 1j * w * damping_nms_per_rad) * (e - xp)
+        num += np.conj(torque) * xp
+        den += abs(torque) ** 2
+        var += abs(torque) ** 2 * x_rms**2 * 2.0 / t.size  # SE of X: rms sqrt(2/N) per component
+        n_used += 1
+        samples += t.size
+    if n_used == 0 or den <= 0.0:
+        return None
+    compliance = float((num / den).real)
+    sigma = float(math.sqrt(var) / den) / math.sqrt(2.0)  # the real part's share
+    stiff = 1.0 / compliance if compliance > 3.0 * sigma else None
+    lower = 1.0 / max(compliance + 3.0 * sigma, 1e-30)
+    return ContactStiffnessFit(compliance, sigma, stiff, lower, n_used, samples)
