@@ -648,13 +648,13 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             text = (f"; the {hyp.n_segments} free flights, fitted with one drag at a time: damping alone c/I = "
                     f"{hyp.a_damping_only_per_s:.4f} 1/s, or friction alone T_f = "
                     f"{hyp.b_friction_only_rad_per_s2 * inertia:.2e} N m with the rig file's damping; friction "
-                    f"fits them better by chi-square {hyp.delta_chi2:+.1f} ({hyp.segments_favouring_friction} of "
-                    f"{hyp.n_segments} segments)")
+                    f"fits them better by chi-square {hyp.delta_chi2:+.1f} (sign kept in {hyp.bootstrap_share():.0%} of "
+                    f"bootstrap resamples of the segments)")
             ev_d += text
             ev_f += text
-        if drag_pref is not None and hyp.delta_chi2 ** 2 < 81.0:
+        if drag_pref is not None and (hyp.delta_chi2 ** 2 < 81.0 or hyp.bootstrap_share() < 0.95):
             notes.append(f"the free flights' preference between damping and friction is weak (chi-square "
-                         f"{hyp.delta_chi2:+.1f}, {hyp.segments_favouring_friction} of {hyp.n_segments} segments for friction)")
+                         f"{hyp.delta_chi2:+.1f}, sign kept in {hyp.bootstrap_share():.0%} of bootstrap resamples)")
         if drag_pref == "coulomb_friction":
             sig_d = False
             t_all = max(hyp.b_friction_only_rad_per_s2, 0.0) * inertia
@@ -950,6 +950,22 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     direct = [c for c in candidates.values() if c.significant and c.direct]
     if eligible:
         best = max(eligible, key=lambda c: c.score)
+        drag_pair = {"damping", "coulomb_friction"}
+        if best.name in drag_pair:
+            other = candidates[(drag_pair - {best.name}).pop()]
+            if other in eligible and best.score - other.score < 0.05:
+                # both drags explain the held-out amplitudes about equally (e.g. a joint free-flight fit
+                # that split a damping change into a viscous and a spurious dry part): the free flights
+                # fitted with one drag at a time decide, when they prefer one (identify.compare_drag_hypotheses)
+                hyp_all = identify.compare_drag_hypotheses([fl for a in analyses for fl in a.flights], a_nom)
+                pref = hyp_all.preferred() if hyp_all is not None else None
+                if pref is not None:
+                    notes.append(f"damping and friction score within 0.05 ({candidates['damping'].score:.3f}, "
+                                 f"{candidates['coulomb_friction'].score:.3f}); the free flights fitted with one drag "
+                                 f"at a time prefer {pref} (chi-square {hyp_all.delta_chi2:+.1f} for friction, sign kept "
+                                 f"in {hyp_all.bootstrap_share():.0%} of bootstrap resamples of the "
+                                 f"{hyp_all.n_segments} segments)")
+                    best = candidates[pref]
         cause, err_ext, gain = best.name, best.error_rad, best.score
         close = [c.name for c in eligible if c is not best and best.score - c.score < 0.05]
         if close:

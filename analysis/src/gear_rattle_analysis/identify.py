@@ -516,8 +516,8 @@ class DragHypotheses:
     ``a_damping_only_per_s``: ``a`` fitted with ``b = 0``; ``b_friction_only_rad_per_s2``: ``b``
     fitted with ``a`` held at the rig file's value.  ``delta_chi2``: residual sum of squares of the
     damping-only fit minus the friction-only fit, in units of the full fit's residual variance
-    (> 0: friction explains the flights better).  ``segments_favouring_friction`` of
-    ``n_segments``: the same difference segment by segment.
+    (> 0: friction explains the flights better); ``segment_delta_chi2`` the same per segment
+    (``segments_favouring_friction`` of ``n_segments`` are > 0).
     """
 
     a_damping_only_per_s: float
@@ -525,20 +525,33 @@ class DragHypotheses:
     delta_chi2: float
     segments_favouring_friction: int
     n_segments: int
+    segment_delta_chi2: tuple = ()
 
-    def preferred(self, min_delta_chi2: float = 4.0, min_agreement: float = 0.6) -> str | None:
-        """``"coulomb_friction"``, ``"damping"`` or None (undecided): decided when the total
-        difference exceeds ``min_delta_chi2`` (2 sigma for one parameter) and at least
-        ``min_agreement`` of the segments agree.  Used only where the amplitudes cannot tell the
-        two apart at all, so a 2-sigma preference is better than the coin toss of equal scores."""
-        if self.n_segments < 2 or not math.isfinite(self.delta_chi2):
+    def bootstrap_share(self, n_boot: int = 2000, seed: int = 0) -> float:
+        """Share of bootstrap resamples of the segments whose total difference has the sign of the total."""
+        d = np.asarray(self.segment_delta_chi2, dtype=float)
+        if d.size < 2 or self.delta_chi2 == 0.0:
+            return 0.0
+        rng = np.random.default_rng(seed)
+        sums = d[rng.integers(0, d.size, (n_boot, d.size))].sum(axis=1)
+        return float(np.mean(np.sign(sums) == np.sign(self.delta_chi2)))
+
+    def preferred(self, min_delta_chi2: float = 4.0, min_bootstrap_share: float = 0.75) -> str | None:
+        """``"coulomb_friction"``, ``"damping"`` or None (undecided).
+
+        Decided when the total difference exceeds ``min_delta_chi2`` (2 sigma for one parameter)
+        and keeps its sign in at least ``min_bootstrap_share`` of bootstrap resamples of the
+        segments (a few segments must not carry it alone; a sign count per segment was tried first
+        and failed where 122 short, noisy flights split 70 : 52 against a chi-square of -35).  Used
+        only where the amplitudes cannot tell the two apart (scores within 0.05, or both fitted to
+        amplitudes), so a weak preference is better than that coin toss; the caller notes it as
+        weak.  Measured (session 5): shares 0.77-1.0 on seven such sets, all of the right sign.
+        """
+        if self.n_segments < 2 or not math.isfinite(self.delta_chi2) or abs(self.delta_chi2) < min_delta_chi2:
             return None
-        share_f = self.segments_favouring_friction / self.n_segments
-        if self.delta_chi2 >= min_delta_chi2 and share_f >= min_agreement:
-            return "coulomb_friction"
-        if self.delta_chi2 <= -min_delta_chi2 and 1.0 - share_f >= min_agreement:
-            return "damping"
-        return None
+        if self.bootstrap_share() < min_bootstrap_share:
+            return None
+        return "coulomb_friction" if self.delta_chi2 > 0 else "damping"
 
 
 def compare_drag_hypotheses(segments, a_nominal_per_s: float, fit_gravity: bool = True) -> DragHypotheses | None:
@@ -584,7 +597,7 @@ def compare_drag_hypotheses(segments, a_nominal_per_s: float, fit_gravity: bool 
         return None
     diff = np.array([rss(p_d, m) - rss(p_f, m) for m in mats])
     return DragHypotheses(float(p_d[0]), float(p_f[1]), float(diff.sum() / sigma2), int(np.count_nonzero(diff > 0)),
-                          len(mats))
+                          len(mats), tuple(float(v) for v in diff / sigma2))
 
 
 @dataclass(frozen=True)
