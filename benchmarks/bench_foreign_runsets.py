@@ -227,6 +227,10 @@ def main() -> int:
         return 0
     if args.reanalyse:
         base = Path(args.reanalyse)
+        if not (base / "summary.json").is_file():
+            print(f"bench_foreign_runsets: --reanalyse {base}: no summary.json there (an earlier --out DIR "
+                  "holds one)", file=sys.stderr)
+            return 2
         stored = json.loads((base / "summary.json").read_text())
         results = []
         t_all = time.perf_counter()

@@ -38,10 +38,18 @@ BATCH = 20
 WATCHDOG_S = 0.05  # well above this shared machine's usual stalls; the test is about what happens, not when
 
 
+def _plan_once_the_servo_answers(listener, log, plan_id: str, run_id: str, forcing_s: float, delay_ns: int):
+    """Wait for the servo's first command batches, then publish a one-run forcing plan."""
+    from std_msgs.msg import String
+
+    pub = listener.node.create_publisher(String, "/forcing/plan", support.reliable_qos(1))
+    assert listener.wait_for(lambda m: len(m["/servo/commands"]) > 5, 60.0), support.tail(log)
+    support.publish_one_run_plan(pub, listener.node, plan_id, run_id, forcing_s, delay_ns)
+    return pub
+
 
 def test_realtime_batches_and_watchdog_fault(tmp_path, it_domains):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from std_msgs.msg import String
 
     from gear_rattle_msgs.msg import EncoderSampleBatch, RigStatus, ServoCommand, ServoCommandBatch
 
@@ -64,9 +72,7 @@ def test_realtime_batches_and_watchdog_fault(tmp_path, it_domains):
                 "/servo/status": (RigStatus, support.reliable_qos(100, latched=False)),
             })
             try:
-                pub = listener.node.create_publisher(String, "/forcing/plan", support.reliable_qos(1))
-                assert listener.wait_for(lambda m: len(m["/servo/commands"]) > 5, 60.0), support.tail(log)
-                support.publish_one_run_plan(pub, listener.node, "rtbatch", "rt_batches", 20.0, 500_000_000)
+                _plan_once_the_servo_answers(listener, log, "rtbatch", "rt_batches", 20.0, 500_000_000)
 
                 def driving(m):
                     return any(ServoCommand.STATE_RUNNING in b.state and max(abs(t) for t in b.torque_nm) > 1e-3
@@ -140,7 +146,6 @@ def test_realtime_batches_and_watchdog_fault(tmp_path, it_domains):
 
 def test_a_latched_controller_fault_faults_the_servo(tmp_path, it_domains):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from std_msgs.msg import String
 
     from gear_rattle_msgs.msg import RigStatus, ServoCommand, ServoCommandBatch
 
@@ -160,9 +165,7 @@ def test_a_latched_controller_fault_faults_the_servo(tmp_path, it_domains):
                 "/servo/status": (RigStatus, support.reliable_qos(100, latched=False)),
             })
             try:
-                pub = listener.node.create_publisher(String, "/forcing/plan", support.reliable_qos(1))
-                assert listener.wait_for(lambda m: len(m["/servo/commands"]) > 5, 60.0), support.tail(log)
-                support.publish_one_run_plan(pub, listener.node, "rtfault", "rt_fault", 30.0, 300_000_000)
+                _plan_once_the_servo_answers(listener, log, "rtfault", "rt_fault", 30.0, 300_000_000)
                 assert listener.wait_for(
                     lambda m: any(ServoCommand.STATE_RUNNING in b.state for b in m["/servo/commands"]), 30.0
                 ), support.tail(log)

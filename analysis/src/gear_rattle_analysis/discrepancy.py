@@ -517,9 +517,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     if contact is not None:
         k_used = contact.stiffness_nm_per_rad or contact.stiffness_lower_bound_nm_per_rad
         k0 = choices.contact_stiffness_nm_per_rad
-        # the same contact damping ratio (restitution) as the assumed contact: c_c scales with sqrt(k)
-        choices = replace(choices, contact_stiffness_nm_per_rad=k_used,
-                          contact_damping_nms_per_rad=choices.contact_damping_nms_per_rad * math.sqrt(k_used / k0))
+        choices = choices.with_contact_stiffness(k_used)  # the assumed contact's damping ratio kept
         notes.append(f"contact stiffness {'measured' if contact.stiffness_nm_per_rad else 'at least'} "
                      f"{k_used:.4g} N m/rad in {contact.n_runs} forced runs that stayed in contact (the seed's "
                      f"assumption: {k0:.4g}); the model and the boundary correction use it")
@@ -559,11 +557,11 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     def ff_usable(ff) -> bool:
         return ff is not None and ff.n_segments >= 8 and ff.a_sigma < 0.02 * a_nom
 
-    fit_bounds: dict = {}  # (id(training list), make) -> "lower" / "upper" when the amplitudes only bound the value
-
     def amplitude_fit(make: Callable[[RunAnalysis, float], RunModelInputs], train: list[RunAnalysis],
-                      lo: float, hi: float, nominal: float) -> float:
-        """1-D coarse-to-fine search of the training error; ties go to the value nearest nominal."""
+                      lo: float, hi: float, nominal: float) -> tuple[float, str | None]:
+        """1-D coarse-to-fine search of the training error; ties go to the value nearest nominal.
+
+        Returns the value and ``"lower"`` / ``"upper"`` when the amplitudes only bound it, else None."""
         def err(v: float) -> float:
             e = [_clip(predict_mean_fast(make(a, v)), rig.backlash_rad) - _clip(a.mean_amplitude_rad, rig.backlash_rad)
                  for a in train if math.isfinite(a.mean_amplitude_rad)]
@@ -584,8 +582,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
                     bound = "lower" if v0 > nominal else "upper"
             step = grid[1] - grid[0]
             grid = np.linspace(max(lo, v0 - step), min(hi, v0 + step), 9)
-        fit_bounds[id(train), make] = bound
-        return v0
+        return v0, bound
 
     def damped(a: RunAnalysis, c_nms: float) -> RunModelInputs:
         return replace(_inputs(a, rig, choices), damping_nms_per_rad=c_nms)
@@ -608,21 +605,21 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
         ev_f = (f"free flight: dry deceleration T_f/I = {ff_all.b_rad_per_s2:.3f} +- {ff_all.b_sigma:.3f} "
                 f"rad/s^2 (viscous drag at the gross speed: {drag:.2f} rad/s^2)")
         c_sigma, t_sigma = ff_all.a_sigma * inertia, ff_all.b_sigma * inertia
+        c_bound = t_bound = None  # measured in free flight
     else:
         n_seg = 0 if ff_all is None else ff_all.n_segments
         notes.append(f"only {n_seg} free-flight segments: damping and friction are fitted to the amplitudes of the "
                      "training fold instead of measured in free flight, and cannot be told apart well")
-        c_all = amplitude_fit(damped, analyses, 0.5 * c_nom, 2.0 * c_nom, c_nom)
-        t_all = amplitude_fit(rubbed, analyses, 0.0, 0.5 * drag * inertia, 0.0)
+        c_all, c_bound = amplitude_fit(damped, analyses, 0.5 * c_nom, 2.0 * c_nom, c_nom)
+        t_all, t_bound = amplitude_fit(rubbed, analyses, 0.0, 0.5 * drag * inertia, 0.0)
         sig_d = abs(c_all / c_nom - 1.0) > 0.05
         sig_f = t_all > 0.03 * drag * inertia
         ev_d = (f"no usable free flight ({n_seg} segments); damping fitted to the amplitudes: {c_all:.5f} N m s/rad "
                 f"against {c_nom:.5f} in the rig file (ratio {c_all / c_nom:.3f})")
         ev_f = (f"no usable free flight ({n_seg} segments); friction fitted to the amplitudes: {t_all:.2e} N m "
                 f"(viscous drag at the gross speed {drag * inertia:.2e} N m)")
-        for what, key, unit_v in (("damping", (id(analyses), damped), f"{c_all:.5f} N m s/rad"),
-                                  ("friction", (id(analyses), rubbed), f"{t_all:.2e} N m")):
-            b_ = fit_bounds.get(key)
+        for what, b_, unit_v in (("damping", c_bound, f"{c_all:.5f} N m s/rad"),
+                                 ("friction", t_bound, f"{t_all:.2e} N m")):
             if b_ is not None:
                 text = (f" - a {b_} bound, not a measurement: the amplitudes fit equally well "
                         f"{'above' if b_ == 'lower' else 'below'} it up to the end of the searched range")
@@ -641,20 +638,28 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     # favoured parameter is the free-flight one (a direct measurement) instead of the amplitude fit.
     drag_pref: str | None = None
     hyp_fold: dict[int, identify.DragHypotheses | None] = {}
+    hyp_memo: list = []
+
+    def drag_hypotheses() -> identify.DragHypotheses | None:
+        """identify.compare_drag_hypotheses over all runs' flights (computed once, used twice)."""
+        if not hyp_memo:
+            hyp_memo.append(identify.compare_drag_hypotheses([fl for a in analyses for fl in a.flights], a_nom))
+        return hyp_memo[0]
+
     if not ff_usable(ff_all) and sig_d and sig_f:
-        hyp = identify.compare_drag_hypotheses([fl for a in analyses for fl in a.flights], a_nom)
+        hyp = drag_hypotheses()
         drag_pref = hyp.preferred() if hyp is not None else None
         if hyp is not None:
             text = (f"; the {hyp.n_segments} free flights, fitted with one drag at a time: damping alone c/I = "
                     f"{hyp.a_damping_only_per_s:.4f} 1/s, or friction alone T_f = "
                     f"{hyp.b_friction_only_rad_per_s2 * inertia:.2e} N m with the rig file's damping; friction "
-                    f"fits them better by chi-square {hyp.delta_chi2:+.1f} (sign kept in {hyp.bootstrap_share():.0%} of "
+                    f"fits them better by chi-square {hyp.delta_chi2:+.1f} (sign kept in {hyp.bootstrap_share:.0%} of "
                     f"bootstrap resamples of the segments)")
             ev_d += text
             ev_f += text
-        if drag_pref is not None and (hyp.delta_chi2 ** 2 < 81.0 or hyp.bootstrap_share() < 0.95):
+        if drag_pref is not None and (hyp.delta_chi2 ** 2 < 81.0 or hyp.bootstrap_share < 0.95):
             notes.append(f"the free flights' preference between damping and friction is weak (chi-square "
-                         f"{hyp.delta_chi2:+.1f}, sign kept in {hyp.bootstrap_share():.0%} of bootstrap resamples)")
+                         f"{hyp.delta_chi2:+.1f}, sign kept in {hyp.bootstrap_share:.0%} of bootstrap resamples)")
         if drag_pref == "coulomb_friction":
             sig_d = False
             t_all = max(hyp.b_friction_only_rad_per_s2, 0.0) * inertia
@@ -677,7 +682,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             return ff.a_per_s * inertia
         if drag_pref == "damping" and hyp_fold.get(f) is not None:
             return hyp_fold[f].a_damping_only_per_s * inertia
-        return amplitude_fit(damped, by_fold[f], 0.5 * c_nom, 2.0 * c_nom, c_nom)
+        return amplitude_fit(damped, by_fold[f], 0.5 * c_nom, 2.0 * c_nom, c_nom)[0]
 
     def fold_friction(f: int) -> float:
         ff = ff_fold[f]
@@ -685,25 +690,22 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             return max(ff.b_rad_per_s2, 0.0) * inertia
         if drag_pref == "coulomb_friction" and hyp_fold.get(f) is not None:
             return max(hyp_fold[f].b_friction_only_rad_per_s2, 0.0) * inertia
-        return amplitude_fit(rubbed, by_fold[f], 0.0, 0.5 * drag * inertia, 0.0)
+        return amplitude_fit(rubbed, by_fold[f], 0.0, 0.5 * drag * inertia, 0.0)[0]
 
     c_fold = {f: fold_damping(f) for f in (0, 1)} if sig_d else {f: c_nom for f in (0, 1)}
     t_fold = {f: fold_friction(f) for f in (0, 1)} if sig_f else {f: 0.0 for f in (0, 1)}
     cand = CandidateResult("damping", {
         "damping_nms_per_rad": c_all,
         "damping_sigma_nms_per_rad": c_sigma,
-        "damping_amplitude_fit_bound": (fit_bounds.get((id(analyses), damped))
-                                        if not ff_usable(ff_all) and drag_pref != "damping" else None),
+        "damping_amplitude_fit_bound": c_bound if drag_pref != "damping" else None,
         "rig_file_damping_nms_per_rad": c_nom,
         "delta": c_all / (inertia * omega),
     }, sig_d, ev_d)
     cand.predictions = predict_all("candidate damping", lambda a, f: damped(a, c_fold[f]))
     candidates["damping"] = cand
     cand_f = CandidateResult("coulomb_friction", {"friction_torque_nm": t_all, "friction_sigma_nm": t_sigma,
-                                                 "friction_amplitude_fit_bound": (
-                                                     fit_bounds.get((id(analyses), rubbed))
-                                                     if not ff_usable(ff_all) and drag_pref != "coulomb_friction"
-                                                     else None)},
+                                                 "friction_amplitude_fit_bound":
+                                                     t_bound if drag_pref != "coulomb_friction" else None},
                              sig_f, ev_f)
     cand_f.predictions = predict_all("candidate friction", lambda a, f: rubbed(a, t_fold[f]))
     candidates["coulomb_friction"] = cand_f
@@ -957,13 +959,13 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
                 # both drags explain the held-out amplitudes about equally (e.g. a joint free-flight fit
                 # that split a damping change into a viscous and a spurious dry part): the free flights
                 # fitted with one drag at a time decide, when they prefer one (identify.compare_drag_hypotheses)
-                hyp_all = identify.compare_drag_hypotheses([fl for a in analyses for fl in a.flights], a_nom)
+                hyp_all = drag_hypotheses()
                 pref = hyp_all.preferred() if hyp_all is not None else None
                 if pref is not None:
                     notes.append(f"damping and friction score within 0.05 ({candidates['damping'].score:.3f}, "
                                  f"{candidates['coulomb_friction'].score:.3f}); the free flights fitted with one drag "
                                  f"at a time prefer {pref} (chi-square {hyp_all.delta_chi2:+.1f} for friction, sign kept "
-                                 f"in {hyp_all.bootstrap_share():.0%} of bootstrap resamples of the "
+                                 f"in {hyp_all.bootstrap_share:.0%} of bootstrap resamples of the "
                                  f"{hyp_all.n_segments} segments)")
                     best = candidates[pref]
         cause, err_ext, gain = best.name, best.error_rad, best.score

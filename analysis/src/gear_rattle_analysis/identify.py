@@ -319,6 +319,21 @@ class DriveTracking:
         return float(-np.angle(self.ratio))
 
 
+def _fourier_phasors(t: np.ndarray, y: np.ndarray, rotation_hz: float, n_harmonics: int, trend: bool = False):
+    """Least squares ``y ~ c0 [+ c1 (t - mean t)] + sum_k Re(Y_k e^{2 pi i k Omega t})``, k = 1..n.
+
+    Returns ``(Y, coef, residual)``; ``coef`` starts with ``c0`` (and ``c1`` with ``trend``).
+    """
+    ks = np.arange(1, n_harmonics + 1)
+    arg = TWO_PI * rotation_hz * np.multiply.outer(t, ks.astype(float))
+    cols = [np.ones((t.size, 1))] + ([(t - t.mean())[:, None]] if trend else []) + [np.cos(arg), np.sin(arg)]
+    design = np.hstack(cols)
+    coef = _least_squares(design, y)
+    resid = y - design @ coef
+    n0 = 2 if trend else 1
+    return coef[n0 : n0 + ks.size] - 1j * coef[n0 + ks.size :], coef, resid
+
+
 def drive_tracking(
     time_s: np.ndarray, drive_angle_rad: np.ndarray, rotation_hz: float, eps_rad: float, phase_rad: float,
     n_harmonics: int = 5,
@@ -326,13 +341,7 @@ def drive_tracking(
     """Fit ``theta1 = theta0 + w t + sum_k Re(Y_k e^{2 pi i k Omega t})`` over a forcing window."""
     t = np.asarray(time_s, dtype=float)
     y = np.asarray(drive_angle_rad, dtype=float) - TWO_PI * rotation_hz * t
-    ks = np.arange(1, n_harmonics + 1)
-    arg = TWO_PI * rotation_hz * np.multiply.outer(t, ks.astype(float))
-    tc = t - t.mean()
-    design = np.hstack([np.ones((t.size, 1)), tc[:, None], np.cos(arg), np.sin(arg)])
-    coef = _least_squares(design, y)
-    resid = y - design @ coef
-    phasors = coef[2 : 2 + ks.size] - 1j * coef[2 + ks.size :]
+    phasors, coef, resid = _fourier_phasors(t, y, rotation_hz, n_harmonics, trend=True)
     command = eps_rad * np.exp(1j * phase_rad)
     ratio = complex(phasors[0] / command) if abs(command) > 0 else complex("nan")
     return DriveTracking(phasors, ratio, float(np.sqrt(np.mean(resid**2))), float(coef[1]), int(t.size))
@@ -526,15 +535,7 @@ class DragHypotheses:
     segments_favouring_friction: int
     n_segments: int
     segment_delta_chi2: tuple = ()
-
-    def bootstrap_share(self, n_boot: int = 2000, seed: int = 0) -> float:
-        """Share of bootstrap resamples of the segments whose total difference has the sign of the total."""
-        d = np.asarray(self.segment_delta_chi2, dtype=float)
-        if d.size < 2 or self.delta_chi2 == 0.0:
-            return 0.0
-        rng = np.random.default_rng(seed)
-        sums = d[rng.integers(0, d.size, (n_boot, d.size))].sum(axis=1)
-        return float(np.mean(np.sign(sums) == np.sign(self.delta_chi2)))
+    bootstrap_share: float = 0.0  # resamples of the segments keeping the total's sign (_bootstrap_sign_share)
 
     def preferred(self, min_delta_chi2: float = 4.0, min_bootstrap_share: float = 0.75) -> str | None:
         """``"coulomb_friction"``, ``"damping"`` or None (undecided).
@@ -549,7 +550,7 @@ class DragHypotheses:
         """
         if self.n_segments < 2 or not math.isfinite(self.delta_chi2) or abs(self.delta_chi2) < min_delta_chi2:
             return None
-        if self.bootstrap_share() < min_bootstrap_share:
+        if self.bootstrap_share < min_bootstrap_share:
             return None
         return "coulomb_friction" if self.delta_chi2 > 0 else "damping"
 
@@ -595,9 +596,19 @@ def compare_drag_hypotheses(segments, a_nominal_per_s: float, fit_gravity: bool 
     sigma2 = sum(rss(full, m) for m in mats) / dof
     if not sigma2 > 0.0:
         return None
-    diff = np.array([rss(p_d, m) - rss(p_f, m) for m in mats])
-    return DragHypotheses(float(p_d[0]), float(p_f[1]), float(diff.sum() / sigma2), int(np.count_nonzero(diff > 0)),
-                          len(mats), tuple(float(v) for v in diff / sigma2))
+    diff = np.array([rss(p_d, m) - rss(p_f, m) for m in mats]) / sigma2
+    total = float(diff.sum())
+    return DragHypotheses(float(p_d[0]), float(p_f[1]), total, int(np.count_nonzero(diff > 0)),
+                          len(mats), tuple(float(v) for v in diff), _bootstrap_sign_share(diff, total))
+
+
+def _bootstrap_sign_share(diff: np.ndarray, total: float, n_boot: int = 2000, seed: int = 0) -> float:
+    """Share of bootstrap resamples of the segments whose summed difference has the sign of ``total``."""
+    if diff.size < 2 or total == 0.0:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    sums = diff[rng.integers(0, diff.size, (n_boot, diff.size))].sum(axis=1)
+    return float(np.mean(np.sign(sums) == np.sign(total)))
 
 
 @dataclass(frozen=True)
@@ -616,14 +627,6 @@ class ContactStiffnessFit:
     stiffness_lower_bound_nm_per_rad: float
     n_runs: int
     n_samples: int
-
-
-def _phasor(t: np.ndarray, y: np.ndarray, omega_rad_per_s: float) -> tuple[complex, float]:
-    """``Y`` with ``y ~ c0 + Re(Y e^{i w t})`` by least squares, and the residual RMS."""
-    design = np.column_stack([np.ones_like(t), np.cos(omega_rad_per_s * t), np.sin(omega_rad_per_s * t)])
-    coef = _least_squares(design, y)
-    resid = y - design @ coef
-    return complex(coef[1], -coef[2]), float(np.sqrt(np.mean(resid**2)))
 
 
 def contact_stiffness_from_forced_contact(
@@ -657,8 +660,9 @@ def contact_stiffness_from_forced_contact(
         if t.size < 200:
             continue
         u1 = np.asarray(th1, dtype=float) - w * t
-        e, _ = _phasor(t, u1, w)
-        xp, x_rms = _phasor(t, np.asarray(x, dtype=float), w)
+        e = complex(_fourier_phasors(t, u1, rotation_hz, 1)[0][0])
+        xph, _, x_res = _fourier_phasors(t, np.asarray(x, dtype=float), rotation_hz, 1)
+        xp, x_rms = complex(xph[0]), float(np.sqrt(np.mean(x_res**2)))
         torque = (-driven_inertia_kgm2 * w * w + 1j * w * damping_nms_per_rad) * (e - xp)
         num += np.conj(torque) * xp
         den += abs(torque) ** 2

@@ -152,6 +152,14 @@ class ModelChoices:
     restitution: float = field(default=0.7, metadata=_spec("1", 0.0, 1.0, "coefficient of restitution (Eq. 50)"))
     gravity_m_per_s2: float = field(default=9.81, metadata=_spec("m/s^2", 0.0, 30.0, "gravity g (eta term)"))
 
+    def with_contact_stiffness(self, stiffness_nm_per_rad: float) -> ModelChoices:
+        """The same contact with stiffness ``k`` and the same damping ratio (restitution): ``c_c`` scales
+        with ``sqrt(k)`` (the contact mode's damping ratio is ``c_c / (2 sqrt(k I))``)."""
+        k = float(stiffness_nm_per_rad)
+        scale = math.sqrt(k / self.contact_stiffness_nm_per_rad)
+        return dataclasses.replace(self, contact_stiffness_nm_per_rad=k,
+                                   contact_damping_nms_per_rad=self.contact_damping_nms_per_rad * scale)
+
 
 @dataclass(frozen=True)
 class DriveParameters:
