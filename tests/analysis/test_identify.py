@@ -179,3 +179,52 @@ def test_a_stiff_contact_gives_a_lower_bound():
     assert fit is not None and fit.stiffness_nm_per_rad is None
     assert fit.stiffness_lower_bound_nm_per_rad > 1e4  # 3 sigma of a 1e-4 rad noise over 24,000 samples
     assert identify.contact_stiffness_from_forced_contact([], omega_hz, inertia, c) is None
+
+
+def _quantised_contact(rng, t, th1, deflection):
+    """Excursion off the flank (minus the relative angle) of two quantised encoders, profile-free."""
+    th2 = th1 - deflection
+    q1 = np.floor((th1 + rng.uniform(0, RES)) / RES) * RES
+    q2 = np.floor((th2 + rng.uniform(0, RES)) / RES) * RES
+    return q2 - q1
+
+
+def test_micro_separations_exceed_the_baseline_and_contact_does_not():
+    # baseline at constant speed and 40 counts per sample: the quantisation repeats every sample;
+    # the forced run (eps 0.35) decorrelates it, and the compliant contact deflects at Omega
+    rng = np.random.default_rng(5)
+    w = TWO_PI * 1.0
+    tb = np.arange(0.0, 6.0, 1e-3)
+    base = _quantised_contact(rng, tb, w * tb, 0.0)
+    t = np.arange(0.0, 20.0, 1e-3)
+    th1 = w * t + 0.35 * np.cos(w * t + 0.4)
+    contact = _quantised_contact(rng, t, th1, 1.4e-4 * np.cos(w * t + 1.0))  # the seed's 259 N m/rad
+    # a 4 ms lift-off of 0.5 mrad (3 counts) once per period, at the same forcing phase
+    lift = 5e-4 * np.clip(1.0 - np.abs(((t + 0.25) % 1.0) - 0.5) / 0.004, 0.0, None)
+    separated = _quantised_contact(rng, t, th1, 1.4e-4 * np.cos(w * t + 1.0) - lift)
+    in_contact = identify.separation_excess_rad(base, t, contact, 1.0)
+    lifting = identify.separation_excess_rad(base, t, separated, 1.0)
+    print(f"excess: contact {in_contact / RES:.2f} counts, lift-off {lifting / RES:.2f} counts")
+    assert in_contact < 1.5 * RES < lifting
+
+
+def test_the_stiffness_error_includes_the_scatter_between_runs():
+    # each run's deflection phasor carries its own repeatable error (what white noise does not model)
+    inertia, c, omega_hz, k_true = 2.593e-3, 0.007, 1.0, 1.0e4
+    w = TWO_PI * omega_hz
+    rng = np.random.default_rng(6)
+    windows = []
+    for phase in (0.3, 1.9, 3.5, 5.0):
+        t = np.arange(0.0, 12.0, 1e-3)
+        e = 0.35 * np.exp(1j * phase)
+        d = -inertia * w * w + 1j * w * c
+        x_ph = d * e / (k_true + d) + 4e-6 * np.exp(1j * rng.uniform(0, TWO_PI))  # a bias as large as the signal
+        th1 = w * t + (e * np.exp(1j * w * t)).real
+        windows.append((t, th1, (x_ph * np.exp(1j * w * t)).real + rng.normal(0.0, 1e-5, t.size)))
+    fit = identify.contact_stiffness_from_forced_contact(windows, omega_hz, inertia, c)
+    per_run = [identify.contact_stiffness_from_forced_contact([wi], omega_hz, inertia, c).compliance_rad_per_nm
+               for wi in windows]
+    print(f"compliance {fit.compliance_rad_per_nm:.2e} +- {fit.compliance_sigma_rad_per_nm:.1e}, per run "
+          + " ".join(f"{v:.1e}" for v in per_run))
+    assert fit.compliance_sigma_rad_per_nm >= 0.9 * np.std(per_run, ddof=1) / 2  # the scatter's error of a mean
+    assert fit.stiffness_nm_per_rad is None or abs(fit.compliance_rad_per_nm - 1 / k_true) < 3 * fit.compliance_sigma_rad_per_nm

@@ -467,18 +467,22 @@ def _baseline_profiles(analyses: list[RunAnalysis], rig: GearRig) -> _BaselinePr
 
 
 CONTACT_RUN_MAX_AMPLITUDE = 0.02  # share of the backlash: a forced run in permanent contact for the stiffness
+CONTACT_SEPARATION_MAX_COUNTS = 1.5  # encoder counts: identify.separation_excess_rad of a run in contact
 
 
 def _contact_stiffness(analyses: list[RunAnalysis], rig: GearRig) -> identify.ContactStiffnessFit | None:
     """``identify.contact_stiffness_from_forced_contact`` over the forced runs that stayed in contact.
 
     A run qualifies when every steady forced period's disconnection amplitude is under
-    ``CONTACT_RUN_MAX_AMPLITUDE`` of the backlash (at least 4 periods); its window is the steady
-    forced part, the run's own baseline STE profile removed from the DTE.  Runs at the median
-    rotation rate only.  Measured (session 5): the simulated rig 259.0 N m/rad (true 259.3) and
-    244 with tooth errors; the foreign rig 1.18e4 (true 1e4), 257 (true 259.3), and 1.0-3.0e3 with
-    its tooth errors (micro-separations under the amplitude threshold: still nearer the truth than
-    the assumed 259).  None with fewer than 2 such runs.
+    ``CONTACT_RUN_MAX_AMPLITUDE`` of the backlash (at least 4 periods) and its excursions off the
+    flank exceed the baseline's by at most ``CONTACT_SEPARATION_MAX_COUNTS`` encoder counts
+    (:func:`identify.separation_excess_rad`: micro-separations too brief for the amplitude); its
+    window is the steady forced part, the run's own baseline STE profile removed from the DTE.
+    Runs at the median rotation rate only.  Measured (session 5, amplitude threshold alone): the
+    simulated rig 259.0 N m/rad (true 259.3) and 244 with tooth errors; the foreign rig 1.18e4
+    (true 1e4), 257 (true 259.3), and 1.0-3.0e3 with its tooth errors, from the runs nearest the
+    rattle onset (micro-separations: 392-1090 N m/rad each), which the separation test now drops.
+    None with fewer than 2 such runs.
     """
     if not analyses:
         return None
@@ -492,8 +496,14 @@ def _contact_stiffness(analyses: list[RunAnalysis], rig: GearRig) -> identify.Co
             continue
         t = a.run.time_s
         sel = (t >= a.run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / a.run.rotation_hz) & (t <= a.run.end_s)
-        th1 = a.run.drive_angle_rad[sel]
-        windows.append((t[sel], th1, a.dte_rad[sel] - a.tooth(th1)))
+        base = t < a.run.baseline_s
+        th1 = a.run.drive_angle_rad
+        x_sel = a.dte_rad[sel] - a.tooth(th1[sel])
+        excess = identify.separation_excess_rad(-(a.dte_rad[base] - a.tooth(th1[base])), t[sel], -x_sel,
+                                                a.run.rotation_hz)
+        if excess > CONTACT_SEPARATION_MAX_COUNTS * rig.encoder_resolution_rad:
+            continue
+        windows.append((t[sel], th1[sel], x_sel))
     if len(windows) < 2:
         return None
     return identify.contact_stiffness_from_forced_contact(windows, omega, rig.driven_inertia_kgm2,
@@ -750,8 +760,12 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     # corrected for what the baseline measures through: G = Y - T / Kc, T the mesh torque from the
     # driven gear's measured motion.  Nothing is fitted to the amplitudes, so the held-out score
     # needs no training fold.  When the drive's response cannot be identified (too few harmonics
-    # with a measured drive motion) the earlier 1-DOF extension is used: the profile corrected for
-    # the contact alone, scaled by beta fitted per training fold.  The paper's Eq. 67 (contact-loss
+    # with a measured drive motion: a drive that does not yield) the earlier 1-DOF extension is
+    # used: the profile corrected for the contact alone, at its measured scale (beta = 1) unless
+    # another beta of the grid is clearly better on the training fold (fit_unless_default_holds).
+    # Measured on the foreign simulator's ideal drive (wide sweep, 4 seeds): beta fitted freely
+    # chose 0.5 on a fold in 3 of 4 and gave held-out gains 0.67/0.16/0.13/0.46; beta = 1
+    # 0.67/0.50/0.53/0.53.  The paper's Eq. 67 (contact-loss
     # velocity V, S = 0, V fitted per fold) is scored alongside as an alternative.
     # Measured on the simulated rig: the 1-DOF model with the *true* profile mispredicts as badly as
     # the baseline (2.6 against 2.6 mrad RMS on seed 101); the held-out gain over 8 seeds went from
@@ -807,7 +821,24 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
         chosen = {f: grid[loo_fit_error(errors, fold_rows[f])[1]] for f in (0, 1)}
         return chosen, grid[loo_fit_error(errors, range(len(analyses)))[1]]
 
+    def fit_unless_default_holds(errors: np.ndarray, grid, default):
+        """Like fit_per_fold, but the physical ``default`` is kept unless the fitted value's
+        leave-one-out squared errors on the training rows are lower than the default's by more than
+        two standard errors of the paired difference (clearly_better)."""
+        j0 = list(grid).index(default)
+
+        def choose(rows) -> tuple[float, bool]:
+            _, j, sq_fit = loo_fit_error(errors, rows, per_run=True)
+            _, _, sq_default = loo_fit_error(errors[:, [j0]], rows, per_run=True)
+            fitted = j != j0 and clearly_better(sq_default, sq_fit)
+            return (grid[j] if fitted else default), fitted
+
+        per_fold = {f: choose(fold_rows[f]) for f in (0, 1)}
+        return ({f: v for f, (v, _) in per_fold.items()}, {f: fit for f, (_, fit) in per_fold.items()},
+                choose(range(len(analyses)))[0])
+
     beta_fold: dict[int, float] = {}
+    beta_fitted: dict[int, bool] = {}
     sv_fold: dict[int, tuple[float, float]] = {}
     compliant_pred: dict | None = None
     if sig_t:
@@ -865,19 +896,21 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
         else:
             beta_grid = list(TOOTH_PROFILE_SCALES)
             beta_errors = error_matrix(with_profile, beta_grid, "candidate tooth errors (fit)")
-            beta_fold, beta_all = fit_per_fold(beta_errors, beta_grid)
+            beta_fold, beta_fitted, beta_all = fit_unless_default_holds(beta_errors, beta_grid, 1.0)
             cand_t.parameters.update({
                 "extension": "measured_ste_profile_boundary",
                 "profile_scale": beta_all,
                 "profile_scale_per_fold": [beta_fold[0], beta_fold[1]],
+                "profile_scale_fitted_per_fold": [beta_fitted[0], beta_fitted[1]],
                 "contact_correction": f"inverse of the model's contact (k {contact_k:g} N m/rad, c_c {choices.contact_damping_nms_per_rad:g} N m s/rad)",
                 "boundary_ensemble_members": 1 + 2 * BOUNDARY_ENSEMBLE_PAIRS,
                 "boundary_relative_uncertainty": BOUNDARY_RELATIVE_UNCERTAINTY,
             })
             cand_t.evidence += (f"; extension: {source} as the contact boundary, corrected for the "
                                 "model's contact deflection, scaled by " + ", ".join(
-                                    f"{beta_fold[f]:g} (fold {f})" for f in (0, 1)) + " fitted on the other fold"
-                                " (the drive's response to the mesh could not be identified from the baselines); each "
+                                    f"{beta_fold[f]:g} (fold {f}, {'fitted on the other fold' if beta_fitted[f] else 'as measured'})"
+                                    for f in (0, 1)) + " (a scale other than 1 only where it is clearly better on the "
+                                "training fold; the drive's response to the mesh could not be identified from the baselines); each "
                                 f"run predicted as the mean over that boundary and {2 * BOUNDARY_ENSEMBLE_PAIRS} within "
                                 f"its uncertainty ({100 * BOUNDARY_RELATIVE_UNCERTAINTY:.0f} % per harmonic)")
         # the paper's Eq. 67 as the alternative (one parameter, S = 0: with a handful of informative runs
@@ -917,12 +950,15 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
         if compliant_pred is not None:
             prof_errors = np.array([[signed_error(compliant_pred[a.run.id].mean_amplitude_rad, a)
                                      if math.isfinite(a.mean_amplitude_rad) else np.nan] for a in analyses])
-        else:
+        else:  # the scale's own column where it was kept as measured; leave-one-out over the grid where fitted
             prof_errors = beta_errors
         profile_name = cand_t.parameters["extension"]
         chosen_ext, loo_text = {}, []
         for f in (0, 1):
-            e_prof, _, sq_prof = loo_fit_error(prof_errors, fold_rows[f], per_run=True)
+            fold_prof = prof_errors
+            if compliant_pred is None and not beta_fitted[f]:
+                fold_prof = beta_errors[:, [list(TOOTH_PROFILE_SCALES).index(beta_fold[f])]]
+            e_prof, _, sq_prof = loo_fit_error(fold_prof, fold_rows[f], per_run=True)
             e_alt, _, sq_alt = loo_fit_error(sv_errors, fold_rows[f], per_run=True)
             chosen_ext[f] = "eq67_contact_loss_velocity" if clearly_better(sq_prof, sq_alt) else profile_name
             loo_text.append(f"fold {f}: profile {1e3 * e_prof:.2f}, Eq. 67 {1e3 * e_alt:.2f} mrad -> "

@@ -611,6 +611,34 @@ def _bootstrap_sign_share(diff: np.ndarray, total: float, n_boot: int = 2000, se
     return float(np.mean(np.sign(sums) == np.sign(total)))
 
 
+def separation_excess_rad(
+    baseline_residual_rad: np.ndarray,
+    forced_time_s: np.ndarray,
+    forced_residual_rad: np.ndarray,
+    rotation_hz: float,
+    quantile: float = 99.9,
+) -> float:
+    """How far a forced run's excursions off the flank exceed the unforced baseline's [rad].
+
+    Both residuals are the dynamic transmission error with the run's STE profile removed, signed
+    positive *away* from the positive-drive flank.  In permanent contact the forced residual holds
+    only noise and the contact's deflection at the forcing frequency (removed here by a least
+    squares sinusoid at ``Omega``); a gear that leaves the flank for a few milliseconds per period
+    (a micro-separation, under any amplitude threshold: the tooth errors' accelerations add to the
+    forcing's near the rattle onset) adds one-sided excursions.  Returns the forced residual's
+    upper ``quantile`` (per cent) minus the baseline residual's.  Measured on the foreign simulator
+    (stiff contact, 40,000 counts/rev): 0.6-0.7 counts without tooth errors (the forced run's
+    quantisation decorrelates the two encoders; the unforced one repeats every sample), 0.6-0.7
+    with tooth errors at 0.85 eps_c, 3.6-4.3 counts at 0.96 eps_c, where those runs had measured a
+    stiffness 10-25x too low.
+    """
+    t = np.asarray(forced_time_s, dtype=float)
+    r = np.asarray(forced_residual_rad, dtype=float)
+    _, _, resid = _fourier_phasors(t, r, rotation_hz, 1)
+    base = np.asarray(baseline_residual_rad, dtype=float)
+    return float(np.percentile(resid, quantile) - np.percentile(base - base.mean(), quantile))
+
+
 @dataclass(frozen=True)
 class ContactStiffnessFit:
     """The mesh's compliance measured in forced runs that stay in contact.
@@ -647,14 +675,19 @@ def contact_stiffness_from_forced_contact(
     fit already holds (its sinusoid in theta1, gravity, the 1/rev torques at constant speed) is
     removed in ``x``; what the forcing adds at ``w`` is the mesh torque of the forced motion.  The
     signal is 1.7e-4 rad for the seed's 259 N m/rad and eps = 0.43 (about a count), 4e-6 rad for
-    1e4 N m/rad: a stiff contact gives a lower bound.  Checked in ``tests/analysis/test_identify.py``
-    on a synthetic linear contact and against the simulated rig's stiffness.
+    1e4 N m/rad: a stiff contact gives a lower bound.  The standard error is the larger of the
+    white-noise one and, with 3 or more windows, the weighted scatter of the windows' own
+    compliances about the pooled one (measured on the foreign simulator's stiff contact without
+    tooth errors: per-run values from negative to 3e4 N m/rad, the white-noise error 1.5x too
+    small).  Checked in ``tests/analysis/test_identify.py`` on a synthetic linear contact and
+    against the simulated rig's stiffness.
     """
     w = TWO_PI * rotation_hz
     num = 0.0 + 0.0j
     den = 0.0
     var = 0.0
     n_used = samples = 0
+    per_run = []  # (compliance, weight |T|^2) of each window, for the between-run scatter
     for t, th1, x in windows:
         t = np.asarray(t, dtype=float)
         if t.size < 200:
@@ -667,12 +700,21 @@ def contact_stiffness_from_forced_contact(
         num += np.conj(torque) * xp
         den += abs(torque) ** 2
         var += abs(torque) ** 2 * x_rms**2 * 2.0 / t.size  # SE of X: rms sqrt(2/N) per component
+        if abs(torque) > 0.0:
+            per_run.append(((np.conj(torque) * xp).real / abs(torque) ** 2, abs(torque) ** 2))
         n_used += 1
         samples += t.size
     if n_used == 0 or den <= 0.0:
         return None
     compliance = float((num / den).real)
     sigma = float(math.sqrt(var) / den) / math.sqrt(2.0)  # the real part's share
+    if len(per_run) >= 3:
+        # the white-noise error above misses what repeats within a run (quantisation patterns, a
+        # tooth-error residual modulated by the forcing): the scatter between runs, when larger,
+        # is the error of the weighted mean
+        c_run, wt = np.array(per_run).T
+        scatter = float(np.sqrt(np.sum(wt * (c_run - compliance) ** 2) / np.sum(wt) / (c_run.size - 1)))
+        sigma = max(sigma, scatter)
     stiff = 1.0 / compliance if compliance > 3.0 * sigma else None
     lower = 1.0 / max(compliance + 3.0 * sigma, 1e-30)
     return ContactStiffnessFit(compliance, sigma, stiff, lower, n_used, samples)

@@ -1,0 +1,66 @@
+"""Blind tests on run-sets from the independent simulator (``benchmarks/foreign_rig.py``).
+
+The project's own hidden-effect tests (``test_hidden_effects.py``) use the project's simulated rig,
+the same physics as the analysis' model.  These use a simulator written from the paper alone, with
+a different drive (ideal displacement source), contact (1e4 N m/rad, 312 Hz instead of 50 Hz),
+tooth-error shape (per-tooth pitch staircase) and run-set writer: they fail when the analysis is
+tuned to its own simulator.  The scenarios are built by ``bench_foreign_runsets.build_scenario``
+(the benchmark that prints the full confusion matrix); the truth stays in this process.
+
+Chosen seeds: tooth errors 1 and 2, the two weakest of the wide sweep's four in session 5 (held-out
+gains 0.12 / 0.15 then, 0.50 / 0.53 with a measured-scale boundary and the contact stiffness taken
+from runs without micro-separations); ``none`` seed 0.  Stated tolerances: tooth-error RMS within
+30 % (as in ``test_hidden_effects.py``), gain >= 0.3, and for ``none`` |gain| < 0.15.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from gear_rattle_analysis import cli
+
+BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
+WIDE_EPS_RAD = (0.3158, 0.375, 0.4145, 0.4421, 0.4816, 0.5211)  # the wide sweep, 0.80-1.32 eps_c
+DURATIONS_S = (6.0, 1.0, 20.0)  # baseline, ramp, forcing
+
+
+@pytest.fixture(scope="module")
+def foreign():
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        import bench_foreign_runsets as bench
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+    return bench
+
+
+def _scenario(bench, effect: str, seed: int, out: Path) -> dict:
+    rig, _, rotation_hz = bench.rig_and_physics("seed")
+    eps_c = bench.fr.critical_eps(rig, rotation_hz)
+    factors = tuple(e / eps_c for e in WIDE_EPS_RAD)
+    return bench.build_scenario(effect, seed, "seed", DURATIONS_S, out, eps_factors=factors)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("effect,seed", [("tooth_errors", 1), ("tooth_errors", 2), ("none", 0)])
+def test_the_foreign_simulators_hidden_effect_is_found(foreign, effect, seed, tmp_path):
+    info = _scenario(foreign, effect, seed, tmp_path)
+    runset = Path(info["runset"])
+    assert "tooth" not in (runset / "runset.json").read_text()
+    out = tmp_path / "report"
+    assert cli.main(["analyse", str(runset), "--out", str(out), "--quiet"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    msg = (f"foreign rig, hidden {effect} seed {seed}: report {report['cause']} gain {report['gain']:.3f}; "
+           f"hidden {info['hidden']}")
+    print(msg)
+    if effect == "none":
+        assert report["cause"] == "none", msg
+        assert abs(report["gain"]) < 0.15, msg
+        return
+    assert report["cause"] == "tooth_errors", msg
+    assert report["parameters"]["tooth_error_rms_rad"] == pytest.approx(info["tooth_rms_pos_flank"], rel=0.30), msg
+    assert report["gain"] >= 0.3, msg
