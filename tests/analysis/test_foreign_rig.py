@@ -7,10 +7,13 @@ tooth-error shape (per-tooth pitch staircase) and run-set writer: they fail when
 tuned to its own simulator.  The scenarios are built by ``bench_foreign_runsets.build_scenario``
 (the benchmark that prints the full confusion matrix); the truth stays in this process.
 
-Chosen seeds: tooth errors 1 and 2, the two weakest of the wide sweep's four in session 5 (held-out
-gains 0.12 / 0.15 then, 0.50 / 0.53 with a measured-scale boundary and the contact stiffness taken
-from runs without micro-separations); ``none`` seed 0.  Stated tolerances: tooth-error RMS within
-30 % (as in ``test_hidden_effects.py``), gain >= 0.3, and for ``none`` |gain| < 0.15.
+Chosen seeds: on the seed rig, tooth errors 1 and 2, the two weakest of the wide sweep's four in
+session 5 (held-out gains 0.12 / 0.15 then, 0.50 / 0.53 with a measured-scale boundary and the
+contact stiffness taken from runs without micro-separations), and ``none`` seed 0; on the variant
+rig (24 teeth, 0.02 rad backlash, 20,000 counts, 1.5 Hz, involute STE), tooth errors seed 1, the
+weaker of two (0.10 with the seed's assumed contact, 0.40 with the stiffness from impacts).
+Stated tolerances: tooth-error RMS within 30 % (as in ``test_hidden_effects.py``), gain >= 0.3,
+and for ``none`` |gain| < 0.15.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import pytest
 from gear_rattle_analysis import cli
 
 BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
-WIDE_EPS_RAD = (0.3158, 0.375, 0.4145, 0.4421, 0.4816, 0.5211)  # the wide sweep, 0.80-1.32 eps_c
+WIDE_EPS_FACTORS = (0.8, 0.95, 1.05, 1.12, 1.22, 1.32)  # the wide sweep, multiples of eps_c
 DURATIONS_S = (6.0, 1.0, 20.0)  # baseline, ramp, forcing
 
 
@@ -38,23 +41,21 @@ def foreign():
     return bench
 
 
-def _scenario(bench, effect: str, seed: int, out: Path) -> dict:
-    rig, _, rotation_hz = bench.rig_and_physics("seed")
-    eps_c = bench.fr.critical_eps(rig, rotation_hz)
-    factors = tuple(e / eps_c for e in WIDE_EPS_RAD)
-    return bench.build_scenario(effect, seed, "seed", DURATIONS_S, out, eps_factors=factors)
+def _scenario(bench, rig_name: str, effect: str, seed: int, out: Path) -> dict:
+    return bench.build_scenario(effect, seed, rig_name, DURATIONS_S, out, eps_factors=WIDE_EPS_FACTORS)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("effect,seed", [("tooth_errors", 1), ("tooth_errors", 2), ("none", 0)])
-def test_the_foreign_simulators_hidden_effect_is_found(foreign, effect, seed, tmp_path):
-    info = _scenario(foreign, effect, seed, tmp_path)
+@pytest.mark.parametrize("rig_name,effect,seed", [("seed", "tooth_errors", 1), ("seed", "tooth_errors", 2),
+                                                  ("seed", "none", 0), ("variant", "tooth_errors", 1)])
+def test_the_foreign_simulators_hidden_effect_is_found(foreign, rig_name, effect, seed, tmp_path):
+    info = _scenario(foreign, rig_name, effect, seed, tmp_path)
     runset = Path(info["runset"])
     assert "tooth" not in (runset / "runset.json").read_text()
     out = tmp_path / "report"
     assert cli.main(["analyse", str(runset), "--out", str(out), "--quiet"]) == 0
     report = json.loads((out / "report.json").read_text())
-    msg = (f"foreign rig, hidden {effect} seed {seed}: report {report['cause']} gain {report['gain']:.3f}; "
+    msg = (f"foreign {rig_name} rig, hidden {effect} seed {seed}: report {report['cause']} gain {report['gain']:.3f}; "
            f"hidden {info['hidden']}")
     print(msg)
     if effect == "none":

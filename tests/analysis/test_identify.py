@@ -228,3 +228,102 @@ def test_the_stiffness_error_includes_the_scatter_between_runs():
           + " ".join(f"{v:.1e}" for v in per_run))
     assert fit.compliance_sigma_rad_per_nm >= 0.9 * np.std(per_run, ddof=1) / 2  # the scatter's error of a mean
     assert fit.stiffness_nm_per_rad is None or abs(fit.compliance_rad_per_nm - 1 / k_true) < 3 * fit.compliance_sigma_rad_per_nm
+
+
+def _impact_train(k, inertia, zeta, speeds, rng, fs=1000.0, depth=6e-3):
+    """Relative angle of a train of re-mesh impacts: a flight at constant speed ``v`` towards the
+    flank from ``depth`` away, a damped linear contact that never pulls (half a damped period), then
+    the next flight; both shafts quantised (random zero offsets).  Exact pieces, sampled at ``fs``."""
+    w = math.sqrt(k / inertia)
+    wd = w * math.sqrt(1 - zeta**2)
+    pieces_t, pieces_x = [], []
+    t0 = rng.uniform(0, 1 / fs)
+    for v in speeds:
+        flight_s = depth / v
+        tf = np.arange(0.0, flight_s, 1e-5)
+        pieces_t.append(t0 + tf)
+        pieces_x.append(-depth + v * tf)
+        t0 += flight_s
+        tc = np.arange(0.0, math.pi / wd, 1e-6)
+        pieces_t.append(t0 + tc)
+        pieces_x.append(v / wd * np.exp(-zeta * w * tc) * np.sin(wd * tc))
+        t0 += math.pi / wd
+    tt, xx = np.concatenate(pieces_t), np.concatenate(pieces_x)
+    ts = np.arange(tt[0], tt[-1], 1 / fs)
+    x = np.interp(ts, tt, xx)
+    th1 = 6.0 * ts
+    q1 = np.floor((th1 + rng.uniform(0, RES)) / RES) * RES
+    q2 = np.floor((th1 - x + rng.uniform(0, RES)) / RES) * RES
+    return ts, q1 - q2
+
+
+def test_the_impact_peak_formula_matches_integration():
+    k, inertia, zeta, v = 259.3, 2.593e-3, 0.113, 0.4
+    w = math.sqrt(k / inertia)
+    sol = solve_ivp(lambda t, y: [y[1], -2 * zeta * w * y[1] - w * w * y[0]], (0, math.pi / w), [0.0, v],
+                    rtol=1e-11, atol=1e-14, dense_output=True)
+    peak = sol.sol(np.linspace(0, math.pi / w, 200001))[0].max()
+    nan = np.full(40, np.nan)
+    fit = identify.contact_stiffness_from_impacts(identify.ImpactPeaks(np.full(40, v), np.full(40, peak), nan, nan),
+                                                  inertia, zeta, 1e-9)
+    assert fit.stiffness_nm_per_rad == pytest.approx(k, rel=1e-6)
+
+
+@pytest.mark.parametrize("k_true", [259.3, 1.0e4])
+def test_the_contact_stiffness_is_measured_from_impacts(k_true):
+    rng = np.random.default_rng(7)
+    inertia, zeta = 2.593e-3, 0.113
+    t, x = _impact_train(k_true, inertia, zeta, rng.uniform(0.3, 0.5, 60), rng)
+    found = identify.impact_peaks(t, x, 9e-4)
+    fit = identify.contact_stiffness_from_impacts(found, inertia, zeta, RES)
+    print(f"k {k_true}: {fit}")
+    assert fit is not None and fit.n_impacts >= 50
+    assert np.median(found.speeds_rad_per_s) == pytest.approx(0.4, rel=0.1)
+    assert fit.drive_share == 0.0  # no drive angle given
+    if k_true < 1e3:
+        assert not fit.resolution_limited
+        assert fit.stiffness_nm_per_rad == pytest.approx(k_true, rel=0.2)
+    else:  # a fraction of a count: a lower bound, far above a soft contact
+        assert fit.resolution_limited
+        assert 3 * 259.3 < fit.stiffness_nm_per_rad < 2 * k_true
+
+
+@pytest.mark.slow
+def test_a_drive_that_yields_within_the_impact_is_measured_and_corrected():
+    # two free inertias meet through the contact (the drive held on its path only by a slow servo):
+    # the impact's inertia is I1 I2 / (I1 + I2), the drive takes I2 / (I1 + I2) of the yield
+    i1, i2, k, zeta = 4.0e-3, 2.593e-3, 259.3, 0.113
+    i_eff = i1 * i2 / (i1 + i2)
+    cc = 2 * zeta * math.sqrt(k * i_eff)
+    kp, kd, w0 = 2.0, 0.05, 6.0  # servo: about 3.5 Hz, far slower than the 63 Hz impact
+    rng = np.random.default_rng(8)
+
+    def rhs(t, y):
+        th1, w1, th2, w2 = y
+        xr, vr = th1 - th2, w1 - w2
+        f = max(0.0, k * xr + cc * vr) if xr > 0 else 0.0
+        return [w1, (kp * (w0 * t - th1) + kd * (w0 - w1) - f) / i1, w2, f / i2]
+
+    ts_all, x_all, th1_all = [], [], []
+    t0, th1_0, w1_0 = 0.0, 0.0, w0
+    for v in rng.uniform(0.3, 0.5, 50):
+        # the drive carries on; the driven gear starts each impact 15 mrad ahead, closing at v
+        y0 = [th1_0, w1_0, th1_0 + 15e-3, w1_0 - v]
+        sol = solve_ivp(rhs, (t0, t0 + 15e-3 / v + 0.02), y0, max_step=2e-5, rtol=1e-9, atol=1e-12,
+                        dense_output=True)
+        ts = np.arange(math.ceil(t0 * 1000) / 1000, sol.t[-1], 1e-3)
+        th1, _, th2, _ = sol.sol(ts)
+        ts_all.append(ts)
+        th1_all.append(th1)
+        x_all.append(th1 - th2)
+        t0 = ts[-1] + 1e-3
+        th1_0, w1_0 = sol.sol(t0)[:2]
+    t = np.concatenate(ts_all)
+    th1 = np.floor(np.concatenate(th1_all) / RES) * RES
+    x = th1 - np.floor((np.concatenate(th1_all) - np.concatenate(x_all)) / RES) * RES
+    found = identify.impact_peaks(t, x, 9e-4, drive_angle_rad=th1)
+    fit = identify.contact_stiffness_from_impacts(found, i2, zeta, RES)
+    print(f"drive share {fit.drive_share:.3f} (free drive: {i2 / (i1 + i2):.3f}), k {fit.stiffness_nm_per_rad:.1f}")
+    assert fit.n_impacts >= 40
+    assert fit.drive_share == pytest.approx(i2 / (i1 + i2), abs=0.08)
+    assert fit.stiffness_nm_per_rad == pytest.approx(k, rel=0.25)

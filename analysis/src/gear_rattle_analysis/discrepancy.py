@@ -194,6 +194,8 @@ class DiscrepancyResult:
     free_flight: identify.FreeFlightFit | None
     notes: list[str]
     contact: identify.ContactStiffnessFit | None = None
+    impact: identify.ImpactStiffnessFit | None = None
+    impact_used: bool = False
 
     @property
     def extended(self) -> dict:
@@ -262,12 +264,27 @@ class DiscrepancyResult:
 
     def _contact_json(self) -> dict:
         """The model's contact: measured in the forced runs that stayed in contact, or assumed."""
-        c = self.contact
+        c, imp = self.contact, self.impact
+        if c is not None:
+            source = ("measured in forced runs in permanent contact" if c.stiffness_nm_per_rad is not None else
+                      "lower bound from forced runs in permanent contact (the deflection is below 3 standard errors)")
+        elif self.impact_used:
+            source = ("from the peak penetration of re-mesh impacts" + (
+                " (a lower bound: the penetration is under 2 encoder counts)" if imp.resolution_limited else "")
+                + f"; no forced run stayed in contact, and it is more than {IMPACT_CONTRADICTS_FACTOR:g}x from the seed's value")
+        else:
+            source = ("assumed (the seed's value; no forced run stayed in contact"
+                      + (", and the impacts' estimate is within a factor "
+                         f"{IMPACT_CONTRADICTS_FACTOR:g} of it)" if imp is not None else ")"))
         out = {"used_nm_per_rad": self.choices.contact_stiffness_nm_per_rad,
                "contact_damping_used_nms_per_rad": self.choices.contact_damping_nms_per_rad,
-               "source": "assumed (the seed's value; no forced run stayed in contact)" if c is None else
-               ("measured in forced runs in permanent contact" if c.stiffness_nm_per_rad is not None else
-                "lower bound from forced runs in permanent contact (the deflection is below 3 standard errors)")}
+               "source": source}
+        if imp is not None:
+            out["impact_estimate"] = {"stiffness_nm_per_rad": imp.stiffness_nm_per_rad,
+                                      "lower_bound": imp.resolution_limited, "n_impacts": imp.n_impacts,
+                                      "mean_peak_counts": imp.mean_peak_counts,
+                                      "mean_speed_rad_per_s": imp.mean_speed_rad_per_s,
+                                      "drive_share_of_yield": imp.drive_share, "used": self.impact_used}
         if c is not None:
             out.update({"compliance_rad_per_nm": c.compliance_rad_per_nm,
                         "compliance_sigma_rad_per_nm": c.compliance_sigma_rad_per_nm,
@@ -510,6 +527,44 @@ def _contact_stiffness(analyses: list[RunAnalysis], rig: GearRig) -> identify.Co
                                                           rig.damping_nms_per_rad)
 
 
+# The impacts' stiffness replaces the assumed one only when it is more than this factor away: it is
+# an estimate with systematic errors of its own (a drive that yields within the impact shares the
+# penetration: 527 against the true 259.3 N m/rad on the project's simulated rig; sampling at 1 kHz
+# misses the peak of a 1.6 ms impact; the contact damping ratio is the model's, not measured).
+IMPACT_CONTRADICTS_FACTOR = 3.0
+
+
+def _impact_stiffness(analyses: list[RunAnalysis], rig: GearRig,
+                      choices: ModelChoices) -> identify.ImpactStiffnessFit | None:
+    """``identify.contact_stiffness_from_impacts`` over the re-mesh impacts of all steady forced parts.
+
+    The DTE with each run's baseline STE profile removed; a flight must reach
+    ``max(3 counts, 3 % of the backlash)`` below the flank.  The damping ratio is the model's
+    contact's, ``c_c / (2 sqrt(k I))``.  Measured (session 6, ``docs/discrepancy.md``): the foreign
+    simulator's ideal drive with 259.3 N m/rad: 268; its 1e4 N m/rad: at least 9.6e3 (seed rig,
+    40,000 counts) and 5.6e3 (variant, 20,000 counts), resolution-limited; the project's simulated
+    rigs (259.3, a drive that yields): 527 (seed rig) and 388 (third rig), within the factor.
+    """
+    k0, cc0 = choices.contact_stiffness_nm_per_rad, choices.contact_damping_nms_per_rad
+    inertia = rig.driven_inertia_kgm2
+    if not (k0 > 0 and inertia > 0):
+        return None
+    q = rig.encoder_resolution_rad
+    depth = max(3.0 * q, 0.03 * rig.backlash_rad)
+    found = []
+    for a in analyses:
+        t = a.run.time_s
+        sel = (t >= a.run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / a.run.rotation_hz) & (t <= a.run.end_s)
+        if sel.sum() < 50:
+            continue
+        th1 = a.run.drive_angle_rad[sel]
+        found.append(identify.impact_peaks(t[sel], a.dte_rad[sel] - a.tooth(th1), depth, drive_angle_rad=th1))
+    if not found:
+        return None
+    return identify.contact_stiffness_from_impacts(identify.ImpactPeaks.concatenate(found), inertia,
+                                                   cc0 / (2.0 * math.sqrt(k0 * inertia)), q)
+
+
 def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_contact=True) -> DiscrepancyResult:
     choices = choices or ModelChoices()
     notes: list[str] = []
@@ -524,13 +579,24 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
         analyses.append(analyse_run(r, rig))
         tick("identify", i + 1, total)
     contact = _contact_stiffness(analyses, rig) if identify_contact else None
+    impact = _impact_stiffness(analyses, rig, choices) if identify_contact else None
+    impact_used = False
+    k0 = choices.contact_stiffness_nm_per_rad
     if contact is not None:
         k_used = contact.stiffness_nm_per_rad or contact.stiffness_lower_bound_nm_per_rad
-        k0 = choices.contact_stiffness_nm_per_rad
         choices = choices.with_contact_stiffness(k_used)  # the assumed contact's damping ratio kept
         notes.append(f"contact stiffness {'measured' if contact.stiffness_nm_per_rad else 'at least'} "
                      f"{k_used:.4g} N m/rad in {contact.n_runs} forced runs that stayed in contact (the seed's "
                      f"assumption: {k0:.4g}); the model and the boundary correction use it")
+    elif impact is not None and (impact.stiffness_nm_per_rad > IMPACT_CONTRADICTS_FACTOR * k0 or (
+            impact.stiffness_nm_per_rad < k0 / IMPACT_CONTRADICTS_FACTOR and not impact.resolution_limited)):
+        impact_used = True
+        choices = choices.with_contact_stiffness(impact.stiffness_nm_per_rad)
+        notes.append(f"contact stiffness {'at least ' if impact.resolution_limited else ''}"
+                     f"{impact.stiffness_nm_per_rad:.4g} N m/rad from the penetration of {impact.n_impacts} re-mesh "
+                     f"impacts (mean {impact.mean_peak_counts:.1f} counts at {impact.mean_speed_rad_per_s:.2f} rad/s), "
+                     f"more than {IMPACT_CONTRADICTS_FACTOR:g}x from the seed's assumption {k0:.4g} and no forced run "
+                     "stayed in contact to measure it; the model and the boundary correction use it")
     folds = _folds(analyses)
     inertia = rig.driven_inertia_kgm2
     omega = float(np.median([a.run.rotation_hz for a in analyses]))
@@ -1020,4 +1086,4 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     else:
         cause, err_ext, gain = "none", err_base, 0.0
     return DiscrepancyResult(rig, choices, analyses, baseline, candidates, cause, err_base, err_ext, gain, folds,
-                             ff_all, notes, contact)
+                             ff_all, notes, contact, impact, impact_used)

@@ -718,3 +718,149 @@ def contact_stiffness_from_forced_contact(
     stiff = 1.0 / compliance if compliance > 3.0 * sigma else None
     lower = 1.0 / max(compliance + 3.0 * sigma, 1e-30)
     return ContactStiffnessFit(compliance, sigma, stiff, lower, n_used, samples)
+
+
+@dataclass(frozen=True)
+class ImpactPeaks:
+    """Re-mesh impacts on the positive-drive flank (:func:`impact_peaks`), one entry per impact.
+
+    ``speeds_rad_per_s``: approach speed; ``peaks_rad``: peak penetration; ``relative_yield_rad``:
+    how far the relative angle at the peak falls short of its free path (approach speed times the
+    time since contact); ``drive_yield_rad``: how far the drive angle at the same sample falls
+    behind its own path extrapolated from before the impact (NaN without a drive angle).
+    """
+
+    speeds_rad_per_s: np.ndarray
+    peaks_rad: np.ndarray
+    relative_yield_rad: np.ndarray
+    drive_yield_rad: np.ndarray
+
+    @staticmethod
+    def concatenate(items: list[ImpactPeaks]) -> ImpactPeaks:
+        cat = [np.concatenate([getattr(i, f) for i in items]) if items else np.zeros(0)
+               for f in ("speeds_rad_per_s", "peaks_rad", "relative_yield_rad", "drive_yield_rad")]
+        return ImpactPeaks(*cat)
+
+
+def impact_peaks(
+    time_s: np.ndarray,
+    x_rad: np.ndarray,
+    flight_depth_rad: float,
+    drive_angle_rad: np.ndarray | None = None,
+    flight_samples: int = 6,
+    drive_fit_samples: int = 20,
+    window_s: float = 0.025,
+) -> ImpactPeaks:
+    """Approach speed and peak penetration of every re-mesh impact on the positive-drive flank.
+
+    ``x_rad`` is the dynamic transmission error with the STE profile removed (0 in contact, larger
+    when the flank is pressed harder, negative in flight).  An impact is a sample ``i`` with
+    ``x >= 0`` after ``flight_samples`` samples all below 0, the first of them below
+    ``-flight_depth_rad`` (a real flight, not noise at the flank).  Its approach speed ``v``
+    [rad/s] is the slope at the zero crossing of a quadratic through those flight samples; its
+    peak is the largest ``x`` before the gear leaves again (``x < -flight_depth_rad``) or
+    ``window_s`` has passed.  With ``drive_angle_rad``, the drive's yield at the peak is measured
+    against a quadratic through its ``drive_fit_samples`` samples before the impact.  Impacts
+    with ``v <= 0`` are dropped.
+    """
+    t = np.asarray(time_s, dtype=float)
+    x = np.asarray(x_rad, dtype=float)
+    th1 = None if drive_angle_rad is None else np.asarray(drive_angle_rad, dtype=float)
+    rows: list[tuple[float, float, float, float]] = []
+    if t.size >= 2:
+        dt = float(np.median(np.diff(t)))
+        nw = max(int(round(window_s / dt)), 2)
+        nf = int(flight_samples)
+        nd = max(int(drive_fit_samples), 3)
+        deep = x < -flight_depth_rad
+        flying = x < 0.0
+        i = max(nf, nd)
+        while i < x.size - 1:
+            if not (x[i] >= 0.0 and deep[i - nf] and flying[i - nf:i].all()):
+                i += 1
+                continue
+            c = np.polyfit(t[i - nf:i] - t[i], x[i - nf:i], 2)
+            roots = np.roots(c)
+            roots = roots[np.abs(roots.imag) < 1e-12].real
+            tc = float(roots[np.argmin(np.abs(roots))]) if roots.size else 0.0
+            v = 2.0 * c[0] * tc + c[1]
+            w = x[i:i + nw]
+            leave = np.nonzero(w < -flight_depth_rad)[0]
+            if leave.size:
+                w = w[:leave[0]]
+            j = i + int(np.argmax(w))
+            if v > 0.0:
+                rel = v * (t[j] - t[i] - tc) - x[j]
+                drv = float("nan")
+                if th1 is not None:
+                    cd = np.polyfit(t[i - nd:i] - t[i], th1[i - nd:i], 2)
+                    drv = float(np.polyval(cd, t[j] - t[i]) - th1[j])
+                rows.append((v, float(w.max()), rel, drv))
+            i += max(w.size, 1)
+    arr = np.array(rows, dtype=float).reshape(-1, 4)
+    return ImpactPeaks(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3])
+
+
+@dataclass(frozen=True)
+class ImpactStiffnessFit:
+    """The contact's stiffness from the peak penetration of re-mesh impacts.
+
+    ``stiffness_nm_per_rad`` is the estimate, a lower bound when ``resolution_limited`` (the mean
+    peak is under 2 encoder counts: the penetration is not resolved, the true peak may be smaller).
+    ``seconds_per_rad_per_s`` is the ratio of summed peaks to summed approach speeds;
+    ``drive_share`` the drive's measured share of the yield within the impacts (0: it does not
+    yield).
+    """
+
+    stiffness_nm_per_rad: float
+    resolution_limited: bool
+    seconds_per_rad_per_s: float
+    mean_peak_counts: float
+    mean_speed_rad_per_s: float
+    n_impacts: int
+    drive_share: float = 0.0
+
+
+def contact_stiffness_from_impacts(
+    impacts: ImpactPeaks,
+    driven_inertia_kgm2: float,
+    contact_damping_ratio: float,
+    resolution_rad: float,
+    min_impacts: int = 30,
+) -> ImpactStiffnessFit | None:
+    """``k`` from impacts: the peak penetration of a damped contact met at speed ``v``.
+
+    A driven gear of inertia ``I`` meeting a flank of stiffness ``k`` and damping ratio ``zeta``
+    at relative speed ``v`` (a drive that does not yield within the impact, the mesh torque far
+    above drag and forcing) follows ``x'' + 2 zeta w x' + w^2 x = 0``, ``x(0) = 0``, ``x'(0) = v``,
+    ``w = sqrt(k / I)``; its peak is ``v / w * exp(-zeta / sqrt(1 - zeta^2) * atan(sqrt(1 - zeta^2) / zeta))``
+    (the first zero of ``x'``).  So ``k = I (f / r)^2`` with ``r`` = sum of peaks / sum of speeds and
+    ``f`` that exponential.  ``zeta`` is the model's own contact damping ratio (the estimate is the
+    stiffness for which the model's impacts penetrate as the measured ones do).  Checked against
+    the foreign simulator's ideal drive (``docs/discrepancy.md``): 259.3 N m/rad measured as 268
+    from 662 impacts (binned by speed, the ratios are 2.3-3.4e-3 s against the formula's 2.72e-3);
+    1e4 as resolution-limited bounds of 9.6e3 (40,000 counts) and 5.6e3 (20,000 counts).  A drive
+    that yields within the impact shares the penetration (the project's simulated rigs: 527 and 388
+    for 259.3).  The peak formula is checked against numerical integration, the estimator on a
+    synthetic quantised impact train (``tests/analysis/test_identify.py``).  None with fewer than
+    ``min_impacts`` impacts faster than 0.05 rad/s.
+    """
+    v, p = impacts.speeds_rad_per_s, impacts.peaks_rad
+    ok = np.isfinite(v) & np.isfinite(p) & (v > 0.05)
+    if ok.sum() < min_impacts:
+        return None
+    mean_peak = float(np.mean(p[ok]))
+    limited = mean_peak < 2.0 * resolution_rad
+    ratio = max(mean_peak, resolution_rad if limited else 0.0) / float(np.mean(v[ok]))
+    z = min(max(float(contact_damping_ratio), 0.0), 0.99)
+    f = math.exp(-z / math.sqrt(1.0 - z * z) * math.atan2(math.sqrt(1.0 - z * z), z)) if z > 0 else 1.0
+    # the drive's share of the yield: rho = I2 / (I1 + I2) for a drive free within the impact, so
+    # the impact's inertia is I2 (1 - rho) = I1 I2 / (I1 + I2)
+    drv, rel = impacts.drive_yield_rad[ok], impacts.relative_yield_rad[ok]
+    both = np.isfinite(drv) & np.isfinite(rel)
+    share = float(np.sum(drv[both]) / np.sum(rel[both])) if both.any() and np.sum(rel[both]) > 0 else 0.0
+    share = min(max(share, 0.0), 0.9)
+    inertia = driven_inertia_kgm2 * (1.0 - share)
+    k = inertia * (f / ratio) ** 2 if ratio > 0 else float("inf")
+    return ImpactStiffnessFit(float(k), bool(limited), float(ratio), mean_peak / resolution_rad,
+                              float(np.mean(v[ok])), int(ok.sum()), share)
