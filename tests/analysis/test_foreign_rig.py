@@ -11,7 +11,7 @@ Chosen seeds: on the seed rig, tooth errors 1 and 2, the two weakest of the wide
 session 5 (held-out gains 0.12 / 0.15 then, 0.50 / 0.53 with a measured-scale boundary and the
 contact stiffness taken from runs without micro-separations), and ``none`` seed 0; on the variant
 rig (24 teeth, 0.02 rad backlash, 20,000 counts, 1.5 Hz, involute STE), tooth errors seed 1, the
-weaker of two (0.10 with the seed's assumed contact, 0.40 with the stiffness from impacts).
+weaker of two (0.10 with the seed's assumed contact, 0.37 with the stiffness from impacts).
 Stated tolerances: tooth-error RMS within 30 % (as in ``test_hidden_effects.py``), gain >= 0.3,
 and for ``none`` |gain| < 0.15.
 """
