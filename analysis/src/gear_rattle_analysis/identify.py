@@ -773,11 +773,13 @@ def impact_peaks(
         nf = int(flight_samples)
         nd = max(int(drive_fit_samples), 3)
         deep = x < -flight_depth_rad
-        flying = x < 0.0
-        i = max(nf, nd)
-        while i < x.size - 1:
-            if not (x[i] >= 0.0 and deep[i - nf] and flying[i - nf:i].all()):
-                i += 1
+        # candidates (vectorised): x[i] >= 0 after nf samples all below 0, the first below -depth
+        landed = np.concatenate([[0], np.cumsum(~(x < 0.0))])  # landed[j] = samples >= 0 before j
+        idx = np.arange(max(nf, nd), x.size - 1)
+        ok = (x[idx] >= 0.0) & deep[idx - nf] & (landed[idx] - landed[idx - nf] == 0)
+        next_free = 0
+        for i in idx[ok]:
+            if i < next_free:  # inside the previous impact's window
                 continue
             c = np.polyfit(t[i - nf:i] - t[i], x[i - nf:i], 2)
             roots = np.roots(c)
@@ -796,7 +798,7 @@ def impact_peaks(
                     cd = np.polyfit(t[i - nd:i] - t[i], th1[i - nd:i], 2)
                     drv = float(np.polyval(cd, t[j] - t[i]) - th1[j])
                 rows.append((v, float(w.max()), rel, drv))
-            i += max(w.size, 1)
+            next_free = i + max(w.size, 1)
     arr = np.array(rows, dtype=float).reshape(-1, 4)
     return ImpactPeaks(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3])
 
