@@ -251,10 +251,7 @@ def _impact_train(k, inertia, zeta, speeds, rng, fs=1000.0, depth=6e-3):
     tt, xx = np.concatenate(pieces_t), np.concatenate(pieces_x)
     ts = np.arange(tt[0], tt[-1], 1 / fs)
     x = np.interp(ts, tt, xx)
-    th1 = 6.0 * ts
-    q1 = np.floor((th1 + rng.uniform(0, RES)) / RES) * RES
-    q2 = np.floor((th1 - x + rng.uniform(0, RES)) / RES) * RES
-    return ts, q1 - q2
+    return ts, -_quantised_contact(rng, ts, 6.0 * ts, x)  # the relative angle
 
 
 def test_the_impact_peak_formula_matches_integration():

@@ -487,7 +487,21 @@ CONTACT_RUN_MAX_AMPLITUDE = 0.02  # share of the backlash: a forced run in perma
 CONTACT_SEPARATION_MAX_COUNTS = 1.5  # encoder counts: identify.separation_excess_rad of a run in contact
 
 
-def _contact_stiffness(analyses: list[RunAnalysis], rig: GearRig) -> identify.ContactStiffnessFit | None:
+def _steady_forced_residuals(analyses: list[RunAnalysis]) -> dict:
+    """Run id -> ``(time_s, drive_angle_rad, x_rad)`` of the steady forced part (from the
+    ``DEFAULT_TRANSIENT_PERIODS``-th period after the ramp), ``x`` the DTE with the run's baseline
+    STE profile removed; computed once for both contact-stiffness estimates (the profile is a sum
+    of some 80 harmonics per sample)."""
+    out = {}
+    for a in analyses:
+        t = a.run.time_s
+        sel = (t >= a.run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / a.run.rotation_hz) & (t <= a.run.end_s)
+        th1 = a.run.drive_angle_rad[sel]
+        out[a.run.id] = (t[sel], th1, a.dte_rad[sel] - a.tooth(th1))
+    return out
+
+
+def _contact_stiffness(analyses: list[RunAnalysis], rig: GearRig, steady: dict) -> identify.ContactStiffnessFit | None:
     """``identify.contact_stiffness_from_forced_contact`` over the forced runs that stayed in contact.
 
     A run qualifies when every steady forced period's disconnection amplitude is under
@@ -511,16 +525,13 @@ def _contact_stiffness(analyses: list[RunAnalysis], rig: GearRig) -> identify.Co
         amps = np.array([p.amplitude_rad for p in a.periods[dte.DEFAULT_TRANSIENT_PERIODS:]])
         if amps.size < 4 or not np.all(np.isfinite(amps)) or amps.max() >= CONTACT_RUN_MAX_AMPLITUDE * rig.backlash_rad:
             continue
-        t = a.run.time_s
-        sel = (t >= a.run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / a.run.rotation_hz) & (t <= a.run.end_s)
-        base = t < a.run.baseline_s
-        th1 = a.run.drive_angle_rad
-        x_sel = a.dte_rad[sel] - a.tooth(th1[sel])
-        excess = identify.separation_excess_rad(-(a.dte_rad[base] - a.tooth(th1[base])), t[sel], -x_sel,
-                                                a.run.rotation_hz)
+        t_s, th1_s, x_s = steady[a.run.id]
+        base = a.run.time_s < a.run.baseline_s
+        th1_b = a.run.drive_angle_rad[base]
+        excess = identify.separation_excess_rad(-(a.dte_rad[base] - a.tooth(th1_b)), t_s, -x_s, a.run.rotation_hz)
         if excess > CONTACT_SEPARATION_MAX_COUNTS * rig.encoder_resolution_rad:
             continue
-        windows.append((t[sel], th1[sel], x_sel))
+        windows.append((t_s, th1_s, x_s))
     if len(windows) < 2:
         return None
     return identify.contact_stiffness_from_forced_contact(windows, omega, rig.driven_inertia_kgm2,
@@ -534,8 +545,8 @@ def _contact_stiffness(analyses: list[RunAnalysis], rig: GearRig) -> identify.Co
 IMPACT_CONTRADICTS_FACTOR = 3.0
 
 
-def _impact_stiffness(analyses: list[RunAnalysis], rig: GearRig,
-                      choices: ModelChoices) -> identify.ImpactStiffnessFit | None:
+def _impact_stiffness(analyses: list[RunAnalysis], rig: GearRig, choices: ModelChoices,
+                      steady: dict) -> identify.ImpactStiffnessFit | None:
     """``identify.contact_stiffness_from_impacts`` over the re-mesh impacts of all steady forced parts.
 
     The DTE with each run's baseline STE profile removed; a flight must reach
@@ -553,12 +564,10 @@ def _impact_stiffness(analyses: list[RunAnalysis], rig: GearRig,
     depth = max(3.0 * q, 0.03 * rig.backlash_rad)
     found = []
     for a in analyses:
-        t = a.run.time_s
-        sel = (t >= a.run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / a.run.rotation_hz) & (t <= a.run.end_s)
-        if sel.sum() < 50:
+        t_s, th1_s, x_s = steady[a.run.id]
+        if t_s.size < 50:
             continue
-        th1 = a.run.drive_angle_rad[sel]
-        found.append(identify.impact_peaks(t[sel], a.dte_rad[sel] - a.tooth(th1), depth, drive_angle_rad=th1))
+        found.append(identify.impact_peaks(t_s, x_s, depth, drive_angle_rad=th1_s))
     if not found:
         return None
     return identify.contact_stiffness_from_impacts(identify.ImpactPeaks.concatenate(found), inertia,
@@ -578,8 +587,9 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     for i, r in enumerate(runs):
         analyses.append(analyse_run(r, rig))
         tick("identify", i + 1, total)
-    contact = _contact_stiffness(analyses, rig) if identify_contact else None
-    impact = _impact_stiffness(analyses, rig, choices) if identify_contact else None
+    steady = _steady_forced_residuals(analyses) if identify_contact else {}
+    contact = _contact_stiffness(analyses, rig, steady) if identify_contact else None
+    impact = _impact_stiffness(analyses, rig, choices, steady) if identify_contact else None
     impact_used = False
     k0 = choices.contact_stiffness_nm_per_rad
     if contact is not None:
