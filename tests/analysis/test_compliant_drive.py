@@ -221,3 +221,74 @@ def test_the_one_dof_extension_is_averaged_the_same_way():
         predict_run(replace(inp, tooth_profile=perturbed_profile(p, f)), n_steady_periods=8).mean_amplitude_rad
         for f in boundary_ensemble_factors(p.cos.size, 1, seed=2)]
     assert abs(ens.mean_amplitude_rad - np.mean(members)) < 1e-15
+
+
+def test_the_boundary_noise_power_is_what_independent_encoder_noise_gives():
+    """Monte Carlo: white noise on each encoder over a baseline, fitted and corrected as the analysis
+    does; the mean |G_h|^2 over draws against boundary_noise_power (both drive cases), in bands of
+    16 harmonics within 8 % (200 draws: a band mean's own standard error is 1.8 %; the power rises
+    more than 8x over the harmonics)."""
+    cfg, _ = _inputs()
+    rig, model = cfg.rig, cfg.model
+    inertia, c = 2.0 * rig.driven_inertia_kgm2, rig.damping_nms_per_rad
+    k, cc = model.contact_stiffness_nm_per_rad, model.contact_damping_nms_per_rad
+    rotation_hz, teeth, fs = 1.5, 12, 1000.0
+    t = np.arange(int(4.0 * fs)) / fs
+    theta1 = TWO_PI * rotation_hz * t
+    rng = np.random.default_rng(7)
+    sigma_enc = 2e-4
+    acc_measured = acc_ideal = 0.0
+    n_draws = 200
+    for _ in range(n_draws):
+        n1, n2 = sigma_enc * rng.standard_normal(t.size), sigma_enc * rng.standard_normal(t.size)
+        y = identify.tooth_error_profile(theta1, n1 - n2, teeth)
+        d = identify.tooth_error_profile(theta1, n1, teeth)
+        g = boundary_from_baseline(y, d, rotation_hz, inertia, c, k, cc)
+        g1 = identify.contact_boundary_profile(y, rotation_hz, inertia, c, k, cc)
+        acc_measured = acc_measured + g.cos**2 + g.sin**2
+        acc_ideal = acc_ideal + g1.cos**2 + g1.sin**2
+    ref = identify.tooth_error_profile(theta1, sigma_enc * (rng.standard_normal(t.size) - rng.standard_normal(t.size)),
+                                       teeth)
+    expected_measured = identify.boundary_noise_power(ref, rotation_hz, inertia, c, k, cc, drive_measured=True)
+    expected_ideal = identify.boundary_noise_power(ref, rotation_hz, inertia, c, k, cc, drive_measured=False)
+    assert expected_measured[-1] / expected_measured[0] > 8.0  # the correction amplifies the high harmonics
+    for got, expected in ((acc_measured / n_draws, expected_measured), (acc_ideal / n_draws, expected_ideal)):
+        bands = np.arange(0, got.size, 16)
+        np.testing.assert_allclose(np.add.reduceat(got, bands), np.add.reduceat(expected, bands), rtol=0.08)
+
+
+def test_denoising_drops_noise_harmonics_and_keeps_a_profile():
+    """Pure noise of known power: e^-1 of the harmonics pass (binomial bound), E1(1) = 21.9 % of the
+    power is left (e^-4 and 5.9 % with ratio 4); a harmonic 5x the noise in amplitude passes, scaled
+    by 1 - 1/25, one 0.9x is dropped."""
+    rng = np.random.default_rng(11)
+    h = np.arange(2, 20002)
+    noise_power = np.full(h.size, 2.0e-12)
+    z = math.sqrt(1.0e-12) * (rng.standard_normal(h.size) + 1j * rng.standard_normal(h.size))
+    for ratio, kept_expected, left_expected in ((1.0, math.exp(-1.0), 0.2194), (4.0, math.exp(-4.0), 0.0587)):
+        out = identify.denoised_profile(_profile(h, z), noise_power, ratio)
+        kept = np.count_nonzero(out.cos) / h.size
+        assert kept == pytest.approx(kept_expected, abs=4 * math.sqrt(kept_expected / h.size))
+        left = np.sum(out.cos**2 + out.sin**2) / np.sum(noise_power)
+        assert left == pytest.approx(left_expected, rel=0.1)
+    strong = np.array([5.0 * math.sqrt(2.0e-12) * np.exp(0.3j), 0.9 * math.sqrt(2.0e-12)])
+    out2 = identify.denoised_profile(_profile([24, 48], strong), np.full(2, 2.0e-12))
+    np.testing.assert_allclose(out2.cos - 1j * out2.sin, [strong[0] * (1.0 - 1.0 / 25.0), 0.0], rtol=1e-12)
+    assert out2.rms_rad == pytest.approx(abs(strong[0]) * 0.96 / math.sqrt(2.0), rel=1e-12)
+
+
+def test_the_pooled_noise_power_from_the_runs_scatter():
+    """Runs = one profile + independent noise of power N each; the pooled (mean) profile's noise
+    power N / n is recovered from the scatter, within 10 % over 500 harmonics (2 (n - 1) = 14 degrees
+    of freedom each)."""
+    rng = np.random.default_rng(3)
+    h = np.arange(2, 502)
+    true = 1e-5 * (rng.standard_normal(h.size) + 1j * rng.standard_normal(h.size))
+    n_runs, noise_power = 8, 4e-12
+    runs = [true + math.sqrt(noise_power / 2) * (rng.standard_normal(h.size) + 1j * rng.standard_normal(h.size))
+            for _ in range(n_runs)]
+    pooled = _profile(h, np.mean(runs, axis=0))
+    est = identify.pooled_noise_power([_profile(h, r) for r in runs], [pooled] * n_runs)
+    assert float(np.mean(est)) == pytest.approx(noise_power / n_runs, rel=0.1)
+    with pytest.raises(ValueError):
+        identify.pooled_noise_power([pooled], [pooled])

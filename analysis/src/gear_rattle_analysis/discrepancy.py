@@ -483,6 +483,54 @@ def _baseline_profiles(analyses: list[RunAnalysis], rig: GearRig) -> _BaselinePr
     return _BaselineProfiles(rel, drv, s_rel, s_drv, sig_arr, corr_arr, pooled, comp_pooled if pooled else comp_single)
 
 
+BOUNDARY_NOISE_MIN_RUNS = 4  # runs per rotation rate for the boundary's noise from their scatter
+
+
+def _boundary_noise_power(analyses: list[RunAnalysis], rig: GearRig, choices: ModelChoices, bp: _BaselineProfiles,
+                          boundary: dict, compliant: bool) -> dict:
+    """Run id -> expected noise power per harmonic of its contact boundary (for identify.denoised_profile).
+
+    The larger of the white-noise propagation (:func:`identify.boundary_noise_power`) and, for a
+    pooled profile with at least ``BOUNDARY_NOISE_MIN_RUNS`` runs at the rate, the runs' own
+    boundaries' scatter about the pooled one (:func:`identify.pooled_noise_power`), which would
+    catch noise the formula misses (torque noise, non-white quantisation).  Measured on the second
+    simulated rig (seed 21, 16 runs): the boundary's harmonics above the true profile's read
+    0.4-2.3e-5 rad each, the formula's noise amplitude there is 0.5-1.2e-5; the scatter reads only
+    0.33-0.44 of the formula's power in every band of 16 harmonics, because part of the noise is the
+    same in every run (encoder quantisation at a whole number of counts per sample repeats each
+    revolution), which the scatter cannot see: the formula is the binding one there.
+    """
+    from .compliant_drive import boundary_from_baseline
+
+    k, cc = choices.contact_stiffness_nm_per_rad, choices.contact_damping_nms_per_rad
+    inertia, c = rig.driven_inertia_kgm2, rig.damping_nms_per_rad
+    out = {a.run.id: identify.boundary_noise_power(bp.relative[a.run.id], a.run.rotation_hz, inertia, c, k, cc,
+                                                   drive_measured=compliant) for a in analyses}
+    if not bp.pooled:
+        return out
+    groups: dict[float, list[RunAnalysis]] = {}
+    for a in analyses:
+        groups.setdefault(round(a.run.rotation_hz, 6), []).append(a)
+    for group in groups.values():
+        if len(group) < BOUNDARY_NOISE_MIN_RUNS:
+            continue
+        own = []
+        for a in group:
+            rot = a.run.rotation_hz
+            if compliant:
+                own.append(boundary_from_baseline(bp.single_relative[a.run.id], bp.single_drive[a.run.id], rot,
+                                                  inertia, c, k, cc))
+            else:
+                own.append(identify.contact_boundary_profile(bp.single_relative[a.run.id], rot, inertia, c, k, cc))
+        scatter = identify.pooled_noise_power(own, [boundary[a.run.id] for a in group])
+        for a in group:
+            n = out[a.run.id].copy()
+            m = min(n.size, scatter.size)
+            n[:m] = np.maximum(n[:m], scatter[:m])
+            out[a.run.id] = n
+    return out
+
+
 CONTACT_RUN_MAX_AMPLITUDE = 0.02  # share of the backlash: a forced run in permanent contact for the stiffness
 CONTACT_SEPARATION_MAX_COUNTS = 1.5  # encoder counts: identify.separation_excess_rad of a run in contact
 
@@ -860,14 +908,16 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     if use_compliant:
         from .compliant_drive import boundary_from_baseline
 
-        boundary = {a.run.id: boundary_from_baseline(
+        boundary_raw = {a.run.id: boundary_from_baseline(
             bp.relative[a.run.id], bp.drive[a.run.id], a.run.rotation_hz, inertia, rig.damping_nms_per_rad,
             contact_k, choices.contact_damping_nms_per_rad) for a in analyses}
     else:
-        boundary = {a.run.id: identify.contact_boundary_profile(
+        boundary_raw = {a.run.id: identify.contact_boundary_profile(
             bp.relative[a.run.id], a.run.rotation_hz, inertia, rig.damping_nms_per_rad, contact_k,
             choices.contact_damping_nms_per_rad)
             for a in analyses}
+    noise_power = _boundary_noise_power(analyses, rig, choices, bp, boundary_raw, use_compliant)
+    boundary = {a.run.id: identify.denoised_profile(boundary_raw[a.run.id], noise_power[a.run.id]) for a in analyses}
 
     def with_profile(a: RunAnalysis, beta: float) -> RunModelInputs:
         return replace(_inputs(a, rig, choices), tooth_profile=identify.scaled_profile(boundary[a.run.id], beta))

@@ -37,6 +37,9 @@ __all__ = [
     "tooth_error_profile",
     "contact_boundary_profile",
     "scaled_profile",
+    "boundary_noise_power",
+    "denoised_profile",
+    "pooled_noise_power",
     "rotated_profile",
     "pooled_tooth_error_profile",
     "profile_consistency_sigma",
@@ -286,6 +289,104 @@ def contact_boundary_profile(
                              measured.coefficient_sigma_rad, measured.chi2, measured.dof,
                              math.sqrt(0.5 * float(np.sum(np.abs(z) ** 2))), measured.rms_debiased_rad,
                              measured.n_samples)
+
+
+# A harmonic of the boundary is kept when its power exceeds the noise's expected power (its estimated
+# signal power P - N is positive) and shrunk by 1 - N / P (power subtraction).  Session 7, held-out
+# tooth-error gains over 13 run-sets of four simulated rigs (docs/discrepancy.md): mean 0.530, min
+# 0.361 with this ratio 1; 0.526, min 0.277 with a stricter 4 (a noise-only harmonic passing with
+# probability e^-4 instead of e^-1).
+BOUNDARY_DETECTION_POWER_RATIO = 1.0
+
+
+def boundary_noise_power(
+    relative_profile: ToothErrorProfile,
+    rotation_hz: float,
+    driven_inertia_kgm2: float,
+    damping_nms_per_rad: float,
+    contact_stiffness_nm_per_rad: float | None,
+    contact_damping_nms_per_rad: float = 0.0,
+    drive_measured: bool = True,
+) -> np.ndarray:
+    """Expected noise power ``E|n_h|^2`` [rad^2] of each harmonic of a contact boundary from a baseline.
+
+    The boundary is ``G = Y - H Theta2`` with ``H = (-I w^2 + i w c) / (k + i w c_c)``
+    (:func:`gear_rattle_analysis.compliant_drive.boundary_from_baseline`; with the drive taken as
+    ideal, ``Theta2 = -Y`` and ``G = (1 + H) Y``, :func:`contact_boundary_profile`).  The encoders'
+    noise ``n1``, ``n2`` (independent, equal power, non-periodic) reaches ``Y = Theta1 - Theta2`` as
+    ``n1 - n2`` with power ``2 sigma^2`` per complex coefficient, ``sigma`` the relative profile's
+    ``coefficient_sigma_rad``; so each encoder's is ``sigma^2`` and::
+
+        drive measured:  n_G = n1 - (1 + H) n2           E|n_G|^2 = sigma^2 (1 + |1 + H|^2)
+        drive ideal:     n_G = (1 + H) (n1 - n2)         E|n_G|^2 = 2 sigma^2 |1 + H|^2
+
+    ``|H|`` grows as ``I w^2 / k``: the correction multiplies the driven encoder's noise by it.  On
+    the project's second simulated rig (24 teeth at 1.5 Hz, 2x the inertia, 16384 counts) it is
+    18 at 150 Hz, and the boundary's harmonics above the true profile's (about 110 Hz) read
+    4e-6..2e-5 rad each from the noise alone, against 1e-6..3e-6 in ``Y`` (session 7).
+    """
+    sigma2 = float(relative_profile.coefficient_sigma_rad) ** 2
+    h = np.asarray(relative_profile.harmonics, dtype=float)
+    if contact_stiffness_nm_per_rad is None or not math.isfinite(contact_stiffness_nm_per_rad):
+        one_plus_h = np.ones(h.size, dtype=complex)
+    else:
+        w = h * TWO_PI * rotation_hz
+        one_plus_h = 1.0 + (-driven_inertia_kgm2 * w**2 + 1j * w * damping_nms_per_rad) / (
+            contact_stiffness_nm_per_rad + 1j * w * contact_damping_nms_per_rad)
+    if drive_measured:
+        return sigma2 * (1.0 + np.abs(one_plus_h) ** 2)
+    return 2.0 * sigma2 * np.abs(one_plus_h) ** 2
+
+
+def pooled_noise_power(own: list[ToothErrorProfile], pooled_in_own_frame: list[ToothErrorProfile]) -> np.ndarray:
+    """Noise power ``E|n_h|^2`` of a pooled profile's harmonics, measured from the runs' scatter.
+
+    With ``n`` runs whose own profiles ``Z_j`` carry independent noise of power ``N`` each and the
+    pooled profile their mean (``N / n``): ``E|Z_j - Z_pooled|^2 = N (1 - 1/n)``, so the pooled
+    profile's noise power is ``mean_j |Z_j - Z_pooled|^2 / (n - 1)``.  Unlike
+    :func:`boundary_noise_power` it holds whatever the noise is (quantisation that is not white,
+    torque noise, registration jitter); with ``n`` runs it has ``2 (n - 1)`` degrees of freedom per
+    harmonic.  Frames: each run's own profile against the pooled one rotated into the run's frame
+    (:func:`rotated_profile`); differences of magnitudes do not depend on the frame.
+    """
+    if len(own) != len(pooled_in_own_frame) or len(own) < 2:
+        raise ValueError("pooled_noise_power needs two or more runs, each with the pooled profile in its frame")
+    n_h = min(min(p.harmonics.size for p in own), min(p.harmonics.size for p in pooled_in_own_frame))
+    acc = np.zeros(n_h)
+    for a, b in zip(own, pooled_in_own_frame, strict=True):
+        acc += (a.cos[:n_h] - b.cos[:n_h]) ** 2 + (a.sin[:n_h] - b.sin[:n_h]) ** 2
+    return acc / (len(own) * (len(own) - 1))
+
+
+def denoised_profile(profile: ToothErrorProfile, noise_power_rad2: np.ndarray,
+                     detection_ratio: float = BOUNDARY_DETECTION_POWER_RATIO) -> ToothErrorProfile:
+    """The profile with the harmonics its noise cannot tell from zero removed and the rest debiased.
+
+    Harmonic ``h`` with power ``P = |Z_h|^2`` and expected noise power ``N_h`` is kept when
+    ``P > detection_ratio N_h``, scaled by ``1 - N_h / P`` (power subtraction: the kept harmonic's
+    expected signal power is ``P - N_h``, approximately), else set to 0.  For a noise-only harmonic
+    ``P / N`` is exponentially distributed: with the default ratio 1, 37 % pass (``e^-1``) and of the
+    noise power of a boundary made of noise 21.9 % is left (``int_1^inf (x-1)^2/x e^-x dx = E1(1)``;
+    with ratio 4, ``e^-4`` and 5.9 %, by quadrature); a harmonic of a true profile 3x the noise in
+    amplitude passes scaled by 0.89.
+
+    Why: the model takes every harmonic of the boundary as real.  Where the boundary's correction
+    amplifies the driven encoder's noise (:func:`boundary_noise_power`), dozens of noise harmonics
+    above the true profile add a boundary acceleration comparable to the forcing's and the model
+    predicts separations the rig does not make: on the project's second simulated rig (seed 21)
+    the tooth-error extension's held-out gain was -0.06 with them, 0.37 with the boundary cut at
+    the true profile's last harmonic (checked by truncation before this was written) and 0.33 /
+    0.38 denoised with ratio 4 / 1.
+    """
+    z = np.asarray(profile.cos, dtype=float) - 1j * np.asarray(profile.sin, dtype=float)
+    noise = np.broadcast_to(np.asarray(noise_power_rad2, dtype=float), z.shape)
+    power = np.abs(z) ** 2
+    keep = power > float(detection_ratio) * noise
+    factor = np.where(keep, 1.0 - noise / np.where(power > 0, power, 1.0), 0.0)
+    zs = z * factor
+    return ToothErrorProfile(profile.harmonics, zs.real, -zs.imag, profile.noise_rms_rad, profile.coefficient_sigma_rad,
+                             profile.chi2, profile.dof, math.sqrt(0.5 * float(np.sum(np.abs(zs) ** 2))),
+                             profile.rms_debiased_rad, profile.n_samples)
 
 
 def scaled_profile(profile: ToothErrorProfile, factor: float) -> ToothErrorProfile:
