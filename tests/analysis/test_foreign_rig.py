@@ -65,3 +65,31 @@ def test_the_foreign_simulators_hidden_effect_is_found(foreign, rig_name, effect
     assert report["cause"] == "tooth_errors", msg
     assert report["parameters"]["tooth_error_rms_rad"] == pytest.approx(info["tooth_rms_pos_flank"], rel=0.30), msg
     assert report["gain"] >= 0.3, msg
+
+
+@pytest.mark.slow
+def test_the_variants_gravity_is_placed_where_free_flight_measures_it(foreign, tmp_path):
+    """The variant's involute STE puts the eccentricity sinusoid at another phase than the seed's
+    Eq. 7, so the rig geometry misplaces the driven mass's gravity by 2.2 rad; free flight measures
+    it.  Truth: the positive flank's sinusoid phase (centre-distance and runout parts of
+    ``foreign_rig.ste_ecc_table``) - Psi + beta.  Measured (session 7): -0.157 rad against -0.110, and
+    the baseline model's held-out error 0.23 mrad (0.66 with the geometry's phase); asserted: within
+    0.15 rad, and under 0.4 mrad; ``none`` named, |gain| < 0.15."""
+    import cmath
+    import math
+
+    info = _scenario(foreign, "variant", "none", 0, tmp_path)
+    out = tmp_path / "report"
+    assert cli.main(["analyse", info["runset"], "--out", str(out), "--quiet"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    rig, _, _ = foreign.rig_and_physics("variant")
+    g = foreign.fr.eccentricity_terms(rig)
+    s_pos = (g["involute_cd_ste_rad"] * cmath.exp(1j * g["d_rad"]) + rig.eccentricity_drive_m / g["R_m"]
+             + rig.eccentricity_driven_m / g["R_m"] * cmath.exp(1j * rig.alignment_rad))
+    truth = cmath.phase(s_pos) - rig.alignment_rad + 0.5 * rig.backlash_rad
+    grav = report["gravity"]
+    msg = f"gravity {grav}, truth phase {truth:.3f}; cause {report['cause']} gain {report['gain']}"
+    assert grav["source"] == "free flight", msg
+    assert abs(math.remainder(grav["measured_phase_rad"] - truth, 2 * math.pi)) < 0.15, msg
+    assert report["error_baseline_rad"] < 4e-4, msg
+    assert report["cause"] == "none" and abs(report["gain"]) < 0.15, msg

@@ -122,6 +122,9 @@ class RunAnalysis:
     dte_rad: np.ndarray = field(repr=False)
     min_driven_speed_rad_per_s: float = float("nan")
     run_half_backlash: float = 0.015
+    # phase of the eccentric driven mass's gravity in the registered free-flight angle, when measured
+    # and used in place of the rig geometry's (_gravity_registration); None: from the geometry
+    gravity_phase_rad: float | None = None
 
     @property
     def amplitudes_rad(self) -> np.ndarray:
@@ -196,6 +199,7 @@ class DiscrepancyResult:
     contact: identify.ContactStiffnessFit | None = None
     impact: identify.ImpactStiffnessFit | None = None
     impact_used: bool = False
+    gravity: GravityRegistration | None = None
 
     @property
     def extended(self) -> dict:
@@ -259,6 +263,7 @@ class DiscrepancyResult:
             "validation": "2-fold cross-validation over runs; every run is held out once",
             "notes": self.notes,
             "contact_stiffness": self._contact_json(),
+            "gravity": self.gravity.to_json() if self.gravity is not None else None,
             "runs": runs,
         }
 
@@ -367,9 +372,78 @@ def clearly_better(sq_a: np.ndarray, sq_b: np.ndarray, n_sigma: float = 2.0) -> 
 
 def _inputs(a: RunAnalysis, rig: GearRig, choices: ModelChoices) -> RunModelInputs:
     r = a.run
+    if a.gravity_phase_rad is not None:  # measured in free flight: offset = d_t - phase (_gravity_registration)
+        gravity_offset = a.fit.time_phase_rad - a.gravity_phase_rad
+    else:
+        gravity_offset = gravity_angle_offset(rig, a.fit.time_phase_rad)
     return RunModelInputs(rig, choices, r.rotation_hz, r.eps_rad, r.phase_rad, a.fit.amplitude_rad,
                           a.fit.time_phase_rad, drive_zero_rad=a.drive_zero_rad,
-                          gravity_angle_offset_rad=gravity_angle_offset(rig, a.fit.time_phase_rad))
+                          gravity_angle_offset_rad=gravity_offset)
+
+
+GRAVITY_MIN_SIGNIFICANCE = 4.0  # measured gravity amplitude over its standard error, to be used at all
+GRAVITY_CONTRADICTS_SIGMA = 3.0  # measured phase this many standard errors ...
+GRAVITY_CONTRADICTS_MIN_RAD = 0.3  # ... and at least this far from the geometry's replaces it
+
+
+@dataclass(frozen=True)
+class GravityRegistration:
+    """Where the driven gear's eccentric mass points, as the model uses it (Eqs. 25-26).
+
+    ``source``: ``"geometry"`` (the rig file's Psi and the seed's Eq. 3 relation between Psi and the
+    STE phase), ``"free flight"`` (measured) or ``"none"`` (Psi unknown and not measured: gravity
+    left out, Eq. 43).  Phases are in the registered free-flight angle of :func:`analyse_run`, in
+    which gravity is ``g cos(angle - phase)``.
+    """
+
+    source: str
+    measured_phase_rad: float | None
+    measured_phase_sigma_rad: float | None
+    measured_amplitude_rad_per_s2: float | None
+    measured_amplitude_sigma_rad_per_s2: float | None
+    geometry_phase_rad: float | None
+    rig_file_amplitude_rad_per_s2: float
+
+    def to_json(self) -> dict:
+        return {k: (_finite(v) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+
+
+def _gravity_registration(ff: identify.FreeFlightFit | None, rig: GearRig, choices: ModelChoices) -> GravityRegistration:
+    """The driven mass's gravity phase: from the geometry unless free flight measures it otherwise.
+
+    The free-flight fit (:func:`identify.identify_free_flight`) measures the gravity term
+    ``g cos(angle - phase)`` in an angle registered by each run's eccentricity sinusoid and flank
+    level.  The geometry predicts ``phase = d - Psi + beta`` (``d`` of Eq. 3 from the rig file,
+    :func:`gear_rattle_analysis.predict.gravity_angle_offset`; the model's time offset is then
+    ``d_t - phase``).  That prediction rests on the seed's Eq. 7 for the STE sinusoid's phase;
+    a rig whose STE has another phase (involute kinematics, in which the centre-distance change
+    moves the two flanks oppositely and the runout moves them together) misplaces gravity.  The
+    measured phase replaces the geometry's when it is significant (amplitude at least
+    ``GRAVITY_MIN_SIGNIFICANCE`` standard errors) and more than ``GRAVITY_CONTRADICTS_SIGMA``
+    standard errors and ``GRAVITY_CONTRADICTS_MIN_RAD`` away, or when Psi is unknown.
+
+    Measured (session 7, foreign variant rig, ``none``, 658 flights): with the paper's STE the
+    measured phase is 2.137 rad against the geometry's 2.098, amplitude 0.120 against the rig
+    file's 0.118 rad/s^2; with the involute STE -0.157 against the true -0.110 and the geometry's
+    2.098, and the baseline model's held-out error falls from 0.66 to 0.23 mrad with the true phase.
+    """
+    g_rig = rig.driven_mass_kg * choices.gravity_m_per_s2 * rig.eccentricity_driven_m / rig.driven_inertia_kgm2
+    geometry = None
+    if rig.alignment_rad is not None:
+        from .geometry import eccentricity_ste
+
+        _, d_geo = eccentricity_ste(rig)
+        geometry = float(math.remainder(d_geo - rig.alignment_rad + rig.half_backlash_rad, TWO_PI))
+    fallback = "geometry" if geometry is not None else "none"
+    if ff is None or ff.n_segments < 8 or not g_rig > 0.0:
+        return GravityRegistration(fallback, None, None, None, None, geometry, g_rig)
+    g, phase, g_sigma, phase_sigma = ff.gravity_phasor()
+    if not (math.isfinite(g_sigma) and g > GRAVITY_MIN_SIGNIFICANCE * g_sigma):
+        return GravityRegistration(fallback, phase, phase_sigma, g, g_sigma, geometry, g_rig)
+    if geometry is not None and abs(math.remainder(phase - geometry, TWO_PI)) <= max(
+            GRAVITY_CONTRADICTS_SIGMA * phase_sigma, GRAVITY_CONTRADICTS_MIN_RAD):
+        return GravityRegistration("geometry", phase, phase_sigma, g, g_sigma, geometry, g_rig)
+    return GravityRegistration("free flight", phase, phase_sigma, g, g_sigma, geometry, g_rig)
 
 
 def _folds(analyses: list[RunAnalysis]) -> dict:
@@ -667,6 +741,17 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             tick(stage, i + 1, total)
         return out
 
+    gravity = _gravity_registration(_free_flight(analyses), rig, choices)
+    if gravity.source == "free flight":
+        for a in analyses:
+            a.gravity_phase_rad = gravity.measured_phase_rad
+        where = (f"{gravity.geometry_phase_rad:.3f} rad from the rig geometry" if gravity.geometry_phase_rad is not None
+                 else "the alignment Psi not given")
+        notes.append(f"the driven gear's gravity term is placed where free flight measures it: phase "
+                     f"{gravity.measured_phase_rad:.3f} +- {gravity.measured_phase_sigma_rad:.3f} rad ({where}), "
+                     f"amplitude {gravity.measured_amplitude_rad_per_s2:.3g} +- "
+                     f"{gravity.measured_amplitude_sigma_rad_per_s2:.2g} rad/s^2 (rig file m g E2 / I: "
+                     f"{gravity.rig_file_amplitude_rad_per_s2:.3g}); the models use the rig file's amplitude")
     baseline = predict_all("baseline model", lambda a, f: _inputs(a, rig, choices))
     err_base = _rms_error(baseline, analyses)
 
@@ -1146,4 +1231,4 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     else:
         cause, err_ext, gain = "none", err_base, 0.0
     return DiscrepancyResult(rig, choices, analyses, baseline, candidates, cause, err_base, err_ext, gain, folds,
-                             ff_all, notes, contact, impact, impact_used)
+                             ff_all, notes, contact, impact, impact_used, gravity)

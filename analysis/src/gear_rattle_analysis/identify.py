@@ -467,6 +467,24 @@ class FreeFlightFit:
     n_samples: int
     speed_range_rad_per_s: tuple[float, float]
     residual_rms_rad: float
+    gravity_cos_sigma: float = float("nan")
+    gravity_sin_sigma: float = float("nan")
+
+    def gravity_phasor(self) -> tuple[float, float, float, float]:
+        """``(amplitude, phase, amplitude_sigma, phase_sigma)`` of ``g_c cos + g_s sin = g cos(theta - phase)``.
+
+        Amplitude in rad/s^2 (``m g E2 / I`` for the eccentric driven gear of Eq. 25), phase in rad;
+        the standard errors by first-order propagation of the bootstrap errors of ``g_c, g_s``
+        (their covariance neglected).
+        """
+        gc, gs = self.gravity_cos_rad_per_s2, self.gravity_sin_rad_per_s2
+        g = math.hypot(gc, gs)
+        if not g > 0.0:
+            return 0.0, 0.0, float("nan"), float("nan")
+        sc, ss = self.gravity_cos_sigma, self.gravity_sin_sigma
+        g_sigma = math.sqrt((gc * sc) ** 2 + (gs * ss) ** 2) / g
+        phase_sigma = math.sqrt((gs * sc) ** 2 + (gc * ss) ** 2) / g**2
+        return g, math.atan2(gs, gc), g_sigma, phase_sigma
 
     def damping_nms_per_rad(self, inertia_kgm2: float) -> float:
         return self.a_per_s * inertia_kgm2
@@ -608,9 +626,11 @@ def identify_free_flight(
     boots = np.array(boots) if boots else np.full((1, n_glob), np.nan)
     sd = np.std(boots, axis=0, ddof=1) if len(boots) > 2 else np.full(n_glob, np.nan)
     gc, gs = (float(sol[2]), float(sol[3])) if fit_gravity else (0.0, 0.0)
+    sgc, sgs = (float(sd[2]), float(sd[3])) if fit_gravity else (float("nan"), float("nan"))
     return FreeFlightFit(
         float(sol[0]), float(sol[1]), gc, gs, float(sd[0]), float(sd[1]), n, samples,
         (float(np.min(speeds)), float(np.max(speeds))), float(math.sqrt(max(resid_ss, 0.0) / max(samples, 1))),
+        sgc, sgs,
     )
 
 
