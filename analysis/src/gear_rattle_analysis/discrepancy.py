@@ -54,6 +54,7 @@ from .predict import (
     DriveMotion,
     RunModelInputs,
     gravity_angle_offset,
+    gravity_phase_from_geometry,
     mean_over_boundary_uncertainty,
     predict_mean_fast,
     predict_run,
@@ -372,13 +373,9 @@ def clearly_better(sq_a: np.ndarray, sq_b: np.ndarray, n_sigma: float = 2.0) -> 
 
 def _inputs(a: RunAnalysis, rig: GearRig, choices: ModelChoices) -> RunModelInputs:
     r = a.run
-    if a.gravity_phase_rad is not None:  # measured in free flight: offset = d_t - phase (_gravity_registration)
-        gravity_offset = a.fit.time_phase_rad - a.gravity_phase_rad
-    else:
-        gravity_offset = gravity_angle_offset(rig, a.fit.time_phase_rad)
     return RunModelInputs(rig, choices, r.rotation_hz, r.eps_rad, r.phase_rad, a.fit.amplitude_rad,
                           a.fit.time_phase_rad, drive_zero_rad=a.drive_zero_rad,
-                          gravity_angle_offset_rad=gravity_offset)
+                          gravity_angle_offset_rad=gravity_angle_offset(rig, a.fit.time_phase_rad, a.gravity_phase_rad))
 
 
 GRAVITY_MIN_SIGNIFICANCE = 4.0  # measured gravity amplitude over its standard error, to be used at all
@@ -414,8 +411,8 @@ def _gravity_registration(ff: identify.FreeFlightFit | None, rig: GearRig, choic
     The free-flight fit (:func:`identify.identify_free_flight`) measures the gravity term
     ``g cos(angle - phase)`` in an angle registered by each run's eccentricity sinusoid and flank
     level.  The geometry predicts ``phase = d - Psi + beta`` (``d`` of Eq. 3 from the rig file,
-    :func:`gear_rattle_analysis.predict.gravity_angle_offset`; the model's time offset is then
-    ``d_t - phase``).  That prediction rests on the seed's Eq. 7 for the STE sinusoid's phase;
+    :func:`gear_rattle_analysis.predict.gravity_phase_from_geometry`; the model's time offset is
+    then ``d_t - phase``, :func:`gear_rattle_analysis.predict.gravity_angle_offset`).  That prediction rests on the seed's Eq. 7 for the STE sinusoid's phase;
     a rig whose STE has another phase (involute kinematics, in which the centre-distance change
     moves the two flanks oppositely and the runout moves them together) misplaces gravity.  The
     measured phase replaces the geometry's when it is significant (amplitude at least
@@ -428,12 +425,7 @@ def _gravity_registration(ff: identify.FreeFlightFit | None, rig: GearRig, choic
     2.098, and the baseline model's held-out error falls from 0.66 to 0.23 mrad with the true phase.
     """
     g_rig = rig.driven_mass_kg * choices.gravity_m_per_s2 * rig.eccentricity_driven_m / rig.driven_inertia_kgm2
-    geometry = None
-    if rig.alignment_rad is not None:
-        from .geometry import eccentricity_ste
-
-        _, d_geo = eccentricity_ste(rig)
-        geometry = float(math.remainder(d_geo - rig.alignment_rad + rig.half_backlash_rad, TWO_PI))
+    geometry = gravity_phase_from_geometry(rig)
     fallback = "geometry" if geometry is not None else "none"
     if ff is None or ff.n_segments < 8 or not g_rig > 0.0:
         return GravityRegistration(fallback, None, None, None, None, geometry, g_rig)

@@ -35,6 +35,7 @@ __all__ = [
     "PredictionResult",
     "build_model_spec",
     "gravity_angle_offset",
+    "gravity_phase_from_geometry",
     "predict_run",
     "predict_mean_fast",
     "predict_amplitude",
@@ -292,21 +293,36 @@ class PredictionResult:
     model_name: str
 
 
-def gravity_angle_offset(rig: GearRig, ste_time_phase_rad: float) -> float | None:
-    """Phase of the driven gear's eccentric mass in time, from the rig geometry and the measured STE.
+def gravity_phase_from_geometry(rig: GearRig) -> float | None:
+    """``d - Psi + beta`` [rad]: where the seed's geometry puts the driven mass's gravity relative to the STE.
 
     In the seed's geometry (Section 3) the STE is ``a sin(theta1 + d)`` with ``d`` of Eq. 3 and the
     driven gear's eccentricity points at ``theta2 = theta1 + Psi`` (Eq. 26), gravity acting as
-    ``m g E2 cos(theta2)`` (Eq. 25).  A measured STE phase in time ``d_t`` fixes the drive's
-    geometric angle ``theta1 = 2 pi Omega t + d_t - d``; with ``theta2 = theta1 - beta`` in contact the
-    offset is ``d_t - d + Psi - beta``.  None when the alignment is unknown.
+    ``m g E2 cos(theta2)`` (Eq. 25).  In the angle ``psi = theta1 + d`` (the STE's own phase) and with
+    ``theta2 = theta1 - beta`` in contact, gravity is ``m g E2 cos(psi - (d - Psi + beta))``.  This is
+    the phase the free-flight fit measures (``discrepancy._gravity_registration``, which checks it).
+    None when the alignment is unknown.
     """
     if rig.alignment_rad is None:
         return None
     from .geometry import eccentricity_ste
 
     _, d_geo = eccentricity_ste(rig)
-    return ste_time_phase_rad - d_geo + rig.alignment_rad - rig.half_backlash_rad
+    return float(math.remainder(d_geo - rig.alignment_rad + rig.half_backlash_rad, TWO_PI))
+
+
+def gravity_angle_offset(rig: GearRig, ste_time_phase_rad: float, gravity_phase_rad: float | None = None) -> float | None:
+    """Phase of the driven gear's eccentric mass in time: ``d_t - phase``.
+
+    A measured STE phase in time ``d_t`` fixes the drive's geometric angle ``theta1 = 2 pi Omega t +
+    d_t - d``, so gravity ``m g E2 cos(theta2)`` is ``cos(2 pi Omega t + d_t - phase)`` with ``phase``
+    of :func:`gravity_phase_from_geometry` (``d - Psi + beta``) unless a measured ``gravity_phase_rad``
+    is given.  None when neither is known.
+    """
+    phase = gravity_phase_from_geometry(rig) if gravity_phase_rad is None else float(gravity_phase_rad)
+    if phase is None:
+        return None
+    return ste_time_phase_rad - phase
 
 
 def predict_amplitude(
