@@ -324,3 +324,21 @@ def test_a_drive_that_yields_within_the_impact_is_measured_and_corrected():
     assert fit.n_impacts >= 40
     assert fit.drive_share == pytest.approx(i2 / (i1 + i2), abs=0.08)
     assert fit.stiffness_nm_per_rad == pytest.approx(k, rel=0.25)
+
+
+def test_the_profile_fit_in_blocks_is_the_fit_in_one_piece(monkeypatch):
+    """Bounded-memory blocks (identify.FOURIER_CHUNK_SAMPLES) give the one-matrix fit's coefficients
+    and noise to round-off, and the profile evaluates the same in blocks."""
+    rng = np.random.default_rng(5)
+    th = np.linspace(0.3, 0.3 + 2 * np.pi * 12.5, 9000)
+    r = 1e-4 * np.sin(18 * th + 0.2) + 3e-5 * np.cos(5 * th) + 2e-5 * rng.standard_normal(th.size)
+    whole = identify.tooth_error_profile(th, r, 18)
+    values_whole = whole(th)
+    monkeypatch.setattr(identify, "FOURIER_CHUNK_SAMPLES", 1000)
+    blocks = identify.tooth_error_profile(th, r, 18)
+    np.testing.assert_allclose(blocks.cos, whole.cos, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(blocks.sin, whole.sin, rtol=0, atol=1e-15)
+    assert blocks.noise_rms_rad == pytest.approx(whole.noise_rms_rad, rel=1e-9)
+    assert blocks.chi2 == pytest.approx(whole.chi2, rel=1e-9)
+    np.testing.assert_allclose(whole(th), values_whole, rtol=0, atol=1e-18)
+    assert whole(th.reshape(3, -1)).shape == (3, 3000)

@@ -100,11 +100,22 @@ class ToothErrorProfile:
     def __call__(self, drive_angle_rad) -> np.ndarray:
         th = np.asarray(drive_angle_rad, dtype=float)
         k = self.harmonics.astype(float)
-        arg = np.multiply.outer(th, k)
-        return np.cos(arg) @ self.cos + np.sin(arg) @ self.sin
+        flat = th.reshape(-1)
+        out = np.empty(flat.size)
+        for i0 in range(0, flat.size, FOURIER_CHUNK_SAMPLES):  # samples x harmonics in bounded memory
+            arg = np.multiply.outer(flat[i0:i0 + FOURIER_CHUNK_SAMPLES], k)
+            out[i0:i0 + FOURIER_CHUNK_SAMPLES] = np.cos(arg) @ self.cos + np.sin(arg) @ self.sin
+        return out.reshape(th.shape)
 
     def amplitude_spectrum(self) -> np.ndarray:
         return np.hypot(self.cos, self.sin)
+
+
+# Samples per block when a Fourier design (samples x 2 K + 1 columns) is built: the profile fit of
+# a run-set pools every run's baseline (the seed case: 1.28 million samples x 161 columns, 1.65 GB
+# as one matrix and 4.6 GB peak with its temporaries); in blocks the memory is bounded whatever the
+# run-set's length.
+FOURIER_CHUNK_SAMPLES = 32768
 
 
 def _least_squares(design: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -135,13 +146,36 @@ def tooth_error_profile(
     # need several samples per period of the highest harmonic and more samples than unknowns
     kmax = int(max(2, min(kmax, th.size // 8)))
     ks = np.arange(2, kmax + 1)
-    arg = np.multiply.outer(th, ks.astype(float))
-    design = np.hstack([np.ones((th.size, 1)), np.cos(arg), np.sin(arg)])
-    coef = _least_squares(design, r)
-    fitted = design @ coef
-    resid = r - fitted
-    dof_noise = max(th.size - design.shape[1], 1)
-    sigma = float(math.sqrt(resid @ resid / dof_noise))
+    kf = ks.astype(float)
+
+    def design(sl: slice) -> np.ndarray:
+        arg = np.multiply.outer(th[sl], kf)
+        return np.hstack([np.ones((arg.shape[0], 1)), np.cos(arg), np.sin(arg)])
+
+    n_cols = 1 + 2 * ks.size
+    if th.size <= FOURIER_CHUNK_SAMPLES:
+        d = design(slice(None))
+        coef = _least_squares(d, r)
+        resid_ss = float(np.sum((r - d @ coef) ** 2))
+    else:
+        # the same normal equations accumulated block by block (_least_squares' well-conditioned path;
+        # an ill-conditioned one falls back to a least-squares solution of the normal equations)
+        # and the residual's sum of squares from them, r.r - 2 c.A'r + c.A'A.c (one pass; the
+        # cancellation costs ~1e-14 relative at the residual-to-signal ratios of 1e-2 met here)
+        ata = np.zeros((n_cols, n_cols))
+        atb = np.zeros(n_cols)
+        for i0 in range(0, th.size, FOURIER_CHUNK_SAMPLES):
+            sl = slice(i0, i0 + FOURIER_CHUNK_SAMPLES)
+            d = design(sl)
+            ata += d.T @ d
+            atb += d.T @ r[sl]
+        if np.linalg.cond(ata) < 1e10:
+            coef = np.linalg.solve(ata, atb)
+        else:
+            coef = np.linalg.lstsq(ata, atb, rcond=None)[0]
+        resid_ss = max(float(r @ r - 2.0 * coef @ atb + coef @ ata @ coef), 0.0)
+    dof_noise = max(th.size - n_cols, 1)
+    sigma = float(math.sqrt(resid_ss / dof_noise))
     c = coef[1 : 1 + ks.size]
     s = coef[1 + ks.size :]
     # coefficient standard error for (nearly) uniformly covered angles: sigma sqrt(2/N)
