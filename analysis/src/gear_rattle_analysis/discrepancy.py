@@ -405,19 +405,21 @@ class GravityRegistration:
         return {k: (_finite(v) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
 
 
-def _gravity_registration(ff: identify.FreeFlightFit | None, rig: GearRig, choices: ModelChoices) -> GravityRegistration:
+def _gravity_registration(ff: identify.FreeFlightFit | None, rig: GearRig,
+                          choices: ModelChoices) -> GravityRegistration:
     """The driven mass's gravity phase: from the geometry unless free flight measures it otherwise.
 
     The free-flight fit (:func:`identify.identify_free_flight`) measures the gravity term
     ``g cos(angle - phase)`` in an angle registered by each run's eccentricity sinusoid and flank
     level.  The geometry predicts ``phase = d - Psi + beta`` (``d`` of Eq. 3 from the rig file,
     :func:`gear_rattle_analysis.predict.gravity_phase_from_geometry`; the model's time offset is
-    then ``d_t - phase``, :func:`gear_rattle_analysis.predict.gravity_angle_offset`).  That prediction rests on the seed's Eq. 7 for the STE sinusoid's phase;
-    a rig whose STE has another phase (involute kinematics, in which the centre-distance change
-    moves the two flanks oppositely and the runout moves them together) misplaces gravity.  The
-    measured phase replaces the geometry's when it is significant (amplitude at least
-    ``GRAVITY_MIN_SIGNIFICANCE`` standard errors) and more than ``GRAVITY_CONTRADICTS_SIGMA``
-    standard errors and ``GRAVITY_CONTRADICTS_MIN_RAD`` away, or when Psi is unknown.
+    then ``d_t - phase``, :func:`gear_rattle_analysis.predict.gravity_angle_offset`).  That
+    prediction rests on the seed's Eq. 7 for the STE sinusoid's phase; a rig whose STE has another
+    phase (involute kinematics, in which the centre-distance change moves the two flanks oppositely
+    and the runout moves them together) misplaces gravity.  The measured phase replaces the
+    geometry's when it is significant (amplitude at least ``GRAVITY_MIN_SIGNIFICANCE`` standard
+    errors) and more than ``GRAVITY_CONTRADICTS_SIGMA`` standard errors and
+    ``GRAVITY_CONTRADICTS_MIN_RAD`` away, or when Psi is unknown.
 
     Measured (session 7, foreign variant rig, ``none``, 658 flights): with the paper's STE the
     measured phase is 2.137 rad against the geometry's 2.098, amplitude 0.120 against the rig

@@ -311,7 +311,8 @@ def gravity_phase_from_geometry(rig: GearRig) -> float | None:
     return float(math.remainder(d_geo - rig.alignment_rad + rig.half_backlash_rad, TWO_PI))
 
 
-def gravity_angle_offset(rig: GearRig, ste_time_phase_rad: float, gravity_phase_rad: float | None = None) -> float | None:
+def gravity_angle_offset(rig: GearRig, ste_time_phase_rad: float,
+                         gravity_phase_rad: float | None = None) -> float | None:
     """Phase of the driven gear's eccentric mass in time: ``d_t - phase``.
 
     A measured STE phase in time ``d_t`` fixes the drive's geometric angle ``theta1 = 2 pi Omega t +
