@@ -5,7 +5,8 @@ Simulates a sweep on the simulated rig (default 36 runs of 100 s: 20 s baseline,
 forcing = 1 hour), writes it as a bag of the suite's own topics (``/encoder/sample``
 EncoderSample and ``/servo/setpoint`` ForcingSetpoint, both at 1 kHz, as the node suite records
 them), then times ``rattle analyse`` on the bag end to end, and separately the bag decoding
-(``inputs.runs_from_bag``), and prints samples per second and the share spent decoding.
+(``inputs.runs_from_bag``), and prints samples per second, the share spent decoding, and the peak
+resident memory during the analysis (Linux ``VmHWM`` after resetting it).
 
     .venv/bin/python benchmarks/bench_analysis_throughput.py [--runs 36] [--run-s 100] [--keep DIR]
 
@@ -91,6 +92,26 @@ def write_bag(bag: Path, n_runs: int, run_s: float, tmp: Path) -> int:
     return n_samples
 
 
+def _reset_peak_rss() -> bool:
+    """Reset the kernel's peak-RSS mark of this process (Linux: ``echo 5 > /proc/self/clear_refs``)."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_rss_kb() -> int | None:
+    """``VmHWM`` of ``/proc/self/status`` (kB): the peak resident set since start or the last reset."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=36)
@@ -112,14 +133,20 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             data = inputs.runs_from_bag(bag)
             t_decode = time.perf_counter() - t0
+        del data
+        peak_reset = _reset_peak_rss()
         t0 = time.perf_counter()
         rc = cli.main(["analyse", str(bag), "--out", str(tmp / "report"), "--quiet"])
         t_total = time.perf_counter() - t0
         if rc:
             return rc
-        print(f"\nbag decoding (runs_from_bag): {t_decode:7.2f} s  {n / t_decode:12.0f} samples/s  ({len(data.runs)} runs)")
+        peak_kb = _peak_rss_kb()
+        print(f"\nbag decoding (runs_from_bag): {t_decode:7.2f} s  {n / t_decode:12.0f} samples/s")
         print(f"analyse end to end:           {t_total:7.2f} s  {n / t_total:12.0f} samples/s")
         print(f"share spent decoding the bag: {t_decode / t_total:.1%}")
+        if peak_kb is not None:
+            what = "during the analysis" if peak_reset else "of the whole process (peak reset unavailable)"
+            print(f"peak resident memory {what}: {peak_kb / 1024:.0f} MiB")
     finally:
         if not args.keep:
             shutil.rmtree(tmp, ignore_errors=True)
