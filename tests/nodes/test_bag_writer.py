@@ -236,6 +236,17 @@ def test_topic_arrays_vectorised_equals_rosbags(bag):
     assert np.all(np.diff(fast["log_time_ns"]) > 0)
 
 
+def test_a_topic_read_keeps_only_that_topics_records(bag):
+    """The byte buffer behind one topic holds its own message records (22-byte record header plus
+    payload each), not the whole decompressed chunks with the other topics interleaved (/note)."""
+    r = BagReader(bag)
+    buf, starts, ends, _, _ = r._topic_buffer("/encoder")
+    assert len(starts) == 500
+    assert buf.size == int(np.sum(ends - starts + 22))
+    note_buf, note_starts, note_ends, _, _ = r._topic_buffer("/note")
+    assert len(note_starts) == 50 and note_buf.size == int(np.sum(note_ends - note_starts + 22))
+
+
 def test_topic_arrays_arrays_and_sequences(tmp_path):
     from rosbags.typesys import get_types_from_msg
 

@@ -733,10 +733,19 @@ class BagReader:
                     raise BagCorruptError(
                         where, f"corrupt chunk at offset {offset}: {exc}: run `rattle bag recover`"
                     ) from None
-                bufs.append(np.frombuffer(data, dtype=np.uint8))
-                pos_all.append(np.asarray(positions, dtype=np.int64) + base)
-                len_all.append(np.asarray(lengths, dtype=np.int64))
-                base += len(data)
+                # keep only this topic's records, not the whole decompressed chunk (which holds every
+                # topic recorded with it): a bag of interleaved per-sample topics otherwise keeps all
+                # of them in memory for each topic read
+                rec_p = np.asarray(positions, dtype=np.int64)
+                rec_l = np.asarray(lengths, dtype=np.int64)
+                compact_start = np.zeros(rec_l.size, dtype=np.int64)
+                np.cumsum(rec_l[:-1], out=compact_start[1:])
+                total = int(rec_l.sum())
+                gather = np.arange(total, dtype=np.int64) + np.repeat(rec_p - compact_start, rec_l)
+                bufs.append(np.frombuffer(data, dtype=np.uint8)[gather])
+                pos_all.append(compact_start + base)
+                len_all.append(rec_l)
+                base += total
         finally:
             for fh in handles.values():
                 fh.close()
