@@ -279,6 +279,42 @@ def test_topic_arrays_arrays_and_sequences(tmp_path):
     assert list(fast["name"]) == ["x" * i for i in range(20)]
 
 
+def test_topic_arrays_decoded_in_blocks_equal_the_one_piece_decode(tmp_path, bag, monkeypatch):
+    """Blocks of 7 messages (reader.DECODE_BLOCK_MESSAGES) give the one-piece result: scalars, strings,
+    a fixed array, and a sequence ragged in some blocks and of one length in others."""
+    from rosbags.typesys import get_types_from_msg
+
+    from gear_rattle_nodes.bag import reader as reader_module
+
+    reg = registry(tmp_path)
+    reg.typestore.register(get_types_from_msg("float64[2] xy\nint16[] seq\nstring name", "test_msgs/msg/Blocky"))
+    Blocky = reg.typestore.types["test_msgs/msg/Blocky"]
+    with BagWriter(tmp_path / "blocky", registry=reg, fsync=False) as w:
+        cid = w.add_topic("/blocky", "test_msgs/msg/Blocky")
+        for i in range(30):
+            n = 2 if i < 14 else i % 3  # blocks 0-1: length 2 throughout; later blocks ragged
+            w.write(cid, 1000 + i, reg.serialize(
+                Blocky(xy=np.array([i, -i], dtype=np.float64), seq=np.arange(n, dtype=np.int16), name="n" * (i % 4)),
+                "test_msgs/msg/Blocky"))
+    whole_enc = BagReader(bag).topic_arrays("/encoder", ENCODER)
+    whole_blk = BagReader(tmp_path / "blocky").topic_arrays("/blocky")
+    monkeypatch.setattr(reader_module, "DECODE_BLOCK_MESSAGES", 7)
+    enc = BagReader(bag).topic_arrays("/encoder", ENCODER)
+    assert set(enc) == set(whole_enc)
+    for key in enc:
+        assert enc[key].dtype == whole_enc[key].dtype and np.array_equal(enc[key], whole_enc[key]), key
+    blk = BagReader(tmp_path / "blocky").topic_arrays("/blocky")
+    assert blk["xy"].shape == whole_blk["xy"].shape == (30, 2) and np.array_equal(blk["xy"], whole_blk["xy"])
+    assert blk["seq"].dtype == whole_blk["seq"].dtype == object and len(blk["seq"]) == 30
+    assert all(np.array_equal(a, b) and a.dtype == b.dtype for a, b in zip(blk["seq"], whole_blk["seq"]))
+    assert list(blk["name"]) == list(whole_blk["name"]) == ["n" * (i % 4) for i in range(30)]
+    # blocks that all hold one sequence length: still the 2-D array of the one-piece decode
+    monkeypatch.setattr(reader_module, "DECODE_BLOCK_MESSAGES", 5)
+    first = BagReader(tmp_path / "blocky")
+    assert reader_module._concat_blocks([np.zeros((5, 2)), np.ones((3, 2))]).shape == (8, 2)
+    assert first.topic_arrays("/blocky")["xy"].shape == (30, 2)
+
+
 def test_reader_errors_name_file_topic_reason(bag):
     r = BagReader(bag)
     with pytest.raises(BagTopicError, match=r"run1: topic /missing: not in bag \(topics: /encoder, /note\)"):

@@ -699,6 +699,8 @@ class BagReader:
         bufs: list[np.ndarray] = []
         pos_all: list[np.ndarray] = []
         len_all: list[np.ndarray] = []
+        log_all: list[np.ndarray] = []
+        pub_all: list[np.ndarray] = []
         base = 0
         handles: dict[int, Any] = {}
         unpack_oplen = _OPLEN.unpack_from
@@ -742,9 +744,14 @@ class BagReader:
                 np.cumsum(rec_l[:-1], out=compact_start[1:])
                 total = int(rec_l.sum())
                 gather = np.arange(total, dtype=np.int64) + np.repeat(rec_p - compact_start, rec_l)
-                bufs.append(np.frombuffer(data, dtype=np.uint8)[gather])
+                compact = np.frombuffer(data, dtype=np.uint8)[gather]
+                bufs.append(compact)
                 pos_all.append(compact_start + base)
                 len_all.append(rec_l)
+                # record body: channel u16, sequence u32, log_time u64, publish_time u64, data; the
+                # times gathered per chunk (the index matrices are 64 bytes per message)
+                log_all.append(_u64_at(compact, compact_start + 6))
+                pub_all.append(_u64_at(compact, compact_start + 14))
                 base += total
         finally:
             for fh in handles.values():
@@ -753,11 +760,11 @@ class BagReader:
             empty = np.zeros(0, dtype=np.int64)
             return np.zeros(0, dtype=np.uint8), empty, empty, empty, empty
         buf = np.concatenate(bufs)
+        del bufs
         rec_pos = np.concatenate(pos_all)
         rec_len = np.concatenate(len_all)
-        # Message record body: channel u16, sequence u32, log_time u64, publish_time u64, data
-        log = buf[(rec_pos + 6)[:, None] + np.arange(8)].view("<u8").reshape(-1).astype(np.int64)
-        pub = buf[(rec_pos + 14)[:, None] + np.arange(8)].view("<u8").reshape(-1).astype(np.int64)
+        log = np.concatenate(log_all)
+        pub = np.concatenate(pub_all)
         starts = rec_pos + 22
         ends = rec_pos + rec_len
         order = np.argsort(log, kind="stable")
@@ -801,13 +808,17 @@ class BagReader:
             raise BagCorruptError(self.path, "message shorter than the CDR header", topic)
         if vectorized and len(starts):
             if np.all(buf[starts + 1] == 1) and np.all(buf[starts] == 0):
-                fields: dict[str, np.ndarray] = {}
                 try:
-                    _decode_fields(_Cdr(buf, starts, ends, where), fielddefs, msgtype, "", fields)
+                    parts = []
+                    for i0 in range(0, len(starts), DECODE_BLOCK_MESSAGES):
+                        part: dict[str, np.ndarray] = {}
+                        blk = slice(i0, i0 + DECODE_BLOCK_MESSAGES)
+                        _decode_fields(_Cdr(buf, starts[blk], ends[blk], where), fielddefs, msgtype, "", part)
+                        parts.append(part)
                 except _Unsupported:
-                    fields = {}
+                    pass
                 else:
-                    out.update(fields)
+                    out.update({key: _concat_blocks([p[key] for p in parts]) for key in parts[0]})
                     return out
         datas = [buf[a:b].tobytes() for a, b in zip(starts, ends)]
         from rosbags.serde import SerdeError
@@ -847,6 +858,37 @@ class BagReader:
         from .streams import servo_commands
 
         return servo_commands(self)
+
+
+def _u64_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Little-endian uint64 values at byte ``offsets`` of ``buf``, as int64."""
+    if not len(offsets):
+        return np.zeros(0, dtype=np.int64)
+    return buf[offsets[:, None] + np.arange(8)].view("<u8").reshape(-1).astype(np.int64)
+
+
+# Messages decoded at a time by the vectorised decoder: its gathers build index matrices of several
+# times the payload (e.g. 64 bytes per message for each float64 field), so a topic of millions of
+# messages decoded in one piece peaked at several times its decoded size.
+DECODE_BLOCK_MESSAGES = 65536
+
+
+def _concat_blocks(parts: list[np.ndarray]) -> np.ndarray:
+    """One field's blocks as the one-piece decode gives it: a 2-D array when every block is 2-D with
+    the same width (a fixed array, or a sequence of one length throughout), else an object array of
+    rows (a ragged sequence, or blocks whose sequences differ in length); 1-D blocks concatenated."""
+    if len(parts) == 1:
+        return parts[0]
+    two_d = [p.ndim == 2 for p in parts]
+    if all(two_d) and len({p.shape[1] for p in parts}) == 1:
+        return np.concatenate(parts, axis=0)
+    if any(two_d):
+        rows = [row for p in parts for row in p]  # rows of 2-D blocks, elements of ragged ones
+        out = np.empty(len(rows), dtype=object)
+        for i, row in enumerate(rows):
+            out[i] = row
+        return out
+    return np.concatenate(parts)
 
 
 def _flatten_empty(fielddefs: dict[str, Any], msgtype: str, prefix: str, out: dict[str, list]) -> None:
