@@ -236,15 +236,24 @@ def test_topic_arrays_vectorised_equals_rosbags(bag):
     assert np.all(np.diff(fast["log_time_ns"]) > 0)
 
 
-def test_a_topic_read_keeps_only_that_topics_records(bag):
-    """The byte buffer behind one topic holds its own message records (22-byte record header plus
-    payload each), not the whole decompressed chunks with the other topics interleaved (/note)."""
+def test_a_topic_read_keeps_only_that_topics_records(bag, monkeypatch):
+    """The byte buffer behind a topic that is a small share of its chunks (/note, 50 of 550 messages)
+    holds only its own message records (22-byte record header plus payload each), not the whole
+    decompressed chunks; a topic that is most of them (/encoder) keeps the chunks as they are, and is
+    compacted too when the share threshold says so, with the same decoded fields."""
+    from gear_rattle_nodes.bag import reader as reader_module
+
     r = BagReader(bag)
-    buf, starts, ends, _, _ = r._topic_buffer("/encoder")
-    assert len(starts) == 500
-    assert buf.size == int(np.sum(ends - starts + 22))
     note_buf, note_starts, note_ends, _, _ = r._topic_buffer("/note")
     assert len(note_starts) == 50 and note_buf.size == int(np.sum(note_ends - note_starts + 22))
+    buf, starts, ends, _, _ = r._topic_buffer("/encoder")
+    assert len(starts) == 500 and buf.size > int(np.sum(ends - starts + 22))
+    whole = r.topic_arrays("/encoder", ENCODER)
+    monkeypatch.setattr(reader_module, "KEEP_WHOLE_CHUNK_SHARE", 1.01)
+    buf, starts, ends, _, _ = r._topic_buffer("/encoder")
+    assert buf.size == int(np.sum(ends - starts + 22))
+    compacted = r.topic_arrays("/encoder", ENCODER)
+    assert all(np.array_equal(compacted[k], whole[k]) for k in whole)
 
 
 def test_topic_arrays_arrays_and_sequences(tmp_path):

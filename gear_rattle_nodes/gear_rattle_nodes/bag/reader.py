@@ -735,16 +735,19 @@ class BagReader:
                     raise BagCorruptError(
                         where, f"corrupt chunk at offset {offset}: {exc}: run `rattle bag recover`"
                     ) from None
-                # keep only this topic's records, not the whole decompressed chunk (which holds every
-                # topic recorded with it): a bag of interleaved per-sample topics otherwise keeps all
-                # of them in memory for each topic read
+                # keep only this topic's records where the chunk holds much else (every topic recorded
+                # with it: a bag of interleaved per-sample topics otherwise keeps all of them in memory
+                # for each topic read); a chunk mostly of this topic is kept as it is (no copy)
                 rec_p = np.asarray(positions, dtype=np.int64)
                 rec_l = np.asarray(lengths, dtype=np.int64)
-                compact_start = np.zeros(rec_l.size, dtype=np.int64)
-                np.cumsum(rec_l[:-1], out=compact_start[1:])
                 total = int(rec_l.sum())
-                gather = np.arange(total, dtype=np.int64) + np.repeat(rec_p - compact_start, rec_l)
-                compact = np.frombuffer(data, dtype=np.uint8)[gather]
+                if total >= KEEP_WHOLE_CHUNK_SHARE * len(data):
+                    compact, compact_start, total = np.frombuffer(data, dtype=np.uint8), rec_p, len(data)
+                else:
+                    compact_start = np.zeros(rec_l.size, dtype=np.int64)
+                    np.cumsum(rec_l[:-1], out=compact_start[1:])
+                    gather = np.arange(total, dtype=np.int64) + np.repeat(rec_p - compact_start, rec_l)
+                    compact = np.frombuffer(data, dtype=np.uint8)[gather]
                 bufs.append(compact)
                 pos_all.append(compact_start + base)
                 len_all.append(rec_l)
@@ -858,6 +861,12 @@ class BagReader:
         from .streams import servo_commands
 
         return servo_commands(self)
+
+
+# A chunk whose records of the topic read make up at least this share of its bytes is kept whole
+# (zero-copy) rather than compacted to those records: compacting a chunk of one topic only cost 30 %
+# of the decoding time (bench_bag_decode.py) and saves at most the other third.
+KEEP_WHOLE_CHUNK_SHARE = 0.67
 
 
 def _u64_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:
