@@ -342,3 +342,21 @@ def test_the_profile_fit_in_blocks_is_the_fit_in_one_piece(monkeypatch):
     assert blocks.chi2 == pytest.approx(whole.chi2, rel=1e-9)
     np.testing.assert_allclose(whole(th), values_whole, rtol=0, atol=1e-18)
     assert whole(th.reshape(3, -1)).shape == (3, 3000)
+
+
+def test_friction_with_the_damping_held_is_exact_where_the_damping_is_right():
+    """Forty quantised flights (a 2.7 1/s, b 1.5 rad/s^2, gravity): with a held at its true value
+    the dry term comes back within 4 bootstrap standard errors and its error is under the joint
+    fit's; held 1 % low, b reads higher by about 0.01 a times the mean speed (the trade-off the
+    joint fit makes over a narrow speed range)."""
+    rng = np.random.default_rng(2)
+    a, b = 2.7, 1.5
+    segs = [_flight(rng.uniform(5.0, 8.0), a, b, 0.11, 0.4, rng.uniform(0.08, 0.2), i) for i in range(40)]
+    joint = identify.identify_free_flight(segs)
+    got, sigma = identify.friction_at_fixed_damping(segs, a)
+    assert got == pytest.approx(b, abs=max(4 * sigma, 1e-3))
+    assert sigma < joint.b_sigma
+    low, _ = identify.friction_at_fixed_damping(segs, 0.99 * a)
+    mean_speed = float(np.mean([np.mean(np.diff(th) / np.diff(t)) for t, th in segs]))
+    assert low - got == pytest.approx(0.01 * a * mean_speed, rel=0.15)
+    assert identify.friction_at_fixed_damping(segs[:1], a) is None

@@ -897,8 +897,26 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             return hyp_fold[f].a_damping_only_per_s * inertia
         return amplitude_fit(damped, by_fold[f], 0.5 * c_nom, 2.0 * c_nom, c_nom)[0]
 
+    # Friction with the rig file's damping where free flight does not contradict that damping
+    # (identify.friction_at_fixed_damping): the joint fit's b pairs with the joint a, the model
+    # uses the rig file's; the joint one stays where damping is off as well.
+    friction_fixed_a = ff_usable(ff_all) and sig_f and not sig_d
+    if friction_fixed_a:
+        fixed = identify.friction_at_fixed_damping([fl for a in analyses for fl in a.flights], a_nom)
+        if fixed is not None:
+            t_all, t_sigma = max(fixed[0], 0.0) * inertia, fixed[1] * inertia
+            ev_f += (f"; with c/I held at the rig file's {a_nom:.4f} 1/s (free flight does not contradict it): "
+                     f"T_f/I = {fixed[0]:.3f} +- {fixed[1]:.3f} rad/s^2 -> {t_all:.2e} N m")
+        else:
+            friction_fixed_a = False
+
     def fold_friction(f: int) -> float:
         ff = ff_fold[f]
+        if friction_fixed_a and ff_usable(ff):
+            fixed_f = identify.friction_at_fixed_damping([fl for a in by_fold[f] for fl in a.flights], a_nom,
+                                                         n_bootstrap=0)
+            if fixed_f is not None:
+                return max(fixed_f[0], 0.0) * inertia
         if ff_usable(ff_all) and ff_usable(ff):
             return max(ff.b_rad_per_s2, 0.0) * inertia
         if drag_pref == "coulomb_friction" and hyp_fold.get(f) is not None:

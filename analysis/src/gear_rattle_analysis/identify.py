@@ -51,6 +51,7 @@ __all__ = [
     "ContactStiffnessFit",
     "contact_stiffness_from_forced_contact",
     "compare_drag_hypotheses",
+    "friction_at_fixed_damping",
     "free_flight_segments",
     "identify_free_flight",
 ]
@@ -710,6 +711,53 @@ class DragHypotheses:
         return "coulomb_friction" if self.delta_chi2 > 0 else "damping"
 
 
+def _solve_with_fixed(ata: np.ndarray, atb: np.ndarray, fixed: dict[int, float]) -> np.ndarray:
+    """Least squares from the normal equations with some parameters held at given values."""
+    n = ata.shape[0]
+    free = [i for i in range(n) if i not in fixed]
+    p = np.zeros(n)
+    for i, v in fixed.items():
+        p[i] = v
+    rhs = atb[free] - ata[np.ix_(free, list(fixed))] @ np.array(list(fixed.values()), dtype=float)
+    p[free] = np.linalg.solve(ata[np.ix_(free, free)], rhs)
+    return p
+
+
+def friction_at_fixed_damping(segments, a_per_s: float, n_bootstrap: int = 200, seed: int = 0,
+                              fit_gravity: bool = True) -> tuple[float, float] | None:
+    """``(b, b_sigma)`` [rad/s^2]: the free flights' dry deceleration with ``a = c / I`` held at ``a_per_s``.
+
+    The regression of :func:`identify_free_flight` with ``a`` fixed (gravity free); ``b_sigma`` by
+    bootstrap over segments as there.  Why: over the narrow range of driven speeds of short flights
+    (e.g. 5.4-8.9 rad/s) the joint fit trades ``a`` against ``b`` (a 1 % low ``a`` reads as
+    ``0.01 a v`` more ``b``); where the flights do not contradict the rig file's damping, the
+    friction hypothesis ("dry friction, damping as in the rig file") is this fit, and it is what the
+    model that uses the rig file's damping needs.  Measured (session 7): foreign variant T_f/I
+    2.11 / 2.23 jointly (c/I 1.6 / 1.1 % low) against the true 1.71 / 1.97.  None with fewer than two
+    segments.
+    """
+    mats, _, _ = _free_flight_normal_equations(segments, fit_gravity)
+    if len(mats) < 2:
+        return None
+    mat_a = np.array([m[0] for m in mats])
+    mat_b = np.array([m[1] for m in mats])
+    try:
+        b = float(_solve_with_fixed(mat_a.sum(axis=0), mat_b.sum(axis=0), {0: float(a_per_s)})[1])
+    except np.linalg.LinAlgError:
+        return None
+    rng = np.random.default_rng(seed)
+    n = len(mats)
+    boots = []
+    for _ in range(n_bootstrap):
+        w = np.bincount(rng.integers(0, n, n), minlength=n).astype(float)
+        try:
+            boots.append(_solve_with_fixed(np.einsum("i,ijk->jk", w, mat_a), w @ mat_b, {0: float(a_per_s)})[1])
+        except np.linalg.LinAlgError:
+            continue
+    b_sigma = float(np.std(boots, ddof=1)) if len(boots) > 2 else float("nan")
+    return b, b_sigma
+
+
 def compare_drag_hypotheses(segments, a_nominal_per_s: float, fit_gravity: bool = True) -> DragHypotheses | None:
     """Fit the free flights twice, damping only (``b = 0``) and friction only (``a = a_nominal``).
 
@@ -730,13 +778,7 @@ def compare_drag_hypotheses(segments, a_nominal_per_s: float, fit_gravity: bool 
     atb = sum(m[1] for m in mats)
 
     def solve(fixed: dict[int, float]) -> np.ndarray:
-        free = [i for i in range(n_glob) if i not in fixed]
-        p = np.zeros(n_glob)
-        for i, v in fixed.items():
-            p[i] = v
-        rhs = atb[free] - ata[np.ix_(free, list(fixed))] @ np.array(list(fixed.values()), dtype=float)
-        p[free] = np.linalg.solve(ata[np.ix_(free, free)], rhs)
-        return p
+        return _solve_with_fixed(ata, atb, fixed)
 
     def rss(p: np.ndarray, m) -> float:
         return float(m[2] - 2.0 * p @ m[1] + p @ m[0] @ p)
