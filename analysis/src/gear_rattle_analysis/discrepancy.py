@@ -551,6 +551,20 @@ def _baseline_profiles(analyses: list[RunAnalysis], rig: GearRig) -> _BaselinePr
     return _BaselineProfiles(rel, drv, s_rel, s_drv, sig_arr, corr_arr, pooled, comp_pooled if pooled else comp_single)
 
 
+def _contact_boundary(relative, drive, rotation_hz: float, rig: GearRig, choices: ModelChoices, compliant: bool):
+    """The contact boundary of a baseline's profiles under the model's contact: with the drive's measured
+    motion (:func:`compliant_drive.boundary_from_baseline`) or the drive ideal
+    (:func:`identify.contact_boundary_profile`)."""
+    k, cc = choices.contact_stiffness_nm_per_rad, choices.contact_damping_nms_per_rad
+    if compliant:
+        from .compliant_drive import boundary_from_baseline
+
+        return boundary_from_baseline(relative, drive, rotation_hz, rig.driven_inertia_kgm2, rig.damping_nms_per_rad,
+                                      k, cc)
+    return identify.contact_boundary_profile(relative, rotation_hz, rig.driven_inertia_kgm2, rig.damping_nms_per_rad,
+                                             k, cc)
+
+
 BOUNDARY_NOISE_MIN_RUNS = 4  # runs per rotation rate for the boundary's noise from their scatter
 
 
@@ -568,8 +582,6 @@ def _boundary_noise_power(analyses: list[RunAnalysis], rig: GearRig, choices: Mo
     same in every run (encoder quantisation at a whole number of counts per sample repeats each
     revolution), which the scatter cannot see: the formula is the binding one there.
     """
-    from .compliant_drive import boundary_from_baseline
-
     k, cc = choices.contact_stiffness_nm_per_rad, choices.contact_damping_nms_per_rad
     inertia, c = rig.driven_inertia_kgm2, rig.damping_nms_per_rad
     out = {a.run.id: identify.boundary_noise_power(bp.relative[a.run.id], a.run.rotation_hz, inertia, c, k, cc,
@@ -582,14 +594,8 @@ def _boundary_noise_power(analyses: list[RunAnalysis], rig: GearRig, choices: Mo
     for group in groups.values():
         if len(group) < BOUNDARY_NOISE_MIN_RUNS:
             continue
-        own = []
-        for a in group:
-            rot = a.run.rotation_hz
-            if compliant:
-                own.append(boundary_from_baseline(bp.single_relative[a.run.id], bp.single_drive[a.run.id], rot,
-                                                  inertia, c, k, cc))
-            else:
-                own.append(identify.contact_boundary_profile(bp.single_relative[a.run.id], rot, inertia, c, k, cc))
+        own = [_contact_boundary(bp.single_relative[a.run.id], bp.single_drive[a.run.id], a.run.rotation_hz, rig,
+                                 choices, compliant) for a in group]
         scatter = identify.pooled_noise_power(own, [boundary[a.run.id] for a in group])
         for a in group:
             n = out[a.run.id].copy()
@@ -735,7 +741,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             tick(stage, i + 1, total)
         return out
 
-    gravity = _gravity_registration(_free_flight(analyses), rig, choices)
+    ff_all = _free_flight(analyses)  # all runs' free flights: gravity's phase here, damping and friction below
+    gravity = _gravity_registration(ff_all, rig, choices)
     if gravity.source == "free flight":
         for a in analyses:
             a.gravity_phase_rad = gravity.measured_phase_rad
@@ -751,7 +758,6 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
 
     # ---- cross-run parameters per training fold -------------------------------------------
     by_fold = {f: [a for a in analyses if folds[a.run.id] != f] for f in (0, 1)}  # training set for fold f
-    ff_all = _free_flight(analyses)
     ff_fold = {f: _free_flight(by_fold[f]) for f in (0, 1)}
     ratio_all, ratio_sd = _mean_ratio(analyses)
     ratio_fold = {f: _mean_ratio(by_fold[f])[0] for f in (0, 1)}
@@ -1002,17 +1008,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     # baselines, it replaces the 1-DOF model's displacement-source drive in the extension
     compliance = {a.run.id: bp.compliance.get(round(a.run.rotation_hz, 6)) for a in analyses}
     use_compliant = all(c is not None for c in compliance.values())
-    if use_compliant:
-        from .compliant_drive import boundary_from_baseline
-
-        boundary_raw = {a.run.id: boundary_from_baseline(
-            bp.relative[a.run.id], bp.drive[a.run.id], a.run.rotation_hz, inertia, rig.damping_nms_per_rad,
-            contact_k, choices.contact_damping_nms_per_rad) for a in analyses}
-    else:
-        boundary_raw = {a.run.id: identify.contact_boundary_profile(
-            bp.relative[a.run.id], a.run.rotation_hz, inertia, rig.damping_nms_per_rad, contact_k,
-            choices.contact_damping_nms_per_rad)
-            for a in analyses}
+    boundary_raw = {a.run.id: _contact_boundary(bp.relative[a.run.id], bp.drive[a.run.id], a.run.rotation_hz, rig,
+                                                choices, use_compliant) for a in analyses}
     noise_power = _boundary_noise_power(analyses, rig, choices, bp, boundary_raw, use_compliant)
     boundary = {a.run.id: identify.denoised_profile(boundary_raw[a.run.id], noise_power[a.run.id]) for a in analyses}
 

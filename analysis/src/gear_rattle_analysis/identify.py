@@ -649,15 +649,8 @@ def identify_free_flight(
     except np.linalg.LinAlgError:
         return None
     resid_ss = float(mat_c.sum() - 2 * sol @ atb + sol @ ata @ sol)
-    rng = np.random.default_rng(seed)
-    boots = []
     n = len(mats)
-    for _ in range(n_bootstrap):
-        w = np.bincount(rng.integers(0, n, n), minlength=n).astype(float)
-        try:
-            boots.append(np.linalg.solve(np.einsum("i,ijk->jk", w, mat_a), w @ mat_b))
-        except np.linalg.LinAlgError:
-            continue
+    boots = _segment_bootstrap(mat_a, mat_b, np.linalg.solve, n_bootstrap, seed)
     boots = np.array(boots) if boots else np.full((1, n_glob), np.nan)
     sd = np.std(boots, axis=0, ddof=1) if len(boots) > 2 else np.full(n_glob, np.nan)
     gc, gs = (float(sol[2]), float(sol[3])) if fit_gravity else (0.0, 0.0)
@@ -711,6 +704,24 @@ class DragHypotheses:
         return "coulomb_friction" if self.delta_chi2 > 0 else "damping"
 
 
+def _segment_bootstrap(mat_a: np.ndarray, mat_b: np.ndarray, solve, n_bootstrap: int, seed: int) -> list[np.ndarray]:
+    """Solutions of the free-flight normal equations over bootstrap resamples of the segments.
+
+    ``mat_a[i], mat_b[i]``: segment ``i``'s ``G^T G`` and ``G^T y``; each resample weights the
+    segments by how often they are drawn; ``solve(ata, atb)`` gives the parameters (a singular
+    resample is skipped)."""
+    rng = np.random.default_rng(seed)
+    n = len(mat_a)
+    boots = []
+    for _ in range(n_bootstrap):
+        w = np.bincount(rng.integers(0, n, n), minlength=n).astype(float)
+        try:
+            boots.append(solve(np.einsum("i,ijk->jk", w, mat_a), w @ mat_b))
+        except np.linalg.LinAlgError:
+            continue
+    return boots
+
+
 def _solve_with_fixed(ata: np.ndarray, atb: np.ndarray, fixed: dict[int, float]) -> np.ndarray:
     """Least squares from the normal equations with some parameters held at given values."""
     n = ata.shape[0]
@@ -745,15 +756,8 @@ def friction_at_fixed_damping(segments, a_per_s: float, n_bootstrap: int = 200, 
         b = float(_solve_with_fixed(mat_a.sum(axis=0), mat_b.sum(axis=0), {0: float(a_per_s)})[1])
     except np.linalg.LinAlgError:
         return None
-    rng = np.random.default_rng(seed)
-    n = len(mats)
-    boots = []
-    for _ in range(n_bootstrap):
-        w = np.bincount(rng.integers(0, n, n), minlength=n).astype(float)
-        try:
-            boots.append(_solve_with_fixed(np.einsum("i,ijk->jk", w, mat_a), w @ mat_b, {0: float(a_per_s)})[1])
-        except np.linalg.LinAlgError:
-            continue
+    boots = [p[1] for p in _segment_bootstrap(
+        mat_a, mat_b, lambda ata, atb: _solve_with_fixed(ata, atb, {0: float(a_per_s)}), n_bootstrap, seed)]
     b_sigma = float(np.std(boots, ddof=1)) if len(boots) > 2 else float("nan")
     return b, b_sigma
 
