@@ -324,6 +324,104 @@ def test_topic_arrays_decoded_in_blocks_equal_the_one_piece_decode(tmp_path, bag
     assert first.topic_arrays("/blocky")["xy"].shape == (30, 2)
 
 
+def _same_arrays(a: dict, b: dict) -> bool:
+    """Same keys, shapes and values (the rosbags reference path gives int64 where the vectorised
+    decoder keeps the field's own integer type)."""
+    return set(a) == set(b) and all(
+        a[k].shape == b[k].shape
+        and (all(np.array_equal(x, y) for x, y in zip(a[k], b[k])) if a[k].dtype == object and a[k].ndim == 1
+             and len(a[k]) and isinstance(a[k][0], np.ndarray) else np.array_equal(a[k], b[k]))
+        for k in a)
+
+
+def test_topic_arrays_streams_chunk_by_chunk_within_the_decoded_size(tmp_path, reg, monkeypatch):
+    """The vectorised decoder reads the bag group by group into columns preallocated from the
+    summary's count: its peak allocation (tracemalloc, which numpy reports to) stays within the
+    decoded fields plus a few groups' bytes, where the topic's bytes alone (kept whole by the
+    one-piece decode) are larger than the decoded fields; the result is the reference path's, also
+    when the summary's count is short (columns grown) and with chunks overlapping in time."""
+    import tracemalloc
+
+    from gear_rattle_nodes.bag import reader as reader_module
+
+    monkeypatch.setattr(reader_module, "DECODE_BLOCK_MESSAGES", 2048)
+    n = 60_000
+    payloads = [encoder_bytes(reg, i, "rig-frame") for i in range(64)]
+    clock = FakeClock()
+    with BagWriter(tmp_path / "long", registry=reg, max_chunk_interval_s=0.5, clock=clock, fsync=False) as w:
+        cid = w.add_topic("/encoder", ENCODER)
+        for i in range(n):
+            clock.t = i * 1e-3
+            w.write(cid, 1_000_000 + i * 1_000_000, payloads[i % 64], sequence=i)
+    r = BagReader(tmp_path / "long")
+    r.topic_arrays("/encoder", ENCODER)  # warm up (type registration)
+    tracemalloc.start()
+    try:
+        fast = r.topic_arrays("/encoder", ENCODER)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    decoded = sum(v.nbytes for v in fast.values())
+    buf, starts, ends, _, _ = r._topic_buffer("/encoder")
+    assert buf.size > decoded  # what the one-piece decode held besides the decoded fields
+    del buf
+    assert peak < decoded + 3_000_000, (peak, decoded)
+    slow = r.topic_arrays("/encoder", ENCODER, vectorized=False)
+    assert _same_arrays(fast, slow)
+    assert np.array_equal(fast["sequence"], np.arange(n) % 64) and fast["sequence"].dtype == np.uint32
+    r.topics["/encoder"].message_count = 7  # a short count: the columns grow
+    assert _same_arrays(r.topic_arrays("/encoder", ENCODER), slow)
+    # chunks overlapping in time (log times out of order across chunks): sorted as the reference does
+    clock = FakeClock()
+    with BagWriter(tmp_path / "overlap", registry=reg, max_chunk_interval_s=0.01, clock=clock, fsync=False) as w:
+        cid = w.add_topic("/encoder", ENCODER)
+        for i in range(300):
+            clock.t = i * 1e-3
+            log = 5_000 + i if i % 50 else 10_000 - i  # one late stamp per chunk reaching into later chunks
+            w.write(cid, log, payloads[i % 64], sequence=i)
+    r = BagReader(tmp_path / "overlap")
+    fast, slow = r.topic_arrays("/encoder", ENCODER), r.topic_arrays("/encoder", ENCODER, vectorized=False)
+    assert np.all(np.diff(fast["log_time_ns"]) >= 0) and _same_arrays(fast, slow)
+    few = r.topic_arrays("/encoder", ENCODER, fields=("sequence",))  # sorted by the times it does not return
+    assert set(few) == {"sequence"} and np.array_equal(few["sequence"], slow["sequence"])
+
+
+def test_topic_arrays_decodes_only_the_fields_asked_for(bag):
+    """``fields`` keeps the named fields (the rest stepped over, strings and sequences included; the
+    log and publish times only if named), with the values of the full decode; an unknown name is
+    refused naming it and the type's fields."""
+    r = BagReader(bag)
+    full = r.topic_arrays("/encoder", ENCODER)
+    for picked in (("driven_angle_rad",), ("header.frame_id", "counts_per_rev", "log_time_ns"),
+                   ("header.stamp.nanosec", "publish_time_ns")):
+        for vectorized in (True, False):
+            few = r.topic_arrays("/encoder", ENCODER, fields=picked, vectorized=vectorized)
+            assert set(few) == set(picked)
+            assert all(np.array_equal(few[k], full[k]) for k in few), picked
+    with pytest.raises(BagTypeError, match=r"topic /encoder: .*EncoderSample has no field drive_angle "
+                                           r"\(fields: header.stamp.sec, .*driven_angle_rad, log_time_ns, publish_time_ns\)"):
+        r.topic_arrays("/encoder", ENCODER, fields=("drive_angle",))
+
+
+def test_fields_skip_strings_and_ragged_sequences(tmp_path):
+    from rosbags.typesys import get_types_from_msg
+
+    reg = registry(tmp_path)
+    reg.typestore.register(get_types_from_msg("string name\nint16[] seq\nfloat64[] vals\nuint8 last",
+                                              "test_msgs/msg/Skippy"))
+    Skippy = reg.typestore.types["test_msgs/msg/Skippy"]
+    with BagWriter(tmp_path / "skippy", registry=reg, fsync=False) as w:
+        cid = w.add_topic("/s", "test_msgs/msg/Skippy")
+        for i in range(40):
+            w.write(cid, 1000 + i, reg.serialize(Skippy(name="q" * (i % 5), seq=np.arange(i % 3, dtype=np.int16),
+                                                        vals=np.full(i % 4, 0.5 * i), last=i), "test_msgs/msg/Skippy"))
+    r = BagReader(tmp_path / "skippy")
+    assert np.array_equal(r.topic_arrays("/s", fields=("last",))["last"], np.arange(40))
+    assert list(r.topic_arrays("/s", fields=("name",))["name"]) == ["q" * (i % 5) for i in range(40)]
+    vals = r.topic_arrays("/s", fields=("vals",))["vals"]
+    assert [list(v) for v in vals] == [[0.5 * i] * (i % 4) for i in range(40)]
+
+
 def test_reader_errors_name_file_topic_reason(bag):
     r = BagReader(bag)
     with pytest.raises(BagTopicError, match=r"run1: topic /missing: not in bag \(topics: /encoder, /note\)"):

@@ -352,6 +352,12 @@ def test_batched_and_per_sample_bags_read_the_same_per_sample(tmp_path, sizes):
             assert a[key].shape == (n,) and b[key].shape == (n,), key
             assert a[key].tolist() == b[key].tolist(), key
     assert batched.encoder_samples()["sequence"].tolist() == list(range(7, 7 + n))
+    # only some fields decoded (the analysis reads two): the same values, none of the others
+    picked = ("drive_angle_rad", "counts_per_rev")
+    for reader in (single, batched):
+        few, full = reader.encoder_samples(fields=picked), reader.encoder_samples()
+        assert set(few) == {*picked, "stamp_ns", "header.stamp.sec", "header.stamp.nanosec"}
+        assert all(few[k].tolist() == full[k].tolist() for k in few)
     assert servo_commands(batched)["fault_reason"].tolist()[-6:] == [""] + ["watchdog"] * 5
     both = BagReader(_write_bag(tmp_path / "both", {
         "/encoder/sample": ("gear_rattle_msgs/msg/EncoderSample", se[:10]),

@@ -26,6 +26,10 @@ TWO_PI = 2.0 * math.pi
 ENCODER_TOPIC = "/encoder/sample"
 SETPOINT_TOPICS = ("/servo/setpoint", "/forcing/setpoint")
 PLAN_TOPIC = "/forcing/plan"
+# the fields read (the rest are stepped over by the decoder: memory and time on long bags)
+ENCODER_FIELDS = ("drive_angle_rad", "driven_angle_rad")
+SETPOINT_FIELDS = ("header.stamp.sec", "header.stamp.nanosec", "segment", "run_id", "eps_rad", "phase_rad",
+                   "rotation_hz")
 
 
 class InputError(ValueError):
@@ -136,19 +140,20 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
     rig = rig if rig is not None else GearRig()
     try:
         reader = BagReader(path)
-        enc = reader.encoder_samples()  # /encoder/sample and/or the batched /encoder/samples, per sample
+        # /encoder/sample and/or the batched /encoder/samples, per sample; only the fields used here
+        t_enc, th1, th2 = _time_sorted_samples(reader.encoder_samples(fields=ENCODER_FIELDS))
         plan_runs = []
         try:
             plan_runs = _runs_from_plans(reader.topic_arrays(PLAN_TOPIC, "std_msgs/msg/String")["data"], str(path))
         except BagError:
             plan_runs = []
         if plan_runs:
-            return _measurements_from_plan(path, rig, enc, plan_runs)
+            return _measurements_from_plan(path, rig, t_enc, th1, th2, plan_runs)
         sp = None
         errors = []
         for topic in SETPOINT_TOPICS:
             try:
-                sp = reader.topic_arrays(topic, "gear_rattle_msgs/msg/ForcingSetpoint")
+                sp = reader.topic_arrays(topic, "gear_rattle_msgs/msg/ForcingSetpoint", fields=SETPOINT_FIELDS)
                 break
             except BagError as exc:
                 errors.append(str(exc))
@@ -157,23 +162,10 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
     except BagError as exc:
         raise InputError(str(path), "<bag>", path.name, str(exc).splitlines()[0]) from None
 
-    def stamps(arr: dict) -> np.ndarray:
-        return np.asarray(arr["header.stamp.sec"], dtype=float) + 1e-9 * np.asarray(arr["header.stamp.nanosec"], dtype=float)
-
-    t_enc = stamps(enc)
-    order_enc = np.argsort(t_enc, kind="stable")
-    t_enc = t_enc[order_enc]
-    th1 = np.asarray(enc["drive_angle_rad"], dtype=float)[order_enc]
-    th2 = np.asarray(enc["driven_angle_rad"], dtype=float)[order_enc]
-    t_sp = stamps(sp)
-    order = np.argsort(t_sp, kind="stable")
-    t_sp = t_sp[order]
-    seg = np.asarray(sp["segment"])[order]
-    rids = np.asarray(sp["run_id"], dtype=object)[order]
+    t_sp, seg, rids, eps_all, phase_all, rot_all = _time_sorted(
+        sp, ("segment", "run_id", "eps_rad", "phase_rad", "rotation_hz"))
+    del sp
     segs = _segments_from_setpoints(t_sp, seg, rids)
-    eps_all = np.asarray(sp["eps_rad"], dtype=float)[order]
-    phase_all = np.asarray(sp["phase_rad"], dtype=float)[order]
-    rot_all = np.asarray(sp["rotation_hz"], dtype=float)[order]
     runs = []
     for rid, d in segs.items():
         starts = d["start"]
@@ -193,12 +185,26 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
     return Measurements(rig, runs, str(path))
 
 
-def _measurements_from_plan(path: Path, rig: GearRig, enc: dict, plan_runs: list[dict]) -> Measurements:
-    t_enc = np.asarray(enc["header.stamp.sec"], dtype=float) + 1e-9 * np.asarray(enc["header.stamp.nanosec"], dtype=float)
-    order = np.argsort(t_enc, kind="stable")
-    t_enc = t_enc[order]
-    th1 = np.asarray(enc["drive_angle_rad"], dtype=float)[order]
-    th2 = np.asarray(enc["driven_angle_rad"], dtype=float)[order]
+def _time_sorted(arrays: dict[str, np.ndarray], names: tuple[str, ...]) -> list[np.ndarray]:
+    """The header stamps [s] and the named columns, sorted by stamp (stable; no copy where in order
+    already); each column is taken out of ``arrays`` as it is used, so a long bag is not held twice."""
+    t = arrays.pop("header.stamp.sec").astype(float)
+    t += np.multiply(arrays.pop("header.stamp.nanosec"), 1e-9)  # = sec + 1e-9 nanosec, one temporary
+    order = None if np.all(t[1:] >= t[:-1]) else np.argsort(t, kind="stable")
+    out = [t if order is None else t[order]]
+    for name in names:
+        column = arrays.pop(name)
+        out.append(column if order is None else column[order])
+    return out
+
+
+def _time_sorted_samples(enc: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t, th1, th2 = _time_sorted(enc, ENCODER_FIELDS)
+    return t, th1.astype(float, copy=False), th2.astype(float, copy=False)
+
+
+def _measurements_from_plan(path: Path, rig: GearRig, t_enc: np.ndarray, th1: np.ndarray, th2: np.ndarray,
+                            plan_runs: list[dict]) -> Measurements:
     runs = []
     for r in plan_runs:
         t0 = r["start_s"]

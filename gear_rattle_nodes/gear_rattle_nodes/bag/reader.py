@@ -11,11 +11,13 @@ file, checks that it is complete, and offers
 - :meth:`BagReader.encoder_samples` / :meth:`BagReader.servo_commands`: the 1 kHz streams per
   sample, whether recorded one message per sample or batched (:mod:`.streams`).
 
-Decoding ``topic_arrays`` is vectorised: the CDR bytes of all messages of the topic are
-concatenated into one buffer and each field is gathered for all messages at once, following
-the CDR alignment rules per message (so variable-length strings such as ``header.frame_id``
-are handled). Types with sequences of strings or of nested messages fall back to decoding
-message by message with rosbags. Both paths are tested against each other.
+Decoding ``topic_arrays`` is vectorised and streaming: chunk by chunk, the topic's records are
+joined into groups of some 65,536 messages and each field is gathered for all messages of a group
+at once, following the CDR alignment rules per message (so variable-length strings such as
+``header.frame_id`` are handled), into columns preallocated from the summary's message count; the
+peak is about the decoded fields plus some 40 MB, whatever the bag's length. ``fields`` names the
+fields wanted (the others are stepped over). Types with sequences of strings or of nested messages
+fall back to decoding message by message with rosbags. Both paths are tested against each other.
 
 Schemas embedded in the bag are the authority for decoding; the installed ``.msg`` files are
 used only when a bag has no schema. Every failure is a :class:`~gear_rattle_nodes.bag.BagError`
@@ -255,17 +257,38 @@ class _Unsupported(Exception):
 class _Cdr:
     """Field-by-field CDR decoding of many messages at once (little endian)."""
 
-    def __init__(self, buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, where: str) -> None:
+    def __init__(self, buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, where: str, first_index: int = 0) -> None:
         self.buf = buf
         self.origin = starts + 4
         self.ends = ends
         self.rel = np.zeros(len(starts), dtype=np.int64)
         self.where = where
+        self.first_index = first_index  # the topic's index of the first message here (for error messages)
 
     def _check(self, size: np.ndarray | int) -> None:
         if np.any(self.origin + self.rel + size > self.ends):
-            bad = int(np.argmax(self.origin + self.rel + size > self.ends))
+            bad = int(np.argmax(self.origin + self.rel + size > self.ends)) + self.first_index
             raise BagCorruptError(self.where, f"message #{bad} is shorter than its type needs (truncated CDR)")
+
+    def skip(self, typ: str, count: int = 1) -> None:
+        """Step over ``count`` primitives of ``typ`` without gathering them."""
+        size = _PRIM[typ][1]
+        self.align(size)
+        self._check(size * count)
+        self.rel = self.rel + size * count
+
+    def skip_string(self) -> None:
+        n = self.prim("uint32").astype(np.int64)
+        self._check(n)
+        self.rel = self.rel + n
+
+    def skip_seq(self, typ: str) -> None:
+        counts = self.prim("uint32").astype(np.int64)
+        size = _PRIM[typ][1]
+        if size > 1:  # the elements are aligned only where there are any
+            self.rel = np.where(counts > 0, (self.rel + (size - 1)) & ~(size - 1), self.rel)
+        self._check(counts * size)
+        self.rel = self.rel + counts * size
 
     def align(self, n: int) -> None:
         if n > 1:
@@ -317,36 +340,59 @@ class _Cdr:
                 rel = (rel + size - 1) & ~(size - 1)
             a = int(self.origin[i]) + rel
             if a + k * size > int(self.ends[i]):
-                raise BagCorruptError(self.where, f"message #{i} is shorter than its type needs (truncated CDR)")
+                raise BagCorruptError(
+                    self.where, f"message #{i + self.first_index} is shorter than its type needs (truncated CDR)"
+                )
             out[i] = self.buf[a : a + k * size].view(np.dtype(dtype)).copy()
             self.rel[i] = rel + k * size
         return out
 
 
-def _decode_fields(cdr: _Cdr, fielddefs: dict[str, Any], msgtype: str, prefix: str, out: dict[str, np.ndarray]) -> None:
+def _decode_fields(
+    cdr: _Cdr,
+    fielddefs: dict[str, Any],
+    msgtype: str,
+    prefix: str,
+    out: dict[str, np.ndarray],
+    keep: frozenset[str] | None = None,
+) -> None:
+    """Decode every field of ``msgtype`` for all of ``cdr``'s messages into ``out`` (flattened keys);
+    fields not in ``keep`` (when given) are stepped over, not gathered."""
     from rosbags.interfaces import Nodetype
 
     for name, desc in fielddefs[msgtype][1]:
         key = prefix + name
         kind, detail = desc
+        wanted = keep is None or key in keep
         if kind == Nodetype.BASE:
             typ = detail[0]
             if typ == "string":
-                out[key] = cdr.string()
+                if wanted:
+                    out[key] = cdr.string()
+                else:
+                    cdr.skip_string()
             elif typ in _PRIM:
-                out[key] = cdr.prim(typ)
+                if wanted:
+                    out[key] = cdr.prim(typ)
+                else:
+                    cdr.skip(typ)
             else:
                 raise _Unsupported(typ)
         elif kind == Nodetype.NAME:
-            _decode_fields(cdr, fielddefs, detail, key + ".", out)
+            _decode_fields(cdr, fielddefs, detail, key + ".", out, keep)
         else:
             (ikind, idetail), count = detail
             if ikind != Nodetype.BASE or idetail[0] not in _PRIM:
                 raise _Unsupported(key)
             if kind == Nodetype.ARRAY:
-                out[key] = cdr.prim(idetail[0], count)
-            else:
+                if wanted:
+                    out[key] = cdr.prim(idetail[0], count)
+                else:
+                    cdr.skip(idetail[0], count)
+            elif wanted:
                 out[key] = cdr.prim_seq(idetail[0])
+            else:
+                cdr.skip_seq(idetail[0])
 
 
 def _flatten(msg: object, fielddefs: dict[str, Any], msgtype: str, prefix: str, out: dict[str, list]) -> None:
@@ -693,15 +739,10 @@ class BagReader:
                     self.path, f"message at {m.log_time_ns} ns does not decode as {m.msgtype}: {exc}", m.topic
                 ) from None
 
-    def _topic_buffer(self, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Gather all messages of ``topic``: one byte buffer, payload bounds and times, log-time sorted."""
+    def _topic_chunks(self, topic: str) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """Per chunk holding ``topic``: (byte buffer, payload starts, payload ends, log times, publish
+        times), the messages log-time sorted within the chunk (stable), chunks in the summary's order."""
         wanted = self._topic_channels.get(topic, [])
-        bufs: list[np.ndarray] = []
-        pos_all: list[np.ndarray] = []
-        len_all: list[np.ndarray] = []
-        log_all: list[np.ndarray] = []
-        pub_all: list[np.ndarray] = []
-        base = 0
         handles: dict[int, Any] = {}
         unpack_oplen = _OPLEN.unpack_from
         unpack_u16 = _U16.unpack_from
@@ -735,6 +776,9 @@ class BagReader:
                     raise BagCorruptError(
                         where, f"corrupt chunk at offset {offset}: {exc}: run `rattle bag recover`"
                     ) from None
+                del rec
+                if not positions:
+                    continue
                 # keep only this topic's records where the chunk holds much else (every topic recorded
                 # with it: a bag of interleaved per-sample topics otherwise keeps all of them in memory
                 # for each topic read); a chunk mostly of this topic is kept as it is (no copy)
@@ -742,41 +786,132 @@ class BagReader:
                 rec_l = np.asarray(lengths, dtype=np.int64)
                 total = int(rec_l.sum())
                 if total >= KEEP_WHOLE_CHUNK_SHARE * len(data):
-                    compact, compact_start, total = np.frombuffer(data, dtype=np.uint8), rec_p, len(data)
+                    compact, compact_start = np.frombuffer(data, dtype=np.uint8), rec_p
                 else:
                     compact_start = np.zeros(rec_l.size, dtype=np.int64)
                     np.cumsum(rec_l[:-1], out=compact_start[1:])
-                    gather = np.arange(total, dtype=np.int64) + np.repeat(rec_p - compact_start, rec_l)
-                    compact = np.frombuffer(data, dtype=np.uint8)[gather]
-                bufs.append(compact)
-                pos_all.append(compact_start + base)
-                len_all.append(rec_l)
-                # record body: channel u16, sequence u32, log_time u64, publish_time u64, data; the
-                # times gathered per chunk (the index matrices are 64 bytes per message)
-                log_all.append(_u64_at(compact, compact_start + 6))
-                pub_all.append(_u64_at(compact, compact_start + 14))
-                base += total
+                    # a byte mask of the records (+1 at each start, -1 after each end, summed up): two
+                    # bytes per chunk byte, where an index per kept byte took eight per byte, twice
+                    edges = np.zeros(len(data) + 1, dtype=np.int8)
+                    edges[rec_p] = 1
+                    edges[rec_p + rec_l] -= 1
+                    inside = np.cumsum(edges[:-1], dtype=np.int8).view(np.bool_)
+                    del edges
+                    compact = np.frombuffer(data, dtype=np.uint8)[inside]
+                del data
+                # record body: channel u16, sequence u32, log_time u64, publish_time u64, data
+                log = _u64_at(compact, compact_start + 6)
+                pub = _u64_at(compact, compact_start + 14)
+                starts, ends = compact_start + 22, compact_start + rec_l
+                order = np.argsort(log, kind="stable")
+                if np.any(order != np.arange(order.size)):
+                    log, pub, starts, ends = log[order], pub[order], starts[order], ends[order]
+                yield compact, starts, ends, log, pub
         finally:
             for fh in handles.values():
                 fh.close()
+
+    def _topic_buffer(self, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Gather all messages of ``topic``: one byte buffer, payload bounds and times, log-time sorted."""
+        bufs: list[np.ndarray] = []
+        starts_all: list[np.ndarray] = []
+        ends_all: list[np.ndarray] = []
+        log_all: list[np.ndarray] = []
+        pub_all: list[np.ndarray] = []
+        base = 0
+        for buf, starts, ends, log, pub in self._topic_chunks(topic):
+            bufs.append(buf)
+            starts_all.append(starts + base)
+            ends_all.append(ends + base)
+            log_all.append(log)
+            pub_all.append(pub)
+            base += buf.size
         if not bufs:
             empty = np.zeros(0, dtype=np.int64)
             return np.zeros(0, dtype=np.uint8), empty, empty, empty, empty
         buf = np.concatenate(bufs)
         del bufs
-        rec_pos = np.concatenate(pos_all)
-        rec_len = np.concatenate(len_all)
-        log = np.concatenate(log_all)
-        pub = np.concatenate(pub_all)
-        starts = rec_pos + 22
-        ends = rec_pos + rec_len
+        starts, ends = np.concatenate(starts_all), np.concatenate(ends_all)
+        log, pub = np.concatenate(log_all), np.concatenate(pub_all)
         order = np.argsort(log, kind="stable")
         if np.any(order != np.arange(len(order))):
             log, pub, starts, ends = log[order], pub[order], starts[order], ends[order]
         return buf, starts, ends, log, pub
 
-    def topic_arrays(self, topic: str, msgtype: str | None = None, *, vectorized: bool = True) -> dict[str, np.ndarray]:
+    def _topic_groups(self, topic: str) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """:meth:`_topic_chunks` joined into groups of at least ``DECODE_BLOCK_MESSAGES`` messages (the
+        last may hold fewer): few enough numpy calls per message, one group's bytes in memory at a time."""
+        group: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        count = 0
+        for chunk in self._topic_chunks(topic):
+            group.append(chunk)
+            count += chunk[1].size
+            if count >= DECODE_BLOCK_MESSAGES:
+                yield _join_chunks(group)
+                group, count = [], 0
+        if group:
+            yield _join_chunks(group)
+
+    def _decode_stream(
+        self, topic: str, msgtype: str, keep: frozenset[str] | None, times: set[str]
+    ) -> dict[str, np.ndarray]:
+        """The vectorised decode, group by group into preallocated columns (the summary's message
+        count): the peak is the decoded fields plus one group, not the whole topic's bytes besides."""
+        fielddefs = self.types.typestore.fielddefs
+        where = f"{self.path}: topic {topic}"
+        capacity = self.topics[topic].message_count
+        columns: dict[str, _Column] = {}
+        log_col, pub_col = _Column(capacity), _Column(capacity)
+        done, latest, ordered = 0, None, True
+        store_log = "log_time_ns" in times
+        for buf, starts, ends, log, pub in self._topic_groups(topic):
+            if np.any(ends - starts < 4):
+                raise BagCorruptError(self.path, "message shorter than the CDR header", topic)
+            if not (np.all(buf[starts + 1] == 1) and np.all(buf[starts] == 0)):
+                raise _Unsupported("not little-endian plain CDR")
+            for i0 in range(0, starts.size, DECODE_BLOCK_MESSAGES):
+                blk = slice(i0, i0 + DECODE_BLOCK_MESSAGES)
+                part: dict[str, np.ndarray] = {}
+                _decode_fields(_Cdr(buf, starts[blk], ends[blk], where, done + i0), fielddefs, msgtype, "", part, keep)
+                for key, values in part.items():
+                    columns.setdefault(key, _Column(capacity)).add(values)
+            if store_log:
+                log_col.add(log)
+            if "publish_time_ns" in times:
+                pub_col.add(pub)
+            if (latest is not None and log[0] < latest) or np.any(log[1:] < log[:-1]):
+                ordered = False  # chunks overlap in time (another writer's): sort at the end
+            latest = int(log.max()) if latest is None else max(latest, int(log.max()))
+            done += starts.size
+        if not done:
+            raise _Unsupported("no messages")  # the reference path gives the empty fields
+        if not ordered and not store_log:  # rare (chunks overlapping in time): again, with the times to sort by
+            out = self._decode_stream(topic, msgtype, keep, times | {"log_time_ns"})
+            del out["log_time_ns"]
+            return out
+        out = {"log_time_ns": log_col.result()} if store_log else {}
+        if "publish_time_ns" in times:
+            out["publish_time_ns"] = pub_col.result()
+        out.update({key: col.result() for key, col in columns.items()})
+        if not ordered:
+            order = np.argsort(out["log_time_ns"], kind="stable")
+            out = {key: values[order] for key, values in out.items()}
+        return out
+
+    def topic_arrays(
+        self,
+        topic: str,
+        msgtype: str | None = None,
+        *,
+        vectorized: bool = True,
+        fields: Iterable[str] | None = None,
+    ) -> dict[str, np.ndarray]:
         """Load a whole topic as numpy arrays, one per flattened field.
+
+        The vectorised decoder reads the bag chunk by chunk into arrays preallocated from the
+        summary's message count, so its peak memory is about the decoded fields (plus ~10 MB),
+        not the topic's bytes as well; ``fields`` keeps only the named fields (the rest are
+        stepped over), which saves both memory and time where a reader needs few of them.
 
         Parameters
         ----------
@@ -787,6 +922,10 @@ class BagReader:
         vectorized : bool, optional
             Use the vectorised CDR decoder when the type allows (default); False decodes
             message by message with rosbags (reference path).
+        fields : iterable of str, optional
+            Flattened field names to return (default: all, and both times); ``log_time_ns`` and
+            ``publish_time_ns`` may be named among them. A name the type does not have raises
+            :class:`BagTypeError`.
 
         Returns
         -------
@@ -798,32 +937,34 @@ class BagReader:
         Raises
         ------
         BagTopicError, BagTypeError, BagCorruptError
-            Missing topic, wrong type, undecodable data.
+            Missing topic, wrong type, unknown field, undecodable data.
         """
         info = self.topic(topic, msgtype)
         msgtype = info.msgtype
         self._ensure_type(topic, msgtype)
+        fielddefs = self.types.typestore.fielddefs
+        keep = None
+        times = {"log_time_ns", "publish_time_ns"}
+        if fields is not None:
+            times &= set(fields)
+            keep = frozenset(fields) - {"log_time_ns", "publish_time_ns"}
+            have: dict[str, list] = {}
+            _flatten_empty(fielddefs, msgtype, "", have)
+            unknown = sorted(keep - set(have))
+            if unknown:
+                raise BagTypeError(self.path, f"{msgtype} has no field {', '.join(unknown)} "
+                                   f"(fields: {', '.join(have)}, log_time_ns, publish_time_ns)", topic)
+        if vectorized:
+            try:
+                return self._decode_stream(topic, msgtype, keep, times)
+            except _Unsupported:
+                pass
         buf, starts, ends, log, pub = self._topic_buffer(topic)
         out: dict[str, np.ndarray] = {"log_time_ns": log, "publish_time_ns": pub}
-        fielddefs = self.types.typestore.fielddefs
-        where = f"{self.path}: topic {topic}"
         if np.any(ends - starts < 4):
             raise BagCorruptError(self.path, "message shorter than the CDR header", topic)
-        if vectorized and len(starts):
-            if np.all(buf[starts + 1] == 1) and np.all(buf[starts] == 0):
-                try:
-                    parts = []
-                    for i0 in range(0, len(starts), DECODE_BLOCK_MESSAGES):
-                        part: dict[str, np.ndarray] = {}
-                        blk = slice(i0, i0 + DECODE_BLOCK_MESSAGES)
-                        _decode_fields(_Cdr(buf, starts[blk], ends[blk], where), fielddefs, msgtype, "", part)
-                        parts.append(part)
-                except _Unsupported:
-                    pass
-                else:
-                    out.update({key: _concat_blocks([p[key] for p in parts]) for key in parts[0]})
-                    return out
         datas = [buf[a:b].tobytes() for a, b in zip(starts, ends)]
+        del buf
         from rosbags.serde import SerdeError
 
         lists: dict[str, list] = {}
@@ -837,6 +978,8 @@ class BagReader:
         if not datas:
             _flatten_empty(fielddefs, msgtype, "", lists)
         for key, vals in lists.items():
+            if keep is not None and key not in keep:
+                continue
             try:
                 arr = np.array(vals)
                 if arr.dtype.kind in "US":
@@ -845,15 +988,15 @@ class BagReader:
                 arr = np.empty(len(vals), dtype=object)
                 arr[:] = vals
             out[key] = arr
-        return out
+        return {key: values for key, values in out.items() if key in times or key not in ("log_time_ns", "publish_time_ns")}
 
-
-    def encoder_samples(self) -> dict[str, np.ndarray]:
+    def encoder_samples(self, fields: Iterable[str] | None = None) -> dict[str, np.ndarray]:
         """Every encoder sample, per sample, from ``/encoder/sample`` and/or the batched
-        ``/encoder/samples`` (:func:`gear_rattle_nodes.bag.streams.encoder_samples`)."""
+        ``/encoder/samples`` (:func:`gear_rattle_nodes.bag.streams.encoder_samples`; ``fields``
+        limits the per-sample fields decoded)."""
         from .streams import encoder_samples
 
-        return encoder_samples(self)
+        return encoder_samples(self, fields)
 
     def servo_commands(self) -> dict[str, np.ndarray]:
         """Every servo command, per command, from ``/servo/command`` and/or the batched
@@ -876,10 +1019,64 @@ def _u64_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     return buf[offsets[:, None] + np.arange(8)].view("<u8").reshape(-1).astype(np.int64)
 
 
-# Messages decoded at a time by the vectorised decoder: its gathers build index matrices of several
-# times the payload (e.g. 64 bytes per message for each float64 field), so a topic of millions of
-# messages decoded in one piece peaked at several times its decoded size.
+# Messages decoded at a time by the vectorised decoder (whole chunks are joined up to at least this
+# many): its gathers build index matrices of several times the payload (e.g. 64 bytes per message
+# for each float64 field), so a topic of millions of messages decoded in one piece peaked at several
+# times its decoded size; in groups it holds one group's bytes and index matrices at a time.
 DECODE_BLOCK_MESSAGES = 65536
+
+
+def _join_chunks(
+    chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Several :meth:`BagReader._topic_chunks` items as one (bounds shifted into the joined buffer)."""
+    if len(chunks) == 1:
+        return chunks[0]
+    bases = np.cumsum([0] + [c[0].size for c in chunks[:-1]])
+    return (np.concatenate([c[0] for c in chunks]),
+            np.concatenate([c[1] + b for c, b in zip(chunks, bases)]),
+            np.concatenate([c[2] + b for c, b in zip(chunks, bases)]),
+            np.concatenate([c[3] for c in chunks]),
+            np.concatenate([c[4] for c in chunks]))
+
+
+class _Column:
+    """One decoded field gathered block by block into an array preallocated for ``capacity`` rows
+    (grown by half when the count was short); blocks of objects (strings, ragged sequences) or of
+    another width are kept as blocks and joined by :func:`_concat_blocks` as the one-piece decode
+    would give them."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self.array: np.ndarray | None = None
+        self.rows = 0
+        self.blocks: list[np.ndarray] | None = None
+
+    def add(self, values: np.ndarray) -> None:
+        arr = self.array
+        fits = self.blocks is None and values.dtype != object and (
+            arr is None or (values.shape[1:] == arr.shape[1:] and values.dtype == arr.dtype))
+        if not fits:
+            if self.blocks is None:
+                self.blocks = [arr[: self.rows]] if arr is not None else []
+                self.array = None
+            self.blocks.append(values)
+            return
+        n = len(values)
+        if arr is None:
+            arr = self.array = np.empty((max(self.capacity, n), *values.shape[1:]), dtype=values.dtype)
+        elif self.rows + n > len(arr):
+            grown = np.empty((max(self.rows + n, len(arr) + len(arr) // 2), *arr.shape[1:]), dtype=arr.dtype)
+            grown[: self.rows] = arr[: self.rows]
+            arr = self.array = grown
+        arr[self.rows : self.rows + n] = values
+        self.rows += n
+
+    def result(self) -> np.ndarray:
+        if self.blocks is not None:
+            return _concat_blocks(self.blocks)
+        assert self.array is not None
+        return self.array if self.rows == len(self.array) else self.array[: self.rows].copy()
 
 
 def _concat_blocks(parts: list[np.ndarray]) -> np.ndarray:

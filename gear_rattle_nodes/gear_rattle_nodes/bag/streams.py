@@ -21,6 +21,8 @@ import numpy as np
 from . import BagTopicError
 
 if TYPE_CHECKING:
+    from collections.abc import Iterable
+
     from .reader import BagReader
 
 __all__ = [
@@ -76,8 +78,10 @@ def flatten_batches(arrays: dict[str, np.ndarray], per_sample: tuple[str, ...]) 
 
 def _per_sample_form(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     arrays = dict(arrays)
-    arrays["stamp_ns"] = (arrays["header.stamp.sec"].astype(np.int64) * 1_000_000_000
-                          + arrays["header.stamp.nanosec"].astype(np.int64))
+    stamp = arrays["header.stamp.sec"].astype(np.int64)  # in place from here: no temporaries per sample
+    stamp *= 1_000_000_000
+    stamp += arrays["header.stamp.nanosec"]
+    arrays["stamp_ns"] = stamp
     return arrays
 
 
@@ -103,13 +107,23 @@ def stream_topics(reader: BagReader, kind: str) -> list[str]:
 
 
 def _stream(reader: BagReader, single: tuple[str, str], batch: tuple[str, str], fields: tuple[str, ...],
-            fix=None) -> dict[str, np.ndarray]:
+            fix=None, per_batch: tuple[str, ...] = (), keep: Iterable[str] | None = None) -> dict[str, np.ndarray]:
+    """One stream per sample. ``keep`` (per-sample field names, ``log_time_ns`` and ``publish_time_ns``
+    among them if wanted) limits the fields decoded; the header stamps and ``stamp_ns`` always come;
+    ``per_batch`` names the batch type's fields that are one per message (repeated for its samples)."""
+    stamps = {"header.stamp.sec", "header.stamp.nanosec"}
+    wanted = None if keep is None else set(keep)
     parts = []
     if single[0] in reader.topics:
-        parts.append(_per_sample_form(reader.topic_arrays(*single)))
+        parts.append(_per_sample_form(reader.topic_arrays(*single, fields=None if wanted is None else wanted | stamps)))
     if batch[0] in reader.topics:
-        arrays = reader.topic_arrays(*batch)
-        flat = _from_batches(arrays, fields)
+        if wanted is None:
+            arrays, per_sample = reader.topic_arrays(*batch), fields
+        else:
+            per_sample = tuple(f for f in fields if f in wanted)
+            per_message = wanted & {*per_batch, "log_time_ns", "publish_time_ns"}
+            arrays = reader.topic_arrays(*batch, fields={"stamp_ns", *per_sample, *per_message})
+        flat = _from_batches(arrays, per_sample)
         if fix is not None:
             fix(flat)
         parts.append(flat)
@@ -120,7 +134,8 @@ def _stream(reader: BagReader, single: tuple[str, str], batch: tuple[str, str], 
 
 
 def _fix_encoder(flat: dict[str, np.ndarray]) -> None:
-    flat["counts_per_rev"] = flat["counts_per_rev"].astype(np.uint32)
+    if "counts_per_rev" in flat:
+        flat["counts_per_rev"] = flat["counts_per_rev"].astype(np.uint32)
 
 
 def _fix_command(flat: dict[str, np.ndarray]) -> None:
@@ -133,8 +148,17 @@ def _fix_command(flat: dict[str, np.ndarray]) -> None:
     flat["fault_reason"] = out
 
 
-def encoder_samples(reader: BagReader) -> dict[str, np.ndarray]:
+def encoder_samples(reader: BagReader, fields: Iterable[str] | None = None) -> dict[str, np.ndarray]:
     """All encoder samples of the bag, per sample (see the module docstring).
+
+    Parameters
+    ----------
+    reader : BagReader
+        The bag.
+    fields : iterable of str, optional
+        Per-sample field names to decode (default all, with the log and publish times), e.g.
+        ``("drive_angle_rad", "driven_angle_rad")``; the header stamps and ``stamp_ns`` always
+        come. Fewer fields: less memory and time on long bags.
 
     Raises
     ------
@@ -142,7 +166,7 @@ def encoder_samples(reader: BagReader) -> dict[str, np.ndarray]:
         The bag has neither ``/encoder/sample`` nor ``/encoder/samples``.
     """
     return _stream(reader, (ENCODER_TOPIC, ENCODER_TYPE), (ENCODER_BATCH_TOPIC, ENCODER_BATCH_TYPE), _ENCODER_FIELDS,
-                   _fix_encoder)
+                   _fix_encoder, per_batch=("counts_per_rev", "header.frame_id"), keep=fields)
 
 
 def servo_commands(reader: BagReader) -> dict[str, np.ndarray]:
