@@ -101,6 +101,22 @@ def test_analyse_rejects_malformed_runset_with_one_line(small_runset, tmp_path, 
     assert not (out / "report.json").exists()
 
 
+def test_analyse_refuses_fewer_than_four_runs_with_one_line(small_runset, tmp_path):
+    """Two folds need two runs each: a three-run set is refused (rc 2, one line naming the runs), not
+    analysed with a fold that trains on one run (a two-run set crashed on a negative fold damping)."""
+    import shutil
+
+    few = tmp_path / "few"
+    shutil.copytree(small_runset, few)
+    js = json.loads((few / "runset.json").read_text())
+    js["runs"] = js["runs"][:3]
+    (few / "runset.json").write_text(json.dumps(js))
+    res = _run_cli("analyse", str(few), "--out", str(tmp_path / "out"), "--quiet")
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert res.returncode == 2 and len(lines) == 1 and "field 'runs' = 3" in lines[0] and "at least 4" in lines[0]
+    assert not (tmp_path / "out" / "report.json").exists()
+
+
 def test_analyse_rejects_missing_input_and_bad_rig(tmp_path):
     res = _run_cli("analyse", str(tmp_path / "nothing"), "--out", str(tmp_path / "o"))
     assert res.returncode == 2 and "nothing" in res.stderr and "Traceback" not in res.stderr

@@ -360,3 +360,27 @@ def test_friction_with_the_damping_held_is_exact_where_the_damping_is_right():
     mean_speed = float(np.mean([np.mean(np.diff(th) / np.diff(t)) for t, th in segs]))
     assert low - got == pytest.approx(0.01 * a * mean_speed, rel=0.15)
     assert identify.friction_at_fixed_damping(segs[:1], a) is None
+
+
+def test_gravity_held_where_the_flights_sit_at_one_angle():
+    """Flights all starting near one angle (runs at one forcing phase) leave gravity's regressors
+    nearly constant, collinear with the dry term: fitted freely b's error is several times what it is
+    with gravity held at its true value, which recovers b = 0 within 4 standard errors; the
+    concentration measure tells the two layouts apart (> 0.6 here, < 0.2 for flights spread over
+    the revolution)."""
+    rng = np.random.default_rng(4)
+    a, g, psi = 2.7, 0.5, 0.4
+    bunched = [_flight(rng.uniform(5.0, 7.0), a, 0.0, g, psi, rng.uniform(0.08, 0.16), 0) for _ in range(40)]
+    spread = [_flight(rng.uniform(5.0, 7.0), a, 0.0, g, psi, rng.uniform(0.08, 0.16), i) for i in range(40)]
+    assert identify.flight_angle_concentration(bunched) == 1.0  # no gravity angles given: treated as one angle
+    with_angles = [(t, th, th) for t, th in bunched]
+    assert identify.flight_angle_concentration(with_angles) > 0.6
+    assert identify.flight_angle_concentration([(t, th, th) for t, th in spread]) < 0.2
+    free = identify.identify_free_flight(with_angles)
+    held = identify.identify_free_flight(with_angles, gravity_fixed=(g * math.cos(psi), -g * math.sin(psi)))
+    assert held.gravity_held and not free.gravity_held
+    assert held.gravity_cos_rad_per_s2 == g * math.cos(psi) and math.isnan(held.gravity_cos_sigma)
+    assert held.b_rad_per_s2 == pytest.approx(0.0, abs=max(4 * held.b_sigma, 1e-3))
+    assert held.b_sigma < 0.3 * free.b_sigma
+    fixed_b, _ = identify.friction_at_fixed_damping(with_angles, a, gravity_fixed=(g * math.cos(psi), -g * math.sin(psi)))
+    assert fixed_b == pytest.approx(0.0, abs=0.05)

@@ -20,7 +20,8 @@ RES = RIG.encoder_resolution_rad
 def _arrays(duration_s=25.0, fs=100.0, rate_hz=1.0, extra=False):
     n = int(round(duration_s * fs)) + 1
     t = np.arange(n) / fs
-    drive = np.floor((2 * math.pi * rate_hz * t + 0.3 * np.sin(t)) / RES) * RES + 0.4
+    wobble = np.where(t >= 20.0, 0.3 * np.sin(t), 0.0)  # forcing-like motion after the 20 s baseline only (Eq. 1)
+    drive = np.floor((2 * math.pi * rate_hz * t + wobble) / RES) * RES + 0.4
     driven = np.floor((2 * math.pi * rate_hz * t - 0.015) / RES) * RES - 2.1
     out = {"time_s": t, "drive_angle_rad": drive, "driven_angle_rad": driven}
     if extra:
@@ -290,6 +291,51 @@ def test_time_not_from_zero(tmp_path):
     a["time_s"] = a["time_s"] + 5.0
     write_runset(tmp_path, RIG, [(_meta(0), a)])
     _expect(tmp_path, "r00.csv", "time_s (line 2)", "5.0")
+
+
+def test_rotation_rate_contradicting_the_baseline_is_rejected(tmp_path):
+    """A drive turning 2 % faster over the baseline than rotation_hz says is a wrong rate (or time
+    axis), named with the rate measured; the 10 % gross-rate check alone let it through."""
+    write_runset(tmp_path, RIG, [(_meta(0, rotation_hz=1.0), _arrays(rate_hz=1.02))])
+    msg = _expect(tmp_path, "r00.csv", "rotation_hz", "1.0")
+    assert "1.020000 rev/s over the baseline" in msg and "+2.000%" in msg
+
+
+def test_small_rotation_rate_difference_is_corrected_and_noted(tmp_path):
+    """Within the 0.1 % accepted, a rate off by more than 5e-5 is replaced by the baseline's measured
+    one (the forcing phase would drift against the eccentricity sinusoid) and the report notes it;
+    one within 5e-5 is kept as the file gives it."""
+    from gear_rattle_analysis.inputs import runs_from_runset
+
+    write_runset(tmp_path, RIG, [(_meta(0), _arrays(rate_hz=1.0003)), (_meta(1), _arrays(rate_hz=1.00001))])
+    data = runs_from_runset(tmp_path)
+    assert data.runs[0].rotation_hz == pytest.approx(1.0003, abs=2e-6)
+    assert data.runs[1].rotation_hz == 1.0
+    assert len(data.notes) == 1 and "r00 1 -> 1.0003" in data.notes[0], data.notes
+
+
+def test_unknown_rig_keys_are_ignored_and_noted(tmp_path):
+    from gear_rattle_analysis.inputs import runs_from_runset
+
+    d = write_runset(tmp_path / "x", RIG, [(_meta(0), _arrays())])
+    js = json.loads((d / "runset.json").read_text())
+    js["rig"]["gear_material"] = "steel"
+    (d / "runset.json").write_text(json.dumps(js))
+    assert load_runset(d).ignored_rig_keys == ("gear_material",)
+    assert any("gear_material" in n for n in runs_from_runset(d).notes)
+
+
+def test_last_stamp_early_by_jitter_is_accepted(good):
+    """The last sample may sit up to half a period early of its slot (stamp jitter) besides the one
+    sample the length check allows."""
+    def jitter_last(ls):
+        ls = ls[:-1]
+        cells = ls[-1].split(",")
+        cells[0] = repr(float(cells[0]) - 0.004)  # 0.4 of the 10 ms period early
+        return ls[:-1] + [",".join(cells)]
+
+    _rewrite_csv(good, "r01.csv", jitter_last)
+    assert load_runset(good, eager=True).runs[1].time_s[-1] == pytest.approx(24.986)
 
 
 def test_lazy_error_only_on_access(good):

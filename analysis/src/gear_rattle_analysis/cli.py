@@ -11,6 +11,9 @@ import sys
 import time
 from pathlib import Path
 
+# fewest runs `rattle analyse` accepts: two folds of two, each predicted from the other
+MIN_RUNS = 4
+
 __all__ = ["main"]
 
 
@@ -104,9 +107,18 @@ def cmd_analyse(args: argparse.Namespace) -> int:
 
         rig = load_rig(args.rig).rig
     data = load_measurements(Path(args.input), rig)
+    if len(data.runs) < MIN_RUNS:
+        from .inputs import InputError
+
+        raise InputError(str(args.input), "runs", len(data.runs),
+                         f"the analysis needs at least {MIN_RUNS} runs (each half of them is predicted from a model "
+                         "identified on the other half: fewer leave a fold without training runs)")
+    for note in data.notes:
+        print(f"rattle analyse: note: {note}", file=sys.stderr)
     prog = _Progress(args.quiet)
     result = analyse_runs(data.runs, data.rig, ModelChoices(), n_steady_periods=args.model_periods, progress=prog)
     prog.close()
+    result.notes[:0] = data.notes
     js = write_report(result, Path(args.out), str(args.input))
     dt = time.perf_counter() - t0
     print(f"cause: {js['cause']}  gain: {js['gain']:.3f}  "
@@ -140,7 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
     a = sub.add_parser("analyse", aliases=["analyze"], help="what the model gets wrong, from a bag or a run-set",
                        description="Identify, predict, compare, name the cause, extend the model and measure the gain "
                        "on held-out runs. INPUT is a gear-rattle-runset/1 directory (runset.json + CSV files) or a bag "
-                       "recorded by the suite. Writes report.json, report.md, figures and data into --out.")
+                       "recorded by the suite, with at least 4 runs. Writes report.json, report.md, figures and data "
+                       "into --out.")
     a.add_argument("input", help="run-set directory (or its runset.json) or rosbag2 directory / .mcap file")
     a.add_argument("--out", required=True, help="output directory")
     a.add_argument("--rig", default=None, help="rig file the bag was recorded with (bags only; default: the seed rig)")

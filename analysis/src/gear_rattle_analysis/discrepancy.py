@@ -381,6 +381,7 @@ def _inputs(a: RunAnalysis, rig: GearRig, choices: ModelChoices) -> RunModelInpu
 GRAVITY_MIN_SIGNIFICANCE = 4.0  # measured gravity amplitude over its standard error, to be used at all
 GRAVITY_CONTRADICTS_SIGMA = 3.0  # measured phase this many standard errors ...
 GRAVITY_CONTRADICTS_MIN_RAD = 0.3  # ... and at least this far from the geometry's replaces it
+GRAVITY_MAX_RATIO = 5.0  # a measured gravity amplitude further than this factor from the rig file's is not gravity
 
 
 @dataclass(frozen=True)
@@ -418,8 +419,9 @@ def _gravity_registration(ff: identify.FreeFlightFit | None, rig: GearRig,
     phase (involute kinematics, in which the centre-distance change moves the two flanks oppositely
     and the runout moves them together) misplaces gravity.  The measured phase replaces the
     geometry's when it is significant (amplitude at least ``GRAVITY_MIN_SIGNIFICANCE`` standard
-    errors) and more than ``GRAVITY_CONTRADICTS_SIGMA`` standard errors and
-    ``GRAVITY_CONTRADICTS_MIN_RAD`` away, or when Psi is unknown.
+    errors, and within a factor ``GRAVITY_MAX_RATIO`` of the rig file's m g E2 / J) and more than
+    ``GRAVITY_CONTRADICTS_SIGMA`` standard errors and ``GRAVITY_CONTRADICTS_MIN_RAD`` away, or when
+    Psi is unknown.
 
     Measured (session 7, foreign variant rig, ``none``, 658 flights): with the paper's STE the
     measured phase is 2.137 rad against the geometry's 2.098, amplitude 0.120 against the rig
@@ -429,10 +431,14 @@ def _gravity_registration(ff: identify.FreeFlightFit | None, rig: GearRig,
     g_rig = rig.driven_mass_kg * choices.gravity_m_per_s2 * rig.eccentricity_driven_m / rig.driven_inertia_kgm2
     geometry = gravity_phase_from_geometry(rig)
     fallback = "geometry" if geometry is not None else "none"
-    if ff is None or ff.n_segments < 8 or not g_rig > 0.0:
+    if ff is None or ff.n_segments < 8 or not g_rig > 0.0 or ff.gravity_held:
         return GravityRegistration(fallback, None, None, None, None, geometry, g_rig)
     g, phase, g_sigma, phase_sigma = ff.gravity_phasor()
     if not (math.isfinite(g_sigma) and g > GRAVITY_MIN_SIGNIFICANCE * g_sigma):
+        return GravityRegistration(fallback, phase, phase_sigma, g, g_sigma, geometry, g_rig)
+    if not g_rig / GRAVITY_MAX_RATIO <= g <= g_rig * GRAVITY_MAX_RATIO:
+        # not the driven mass's gravity (a degenerate fit of few flights: 54 rad/s^2 against 0.11 from the
+        # rig file on one run of the foreign rig), whatever its standard error: its phase is not used
         return GravityRegistration(fallback, phase, phase_sigma, g, g_sigma, geometry, g_rig)
     if geometry is not None and abs(math.remainder(phase - geometry, TWO_PI)) <= max(
             GRAVITY_CONTRADICTS_SIGMA * phase_sigma, GRAVITY_CONTRADICTS_MIN_RAD):
@@ -445,9 +451,32 @@ def _folds(analyses: list[RunAnalysis]) -> dict:
     return {a.run.id: i % 2 for i, a in enumerate(order)}
 
 
-def _free_flight(analyses: Sequence[RunAnalysis]) -> identify.FreeFlightFit | None:
+# flights whose angles concentrate more than this (mean resultant length; 0.04 for a phase sweep, 0.95
+# for five runs at one phase) hold gravity at the rig file's instead of fitting it (``_gravity_hold``)
+FREE_FLIGHT_GRAVITY_MAX_CONCENTRATION = 0.6
+
+
+def _gravity_hold(segments: Sequence, rig: GearRig, choices: ModelChoices) -> tuple[float, float] | None:
+    """The gravity terms ``(g_c, g_s)`` [rad/s^2] to hold the free-flight fits at, or None to fit them.
+
+    Flights that all happen at about one drive angle (runs at one forcing phase) make the gravity
+    regressors nearly constant over them, collinear with the dry deceleration ``b``: fitted freely,
+    the two trade (five runs of the foreign seed rig at one phase, no friction: T_f/I = 0.90 +- 0.13
+    rad/s^2 and a gravity of 0.66 rad/s^2 against the rig file's 0.11; with gravity held -0.05).
+    There the rig file's m g E2 / I at the geometry's phase (:func:`predict.gravity_phase_from_geometry`)
+    is held, or no gravity when Psi is unknown."""
+    if identify.flight_angle_concentration(segments) <= FREE_FLIGHT_GRAVITY_MAX_CONCENTRATION:
+        return None
+    phase = gravity_phase_from_geometry(rig)
+    if phase is None or not rig.driven_inertia_kgm2 > 0:
+        return (0.0, 0.0)
+    g = rig.driven_mass_kg * choices.gravity_m_per_s2 * rig.eccentricity_driven_m / rig.driven_inertia_kgm2
+    return (g * math.cos(phase), g * math.sin(phase))
+
+
+def _free_flight(analyses: Sequence[RunAnalysis], rig: GearRig, choices: ModelChoices) -> identify.FreeFlightFit | None:
     segs = [s for a in analyses for s in a.flights]
-    return identify.identify_free_flight(segs)
+    return identify.identify_free_flight(segs, gravity_fixed=_gravity_hold(segs, rig, choices))
 
 
 def _mean_ratio(analyses: Sequence[RunAnalysis]) -> tuple[complex, float]:
@@ -741,7 +770,12 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             tick(stage, i + 1, total)
         return out
 
-    ff_all = _free_flight(analyses)  # all runs' free flights: gravity's phase here, damping and friction below
+    ff_all = _free_flight(analyses, rig, choices)  # all runs' flights: gravity's phase here, drags below
+    if ff_all is not None and ff_all.gravity_held:
+        notes.append(f"the free flights cover a narrow range of drive angles (concentration "
+                     f"{identify.flight_angle_concentration([fl for a in analyses for fl in a.flights]):.2f}, runs at "
+                     "few forcing phases): gravity cannot be told from a constant drag there and is held at the rig "
+                     "file's in the free-flight fits")
     gravity = _gravity_registration(ff_all, rig, choices)
     if gravity.source == "free flight":
         for a in analyses:
@@ -758,7 +792,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
 
     # ---- cross-run parameters per training fold -------------------------------------------
     by_fold = {f: [a for a in analyses if folds[a.run.id] != f] for f in (0, 1)}  # training set for fold f
-    ff_fold = {f: _free_flight(by_fold[f]) for f in (0, 1)}
+    ff_fold = {f: _free_flight(by_fold[f], rig, choices) for f in (0, 1)}
     ratio_all, ratio_sd = _mean_ratio(analyses)
     ratio_fold = {f: _mean_ratio(by_fold[f])[0] for f in (0, 1)}
     if min((a.min_driven_speed_rad_per_s for a in analyses), default=1.0) <= 0:
@@ -774,7 +808,9 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     drag = a_nom * TWO_PI * omega
 
     def ff_usable(ff) -> bool:
-        return ff is not None and ff.n_segments >= 8 and ff.a_sigma < 0.02 * a_nom
+        # a negative c/I is not a damping: a fit that finds one (few flights of one run, say) is degenerate,
+        # whatever its standard error says
+        return ff is not None and ff.n_segments >= 8 and ff.a_sigma < 0.02 * a_nom and ff.a_per_s > 0
 
     def amplitude_fit(make: Callable[[RunAnalysis, float], RunModelInputs], train: list[RunAnalysis],
                       lo: float, hi: float, nominal: float) -> tuple[float, str | None]:
@@ -862,7 +898,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     def drag_hypotheses() -> identify.DragHypotheses | None:
         """identify.compare_drag_hypotheses over all runs' flights (computed once, used twice)."""
         if not hyp_memo:
-            hyp_memo.append(identify.compare_drag_hypotheses([fl for a in analyses for fl in a.flights], a_nom))
+            segs = [fl for a in analyses for fl in a.flights]
+            hyp_memo.append(identify.compare_drag_hypotheses(segs, a_nom, gravity_fixed=_gravity_hold(segs, rig, choices)))
         return hyp_memo[0]
 
     if not ff_usable(ff_all) and sig_d and sig_f:
@@ -892,14 +929,17 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             notes.append("damping and friction both explain the amplitudes; the few free flights favour viscous damping "
                          "(the deceleration scales with the speed): damping is taken from them")
         if drag_pref is not None:
-            hyp_fold = {f: identify.compare_drag_hypotheses([fl for a in by_fold[f] for fl in a.flights], a_nom)
-                        for f in (0, 1)}
+            hyp_fold = {}
+            for f in (0, 1):
+                segs_f = [fl for a in by_fold[f] for fl in a.flights]
+                hyp_fold[f] = identify.compare_drag_hypotheses(segs_f, a_nom,
+                                                               gravity_fixed=_gravity_hold(segs_f, rig, choices))
 
     def fold_damping(f: int) -> float:
         ff = ff_fold[f]
         if ff_usable(ff_all) and ff_usable(ff):
             return ff.a_per_s * inertia
-        if drag_pref == "damping" and hyp_fold.get(f) is not None:
+        if drag_pref == "damping" and hyp_fold.get(f) is not None and hyp_fold[f].a_damping_only_per_s > 0:
             return hyp_fold[f].a_damping_only_per_s * inertia
         return amplitude_fit(damped, by_fold[f], 0.5 * c_nom, 2.0 * c_nom, c_nom)[0]
 
@@ -908,7 +948,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     # uses the rig file's; the joint one stays where damping is off as well.
     friction_fixed_a = ff_usable(ff_all) and sig_f and not sig_d
     if friction_fixed_a:
-        fixed = identify.friction_at_fixed_damping([fl for a in analyses for fl in a.flights], a_nom)
+        segs = [fl for a in analyses for fl in a.flights]
+        fixed = identify.friction_at_fixed_damping(segs, a_nom, gravity_fixed=_gravity_hold(segs, rig, choices))
         if fixed is not None:
             t_all, t_sigma = max(fixed[0], 0.0) * inertia, fixed[1] * inertia
             ev_f += (f"; with c/I held at the rig file's {a_nom:.4f} 1/s (free flight does not contradict it): "
@@ -919,8 +960,9 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     def fold_friction(f: int) -> float:
         ff = ff_fold[f]
         if friction_fixed_a and ff_usable(ff):
-            fixed_f = identify.friction_at_fixed_damping([fl for a in by_fold[f] for fl in a.flights], a_nom,
-                                                         n_bootstrap=0)
+            segs_f = [fl for a in by_fold[f] for fl in a.flights]
+            fixed_f = identify.friction_at_fixed_damping(segs_f, a_nom, n_bootstrap=0,
+                                                         gravity_fixed=_gravity_hold(segs_f, rig, choices))
             if fixed_f is not None:
                 return max(fixed_f[0], 0.0) * inertia
         if ff_usable(ff_all) and ff_usable(ff):

@@ -504,6 +504,7 @@ class FreeFlightFit:
     residual_rms_rad: float
     gravity_cos_sigma: float = float("nan")
     gravity_sin_sigma: float = float("nan")
+    gravity_held: bool = False  # g_c, g_s held at given values (``gravity_fixed``), not measured
 
     def gravity_phasor(self) -> tuple[float, float, float, float]:
         """``(amplitude, phase, amplitude_sigma, phase_sigma)`` of ``g_c cos + g_s sin = g cos(theta - phase)``.
@@ -613,6 +614,7 @@ def identify_free_flight(
     n_bootstrap: int = 200,
     seed: int = 0,
     fit_gravity: bool = True,
+    gravity_fixed: tuple[float, float] | None = None,
 ) -> FreeFlightFit | None:
     """Least-squares identification of ``a, b`` (and gravity) from free-flight segments.
 
@@ -622,6 +624,11 @@ def identify_free_flight(
         Free-flight pieces of the driven shaft's angle (raw, quantised).  The optional third array is
         the angle to evaluate the gravity regressors at (the driven angle registered to a common
         zero across runs, since each run's encoder zero is arbitrary).
+    gravity_fixed : (g_c, g_s), optional
+        Hold the gravity terms at these values [rad/s^2] instead of fitting them: where the flights
+        cover a narrow range of angles (one forcing phase) the constant ``b`` and the gravity terms
+        are nearly collinear and a free fit trades them (0.90 +- 0.13 rad/s^2 of "friction" on
+        friction-free data, session 8).
 
     Returns
     -------
@@ -644,22 +651,45 @@ def identify_free_flight(
     mat_c = np.array([m[2] for m in mats])
     ata = mat_a.sum(axis=0)
     atb = mat_b.sum(axis=0)
+    held = _gravity_held(fit_gravity, gravity_fixed)
+
+    def solve(m_a: np.ndarray, m_b: np.ndarray) -> np.ndarray:
+        return _solve_with_fixed(m_a, m_b, held) if held else np.linalg.solve(m_a, m_b)
+
     try:
-        sol = np.linalg.solve(ata, atb)
+        sol = solve(ata, atb)
     except np.linalg.LinAlgError:
         return None
     resid_ss = float(mat_c.sum() - 2 * sol @ atb + sol @ ata @ sol)
     n = len(mats)
-    boots = _segment_bootstrap(mat_a, mat_b, np.linalg.solve, n_bootstrap, seed)
+    boots = _segment_bootstrap(mat_a, mat_b, solve, n_bootstrap, seed)
     boots = np.array(boots) if boots else np.full((1, n_glob), np.nan)
     sd = np.std(boots, axis=0, ddof=1) if len(boots) > 2 else np.full(n_glob, np.nan)
     gc, gs = (float(sol[2]), float(sol[3])) if fit_gravity else (0.0, 0.0)
-    sgc, sgs = (float(sd[2]), float(sd[3])) if fit_gravity else (float("nan"), float("nan"))
+    sgc, sgs = (float(sd[2]), float(sd[3])) if fit_gravity and not held else (float("nan"), float("nan"))
     return FreeFlightFit(
         float(sol[0]), float(sol[1]), gc, gs, float(sd[0]), float(sd[1]), n, samples,
         (float(np.min(speeds)), float(np.max(speeds))), float(math.sqrt(max(resid_ss, 0.0) / max(samples, 1))),
-        sgc, sgs,
+        sgc, sgs, bool(held),
     )
+
+
+def _gravity_held(fit_gravity: bool, gravity_fixed: tuple[float, float] | None) -> dict[int, float]:
+    """The gravity parameters' indices held at ``gravity_fixed`` (none if not given or not fitted)."""
+    if not fit_gravity or gravity_fixed is None:
+        return {}
+    return {2: float(gravity_fixed[0]), 3: float(gravity_fixed[1])}
+
+
+def flight_angle_concentration(segments) -> float:
+    """Mean resultant length ``|mean exp(i angle)|`` of the flights' gravity angles (third arrays):
+    0 for flights spread evenly over the revolution, 1 for flights all at one angle (where gravity's
+    terms cannot be told from a constant deceleration).  1.0 when there are no samples."""
+    angles = [np.asarray(seg[2], dtype=float) for seg in segments if len(seg) > 2 and len(seg[2])]
+    if not angles:
+        return 1.0
+    a = np.concatenate(angles)
+    return float(abs(np.mean(np.exp(1j * a))))
 
 
 def excursion_for_identification(fit: dte.EccentricityFit, drive_angle_rad, driven_angle_rad) -> np.ndarray:
@@ -735,7 +765,8 @@ def _solve_with_fixed(ata: np.ndarray, atb: np.ndarray, fixed: dict[int, float])
 
 
 def friction_at_fixed_damping(segments, a_per_s: float, n_bootstrap: int = 200, seed: int = 0,
-                              fit_gravity: bool = True) -> tuple[float, float] | None:
+                              fit_gravity: bool = True,
+                              gravity_fixed: tuple[float, float] | None = None) -> tuple[float, float] | None:
     """``(b, b_sigma)`` [rad/s^2]: the free flights' dry deceleration with ``a = c / I`` held at ``a_per_s``.
 
     The regression of :func:`identify_free_flight` with ``a`` fixed (gravity free); ``b_sigma`` by
@@ -752,17 +783,19 @@ def friction_at_fixed_damping(segments, a_per_s: float, n_bootstrap: int = 200, 
         return None
     mat_a = np.array([m[0] for m in mats])
     mat_b = np.array([m[1] for m in mats])
+    fixed = {0: float(a_per_s), **_gravity_held(fit_gravity, gravity_fixed)}
     try:
-        b = float(_solve_with_fixed(mat_a.sum(axis=0), mat_b.sum(axis=0), {0: float(a_per_s)})[1])
+        b = float(_solve_with_fixed(mat_a.sum(axis=0), mat_b.sum(axis=0), fixed)[1])
     except np.linalg.LinAlgError:
         return None
     boots = [p[1] for p in _segment_bootstrap(
-        mat_a, mat_b, lambda ata, atb: _solve_with_fixed(ata, atb, {0: float(a_per_s)}), n_bootstrap, seed)]
+        mat_a, mat_b, lambda ata, atb: _solve_with_fixed(ata, atb, fixed), n_bootstrap, seed)]
     b_sigma = float(np.std(boots, ddof=1)) if len(boots) > 2 else float("nan")
     return b, b_sigma
 
 
-def compare_drag_hypotheses(segments, a_nominal_per_s: float, fit_gravity: bool = True) -> DragHypotheses | None:
+def compare_drag_hypotheses(segments, a_nominal_per_s: float, fit_gravity: bool = True,
+                            gravity_fixed: tuple[float, float] | None = None) -> DragHypotheses | None:
     """Fit the free flights twice, damping only (``b = 0``) and friction only (``a = a_nominal``).
 
     For flights too few or too short to separate ``a`` and ``b`` jointly (their regressors are
@@ -777,18 +810,19 @@ def compare_drag_hypotheses(segments, a_nominal_per_s: float, fit_gravity: bool 
     mats, samples, _ = _free_flight_normal_equations(segments, fit_gravity)
     if len(mats) < 2:
         return None
-    n_glob = 4 if fit_gravity else 2
+    held = _gravity_held(fit_gravity, gravity_fixed)
+    n_glob = (4 if fit_gravity else 2) - len(held)
     ata = sum(m[0] for m in mats)
     atb = sum(m[1] for m in mats)
 
     def solve(fixed: dict[int, float]) -> np.ndarray:
-        return _solve_with_fixed(ata, atb, fixed)
+        return _solve_with_fixed(ata, atb, {**fixed, **held})
 
     def rss(p: np.ndarray, m) -> float:
         return float(m[2] - 2.0 * p @ m[1] + p @ m[0] @ p)
 
     try:
-        full = np.linalg.solve(ata, atb)
+        full = solve({}) if held else np.linalg.solve(ata, atb)
         p_d = solve({1: 0.0})
         p_f = solve({0: float(a_nominal_per_s)})
     except np.linalg.LinAlgError:

@@ -9,7 +9,7 @@ the file, the field and the value.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -45,22 +45,44 @@ class Measurements:
     runs: list[MeasuredRun]
     source: str
     description: str = ""
+    notes: list[str] = field(default_factory=list)  # what loading noticed or corrected (into the report)
+
+
+# a run-set's rotation_hz is replaced by the rate its baseline measures where they differ by more than
+# this (the phase of the forcing against the eccentricity sinusoid drifts by 2 pi Omega T times the
+# difference: 0.02 rad over a minute at 1 Hz here); runset.ROTATION_RATE_TOLERANCE rejects larger ones
+ROTATION_CORRECTION_THRESHOLD = 5e-5
 
 
 def runs_from_runset(path: Path) -> Measurements:
     """Load a gear-rattle-runset/1 directory (validated by :mod:`gear_rattle_analysis.runset`)."""
-    from .runset import load_runset
+    from .runset import baseline_rotation_hz, load_runset
 
     rs = load_runset(path)
     runs = []
+    notes = []
+    if rs.ignored_rig_keys:
+        notes.append(f"rig block keys this format does not define were ignored: {', '.join(rs.ignored_rig_keys)}")
+    corrected = []
     for r in rs.runs:
+        t = np.asarray(r.time_s, dtype=float)
+        drive = np.asarray(r.drive_angle_rad, dtype=float)
+        rotation_hz = r.rotation_hz
+        measured_hz = baseline_rotation_hz(t, drive, r.baseline_s)
+        if measured_hz is not None and abs(measured_hz / rotation_hz - 1.0) > ROTATION_CORRECTION_THRESHOLD:
+            corrected.append(f"{r.id} {rotation_hz:g} -> {measured_hz:.7g}")
+            rotation_hz = measured_hz
         runs.append(MeasuredRun(
-            id=r.id, eps_rad=r.epsilon_rad, phase_rad=r.phase_rad, rotation_hz=r.rotation_hz,
+            id=r.id, eps_rad=r.epsilon_rad, phase_rad=r.phase_rad, rotation_hz=rotation_hz,
             baseline_s=r.baseline_s, ramp_s=r.ramp_s, forcing_s=r.forcing_s,
-            time_s=np.asarray(r.time_s, dtype=float), drive_angle_rad=np.asarray(r.drive_angle_rad, dtype=float),
-            driven_angle_rad=np.asarray(r.driven_angle_rad, dtype=float),
+            time_s=t, drive_angle_rad=drive, driven_angle_rad=np.asarray(r.driven_angle_rad, dtype=float),
         ))
-    return Measurements(rs.rig, runs, str(path), getattr(rs, "description", ""))
+    if corrected:
+        notes.append(f"rotation_hz replaced by the rate the drive encoder measures over the baseline, where they "
+                     f"differ by more than {ROTATION_CORRECTION_THRESHOLD:.0e} (a scaled time axis or a rounded "
+                     f"rate; the forcing phase would drift against the eccentricity sinusoid): "
+                     f"{'; '.join(corrected[:6])}{' ...' if len(corrected) > 6 else ''} Hz")
+    return Measurements(rs.rig, runs, str(path), getattr(rs, "description", ""), notes)
 
 
 def _segments_from_setpoints(stamps_s: np.ndarray, segment: np.ndarray, run_ids: np.ndarray) -> dict[str, dict]:

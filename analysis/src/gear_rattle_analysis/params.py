@@ -259,7 +259,8 @@ def _convert(cls: type, data: Mapping[str, Any], source: str, prefix: str) -> An
                 continue
             raise RigFileError(source, prefix + name, raw, f"a value in {spec.unit} is required")
         if isinstance(raw, bool) or not isinstance(raw, int | float):
-            raise RigFileError(source, prefix + name, raw, f"expected a number in {spec.unit}")
+            raise RigFileError(source, prefix + name, raw, "expected a number" + (
+                f" in {spec.unit}" if spec.unit not in ("1", "") else " (dimensionless)"))
         value = float(raw)
         if not math.isfinite(value):
             raise RigFileError(source, prefix + name, raw, "must be finite")

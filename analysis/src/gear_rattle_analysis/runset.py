@@ -59,6 +59,9 @@ CSV_COLUMNS = ("time_s", "drive_angle_rad", "driven_angle_rad")
 RUN_KEYS = ("id", "file", "epsilon_rad", "phase_rad", "rotation_hz", "baseline_s", "ramp_s", "forcing_s")
 MIN_BASELINE_REVOLUTIONS = 2.0
 _GROSS_RATE_TOLERANCE = 0.1  # measured gross rate within 10 % of 2 pi Omega
+# the baseline's measured rotation rate within 0.1 % of rotation_hz (a 0.1 % error moves the forcing by
+# 0.4 rad against the eccentricity sinusoid over a minute at 1 Hz; smaller ones are corrected, inputs.py)
+ROTATION_RATE_TOLERANCE = 1e-3
 
 # physical ranges of the run fields (unit, low, high, low exclusive)
 _RUN_RANGES: dict[str, tuple[str, float, float, bool]] = {
@@ -176,6 +179,7 @@ class RunSet:
     description: str
     rig: GearRig
     runs: list[Run]
+    ignored_rig_keys: tuple[str, ...] = ()  # keys of the rig block this format does not define
 
     def __iter__(self) -> Iterator[Run]:
         return iter(self.runs)
@@ -289,6 +293,12 @@ def load_runset(path: str | os.PathLike, *, eager: bool = False) -> RunSet:
     if not isinstance(data["rig"], Mapping):
         raise RunsetError(src, "rig", data["rig"], "expected an object")
     rig_block = dict(data["rig"])
+    # keys the format does not define (another lab's extra rig data) are ignored, as unknown CSV columns
+    # and unknown keys elsewhere are; the analysis notes them
+    known_rig_keys = {f.name for f in dataclasses.fields(GearRig)}
+    ignored = tuple(str(k) for k in rig_block if k not in known_rig_keys)
+    for key in ignored:
+        del rig_block[key]
     unknown_alignment = "alignment_rad" in rig_block and rig_block["alignment_rad"] is None
     if unknown_alignment:
         # the format allows null (unknown); params' schema does not yet (its default is pi)
@@ -310,7 +320,7 @@ def load_runset(path: str | os.PathLike, *, eager: bool = False) -> RunSet:
             raise RunsetError(src, f"runs[{i}].id", run.id, "duplicate run id")
         seen.add(run.id)
         runs.append(run)
-    rs = RunSet(base, description, rig, runs)
+    rs = RunSet(base, description, rig, runs, ignored)
     if eager:
         for run in runs:
             run.load()
@@ -412,13 +422,13 @@ def _check_against_run(path: Path, run: Run, t: np.ndarray, a1: np.ndarray, a2: 
             f"median step {med:.6g} s",
             f"does not match rig.sample_rate_hz = {run.sample_rate_hz:g} Hz (step {period:g} s)",
         )
-    need = run.duration_s - period
+    need = run.duration_s - 1.5 * period  # the last sample within half a period of jitter of its slot
     if t[-1] < need - 1e-9 * max(1.0, need):
         raise RunsetError(
             path,
             "time_s",
             float(t[-1]),
-            f"CSV too short: ends before baseline + ramp + forcing = {run.duration_s:g} s (minus one sample)",
+            f"CSV too short: ends before baseline + ramp + forcing = {run.duration_s:g} s (minus 1.5 samples)",
         )
     w = 2.0 * math.pi * run.rotation_hz
     span = float(t[-1] - t[0])
@@ -439,6 +449,31 @@ def _check_against_run(path: Path, run: Run, t: np.ndarray, a1: np.ndarray, a2: 
                 f"gross rate {rate:.6g} rad/s",
                 f"expected 2 pi rotation_hz = {w:.6g} rad/s within 10 % (wrong unit, sign or rate)",
             )
+    # the drive turns at 2 pi Omega (Eq. 1) with no forcing in the baseline: a line fitted there measures
+    # Omega to ~1e-5 (quantisation over a few revolutions); a file that is off by more names a wrong rate
+    rate_hz = baseline_rotation_hz(t, a1, run.baseline_s)
+    if rate_hz is not None and abs(rate_hz / run.rotation_hz - 1.0) > ROTATION_RATE_TOLERANCE:
+        raise RunsetError(
+            path,
+            "rotation_hz",
+            run.rotation_hz,
+            f"the drive encoder turns at {rate_hz:.6f} rev/s over the baseline ({rate_hz / run.rotation_hz - 1.0:+.3%}; "
+            f"more than {ROTATION_RATE_TOLERANCE:.1%} off: wrong rotation_hz, or the time axis is scaled)",
+        )
+
+
+def baseline_rotation_hz(time_s: np.ndarray, drive_angle_rad: np.ndarray, baseline_s: float) -> float | None:
+    """The drive's gross rotation rate [rev/s] over the baseline (no forcing there, Eq. 1): the slope of a
+    straight line fitted to the drive angle over the baseline's middle 80 % (away from its ends), or
+    None when the baseline holds fewer than 20 samples."""
+    lo, hi = np.searchsorted(time_s, [0.1 * baseline_s, 0.9 * baseline_s])
+    if hi - lo < 20:
+        return None
+    tt = time_s[lo:hi] - time_s[lo]
+    aa = drive_angle_rad[lo:hi] - drive_angle_rad[lo]
+    tc = tt - tt.mean()
+    slope = float(np.dot(tc, aa - aa.mean()) / np.dot(tc, tc))
+    return slope / (2.0 * math.pi)
 
 
 # ----------------------------------------------------------------------------------------
