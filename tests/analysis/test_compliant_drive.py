@@ -292,3 +292,30 @@ def test_the_pooled_noise_power_from_the_runs_scatter():
     assert float(np.mean(est)) == pytest.approx(noise_power / n_runs, rel=0.1)
     with pytest.raises(ValueError):
         identify.pooled_noise_power([pooled], [pooled])
+
+
+@pytest.mark.parametrize("model", ["one_dof", "compliant"])
+def test_a_model_with_a_profile_in_permanent_contact_has_no_disconnection(model):
+    """Issue 5's amplitude is the excursion from the positive flank, 0 in permanent contact.  A model
+    whose boundary carries tooth errors is measured from its own flank (its contact trajectory with no
+    forcing, predict.model_flank_rad): well below the onset (eps 0.2, a contact of 1e4 N m/rad whose
+    mode is far above the mesh harmonics) it stays under 10 % of the profile's RMS, where the
+    eccentricity sinusoid as the flank reads the profile's troughs (over its RMS); above the onset it
+    rattles (amplitudes of mrad)."""
+    p = _polar_profile([18, 36, 54], [8e-5, 6e-5, 3e-5], [0.3, -1.1, 2.0])
+    rms = math.sqrt(0.5 * (8e-5**2 + 6e-5**2 + 3e-5**2))
+    drive = DriveCompliance(J1, KP, KD)
+
+    def run(eps, profile, stiff=True):
+        cfg, inp = _inputs(eps=eps, profile=profile)
+        if stiff:
+            inp = replace(inp, choices=cfg.model.with_contact_stiffness(1.0e4))
+        if model == "one_dof":
+            return predict_run(inp, n_steady_periods=6)
+        return predict_run_compliant(inp, drive, n_steady_periods=6)
+
+    quiet = run(0.2, p)
+    assert quiet.mean_amplitude_rad < 0.1 * rms, quiet.mean_amplitude_rad
+    theta = TWO_PI * np.arange(4096) / 4096
+    assert np.max(-np.asarray(p(theta))) > rms  # what the sinusoid as the flank would have read
+    assert run(0.43, p).mean_amplitude_rad > 2e-3  # real disconnections are still measured

@@ -325,7 +325,15 @@ def predict_run_compliant(inp, drive: DriveCompliance, n_steady_periods: int = 4
     mu, d1, k1 = drive.nondimensional(inp.rig.driven_inertia_kgm2, inp.rotation_hz)
     res = simulate_compliant(spec, mu, d1, k1, n_periods, per_period)
     x_eq = spec.half_backlash_rad + spec.forcing.mean / spec.kappa
-    dte_rad = res.x_rad - x_eq
+    if inp.tooth_profile is not None:  # measured from the model's own flank (predict.model_flank_rad)
+        from .predict import model_flank_rad
+
+        def still_x(i, n: int) -> np.ndarray:
+            return simulate_compliant(build_model_spec(i, bp), mu, d1, k1, n, per_period).x_rad
+
+        dte_rad = res.x_rad - model_flank_rad(inp, res.sample_tau, per_period, still_x, bp)
+    else:
+        dte_rad = res.x_rad - x_eq
     exc = dte.moving_average(-dte_rad, dte.smoothing_samples(fs))
     t = res.sample_tau / inp.rotation_hz
     periods = dte.per_period_amplitudes(t, exc, 0.0, inp.rotation_hz, bp, inp.rig.backlash_rad,

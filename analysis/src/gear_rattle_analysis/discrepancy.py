@@ -132,6 +132,22 @@ class RunAnalysis:
         return np.array([p.amplitude_rad for p in self.periods if p.period_index >= dte.DEFAULT_TRANSIENT_PERIODS])
 
 
+# a run's baseline profile is taken as its flank where it is this many standard errors above noise and
+# its debiased RMS above the quantisation pattern's floor (the tooth-error candidate's thresholds)
+TOOTH_FLANK_MIN_SIGMA = 8.0
+
+
+def tooth_error_floor_rad(rig: GearRig) -> float:
+    """RMS under which a baseline profile is not told from quantisation: integer counts per sample are
+    not white, they leave a repeatable pattern of ~0.15 counts RMS (simulated rig, no tooth errors)."""
+    return max(1.5e-5, 0.3 * rig.encoder_resolution_rad)
+
+
+def tooth_errors_on_flank(tooth: identify.ToothErrorProfile, rig: GearRig) -> bool:
+    """Whether a run's baseline profile is the flank its amplitudes are measured from."""
+    return bool(tooth.significance_sigma > TOOTH_FLANK_MIN_SIGMA and tooth.rms_debiased_rad > tooth_error_floor_rad(rig))
+
+
 def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
     """Step 1 for one run: baseline fit, DTE, per-period amplitudes, STE residual, tracking, free flights."""
     t, th1, th2 = run.time_s, run.drive_angle_rad, run.driven_angle_rad
@@ -139,11 +155,17 @@ def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
     fit = dte.fit_eccentricity(th1[base], (th1 - th2)[base], t[base], run.rotation_hz)
     x = dte.dynamic_transmission_error(fit, th1, th2)
     exc = dte.moving_average(-x, dte.smoothing_samples(rig.sample_rate_hz))
-    periods = dte.per_period_amplitudes(t, exc, run.forcing_start_s, run.rotation_hz, run.phase_rad,
-                                        rig.backlash_rad, end_s=run.end_s)
-    mean, se, n = dte.steady_state_mean(periods)
     residual = x[base]
     tooth = identify.tooth_error_profile(th1[base], residual - residual.mean(), rig.teeth)
+    # the amplitude is the excursion from the positive flank (0 in permanent contact): where the baseline
+    # shows tooth errors that flank is the baseline's own relative angle, not the eccentricity sinusoid
+    # (models with the profile are measured from their own flank likewise, predict.model_flank_rad)
+    flank_profile = tooth_errors_on_flank(tooth, rig)
+    exc_flank = (dte.moving_average(-(x - tooth(th1)), dte.smoothing_samples(rig.sample_rate_hz))
+                 if flank_profile else exc)
+    periods = dte.per_period_amplitudes(t, exc_flank, run.forcing_start_s, run.rotation_hz, run.phase_rad,
+                                        rig.backlash_rad, end_s=run.end_s)
+    mean, se, n = dte.steady_state_mean(periods)
     steady_start = run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / run.rotation_hz
     forced = (t >= steady_start) & (t <= run.end_s)
     if forced.sum() < 16:
@@ -1005,10 +1027,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     # tooth errors -------------------------------------------------------------------------
     sigmas = np.array([a.tooth.significance_sigma for a in analyses])
     rms = np.array([a.tooth.rms_debiased_rad for a in analyses])
-    # quantisation at an integer number of counts per sample is not white: it leaves a repeatable
-    # pattern of about 0.15 counts RMS (seen on the simulated rig with no tooth errors), hence the floor
-    floor_t = max(1.5e-5, 0.3 * rig.encoder_resolution_rad)
-    sig_t = bool(np.median(sigmas) > 8.0 and np.median(rms) > floor_t)
+    floor_t = tooth_error_floor_rad(rig)  # the quantisation pattern's floor
+    sig_t = bool(np.median(sigmas) > TOOTH_FLANK_MIN_SIGMA and np.median(rms) > floor_t)
     k_peak = []
     for a in analyses:
         spec = a.tooth.amplitude_spectrum()

@@ -216,6 +216,43 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
     )
 
 
+# zero-forcing periods simulated for the flank of a model with a tooth-error boundary (model_flank_rad):
+# the contact settles within the first few (its ~50-300 Hz mode is damped within ~0.2 s); the last two
+# are averaged
+FLANK_PERIODS = 6
+
+
+def model_flank_rad(inp: RunModelInputs, sample_tau: np.ndarray, per_period: int,
+                    simulate_x: Callable[[RunModelInputs, int], np.ndarray],
+                    boundary_phase_rad: float = dte.DEFAULT_BOUNDARY_PHASE_RAD) -> np.ndarray:
+    """The positive flank a model with a tooth-error boundary sees, along the run's drive angle.
+
+    The disconnection amplitude is the excursion away from the positive-drive flank, 0 in permanent
+    contact (issue 5's definition).  With tooth errors that flank is not the eccentricity sinusoid:
+    a measurement takes it as the run's own baseline, the relative angle in contact with no forcing
+    (``discrepancy.analyse_run``); a model with the measured profile as its boundary is measured the
+    same way, from its own contact trajectory with no forcing (``eps = 0``, the run's drive zero and
+    time origin), which includes the contact's and the drive's deflection as the baseline does.  That
+    trajectory is periodic in the drive angle (``FLANK_PERIODS`` simulated, the last two averaged);
+    at each sample it is read at the drive angle reached, ``tau + fluctuation / (2 pi)``.
+
+    ``simulate_x(inputs, n_periods)`` integrates the model and returns its relative angle at
+    ``per_period`` samples per period.  Checked in ``tests/analysis/test_compliant_drive.py`` (eps
+    0.2, in contact, a profile of 7.4e-5 rad RMS): with a 1e4 N m/rad contact 2.5e-6 rad, where the
+    sinusoid as the flank read 1.3e-4; with the seed's 259 N m/rad (a 50 Hz mode near the mesh
+    harmonics) 1.5e-4 against 2.6e-4: the forcing changes the drive speed and with it the mesh's
+    dynamic deflection, which is motion of the relative angle in contact and is measured so on a rig
+    as well.
+    """
+    still = replace(inp, eps_rad=0.0, drive=None)
+    x0 = np.asarray(simulate_x(still, FLANK_PERIODS), dtype=float)[: FLANK_PERIODS * per_period]
+    x0 = np.nan_to_num(x0.reshape(FLANK_PERIODS, per_period)[-2:].mean(axis=0), nan=inp.rig.half_backlash_rad)
+    drive = inp.drive if inp.drive is not None else DriveMotion.commanded(inp.eps_rad, inp.phase_rad)
+    t = inp.boundary_time_s(boundary_phase_rad) + np.asarray(sample_tau, dtype=float) / inp.rotation_hz
+    angle_tau = np.asarray(sample_tau, dtype=float) + drive(t, inp.rotation_hz) / TWO_PI
+    return np.interp(np.mod(angle_tau, 1.0), np.arange(per_period) / per_period, x0, period=1.0)
+
+
 @dataclass(frozen=True)
 class RunPrediction:
     """The model's prediction for one run, processed like a measurement."""
@@ -255,7 +292,14 @@ def predict_run(
     res = simulate(spec, n_periods, sample_tau=sample_tau)
     x_eq = spec.half_backlash_rad + spec.forcing.mean / spec.kappa if spec.contact_law == "stiff" else spec.half_backlash_rad
     x = np.nan_to_num(res.samples_x, nan=x_eq)
-    dte_rad = x - x_eq
+    if inp.tooth_profile is not None:  # the flank is the model's own contact trajectory, not the sinusoid
+        def still_x(i: RunModelInputs, n: int) -> np.ndarray:
+            tau = np.arange(n * per_period) / per_period
+            return simulate(build_model_spec(i, boundary_phase_rad), n, sample_tau=tau).samples_x
+
+        dte_rad = x - model_flank_rad(inp, sample_tau, per_period, still_x, boundary_phase_rad)
+    else:
+        dte_rad = x - x_eq
     n_smooth = smoothing_samples if smoothing_samples is not None else dte.smoothing_samples(fs)
     exc = dte.moving_average(-dte_rad, n_smooth)
     t = sample_tau / inp.rotation_hz
@@ -274,7 +318,11 @@ def predict_mean_fast(inp: RunModelInputs, n_steady_periods: int = 12,
     The solver's periods start at tau = 0, which :func:`build_model_spec` puts on the period
     boundary, so these are the same periods as :func:`predict_run`'s (without the 12-sample
     smoothing, which lowers sharp peaks by less than 1e-4 rad here).  Used for parameter searches.
+    A model with a tooth-error boundary is measured from its own flank (:func:`model_flank_rad`),
+    which needs the dense trajectory: :func:`predict_run` then.
     """
+    if inp.tooth_profile is not None:
+        return predict_run(inp, n_steady_periods, transient_periods).mean_amplitude_rad
     spec = build_model_spec(inp)
     res = simulate(spec, transient_periods + n_steady_periods)
     amps = np.minimum(res.amplitudes_rad[transient_periods:], inp.rig.backlash_rad)
