@@ -319,3 +319,49 @@ def test_a_model_with_a_profile_in_permanent_contact_has_no_disconnection(model)
     theta = TWO_PI * np.arange(4096) / 4096
     assert np.max(-np.asarray(p(theta))) > rms  # what the sinusoid as the flank would have read
     assert run(0.43, p).mean_amplitude_rad > 2e-3  # real disconnections are still measured
+
+
+def test_a_prediction_read_through_encoders_reads_what_quantised_data_read():
+    """An exact trajectory in permanent contact under forcing (eps 0.3 at 1 Hz, 40,000 counts at
+    1 kHz) read through encoders with random offsets and analysed as data (baseline fit, drive zero,
+    x, 12-sample smoothing, per-period maxima) has a mean amplitude of several tenths of a count
+    though it never leaves the flank; the same trajectory predicted and read through the run's
+    encoder grid (predict.encoder_readings, the mean over grid phases) reads that mean within 25 %,
+    where read exactly it reads 0."""
+    from gear_rattle_analysis import dte
+    from gear_rattle_analysis.predict import EncoderGrid, periods_through_encoders
+
+    cfg = RigConfig()
+    q = cfg.rig.encoder_resolution_rad
+    rng = np.random.default_rng(5)
+    fs, omega, eps, phi = 1000.0, 1.0, 0.3, 1.1
+    t = np.arange(0, 16.0, 1 / fs)
+    forced = t >= 6.0
+    fluct = np.where(forced, eps * np.cos(TWO_PI * omega * t + phi), 0.0)
+    th1 = TWO_PI * omega * t + 0.37 + fluct
+    th2 = th1 - 0.0123 - 3e-4 * np.sin(th1 + 0.7)  # in contact throughout: x = 0
+    measured, fits = [], []
+    for _ in range(16):
+        o1, o2 = rng.uniform(0, q, 2)
+        m1, m2 = np.floor((th1 + o1) / q) * q, np.floor((th2 + o2) / q) * q
+        fit = dte.fit_eccentricity(m1[~forced], (m1 - m2)[~forced], t[~forced], omega)
+        zero = float(np.mean(m1[~forced] - TWO_PI * omega * t[~forced]))
+        exc = dte.moving_average(-dte.dynamic_transmission_error(fit, m1, m2), dte.smoothing_samples(fs))
+        periods = dte.per_period_amplitudes(t, exc, 6.0, omega, phi, cfg.rig.backlash_rad)
+        measured.append(dte.steady_state_mean(periods)[0])
+        fits.append((fit, zero))
+    mean_measured = float(np.mean(measured))
+    assert mean_measured > 0.3 * q, mean_measured
+    fit, zero = fits[0]
+    inp = RunModelInputs(cfg.rig, cfg.model, omega, eps, phi, fit.amplitude_rad, fit.time_phase_rad, drive_zero_rad=zero,
+                         encoder_grid=EncoderGrid(q, fit.offset_rad, fit.amplitude_rad, fit.phase_rad))
+    n_periods = 12
+    tau = np.arange(n_periods * 1000) / 1000.0
+    read = periods_through_encoders(inp, tau / omega, tau, np.zeros_like(tau), dte.smoothing_samples(fs), n_periods,
+                                    dte.DEFAULT_BOUNDARY_PHASE_RAD)
+    predicted = dte.steady_state_mean(read)[0]
+    print(f"measured {mean_measured / q:.3f} counts (spread {np.std(measured) / q:.3f}), predicted {predicted / q:.3f}")
+    assert abs(predicted - mean_measured) < 0.25 * mean_measured
+    exact = periods_through_encoders(replace(inp, encoder_grid=None), tau / omega, tau, np.zeros_like(tau),
+                                     dte.smoothing_samples(fs), n_periods, dte.DEFAULT_BOUNDARY_PHASE_RAD)
+    assert dte.steady_state_mean(exact)[0] == 0.0

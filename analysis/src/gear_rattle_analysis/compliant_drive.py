@@ -334,10 +334,10 @@ def predict_run_compliant(inp, drive: DriveCompliance, n_steady_periods: int = 4
         dte_rad = res.x_rad - model_flank_rad(inp, res.sample_tau, per_period, still_x, bp)
     else:
         dte_rad = res.x_rad - x_eq
-    exc = dte.moving_average(-dte_rad, dte.smoothing_samples(fs))
+    from .predict import periods_through_encoders
+
     t = res.sample_tau / inp.rotation_hz
-    periods = dte.per_period_amplitudes(t, exc, 0.0, inp.rotation_hz, bp, inp.rig.backlash_rad,
-                                        end_s=n_periods / inp.rotation_hz, boundary_phase_rad=bp)
+    periods = periods_through_encoders(inp, t, res.sample_tau, dte_rad, dte.smoothing_samples(fs), n_periods, bp)
     mean, se, _ = dte.steady_state_mean(periods, tp)
     return RunPrediction(mean, se, periods, t, dte_rad, 0)
 

@@ -52,6 +52,7 @@ from .predict import (
     BOUNDARY_ENSEMBLE_PAIRS,
     BOUNDARY_RELATIVE_UNCERTAINTY,
     DriveMotion,
+    EncoderGrid,
     RunModelInputs,
     gravity_angle_offset,
     gravity_phase_from_geometry,
@@ -126,6 +127,8 @@ class RunAnalysis:
     # phase of the eccentric driven mass's gravity in the registered free-flight angle, when measured
     # and used in place of the rig geometry's (_gravity_registration); None: from the geometry
     gravity_phase_rad: float | None = None
+    # the run's encoders, when its angles sit on whole counts: predictions are read through them
+    encoder_grid: EncoderGrid | None = None
 
     @property
     def amplitudes_rad(self) -> np.ndarray:
@@ -185,8 +188,18 @@ def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
     dt = np.diff(t[forced])
     speed = np.diff(th2[forced]) / np.where(dt > 0, dt, np.nan)
     min_speed = float(np.nanpercentile(dte.moving_average(speed, 25), 0.5)) if speed.size > 50 else float("nan")
+    grid = None
+    if _on_counts(th1, rig.encoder_resolution_rad) and _on_counts(th2, rig.encoder_resolution_rad):
+        grid = EncoderGrid(rig.encoder_resolution_rad, fit.offset_rad, fit.amplitude_rad, fit.phase_rad)
     return RunAnalysis(run, fit, dte.relative_phase(run.phase_rad, fit), periods, mean, se, n, tracking, tooth,
-                       flights, drive_zero, x, min_speed, rig.half_backlash_rad)
+                       flights, drive_zero, x, min_speed, rig.half_backlash_rad, encoder_grid=grid)
+
+
+def _on_counts(angle_rad: np.ndarray, resolution_rad: float, tolerance_counts: float = 0.05) -> bool:
+    """Whether a measured angle moves in whole encoder counts (every 97th sample checked): quantised
+    data sit within rounding of them, an interpolated or filtered angle anywhere in between."""
+    steps = (np.asarray(angle_rad[::97], dtype=float) - float(angle_rad[0])) / resolution_rad
+    return bool(steps.size > 10 and np.max(np.abs(steps - np.round(steps))) < tolerance_counts)
 
 
 @dataclass
@@ -397,7 +410,8 @@ def _inputs(a: RunAnalysis, rig: GearRig, choices: ModelChoices) -> RunModelInpu
     r = a.run
     return RunModelInputs(rig, choices, r.rotation_hz, r.eps_rad, r.phase_rad, a.fit.amplitude_rad,
                           a.fit.time_phase_rad, drive_zero_rad=a.drive_zero_rad,
-                          gravity_angle_offset_rad=gravity_angle_offset(rig, a.fit.time_phase_rad, a.gravity_phase_rad))
+                          gravity_angle_offset_rad=gravity_angle_offset(rig, a.fit.time_phase_rad, a.gravity_phase_rad),
+                          encoder_grid=a.encoder_grid)
 
 
 GRAVITY_MIN_SIGNIFICANCE = 4.0  # measured gravity amplitude over its standard error, to be used at all

@@ -74,6 +74,36 @@ class DriveMotion:
 
 
 @dataclass(frozen=True)
+class EncoderGrid:
+    """A measured run's two encoders, to read a prediction through encoders like them.
+
+    The analysis measures ``x = theta1 - theta2 - offset - a sin(theta1 + d)`` from quantised angles;
+    in contact and in short disconnections the largest smoothed quantisation excursion of a period
+    (~0.7 counts where the forcing makes the two shafts' counts change apart) is most of a measured
+    amplitude, and an unquantised model reads ~0 there (the foreign simulator's seed rig without an
+    effect: runs below the onset measured 0.03-0.16 mrad against the model's 0.003).  The run's own
+    count grids cannot be recovered in general (at a whole number of counts per sample the baseline
+    shows no fraction of a count), so a prediction is read through ``ENCODER_READINGS`` encoder pairs
+    whose grid phases are spread over a count (:func:`encoder_readings`) and its amplitudes are the
+    mean over them: the expected reading of the run's encoders.
+
+    Attributes: ``resolution_rad`` (one count), ``flank_offset_rad`` (the baseline's level of
+    ``theta1 - theta2``), ``ste_amplitude_rad`` and ``ste_angle_phase_rad`` (``a, d`` of the fitted
+    sinusoid in the drive angle).
+    """
+
+    resolution_rad: float
+    flank_offset_rad: float
+    ste_amplitude_rad: float
+    ste_angle_phase_rad: float
+
+
+# encoder pairs a prediction is read through (EncoderGrid): their relative grid phase, which sets the
+# pattern, at (k + 1/2) / K of a count, the drive's spread by the golden ratio
+ENCODER_READINGS = 8
+
+
+@dataclass(frozen=True)
 class RunModelInputs:
     """Everything the model needs to predict one run (dimensional, SI).
 
@@ -103,6 +133,9 @@ class RunModelInputs:
     gravity_angle_offset_rad : float or None
         The eta term of Eq. 37: the driven gear carries ``m g E2 cos(theta1(t) + offset)`` with
         ``theta1(t) = 2 pi Omega t + fluctuation`` (see :func:`gravity_angle_offset`); None drops it (Eq. 43).
+    encoder_grid : EncoderGrid or None
+        The measured run's encoders: the prediction's amplitudes are read through them
+        (:func:`quantise_like_the_encoders`); None reads the exact trajectory.
     ste_linearised : bool
         Evaluate the eccentricity sinusoid at ``2 pi Omega t`` as the seed does (Eq. 34: ``e(t) = U
         sin(2 pi Omega t + d)``) instead of at the drive angle ``theta1(t)`` it is a function of.  The
@@ -128,6 +161,7 @@ class RunModelInputs:
     contact_law: str = "stiff"
     gravity_angle_offset_rad: float | None = None
     ste_linearised: bool = False
+    encoder_grid: EncoderGrid | None = None
 
     @property
     def damping(self) -> float:
@@ -216,6 +250,51 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
     )
 
 
+def encoder_readings(inp: RunModelInputs, sample_tau: np.ndarray, dte_rad: np.ndarray,
+                     boundary_phase_rad: float = dte.DEFAULT_BOUNDARY_PHASE_RAD) -> list[np.ndarray]:
+    """A prediction's ``x`` as ``ENCODER_READINGS`` encoder pairs like the run's would report it.
+
+    The shaft angles are rebuilt in the run's frame, ``theta1 = 2 pi Omega t + theta0 + fluctuation``
+    (``t`` the run time of each sample) and ``theta2 = theta1 - offset - a sin(theta1 + d) - x``,
+    quantised with grid phases ``c1, c2`` (``floor((theta + c) / q) q``), and ``x`` formed from them
+    as the analysis forms it from data (the mean quantisation error, the same for both shafts,
+    cancels as the baseline's flank level absorbs it).  ``[dte_rad]`` when the run has no
+    :class:`EncoderGrid`.  Checked in ``tests/analysis/test_compliant_drive.py``: over encoder
+    offsets, a trajectory in contact reads the mean amplitude quantised data of it read.
+    """
+    g = inp.encoder_grid
+    if g is None:
+        return [np.asarray(dte_rad, dtype=float)]
+    q = g.resolution_rad
+    drive = inp.drive if inp.drive is not None else DriveMotion.commanded(inp.eps_rad, inp.phase_rad)
+    t = inp.boundary_time_s(boundary_phase_rad) + np.asarray(sample_tau, dtype=float) / inp.rotation_hz
+    th1 = TWO_PI * inp.rotation_hz * t + inp.drive_zero_rad + drive(t, inp.rotation_hz)
+    th2 = th1 - g.flank_offset_rad - g.ste_amplitude_rad * np.sin(th1 + g.ste_angle_phase_rad) - dte_rad
+    out = []
+    for k in range(ENCODER_READINGS):
+        c1 = ((0.5 + k) * 0.6180339887498949 % 1.0) * q
+        c2 = c1 + (k + 0.5) / ENCODER_READINGS * q
+        th1q = np.floor((th1 + c1) / q) * q - c1
+        th2q = np.floor((th2 + c2) / q) * q - c2
+        out.append(th1q - th2q - g.flank_offset_rad - g.ste_amplitude_rad * np.sin(th1q + g.ste_angle_phase_rad))
+    return out
+
+
+def periods_through_encoders(inp: RunModelInputs, t_s: np.ndarray, sample_tau: np.ndarray, dte_rad: np.ndarray,
+                             n_smooth: int, n_periods: int, boundary_phase_rad: float) -> list[dte.PeriodMeasurement]:
+    """Per-period amplitudes of a prediction measured like data: smoothed, cut into the periods, and
+    averaged over the encoder readings (:func:`encoder_readings`; one when the run has no grid)."""
+    members = [dte.per_period_amplitudes(t_s, dte.moving_average(-r, n_smooth), 0.0, inp.rotation_hz,
+                                         boundary_phase_rad, inp.rig.backlash_rad,
+                                         end_s=n_periods / inp.rotation_hz, boundary_phase_rad=boundary_phase_rad)
+               for r in encoder_readings(inp, sample_tau, dte_rad, boundary_phase_rad)]
+    if len(members) == 1:
+        return members[0]
+    return [replace(p0, amplitude_rad=float(np.mean([m[i].amplitude_rad for m in members])),
+                    far_flank_hit=bool(np.mean([m[i].far_flank_hit for m in members]) >= 0.5))
+            for i, p0 in enumerate(members[0])]
+
+
 # zero-forcing periods simulated for the flank of a model with a tooth-error boundary (model_flank_rad):
 # the contact settles within the first few (its ~50-300 Hz mode is damped within ~0.2 s); the last two
 # are averaged
@@ -301,12 +380,8 @@ def predict_run(
     else:
         dte_rad = x - x_eq
     n_smooth = smoothing_samples if smoothing_samples is not None else dte.smoothing_samples(fs)
-    exc = dte.moving_average(-dte_rad, n_smooth)
     t = sample_tau / inp.rotation_hz
-    periods = dte.per_period_amplitudes(
-        t, exc, 0.0, inp.rotation_hz, boundary_phase_rad, inp.rig.backlash_rad,
-        end_s=n_periods / inp.rotation_hz, boundary_phase_rad=boundary_phase_rad,
-    )
+    periods = periods_through_encoders(inp, t, sample_tau, dte_rad, n_smooth, n_periods, boundary_phase_rad)
     mean, se, _ = dte.steady_state_mean(periods, transient_periods)
     return RunPrediction(mean, se, periods, t, dte_rad, res.status)
 
