@@ -81,12 +81,18 @@ def test_driver_reports_how_long_a_sample_waited_in_the_socket(stamped):
     drv.open()
     try:
         addr = drv.local_address
+        # a first datagram to warm up: Linux turns its arrival stamping on asynchronously after the
+        # socket asks for it, and a datagram that arrives before gets stamped when it is read instead
+        # (a wait of ~20 us reported for 50 ms, 2 runs in 18 on this machine)
         ctrl.sendto(_sample(1), addr)
+        time.sleep(0.02)
+        assert drv.read(1.0) is not None
+        ctrl.sendto(_sample(2), addr)
         t_sent = time.time_ns()
         time.sleep(0.05)
         reading = drv.read(1.0)
         waited = time.time_ns() - t_sent
-        assert reading is not None and reading.sequence == 1
+        assert reading is not None and reading.sequence == 2
         if stamped:
             # the datagram sat in the socket for the whole sleep: the reported wait covers it
             assert 0.05e9 <= drv.last_socket_delay_ns <= waited + 1_000_000

@@ -106,7 +106,9 @@ class UdpRigDriver(RigDriver):
         Ask the kernel to stamp each datagram on arrival (``SO_TIMESTAMPNS``, Linux); then
         :attr:`last_socket_delay_ns` is how long the last accepted sample waited in the socket
         before :meth:`read` picked it up (the loop's wake-up / scheduling delay).  Elsewhere, or
-        when the option is refused, it stays 0.
+        when the option is refused, it stays 0.  Linux turns its arrival stamping on
+        asynchronously: the first datagrams after :meth:`open` may be stamped when read and then
+        report ~0.
     """
 
     driver_name = "udp"
