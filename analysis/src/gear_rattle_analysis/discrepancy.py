@@ -77,7 +77,10 @@ METRIC = (
     "RMS over runs of (predicted - measured) run amplitude, both clipped at 95 % of the backlash (far flank), rad; a run's amplitude is the mean over its "
     "steady-state forcing periods (from the 4th complete period after the ramp: periods are delimited at "
     "forcing phase 2 pi Omega t + phi = -2.0 rad) of the largest excursion away from the positive-drive flank "
-    "of the 12-sample moving average of the dynamic transmission error; extended-model predictions are 2-fold "
+    "of the 12-sample moving average of the dynamic transmission error (the flank: the eccentricity sinusoid, "
+    "and the run's baseline STE profile where it shows tooth errors; a model with the profile from its own "
+    "contact trajectory without forcing); predictions are read through encoders like the run's where its "
+    "angles sit on whole counts (the mean over 8 grid phases); extended-model predictions are 2-fold "
     "cross-validated (parameters identified on the other fold)"
 )
 

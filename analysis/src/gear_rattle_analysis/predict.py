@@ -135,7 +135,7 @@ class RunModelInputs:
         ``theta1(t) = 2 pi Omega t + fluctuation`` (see :func:`gravity_angle_offset`); None drops it (Eq. 43).
     encoder_grid : EncoderGrid or None
         The measured run's encoders: the prediction's amplitudes are read through them
-        (:func:`quantise_like_the_encoders`); None reads the exact trajectory.
+        (:func:`encoder_readings`); None reads the exact trajectory.
     ste_linearised : bool
         Evaluate the eccentricity sinusoid at ``2 pi Omega t`` as the seed does (Eq. 34: ``e(t) = U
         sin(2 pi Omega t + d)``) instead of at the drive angle ``theta1(t)`` it is a function of.  The
