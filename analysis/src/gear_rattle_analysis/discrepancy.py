@@ -513,11 +513,6 @@ def _gravity_hold(segments: Sequence, rig: GearRig, choices: ModelChoices) -> tu
     return (g * math.cos(phase), g * math.sin(phase))
 
 
-def _free_flight(analyses: Sequence[RunAnalysis], rig: GearRig, choices: ModelChoices) -> identify.FreeFlightFit | None:
-    segs = [s for a in analyses for s in a.flights]
-    return identify.identify_free_flight(segs, gravity_fixed=_gravity_hold(segs, rig, choices))
-
-
 def _mean_ratio(analyses: Sequence[RunAnalysis]) -> tuple[complex, float]:
     ratios = np.array([a.tracking.ratio for a in analyses if a.run.eps_rad > 0 and np.isfinite(a.tracking.ratio)])
     if ratios.size == 0:
@@ -809,10 +804,13 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             tick(stage, i + 1, total)
         return out
 
-    ff_all = _free_flight(analyses, rig, choices)  # all runs' flights: gravity's phase here, drags below
+    # all runs' flights, and the gravity to hold their fits at (None: fitted), for every free-flight fit below
+    flights_all = [fl for a in analyses for fl in a.flights]
+    hold_all = _gravity_hold(flights_all, rig, choices)
+    ff_all = identify.identify_free_flight(flights_all, gravity_fixed=hold_all)  # gravity's phase here, drags below
     if ff_all is not None and ff_all.gravity_held:
         notes.append(f"the free flights cover a narrow range of drive angles (concentration "
-                     f"{identify.flight_angle_concentration([fl for a in analyses for fl in a.flights]):.2f}, runs at "
+                     f"{identify.flight_angle_concentration(flights_all):.2f}, runs at "
                      "few forcing phases): gravity cannot be told from a constant drag there and is held at the rig "
                      "file's in the free-flight fits")
     gravity = _gravity_registration(ff_all, rig, choices)
@@ -831,7 +829,9 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
 
     # ---- cross-run parameters per training fold -------------------------------------------
     by_fold = {f: [a for a in analyses if folds[a.run.id] != f] for f in (0, 1)}  # training set for fold f
-    ff_fold = {f: _free_flight(by_fold[f], rig, choices) for f in (0, 1)}
+    flights_fold = {f: [fl for a in by_fold[f] for fl in a.flights] for f in (0, 1)}
+    hold_fold = {f: _gravity_hold(flights_fold[f], rig, choices) for f in (0, 1)}
+    ff_fold = {f: identify.identify_free_flight(flights_fold[f], gravity_fixed=hold_fold[f]) for f in (0, 1)}
     ratio_all, ratio_sd = _mean_ratio(analyses)
     ratio_fold = {f: _mean_ratio(by_fold[f])[0] for f in (0, 1)}
     if min((a.min_driven_speed_rad_per_s for a in analyses), default=1.0) <= 0:
@@ -937,8 +937,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     def drag_hypotheses() -> identify.DragHypotheses | None:
         """identify.compare_drag_hypotheses over all runs' flights (computed once, used twice)."""
         if not hyp_memo:
-            segs = [fl for a in analyses for fl in a.flights]
-            hyp_memo.append(identify.compare_drag_hypotheses(segs, a_nom, gravity_fixed=_gravity_hold(segs, rig, choices)))
+            hyp_memo.append(identify.compare_drag_hypotheses(flights_all, a_nom, gravity_fixed=hold_all))
         return hyp_memo[0]
 
     if not ff_usable(ff_all) and sig_d and sig_f:
@@ -968,11 +967,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             notes.append("damping and friction both explain the amplitudes; the few free flights favour viscous damping "
                          "(the deceleration scales with the speed): damping is taken from them")
         if drag_pref is not None:
-            hyp_fold = {}
-            for f in (0, 1):
-                segs_f = [fl for a in by_fold[f] for fl in a.flights]
-                hyp_fold[f] = identify.compare_drag_hypotheses(segs_f, a_nom,
-                                                               gravity_fixed=_gravity_hold(segs_f, rig, choices))
+            hyp_fold = {f: identify.compare_drag_hypotheses(flights_fold[f], a_nom, gravity_fixed=hold_fold[f])
+                        for f in (0, 1)}
 
     def fold_damping(f: int) -> float:
         ff = ff_fold[f]
@@ -987,8 +983,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     # uses the rig file's; the joint one stays where damping is off as well.
     friction_fixed_a = ff_usable(ff_all) and sig_f and not sig_d
     if friction_fixed_a:
-        segs = [fl for a in analyses for fl in a.flights]
-        fixed = identify.friction_at_fixed_damping(segs, a_nom, gravity_fixed=_gravity_hold(segs, rig, choices))
+        fixed = identify.friction_at_fixed_damping(flights_all, a_nom, gravity_fixed=hold_all)
         if fixed is not None:
             t_all, t_sigma = max(fixed[0], 0.0) * inertia, fixed[1] * inertia
             ev_f += (f"; with c/I held at the rig file's {a_nom:.4f} 1/s (free flight does not contradict it): "
@@ -999,9 +994,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     def fold_friction(f: int) -> float:
         ff = ff_fold[f]
         if friction_fixed_a and ff_usable(ff):
-            segs_f = [fl for a in by_fold[f] for fl in a.flights]
-            fixed_f = identify.friction_at_fixed_damping(segs_f, a_nom, n_bootstrap=0,
-                                                         gravity_fixed=_gravity_hold(segs_f, rig, choices))
+            fixed_f = identify.friction_at_fixed_damping(flights_fold[f], a_nom, n_bootstrap=0,
+                                                         gravity_fixed=hold_fold[f])
             if fixed_f is not None:
                 return max(fixed_f[0], 0.0) * inertia
         if ff_usable(ff_all) and ff_usable(ff):

@@ -250,6 +250,15 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
     )
 
 
+def _run_time_and_fluctuation(inp: RunModelInputs, sample_tau: np.ndarray,
+                              boundary_phase_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """The run time [s] of a prediction's samples (tau = 0 on the period boundary, as
+    :func:`build_model_spec` places it) and the drive fluctuation there [rad]."""
+    drive = inp.drive if inp.drive is not None else DriveMotion.commanded(inp.eps_rad, inp.phase_rad)
+    t = inp.boundary_time_s(boundary_phase_rad) + np.asarray(sample_tau, dtype=float) / inp.rotation_hz
+    return t, drive(t, inp.rotation_hz)
+
+
 def encoder_readings(inp: RunModelInputs, sample_tau: np.ndarray, dte_rad: np.ndarray,
                      boundary_phase_rad: float = dte.DEFAULT_BOUNDARY_PHASE_RAD) -> list[np.ndarray]:
     """A prediction's ``x`` as ``ENCODER_READINGS`` encoder pairs like the run's would report it.
@@ -266,9 +275,8 @@ def encoder_readings(inp: RunModelInputs, sample_tau: np.ndarray, dte_rad: np.nd
     if g is None:
         return [np.asarray(dte_rad, dtype=float)]
     q = g.resolution_rad
-    drive = inp.drive if inp.drive is not None else DriveMotion.commanded(inp.eps_rad, inp.phase_rad)
-    t = inp.boundary_time_s(boundary_phase_rad) + np.asarray(sample_tau, dtype=float) / inp.rotation_hz
-    th1 = TWO_PI * inp.rotation_hz * t + inp.drive_zero_rad + drive(t, inp.rotation_hz)
+    t, fluct = _run_time_and_fluctuation(inp, sample_tau, boundary_phase_rad)
+    th1 = TWO_PI * inp.rotation_hz * t + inp.drive_zero_rad + fluct
     th2 = th1 - g.flank_offset_rad - g.ste_amplitude_rad * np.sin(th1 + g.ste_angle_phase_rad) - dte_rad
     out = []
     for k in range(ENCODER_READINGS):
@@ -326,9 +334,8 @@ def model_flank_rad(inp: RunModelInputs, sample_tau: np.ndarray, per_period: int
     still = replace(inp, eps_rad=0.0, drive=None)
     x0 = np.asarray(simulate_x(still, FLANK_PERIODS), dtype=float)[: FLANK_PERIODS * per_period]
     x0 = np.nan_to_num(x0.reshape(FLANK_PERIODS, per_period)[-2:].mean(axis=0), nan=inp.rig.half_backlash_rad)
-    drive = inp.drive if inp.drive is not None else DriveMotion.commanded(inp.eps_rad, inp.phase_rad)
-    t = inp.boundary_time_s(boundary_phase_rad) + np.asarray(sample_tau, dtype=float) / inp.rotation_hz
-    angle_tau = np.asarray(sample_tau, dtype=float) + drive(t, inp.rotation_hz) / TWO_PI
+    _, fluct = _run_time_and_fluctuation(inp, sample_tau, boundary_phase_rad)
+    angle_tau = np.asarray(sample_tau, dtype=float) + fluct / TWO_PI
     return np.interp(np.mod(angle_tau, 1.0), np.arange(per_period) / per_period, x0, period=1.0)
 
 
