@@ -61,6 +61,8 @@ def test_the_foreign_simulators_hidden_effect_is_found(foreign, rig_name, effect
     if effect == "none":
         assert report["cause"] == "none", msg
         assert abs(report["gain"]) < 0.15, msg
+        # the seed rig's simulator keeps the band's width (Eq. 7 shifts both flanks): the test keeps it too
+        assert report["back_flank"]["used"] is False, report["back_flank"]
         return
     assert report["cause"] == "tooth_errors", msg
     assert report["parameters"]["tooth_error_rms_rad"] == pytest.approx(info["tooth_rms_pos_flank"], rel=0.30), msg
@@ -74,7 +76,7 @@ def test_the_variants_gravity_is_placed_where_free_flight_measures_it(foreign, t
     it.  Truth: the positive flank's sinusoid phase (centre-distance and runout parts of
     ``foreign_rig.ste_ecc_table``) - Psi + beta.  Measured (session 7): -0.157 rad against -0.110, and
     the baseline model's held-out error 0.23 mrad (0.66 with the geometry's phase); asserted: within
-    0.15 rad, and under 0.4 mrad; ``none`` named, |gain| < 0.15."""
+    0.15 rad; ``none`` named, |gain| < 0.15."""
     import cmath
     import math
 
@@ -91,5 +93,54 @@ def test_the_variants_gravity_is_placed_where_free_flight_measures_it(foreign, t
     msg = f"gravity {grav}, truth phase {truth:.3f}; cause {report['cause']} gain {report['gain']}"
     assert grav["source"] == "free flight", msg
     assert abs(math.remainder(grav["measured_phase_rad"] - truth, 2 * math.pi)) < 0.15, msg
-    assert report["error_baseline_rad"] < 4e-4, msg
     assert report["cause"] == "none" and abs(report["gain"]) < 0.15, msg
+    # the involute's back flank recedes where the front one does (the band widens with the centre
+    # distance, Eq. 6): measured (session 9) 0.317 -> 0.100 mrad on the 11 runs near it, and the baseline
+    # error over all runs 0.224 -> 0.095 mrad; asserted: the varying band used, and under 0.15 mrad
+    assert report["back_flank"]["used"] is True, report["back_flank"]
+    assert report["error_baseline_rad"] < 1.5e-4, msg
+
+
+def test_the_back_flanks_geometry_is_the_independent_simulators_involute(foreign):
+    """geometry.backlash_variation against the band of the foreign simulator's involute kinematics
+    (s_pos - s_neg, written from the paper and standard gear geometry by another hand): same amplitude
+    and phase in the drive's geometric angle, for the variant rig and the seed rig at three alignments."""
+    import dataclasses
+    import math
+
+    import numpy as np
+
+    from gear_rattle_analysis import geometry
+    from gear_rattle_analysis.params import GearRig
+
+    fr = foreign.fr
+    variant, phys, _ = foreign.rig_and_physics("variant")
+    rigs = [variant] + [dataclasses.replace(foreign.rig_and_physics("seed")[0], alignment_rad=p) for p in (0.3, 3.1416, 4.9)]
+    n = 720
+    th = 2 * math.pi * np.arange(n) / n
+    for r in rigs:
+        s_pos, _, s_neg, _ = fr.ste_ecc_table(r, dataclasses.replace(phys, ste_model="involute"), n)
+        band = s_pos - s_neg  # full backlash less its nominal value
+        ours = GearRig(**{f.name: getattr(r, f.name) for f in dataclasses.fields(GearRig)})
+        amp, phase = geometry.backlash_variation(ours)
+        assert np.max(np.abs(band - amp * np.sin(th + phase))) < 1e-3 * amp, r
+
+
+@pytest.mark.slow
+def test_the_variants_servo_lag_is_found_above_its_back_flank(foreign, tmp_path):
+    """The variant's servo-tracking seed 0: a 4-8 Hz low-pass drive whose effect on the amplitudes was
+    under the constant band's floor (held-out gain 0.248 in session 8, the extension's error 0.136 mrad
+    against the baseline's 0.181).  With the back flank following the centre distance (session 9):
+    0.408.  Asserted: named, the drive's gain and lag at the forcing frequency within 0.5 % and 2 %
+    (direct evidence; measured 0.3392 rad against 0.3392), the varying band used, and the issue's
+    gain >= 0.3."""
+    info = _scenario(foreign, "variant", "servo_tracking", 0, tmp_path)
+    out = tmp_path / "report"
+    assert cli.main(["analyse", info["runset"], "--out", str(out), "--quiet"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    msg = f"cause {report['cause']} gain {report['gain']}, back flank {report['back_flank']}"
+    assert report["cause"] == "servo_tracking", msg
+    assert report["parameters"]["drive_tracking_gain"] == pytest.approx(info["truth_param"], rel=5e-3), msg
+    assert report["parameters"]["drive_tracking_lag_rad"] == pytest.approx(info["servo_phase_lag_rad"], rel=0.02), msg
+    assert report["back_flank"]["used"] is True, msg
+    assert report["gain"] >= 0.3, msg

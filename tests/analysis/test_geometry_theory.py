@@ -53,6 +53,33 @@ def test_eq6_against_exact_involute():
     assert exact == pytest.approx(eq6, rel=1e-4)
 
 
+def test_backlash_variation_against_exact_involute():
+    """The full backlash over a revolution from the exact involute thickness relation (Eqs. 2, 4-5)
+    has the amplitude and phase of :func:`geometry.backlash_variation` (first order in A)."""
+    for psi in (0.4, math.pi, 5.0):
+        rig = dataclasses.replace(SEED, alignment_rad=psi)
+        g = geometry.eccentricity_geometry(rig)
+        rb, r, z = rig.base_radius_m, rig.half_centre_distance_m, rig.teeth
+
+        def inv(rbar):
+            xi = math.acos(rb / rbar)
+            return math.tan(xi) - xi
+
+        half_thickness = 0.25 * (TWO_PI / z - rig.backlash_rad)  # T_R / 2R at the nominal R, rad
+        theta = np.linspace(0.0, 1.0, 400, endpoint=False)
+        rbar = r + g.centre_distance_amplitude_m * np.sin(TWO_PI * theta + g.centre_distance_phase_rad)
+        backlash = np.array([TWO_PI / z - 4.0 * (half_thickness + inv(r) - inv(rb_)) for rb_ in rbar])
+        mean, phasor = _fit_cos(theta, backlash)
+        amp, phase = geometry.backlash_variation(rig)
+        assert mean == pytest.approx(rig.backlash_rad, rel=1e-3)
+        # amplitude sin(2 pi t + phase) has the cos-phasor amplitude * e^{i (phase - pi/2)}
+        assert abs(phasor) == pytest.approx(amp, rel=2e-3)
+        assert abs(math.remainder(np.angle(phasor) - (phase - math.pi / 2), TWO_PI)) < 1e-3
+    # the seed's case C: 4 A tan(xi) / R = 1.7 mrad, 6 % of its backlash
+    amp_c, _ = geometry.backlash_variation(dataclasses.replace(SEED, alignment_rad=math.pi))
+    assert 1.5e-3 < amp_c < 1.9e-3
+
+
 def test_fig7_shape_both_gear_pairs():
     """Eq. 7 over the 18 alignments: minimum where the eccentricities cancel (Psi = 0), max at pi."""
     for e1, e2 in [(4.826e-5, 5.588e-5), (1.25e-4, 1.25e-4)]:

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import dte, identify
+from . import dte, geometry, identify
 from .params import GearRig, ModelChoices
 from .predict import (
     BOUNDARY_ENSEMBLE_PAIRS,
@@ -132,6 +132,9 @@ class RunAnalysis:
     gravity_phase_rad: float | None = None
     # the run's encoders, when its angles sit on whole counts: predictions are read through them
     encoder_grid: EncoderGrid | None = None
+    # the centre distance's change of the backlash, (amplitude, time phase), when the far-flank runs
+    # show it (_back_flank); None: the seed's band of constant width
+    backlash_variation: tuple[float, float] | None = None
 
     @property
     def amplitudes_rad(self) -> np.ndarray:
@@ -239,6 +242,7 @@ class DiscrepancyResult:
     impact: identify.ImpactStiffnessFit | None = None
     impact_used: bool = False
     gravity: GravityRegistration | None = None
+    back_flank: BackFlankTest | None = None
 
     @property
     def extended(self) -> dict:
@@ -303,6 +307,7 @@ class DiscrepancyResult:
             "notes": self.notes,
             "contact_stiffness": self._contact_json(),
             "gravity": self.gravity.to_json() if self.gravity is not None else None,
+            "back_flank": self.back_flank.to_json() if self.back_flank is not None else None,
             "runs": runs,
         }
 
@@ -414,7 +419,7 @@ def _inputs(a: RunAnalysis, rig: GearRig, choices: ModelChoices) -> RunModelInpu
     return RunModelInputs(rig, choices, r.rotation_hz, r.eps_rad, r.phase_rad, a.fit.amplitude_rad,
                           a.fit.time_phase_rad, drive_zero_rad=a.drive_zero_rad,
                           gravity_angle_offset_rad=gravity_angle_offset(rig, a.fit.time_phase_rad, a.gravity_phase_rad),
-                          encoder_grid=a.encoder_grid)
+                          encoder_grid=a.encoder_grid, backlash_variation=a.backlash_variation)
 
 
 GRAVITY_MIN_SIGNIFICANCE = 4.0  # measured gravity amplitude over its standard error, to be used at all
@@ -483,6 +488,102 @@ def _gravity_registration(ff: identify.FreeFlightFit | None, rig: GearRig,
             GRAVITY_CONTRADICTS_SIGMA * phase_sigma, GRAVITY_CONTRADICTS_MIN_RAD):
         return GravityRegistration("geometry", phase, phase_sigma, g, g_sigma, geometry, g_rig)
     return GravityRegistration("free flight", phase, phase_sigma, g, g_sigma, geometry, g_rig)
+
+
+# the runs that may meet the back flank: measured or baseline amplitude at least this share of the backlash
+BACK_FLANK_NEAR_FRACTION = 0.75
+BACK_FLANK_MIN_RUNS = 3
+
+
+@dataclass(frozen=True)
+class BackFlankTest:
+    """Which back flank the models use: the seed's band of constant width, or one whose width follows
+    the centre distance (Eq. 6, :func:`gear_rattle_analysis.geometry.backlash_variation`).
+
+    ``error_*_rad`` are the baseline model's RMS errors (the report's metric) on the ``n_runs`` runs that
+    come near the back flank, with each band; ``used`` when the varying band's is at most ``1 - MIN_GAIN``
+    of the constant band's.
+    """
+
+    used: bool
+    amplitude_rad: float
+    n_runs: int
+    error_constant_band_rad: float
+    error_varying_band_rad: float
+    reason: str
+
+    def to_json(self) -> dict:
+        return {k: (_finite(v) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+
+
+def backlash_time_phase(rig: GearRig, a: RunAnalysis) -> float | None:
+    """The time phase of the backlash's change in a run (``2 pi Omega t + fluctuation + phase``).
+
+    The drive's geometric angle is registered as gravity is (:func:`gravity_angle_offset`: gravity is
+    ``cos(theta1 + Psi - beta)`` in it, Eqs. 25-26), and Eq. 2's centre distance is ``R + A sin(theta1 + d)``.
+    With gravity from the geometry this is the STE's own time phase ``d_t``; where free flight places
+    gravity elsewhere, that shift.  None without the alignment Psi.
+    """
+    off = gravity_angle_offset(rig, a.fit.time_phase_rad, a.gravity_phase_rad)
+    if off is None or rig.alignment_rad is None:
+        return None
+    _, d = geometry.backlash_variation(rig)
+    return float(off - rig.alignment_rad + rig.half_backlash_rad + d)
+
+
+def _back_flank(analyses: list[RunAnalysis], rig: GearRig, choices: ModelChoices, baseline: dict,
+                predict: Callable[[RunModelInputs], object],
+                progress: Callable[[int, int], None] | None = None) -> tuple[BackFlankTest, dict]:
+    """Step 1 for the back flank: does the data's far flank follow the centre distance?
+
+    The seed's model keeps the backlash band's width (Eqs. 29-30) though its geometry changes the
+    backlash with the centre distance (Eqs. 2, 4-6) and its Section 6 says the negative-drive boundary is
+    strictly a periodic function of the eccentricity.  Only runs that reach the back flank can tell; they
+    are predicted with the band following Eq. 6 (no fitted parameter: the amplitude is the rig file's
+    geometry, the phase registered as gravity is) and the constant band is kept unless the varying one
+    lowers their error by at least ``MIN_GAIN``.  Returns the test and, when used, those runs' baseline predictions.
+
+    Measured (session 9, independent simulator with involute kinematics, variant rig, ``none`` seed 0):
+    on its 11 runs near the back flank 0.317 mrad with the constant band, 0.100 with the varying one;
+    over all 24 runs 0.224 -> 0.095 mrad (0.074 when the simulator's back flank is made to follow its
+    front one).  On the simulators whose band keeps its width the constant band is kept.
+    """
+    def fail(reason: str, amp: float = float("nan"), n: int = 0) -> tuple[BackFlankTest, dict]:
+        return BackFlankTest(False, amp, n, float("nan"), float("nan"), reason), {}
+
+    if rig.alignment_rad is None:
+        return fail("the alignment Psi is not in the run-set: the centre distance's phase is unknown")
+    amp, _ = geometry.backlash_variation(rig)
+    if not amp > 0.0:
+        return fail("the rig file's eccentricities leave the centre distance constant", amp)
+    near = [a for a in analyses if math.isfinite(a.mean_amplitude_rad) and max(
+        a.mean_amplitude_rad, baseline[a.run.id].mean_amplitude_rad) >= BACK_FLANK_NEAR_FRACTION * 2.0 * a.run_half_backlash]
+    if len(near) < BACK_FLANK_MIN_RUNS:
+        return fail(f"{len(near)} runs come within {1 - BACK_FLANK_NEAR_FRACTION:.0%} of the back flank (at least "
+                    f"{BACK_FLANK_MIN_RUNS} needed to tell)", amp, len(near))
+    varied = {}
+    for i, a in enumerate(near):
+        varied[a.run.id] = predict(replace(_inputs(a, rig, choices), backlash_variation=(amp, backlash_time_phase(rig, a))))
+        if progress is not None:
+            progress(i + 1, len(near))
+
+    def sq(pred: dict) -> np.ndarray:
+        bl = [2.0 * a.run_half_backlash for a in near]
+        return np.array([(_clip(pred[a.run.id].mean_amplitude_rad, b) - _clip(a.mean_amplitude_rad, b)) ** 2
+                         for a, b in zip(near, bl)])
+
+    sq_c, sq_v = sq(baseline), sq(varied)
+    e_c, e_v = float(np.sqrt(np.nanmean(sq_c))), float(np.sqrt(np.nanmean(sq_v)))
+    # no parameter is fitted: the two bands are two readings of the geometry, and the data choose the one
+    # that explains at least MIN_GAIN of the far-flank runs' error (a paired test on squared errors of a
+    # few runs, dominated by one or two of them, misses even a threefold reduction: 0.317 -> 0.100 mrad
+    # on 11 runs of the variant rig failed it)
+    used = bool(e_c > 0.0 and e_v <= (1.0 - MIN_GAIN) * e_c)
+    reason = (f"{len(near)} runs near the back flank: baseline error {e_c * 1e3:.3f} mrad with the seed's constant "
+              f"band, {e_v * 1e3:.3f} mrad with the band following the centre distance (Eq. 6, full backlash "
+              f"+- {amp * 1e3:.3f} mrad); " + (f"the varying band explains at least {MIN_GAIN:.0%} of it and is used" if used else
+                                               f"the varying band does not explain {MIN_GAIN:.0%} of it: the constant band kept"))
+    return BackFlankTest(used, amp, len(near), e_c, e_v, reason), (varied if used else {})
 
 
 def _folds(analyses: list[RunAnalysis]) -> dict:
@@ -825,6 +926,13 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
                      f"{gravity.measured_amplitude_sigma_rad_per_s2:.2g} rad/s^2 (rig file m g E2 / I: "
                      f"{gravity.rig_file_amplitude_rad_per_s2:.3g}); the models use the rig file's amplitude")
     baseline = predict_all("baseline model", lambda a, f: _inputs(a, rig, choices))
+    back_flank, varied = _back_flank(analyses, rig, choices, baseline,
+                                     lambda inp: predict_run(inp, n_steady_periods=n_steady_periods),
+                                     lambda i, n: tick("back flank", i, n))
+    if back_flank.used:
+        for a in analyses:
+            a.backlash_variation = (back_flank.amplitude_rad, backlash_time_phase(rig, a))
+        baseline.update(varied)
     err_base = _rms_error(baseline, analyses)
 
     # ---- cross-run parameters per training fold -------------------------------------------
@@ -1313,4 +1421,4 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     else:
         cause, err_ext, gain = "none", err_base, 0.0
     return DiscrepancyResult(rig, choices, analyses, baseline, candidates, cause, err_base, err_ext, gain, folds,
-                             ff_all, notes, contact, impact, impact_used, gravity)
+                             ff_all, notes, contact, impact, impact_used, gravity, back_flank)

@@ -53,6 +53,7 @@ __all__ = [
     "eccentricity_geometry",
     "eccentricity_ste",
     "ste_amplitude_over_alignments",
+    "backlash_variation",
     "drive_forcing_gamma",
     "paper_interface_forcing",
     "interface_forcing",
@@ -122,6 +123,33 @@ def eccentricity_ste(rig: GearRig, alignment_rad: float | None = None) -> tuple[
     """
     g = eccentricity_geometry(rig, alignment_rad)
     return g.ste_amplitude_rad, g.centre_distance_phase_rad
+
+
+def backlash_variation(rig: GearRig, alignment_rad: float | None = None) -> tuple[float, float]:
+    """How the full backlash changes with the centre distance over a revolution (Eqs. 2, 4-6).
+
+    Returns ``(amplitude_rad, phase_rad)`` such that the full backlash, as a relative shaft angle,
+    is ``2 beta + amplitude sin(theta1 + phase)``: ``phase`` is ``d`` of Eq. 3 (the effective pitch
+    radius of Eq. 2 is ``R + A sin(theta1 + d)``) and ``amplitude = 4 A tan(xi) / R``, four times
+    the coefficient of Eq. 6 (each gear's half tooth thickness at the operating pitch circle, as an
+    angle, changes by Eq. 6; its full thickness by twice that; two gears).  Eq. 6's right-hand side
+    ``(1/r_b)(1 - r_b^2/R^2) A R / sqrt(R^2 - r_b^2)`` is ``A tan(xi) / R`` with ``cos xi = r_b / R``.
+
+    Sign: a larger centre distance thins the teeth at the operating pitch circle (the involute
+    relation ``T_r / 2r = T_R / 2R + inv(xi_R) - inv(xi_r)``), so the backlash grows with it, as the
+    seed's Section 2.1 uses it (3.5 mm more centre distance for 3e-2 rad of backlash); the printed
+    Eq. 4 has the difference the other way round and is used for its magnitude only.
+
+    In the seed's model (Eqs. 29-30) the whole band shifts with Eq. 7 and keeps its width; the seed
+    itself says that strictly the negative-drive boundary is a periodic function of the eccentricity
+    (Section 6, Fig. 14).  Checked in ``tests/analysis/test_geometry_theory.py`` against the exact
+    involute relation (``inv(arccos(r_b / R_bar))`` differenced at ``R_bar = R +- A``), and against the
+    band of the independent simulator's involute kinematics (``benchmarks/foreign_rig.py``).
+    """
+    g = eccentricity_geometry(rig, alignment_rad)
+    r, rb = g.half_centre_distance_m, g.base_radius_m
+    tan_xi = math.sqrt(r * r - rb * rb) / rb
+    return 4.0 * g.centre_distance_amplitude_m * tan_xi / r, g.centre_distance_phase_rad
 
 
 def ste_amplitude_over_alignments(rig: GearRig) -> tuple[np.ndarray, np.ndarray]:

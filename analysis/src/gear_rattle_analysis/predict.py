@@ -143,6 +143,11 @@ class RunModelInputs:
         contact-loss threshold by about half as much as the eccentricity term itself, with the
         opposite phase dependence (found on the simulated rig, see docs/discrepancy.md), so the
         default evaluates ``a sin(theta1(t) + d)`` exactly.
+    backlash_variation : (amplitude_rad, time_phase_rad) or None
+        The full backlash ``2 beta + amplitude sin(2 pi Omega t + fluctuation + time_phase)``: the
+        back flank follows the positive one less this change (the centre distance's, Eq. 6,
+        :func:`gear_rattle_analysis.geometry.backlash_variation`); None keeps the seed's band of
+        constant width (Eqs. 29-30).
     """
 
     rig: GearRig
@@ -162,6 +167,7 @@ class RunModelInputs:
     gravity_angle_offset_rad: float | None = None
     ste_linearised: bool = False
     encoder_grid: EncoderGrid | None = None
+    backlash_variation: tuple[float, float] | None = None
 
     @property
     def damping(self) -> float:
@@ -231,6 +237,13 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
         g = np.asarray(inp.tooth_profile(theta1), dtype=float)
         gf = fourier_from_samples(g - g.mean(), max_harmonics=400, rel_tol=1e-4)
         boundary = FourierSeries(0.0, gf.cos, gf.sin)
+    back = None
+    if inp.backlash_variation is not None:
+        # the back flank at x = -beta - w(t): the band is wider by w where the centre distance is larger
+        amp, time_phase = inp.backlash_variation
+        w = amp * np.sin(TWO_PI * omega * t + drive(t, omega) + time_phase)
+        wf = fourier_from_samples(-(w - w.mean()), max_harmonics=64)
+        back = FourierSeries(0.0, wf.cos, wf.sin)
     kappa = ch.contact_stiffness_nm_per_rad / (inertia * omega**2)
     contact_damping = ch.contact_damping_nms_per_rad / (inertia * omega)
     lp = None
@@ -246,6 +259,7 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
         contact_damping=contact_damping,
         restitution=ch.restitution,
         boundary_pos=boundary,
+        boundary_neg=back,
         loss_perturbation=lp,
     )
 

@@ -270,6 +270,12 @@ def _markdown(result: DiscrepancyResult, js: dict, source: str) -> str:
         lines += [f"- `{k}` = {v:.6g}" if isinstance(v, float) else f"- `{k}` = {v}" for k, v in js["parameters"].items()]
     else:
         lines += ["- none (the baseline model is kept)"]
+    bf = result.back_flank
+    if bf is not None:
+        lines += ["", "## The models' back flank", "",
+                  ("The backlash band's width follows the centre distance (the seed's Eq. 6) in the baseline and "
+                   "every extended model: " if bf.used else "The seed's band of constant width (Eqs. 29-30) is kept: ")
+                  + bf.reason + "."]
     if result.notes:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in result.notes]
     lines += ["", "## Figures", "",
