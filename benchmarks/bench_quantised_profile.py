@@ -1,0 +1,90 @@
+#!/usr/bin/env python3
+"""How the encoders' quantisation distorts a baseline's measured STE profile (seed case C).
+
+Simulates one unforced baseline of the seed's case C with tooth errors (the set-up of
+``benchmarks/seed_case.py``: Psi = pi, 1.2e-4 rad RMS, tooth seed 7; torque noise off), and fits
+the profile beyond the eccentricity sinusoid (``identify.tooth_error_profile``) from four pairs of
+angles: both true (unquantised), only the drive quantised, only the driven quantised, and both
+quantised as a run-set has them.  Prints, per harmonic, the measured amplitude over the true
+profile's and the phase difference.  The truth is the simulator's own profile
+(``rig_sim.tooth_error_profile``); this is a benchmark, not a test, and nothing here feeds the
+analysis.
+
+At 40,000 counts per revolution, 1 Hz and 1 kHz the drive advances exactly 40 counts per sample,
+so its reading does not dither: the drive's yield to the mesh (0.17 counts at 18 per revolution)
+is read by what amounts to a one-bit quantiser around a grid phase set by its static lag, the same
+in every run.  The driven encoder sweeps slowly through the counts with the eccentricity sinusoid,
+so its error repeats every revolution too.  Neither averages out over revolutions or runs.
+
+    .venv/bin/python benchmarks/bench_quantised_profile.py [--harmonics 4,5,18,36,54] [--baseline-s 20] [--counts N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from gear_rattle_analysis import dte, identify
+from gear_rattle_analysis.motion import SweepSchedule
+from gear_rattle_analysis.params import RigConfig, SimulatedEffects
+from gear_rattle_analysis.rig_sim import simulate_run, tooth_error_profile
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--harmonics", default="4,5,18,36,54", help="harmonics per revolution to print")
+    p.add_argument("--baseline-s", type=float, default=20.0, help="baseline length [s] (first 5 s skipped)")
+    p.add_argument("--tooth-rms-rad", type=float, default=1.2e-4)
+    p.add_argument("--counts", type=int, default=None,
+                   help="encoder counts per revolution instead of the seed rig's 40,000 (e.g. 40960: 40.96 per sample)")
+    args = p.parse_args(argv)
+    ks = [int(k) for k in args.harmonics.split(",")]
+    base = RigConfig()
+    cfg = dataclasses.replace(base, rig=dataclasses.replace(base.rig, alignment_rad=math.pi),
+                              effects=SimulatedEffects(tooth_error_rms_rad=args.tooth_rms_rad, tooth_error_seed=7),
+                              noise=dataclasses.replace(base.noise, torque_noise_nm=0.0))
+    if args.counts is not None:
+        cfg = dataclasses.replace(cfg, rig=dataclasses.replace(cfg.rig, encoder_counts_per_rev=args.counts))
+    rig = cfg.rig
+    t0 = time.perf_counter()
+    rec = simulate_run(cfg, SweepSchedule([0.39], [0.0], 1.0, args.baseline_s, 1.0, 1.0)[0], seed=1)
+    t_sim = time.perf_counter() - t0
+    t = rec.time_s
+    sel = (t > 5.0) & (t < args.baseline_s)
+    true_cos, true_sin = tooth_error_profile(rig.teeth, args.tooth_rms_rad, 7, "pos")
+    print(f"case C baseline, {sel.sum()} samples ({t_sim:.1f} s to simulate); "
+          f"{rig.encoder_counts_per_rev} counts/rev at {rig.sample_rate_hz:g} Hz and 1 Hz: "
+          f"{rig.encoder_counts_per_rev / rig.sample_rate_hz:g} counts per sample")
+    q1_err = (rec.drive_angle_rad - rec.true_drive_angle_rad)[sel] / rig.encoder_resolution_rad
+    print(f"drive reading's quantisation error: mean {q1_err.mean():+.3f}, std {q1_err.std():.3f} counts "
+          f"(uniform: std {1 / math.sqrt(12):.3f})")
+    pairs = [("true angles", rec.true_drive_angle_rad, rec.true_driven_angle_rad),
+             ("drive quantised", rec.drive_angle_rad, rec.true_driven_angle_rad),
+             ("driven quantised", rec.true_drive_angle_rad, rec.driven_angle_rad),
+             ("both quantised", rec.drive_angle_rad, rec.driven_angle_rad)]
+    print(f"{'angles':>18} " + " ".join(f"{'k=' + str(k) + ' ratio':>11} {'dphase':>7}" for k in ks))
+    for label, th1, th2 in pairs:
+        fit = dte.fit_eccentricity(th1[sel], (th1 - th2)[sel], t[sel], 1.0)
+        x = dte.dynamic_transmission_error(fit, th1, th2)[sel]
+        prof = identify.tooth_error_profile(th1[sel], x - x.mean(), rig.teeth)
+        cells = []
+        for k in ks:
+            i = np.nonzero(prof.harmonics == k)[0]
+            if not i.size or k >= true_cos.size:
+                cells.append(f"{'n/a':>11} {'':>7}")
+                continue
+            zm = complex(prof.cos[i[0]], -prof.sin[i[0]])
+            zt = complex(true_cos[k], -true_sin[k])
+            cells.append(f"{abs(zm) / abs(zt):>11.3f} {np.angle(zm / zt):>+7.3f}")
+        print(f"{label:>18} " + " ".join(cells))
+    print("(the true angles' deviation from 1 is the contact's and the drive's dynamic deflection, which the "
+          "analysis' boundary correction removes; what quantisation adds, it cannot)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
