@@ -61,7 +61,7 @@ def test_backlash_variation_against_exact_involute():
         g = geometry.eccentricity_geometry(rig)
         rb, r, z = rig.base_radius_m, rig.half_centre_distance_m, rig.teeth
 
-        def inv(rbar):
+        def inv(rbar, rb=rb):
             xi = math.acos(rb / rbar)
             return math.tan(xi) - xi
 

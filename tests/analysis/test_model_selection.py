@@ -58,3 +58,54 @@ def test_clearly_better_needs_a_paired_advantage_beyond_two_standard_errors():
     b = 0.5 * a.copy()
     b[:5] = np.nan  # unusable runs are left out of the pairing
     assert clearly_better(a, b)
+
+
+def _fake_runs(amplitudes_mrad, half_backlash=0.015):
+    from types import SimpleNamespace
+
+    return [SimpleNamespace(run=SimpleNamespace(id=f"r{i}"), mean_amplitude_rad=a * 1e-3, run_half_backlash=half_backlash,
+                            fit=SimpleNamespace(time_phase_rad=0.3 + 0.1 * i), gravity_phase_rad=None)
+            for i, a in enumerate(amplitudes_mrad)]
+
+
+def test_the_back_flank_test_decides_on_the_runs_near_it_only(monkeypatch):
+    """discrepancy._back_flank: the varying band (Eq. 6) is used when it lowers the error of the runs
+    near the back flank by at least MIN_GAIN, only those runs are re-predicted, and it refuses to decide
+    without Psi, without eccentricity, or with fewer than 3 runs near the flank."""
+    import dataclasses
+    import math
+    from types import SimpleNamespace
+
+    from gear_rattle_analysis import discrepancy
+    from gear_rattle_analysis.params import GearRig, ModelChoices
+    from gear_rattle_analysis.predict import RunModelInputs
+
+    rig, choices = GearRig(alignment_rad=3.14159), ModelChoices()
+    monkeypatch.setattr(discrepancy, "_inputs", lambda a, rig_, ch: RunModelInputs(rig_, ch, 1.0, 0.4, 0.0))
+    runs = _fake_runs([5.0, 24.0, 25.0, 26.0, 27.0])  # 30 mrad backlash: four runs near the back flank, under the clip
+    base = {a.run.id: SimpleNamespace(mean_amplitude_rad=a.mean_amplitude_rad + 1e-3) for a in runs}
+    calls = []
+
+    def run_test(err_varying_rad):
+        calls.clear()
+        it = iter([a for a in runs if a.mean_amplitude_rad >= 0.75 * 0.03])
+        pred = lambda inp: (calls.append(inp.backlash_variation),  # noqa: E731
+                            SimpleNamespace(mean_amplitude_rad=next(it).mean_amplitude_rad + err_varying_rad))[1]
+        return discrepancy._back_flank(runs, rig, choices, base, pred)
+
+    test, varied = run_test(0.5e-3)  # half the constant band's 1 mrad error
+    assert test.used and test.n_runs == 4 and set(varied) == {"r1", "r2", "r3", "r4"}
+    assert test.error_constant_band_rad == pytest.approx(1e-3) and test.error_varying_band_rad == pytest.approx(0.5e-3)
+    amp, _ = discrepancy.geometry.backlash_variation(rig)
+    assert all(c[0] == amp for c in calls)
+    # with the gravity placed by the geometry, the band's time phase is the STE's own (d_t)
+    assert [math.remainder(c[1] - a.fit.time_phase_rad, 2 * math.pi) for c, a in zip(calls, runs[1:])] == pytest.approx(
+        [0.0] * 4, abs=1e-12)
+    test, varied = run_test(0.9e-3)  # 10 % better: not enough
+    assert not test.used and varied == {}
+    for bad_rig, word in ((dataclasses.replace(rig, alignment_rad=None), "Psi"),
+                          (dataclasses.replace(rig, eccentricity_drive_m=0.0, eccentricity_driven_m=0.0), "constant")):
+        test, varied = discrepancy._back_flank(runs, bad_rig, choices, base, lambda inp: None)
+        assert not test.used and word in test.reason and varied == {}
+    test, _ = discrepancy._back_flank(runs[:3], rig, choices, base, lambda inp: None)
+    assert not test.used and test.n_runs == 2
