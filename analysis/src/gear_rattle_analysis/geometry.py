@@ -142,9 +142,12 @@ def backlash_variation(rig: GearRig, alignment_rad: float | None = None) -> tupl
 
     In the seed's model (Eqs. 29-30) the whole band shifts with Eq. 7 and keeps its width; the seed
     itself says that strictly the negative-drive boundary is a periodic function of the eccentricity
-    (Section 6, Fig. 14).  Checked in ``tests/analysis/test_geometry_theory.py`` against the exact
-    involute relation (``inv(arccos(r_b / R_bar))`` differenced at ``R_bar = R +- A``), and against the
-    band of the independent simulator's involute kinematics (``benchmarks/foreign_rig.py``).
+    (Section 6, Fig. 14).  Checked against the exact involute relation: the backlash
+    ``2 pi / z - 4 T_Rbar / 2Rbar`` over a revolution of ``R_bar = R + A sin(theta1 + d)``, fitted with a
+    sinusoid, has this amplitude within 0.2 % and this phase within 1e-3 rad at three alignments
+    (``tests/analysis/test_geometry_theory.py``); and against the band of the independent simulator's
+    involute kinematics, ``s_pos - s_neg`` of ``benchmarks/foreign_rig.py``, within 0.1 %
+    (``tests/analysis/test_foreign_rig.py``).
     """
     g = eccentricity_geometry(rig, alignment_rad)
     r, rb = g.half_centre_distance_m, g.base_radius_m
