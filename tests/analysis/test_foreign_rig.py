@@ -63,6 +63,11 @@ def test_the_foreign_simulators_hidden_effect_is_found(foreign, rig_name, effect
         assert abs(report["gain"]) < 0.15, msg
         # the seed rig's simulator keeps the band's width (Eq. 7 shifts both flanks): the test keeps it too
         assert report["back_flank"]["used"] is False, report["back_flank"]
+        # its stiff contact (1e4 N m/rad) deflects under 3 standard errors in the forced contact runs (at
+        # least 5.3e3) and penetrates under 2 counts at the impacts (at least 9.8e3): the model takes the
+        # larger bound (session 9; 5.3e3 before), asserted within 30 % of the truth
+        k_true = foreign.rig_and_physics(rig_name)[1].contact_stiffness_nm_per_rad
+        assert report["contact_stiffness"]["used_nm_per_rad"] == pytest.approx(k_true, rel=0.3), report["contact_stiffness"]
         return
     assert report["cause"] == "tooth_errors", msg
     assert report["parameters"]["tooth_error_rms_rad"] == pytest.approx(info["tooth_rms_pos_flank"], rel=0.30), msg

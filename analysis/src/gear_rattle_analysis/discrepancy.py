@@ -314,7 +314,11 @@ class DiscrepancyResult:
     def _contact_json(self) -> dict:
         """The model's contact: measured in the forced runs that stayed in contact, or assumed."""
         c, imp = self.contact, self.impact
-        if c is not None:
+        if c is not None and self.impact_used:
+            source = ("from the peak penetration of re-mesh impacts" + (
+                " (a lower bound: the penetration is under 2 encoder counts)" if imp.resolution_limited else "")
+                + "; above the lower bound from forced runs in permanent contact (the deflection is below 3 standard errors)")
+        elif c is not None:
             source = ("measured in forced runs in permanent contact" if c.stiffness_nm_per_rad is not None else
                       "lower bound from forced runs in permanent contact (the deflection is below 3 standard errors)")
         elif self.impact_used:
@@ -878,7 +882,20 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     impact = _impact_stiffness(analyses, rig, choices, steady) if identify_contact else None
     impact_used = False
     k0 = choices.contact_stiffness_nm_per_rad
-    if contact is not None:
+    if contact is not None and contact.stiffness_nm_per_rad is None and impact is not None and (
+            impact.stiffness_nm_per_rad > contact.stiffness_lower_bound_nm_per_rad):
+        # both are lower bounds of a stiff contact (a deflection under 3 standard errors; an impact penetration
+        # under 2 counts): the larger is the tighter (foreign simulator, 1e4 N m/rad: forced contact at least
+        # 2.5-5.3e3, impacts 7.1-10.0e3 on 7 sets)
+        impact_used = True
+        choices = choices.with_contact_stiffness(impact.stiffness_nm_per_rad)
+        notes.append(f"contact stiffness at least {contact.stiffness_lower_bound_nm_per_rad:.4g} N m/rad in "
+                     f"{contact.n_runs} forced runs that stayed in contact (the deflection is under 3 standard errors) "
+                     f"and {'at least ' if impact.resolution_limited else ''}{impact.stiffness_nm_per_rad:.4g} N m/rad "
+                     f"from the penetration of {impact.n_impacts} re-mesh impacts (mean {impact.mean_peak_counts:.1f} "
+                     f"counts at {impact.mean_speed_rad_per_s:.2f} rad/s); the model and the boundary correction use the "
+                     f"larger (the seed's assumption: {k0:.4g})")
+    elif contact is not None:
         k_used = contact.stiffness_nm_per_rad or contact.stiffness_lower_bound_nm_per_rad
         choices = choices.with_contact_stiffness(k_used)  # the assumed contact's damping ratio kept
         notes.append(f"contact stiffness {'measured' if contact.stiffness_nm_per_rad else 'at least'} "
