@@ -864,6 +864,13 @@ def _impact_stiffness(analyses: list[RunAnalysis], rig: GearRig, choices: ModelC
                                                    cc0 / (2.0 * math.sqrt(k0 * inertia)), q)
 
 
+def _impact_text(impact: identify.ImpactStiffnessFit) -> str:
+    """The impacts' stiffness for the report's notes."""
+    return (f"{'at least ' if impact.resolution_limited else ''}{impact.stiffness_nm_per_rad:.4g} N m/rad from the "
+            f"penetration of {impact.n_impacts} re-mesh impacts (mean {impact.mean_peak_counts:.1f} counts at "
+            f"{impact.mean_speed_rad_per_s:.2f} rad/s)")
+
+
 def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_contact=True) -> DiscrepancyResult:
     choices = choices or ModelChoices()
     notes: list[str] = []
@@ -891,10 +898,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
         choices = choices.with_contact_stiffness(impact.stiffness_nm_per_rad)
         notes.append(f"contact stiffness at least {contact.stiffness_lower_bound_nm_per_rad:.4g} N m/rad in "
                      f"{contact.n_runs} forced runs that stayed in contact (the deflection is under 3 standard errors) "
-                     f"and {'at least ' if impact.resolution_limited else ''}{impact.stiffness_nm_per_rad:.4g} N m/rad "
-                     f"from the penetration of {impact.n_impacts} re-mesh impacts (mean {impact.mean_peak_counts:.1f} "
-                     f"counts at {impact.mean_speed_rad_per_s:.2f} rad/s); the model and the boundary correction use the "
-                     f"larger (the seed's assumption: {k0:.4g})")
+                     f"and {_impact_text(impact)}; the model and the boundary correction use the larger (the seed's "
+                     f"assumption: {k0:.4g})")
     elif contact is not None:
         k_used = contact.stiffness_nm_per_rad or contact.stiffness_lower_bound_nm_per_rad
         choices = choices.with_contact_stiffness(k_used)  # the assumed contact's damping ratio kept
@@ -905,10 +910,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             impact.stiffness_nm_per_rad < k0 / IMPACT_CONTRADICTS_FACTOR and not impact.resolution_limited)):
         impact_used = True
         choices = choices.with_contact_stiffness(impact.stiffness_nm_per_rad)
-        notes.append(f"contact stiffness {'at least ' if impact.resolution_limited else ''}"
-                     f"{impact.stiffness_nm_per_rad:.4g} N m/rad from the penetration of {impact.n_impacts} re-mesh "
-                     f"impacts (mean {impact.mean_peak_counts:.1f} counts at {impact.mean_speed_rad_per_s:.2f} rad/s), "
-                     f"more than {IMPACT_CONTRADICTS_FACTOR:g}x from the seed's assumption {k0:.4g} and no forced run "
+        notes.append(f"contact stiffness {_impact_text(impact)}, more than {IMPACT_CONTRADICTS_FACTOR:g}x from the seed's assumption {k0:.4g} and no forced run "
                      "stayed in contact to measure it; the model and the boundary correction use it")
     folds = _folds(analyses)
     inertia = rig.driven_inertia_kgm2
