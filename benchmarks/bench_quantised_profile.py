@@ -42,7 +42,12 @@ def main(argv=None) -> int:
     p.add_argument("--counts", type=int, default=None,
                    help="encoder counts per revolution instead of the seed rig's 40,000 (e.g. 40960: 40.96 per sample)")
     args = p.parse_args(argv)
-    ks = [int(k) for k in args.harmonics.split(",")]
+    try:
+        ks = [int(k) for k in args.harmonics.split(",")]
+    except ValueError:
+        p.error(f"--harmonics: expected comma-separated integers, got {args.harmonics!r}")
+    if not args.baseline_s > 6.0:
+        p.error(f"--baseline-s: the first 5 s are skipped, so it must exceed 6 s; got {args.baseline_s:g}")
     base = RigConfig()
     cfg = dataclasses.replace(base, rig=dataclasses.replace(base.rig, alignment_rad=math.pi),
                               effects=SimulatedEffects(tooth_error_rms_rad=args.tooth_rms_rad, tooth_error_seed=7),
