@@ -58,6 +58,10 @@ __all__ = [
     "DriveCompliance",
     "identify_drive_compliance",
     "boundary_from_baseline",
+    "boundary_from_forced_contact",
+    "ForcedContactBoundary",
+    "ForcedRunSamples",
+    "mesh_transfer",
     "simulate_compliant",
     "CompliantResult",
     "predict_run_compliant_ensemble",
@@ -191,6 +195,314 @@ def boundary_from_baseline(
     return ToothErrorProfile(rp.harmonics[:n], zg.real, -zg.imag, rp.noise_rms_rad, rp.coefficient_sigma_rad,
                              rp.chi2, rp.dof, math.sqrt(0.5 * float(np.sum(np.abs(zg) ** 2))), rp.rms_debiased_rad,
                              rp.n_samples)
+
+
+def mesh_transfer(w_rad_per_s, drive: DriveCompliance | None, driven_inertia_kgm2: float, damping_nms_per_rad: float,
+                  contact_stiffness_nm_per_rad: float | None, contact_damping_nms_per_rad: float) -> np.ndarray:
+    """``F(w) = Y / G``: the relative displacement in contact per unit of the contact boundary at frequency w.
+
+    From the module's equations at one frequency (contact torque on the driven gear
+    ``T = Kc (Y - G)``, ``Kc = k + i w c_c``; driven gear ``T = (-I w^2 + i w c) Theta2``; drive
+    ``D1 Theta1 = -T``; ``Y = Theta1 - Theta2``)::
+
+        Y = -T P,  P = 1 / D1 + 1 / (-I w^2 + i w c)   =>   F = Kc P / (1 + Kc P)
+
+    ``drive`` None is the ideal drive (``1 / D1 = 0``), where ``1 / F`` is
+    :func:`gear_rattle_analysis.identify.contact_boundary_profile`'s factor; a rigid contact
+    (``contact_stiffness_nm_per_rad`` None) gives ``F = 1``.  Checked in ``test_compliant_drive.py``:
+    ``Y = F G`` and the drive's ``Theta1 = -T / D1`` fed to :func:`boundary_from_baseline` give back G.
+    """
+    w = np.asarray(w_rad_per_s, dtype=float)
+    if contact_stiffness_nm_per_rad is None or not math.isfinite(contact_stiffness_nm_per_rad):
+        return np.ones(w.shape, dtype=complex)
+    p = 1.0 / (-driven_inertia_kgm2 * w**2 + 1j * w * damping_nms_per_rad)
+    if drive is not None:
+        p = p + 1.0 / (drive.stiffness_nm_per_rad - drive.inertia_kgm2 * w**2 + 1j * w * drive.damping_nms_per_rad)
+    kc = contact_stiffness_nm_per_rad + 1j * w * contact_damping_nms_per_rad
+    return kc * p / (1.0 + kc * p)
+
+
+@dataclass(frozen=True)
+class ForcedRunSamples:
+    """What :func:`boundary_from_forced_contact` needs of one forced run.
+
+    Attributes
+    ----------
+    time_s, drive_angle_rad : ndarray
+        The forced run's samples (steady part; eps constant).
+    relative_rad : ndarray
+        Its relative displacement from the positive flank, eccentricity sinusoid removed
+        (:func:`gear_rattle_analysis.dte.dynamic_transmission_error`: 0 on the flank, < 0 in the gap).
+    registration_rad : float
+        The run's eccentricity phase ``d`` (``psi = theta1 + d`` is common to all runs).
+    rotation_hz, eps_rad : float
+        Omega [Hz] and the forcing amplitude [rad].
+    """
+
+    time_s: np.ndarray
+    drive_angle_rad: np.ndarray
+    relative_rad: np.ndarray
+    registration_rad: float
+    rotation_hz: float
+    eps_rad: float
+
+
+@dataclass(frozen=True)
+class ForcedContactBoundary:
+    """The contact boundary measured in the forced runs' contact phases (:func:`boundary_from_forced_contact`).
+
+    Attributes
+    ----------
+    profile : ToothErrorProfile
+        ``G`` in the registered angle ``psi`` (rotate by a run's ``d`` for its own frame).
+    noise_power_rad2 : ndarray
+        Per harmonic, the expected noise power ``E|n_h|^2`` of ``Z_h = cos_h - i sin_h`` (white
+        residual), for :func:`gear_rattle_analysis.identify.denoised_profile`.
+    n_samples, n_runs : int
+        Contact samples in the final fit (every ``FORCED_CONTACT_FIT_STEP``-th) and the runs they came from.
+    contact_share : float
+        The share of the forced runs' samples found in contact.
+    residual_rms_rad : float
+        RMS of what the fit leaves (the encoders' dithered quantisation, ~0.41 counts, if the model holds).
+    condition : float
+        Condition number of the normal equations (large: the contact phases miss part of the revolution).
+    """
+
+    profile: object
+    noise_power_rad2: np.ndarray
+    n_samples: int
+    n_runs: int
+    contact_share: float
+    residual_rms_rad: float
+    condition: float
+
+
+FORCED_CONTACT_MARGIN_COUNTS = 3.0  # a sample is in contact within this many counts of the flank (+ the forcing deflection)
+FORCED_CONTACT_EXIT_GUARD_S = 0.015  # dropped before a contact phase ends: the separation's first counts
+FORCED_CONTACT_DECAY_TIMES = 4.0  # dropped after one starts, in decay times of the contact mode (the re-mesh ringing)
+FORCED_CONTACT_PASSES = 3  # fits: the flank threshold's contact, then twice the contact the previous fit explains
+_EMPTY = np.empty(0)
+_EMPTY_2D = np.empty((0, 0))
+FORCED_CONTACT_MASK_PASS_STEP = 4  # the passes that only find the contact fit every 4th sample of it
+FORCED_CONTACT_FIT_STEP = 2  # the last pass every 2nd: its noise is some 100x below a seed-size profile's harmonics
+
+
+def _contact_mask(inc: np.ndarray, fs_hz: float, entry_guard_s: float) -> np.ndarray:
+    """The samples of ``inc`` less the exit and entry guards of each of its phases (runs of True)."""
+    inc = np.asarray(inc, dtype=bool)
+    n = inc.size
+    out = inc.copy()
+    edges = np.diff(inc.astype(np.int8))
+    pre = int(math.ceil(FORCED_CONTACT_EXIT_GUARD_S * fs_hz))
+    post = int(math.ceil(entry_guard_s * fs_hz))
+    for i in np.nonzero(edges == -1)[0]:  # last contact sample i
+        out[max(0, i + 1 - pre):i + 1] = False
+    for i in np.nonzero(edges == 1)[0]:  # first contact sample i + 1
+        out[i + 1:min(n, i + 1 + post)] = False
+    if n and inc[0]:  # a phase under way at the start: its entry is not seen
+        out[:post] = False
+    return out
+
+
+def boundary_from_forced_contact(
+    runs, harmonics, drive: DriveCompliance | None, driven_inertia_kgm2: float, damping_nms_per_rad: float,
+    contact_stiffness_nm_per_rad: float | None, contact_damping_nms_per_rad: float, resolution_rad: float,
+) -> ForcedContactBoundary | None:
+    """The contact boundary from the forced runs' contact phases, where both encoders dither.
+
+    Why: an unforced baseline at a whole number of encoder counts per sample reads the mesh through
+    quantisers that do not dither (the drive advances the same counts every sample; the driven one
+    creeps through them with the eccentricity sinusoid), and the pattern repeats every revolution and
+    every run, so no pooling removes it (``benchmarks/bench_quantised_profile.py``).  In a forced run
+    the drive sweeps through the counts at a varying speed; while the gears stay in contact the
+    relative displacement is the boundary seen through the mesh's dynamics, with white quantisation.
+
+    Model (quasi-static in the speed: the forcing changes the speed ``theta1'`` slowly against the
+    decay of the contact and drive responses)::
+
+        x(t) = Re sum_h F(h theta1'(t)) Z_h e^{i h psi(t)} + a_j + b_j cos(2 pi Omega t) + c_j sin(2 pi Omega t)
+
+    with ``F`` from :func:`mesh_transfer`, ``psi = theta1 + d_j`` and, per run j, a level and the
+    contact's deflection under the forcing's once-per-revolution torque (nuisance, projected out).
+    The ``Z_h`` are fitted by least squares, pooled over runs, on the samples in contact: within
+    ``FORCED_CONTACT_MARGIN_COUNTS`` counts of the flank (plus twice the forcing's deflection
+    ``I eps (2 pi Omega)^2 / k``), less ``FORCED_CONTACT_EXIT_GUARD_S`` before each separation and
+    ``FORCED_CONTACT_DECAY_TIMES`` decay times ``2 I / (c + c_c)`` of the contact mode after each
+    re-mesh; a second pass drops the samples whose residual shows a separation (5 ms mean below
+    ``-4`` residual RMS).  ``theta1'`` is the derivative of the drive angle's fit by the rotation's
+    first 3 harmonics and a trend (the measured motion, servo errors included).
+
+    Checked on the seed case C run-set (64 runs, tooth errors of 1.2e-4 rad RMS; the truth in the
+    simulator, not read here): correlation 0.998 with the true profile and 5.8 % RMS error, against
+    0.985 and 19 % for the baseline's boundary; harmonic 18 within 0.19 rad in phase against 1.14.
+
+    Parameters
+    ----------
+    runs : sequence of ForcedRunSamples
+    harmonics : array of int
+        Harmonics per revolution to fit (the baseline profile's).
+    drive : DriveCompliance or None
+        The drive's dynamic stiffness (None: an ideal drive).
+    driven_inertia_kgm2, damping_nms_per_rad, contact_stiffness_nm_per_rad, contact_damping_nms_per_rad : float
+        I, c, k (None: rigid), c_c of the model.
+    resolution_rad : float
+        One encoder count [rad].
+
+    Returns
+    -------
+    ForcedContactBoundary or None
+        None when fewer than 10 samples per unknown are in contact or the normal equations are singular.
+    """
+    from .identify import ToothErrorProfile
+
+    hs = np.asarray(harmonics, dtype=np.int64)
+    n_cols = 2 * hs.size
+    if n_cols == 0:
+        return None
+    k, cc = contact_stiffness_nm_per_rad, contact_damping_nms_per_rad
+    rigid = k is None or not math.isfinite(k)
+    decay_s = 2.0 * driven_inertia_kgm2 / max(damping_nms_per_rad + cc, 1e-12)
+    if drive is not None and drive.damping_nms_per_rad > 0:
+        decay_s = max(decay_s, 2.0 * drive.inertia_kgm2 / drive.damping_nms_per_rad)
+    entry_guard_s = min(max(FORCED_CONTACT_DECAY_TIMES * decay_s, 0.02), 0.5)
+    def transfer(w):
+        return mesh_transfer(w, drive, driven_inertia_kgm2, damping_nms_per_rad, k, cc)
+
+    speeds, psis, xs, nuis, rates, masks, tables = [], [], [], [], [], [], []
+    n_total = 0
+    for r in runs:
+        t = np.asarray(r.time_s, dtype=float)
+        fs = (t.size - 1) / max(float(t[-1] - t[0]), 1e-12)
+        x = np.asarray(r.relative_rad, dtype=float)
+        deflection = 0.0 if rigid else driven_inertia_kgm2 * abs(r.eps_rad) * (TWO_PI * r.rotation_hz) ** 2 / k
+        thr = FORCED_CONTACT_MARGIN_COUNTS * resolution_rad + 2.0 * deflection
+        w_rot = TWO_PI * r.rotation_hz
+        speeds.append(_drive_speed(t, r.drive_angle_rad, r.rotation_hz))
+        tables.append(_transfer_table(speeds[-1], hs, transfer))
+        psis.append(np.asarray(r.drive_angle_rad, dtype=float) + r.registration_rad)
+        xs.append(x)
+        nuis.append(np.column_stack([np.ones_like(t), np.cos(w_rot * t), np.sin(w_rot * t)]))
+        rates.append(fs)
+        masks.append(_contact_mask(x > -thr, fs, entry_guard_s))
+        n_total += t.size
+
+    def accumulate(step: int):
+        ata = np.zeros((n_cols, n_cols))
+        atb = np.zeros(n_cols)
+        yy, n_used, n_runs = 0.0, 0, 0
+        for i in range(len(xs)):
+            idx = np.nonzero(masks[i])[0][::step]
+            if idx.size < 8:
+                continue
+            cols = np.empty((idx.size, n_cols))
+            tab, s0, ds = tables[i]
+            _forced_contact_design(speeds[i][idx], psis[i][idx], hs, tab, s0, ds, coef, cols, _EMPTY)
+            q, _ = np.linalg.qr(nuis[i][idx])
+            a_ = cols - q @ (q.T @ cols)
+            y_ = xs[i][idx] - q @ (q.T @ xs[i][idx])
+            ata += a_.T @ a_
+            atb += a_.T @ y_
+            yy += float(y_ @ y_)
+            n_used += idx.size
+            n_runs += 1
+        return ata, atb, yy, n_used, n_runs
+
+    coef = np.zeros(n_cols)
+    for _pass in range(FORCED_CONTACT_PASSES):
+        last = _pass + 1 == FORCED_CONTACT_PASSES
+        ata, atb, yy, n_used, n_runs = accumulate(FORCED_CONTACT_FIT_STEP if last else FORCED_CONTACT_MASK_PASS_STEP)
+        if n_used < 10 * n_cols:
+            return None
+        cond = float(np.linalg.cond(ata))
+        if not math.isfinite(cond) or cond > 1e8:
+            return None
+        coef = np.linalg.solve(ata, atb)
+        sigma = math.sqrt(max(yy - 2.0 * coef @ atb + coef @ ata @ coef, 0.0) / max(n_used - n_cols, 1))
+        if last:
+            break
+        # the next pass's contact: where the fitted contact trajectory explains the sample (a 5 ms mean of
+        # the residual above -4 of its standard errors), whatever the flank threshold said
+        for i in range(len(xs)):
+            m = masks[i]
+            if int(m.sum()) < 8:
+                continue
+            pred = np.empty(xs[i].size)
+            tab, s0, ds = tables[i]
+            _forced_contact_design(speeds[i], psis[i], hs, tab, s0, ds, coef, _EMPTY_2D, pred)
+            raw = xs[i] - pred
+            b = np.linalg.lstsq(nuis[i][m], raw[m], rcond=None)[0]
+            res = raw - nuis[i] @ b
+            nwin = max(int(round(0.005 * rates[i])), 1)
+            smooth = np.convolve(res, np.ones(nwin) / nwin, mode="same")
+            masks[i] = _contact_mask(smooth > -4.0 * sigma / math.sqrt(nwin), rates[i], entry_guard_s)
+    cov = np.linalg.inv(ata) * sigma**2
+    var = np.diag(cov)
+    noise_power = var[0::2] + var[1::2]  # E|Z_h - Z_h_true|^2 with Z = cos - i sin
+    c, s = coef[0::2], coef[1::2]
+    # columns are Re{F e^{i h psi}} and Im{F e^{i h psi}}: x = c Re{..} + s Im{..} = Re{(c - i s) F e^{i h psi}}
+    coef_sigma = float(math.sqrt(np.mean(var))) if var.size else 0.0
+    chi2 = float(np.sum((c * c + s * s) / np.maximum(var[0::2] + var[1::2], 1e-300) * 2.0))
+    rms = math.sqrt(0.5 * float(np.sum(c * c + s * s)))
+    debiased = math.sqrt(max(0.5 * float(np.sum(c * c + s * s - noise_power)), 0.0))
+    prof = ToothErrorProfile(hs, c, s, sigma, coef_sigma, chi2, n_cols, rms, debiased, n_used)
+    share = sum(int(m.sum()) for m in masks) / max(n_total, 1)
+    return ForcedContactBoundary(prof, noise_power, n_used, n_runs, share, sigma, cond)
+
+
+FORCED_CONTACT_TABLE_NODES = 257  # speeds at which F is tabulated per run (linear interpolation between them)
+
+
+def _transfer_table(speed: np.ndarray, hs: np.ndarray, transfer) -> tuple[np.ndarray, float, float]:
+    """``F(h s)`` at ``FORCED_CONTACT_TABLE_NODES`` speeds s spanning the run's (harmonics x nodes), s0, ds."""
+    s0, s1 = float(np.min(speed)), float(np.max(speed))
+    ds = max(s1 - s0, 1e-9 * max(abs(s1), 1.0)) / (FORCED_CONTACT_TABLE_NODES - 1)
+    nodes = s0 + ds * np.arange(FORCED_CONTACT_TABLE_NODES)
+    return transfer(np.multiply.outer(hs.astype(float), nodes)), s0, ds
+
+
+@numba.njit(cache=True, nogil=True)
+def _forced_contact_design(speed, psi, hs, tab, s0, ds, coef, cols, pred):
+    """The fit's design ``F(h_j speed_n) e^{i h_j psi_n}`` (Re into ``cols[n, 2 j]``, Im into
+    ``cols[n, 2 j + 1]``) when ``cols`` has rows, and ``pred[n] = sum_j coef . (Re, Im)`` when
+    ``pred`` has; F linearly interpolated in the run's table (:func:`_transfer_table`)."""
+    n_nodes = tab.shape[1]
+    fill, predict = cols.shape[0] > 0, pred.shape[0] > 0
+    for n in range(speed.size):
+        u = (speed[n] - s0) / ds
+        i0 = min(max(int(u), 0), n_nodes - 2)
+        fr = u - i0
+        e1 = complex(math.cos(psi[n]), math.sin(psi[n]))
+        eh = complex(math.cos(hs[0] * psi[n]), math.sin(hs[0] * psi[n]))
+        acc = 0.0
+        for j in range(hs.size):
+            h = hs[j]
+            if j > 0:  # e^{i h psi} by recurrence over consecutive harmonics
+                eh = eh * e1 if h == hs[j - 1] + 1 else complex(math.cos(h * psi[n]), math.sin(h * psi[n]))
+            z = (tab[j, i0] * (1.0 - fr) + tab[j, i0 + 1] * fr) * eh
+            if fill:
+                cols[n, 2 * j] = z.real
+                cols[n, 2 * j + 1] = z.imag
+            if predict:
+                acc += coef[2 * j] * z.real + coef[2 * j + 1] * z.imag
+        if predict:
+            pred[n] = acc
+
+
+def _drive_speed(time_s: np.ndarray, drive_angle_rad: np.ndarray, rotation_hz: float, n_harmonics: int = 3) -> np.ndarray:
+    """``theta1'`` [rad/s] from a least-squares fit of the drive angle by a trend and the rotation's harmonics."""
+    t = np.asarray(time_s, dtype=float)
+    tc = t - t.mean() if t.size else t
+    w = TWO_PI * rotation_hz
+    cols = [np.ones_like(tc), tc]
+    for kk in range(1, n_harmonics + 1):
+        cols += [np.cos(kk * w * t), np.sin(kk * w * t)]
+    a = np.column_stack(cols)
+    coef = np.linalg.lstsq(a, np.asarray(drive_angle_rad, dtype=float), rcond=None)[0]
+    speed = np.full(t.size, coef[1])
+    for kk in range(1, n_harmonics + 1):
+        ck, sk = coef[2 * kk], coef[2 * kk + 1]
+        speed += kk * w * (-ck * np.sin(kk * w * t) + sk * np.cos(kk * w * t))
+    return speed
 
 
 # ----------------------------------------------------------------------------------------------

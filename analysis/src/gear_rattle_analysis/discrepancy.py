@@ -773,6 +773,38 @@ def _boundary_noise_power(analyses: list[RunAnalysis], rig: GearRig, choices: Mo
     return out
 
 
+FORCED_CONTACT_BOUNDARY = True  # measure the boundary in the forced runs' contact phases where they allow it
+
+
+def _forced_contact_boundary(analyses: list[RunAnalysis], rig: GearRig, choices: ModelChoices, baseline_boundary: dict,
+                             compliance: dict | None):
+    """The contact boundary from the forced runs' contact phases (:func:`compliant_drive.boundary_from_forced_contact`),
+    in the registered angle, or None where they do not determine it (too few contact samples, part of
+    the revolution never in contact) or ``FORCED_CONTACT_BOUNDARY`` is off.  All runs are pooled: the
+    boundary is geometry, the same at every speed (the mesh's dynamics are in the fit's transfer)."""
+    from .compliant_drive import ForcedRunSamples, boundary_from_forced_contact
+
+    if not FORCED_CONTACT_BOUNDARY or not analyses:
+        return None
+    harmonics = max((baseline_boundary[a.run.id].harmonics for a in analyses), key=len)
+    samples = []
+    for a in analyses:
+        t = a.run.time_s
+        sel = (t >= a.run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / a.run.rotation_hz) & (t <= a.run.end_s)
+        if int(sel.sum()) < 64 or not a.run.eps_rad > 0:
+            continue
+        samples.append(ForcedRunSamples(t[sel], a.run.drive_angle_rad[sel], a.dte_rad[sel], a.fit.phase_rad,
+                                        a.run.rotation_hz, a.run.eps_rad))
+    if not samples:
+        return None
+    drive = None
+    if compliance:
+        drive = next(iter(compliance.values()))
+    return boundary_from_forced_contact(samples, harmonics, drive, rig.driven_inertia_kgm2, rig.damping_nms_per_rad,
+                                        choices.contact_stiffness_nm_per_rad, choices.contact_damping_nms_per_rad,
+                                        rig.encoder_resolution_rad)
+
+
 CONTACT_RUN_MAX_AMPLITUDE = 0.02  # share of the backlash: a forced run in permanent contact for the stiffness
 CONTACT_SEPARATION_MAX_COUNTS = 1.5  # encoder counts: identify.separation_excess_rad of a run in contact
 
@@ -1211,6 +1243,10 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     boundary_raw = {a.run.id: _contact_boundary(bp.relative[a.run.id], bp.drive[a.run.id], a.run.rotation_hz, rig,
                                                 choices, use_compliant) for a in analyses}
     noise_power = _boundary_noise_power(analyses, rig, choices, bp, boundary_raw, use_compliant)
+    forced_contact = _forced_contact_boundary(analyses, rig, choices, boundary_raw, compliance if use_compliant else None)
+    if forced_contact is not None:
+        boundary_raw = {a.run.id: identify.rotated_profile(forced_contact.profile, a.fit.phase_rad) for a in analyses}
+        noise_power = {a.run.id: forced_contact.noise_power_rad2 for a in analyses}
     boundary = {a.run.id: identify.denoised_profile(boundary_raw[a.run.id], noise_power[a.run.id]) for a in analyses}
 
     def with_profile(a: RunAnalysis, beta: float) -> RunModelInputs:
