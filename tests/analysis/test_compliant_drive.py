@@ -22,8 +22,11 @@ import pytest
 from gear_rattle_analysis import identify
 from gear_rattle_analysis.compliant_drive import (
     DriveCompliance,
+    ForcedRunSamples,
     boundary_from_baseline,
+    boundary_from_forced_contact,
     identify_drive_compliance,
+    mesh_transfer,
     predict_run_compliant,
     predict_run_compliant_ensemble,
     simulate_compliant,
@@ -365,3 +368,100 @@ def test_a_prediction_read_through_encoders_reads_what_quantised_data_read():
     exact = periods_through_encoders(replace(inp, encoder_grid=None), tau / omega, tau, np.zeros_like(tau),
                                      dte.smoothing_samples(fs), n_periods, dte.DEFAULT_BOUNDARY_PHASE_RAD)
     assert dte.steady_state_mean(exact)[0] == 0.0
+
+
+def test_the_mesh_transfer_is_what_the_baseline_correction_inverts():
+    """``Y = F G`` with the drive's ``Theta1 = -T / D1`` fed to boundary_from_baseline gives back G; the
+    ideal drive's F is the 1-DOF correction's inverse; a rigid contact gives F = 1."""
+    cfg, _ = _inputs()
+    rig, model = cfg.rig, cfg.model
+    inertia, c = rig.driven_inertia_kgm2, rig.damping_nms_per_rad
+    k, cc = model.contact_stiffness_nm_per_rad, model.contact_damping_nms_per_rad
+    rng = np.random.default_rng(8)
+    h = np.arange(2, 70)
+    w = TWO_PI * 1.3 * h
+    g = (rng.standard_normal(h.size) + 1j * rng.standard_normal(h.size)) * 1e-5
+    drive = DriveCompliance(J1, KP, KD)
+    f = mesh_transfer(w, drive, inertia, c, k, cc)
+    y = f * g
+    torque = (k + 1j * w * cc) * (y - g)
+    theta1 = -torque / (KP - J1 * w**2 + 1j * w * KD)
+    back = boundary_from_baseline(_profile(h, y), _profile(h, theta1), 1.3, inertia, c, k, cc)
+    np.testing.assert_allclose(back.cos - 1j * back.sin, g, rtol=1e-9, atol=1e-18)
+    f_ideal = mesh_transfer(w, None, inertia, c, k, cc)
+    one_dof = identify.contact_boundary_profile(_profile(h, f_ideal * g), 1.3, inertia, c, k, cc)
+    np.testing.assert_allclose(one_dof.cos - 1j * one_dof.sin, g, rtol=1e-9, atol=1e-18)
+    np.testing.assert_array_equal(mesh_transfer(w, drive, inertia, c, None, cc), np.ones(h.size))
+
+
+def _forced_contact_run(rng, g_harmonics, g, eps, phase, drive, rig, model, duration_s=20.0, dip_rad=3e-3):
+    """One synthetic forced run: contact with ``x = Re sum F Z e^{i h theta1}`` plus the forcing's deflection,
+    a separation of ``dip_rad`` once per period (a smooth dip, then the contact mode's ringing), and
+    both angles read through encoders at whole counts (random grid phases)."""
+    fs, w_rot = rig.sample_rate_hz, TWO_PI * 1.0
+    res = rig.encoder_resolution_rad
+    inertia, c = rig.driven_inertia_kgm2, rig.damping_nms_per_rad
+    k, cc = model.contact_stiffness_nm_per_rad, model.contact_damping_nms_per_rad
+    t = np.arange(int(duration_s * fs)) / fs
+    theta1 = w_rot * t + eps * np.cos(w_rot * t + phase) + rng.uniform(0, 100) * res
+    speed = w_rot * (1.0 - eps * np.sin(w_rot * t + phase))
+    x = 2e-4 * np.cos(w_rot * t + 0.4) + 1e-4
+    for j, hh in enumerate(g_harmonics):
+        x += np.real(mesh_transfer(hh * speed, drive, inertia, c, k, cc) * g[j] * np.exp(1j * hh * theta1))
+    tp = (t + rng.uniform(0, 1)) % 1.0  # time within the period
+    dip = (tp < 0.2) * np.sin(np.pi * tp / 0.2) ** 2
+    after = tp - 0.2
+    ring = (after > 0) * 3e-4 * np.exp(-after / 0.027) * np.sin(316.0 * np.maximum(after, 0))
+    x = x - dip_rad * dip + ring
+    theta2 = theta1 - x
+    q1 = np.floor(theta1 / res) * res
+    q2 = np.floor(theta2 / res) * res
+    return ForcedRunSamples(t, q1, q1 - q2, 0.0, 1.0, eps)
+
+
+def test_the_forced_contact_boundary_recovers_a_profile_through_quantised_encoders():
+    """Synthetic contact phases (the fit's own model, with separations and re-mesh ringing to be
+    excluded) read through whole-count encoders: the boundary within 15 % RMS of the truth, though
+    it is a fifth of a count per harmonic (10.5 % measured: the dithered quantisation is not white, the
+    encoders stall on a grid phase wherever the drive's counts per sample pass a whole number, 5x the
+    white-noise formula's error); with the separations' samples kept (no masking) it is far off."""
+    cfg, _ = _inputs()
+    rig, model = cfg.rig, cfg.model
+    rng = np.random.default_rng(12)
+    h = np.arange(2, 41)
+    g = (rng.standard_normal(h.size) + 1j * rng.standard_normal(h.size)) * 2e-5
+    drive = DriveCompliance(J1, KP, KD)
+    runs = [_forced_contact_run(rng, h, g, eps, ph, drive, rig, model)
+            for eps, ph in [(0.3, 0.0), (0.35, 1.6), (0.4, 3.1), (0.45, 4.7), (0.3, 2.2), (0.4, 5.5)]]
+    fit = boundary_from_forced_contact(runs, h, drive, rig.driven_inertia_kgm2, rig.damping_nms_per_rad,
+                                       model.contact_stiffness_nm_per_rad, model.contact_damping_nms_per_rad,
+                                       rig.encoder_resolution_rad)
+    assert fit is not None
+    z = fit.profile.cos - 1j * fit.profile.sin
+    rel = float(np.sqrt(np.sum(np.abs(z - g) ** 2) / np.sum(np.abs(g) ** 2)))
+    print(f"relative RMS error {rel:.4f}; contact share {fit.contact_share:.3f}; "
+          f"residual {fit.residual_rms_rad / rig.encoder_resolution_rad:.3f} counts; cond {fit.condition:.1f}")
+    assert rel < 0.15
+    # the contact found excludes the dips (20 % of each period) and the ringing after them
+    assert 0.55 < fit.contact_share < 0.8
+    # the residual is the two dithered encoders' quantisation, sqrt(2 / 12) = 0.41 counts
+    assert fit.residual_rms_rad / rig.encoder_resolution_rad < 0.5
+    # the expected noise power (from the two halves' scatter) is not below the errors' and at most 5x
+    # above them (each half covers less of the revolution than the pooled fit)
+    ratio = float(np.mean(np.abs(z - g) ** 2) / np.mean(fit.noise_power_rad2))
+    assert 0.2 < ratio < 1.5, ratio
+    # kept whole (a threshold far outside the dips), the separations bias the fit
+    import gear_rattle_analysis.compliant_drive as cd
+
+    saved = cd.FORCED_CONTACT_MARGIN_COUNTS, cd.FORCED_CONTACT_PASSES
+    try:
+        cd.FORCED_CONTACT_MARGIN_COUNTS, cd.FORCED_CONTACT_PASSES = 1e6, 1
+        naive = boundary_from_forced_contact(runs, h, drive, rig.driven_inertia_kgm2, rig.damping_nms_per_rad,
+                                             model.contact_stiffness_nm_per_rad, model.contact_damping_nms_per_rad,
+                                             rig.encoder_resolution_rad)
+    finally:
+        cd.FORCED_CONTACT_MARGIN_COUNTS, cd.FORCED_CONTACT_PASSES = saved
+    zn = naive.profile.cos - 1j * naive.profile.sin
+    rel_naive = float(np.sqrt(np.sum(np.abs(zn - g) ** 2) / np.sum(np.abs(g) ** 2)))
+    print(f"without the contact mask: {rel_naive:.3f}")
+    assert rel_naive > 3 * rel

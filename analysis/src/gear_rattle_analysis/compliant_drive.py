@@ -386,10 +386,14 @@ def boundary_from_forced_contact(
         masks.append(_contact_mask(x > -thr, fs, entry_guard_s))
         n_total += t.size
 
+    halves = [np.zeros((n_cols, n_cols)), np.zeros((n_cols, n_cols))], [np.zeros(n_cols), np.zeros(n_cols)]
+
     def accumulate(step: int):
         ata = np.zeros((n_cols, n_cols))
         atb = np.zeros(n_cols)
         yy, n_used, n_runs = 0.0, 0, 0
+        for m_ in (*halves[0], *halves[1]):
+            m_[...] = 0.0
         for i in range(len(xs)):
             idx = np.nonzero(masks[i])[0][::step]
             if idx.size < 8:
@@ -400,8 +404,11 @@ def boundary_from_forced_contact(
             q, _ = np.linalg.qr(nuis[i][idx])
             a_ = cols - q @ (q.T @ cols)
             y_ = xs[i][idx] - q @ (q.T @ xs[i][idx])
-            ata += a_.T @ a_
-            atb += a_.T @ y_
+            ata_i, atb_i = a_.T @ a_, a_.T @ y_
+            ata += ata_i
+            atb += atb_i
+            halves[0][n_runs % 2] += ata_i  # alternate runs into two halves, for the noise from their scatter
+            halves[1][n_runs % 2] += atb_i
             yy += float(y_ @ y_)
             n_used += idx.size
             n_runs += 1
@@ -437,7 +444,22 @@ def boundary_from_forced_contact(
             masks[i] = _contact_mask(smooth > -4.0 * sigma / math.sqrt(nwin), rates[i], entry_guard_s)
     cov = np.linalg.inv(ata) * sigma**2
     var = np.diag(cov)
-    noise_power = var[0::2] + var[1::2]  # E|Z_h - Z_h_true|^2 with Z = cos - i sin
+    noise_power = var[0::2] + var[1::2]  # E|Z_h - Z_h_true|^2 with Z = cos - i sin, for white residuals
+    # The quantisation is not white: where the drive's counts per sample pass a whole number the
+    # encoders stall on a grid phase for a while.  The two halves' difference measures the noise as it
+    # is: E|Z_a - Z_b|^2 / 4 is the pooled fit's noise power (halves of equal weight), averaged over
+    # bands of FORCED_CONTACT_NOISE_BAND harmonics; the larger of it and the white formula is kept.
+    try:
+        za = np.linalg.solve(halves[0][0], halves[1][0])
+        zb = np.linalg.solve(halves[0][1], halves[1][1])
+    except np.linalg.LinAlgError:
+        za = zb = None
+    if za is not None and n_runs >= 2 and np.all(np.isfinite(za)) and np.all(np.isfinite(zb)):
+        d2 = (za[0::2] - zb[0::2]) ** 2 + (za[1::2] - zb[1::2]) ** 2
+        band = np.empty(d2.size)
+        for j0 in range(0, d2.size, FORCED_CONTACT_NOISE_BAND):
+            band[j0:j0 + FORCED_CONTACT_NOISE_BAND] = float(np.mean(d2[j0:j0 + FORCED_CONTACT_NOISE_BAND])) / 4.0
+        noise_power = np.maximum(noise_power, band)
     c, s = coef[0::2], coef[1::2]
     # columns are Re{F e^{i h psi}} and Im{F e^{i h psi}}: x = c Re{..} + s Im{..} = Re{(c - i s) F e^{i h psi}}
     coef_sigma = float(math.sqrt(np.mean(var))) if var.size else 0.0
@@ -449,6 +471,7 @@ def boundary_from_forced_contact(
     return ForcedContactBoundary(prof, noise_power, n_used, n_runs, share, sigma, cond)
 
 
+FORCED_CONTACT_NOISE_BAND = 8  # harmonics per band of the halves' noise estimate
 FORCED_CONTACT_TABLE_NODES = 257  # speeds at which F is tabulated per run (linear interpolation between them)
 
 

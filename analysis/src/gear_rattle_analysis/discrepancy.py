@@ -774,6 +774,7 @@ def _boundary_noise_power(analyses: list[RunAnalysis], rig: GearRig, choices: Mo
 
 
 FORCED_CONTACT_BOUNDARY = True  # measure the boundary in the forced runs' contact phases where they allow it
+BOUNDARY_SOURCE_PERIODS = 12  # steady periods of the one-member predictions that choose a fold's boundary
 
 
 def _forced_contact_boundary(analyses: list[RunAnalysis], rig: GearRig, choices: ModelChoices, baseline_boundary: dict,
@@ -1243,14 +1244,23 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     boundary_raw = {a.run.id: _contact_boundary(bp.relative[a.run.id], bp.drive[a.run.id], a.run.rotation_hz, rig,
                                                 choices, use_compliant) for a in analyses}
     noise_power = _boundary_noise_power(analyses, rig, choices, bp, boundary_raw, use_compliant)
+    # the boundary's two measurements (_forced_contact_boundary): the baselines' and the forced runs'
+    # contact phases; which one predicts a held-out fold is decided on its training fold (below)
+    boundaries = {"baseline": {a.run.id: identify.denoised_profile(boundary_raw[a.run.id], noise_power[a.run.id])
+                               for a in analyses}}
     forced_contact = _forced_contact_boundary(analyses, rig, choices, boundary_raw, compliance if use_compliant else None)
     if forced_contact is not None:
-        boundary_raw = {a.run.id: identify.rotated_profile(forced_contact.profile, a.fit.phase_rad) for a in analyses}
-        noise_power = {a.run.id: forced_contact.noise_power_rad2 for a in analyses}
-    boundary = {a.run.id: identify.denoised_profile(boundary_raw[a.run.id], noise_power[a.run.id]) for a in analyses}
+        boundaries["forced_contact"] = {
+            a.run.id: identify.denoised_profile(identify.rotated_profile(forced_contact.profile, a.fit.phase_rad),
+                                                forced_contact.noise_power_rad2) for a in analyses}
+    boundary_source = {0: "baseline", 1: "baseline"}
+    boundary = boundaries["baseline"]
 
-    def with_profile(a: RunAnalysis, beta: float) -> RunModelInputs:
-        return replace(_inputs(a, rig, choices), tooth_profile=identify.scaled_profile(boundary[a.run.id], beta))
+    def with_profile_of(source: str):
+        def make(a: RunAnalysis, beta: float) -> RunModelInputs:
+            return replace(_inputs(a, rig, choices),
+                           tooth_profile=identify.scaled_profile(boundaries[source][a.run.id], beta))
+        return make
 
     def with_sv(a: RunAnalysis, sv: tuple[float, float]) -> RunModelInputs:
         return replace(_inputs(a, rig, choices), contact_law="impact", loss_perturbation=sv)
@@ -1293,6 +1303,40 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
         return ({f: v for f, (v, _) in per_fold.items()}, {f: fit for f, (_, fit) in per_fold.items()},
                 choose(range(len(analyses)))[0])
 
+    source_text = ""
+    if sig_t and len(boundaries) > 1:
+        # one prediction per run and boundary (one member, BOUNDARY_SOURCE_PERIODS steady periods): the
+        # boundary with the lower RMS error on a fold's training runs predicts that fold
+        quick = {}
+        for src, bnd in boundaries.items():
+            err = np.full(len(analyses), np.nan)
+            for i, a in enumerate(analyses):
+                if not math.isfinite(a.mean_amplitude_rad):
+                    continue
+                inp = replace(_inputs(a, rig, choices), tooth_profile=bnd[a.run.id])
+                if use_compliant:
+                    from .compliant_drive import predict_run_compliant
+
+                    amp = predict_run_compliant(inp, compliance[a.run.id],
+                                                n_steady_periods=BOUNDARY_SOURCE_PERIODS).mean_amplitude_rad
+                else:
+                    amp = predict_mean_fast(inp)
+                err[i] = signed_error(amp, a)
+                tick("tooth errors: boundary source", i + 1, total)
+            quick[src] = err
+        texts = []
+        for f in (0, 1):
+            rows = fold_rows[f]
+            rms_src = {src: float(np.sqrt(np.nanmean(e[rows] ** 2))) if np.isfinite(e[rows]).any() else float("inf")
+                       for src, e in quick.items()}
+            boundary_source[f] = min(rms_src, key=lambda k_: (rms_src[k_], k_ != "baseline"))
+            texts.append(f"fold {f}: baseline {1e3 * rms_src['baseline']:.2f}, forced contact "
+                         f"{1e3 * rms_src['forced_contact']:.2f} mrad -> {boundary_source[f].replace('_', ' ')}")
+        source_text = "; ".join(texts)
+    # the boundary the report quotes: the one both folds use, else the baselines'
+    quoted_source = boundary_source[0] if boundary_source[0] == boundary_source[1] else "baseline"
+    boundary = boundaries[quoted_source]
+
     beta_fold: dict[int, float] = {}
     beta_fitted: dict[int, bool] = {}
     sv_fold: dict[int, tuple[float, float]] = {}
@@ -1316,9 +1360,23 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             "profile_source": "pooled over runs" if pooled else "each run's own baseline",
             "profile_pool_consistency_sigma": float(np.median(pool_sigma)) if pool_sigma.size else float("nan"),
             "profile_pool_correlation": corr_med,
+            "boundary_source_per_fold": [boundary_source[0], boundary_source[1]],
+            "boundary_source_selection": source_text or "the baselines' (the forced runs' contact phases do not "
+                                                         "determine the boundary: too few samples in contact or part "
+                                                         "of the revolution never in contact)",
+            "forced_contact_boundary": None if forced_contact is None else {
+                "rms_rad": float(np.median([boundaries["forced_contact"][a.run.id].rms_rad for a in analyses])),
+                "samples": forced_contact.n_samples, "runs": forced_contact.n_runs,
+                "contact_share": forced_contact.contact_share,
+                "residual_rms_counts": forced_contact.residual_rms_rad / rig.encoder_resolution_rad,
+                "condition": forced_contact.condition},
         })
         cand_t.evidence += (f"; the static transmission error behind it (the contact boundary, the mesh's dynamic "
                             f"deflection removed): RMS {boundary_rms:.2e} rad")
+        if source_text:
+            cand_t.evidence += ("; the boundary measured both in the baselines and in the forced runs' contact phases "
+                                f"(where the encoders dither), the one with the lower error on a fold's training runs "
+                                f"predicting it ({source_text})")
         if use_compliant:
             from .compliant_drive import predict_run_compliant_ensemble
 
@@ -1343,16 +1401,27 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
                                 f"(fit residual {100 * dc.relative_residual:.0f} %); each run predicted as the mean over the identified "
                                 f"boundary and {2 * BOUNDARY_ENSEMBLE_PAIRS} boundaries within its uncertainty "
                                 f"({100 * BOUNDARY_RELATIVE_UNCERTAINTY:.0f} % per harmonic); nothing fitted to amplitudes")
-            compliant_pred = {}
-            for i, a in enumerate(analyses):
-                compliant_pred[a.run.id] = predict_run_compliant_ensemble(
-                    replace(_inputs(a, rig, choices), tooth_profile=boundary[a.run.id]), compliance[a.run.id],
-                    n_steady_periods=n_steady_periods)
-                tick("candidate tooth errors", i + 1, total)
+            # every run under each boundary some fold uses (the training runs of a fold are predicted with
+            # its boundary where they enter the Eq. 67 comparison)
+            compliant_by_source: dict[str, dict] = {}
+            for src in sorted(set(boundary_source.values())):
+                compliant_by_source[src] = {}
+                for i, a in enumerate(analyses):
+                    compliant_by_source[src][a.run.id] = predict_run_compliant_ensemble(
+                        replace(_inputs(a, rig, choices), tooth_profile=boundaries[src][a.run.id]), compliance[a.run.id],
+                        n_steady_periods=n_steady_periods)
+                    tick("candidate tooth errors", i + 1, total)
+            compliant_pred = {a.run.id: compliant_by_source[boundary_source[folds[a.run.id]]][a.run.id] for a in analyses}
         else:
             beta_grid = list(TOOTH_PROFILE_SCALES)
-            beta_errors = error_matrix(with_profile, beta_grid, "candidate tooth errors (fit)")
-            beta_fold, beta_fitted, beta_all = fit_unless_default_holds(beta_errors, beta_grid, 1.0)
+            beta_by_source = {}
+            for src in sorted(set(boundary_source.values())):
+                errs = error_matrix(with_profile_of(src), beta_grid, "candidate tooth errors (fit)")
+                beta_by_source[src] = (errs, *fit_unless_default_holds(errs, beta_grid, 1.0))
+            beta_fold = {f: beta_by_source[boundary_source[f]][1][f] for f in (0, 1)}
+            beta_fitted = {f: beta_by_source[boundary_source[f]][2][f] for f in (0, 1)}
+            beta_all = beta_by_source[quoted_source][3] if quoted_source in beta_by_source else beta_fold[0]
+            beta_errors_per_fold = {f: beta_by_source[boundary_source[f]][0] for f in (0, 1)}
             cand_t.parameters.update({
                 "extension": "measured_ste_profile_boundary",
                 "profile_scale": beta_all,
@@ -1378,7 +1447,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
 
     def tooth_inputs(a: RunAnalysis, f: int) -> RunModelInputs:
         if f in beta_fold:
-            return with_profile(a, beta_fold[f])
+            return with_profile_of(boundary_source[f])(a, beta_fold[f])
         return _inputs(a, rig, choices)
 
     if compliant_pred is not None:
@@ -1403,17 +1472,17 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
         # profile extension (the measured physics; it fits nothing to the amplitudes, or one scale)
         # unless Eq. 67 (V fitted, so judged by its leave-one-out errors) is better on those runs
         # by more than two standard errors of the paired difference (clearly_better).
-        if compliant_pred is not None:
-            prof_errors = np.array([[signed_error(compliant_pred[a.run.id].mean_amplitude_rad, a)
-                                     if math.isfinite(a.mean_amplitude_rad) else np.nan] for a in analyses])
-        else:  # the scale's own column where it was kept as measured; leave-one-out over the grid where fitted
-            prof_errors = beta_errors
         profile_name = cand_t.parameters["extension"]
         chosen_ext, loo_text = {}, []
         for f in (0, 1):
-            fold_prof = prof_errors
-            if compliant_pred is None and not beta_fitted[f]:
-                fold_prof = beta_errors[:, [list(TOOTH_PROFILE_SCALES).index(beta_fold[f])]]
+            if compliant_pred is not None:  # the training runs under the fold's own boundary
+                by_src = compliant_by_source[boundary_source[f]]
+                fold_prof = np.array([[signed_error(by_src[a.run.id].mean_amplitude_rad, a)
+                                       if math.isfinite(a.mean_amplitude_rad) else np.nan] for a in analyses])
+            else:  # the scale's own column where it was kept as measured; leave-one-out over the grid where fitted
+                fold_prof = beta_errors_per_fold[f]
+                if not beta_fitted[f]:
+                    fold_prof = fold_prof[:, [list(TOOTH_PROFILE_SCALES).index(beta_fold[f])]]
             e_prof, _, sq_prof = loo_fit_error(fold_prof, fold_rows[f], per_run=True)
             e_alt, _, sq_alt = loo_fit_error(sv_errors, fold_rows[f], per_run=True)
             chosen_ext[f] = "eq67_contact_loss_velocity" if clearly_better(sq_prof, sq_alt) else profile_name
