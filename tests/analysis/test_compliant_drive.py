@@ -465,3 +465,60 @@ def test_the_forced_contact_boundary_recovers_a_profile_through_quantised_encode
     rel_naive = float(np.sqrt(np.sum(np.abs(zn - g) ** 2) / np.sum(np.abs(g) ** 2)))
     print(f"without the contact mask: {rel_naive:.3f}")
     assert rel_naive > 3 * rel
+
+
+@pytest.mark.slow
+def test_on_the_simulated_rig_the_forced_contact_reads_the_mesh_harmonic_the_baseline_misreads():
+    """Seed case C set-up (40,000 counts at 1 kHz and 1 Hz: exactly 40 counts per sample), 8 runs.
+
+    The baselines read the mesh harmonic 18 through encoders that do not dither (the phase off by
+    about 1.1 rad, ``benchmarks/bench_quantised_profile.py``); the forced runs' contact phases read it
+    within 0.35 rad and the whole boundary closer to the simulator's profile (measured: RMS error 0.076
+    against 0.199, harmonic 18 within 0.031 rad against 1.137).  The truth stays in the
+    test: the analysis gets the quantised angles only."""
+    from gear_rattle_analysis import discrepancy
+    from gear_rattle_analysis.motion import SweepSchedule
+    from gear_rattle_analysis.params import SimulatedEffects
+    from gear_rattle_analysis.predict import ModelChoices
+    from gear_rattle_analysis.rig_sim import simulate_run
+    from gear_rattle_analysis.rig_sim import tooth_error_profile as true_profile
+
+    base = RigConfig()
+    cfg = replace(base, rig=replace(base.rig, alignment_rad=math.pi),
+                  effects=SimulatedEffects(tooth_error_rms_rad=1.2e-4, tooth_error_seed=7))
+    rig = cfg.rig
+    runs = []
+    for eps in (0.40, 0.42):
+        for k_ph, ph in enumerate((0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi)):
+            sched = SweepSchedule([eps], [ph], 1.0, 10.0, 2.0, 20.0)[0]
+            rec = simulate_run(cfg, sched, seed=3 + k_ph)
+            runs.append(discrepancy.MeasuredRun(f"e{eps}_p{k_ph}", eps, ph, 1.0, 10.0, 2.0, 20.0, rec.time_s,
+                                                rec.drive_angle_rad, rec.driven_angle_rad))
+    analyses = [discrepancy.analyse_run(r, rig) for r in runs]
+    bp = discrepancy._baseline_profiles(analyses, rig)
+    choices = ModelChoices()
+    compliance = {a.run.id: bp.compliance.get(round(a.run.rotation_hz, 6)) for a in analyses}
+    assert all(c is not None for c in compliance.values())
+    a0 = analyses[0]
+    baseline = discrepancy._contact_boundary(bp.relative[a0.run.id], bp.drive[a0.run.id], 1.0, rig, choices, True)
+    fc = discrepancy._forced_contact_boundary(analyses, rig, choices, {a.run.id: baseline for a in analyses},
+                                              compliance)
+    assert fc is not None
+    forced = identify.rotated_profile(fc.profile, a0.fit.phase_rad)  # in run 0's drive angle, the simulator's
+    tc, ts = true_profile(rig.teeth, 1.2e-4, 7, "pos")
+    h = baseline.harmonics
+    zt = np.array([complex(tc[k], -ts[k]) if k < tc.size else 0j for k in h])
+
+    def errors(p):
+        z = p.cos - 1j * p.sin
+        i18 = int(np.nonzero(h == 18)[0][0])
+        return (float(np.sqrt(np.sum(np.abs(z - zt) ** 2) / np.sum(np.abs(zt) ** 2))),
+                abs(float(np.angle(z[i18] / zt[i18]))))
+
+    rel_b, ph_b = errors(baseline)
+    rel_f, ph_f = errors(forced)
+    print(f"baseline: RMS error {rel_b:.3f}, harmonic 18 phase {ph_b:.3f} rad; forced contact: {rel_f:.3f}, "
+          f"{ph_f:.3f} rad ({fc.n_samples} samples, {fc.contact_share:.0%} in contact)")
+    assert ph_b > 0.8  # the baselines' misreading this test is about
+    assert ph_f < 0.35
+    assert rel_f < 0.6 * rel_b
