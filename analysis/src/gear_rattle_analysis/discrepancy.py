@@ -777,6 +777,37 @@ FORCED_CONTACT_BOUNDARY = True  # measure the boundary in the forced runs' conta
 BOUNDARY_SOURCE_PERIODS = 12  # steady periods of the one-member predictions that choose a fold's boundary
 
 
+def baseline_grid_rate_hz(rig: GearRig, rotation_hz: float) -> float:
+    """How fast a uniformly turning encoder's reading sweeps its grid phase [Hz]: ``nu f_s``, ``nu`` the
+    distance of the counts per sample ``N Omega / f_s`` from the nearest whole number.
+
+    The reading's quantisation error is then a sawtooth at this frequency (0: the same grid phase at
+    every sample, the error a constant).  Below the tooth band's top (``K Omega``, K the baseline
+    profile's highest harmonic) its harmonics fall among the profile's and repeat every revolution.
+    Seed rig at 1 Hz: 40 counts per sample, 0 Hz; 40,960 counts: 40 Hz, still inside 81 Hz."""
+    per_sample = rig.encoder_counts_per_rev * rotation_hz / rig.sample_rate_hz
+    return abs(per_sample - round(per_sample)) * rig.sample_rate_hz
+
+
+def _forced_contact_wanted(analyses: list[RunAnalysis], rig: GearRig, use_compliant: bool, kmax: int) -> str | None:
+    """None when the baselines may misread the mesh and the forced runs' contact phases are to be tried,
+    else why not.  The misreading measured (seed case C, ``benchmarks/bench_quantised_profile.py``)
+    is the drive's yield to the mesh read by an encoder that does not dither: both conditions are
+    required.  Where the drive does not yield (the foreign simulator's ideal drive) the baselines'
+    boundary was the closer one (correlation 0.9993 against 0.9970 with the true profile, RMS error
+    3.8 % against 7.8 %, foreign seed rig, tooth seed 0)."""
+    if not FORCED_CONTACT_BOUNDARY:
+        return "switched off"
+    if not use_compliant:
+        return "the drive's yield to the mesh is not measured in the baselines, so its reading cannot mislead them"
+    rates = {round(a.run.rotation_hz, 6) for a in analyses}
+    in_band = [r for r in rates if baseline_grid_rate_hz(rig, r) < kmax * r]
+    if not in_band:
+        return ("the baselines' encoders sweep their grid phase faster than the tooth band "
+                f"({', '.join(f'{baseline_grid_rate_hz(rig, r):.0f} Hz at {r:g} Hz' for r in sorted(rates))})")
+    return None
+
+
 def _forced_contact_boundary(analyses: list[RunAnalysis], rig: GearRig, choices: ModelChoices, baseline_boundary: dict,
                              compliance: dict | None):
     """The contact boundary from the forced runs' contact phases (:func:`compliant_drive.boundary_from_forced_contact`),
@@ -1248,7 +1279,11 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     # contact phases; which one predicts a held-out fold is decided on its training fold (below)
     boundaries = {"baseline": {a.run.id: identify.denoised_profile(boundary_raw[a.run.id], noise_power[a.run.id])
                                for a in analyses}}
-    forced_contact = _forced_contact_boundary(analyses, rig, choices, boundary_raw, compliance if use_compliant else None)
+    kmax_boundary = max((int(boundary_raw[a.run.id].harmonics.max()) for a in analyses
+                         if boundary_raw[a.run.id].harmonics.size), default=0)
+    forced_contact_skipped = _forced_contact_wanted(analyses, rig, use_compliant, kmax_boundary)
+    forced_contact = (None if forced_contact_skipped else
+                      _forced_contact_boundary(analyses, rig, choices, boundary_raw, compliance if use_compliant else None))
     if forced_contact is not None:
         boundaries["forced_contact"] = {
             a.run.id: identify.denoised_profile(identify.rotated_profile(forced_contact.profile, a.fit.phase_rad),
@@ -1361,9 +1396,10 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             "profile_pool_consistency_sigma": float(np.median(pool_sigma)) if pool_sigma.size else float("nan"),
             "profile_pool_correlation": corr_med,
             "boundary_source_per_fold": [boundary_source[0], boundary_source[1]],
-            "boundary_source_selection": source_text or "the baselines' (the forced runs' contact phases do not "
-                                                         "determine the boundary: too few samples in contact or part "
-                                                         "of the revolution never in contact)",
+            "boundary_source_selection": source_text or (
+                f"the baselines' ({forced_contact_skipped})" if forced_contact_skipped else
+                "the baselines' (the forced runs' contact phases do not determine the boundary: too few samples "
+                "in contact or part of the revolution never in contact)"),
             "forced_contact_boundary": None if forced_contact is None else {
                 "rms_rad": float(np.median([boundaries["forced_contact"][a.run.id].rms_rad for a in analyses])),
                 "samples": forced_contact.n_samples, "runs": forced_contact.n_runs,
