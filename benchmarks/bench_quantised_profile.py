@@ -17,6 +17,11 @@ in every run.  The driven encoder sweeps slowly through the counts with the ecce
 so its error repeats every revolution too.  Neither averages out over revolutions or runs.
 
     .venv/bin/python benchmarks/bench_quantised_profile.py [--harmonics 4,5,18,36,54] [--baseline-s 20] [--counts N]
+        [--forced-runs 8]
+
+``--forced-runs N`` adds the session-10 comparison: N forced runs of the same set-up analysed as a
+run-set would be (``discrepancy.analyse_run``), and the boundary measured in the baselines and in the
+forced runs' contact phases (``compliant_drive.boundary_from_forced_contact``) compared with the truth.
 """
 
 from __future__ import annotations
@@ -41,7 +46,13 @@ def main(argv=None) -> int:
     p.add_argument("--tooth-rms-rad", type=float, default=1.2e-4)
     p.add_argument("--counts", type=int, default=None,
                    help="encoder counts per revolution instead of the seed rig's 40,000 (e.g. 40960: 40.96 per sample)")
+    p.add_argument("--forced-runs", type=int, default=0, metavar="N",
+                   help="also simulate N forced runs (eps 0.40 / 0.42, phases spread; 10 s baseline, 20 s forcing) and "
+                        "compare the analysis' two boundaries, the baselines' and the forced runs' contact phases', "
+                        "with the true profile")
     args = p.parse_args(argv)
+    if args.forced_runs < 0 or args.forced_runs == 1:
+        p.error(f"--forced-runs: 0 (off) or at least 2 runs; got {args.forced_runs}")
     try:
         ks = [int(k) for k in args.harmonics.split(",")]
     except ValueError:
@@ -88,7 +99,58 @@ def main(argv=None) -> int:
         print(f"{label:>18} " + " ".join(cells))
     print("(the true angles' deviation from 1 is the contact's and the drive's dynamic deflection, which the "
           "analysis' boundary correction removes; what quantisation adds, it cannot)")
+    if args.forced_runs:
+        _compare_boundaries(cfg, args.forced_runs, args.tooth_rms_rad, ks)
     return 0
+
+
+def _compare_boundaries(cfg, n_runs: int, tooth_rms_rad: float, ks) -> None:
+    """The analysis' boundary from the baselines and from the forced runs' contact phases, against the truth."""
+    from gear_rattle_analysis import discrepancy
+    from gear_rattle_analysis.predict import ModelChoices
+
+    rig = cfg.rig
+    runs = []
+    t0 = time.perf_counter()
+    for i in range(n_runs):
+        eps, ph = (0.40, 0.42)[i % 2], 2.0 * math.pi * (i // 2) / max(n_runs // 2, 1)
+        rec = simulate_run(cfg, SweepSchedule([eps], [ph], 1.0, 10.0, 2.0, 20.0)[0], seed=3 + i)
+        runs.append(discrepancy.MeasuredRun(f"r{i}", eps, ph, 1.0, 10.0, 2.0, 20.0, rec.time_s, rec.drive_angle_rad,
+                                            rec.driven_angle_rad))
+    analyses = [discrepancy.analyse_run(r, rig) for r in runs]
+    bp = discrepancy._baseline_profiles(analyses, rig)
+    choices = ModelChoices()
+    compliance = {a.run.id: bp.compliance.get(1.0) for a in analyses}
+    a0 = analyses[0]
+    compliant = all(c is not None for c in compliance.values())
+    base = discrepancy._contact_boundary(bp.relative[a0.run.id], bp.drive[a0.run.id], 1.0, rig, choices, compliant)
+    fc = discrepancy._forced_contact_boundary(analyses, rig, choices, {a.run.id: base for a in analyses},
+                                              compliance if compliant else None)
+    print(f"\n{n_runs} forced runs ({time.perf_counter() - t0:.1f} s); boundaries in run r0's drive angle against the "
+          f"true profile (drive compliance {'identified' if compliant else 'not identified'}):")
+    tc, ts = tooth_error_profile(rig.teeth, tooth_rms_rad, 7, "pos")
+    h = base.harmonics
+    zt = np.array([complex(tc[k], -ts[k]) if k < tc.size else 0j for k in h])
+    rows = [("baselines", base)]
+    if fc is not None:
+        rows.append(("forced contact", identify.rotated_profile(fc.profile, a0.fit.phase_rad)))
+        print(f"forced contact: {fc.n_samples} samples in the fit, {fc.contact_share:.0%} of the forced samples in "
+              f"contact, residual {fc.residual_rms_rad / rig.encoder_resolution_rad:.3f} counts")
+    else:
+        print("forced contact: not determined (too few contact samples or part of the revolution never in contact)")
+    print(f"{'boundary':>18} " + " ".join(f"{'k=' + str(k) + ' ratio':>11} {'dphase':>7}" for k in ks)
+          + f" {'RMS error':>10}")
+    for label, prof in rows:
+        z = prof.cos - 1j * prof.sin
+        cells = []
+        for k in ks:
+            i = np.nonzero(h == k)[0]
+            if not i.size or abs(zt[i[0]]) == 0:
+                cells.append(f"{'n/a':>11} {'':>7}")
+                continue
+            cells.append(f"{abs(z[i[0]]) / abs(zt[i[0]]):>11.3f} {np.angle(z[i[0]] / zt[i[0]]):>+7.3f}")
+        rel = float(np.sqrt(np.sum(np.abs(z - zt) ** 2) / np.sum(np.abs(zt) ** 2)))
+        print(f"{label:>18} " + " ".join(cells) + f" {rel:>10.3f}")
 
 
 if __name__ == "__main__":

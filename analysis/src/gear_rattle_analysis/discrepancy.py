@@ -1342,22 +1342,20 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     if sig_t and len(boundaries) > 1:
         # one prediction per run and boundary (one member, BOUNDARY_SOURCE_PERIODS steady periods): the
         # boundary with the lower RMS error on a fold's training runs predicts that fold
+        from .compliant_drive import predict_run_compliant
+
         quick = {}
         for src, bnd in boundaries.items():
             err = np.full(len(analyses), np.nan)
             for i, a in enumerate(analyses):
                 if not math.isfinite(a.mean_amplitude_rad):
                     continue
+                # (tried only with the compliant drive: _forced_contact_wanted)
                 inp = replace(_inputs(a, rig, choices), tooth_profile=bnd[a.run.id])
-                if use_compliant:
-                    from .compliant_drive import predict_run_compliant
-
-                    amp = predict_run_compliant(inp, compliance[a.run.id],
-                                                n_steady_periods=BOUNDARY_SOURCE_PERIODS).mean_amplitude_rad
-                else:
-                    amp = predict_mean_fast(inp)
+                amp = predict_run_compliant(inp, compliance[a.run.id],
+                                            n_steady_periods=BOUNDARY_SOURCE_PERIODS).mean_amplitude_rad
                 err[i] = signed_error(amp, a)
-                tick("tooth errors: boundary source", i + 1, total)
+                tick(f"tooth errors: {src.replace('_', ' ')} boundary", i + 1, total)
             quick[src] = err
         texts = []
         for f in (0, 1):
@@ -1450,14 +1448,9 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
             compliant_pred = {a.run.id: compliant_by_source[boundary_source[folds[a.run.id]]][a.run.id] for a in analyses}
         else:
             beta_grid = list(TOOTH_PROFILE_SCALES)
-            beta_by_source = {}
-            for src in sorted(set(boundary_source.values())):
-                errs = error_matrix(with_profile_of(src), beta_grid, "candidate tooth errors (fit)")
-                beta_by_source[src] = (errs, *fit_unless_default_holds(errs, beta_grid, 1.0))
-            beta_fold = {f: beta_by_source[boundary_source[f]][1][f] for f in (0, 1)}
-            beta_fitted = {f: beta_by_source[boundary_source[f]][2][f] for f in (0, 1)}
-            beta_all = beta_by_source[quoted_source][3] if quoted_source in beta_by_source else beta_fold[0]
-            beta_errors_per_fold = {f: beta_by_source[boundary_source[f]][0] for f in (0, 1)}
+            # the baselines' boundary (the forced runs' contact phases are tried with the compliant drive only)
+            beta_errors = error_matrix(with_profile_of("baseline"), beta_grid, "candidate tooth errors (fit)")
+            beta_fold, beta_fitted, beta_all = fit_unless_default_holds(beta_errors, beta_grid, 1.0)
             cand_t.parameters.update({
                 "extension": "measured_ste_profile_boundary",
                 "profile_scale": beta_all,
@@ -1516,7 +1509,7 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
                 fold_prof = np.array([[signed_error(by_src[a.run.id].mean_amplitude_rad, a)
                                        if math.isfinite(a.mean_amplitude_rad) else np.nan] for a in analyses])
             else:  # the scale's own column where it was kept as measured; leave-one-out over the grid where fitted
-                fold_prof = beta_errors_per_fold[f]
+                fold_prof = beta_errors
                 if not beta_fitted[f]:
                     fold_prof = fold_prof[:, [list(TOOTH_PROFILE_SCALES).index(beta_fold[f])]]
             e_prof, _, sq_prof = loo_fit_error(fold_prof, fold_rows[f], per_run=True)
