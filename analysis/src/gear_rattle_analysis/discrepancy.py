@@ -1281,7 +1281,8 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
                                for a in analyses}}
     kmax_boundary = max((int(boundary_raw[a.run.id].harmonics.max()) for a in analyses
                          if boundary_raw[a.run.id].harmonics.size), default=0)
-    forced_contact_skipped = _forced_contact_wanted(analyses, rig, use_compliant, kmax_boundary)
+    forced_contact_skipped = (_forced_contact_wanted(analyses, rig, use_compliant, kmax_boundary) if sig_t else
+                              "no tooth errors beyond the detection limit")
     forced_contact = (None if forced_contact_skipped else
                       _forced_contact_boundary(analyses, rig, choices, boundary_raw, compliance if use_compliant else None))
     if forced_contact is not None:
