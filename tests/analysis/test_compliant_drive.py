@@ -107,15 +107,20 @@ def _profile(harmonics, z):
                                       0.0, 0)
 
 
-def test_identification_inverts_the_two_dof_contact_exactly():
-    """Y and Theta1 made by the 2-DOF linear theory from a known G and drive give them back."""
+def _mesh_and_boundary(seed: int, last_harmonic: int):
+    """The seed rig's I, c, k, c_c and a random boundary ``Z_h`` (1e-5 rad scale) over harmonics 2..last."""
     cfg, _ = _inputs()
     rig, model = cfg.rig, cfg.model
-    inertia, c = rig.driven_inertia_kgm2, rig.damping_nms_per_rad
-    k, cc = model.contact_stiffness_nm_per_rad, model.contact_damping_nms_per_rad
-    rng = np.random.default_rng(4)
-    h = np.arange(2, 60)
+    rng = np.random.default_rng(seed)
+    h = np.arange(2, last_harmonic + 1)
     g = (rng.standard_normal(h.size) + 1j * rng.standard_normal(h.size)) * 1e-5
+    return (rig.driven_inertia_kgm2, rig.damping_nms_per_rad, model.contact_stiffness_nm_per_rad,
+            model.contact_damping_nms_per_rad, h, g)
+
+
+def test_identification_inverts_the_two_dof_contact_exactly():
+    """Y and Theta1 made by the 2-DOF linear theory from a known G and drive give them back."""
+    inertia, c, k, cc, h, g = _mesh_and_boundary(4, 59)
     w = TWO_PI * h
     d1 = KP - J1 * w**2 + 1j * w * KD
     d2 = -inertia * w**2 + 1j * w * c
@@ -373,14 +378,8 @@ def test_a_prediction_read_through_encoders_reads_what_quantised_data_read():
 def test_the_mesh_transfer_is_what_the_baseline_correction_inverts():
     """``Y = F G`` with the drive's ``Theta1 = -T / D1`` fed to boundary_from_baseline gives back G; the
     ideal drive's F is the 1-DOF correction's inverse; a rigid contact gives F = 1."""
-    cfg, _ = _inputs()
-    rig, model = cfg.rig, cfg.model
-    inertia, c = rig.driven_inertia_kgm2, rig.damping_nms_per_rad
-    k, cc = model.contact_stiffness_nm_per_rad, model.contact_damping_nms_per_rad
-    rng = np.random.default_rng(8)
-    h = np.arange(2, 70)
+    inertia, c, k, cc, h, g = _mesh_and_boundary(8, 69)
     w = TWO_PI * 1.3 * h
-    g = (rng.standard_normal(h.size) + 1j * rng.standard_normal(h.size)) * 1e-5
     drive = DriveCompliance(J1, KP, KD)
     f = mesh_transfer(w, drive, inertia, c, k, cc)
     y = f * g
