@@ -281,6 +281,7 @@ FORCED_CONTACT_MARGIN_COUNTS = 3.0  # a sample is in contact within this many co
 FORCED_CONTACT_EXIT_GUARD_S = 0.015  # dropped before a contact phase ends: the separation's first counts
 FORCED_CONTACT_DECAY_TIMES = 4.0  # dropped after one starts, in decay times of the contact mode (the re-mesh ringing)
 FORCED_CONTACT_PASSES = 3  # fits: the flank threshold's contact, then twice the contact the previous fit explains
+FOURIER_BLOCK_ROWS = 32768  # rows of the design built at once
 _EMPTY = np.empty(0)
 _EMPTY_2D = np.empty((0, 0))
 FORCED_CONTACT_MASK_PASS_STEP = 4  # the passes that only find the contact fit every 4th sample of it
@@ -398,18 +399,29 @@ def boundary_from_forced_contact(
             idx = np.nonzero(masks[i])[0][::step]
             if idx.size < 8:
                 continue
-            cols = np.empty((idx.size, n_cols))
+            # the normal equations with the run's nuisance projected out, in blocks of bounded memory (an
+            # hour-long run would be 1e6 rows x 2 harmonics): with Q the nuisance's orthonormal basis,
+            # A'(1 - QQ')A = A'A - (A'Q)(Q'A) and likewise for A'y and y'y
             tab, s0, ds = tables[i]
-            _forced_contact_design(speeds[i][idx], psis[i][idx], hs, tab, s0, ds, coef, cols, _EMPTY)
             q, _ = np.linalg.qr(nuis[i][idx])
-            a_ = cols - q @ (q.T @ cols)
-            y_ = xs[i][idx] - q @ (q.T @ xs[i][idx])
-            ata_i, atb_i = a_.T @ a_, a_.T @ y_
+            y_run = xs[i][idx]
+            ata_i, atb_i, aq = np.zeros((n_cols, n_cols)), np.zeros(n_cols), np.zeros((n_cols, q.shape[1]))
+            for j0 in range(0, idx.size, FOURIER_BLOCK_ROWS):
+                blk = idx[j0:j0 + FOURIER_BLOCK_ROWS]
+                cols = np.empty((blk.size, n_cols))
+                _forced_contact_design(speeds[i][blk], psis[i][blk], hs, tab, s0, ds, coef, cols, _EMPTY)
+                ata_i += cols.T @ cols
+                atb_i += cols.T @ y_run[j0:j0 + FOURIER_BLOCK_ROWS]
+                aq += cols.T @ q[j0:j0 + FOURIER_BLOCK_ROWS]
+            qy = q.T @ y_run
+            ata_i -= aq @ aq.T
+            atb_i -= aq @ qy
+            y_sq = float(y_run @ y_run) - float(qy @ qy)
             ata += ata_i
             atb += atb_i
             halves[0][n_runs % 2] += ata_i  # alternate runs into two halves, for the noise from their scatter
             halves[1][n_runs % 2] += atb_i
-            yy += float(y_ @ y_)
+            yy += y_sq
             n_used += idx.size
             n_runs += 1
         return ata, atb, yy, n_used, n_runs
