@@ -316,7 +316,9 @@ def boundary_from_forced_contact(
     creeps through them with the eccentricity sinusoid), and the pattern repeats every revolution and
     every run, so no pooling removes it (``benchmarks/bench_quantised_profile.py``).  In a forced run
     the drive sweeps through the counts at a varying speed; while the gears stay in contact the
-    relative displacement is the boundary seen through the mesh's dynamics, with white quantisation.
+    relative displacement is the boundary seen through the mesh's dynamics, read through dithered
+    encoders (dithered, not white: wherever the counts per sample pass a whole number the encoders
+    stall on a grid phase for a while).
 
     Model (quasi-static in the speed: the forcing changes the speed ``theta1'`` slowly against the
     decay of the contact and drive responses)::
@@ -329,13 +331,18 @@ def boundary_from_forced_contact(
     ``FORCED_CONTACT_MARGIN_COUNTS`` counts of the flank (plus twice the forcing's deflection
     ``I eps (2 pi Omega)^2 / k``), less ``FORCED_CONTACT_EXIT_GUARD_S`` before each separation and
     ``FORCED_CONTACT_DECAY_TIMES`` decay times ``2 I / (c + c_c)`` of the contact mode after each
-    re-mesh; a second pass drops the samples whose residual shows a separation (5 ms mean below
-    ``-4`` residual RMS).  ``theta1'`` is the derivative of the drive angle's fit by the rotation's
-    first 3 harmonics and a trend (the measured motion, servo errors included).
+    re-mesh.  ``FORCED_CONTACT_PASSES - 1`` further passes take as contact what the previous fit
+    explains (a 5 ms mean of the residual above -4 of its standard errors), whatever the threshold
+    said, with the same guards.  ``theta1'`` is the derivative of the drive angle's fit by the
+    rotation's first 3 harmonics and a trend (the measured motion, servo errors included).  The noise
+    power per harmonic is the larger of the white-residual formula and the scatter between two
+    halves of the runs (alternate runs; ``FORCED_CONTACT_NOISE_BAND`` harmonics per band).
 
     Checked on the seed case C run-set (64 runs, tooth errors of 1.2e-4 rad RMS; the truth in the
-    simulator, not read here): correlation 0.998 with the true profile and 5.8 % RMS error, against
-    0.985 and 19 % for the baseline's boundary; harmonic 18 within 0.19 rad in phase against 1.14.
+    simulator, not read here): correlation 0.9989 with the true profile and 5.0 % RMS error, against
+    0.9850 and 19.4 % for the baselines' boundary; harmonic 18 within 0.14 rad in phase against 1.15.
+    Tested in ``tests/analysis/test_compliant_drive.py`` on synthetic contact phases read through
+    whole-count encoders and on 8 runs of the simulated rig.
 
     Parameters
     ----------
