@@ -124,8 +124,8 @@ def _compare_boundaries(cfg, n_runs: int, tooth_rms_rad: float, ks) -> None:
     a0 = analyses[0]
     compliant = all(c is not None for c in compliance.values())
     base = discrepancy._contact_boundary(bp.relative[a0.run.id], bp.drive[a0.run.id], 1.0, rig, choices, compliant)
-    fc = discrepancy._forced_contact_boundary(analyses, rig, choices, {a.run.id: base for a in analyses},
-                                              compliance if compliant else None)
+    fc = discrepancy._forced_contact_boundary(analyses, rig, choices, base.harmonics,
+                                              compliance[a0.run.id] if compliant else None)
     print(f"\n{n_runs} forced runs ({time.perf_counter() - t0:.1f} s); boundaries in run r0's drive angle against the "
           f"true profile (drive compliance {'identified' if compliant else 'not identified'}):")
     tc, ts = tooth_error_profile(rig.teeth, tooth_rms_rad, 7, "pos")

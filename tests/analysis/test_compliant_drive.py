@@ -415,7 +415,8 @@ def _forced_contact_run(rng, g_harmonics, g, eps, phase, drive, rig, model, dura
     theta2 = theta1 - x
     q1 = np.floor(theta1 / res) * res
     q2 = np.floor(theta2 / res) * res
-    return ForcedRunSamples(t, q1, q1 - q2, 0.0, 1.0, eps)
+    speed = identify.drive_tracking(t, q1, 1.0, eps, phase).speed_rad_per_s(t, 1.0)  # as the analysis has it
+    return ForcedRunSamples(t, q1, speed, q1 - q2, 0.0, 1.0, eps)
 
 
 def test_the_forced_contact_boundary_recovers_a_profile_through_quantised_encoders():
@@ -500,8 +501,7 @@ def test_on_the_simulated_rig_the_forced_contact_reads_the_mesh_harmonic_the_bas
     assert all(c is not None for c in compliance.values())
     a0 = analyses[0]
     baseline = discrepancy._contact_boundary(bp.relative[a0.run.id], bp.drive[a0.run.id], 1.0, rig, choices, True)
-    fc = discrepancy._forced_contact_boundary(analyses, rig, choices, {a.run.id: baseline for a in analyses},
-                                              compliance)
+    fc = discrepancy._forced_contact_boundary(analyses, rig, choices, baseline.harmonics, compliance[a0.run.id])
     assert fc is not None
     forced = identify.rotated_profile(fc.profile, a0.fit.phase_rad)  # in run 0's drive angle, the simulator's
     tc, ts = true_profile(rig.teeth, 1.2e-4, 7, "pos")

@@ -228,8 +228,9 @@ class ForcedRunSamples:
 
     Attributes
     ----------
-    time_s, drive_angle_rad : ndarray
-        The forced run's samples (steady part; eps constant).
+    time_s, drive_angle_rad, drive_speed_rad_per_s : ndarray
+        The forced run's samples (steady part; eps constant) and the drive's speed ``theta1'`` there
+        (the measured motion's fit, :meth:`gear_rattle_analysis.identify.DriveTracking.speed_rad_per_s`).
     relative_rad : ndarray
         Its relative displacement from the positive flank, eccentricity sinusoid removed
         (:func:`gear_rattle_analysis.dte.dynamic_transmission_error`: 0 on the flank, < 0 in the gap).
@@ -241,6 +242,7 @@ class ForcedRunSamples:
 
     time_s: np.ndarray
     drive_angle_rad: np.ndarray
+    drive_speed_rad_per_s: np.ndarray
     relative_rad: np.ndarray
     registration_rad: float
     rotation_hz: float
@@ -333,8 +335,8 @@ def boundary_from_forced_contact(
     ``FORCED_CONTACT_DECAY_TIMES`` decay times ``2 I / (c + c_c)`` of the contact mode after each
     re-mesh.  ``FORCED_CONTACT_PASSES - 1`` further passes take as contact what the previous fit
     explains (a 5 ms mean of the residual above -4 of its standard errors), whatever the threshold
-    said, with the same guards.  ``theta1'`` is the derivative of the drive angle's fit by the
-    rotation's first 3 harmonics and a trend (the measured motion, servo errors included).  The noise
+    said, with the same guards.  ``theta1'`` is the run's measured drive motion (its fit by a trend and
+    the rotation's harmonics, servo errors included).  The noise
     power per harmonic is the larger of the white-residual formula and the scatter between two
     halves of the runs (alternate runs; ``FORCED_CONTACT_NOISE_BAND`` harmonics per band).
 
@@ -385,7 +387,7 @@ def boundary_from_forced_contact(
         deflection = 0.0 if rigid else driven_inertia_kgm2 * abs(r.eps_rad) * (TWO_PI * r.rotation_hz) ** 2 / k
         thr = FORCED_CONTACT_MARGIN_COUNTS * resolution_rad + 2.0 * deflection
         w_rot = TWO_PI * r.rotation_hz
-        speeds.append(_drive_speed(t, r.drive_angle_rad, r.rotation_hz))
+        speeds.append(np.asarray(r.drive_speed_rad_per_s, dtype=float))
         tables.append(_transfer_table(speeds[-1], hs, transfer))
         psis.append(np.asarray(r.drive_angle_rad, dtype=float) + r.registration_rad)
         xs.append(x)
@@ -394,13 +396,15 @@ def boundary_from_forced_contact(
         masks.append(_contact_mask(x > -thr, fs, entry_guard_s))
         n_total += t.size
 
-    halves = [np.zeros((n_cols, n_cols)), np.zeros((n_cols, n_cols))], [np.zeros(n_cols), np.zeros(n_cols)]
+    # the normal equations of two halves of the runs (alternate runs), for the noise from their scatter
+    half_ata = [np.zeros((n_cols, n_cols)), np.zeros((n_cols, n_cols))]
+    half_atb = [np.zeros(n_cols), np.zeros(n_cols)]
 
     def accumulate(step: int):
         ata = np.zeros((n_cols, n_cols))
         atb = np.zeros(n_cols)
         yy, n_used, n_runs = 0.0, 0, 0
-        for m_ in (*halves[0], *halves[1]):
+        for m_ in (*half_ata, *half_atb):
             m_[...] = 0.0
         for i in range(len(xs)):
             idx = np.nonzero(masks[i])[0][::step]
@@ -426,8 +430,8 @@ def boundary_from_forced_contact(
             y_sq = float(y_run @ y_run) - float(qy @ qy)
             ata += ata_i
             atb += atb_i
-            halves[0][n_runs % 2] += ata_i  # alternate runs into two halves, for the noise from their scatter
-            halves[1][n_runs % 2] += atb_i
+            half_ata[n_runs % 2] += ata_i
+            half_atb[n_runs % 2] += atb_i
             yy += y_sq
             n_used += idx.size
             n_runs += 1
@@ -469,8 +473,8 @@ def boundary_from_forced_contact(
     # is: E|Z_a - Z_b|^2 / 4 is the pooled fit's noise power (halves of equal weight), averaged over
     # bands of FORCED_CONTACT_NOISE_BAND harmonics; the larger of it and the white formula is kept.
     try:
-        za = np.linalg.solve(halves[0][0], halves[1][0])
-        zb = np.linalg.solve(halves[0][1], halves[1][1])
+        za = np.linalg.solve(half_ata[0], half_atb[0])
+        zb = np.linalg.solve(half_ata[1], half_atb[1])
     except np.linalg.LinAlgError:
         za = zb = None
     if za is not None and n_runs >= 2 and np.all(np.isfinite(za)) and np.all(np.isfinite(zb)):
@@ -528,23 +532,6 @@ def _forced_contact_design(speed, psi, hs, tab, s0, ds, coef, cols, pred):
                 acc += coef[2 * j] * z.real + coef[2 * j + 1] * z.imag
         if predict:
             pred[n] = acc
-
-
-def _drive_speed(time_s: np.ndarray, drive_angle_rad: np.ndarray, rotation_hz: float, n_harmonics: int = 3) -> np.ndarray:
-    """``theta1'`` [rad/s] from a least-squares fit of the drive angle by a trend and the rotation's harmonics."""
-    t = np.asarray(time_s, dtype=float)
-    tc = t - t.mean() if t.size else t
-    w = TWO_PI * rotation_hz
-    cols = [np.ones_like(tc), tc]
-    for kk in range(1, n_harmonics + 1):
-        cols += [np.cos(kk * w * t), np.sin(kk * w * t)]
-    a = np.column_stack(cols)
-    coef = np.linalg.lstsq(a, np.asarray(drive_angle_rad, dtype=float), rcond=None)[0]
-    speed = np.full(t.size, coef[1])
-    for kk in range(1, n_harmonics + 1):
-        ck, sk = coef[2 * kk], coef[2 * kk + 1]
-        speed += kk * w * (-ck * np.sin(kk * w * t) + sk * np.cos(kk * w * t))
-    return speed
 
 
 # ----------------------------------------------------------------------------------------------

@@ -808,30 +808,26 @@ def _forced_contact_wanted(analyses: list[RunAnalysis], rig: GearRig, use_compli
     return None
 
 
-def _forced_contact_boundary(analyses: list[RunAnalysis], rig: GearRig, choices: ModelChoices, baseline_boundary: dict,
-                             compliance: dict | None):
+def _forced_contact_boundary(analyses: list[RunAnalysis], rig: GearRig, choices: ModelChoices, harmonics: np.ndarray,
+                             drive):
     """The contact boundary from the forced runs' contact phases (:func:`compliant_drive.boundary_from_forced_contact`),
     in the registered angle, or None where they do not determine it (too few contact samples, part of
-    the revolution never in contact) or ``FORCED_CONTACT_BOUNDARY`` is off.  All runs are pooled: the
-    boundary is geometry, the same at every speed (the mesh's dynamics are in the fit's transfer)."""
+    the revolution never in contact).  All runs are pooled: the boundary is geometry, the same at
+    every speed (the mesh's dynamics are in the fit's transfer).  ``drive``: the drive's compliance
+    (None: an ideal drive); the window is the drive tracking's (``analyse_run``), whose fit gives the speed."""
     from .compliant_drive import ForcedRunSamples, boundary_from_forced_contact
 
-    if not FORCED_CONTACT_BOUNDARY or not analyses:
-        return None
-    harmonics = max((baseline_boundary[a.run.id].harmonics for a in analyses), key=len)
     samples = []
     for a in analyses:
         t = a.run.time_s
         sel = (t >= a.run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / a.run.rotation_hz) & (t <= a.run.end_s)
         if int(sel.sum()) < 64 or not a.run.eps_rad > 0:
             continue
-        samples.append(ForcedRunSamples(t[sel], a.run.drive_angle_rad[sel], a.dte_rad[sel], a.fit.phase_rad,
-                                        a.run.rotation_hz, a.run.eps_rad))
+        samples.append(ForcedRunSamples(t[sel], a.run.drive_angle_rad[sel],
+                                        a.tracking.speed_rad_per_s(t[sel], a.run.rotation_hz), a.dte_rad[sel],
+                                        a.fit.phase_rad, a.run.rotation_hz, a.run.eps_rad))
     if not samples:
         return None
-    drive = None
-    if compliance:
-        drive = next(iter(compliance.values()))
     return boundary_from_forced_contact(samples, harmonics, drive, rig.driven_inertia_kgm2, rig.damping_nms_per_rad,
                                         choices.contact_stiffness_nm_per_rad, choices.contact_damping_nms_per_rad,
                                         rig.encoder_resolution_rad)
@@ -1279,12 +1275,12 @@ def _analyse_runs(runs, rig, choices, n_steady_periods, progress, identify_conta
     # contact phases; which one predicts a held-out fold is decided on its training fold (below)
     boundaries = {"baseline": {a.run.id: identify.denoised_profile(boundary_raw[a.run.id], noise_power[a.run.id])
                                for a in analyses}}
-    kmax_boundary = max((int(boundary_raw[a.run.id].harmonics.max()) for a in analyses
-                         if boundary_raw[a.run.id].harmonics.size), default=0)
-    forced_contact_skipped = (_forced_contact_wanted(analyses, rig, use_compliant, kmax_boundary) if sig_t else
+    harmonics = max((boundary_raw[a.run.id].harmonics for a in analyses), key=len)
+    forced_contact_skipped = (_forced_contact_wanted(analyses, rig, use_compliant,
+                                                     int(harmonics.max()) if harmonics.size else 0) if sig_t else
                               "no tooth errors beyond the detection limit")
-    forced_contact = (None if forced_contact_skipped else
-                      _forced_contact_boundary(analyses, rig, choices, boundary_raw, compliance if use_compliant else None))
+    forced_contact = (None if forced_contact_skipped else  # tried with the compliant drive only
+                      _forced_contact_boundary(analyses, rig, choices, harmonics, next(iter(compliance.values()))))
     if forced_contact is not None:
         boundaries["forced_contact"] = {
             a.run.id: identify.denoised_profile(identify.rotated_profile(forced_contact.profile, a.fit.phase_rad),
