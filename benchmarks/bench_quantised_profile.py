@@ -18,6 +18,7 @@ so its error repeats every revolution too.  Neither averages out over revolution
 
     .venv/bin/python benchmarks/bench_quantised_profile.py [--harmonics 4,5,18,36,54] [--baseline-s 20] [--counts N]
         [--forced-runs 8]
+    .venv/bin/python benchmarks/bench_quantised_profile.py --runset OUT/runset   # seed_case.py --keep-runset --out OUT
 
 ``--forced-runs N`` adds the session-10 comparison: N forced runs of the same set-up analysed as a
 run-set would be (``discrepancy.analyse_run``), and the boundary measured in the baselines and in the
@@ -30,6 +31,7 @@ import argparse
 import dataclasses
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -50,7 +52,25 @@ def main(argv=None) -> int:
                    help="also simulate N forced runs (eps 0.40 / 0.42, phases spread; 10 s baseline, 20 s forcing) and "
                         "compare the analysis' two boundaries, the baselines' and the forced runs' contact phases', "
                         "with the true profile")
+    p.add_argument("--runset", metavar="DIR", default=None,
+                   help="instead: compare the two boundaries on this run-set of the project's simulated rig with tooth "
+                        "errors of --tooth-rms-rad and --tooth-seed (e.g. benchmarks/seed_case.py --keep-runset's "
+                        "OUT/runset)")
+    p.add_argument("--tooth-seed", type=int, default=7, help="the simulator's tooth-error seed (with --runset)")
     args = p.parse_args(argv)
+    if args.runset is not None:
+        from gear_rattle_analysis.inputs import InputError, runs_from_runset
+
+        try:
+            data = runs_from_runset(Path(args.runset))
+        except (InputError, OSError, ValueError) as exc:
+            p.error(f"--runset {args.runset}: {exc}")
+        try:
+            ks = [int(k) for k in args.harmonics.split(",")]
+        except ValueError:
+            p.error(f"--harmonics: expected comma-separated integers, got {args.harmonics!r}")
+        _compare_boundaries(data.runs, data.rig, args.tooth_rms_rad, args.tooth_seed, ks, True)
+        return 0
     if args.forced_runs < 0 or args.forced_runs == 1:
         p.error(f"--forced-runs: 0 (off) or at least 2 runs; got {args.forced_runs}")
     try:
@@ -100,37 +120,59 @@ def main(argv=None) -> int:
     print("(the true angles' deviation from 1 is the contact's and the drive's dynamic deflection, which the "
           "analysis' boundary correction removes; what quantisation adds, it cannot)")
     if args.forced_runs:
-        _compare_boundaries(cfg, args.forced_runs, args.tooth_rms_rad, ks)
+        _compare_boundaries(_simulated_runs(cfg, args.forced_runs), cfg.rig, args.tooth_rms_rad, 7, ks, False)
     return 0
 
 
-def _compare_boundaries(cfg, n_runs: int, tooth_rms_rad: float, ks) -> None:
-    """The analysis' boundary from the baselines and from the forced runs' contact phases, against the truth."""
+def _simulated_runs(cfg, n_runs: int) -> list:
+    """N forced runs of the seed case's set-up (eps 0.40 / 0.42, phases spread; 10 s baseline, 20 s forcing)."""
     from gear_rattle_analysis import discrepancy
-    from gear_rattle_analysis.predict import ModelChoices
 
-    rig = cfg.rig
     runs = []
-    t0 = time.perf_counter()
     for i in range(n_runs):
         eps, ph = (0.40, 0.42)[i % 2], 2.0 * math.pi * (i // 2) / max(n_runs // 2, 1)
         rec = simulate_run(cfg, SweepSchedule([eps], [ph], 1.0, 10.0, 2.0, 20.0)[0], seed=3 + i)
         runs.append(discrepancy.MeasuredRun(f"r{i}", eps, ph, 1.0, 10.0, 2.0, 20.0, rec.time_s, rec.drive_angle_rad,
                                             rec.driven_angle_rad))
+    return runs
+
+
+def _compare_boundaries(runs, rig, tooth_rms_rad: float, tooth_seed: int, ks, find_frame: bool) -> None:
+    """The analysis' boundary from the baselines and from the forced runs' contact phases, against the truth.
+
+    ``find_frame``: the runs' angles have arbitrary zeros (a run-set), so the truth is rotated into the
+    first run's frame by the shift that correlates it best with the *baselines'* boundary (which can
+    only favour that one)."""
+    from gear_rattle_analysis import discrepancy
+    from gear_rattle_analysis.predict import ModelChoices
+
+    t0 = time.perf_counter()
     analyses = [discrepancy.analyse_run(r, rig) for r in runs]
     bp = discrepancy._baseline_profiles(analyses, rig)
     choices = ModelChoices()
-    compliance = {a.run.id: bp.compliance.get(1.0) for a in analyses}
+    compliance = {a.run.id: bp.compliance.get(round(a.run.rotation_hz, 6)) for a in analyses}
     a0 = analyses[0]
     compliant = all(c is not None for c in compliance.values())
-    base = discrepancy._contact_boundary(bp.relative[a0.run.id], bp.drive[a0.run.id], 1.0, rig, choices, compliant)
+    base = discrepancy._contact_boundary(bp.relative[a0.run.id], bp.drive[a0.run.id], a0.run.rotation_hz, rig,
+                                         choices, compliant)
+    t1 = time.perf_counter()
     fc = discrepancy._forced_contact_boundary(analyses, rig, choices, base.harmonics,
                                               compliance[a0.run.id] if compliant else None)
-    print(f"\n{n_runs} forced runs ({time.perf_counter() - t0:.1f} s); boundaries in run r0's drive angle against the "
-          f"true profile (drive compliance {'identified' if compliant else 'not identified'}):")
-    tc, ts = tooth_error_profile(rig.teeth, tooth_rms_rad, 7, "pos")
+    t_fc = time.perf_counter() - t1
+    print(f"\n{len(runs)} forced runs (identified in {t1 - t0:.1f} s, forced-contact fit {t_fc:.1f} s); boundaries in "
+          f"run {a0.run.id}'s drive angle against the true profile (drive compliance "
+          f"{'identified' if compliant else 'not identified'}):")
+    tc, ts = tooth_error_profile(rig.teeth, tooth_rms_rad, tooth_seed, "pos")
     h = base.harmonics
     zt = np.array([complex(tc[k], -ts[k]) if k < tc.size else 0j for k in h])
+    if find_frame:
+        truth = identify.ToothErrorProfile(h, zt.real, -zt.imag, 0.0, 0.0, 0.0, 1, 0.0, 0.0, 0)
+        shifts = np.linspace(-math.pi, math.pi, 8001)
+        best = max(shifts, key=lambda x: identify.profile_correlation(identify.rotated_profile(truth, x), base))
+        fine = np.linspace(best - 1e-3, best + 1e-3, 201)
+        best = max(fine, key=lambda x: identify.profile_correlation(identify.rotated_profile(truth, x), base))
+        rt = identify.rotated_profile(truth, best)
+        zt = rt.cos - 1j * rt.sin
     rows = [("baselines", base)]
     if fc is not None:
         rows.append(("forced contact", identify.rotated_profile(fc.profile, a0.fit.phase_rad)))
@@ -139,7 +181,7 @@ def _compare_boundaries(cfg, n_runs: int, tooth_rms_rad: float, ks) -> None:
     else:
         print("forced contact: not determined (too few contact samples or part of the revolution never in contact)")
     print(f"{'boundary':>18} " + " ".join(f"{'k=' + str(k) + ' ratio':>11} {'dphase':>7}" for k in ks)
-          + f" {'RMS error':>10}")
+          + f" {'RMS error':>10} {'correlation':>11}")
     for label, prof in rows:
         z = prof.cos - 1j * prof.sin
         cells = []
@@ -150,7 +192,8 @@ def _compare_boundaries(cfg, n_runs: int, tooth_rms_rad: float, ks) -> None:
                 continue
             cells.append(f"{abs(z[i[0]]) / abs(zt[i[0]]):>11.3f} {np.angle(z[i[0]] / zt[i[0]]):>+7.3f}")
         rel = float(np.sqrt(np.sum(np.abs(z - zt) ** 2) / np.sum(np.abs(zt) ** 2)))
-        print(f"{label:>18} " + " ".join(cells) + f" {rel:>10.3f}")
+        corr = float(np.real(np.sum(z * np.conj(zt))) / math.sqrt(float(np.sum(np.abs(z) ** 2) * np.sum(np.abs(zt) ** 2))))
+        print(f"{label:>18} " + " ".join(cells) + f" {rel:>10.3f} {corr:>11.4f}")
 
 
 if __name__ == "__main__":

@@ -341,8 +341,9 @@ def boundary_from_forced_contact(
     halves of the runs (alternate runs; ``FORCED_CONTACT_NOISE_BAND`` harmonics per band).
 
     Checked on the seed case C run-set (64 runs, tooth errors of 1.2e-4 rad RMS; the truth in the
-    simulator, not read here): correlation 0.9989 with the true profile and 5.0 % RMS error, against
-    0.9850 and 19.4 % for the baselines' boundary; harmonic 18 within 0.14 rad in phase against 1.15.
+    simulator, not read here; ``benchmarks/bench_quantised_profile.py --runset``): correlation 0.9988
+    with the true profile and 5.1 % RMS error, against 0.9812 and 19.4 % for the baselines' boundary;
+    harmonic 18 within 0.15 rad in phase against 1.15.
     Tested in ``tests/analysis/test_compliant_drive.py`` on synthetic contact phases read through
     whole-count encoders and on 8 runs of the simulated rig.
 

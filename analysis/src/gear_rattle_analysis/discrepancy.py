@@ -795,7 +795,7 @@ def _forced_contact_wanted(analyses: list[RunAnalysis], rig: GearRig, use_compli
     is the drive's yield to the mesh read by an encoder that does not dither: both conditions are
     required.  Where the drive does not yield (the foreign simulator's ideal drive) the baselines'
     boundary was the closer one (correlation 0.9993 against 0.9970 with the true profile, RMS error
-    3.8 % against 7.8 %, foreign seed rig, tooth seed 0)."""
+    3.8 % against 7.8 %, foreign seed rig, tooth seed 0; a development experiment, not in benchmarks/)."""
     if not FORCED_CONTACT_BOUNDARY:
         return "switched off"
     if not use_compliant:
