@@ -415,8 +415,7 @@ def _forced_contact_run(rng, g_harmonics, g, eps, phase, drive, rig, model, dura
     theta2 = theta1 - x
     q1 = np.floor(theta1 / res) * res
     q2 = np.floor(theta2 / res) * res
-    speed = identify.drive_tracking(t, q1, 1.0, eps, phase).speed_rad_per_s(t, 1.0)  # as the analysis has it
-    return ForcedRunSamples(t, q1, speed, q1 - q2, 0.0, 1.0, eps)
+    return ForcedRunSamples(t, q1, q1 - q2, 0.0, 1.0, eps)
 
 
 def test_the_forced_contact_boundary_recovers_a_profile_through_quantised_encoders():

@@ -228,9 +228,8 @@ class ForcedRunSamples:
 
     Attributes
     ----------
-    time_s, drive_angle_rad, drive_speed_rad_per_s : ndarray
-        The forced run's samples (steady part; eps constant) and the drive's speed ``theta1'`` there
-        (the measured motion's fit, :meth:`gear_rattle_analysis.identify.DriveTracking.speed_rad_per_s`).
+    time_s, drive_angle_rad : ndarray
+        The forced run's samples (steady part; eps constant).
     relative_rad : ndarray
         Its relative displacement from the positive flank, eccentricity sinusoid removed
         (:func:`gear_rattle_analysis.dte.dynamic_transmission_error`: 0 on the flank, < 0 in the gap).
@@ -242,7 +241,6 @@ class ForcedRunSamples:
 
     time_s: np.ndarray
     drive_angle_rad: np.ndarray
-    drive_speed_rad_per_s: np.ndarray
     relative_rad: np.ndarray
     registration_rad: float
     rotation_hz: float
@@ -335,8 +333,8 @@ def boundary_from_forced_contact(
     ``FORCED_CONTACT_DECAY_TIMES`` decay times ``2 I / (c + c_c)`` of the contact mode after each
     re-mesh.  ``FORCED_CONTACT_PASSES - 1`` further passes take as contact what the previous fit
     explains (a 5 ms mean of the residual above -4 of its standard errors), whatever the threshold
-    said, with the same guards.  ``theta1'`` is the run's measured drive motion (its fit by a trend and
-    the rotation's harmonics, servo errors included).  The noise
+    said, with the same guards.  ``theta1'`` is the derivative of the drive angle's fit by the
+    rotation's first 3 harmonics and a trend (the measured motion, servo errors included).  The noise
     power per harmonic is the larger of the white-residual formula and the scatter between two
     halves of the runs (alternate runs; ``FORCED_CONTACT_NOISE_BAND`` harmonics per band).
 
@@ -388,7 +386,7 @@ def boundary_from_forced_contact(
         deflection = 0.0 if rigid else driven_inertia_kgm2 * abs(r.eps_rad) * (TWO_PI * r.rotation_hz) ** 2 / k
         thr = FORCED_CONTACT_MARGIN_COUNTS * resolution_rad + 2.0 * deflection
         w_rot = TWO_PI * r.rotation_hz
-        speeds.append(np.asarray(r.drive_speed_rad_per_s, dtype=float))
+        speeds.append(_drive_speed(t, r.drive_angle_rad, r.rotation_hz))
         tables.append(_transfer_table(speeds[-1], hs, transfer))
         psis.append(np.asarray(r.drive_angle_rad, dtype=float) + r.registration_rad)
         xs.append(x)
@@ -533,6 +531,23 @@ def _forced_contact_design(speed, psi, hs, tab, s0, ds, coef, cols, pred):
                 acc += coef[2 * j] * z.real + coef[2 * j + 1] * z.imag
         if predict:
             pred[n] = acc
+
+
+def _drive_speed(time_s: np.ndarray, drive_angle_rad: np.ndarray, rotation_hz: float, n_harmonics: int = 3) -> np.ndarray:
+    """``theta1'`` [rad/s] from a least-squares fit of the drive angle by a trend and the rotation's harmonics."""
+    t = np.asarray(time_s, dtype=float)
+    tc = t - t.mean() if t.size else t
+    w = TWO_PI * rotation_hz
+    cols = [np.ones_like(tc), tc]
+    for kk in range(1, n_harmonics + 1):
+        cols += [np.cos(kk * w * t), np.sin(kk * w * t)]
+    a = np.column_stack(cols)
+    coef = np.linalg.lstsq(a, np.asarray(drive_angle_rad, dtype=float), rcond=None)[0]
+    speed = np.full(t.size, coef[1])
+    for kk in range(1, n_harmonics + 1):
+        ck, sk = coef[2 * kk], coef[2 * kk + 1]
+        speed += kk * w * (-ck * np.sin(kk * w * t) + sk * np.cos(kk * w * t))
+    return speed
 
 
 # ----------------------------------------------------------------------------------------------

@@ -814,7 +814,7 @@ def _forced_contact_boundary(analyses: list[RunAnalysis], rig: GearRig, choices:
     in the registered angle, or None where they do not determine it (too few contact samples, part of
     the revolution never in contact).  All runs are pooled: the boundary is geometry, the same at
     every speed (the mesh's dynamics are in the fit's transfer).  ``drive``: the drive's compliance
-    (None: an ideal drive); the window is the drive tracking's (``analyse_run``), whose fit gives the speed."""
+    (None: an ideal drive)."""
     from .compliant_drive import ForcedRunSamples, boundary_from_forced_contact
 
     samples = []
@@ -823,9 +823,8 @@ def _forced_contact_boundary(analyses: list[RunAnalysis], rig: GearRig, choices:
         sel = (t >= a.run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / a.run.rotation_hz) & (t <= a.run.end_s)
         if int(sel.sum()) < 64 or not a.run.eps_rad > 0:
             continue
-        samples.append(ForcedRunSamples(t[sel], a.run.drive_angle_rad[sel],
-                                        a.tracking.speed_rad_per_s(t[sel], a.run.rotation_hz), a.dte_rad[sel],
-                                        a.fit.phase_rad, a.run.rotation_hz, a.run.eps_rad))
+        samples.append(ForcedRunSamples(t[sel], a.run.drive_angle_rad[sel], a.dte_rad[sel], a.fit.phase_rad,
+                                        a.run.rotation_hz, a.run.eps_rad))
     if not samples:
         return None
     return boundary_from_forced_contact(samples, harmonics, drive, rig.driven_inertia_kgm2, rig.damping_nms_per_rad,

@@ -454,16 +454,6 @@ class DriveTracking:
     def lag_rad(self) -> float:
         return float(-np.angle(self.ratio))
 
-    def speed_rad_per_s(self, time_s, rotation_hz: float) -> np.ndarray:
-        """The fitted drive speed ``theta1'`` [rad/s] at ``time_s``: ``2 pi Omega`` + the rate error + the
-        harmonics' derivative ``Re(i k w Y_k e^{i k w t})``, ``w = 2 pi Omega``."""
-        t = np.asarray(time_s, dtype=float)
-        w = TWO_PI * rotation_hz
-        speed = np.full(t.shape, w + self.rate_error_rad_per_s)
-        for k, y in enumerate(self.phasors, start=1):
-            speed += np.real(1j * k * w * y * np.exp(1j * k * w * t))
-        return speed
-
 
 def _fourier_phasors(t: np.ndarray, y: np.ndarray, rotation_hz: float, n_harmonics: int, trend: bool = False):
     """Least squares ``y ~ c0 [+ c1 (t - mean t)] + sum_k Re(Y_k e^{2 pi i k Omega t})``, k = 1..n.
