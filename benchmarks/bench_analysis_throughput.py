@@ -39,10 +39,10 @@ def _registry(tmp: Path):
 
 def write_bag(bag: Path, n_runs: int, run_s: float, tmp: Path) -> int:
     """Simulate the sweep and write it; returns the number of encoder samples."""
+    from gear_rattle_analysis.bag.writer import BagWriter
     from gear_rattle_analysis.motion import RunSchedule
     from gear_rattle_analysis.params import RigConfig
     from gear_rattle_analysis.rig_sim import simulate_run
-    from gear_rattle_nodes.bag.writer import BagWriter
 
     reg = _registry(tmp)
     reg.ensure(ENCODER)

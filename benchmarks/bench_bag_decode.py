@@ -26,15 +26,15 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 try:
-    import gear_rattle_nodes.bag  # noqa: F401
+    import gear_rattle_analysis.bag  # noqa: F401
 except ImportError:
     sys.path.insert(0, str(REPO / "gear_rattle_nodes"))
     for _m in [m for m in sys.modules if m.split(".")[0] == "gear_rattle_nodes"]:
         del sys.modules[_m]
 
-from gear_rattle_nodes.bag.reader import BagReader  # noqa: E402
-from gear_rattle_nodes.bag.recover import recover_bag  # noqa: E402
-from gear_rattle_nodes.bag.writer import BagWriter, TypeRegistry  # noqa: E402
+from gear_rattle_analysis.bag.reader import BagReader  # noqa: E402
+from gear_rattle_analysis.bag.recover import recover_bag  # noqa: E402
+from gear_rattle_analysis.bag.writer import BagWriter, TypeRegistry  # noqa: E402
 
 ENCODER = "gear_rattle_msgs/msg/EncoderSample"
 

@@ -78,7 +78,7 @@ def main(argv=None) -> int:
         stop.set()
         th.join(timeout=120)
         log.close()
-    from gear_rattle_nodes.bag.reader import BagReader
+    from gear_rattle_analysis.bag.reader import BagReader
     from gear_rattle_nodes.demo import analyse_bag
 
     res = analyse_bag(bag, 0.03)

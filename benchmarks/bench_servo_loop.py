@@ -296,7 +296,7 @@ def bench_servo(duration_s: float, rig_file: Path, prio: int, batch_size: int = 
     from std_msgs.msg import String
 
     from gear_rattle_analysis.motion import RunSchedule
-    from gear_rattle_nodes.forcing_generator import ForcingPlan
+    from gear_rattle_analysis.plan import ForcingPlan
 
     rclpy.init()
     node = rclpy.create_node("bench_plan")

@@ -217,8 +217,8 @@ def run(args) -> dict:
         from std_msgs.msg import String
 
         from gear_rattle_analysis.motion import RunSchedule
+        from gear_rattle_analysis.plan import ForcingPlan
         from gear_rattle_msgs.srv import ResetFault
-        from gear_rattle_nodes.forcing_generator import ForcingPlan
 
         rclpy.init()
         node = rclpy.create_node("bench_watchdog")

@@ -392,7 +392,7 @@ class GraphClient:
                 self._fault_pending = True
 
     def _on_plan(self, msg) -> None:
-        from gear_rattle_nodes.forcing_generator import ForcingPlan
+        from gear_rattle_analysis.plan import ForcingPlan
 
         try:
             plan = ForcingPlan.from_json(msg.data)
@@ -786,7 +786,7 @@ def main(argv: list[str] | None = None) -> int:
     activity = None
     t_read = time.monotonic()
     try:
-        from gear_rattle_nodes.bag.reader import BagReader
+        from gear_rattle_analysis.bag.reader import BagReader
 
         reader = BagReader(bag)
         enc = reader.encoder_samples()  # per sample, from /encoder/sample and/or the batched /encoder/samples

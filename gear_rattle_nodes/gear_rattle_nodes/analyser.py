@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from gear_rattle_analysis import dte
-
-from .forcing_generator import ForcingPlan
+from gear_rattle_analysis import topics as suite_topics
+from gear_rattle_analysis.plan import ForcingPlan
 
 __all__ = ["AnalyserNode", "RunWindow", "run_windows", "offline_measurements", "main"]
 
@@ -137,15 +137,15 @@ class AnalyserNode(_node_base()):  # type: ignore[misc]
             history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
-        self.fit_pub = self.create_publisher(EccentricityFit, "/analysis/eccentricity", reliable_deep)
-        self.meas_pub = self.create_publisher(DisconnectionMeasurement, "/analysis/measurement", reliable_deep)
+        self.fit_pub = self.create_publisher(EccentricityFit, suite_topics.ANALYSIS_ECCENTRICITY.name, reliable_deep)
+        self.meas_pub = self.create_publisher(DisconnectionMeasurement, suite_topics.ANALYSIS_MEASUREMENT.name, reliable_deep)
         plan_qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.VOLATILE,
         )
         # volatile: also matches the player's publisher (a bag may carry the plan without its offered
         # QoS); the generator re-publishes the active plan every second for late joiners
-        self.create_subscription(String, "/forcing/plan", self._on_plan, plan_qos)
+        self.create_subscription(String, suite_topics.FORCING_PLAN.name, self._on_plan, plan_qos)
         reliable, depth = bool(g("reliable_streams")), int(g("stream_depth"))
         self.create_subscription(EncoderSample, SAMPLE_TOPIC, self._on_sample, stream_qos(reliable, depth))
         self.create_subscription(

@@ -31,7 +31,7 @@ COMMANDS: dict[str, str] = {
     "sweep": "gear_rattle_nodes.sweep:main",
     "record": "gear_rattle_nodes.recorder:main",
     "play": "gear_rattle_nodes.player:main",
-    "bag": "gear_rattle_nodes.bag:main",
+    "bag": "gear_rattle_analysis.bag:main",
     "sim-rig": "gear_rattle_nodes.hardware.sim_controller:main",
     "foundation-demo": "gear_rattle_nodes.cli:foundation_demo",
 }

@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gear_rattle_analysis import topics as suite_topics
+
 __all__ = ["analyse_bag", "client_sees_observers", "draw_map", "main"]
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "sim_rig.yaml"
@@ -41,14 +43,14 @@ def analyse_bag(bag: Path | str, backlash_rad: float, baseline_skip_s: float = 1
     (run id -> Prediction fields) and ``rows`` (one summary dict per run).
     """
     from gear_rattle_analysis import dte
+    from gear_rattle_analysis.bag.reader import BagReader
+    from gear_rattle_analysis.plan import ForcingPlan
 
     from .analyser import offline_measurements
-    from .bag.reader import BagReader
-    from .forcing_generator import ForcingPlan
 
     reader = BagReader(bag)
     topics = {t.name if hasattr(t, "name") else t for t in _topic_names(reader)}
-    plans = reader.topic_arrays("/forcing/plan")["data"]
+    plans = reader.topic_arrays(suite_topics.FORCING_PLAN.name)["data"]
     if len(plans) == 0:
         raise RuntimeError(f"{bag}: no /forcing/plan message: cannot tell the runs apart")
     plan = ForcingPlan.from_json(plans[-1])  # the last one (a cancel shortens the plan)
@@ -58,13 +60,13 @@ def analyse_bag(bag: Path | str, backlash_rad: float, baseline_skip_s: float = 1
     offline = offline_measurements(plan, stamp[order], enc["drive_angle_rad"][order], enc["driven_angle_rad"][order],
                                    backlash_rad, baseline_skip_s)
     live: dict[str, list] = {}
-    if "/analysis/measurement" in topics:
-        m = reader.topic_arrays("/analysis/measurement")
+    if suite_topics.ANALYSIS_MEASUREMENT.name in topics:
+        m = reader.topic_arrays(suite_topics.ANALYSIS_MEASUREMENT.name)
         for rid, k, amp, ph in zip(m["run_id"], m["period_index"], m["amplitude_rad"], m["phase_rel_rad"]):
             live.setdefault(str(rid), []).append((int(k), float(amp), float(ph)))
     predicted: dict[str, dict] = {}
-    if "/analysis/prediction" in topics:
-        p = reader.topic_arrays("/analysis/prediction")
+    if suite_topics.ANALYSIS_PREDICTION.name in topics:
+        p = reader.topic_arrays(suite_topics.ANALYSIS_PREDICTION.name)
         for i, rid in enumerate(p["run_id"]):
             predicted[str(rid)] = {k: p[k][i] for k in ("predicted_amplitude_rad", "interface_forcing_h",
                                                          "interface_forcing_h_crit", "phase_rel_rad")}
@@ -91,7 +93,7 @@ def analyse_bag(bag: Path | str, backlash_rad: float, baseline_skip_s: float = 1
 def client_sees_observers(node, n: int = 2) -> bool:
     """The encoder stream the servo process publishes (per sample or batched) has ``n`` subscribers
     (recorder and analyser); the analyser also subscribes to the other form, which is not enough."""
-    for topic in ("/encoder/samples", "/encoder/sample"):
+    for topic in (suite_topics.ENCODER_SAMPLES.name, suite_topics.ENCODER_SAMPLE.name):
         if node.count_publishers(topic) > 0:
             return node.count_subscribers(topic) >= n
     return False
@@ -104,7 +106,7 @@ def _topic_names(reader) -> list[str]:
             continue
         v = v() if callable(v) else v
         return list(v.keys()) if isinstance(v, dict) else list(v)
-    return ["/analysis/measurement", "/analysis/prediction"]
+    return [suite_topics.ANALYSIS_MEASUREMENT.name, suite_topics.ANALYSIS_PREDICTION.name]
 
 
 def draw_map(rows: list[dict], out_dir: Path, backlash_rad: float, title: str) -> Path:

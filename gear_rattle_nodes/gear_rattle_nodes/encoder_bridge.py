@@ -31,13 +31,15 @@ from collections import deque
 
 from rclpy.node import Node
 
+from gear_rattle_analysis import topics as suite_topics
+
 from .hardware.interface import EncoderReading, make_driver
 from .protocol import StatusBits, StatusDatagram, StatusEvent
 
 __all__ = ["EncoderBridge", "main", "stream_qos", "batch_stream_depth", "SAMPLE_TOPIC", "SAMPLE_BATCH_TOPIC"]
 
-SAMPLE_TOPIC = "/encoder/sample"  # EncoderSample, one per control period (batch_size 0 or 1)
-SAMPLE_BATCH_TOPIC = "/encoder/samples"  # EncoderSampleBatch, batch_size samples per message
+SAMPLE_TOPIC = suite_topics.ENCODER_SAMPLE.name  # EncoderSample, one per control period (batch_size 0 or 1)
+SAMPLE_BATCH_TOPIC = suite_topics.ENCODER_SAMPLES.name  # EncoderSampleBatch, batch_size samples per message
 
 
 def batch_stream_depth(stream_depth: int, batch_size: int) -> int:
@@ -118,7 +120,7 @@ class EncoderBridge(Node):
             qos = stream_qos(bool(g("reliable_streams")), int(g("stream_depth")))
             self.sample_pub = self.create_publisher(EncoderSample, SAMPLE_TOPIC, qos)
         self._new_batch()
-        self.status_pub = self.create_publisher(RigStatus, "/encoder/status", 10)
+        self.status_pub = self.create_publisher(RigStatus, suite_topics.ENCODER_STATUS.name, 10)
         self._sync: deque[int] = deque(maxlen=max(int(g("sync_window")), 1))
         self._sync_min: int | None = None
         self.controller_events: list[str] = []

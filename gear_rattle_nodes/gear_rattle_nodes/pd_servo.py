@@ -33,11 +33,13 @@ from array import array
 
 from rclpy.node import Node
 
+from gear_rattle_analysis import topics as suite_topics
+from gear_rattle_analysis.motion import DONE, FORCING, IDLE, RAMP
 from gear_rattle_analysis.params import DriveParameters, load_rig
+from gear_rattle_analysis.plan import ForcingPlan, SetpointCache
 from gear_rattle_analysis.servo import PDServo, ServoState
 
 from .encoder_bridge import batch_stream_depth, stream_qos
-from .forcing_generator import DONE, FORCING, IDLE, RAMP, ForcingPlan, SetpointCache
 from .hardware.interface import EncoderReading
 from .protocol import StatusBits
 
@@ -46,8 +48,8 @@ _CONTROLLER_LATCHES = StatusBits.CONTROLLER_FAULT | StatusBits.WATCHDOG_TRIPPED
 
 __all__ = ["PdServoNode", "TickResult", "main", "COMMAND_TOPIC", "COMMAND_BATCH_TOPIC"]
 
-COMMAND_TOPIC = "/servo/command"  # ServoCommand, one per control period (batch_size 0 or 1)
-COMMAND_BATCH_TOPIC = "/servo/commands"  # ServoCommandBatch, batch_size commands per message
+COMMAND_TOPIC = suite_topics.SERVO_COMMAND.name  # ServoCommand, one per control period (batch_size 0 or 1)
+COMMAND_BATCH_TOPIC = suite_topics.SERVO_COMMANDS.name  # ServoCommandBatch, batch_size commands per message
 
 
 class TickResult:
@@ -151,13 +153,13 @@ class PdServoNode(Node):
         self.stream_messages = 0  # messages published on /servo/command(s) and /servo/setpoint
         self.batch_flush_due = False  # a state change: the loop sends both batches at once
         self._new_batch()
-        self.setpoint_pub = self.create_publisher(ForcingSetpoint, "/servo/setpoint", qos)
-        self.status_pub = self.create_publisher(RigStatus, "/servo/status", 10)
+        self.setpoint_pub = self.create_publisher(ForcingSetpoint, suite_topics.SERVO_SETPOINT.name, qos)
+        self.status_pub = self.create_publisher(RigStatus, suite_topics.SERVO_STATUS.name, 10)
         latched = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
-        self.create_subscription(String, "/forcing/plan", self._on_plan, latched)
+        self.create_subscription(String, suite_topics.FORCING_PLAN.name, self._on_plan, latched)
         self.create_service(ResetFault, "~/reset_fault", self._on_reset)
         self.flow_topic = str(g("flow_control_status_topic"))
         self.flow_max_lag = int(g("flow_control_max_lag"))

@@ -34,9 +34,10 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
-from .bag import BagError, BagTypeError
-from .bag.reader import BagReader
-from .bag.writer import TypeRegistry
+from gear_rattle_analysis import topics as suite_topics
+from gear_rattle_analysis.bag import BagError, BagTypeError
+from gear_rattle_analysis.bag.reader import BagReader
+from gear_rattle_analysis.bag.writer import TypeRegistry
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -181,7 +182,7 @@ class Player:
             from rosgraph_msgs.msg import Clock
 
             self._Clock = Clock
-            self.clock_pub = self.node.create_publisher(Clock, "/clock", 10)
+            self.clock_pub = self.node.create_publisher(Clock, suite_topics.CLOCK.name, 10)
         self.stop = threading.Event()
         self.published = 0
         self.clock_published = 0

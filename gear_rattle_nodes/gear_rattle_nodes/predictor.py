@@ -16,8 +16,10 @@ import queue
 import sys
 import threading
 
+from gear_rattle_analysis import topics as suite_topics
+from gear_rattle_analysis.plan import ForcingPlan
+
 from .analyser import fit_time_phase, spin_node
-from .forcing_generator import ForcingPlan
 
 __all__ = ["PredictorNode", "main"]
 
@@ -57,11 +59,11 @@ class PredictorNode(_node_base()):  # type: ignore[misc]
             history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.VOLATILE,
         )
-        self.pub = self.create_publisher(Prediction, "/analysis/prediction", reliable)
+        self.pub = self.create_publisher(Prediction, suite_topics.ANALYSIS_PREDICTION.name, reliable)
         # volatile: also matches the player's publisher (a bag may carry the plan without its offered
         # QoS); the generator re-publishes the active plan every second for late joiners
-        self.create_subscription(String, "/forcing/plan", self._on_plan, plan_qos)
-        self.create_subscription(EccentricityFit, "/analysis/eccentricity", self._on_fit, reliable)
+        self.create_subscription(String, suite_topics.FORCING_PLAN.name, self._on_plan, plan_qos)
+        self.create_subscription(EccentricityFit, suite_topics.ANALYSIS_ECCENTRICITY.name, self._on_fit, reliable)
         self._plan_text = ""
         self.runs: dict[str, tuple[float, float, float]] = {}  # run id -> (eps, phase, rotation_hz)
         self.fits: dict[str, tuple[float, float]] = {}  # run id -> (amplitude, time phase)

@@ -5,7 +5,7 @@
 - Subscribes with ``raw=True``: the executor hands over the CDR bytes, nothing is
   deserialised. The callback only appends ``(channel, times, sequence, bytes)`` to a bounded
   queue (``--max-queue``); a dedicated writer thread drains it into a
-  :class:`~gear_rattle_nodes.bag.writer.BagWriter`. Each callback also takes what else the
+  :class:`~gear_rattle_analysis.bag.writer.BagWriter`. Each callback also takes what else the
   reader already holds (batched take), so rclpy's per-dispatch cost is paid per batch: this
   took 4 topics x 1 kHz from 45 % loss to none (docs/bags.md).
 - Topics: by default every topic whose type is from ``gear_rattle_msgs`` (the suite topics);
@@ -49,17 +49,18 @@ from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .bag import BagError, BagWriteError
-from .bag.writer import BagWriter, TypeRegistry
+from gear_rattle_analysis import topics as suite_topics
+from gear_rattle_analysis.bag import BagError, BagWriteError
+from gear_rattle_analysis.bag.writer import BagWriter, TypeRegistry
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
 __all__ = ["Recorder", "RecorderOptions", "import_message_class", "main", "qos_profile_to_dict"]
 
-EXCLUDED_BY_DEFAULT = ("/rosout", "/parameter_events", "/recorder/status")
+EXCLUDED_BY_DEFAULT = ("/rosout", "/parameter_events", suite_topics.RECORDER_STATUS.name)
 SUITE_PACKAGE = "gear_rattle_msgs"
-STATUS_TOPIC = "/recorder/status"
+STATUS_TOPIC = suite_topics.RECORDER_STATUS.name
 
 
 class RecorderError(Exception):

@@ -24,13 +24,12 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from gear_rattle_analysis import topics as suite_topics
+
 __all__ = ["SweepClient", "RECORDED_TOPICS", "start_recorder", "stop_recorder", "main"]
 
-RECORDED_TOPICS = (
-    "/encoder/sample", "/servo/command", "/encoder/samples", "/servo/commands", "/servo/setpoint", "/forcing/plan", "/forcing/setpoint",
-    "/analysis/eccentricity", "/analysis/measurement", "/analysis/prediction", "/encoder/status", "/servo/status",
-)
-ACTION = "/forcing_generator/run_sweep"
+RECORDED_TOPICS = tuple(t.name for t in suite_topics.SUITE_TOPICS)
+ACTION = suite_topics.RUN_SWEEP_ACTION
 
 
 def start_recorder(bag: Path, use_sim_time: bool = True, env: dict | None = None) -> subprocess.Popen:
@@ -75,9 +74,9 @@ class SweepClient:
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.measurements: dict[str, list] = defaultdict(list)
         self.predictions: dict[str, object] = {}
-        self.node.create_subscription(DisconnectionMeasurement, "/analysis/measurement",
+        self.node.create_subscription(DisconnectionMeasurement, suite_topics.ANALYSIS_MEASUREMENT.name,
                                       lambda m: self.measurements[m.run_id].append(m), qos)
-        self.node.create_subscription(Prediction, "/analysis/prediction",
+        self.node.create_subscription(Prediction, suite_topics.ANALYSIS_PREDICTION.name,
                                       lambda m: self.predictions.__setitem__(m.run_id, m), qos)
         self.feedback = None
 

@@ -182,7 +182,7 @@ def publish_one_run_plan(pub, node, plan_id: str, run_id: str, forcing_s: float,
     from std_msgs.msg import String
 
     from gear_rattle_analysis.motion import RunSchedule
-    from gear_rattle_nodes.forcing_generator import ForcingPlan
+    from gear_rattle_analysis.plan import ForcingPlan
 
     end = time.monotonic() + wait_subscriber_s
     while pub.get_subscription_count() < 1 and time.monotonic() < end:

@@ -90,7 +90,7 @@ def test_sweep_completes_and_the_graph_stops_cleanly(sweep):
 
 
 def test_recorder_lost_no_encoder_sample(sweep):
-    from gear_rattle_nodes.bag.reader import BagReader
+    from gear_rattle_analysis.bag.reader import BagReader
 
     reader = BagReader(sweep["bag"])
     # lockstep config: batched streams only
@@ -113,7 +113,7 @@ def test_recorder_lost_no_encoder_sample(sweep):
 def test_the_plan_starts_in_the_rigs_future_and_the_servo_engages_at_its_start(sweep):
     """A plan made before the generator had /clock started at t = 0.2 s, seconds in the rig's past (a CI
     failure: the servo engaged half-way through run 0, whose fit and measurements were then wrong)."""
-    from gear_rattle_nodes.bag.reader import BagReader
+    from gear_rattle_analysis.bag.reader import BagReader
 
     plan = sweep["analysis"]["plan"]
     reader = BagReader(sweep["bag"])
@@ -127,7 +127,7 @@ def test_the_plan_starts_in_the_rigs_future_and_the_servo_engages_at_its_start(s
 
 
 def test_drive_tracks_the_forcing(sweep):
-    from gear_rattle_nodes.bag.reader import BagReader
+    from gear_rattle_analysis.bag.reader import BagReader
 
     plan = sweep["analysis"]["plan"]
     cmd = BagReader(sweep["bag"]).servo_commands()
@@ -191,9 +191,9 @@ def _per_sample_copy(bag, out):
     import yaml
     from rclpy.serialization import serialize_message
 
+    from gear_rattle_analysis.bag.reader import BagReader
+    from gear_rattle_analysis.bag.writer import BagWriter
     from gear_rattle_msgs.msg import EncoderSample, ServoCommand
-    from gear_rattle_nodes.bag.reader import BagReader
-    from gear_rattle_nodes.bag.writer import BagWriter
 
     reader = BagReader(bag)
     renamed = {"/encoder/samples": ("/encoder/sample", "gear_rattle_msgs/msg/EncoderSample"),
@@ -253,8 +253,8 @@ def per_sample_bag(sweep):
 
 
 def test_a_per_sample_bag_gives_the_same_offline_results(sweep, per_sample_bag):
+    from gear_rattle_analysis.bag.reader import BagReader
     from gear_rattle_analysis.inputs import runs_from_bag
-    from gear_rattle_nodes.bag.reader import BagReader
     from gear_rattle_nodes.demo import analyse_bag
 
     old = BagReader(per_sample_bag)

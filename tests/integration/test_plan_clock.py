@@ -122,7 +122,7 @@ def test_the_servo_refuses_a_plan_first_seen_half_run(it_domains, late_s, engage
     from rclpy.parameter import Parameter
     from std_msgs.msg import String
 
-    from gear_rattle_nodes.forcing_generator import ForcingPlan, build_sweep
+    from gear_rattle_analysis.plan import ForcingPlan, build_sweep
     from gear_rattle_nodes.pd_servo import PdServoNode
 
     plan_start_s = 10.0

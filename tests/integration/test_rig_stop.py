@@ -47,8 +47,8 @@ def test_stopping_the_rig_zeroes_torque_and_faults(how, tmp_path, it_domains):
     from std_msgs.msg import String
 
     from gear_rattle_analysis.motion import RunSchedule
+    from gear_rattle_analysis.plan import ForcingPlan
     from gear_rattle_msgs.msg import RigStatus, ServoCommand
-    from gear_rattle_nodes.forcing_generator import ForcingPlan
 
     domain = it_domains()
     cport, bport = support.free_udp_port(), support.free_udp_port()

@@ -19,9 +19,9 @@ _spec = importlib.util.spec_from_file_location("_bag_writer_tests", Path(__file_
 bw = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bw)
 
-from gear_rattle_nodes.bag import BagCorruptError, BagExistsError  # noqa: E402
-from gear_rattle_nodes.bag import recover as recover_mod  # noqa: E402
-from gear_rattle_nodes.bag.reader import BagReader  # noqa: E402
+from gear_rattle_analysis.bag import BagCorruptError, BagExistsError  # noqa: E402
+from gear_rattle_analysis.bag import recover as recover_mod  # noqa: E402
+from gear_rattle_analysis.bag.reader import BagReader  # noqa: E402
 
 
 def _chunk_ends_and_counts(closed_mcap: Path) -> list[tuple[int, int]]:
@@ -118,7 +118,7 @@ def test_recover_cli_errors_and_no_partial_output(tmp_path, torn_source, capsys,
     assert "not an MCAP file (bad magic)" in capsys.readouterr().err
     assert not (tmp_path / "junk_recovered").exists()
     # a failure while writing leaves neither the output nor the temporary directory
-    from gear_rattle_nodes.bag import writer as writer_mod
+    from gear_rattle_analysis.bag import writer as writer_mod
 
     def boom(self):
         raise OSError(28, "No space left on device")

@@ -12,13 +12,13 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 try:
-    import gear_rattle_nodes.bag  # noqa: F401
+    import gear_rattle_analysis.bag  # noqa: F401
 except ImportError:  # not installed into the venv yet: use the source tree
     sys.path.insert(0, str(REPO / "gear_rattle_nodes"))
     for _name in [m for m in sys.modules if m == "gear_rattle_nodes" or m.startswith("gear_rattle_nodes.")]:
         del sys.modules[_name]
 
-from gear_rattle_nodes.bag.writer import BagWriter, TypeRegistry  # noqa: E402
+from gear_rattle_analysis.bag.writer import BagWriter, TypeRegistry  # noqa: E402
 
 ENCODER = "gear_rattle_msgs/msg/EncoderSample"
 
@@ -110,7 +110,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import yaml  # noqa: E402
 
-from gear_rattle_nodes.bag import (  # noqa: E402
+from gear_rattle_analysis.bag import (  # noqa: E402
     BagCorruptError,
     BagExistsError,
     BagNotFoundError,
@@ -118,9 +118,9 @@ from gear_rattle_nodes.bag import (  # noqa: E402
     BagTypeError,
     BagWriteError,
 )
-from gear_rattle_nodes.bag import info as bag_info_mod  # noqa: E402
-from gear_rattle_nodes.bag import writer as writer_mod  # noqa: E402
-from gear_rattle_nodes.bag.reader import BagReader  # noqa: E402
+from gear_rattle_analysis.bag import info as bag_info_mod  # noqa: E402
+from gear_rattle_analysis.bag import writer as writer_mod  # noqa: E402
+from gear_rattle_analysis.bag.reader import BagReader  # noqa: E402
 
 
 @pytest.fixture
@@ -212,7 +212,7 @@ def test_chunks_bounded_in_time_and_on_disk_before_close(tmp_path, reg):
     assert w.poll() is True  # no new message: the writer thread's poll closes the stale chunk
     size = (tmp_path / "open" / "open_0.mcap").stat().st_size
     assert size > 0 and not (tmp_path / "open" / "metadata.yaml").exists()
-    from gear_rattle_nodes.bag.recover import ScanResult, scan_mcap
+    from gear_rattle_analysis.bag.recover import ScanResult, scan_mcap
 
     res = ScanResult()
     seqs = [s for cid, s, *_ in scan_mcap(tmp_path / "open" / "open_0.mcap", res) if cid == 1]
@@ -241,7 +241,7 @@ def test_a_topic_read_keeps_only_that_topics_records(bag, monkeypatch):
     holds only its own message records (22-byte record header plus payload each), not the whole
     decompressed chunks; a topic that is most of them (/encoder) keeps the chunks as they are, and is
     compacted too when the share threshold says so, with the same decoded fields."""
-    from gear_rattle_nodes.bag import reader as reader_module
+    from gear_rattle_analysis.bag import reader as reader_module
 
     r = BagReader(bag)
     note_buf, note_starts, note_ends, _, _ = r._topic_buffer("/note")
@@ -293,7 +293,7 @@ def test_topic_arrays_decoded_in_blocks_equal_the_one_piece_decode(tmp_path, bag
     a fixed array, and a sequence ragged in some blocks and of one length in others."""
     from rosbags.typesys import get_types_from_msg
 
-    from gear_rattle_nodes.bag import reader as reader_module
+    from gear_rattle_analysis.bag import reader as reader_module
 
     reg = registry(tmp_path)
     reg.typestore.register(get_types_from_msg("float64[2] xy\nint16[] seq\nstring name", "test_msgs/msg/Blocky"))
@@ -342,7 +342,7 @@ def test_topic_arrays_streams_chunk_by_chunk_within_the_decoded_size(tmp_path, r
     when the summary's count is short (columns grown) and with chunks overlapping in time."""
     import tracemalloc
 
-    from gear_rattle_nodes.bag import reader as reader_module
+    from gear_rattle_analysis.bag import reader as reader_module
 
     monkeypatch.setattr(reader_module, "DECODE_BLOCK_MESSAGES", 2048)
     n = 60_000
@@ -515,7 +515,7 @@ def test_info_cli(bag, capsys, tmp_path):
     assert bag_info_mod.main([str(bag), "--check", "--json"]) == 0
     info = yaml.safe_load(capsys.readouterr().out)
     assert info["message_count"] == 550 and info["duration_s"] == pytest.approx(4.99)
-    from gear_rattle_nodes.bag import main as bag_main
+    from gear_rattle_analysis.bag import main as bag_main
 
     assert bag_main(["info", str(bag)]) == 0 and "Messages:          550" in capsys.readouterr().out
     assert bag_main(["bogus"]) == 2 and "usage: rattle bag" in capsys.readouterr().err

@@ -18,8 +18,8 @@ _spec = importlib.util.spec_from_file_location("_bag_writer_tests", Path(__file_
 bw = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bw)
 
-from gear_rattle_nodes.bag.reader import BagReader  # noqa: E402
-from gear_rattle_nodes.bag.writer import BagWriter, TypeRegistry  # noqa: E402
+from gear_rattle_analysis.bag.reader import BagReader  # noqa: E402
+from gear_rattle_analysis.bag.writer import BagWriter, TypeRegistry  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.integration]
 

@@ -19,7 +19,7 @@ _spec = importlib.util.spec_from_file_location("_bag_writer_tests", Path(__file_
 bw = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bw)
 
-from gear_rattle_nodes.bag.reader import BagReader  # noqa: E402
+from gear_rattle_analysis.bag.reader import BagReader  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.integration]
 
@@ -172,9 +172,9 @@ def test_disk_full_mid_run_reports_fault_and_keeps_running(tmp_path, monkeypatch
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
+    from gear_rattle_analysis.bag import writer as writer_mod
     from gear_rattle_msgs.msg import RigStatus
     from gear_rattle_nodes import recorder as rec_mod
-    from gear_rattle_nodes.bag import writer as writer_mod
 
     real_open = open
     monkeypatch.setattr(
@@ -256,7 +256,7 @@ def test_loss_accounting_queue_overflow_and_sequence_gaps(tmp_path, ros_context)
     lost = rec.lost()["/fake"]
     assert lost == {"received": 11, "written": 6, "dropped_queue": 5, "dropped_fault": 0, "gaps": 4}
     assert "6 written, 5 dropped (queue full), 0 lost (fault), 4 missing (sequence gaps)" in rec.summary_lines()[1]
-    from gear_rattle_nodes.bag.reader import BagReader as _R
+    from gear_rattle_analysis.bag.reader import BagReader as _R
 
     arr = _R(tmp_path / "acc").topic_arrays("/fake")
     assert arr["data"].tolist() == [1, 2, 5, 6, 7, 10] and arr["publish_time_ns"].tolist() == list(range(900, 906))
@@ -313,7 +313,7 @@ def _batches(n: int, sizes: list[int]):
 def _write_bag(path: Path, topics: dict[str, tuple[str, list]]) -> Path:
     from rclpy.serialization import serialize_message
 
-    from gear_rattle_nodes.bag.writer import BagWriter
+    from gear_rattle_analysis.bag.writer import BagWriter
 
     with BagWriter(path) as w:
         cids = {t: w.add_topic(t, typ) for t, (typ, _) in topics.items()}
@@ -336,7 +336,7 @@ def test_batched_and_per_sample_bags_read_the_same_per_sample(tmp_path, sizes):
     vectorised decoder reads as 2-D arrays, or ragged ones) gives exactly the arrays of the same
     samples recorded one message per sample; a bag with both forms gives both."""
     pytest.importorskip("rclpy")
-    from gear_rattle_nodes.bag.streams import encoder_samples, servo_commands
+    from gear_rattle_analysis.bag.streams import encoder_samples, servo_commands
 
     n = sum(sizes)
     se, sc, be, bc = _batches(n, sizes)
@@ -363,7 +363,7 @@ def test_batched_and_per_sample_bags_read_the_same_per_sample(tmp_path, sizes):
         "/encoder/sample": ("gear_rattle_msgs/msg/EncoderSample", se[:10]),
         "/encoder/samples": ("gear_rattle_msgs/msg/EncoderSampleBatch", be)}))
     assert sorted(both.encoder_samples()["sequence"].tolist()) == sorted(list(range(7, 17)) + list(range(7, 7 + n)))
-    from gear_rattle_nodes.bag import BagTopicError
+    from gear_rattle_analysis.bag import BagTopicError
 
     with pytest.raises(BagTopicError, match="/encoder/sample.*nor /encoder/samples"):
         encoder_samples(BagReader(_write_bag(tmp_path / "none", {

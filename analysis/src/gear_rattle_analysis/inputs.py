@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import topics as suite_topics
 from .discrepancy import MeasuredRun
 from .params import GearRig
 
@@ -21,11 +22,11 @@ __all__ = ["InputError", "Measurements", "load_measurements", "runs_from_runset"
 
 TWO_PI = 2.0 * math.pi
 
-# topics written by the node suite (gear_rattle_nodes): encoder samples (one per message, or batched
+# topics written by the node suite: encoder samples (one per message, or batched
 # on /encoder/samples: BagReader.encoder_samples reads both) and the 1 kHz setpoints
-ENCODER_TOPIC = "/encoder/sample"
-SETPOINT_TOPICS = ("/servo/setpoint", "/forcing/setpoint")
-PLAN_TOPIC = "/forcing/plan"
+ENCODER_TOPIC = suite_topics.ENCODER_SAMPLE.name
+SETPOINT_TOPICS = (suite_topics.SERVO_SETPOINT.name, suite_topics.FORCING_SETPOINT.name)
+PLAN_TOPIC = suite_topics.FORCING_PLAN.name
 # the fields read (the rest are stepped over by the decoder: memory and time on long bags)
 ENCODER_FIELDS = ("drive_angle_rad", "driven_angle_rad")
 SETPOINT_FIELDS = ("header.stamp.sec", "header.stamp.nanosec", "segment", "run_id", "eps_rad", "phase_rad",
@@ -111,39 +112,39 @@ def _segments_from_setpoints(stamps_s: np.ndarray, segment: np.ndarray, run_ids:
 
 
 def _runs_from_plans(texts, source: str) -> list[dict]:
-    """Run windows from the forcing generator's plans (``gear-rattle-plan/1`` JSON, docs/nodes.md).
+    """Run windows from the forcing generator's plans (:class:`~gear_rattle_analysis.plan.ForcingPlan`).
 
     A plan's t = 0 is ``start_time_ns`` (ROS time); a spin-up of ``spinup_s`` comes first, then each
     run (its own Eq. 1 clock starts at its baseline) followed by a ramp-down of ``rampdown_s``.
-    The last version of each plan id counts (a cancelled sweep drops its later runs).
+    The last version of each plan id counts (a cancelled sweep drops its later runs).  Messages on
+    the topic that are not plans of this format are skipped.
     """
     import json
 
-    plans: dict[str, dict] = {}
+    from .motion import MotionError
+    from .plan import PLAN_FORMAT, ForcingPlan
+
+    plans: dict[str, ForcingPlan] = {}
     for text in texts:
+        text = str(text)
         try:
-            d = json.loads(str(text))
+            d = json.loads(text)
         except json.JSONDecodeError:
-            raise InputError(source, PLAN_TOPIC, str(text)[:40], "not a JSON plan") from None
-        if d.get("format") != "gear-rattle-plan/1":
+            raise InputError(source, PLAN_TOPIC, text[:40], "not a JSON plan") from None
+        if not isinstance(d, dict) or d.get("format") != PLAN_FORMAT:
             continue
-        plans[str(d.get("plan_id"))] = d
-    out = []
-    for d in plans.values():
         try:
-            t = float(d["spinup_s"])
-            t0_ns = int(d["start_time_ns"])
-            last = d.get("cancel_after_run")
-            for k, r in enumerate(d["runs"]):
-                end = float(r["baseline_s"]) + float(r["ramp_s"]) + float(r["forcing_s"])
-                if last is None or k <= int(last):
-                    out.append({"id": str(r["run_id"]), "start_s": t0_ns * 1e-9 + t, "eps_rad": float(r["eps_rad"]),
-                                "phase_rad": float(r["phase_rad"]), "rotation_hz": float(r["rotation_hz"]),
-                                "baseline_s": float(r["baseline_s"]), "ramp_s": float(r["ramp_s"]),
-                                "forcing_s": float(r["forcing_s"])})
-                t += end + float(d["rampdown_s"])
-        except (KeyError, TypeError, ValueError) as exc:
+            plans[str(d.get("plan_id"))] = ForcingPlan.from_json(text)
+        except (KeyError, TypeError, ValueError, MotionError) as exc:
             raise InputError(source, PLAN_TOPIC, d.get("plan_id"), f"malformed plan ({exc})") from None
+    out = []
+    for plan in plans.values():
+        t0_s = plan.start_time_ns * 1e-9
+        for k in range(plan.active_runs):
+            r = plan.runs[k]
+            out.append({"id": str(r.run_id), "start_s": t0_s + plan.run_start_s(k), "eps_rad": float(r.eps_rad),
+                        "phase_rad": float(r.phase_rad), "rotation_hz": float(r.rotation_hz),
+                        "baseline_s": float(r.baseline_s), "ramp_s": float(r.ramp_s), "forcing_s": float(r.forcing_s)})
     return out
 
 
@@ -154,11 +155,9 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
     commanded phase is the setpoint's ``phase_rad``.  ``rig`` (the rig file the suite ran with)
     defaults to the seed rig.  Times are the messages' header stamps (sim time in lockstep).
     """
-    try:
-        from gear_rattle_nodes.bag import BagError
-        from gear_rattle_nodes.bag.reader import BagReader
-    except ImportError as exc:  # analysis imports without ROS; reading bags needs the node package's reader
-        raise InputError(str(path), "<bag>", path.name, f"reading bags needs gear_rattle_nodes ({exc})") from None
+    from .bag import BagError
+    from .bag.reader import BagReader
+
     rig = rig if rig is not None else GearRig()
     try:
         reader = BagReader(path)

@@ -53,6 +53,8 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from gear_rattle_analysis import topics as suite_topics
+
 from ..protocol import (
     EncoderSampleDatagram,
     HeaderFlags,
@@ -166,7 +168,7 @@ class _ClockPublisher:
         rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
         self._node = rclpy.create_node("sim_controller_clock", context=self._context)
         self._pub = self._node.create_publisher(
-            Clock, "/clock", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+            Clock, suite_topics.CLOCK.name, QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         )
         self._msg = Clock()
         self.published = 0

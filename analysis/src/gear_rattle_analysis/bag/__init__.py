@@ -8,11 +8,11 @@ PlotJuggler, rosbags and the mcap readers open it.
 Modules
 -------
 writer
-    :class:`~gear_rattle_nodes.bag.writer.BagWriter` (time-bounded chunks, rosbag2 metadata)
-    and :class:`~gear_rattle_nodes.bag.writer.TypeRegistry` (message definitions from the
+    :class:`~gear_rattle_analysis.bag.writer.BagWriter` (time-bounded chunks, rosbag2 metadata)
+    and :class:`~gear_rattle_analysis.bag.writer.TypeRegistry` (message definitions from the
     installed ``.msg`` files).
 reader
-    :class:`~gear_rattle_nodes.bag.reader.BagReader`: iterate messages or load whole topics
+    :class:`~gear_rattle_analysis.bag.reader.BagReader`: iterate messages or load whole topics
     as numpy arrays (vectorised CDR decoding).
 recover
     ``bag recover``: rebuild a readable bag from what a killed recorder left on disk.

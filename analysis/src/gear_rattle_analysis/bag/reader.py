@@ -20,7 +20,7 @@ fields wanted (the others are stepped over). Types with sequences of strings or 
 fall back to decoding message by message with rosbags. Both paths are tested against each other.
 
 Schemas embedded in the bag are the authority for decoding; the installed ``.msg`` files are
-used only when a bag has no schema. Every failure is a :class:`~gear_rattle_nodes.bag.BagError`
+used only when a bag has no schema. Every failure is a :class:`~gear_rattle_analysis.bag.BagError`
 naming file, topic and reason.
 """
 
@@ -992,7 +992,7 @@ class BagReader:
 
     def encoder_samples(self, fields: Iterable[str] | None = None) -> dict[str, np.ndarray]:
         """Every encoder sample, per sample, from ``/encoder/sample`` and/or the batched
-        ``/encoder/samples`` (:func:`gear_rattle_nodes.bag.streams.encoder_samples`; ``fields``
+        ``/encoder/samples`` (:func:`gear_rattle_analysis.bag.streams.encoder_samples`; ``fields``
         limits the per-sample fields decoded)."""
         from .streams import encoder_samples
 
@@ -1000,7 +1000,7 @@ class BagReader:
 
     def servo_commands(self) -> dict[str, np.ndarray]:
         """Every servo command, per command, from ``/servo/command`` and/or the batched
-        ``/servo/commands`` (:func:`gear_rattle_nodes.bag.streams.servo_commands`)."""
+        ``/servo/commands`` (:func:`gear_rattle_analysis.bag.streams.servo_commands`)."""
         from .streams import servo_commands
 
         return servo_commands(self)

@@ -553,7 +553,7 @@ class BagWriter:
             raise BagWriteError(self.path, f"cannot create bag: {exc.strerror or exc}") from None
         ctype = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         self._writer = Writer(self._stream, chunk_size=self.chunk_size, compression=ctype[self.compression])
-        self._guard(lambda: self._writer.start(profile="ros2", library="gear_rattle_nodes.bag (mcap-python)"))
+        self._guard(lambda: self._writer.start(profile="ros2", library="gear_rattle_analysis.bag (mcap-python)"))
         if self.fsync:  # the new directory entries must survive a power loss too
             self._guard(lambda: self._fsync_dir(self.path))
             self._guard(lambda: self._fsync_dir(self.path.parent))

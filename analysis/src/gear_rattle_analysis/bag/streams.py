@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .. import topics as suite_topics
 from . import BagTopicError
 
 if TYPE_CHECKING:
@@ -31,10 +32,10 @@ __all__ = [
     "encoder_samples", "servo_commands", "flatten_batches", "stream_topics",
 ]
 
-ENCODER_TOPIC, ENCODER_TYPE = "/encoder/sample", "gear_rattle_msgs/msg/EncoderSample"
-ENCODER_BATCH_TOPIC, ENCODER_BATCH_TYPE = "/encoder/samples", "gear_rattle_msgs/msg/EncoderSampleBatch"
-COMMAND_TOPIC, COMMAND_TYPE = "/servo/command", "gear_rattle_msgs/msg/ServoCommand"
-COMMAND_BATCH_TOPIC, COMMAND_BATCH_TYPE = "/servo/commands", "gear_rattle_msgs/msg/ServoCommandBatch"
+ENCODER_TOPIC, ENCODER_TYPE = suite_topics.ENCODER_SAMPLE
+ENCODER_BATCH_TOPIC, ENCODER_BATCH_TYPE = suite_topics.ENCODER_SAMPLES
+COMMAND_TOPIC, COMMAND_TYPE = suite_topics.SERVO_COMMAND
+COMMAND_BATCH_TOPIC, COMMAND_BATCH_TYPE = suite_topics.SERVO_COMMANDS
 
 # per-sample field -> batch field (same values); the rest of the per-sample fields are per batch
 _ENCODER_FIELDS = ("hardware_stamp_ns", "sequence", "counts_drive", "counts_driven", "drive_angle_rad",

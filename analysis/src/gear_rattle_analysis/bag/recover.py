@@ -3,7 +3,7 @@
 After SIGKILL or power loss the MCAP file ends somewhere inside a chunk (or its message
 indexes), has no summary and no footer, and the bag has no ``metadata.yaml``. Everything up to
 the last complete chunk is intact: the recorder writes and fsyncs a chunk at the latest every
-``max_chunk_interval_s`` (see :mod:`gear_rattle_nodes.bag.writer`).
+``max_chunk_interval_s`` (see :mod:`gear_rattle_analysis.bag.writer`).
 
 Recovery scans the data section record by record from the start:
 
@@ -14,7 +14,7 @@ Recovery scans the data section record by record from the start:
 - the scan stops at the torn tail (a record header or body running past the end of the file,
   or an impossible opcode), at DataEnd, or at the footer.
 
-The kept messages are written to a new bag through :class:`~gear_rattle_nodes.bag.writer.BagWriter`
+The kept messages are written to a new bag through :class:`~gear_rattle_analysis.bag.writer.BagWriter`
 (full summary, chunk and message indexes, statistics, ``metadata.yaml``), in a temporary
 directory renamed to the output name only when complete, so that a half-written recovery
 never looks like a bag. The source is never modified unless ``--in-place`` is given, and then
