@@ -740,119 +740,234 @@ def simulate_reference(
     Implements Eq. 43 / Eqs. 49-50 / Eq. 67 by numerical integration.  Cross-checked against
     :func:`simulate` (agreement 1e-10 to 1e-15 rad over two periods, ``test_solver.py``).
     """
-    from scipy.integrate import solve_ivp
-    from scipy.optimize import brentq
+    problem = _ReferenceProblem(spec)
+    reg, y = problem.initial_state(float(tau0), x0, v0)
+    path = _integrate_reference(problem, reg, y, float(tau0), tau0 + n_periods, n_periods,
+                                dict(method=method, rtol=rtol, atol=atol, max_step=max_step))
+    st = np.asarray([] if sample_tau is None else sample_tau, dtype=float).ravel()
+    minx, far, sx, sv = _period_minima(path, tau0, n_periods, st, grid_per_period)
+    amp = np.maximum(0.0, spec.half_backlash_rad - minx)
+    return SimulationResult(
+        amplitudes_rad=amp,
+        far_flank_hit=far,
+        min_x_rad=minx,
+        samples_tau=st,
+        samples_x=sx,
+        samples_v=sv,
+        n_events=len(path.event_tau),
+        event_tau=np.asarray(path.event_tau),
+        event_kind=np.asarray(path.event_kind, dtype=np.int64),
+        contact_loss_tau=np.asarray(path.contact_loss_tau),
+        status=0,
+        n_steps=path.n_rhs_evaluations,
+    )
 
-    delta = spec.delta
-    beta = spec.half_backlash_rad
-    kappa = spec.kappa
-    dc = spec.contact_damping
-    impact = spec.contact_law == "impact"
-    fm, fw, fc, fsn = _fs_fast(spec.forcing)
-    _, pw, pc, ps = _fs_fast(spec.boundary_pos)
-    _, nw, nc, ns = _fs_fast(spec.boundary_neg)
 
-    def fourier(t: float, w: np.ndarray, c: np.ndarray, s: np.ndarray, order: int = 0) -> float:
-        if w.size == 0:
-            return 0.0
-        th = w * t
-        if order == 0:
-            return float(np.dot(c, np.cos(th)) + np.dot(s, np.sin(th)))
-        if order == 1:
-            return float(np.dot(w * s, np.cos(th)) - np.dot(w * c, np.sin(th)))
-        return float(-np.dot(w * w * c, np.cos(th)) - np.dot(w * w * s, np.sin(th)))
+def _fourier_at(t: float, w: np.ndarray, c: np.ndarray, s: np.ndarray, order: int = 0) -> float:
+    """A Fourier series without its mean (angular frequencies ``w``) or its derivative of ``order`` at ``t``."""
+    if w.size == 0:
+        return 0.0
+    th = w * t
+    if order == 0:
+        return float(np.dot(c, np.cos(th)) + np.dot(s, np.sin(th)))
+    if order == 1:
+        return float(np.dot(w * s, np.cos(th)) - np.dot(w * c, np.sin(th)))
+    return float(-np.dot(w * w * c, np.cos(th)) - np.dot(w * w * s, np.sin(th)))
 
-    def f(t: float) -> float:
-        return fm + fourier(t, fw, fc, fsn)
 
-    def bpos(t: float, order: int = 0) -> float:
-        return (beta if order == 0 else 0.0) + fourier(t, pw, pc, ps, order)
+class _ReferenceProblem:
+    """Eq. 43 / Eqs. 49-50 of one :class:`ModelSpec` as scalar functions for ``solve_ivp``.
 
-    def bneg(t: float, order: int = 0) -> float:
-        return (-beta if order == 0 else 0.0) + fourier(t, nw, nc, ns, order)
+    Regions: ``"free"`` (Eq. 49), ``"pos"`` / ``"neg"`` (the compliant contact of the stiff law
+    at the positive / negative flank), ``"spos"`` / ``"sneg"`` (the impact law's stuck state on a
+    flank, x = b exactly).
+    """
 
-    def force(t: float, b) -> float:  # noqa: ANN001
-        return f(t) - b(t, 2) - delta * b(t, 1)
+    def __init__(self, spec: ModelSpec) -> None:
+        self.spec = spec
+        self.delta = spec.delta
+        self.beta = spec.half_backlash_rad
+        self.kappa = spec.kappa
+        self.contact_damping = spec.contact_damping
+        self.impact = spec.contact_law == "impact"
+        self.fm, self._fw, self._fc, self._fs = _fs_fast(spec.forcing)
+        _, self._pw, self._pc, self._ps = _fs_fast(spec.boundary_pos)
+        _, self._nw, self._nc, self._ns = _fs_fast(spec.boundary_neg)
 
-    def rhs_free(t: float, y: np.ndarray) -> list[float]:
-        return [y[1], f(t) - delta * y[1]]
+    def f(self, t: float) -> float:
+        """The forcing f(tau) of Eq. 43."""
+        return self.fm + _fourier_at(t, self._fw, self._fc, self._fs)
 
-    def rhs_pos(t: float, y: np.ndarray) -> list[float]:
-        return [y[1], f(t) - delta * y[1] - kappa * (y[0] - bpos(t)) - dc * (y[1] - bpos(t, 1))]
+    def bpos(self, t: float, order: int = 0) -> float:
+        """The positive-drive flank b_pos(tau) or its derivative of ``order``."""
+        return (self.beta if order == 0 else 0.0) + _fourier_at(t, self._pw, self._pc, self._ps, order)
 
-    def rhs_neg(t: float, y: np.ndarray) -> list[float]:
-        return [y[1], f(t) - delta * y[1] - kappa * (y[0] - bneg(t)) - dc * (y[1] - bneg(t, 1))]
+    def bneg(self, t: float, order: int = 0) -> float:
+        """The negative-drive flank b_neg(tau) or its derivative of ``order``."""
+        return (-self.beta if order == 0 else 0.0) + _fourier_at(t, self._nw, self._nc, self._ns, order)
 
-    def ev_pos(t: float, y: np.ndarray) -> float:
-        return y[0] - bpos(t)
+    def force(self, t: float, b) -> float:  # noqa: ANN001
+        """The contact force of the stuck state on flank ``b``: f - b'' - delta b'."""
+        return self.f(t) - b(t, 2) - self.delta * b(t, 1)
 
-    def ev_neg(t: float, y: np.ndarray) -> float:
-        return y[0] - bneg(t)
+    def rhs_free(self, t: float, y: np.ndarray) -> list[float]:
+        return [y[1], self.f(t) - self.delta * y[1]]
 
-    def ev_pos_d(t: float, y: np.ndarray) -> float:
-        return y[1] - bpos(t, 1)
+    def rhs_pos(self, t: float, y: np.ndarray) -> list[float]:
+        return [y[1], self.f(t) - self.delta * y[1] - self.kappa * (y[0] - self.bpos(t))
+                - self.contact_damping * (y[1] - self.bpos(t, 1))]
 
-    def ev_neg_d(t: float, y: np.ndarray) -> float:
-        return y[1] - bneg(t, 1)
+    def rhs_neg(self, t: float, y: np.ndarray) -> list[float]:
+        return [y[1], self.f(t) - self.delta * y[1] - self.kappa * (y[0] - self.bneg(t))
+                - self.contact_damping * (y[1] - self.bneg(t, 1))]
 
-    def mk(fun, dfun, direction, t0, y0):  # noqa: ANN001, ANN202
-        # A restart on the boundary itself (g(t0) = 0) would re-detect t0 as the event: the
-        # deflated function g(t) / (t - t0) (-> g'(t0) at t0) has the same sign for t > t0
-        # but no root at t0, so a short flight back to the same boundary is still found.
-        deflate = abs(fun(t0, y0)) < 1e-12
+    def ev_pos(self, t: float, y: np.ndarray) -> float:
+        return y[0] - self.bpos(t)
 
-        def e(t: float, y: np.ndarray) -> float:
-            if not deflate:
-                return fun(t, y)
-            if t - t0 <= 0.0:
-                return dfun(t, y)
-            return fun(t, y) / (t - t0)
+    def ev_neg(self, t: float, y: np.ndarray) -> float:
+        return y[0] - self.bneg(t)
 
-        e.terminal = True
-        e.direction = direction
-        return e
+    def ev_pos_d(self, t: float, y: np.ndarray) -> float:
+        return y[1] - self.bpos(t, 1)
 
-    t_end = tau0 + n_periods
-    segments: list[tuple[float, float, object, str]] = []  # (t_a, t_b, dense or flank, kind)
-    ev_tau: list[float] = []
-    ev_kind: list[int] = []
-    loss: list[float] = []
-    nfev = 0
-    t = float(tau0)
-    vstick = spec.stick_velocity
-    e_rest = spec.restitution
+    def ev_neg_d(self, t: float, y: np.ndarray) -> float:
+        return y[1] - self.bneg(t, 1)
 
-    def impact_state(t: float, vrel: float, which: int) -> tuple[str, float, float, int]:
-        b = bpos if which == 1 else bneg
-        vpost = -e_rest * vrel
-        R = force(t, b)
-        if which == 1 and abs(vpost) <= vstick and R > 0.0:
+    def impact_state(self, t: float, vrel: float, which: int) -> tuple[str, float, float, int]:
+        """Region, x, x' and event kind after an impact (Eq. 50) on flank ``which`` (1 pos, 2 neg)."""
+        b = self.bpos if which == 1 else self.bneg
+        vpost = -self.spec.restitution * vrel
+        R = self.force(t, b)
+        if which == 1 and abs(vpost) <= self.spec.stick_velocity and R > 0.0:
             return "spos", b(t), b(t, 1), _core.EV_STICK_POS
-        if which == 2 and abs(vpost) <= vstick and R < 0.0:
+        if which == 2 and abs(vpost) <= self.spec.stick_velocity and R < 0.0:
             return "sneg", b(t), b(t, 1), _core.EV_STICK_NEG
         return "free", b(t), b(t, 1) + vpost, _core.EV_IMPACT_POS if which == 1 else _core.EV_IMPACT_NEG
 
-    if x0 is None:
-        if impact:
-            reg = "spos" if force(t, bpos) > 0 else "free"
-            y = np.array([bpos(t), bpos(t, 1)])
-        else:
-            reg = "pos"
-            y = np.array([bpos(t) + fm / kappa, bpos(t, 1)])
-    else:
+    def initial_state(self, t: float, x0: float | None, v0: float | None) -> tuple[str, np.ndarray]:
+        """The region and state (x, x') at ``t``: in contact at the positive flank unless given."""
+        bpos, bneg = self.bpos, self.bneg
+        if x0 is None:
+            if self.impact:
+                return ("spos" if self.force(t, bpos) > 0 else "free"), np.array([bpos(t), bpos(t, 1)])
+            return "pos", np.array([bpos(t) + self.fm / self.kappa, bpos(t, 1)])
         y = np.array([float(x0), float(v0)])
-        if impact:
-            if y[0] >= bpos(t) and y[1] - bpos(t, 1) >= 0:
-                reg, y0_, y1_, _ = impact_state(t, y[1] - bpos(t, 1), 1)
-                y = np.array([y0_, y1_])
-            elif y[0] <= bneg(t) and y[1] - bneg(t, 1) <= 0:
-                reg, y0_, y1_, _ = impact_state(t, y[1] - bneg(t, 1), 2)
-                y = np.array([y0_, y1_])
-            else:
-                reg = "free"
-        else:
-            reg = "pos" if y[0] > bpos(t) else ("neg" if y[0] < bneg(t) else "free")
+        if not self.impact:
+            return ("pos" if y[0] > bpos(t) else ("neg" if y[0] < bneg(t) else "free")), y
+        if y[0] >= bpos(t) and y[1] - bpos(t, 1) >= 0:
+            reg, y0_, y1_, _ = self.impact_state(t, y[1] - bpos(t, 1), 1)
+            return reg, np.array([y0_, y1_])
+        if y[0] <= bneg(t) and y[1] - bneg(t, 1) <= 0:
+            reg, y0_, y1_, _ = self.impact_state(t, y[1] - bneg(t, 1), 2)
+            return reg, np.array([y0_, y1_])
+        return "free", y
 
+
+@dataclass
+class _ReferencePath:
+    """The integrated path: segments ``(tau_a, tau_b, dense output or flank, "ode" | "stuck")`` and events."""
+
+    segments: list[tuple[float, float, object, str]] = field(default_factory=list)
+    event_tau: list[float] = field(default_factory=list)
+    event_kind: list[int] = field(default_factory=list)
+    contact_loss_tau: list[float] = field(default_factory=list)
+    n_rhs_evaluations: int = 0
+
+    def event(self, tau: float, kind: int) -> None:
+        self.event_tau.append(tau)
+        self.event_kind.append(kind)
+
+
+def _terminal_event(fun, dfun, direction: float, t0: float, y0: np.ndarray):  # noqa: ANN001, ANN202
+    """A terminal ``solve_ivp`` event ``fun`` restarted at ``t0``.
+
+    A restart on the boundary itself (g(t0) = 0) would re-detect t0 as the event: the deflated
+    function g(t) / (t - t0) (-> g'(t0) = ``dfun`` at t0) has the same sign for t > t0 but no root
+    at t0, so a short flight back to the same boundary is still found.
+    """
+    deflate = abs(fun(t0, y0)) < 1e-12
+
+    def e(t: float, y: np.ndarray) -> float:
+        if not deflate:
+            return fun(t, y)
+        if t - t0 <= 0.0:
+            return dfun(t, y)
+        return fun(t, y) / (t - t0)
+
+    e.terminal = True
+    e.direction = direction
+    return e
+
+
+def _stuck_until_loss(problem: _ReferenceProblem, path: _ReferencePath, reg: str, t: float, t_end: float,
+                      dgrid: float) -> tuple[str, float, np.ndarray | None]:
+    """Follow the stuck state ``reg`` from ``t`` until the contact force changes sign (or ``t_end``).
+
+    Returns the next region, time and state (state None: the end was reached stuck).
+    """
+    from scipy.optimize import brentq
+
+    b = problem.bpos if reg == "spos" else problem.bneg
+    sgn = 1.0 if reg == "spos" else -1.0
+    ta = t
+    ga = sgn * problem.force(ta, b)
+    t_loss = None
+    while ta < t_end:
+        tb = min(ta + dgrid, t_end)
+        gb = sgn * problem.force(tb, b)
+        if gb < 0.0:
+            t_loss = brentq(lambda s: sgn * problem.force(s, b), ta, tb, xtol=1e-15, rtol=1e-15) if ga > 0 else ta
+            break
+        ta, ga = tb, gb
+    path.segments.append((t, t_end if t_loss is None else t_loss, b, "stuck"))
+    if t_loss is None:
+        return reg, t, None
+    t = t_loss
+    if reg == "spos":
+        path.contact_loss_tau.append(t)
+        loss = problem.spec.loss_perturbation
+        if loss is not None:
+            y = np.array([problem.bpos(t) - loss[0], problem.bpos(t, 1) + loss[1]])
+        else:
+            y = np.array([problem.bpos(t), problem.bpos(t, 1)])
+        path.event(t, _core.EV_LOSS_POS)
+    else:
+        y = np.array([problem.bneg(t), problem.bneg(t, 1)])
+        path.event(t, _core.EV_LOSS_NEG)
+    return "free", t, y
+
+
+def _after_event(problem: _ReferenceProblem, path: _ReferencePath, reg: str, t: float, i: int,
+                 ye: np.ndarray) -> tuple[str, np.ndarray]:
+    """Region and state after event ``i`` of region ``reg`` at ``t`` (state ``ye`` at the event)."""
+    if reg == "free":
+        if problem.impact:
+            if i == 0:
+                reg, xa, va, kind = problem.impact_state(t, max(ye[1] - problem.bpos(t, 1), 0.0), 1)
+            else:
+                reg, xa, va, kind = problem.impact_state(t, min(ye[1] - problem.bneg(t, 1), 0.0), 2)
+            y = np.array([xa, va])
+        else:
+            reg = "pos" if i == 0 else "neg"
+            kind = _core.EV_ENTER_POS if i == 0 else _core.EV_ENTER_NEG
+            y = np.array(ye, dtype=float)
+    else:
+        kind = _core.EV_LEAVE_POS if reg == "pos" else _core.EV_LEAVE_NEG
+        if reg == "pos":
+            path.contact_loss_tau.append(t)
+        reg = "free"
+        y = np.array(ye, dtype=float)
+    path.event(t, kind)
+    return reg, y
+
+
+def _integrate_reference(problem: _ReferenceProblem, reg: str, y: np.ndarray, t: float, t_end: float,
+                         n_periods: int, ivp_options: dict) -> _ReferencePath:
+    """Integrate region by region with terminal events on the region boundaries, restarting at each."""
+    from scipy.integrate import solve_ivp
+
+    spec = problem.spec
+    path = _ReferencePath()
     kmax = max(1, spec.forcing.highest_harmonic, 1 if spec.boundary_pos is None else spec.boundary_pos.highest_harmonic)
     dgrid = 1.0 / (64.0 * kmax)
     n_guard = 0
@@ -861,146 +976,87 @@ def simulate_reference(
         if n_guard > 100_000 * max(1, n_periods):
             raise RuntimeError("reference solver: too many events")
         if reg in ("spos", "sneg"):
-            b = bpos if reg == "spos" else bneg
-            sgn = 1.0 if reg == "spos" else -1.0
-            ta = t
-            ga = sgn * force(ta, b)
-            t_loss = None
-            while ta < t_end:
-                tb = min(ta + dgrid, t_end)
-                gb = sgn * force(tb, b)
-                if gb < 0.0:
-                    t_loss = (
-                        brentq(lambda s, sgn=sgn, b=b: sgn * force(s, b), ta, tb, xtol=1e-15, rtol=1e-15)
-                        if ga > 0
-                        else ta
-                    )
-                    break
-                ta, ga = tb, gb
-            t_stop = t_end if t_loss is None else t_loss
-            segments.append((t, t_stop, b, "stuck"))
-            if t_loss is None:
+            reg, t, y = _stuck_until_loss(problem, path, reg, t, t_end, dgrid)
+            if y is None:
                 break
-            t = t_loss
-            if reg == "spos":
-                kind = _core.EV_LOSS_POS
-                loss.append(t)
-                if spec.loss_perturbation is not None:
-                    S, V = spec.loss_perturbation
-                    y = np.array([bpos(t) - S, bpos(t, 1) + V])
-                else:
-                    y = np.array([bpos(t), bpos(t, 1)])
-            else:
-                kind = _core.EV_LOSS_NEG
-                y = np.array([bneg(t), bneg(t, 1)])
-            ev_tau.append(t)
-            ev_kind.append(kind)
-            reg = "free"
             continue
         if reg == "free":
-            rhs = rhs_free
-            evs = [mk(ev_pos, ev_pos_d, 1.0, t, y), mk(ev_neg, ev_neg_d, -1.0, t, y)]
+            rhs = problem.rhs_free
+            evs = [_terminal_event(problem.ev_pos, problem.ev_pos_d, 1.0, t, y),
+                   _terminal_event(problem.ev_neg, problem.ev_neg_d, -1.0, t, y)]
         elif reg == "pos":
-            rhs, evs = rhs_pos, [mk(ev_pos, ev_pos_d, -1.0, t, y)]
+            rhs, evs = problem.rhs_pos, [_terminal_event(problem.ev_pos, problem.ev_pos_d, -1.0, t, y)]
         else:
-            rhs, evs = rhs_neg, [mk(ev_neg, ev_neg_d, 1.0, t, y)]
-        sol = solve_ivp(
-            rhs, (t, t_end), y, method=method, rtol=rtol, atol=atol, events=evs, dense_output=True, max_step=max_step
-        )
-        nfev += sol.nfev
+            rhs, evs = problem.rhs_neg, [_terminal_event(problem.ev_neg, problem.ev_neg_d, 1.0, t, y)]
+        sol = solve_ivp(rhs, (t, t_end), y, events=evs, dense_output=True, **ivp_options)
+        path.n_rhs_evaluations += sol.nfev
         hit = [i for i, te in enumerate(sol.t_events) if te.size]
         if not hit:
-            segments.append((t, t_end, sol.sol, "ode"))
+            path.segments.append((t, t_end, sol.sol, "ode"))
             break
         i = min(hit, key=lambda i: sol.t_events[i][0])
         te = float(sol.t_events[i][0])
-        ye = sol.y_events[i][0]
-        segments.append((t, te, sol.sol, "ode"))
+        path.segments.append((t, te, sol.sol, "ode"))
         t = te
-        if reg == "free":
-            if impact:
-                if i == 0:
-                    reg, xa, va, kind = impact_state(t, max(ye[1] - bpos(t, 1), 0.0), 1)
-                else:
-                    reg, xa, va, kind = impact_state(t, min(ye[1] - bneg(t, 1), 0.0), 2)
-                y = np.array([xa, va])
-            else:
-                reg = "pos" if i == 0 else "neg"
-                kind = _core.EV_ENTER_POS if i == 0 else _core.EV_ENTER_NEG
-                y = np.array(ye, dtype=float)
-        else:
-            kind = _core.EV_LEAVE_POS if reg == "pos" else _core.EV_LEAVE_NEG
-            if reg == "pos":
-                loss.append(t)
-            reg = "free"
-            y = np.array(ye, dtype=float)
-        ev_tau.append(t)
-        ev_kind.append(kind)
+        reg, y = _after_event(problem, path, reg, t, i, sol.y_events[i][0])
+    return path
 
-    def seg_eval(sg, tt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
-        ta, tb, obj, kind = sg
-        if kind == "stuck":
-            return np.array([obj(s) for s in tt]), np.array([obj(s, 1) for s in tt])
-        yy = obj(tt)
-        return yy[0], yy[1]
 
-    st = np.asarray([] if sample_tau is None else sample_tau, dtype=float).ravel()
+def _segment_eval(sg, tt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    """x and x' of one path segment at the times ``tt``."""
+    _, _, obj, kind = sg
+    if kind == "stuck":
+        return np.array([obj(s) for s in tt]), np.array([obj(s, 1) for s in tt])
+    yy = obj(tt)
+    return yy[0], yy[1]
+
+
+def _period_minima(path: _ReferencePath, tau0: float, n_periods: int, st: np.ndarray,
+                   grid_per_period: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-period minimum of x, far-flank flags, and the path at the sample times ``st``.
+
+    The minima are searched on a grid of ``grid_per_period`` points per period refined at the sign
+    changes of x' (``brentq``); a period boundary belongs to both adjacent periods.
+    """
+    from scipy.optimize import brentq
+
     sx = np.full(st.size, np.nan)
     sv = np.full(st.size, np.nan)
-    amp = np.zeros(n_periods)
     minx = np.full(n_periods, np.inf)
     far = np.zeros(n_periods, dtype=bool)
-    for te, k in zip(ev_tau, ev_kind):
+    for te, k in zip(path.event_tau, path.event_kind):
         if k in (_core.EV_ENTER_NEG, _core.EV_IMPACT_NEG, _core.EV_STICK_NEG):
             p = int(math.floor(te - tau0))
             if 0 <= p < n_periods:
                 far[p] = True
-    for sg in segments:
+    for sg in path.segments:
         ta, tb = sg[0], sg[1]
         if tb <= ta:
             continue
         sel = (st >= ta) & (st <= tb)
         if np.any(sel):
-            sx[sel], sv[sel] = seg_eval(sg, st[sel])
+            sx[sel], sv[sel] = _segment_eval(sg, st[sel])
         n = max(2, int(math.ceil((tb - ta) * grid_per_period)) + 1)
         tt = np.linspace(ta, tb, n)
-        # add the period boundaries inside the segment
         kb = np.arange(math.ceil(ta - tau0), math.floor(tb - tau0) + 1) + tau0
         tt = np.unique(np.concatenate([tt, kb[(kb >= ta) & (kb <= tb)]]))
-        xx, vv = seg_eval(sg, tt)
+        xx, vv = _segment_eval(sg, tt)
         cand_t = list(tt)
         cand_x = list(xx)
-        idx = np.nonzero((vv[:-1] < 0) & (vv[1:] > 0))[0]
-        for i in idx:
+        for i in np.nonzero((vv[:-1] < 0) & (vv[1:] > 0))[0]:
+            obj = sg[2]
             if sg[3] == "stuck":
-                obj = sg[2]
                 tm = brentq(lambda s, obj=obj: obj(s, 1), tt[i], tt[i + 1], xtol=1e-15)
-                cand_t.append(tm)
                 cand_x.append(obj(tm))
             else:
-                tm = brentq(lambda s, sg=sg: sg[2](s)[1], tt[i], tt[i + 1], xtol=1e-15)
-                cand_t.append(tm)
-                cand_x.append(float(sg[2](tm)[0]))
+                tm = brentq(lambda s, obj=obj: obj(s)[1], tt[i], tt[i + 1], xtol=1e-15)
+                cand_x.append(float(obj(tm)[0]))
+            cand_t.append(tm)
         ct = np.asarray(cand_t)
         cx = np.asarray(cand_x)
         p = np.floor(ct - tau0 + 0.0).astype(int)
-        # a period boundary point belongs to both adjacent periods
         for pp, xv, tv in zip(p, cx, ct):
             for q in (pp, pp - 1) if abs(tv - tau0 - pp) < 1e-12 else (pp,):
                 if 0 <= q < n_periods and xv < minx[q]:
                     minx[q] = xv
-    amp = np.maximum(0.0, beta - minx)
-    return SimulationResult(
-        amplitudes_rad=amp,
-        far_flank_hit=far,
-        min_x_rad=minx,
-        samples_tau=st,
-        samples_x=sx,
-        samples_v=sv,
-        n_events=len(ev_tau),
-        event_tau=np.asarray(ev_tau),
-        event_kind=np.asarray(ev_kind, dtype=np.int64),
-        contact_loss_tau=np.asarray(loss),
-        status=0,
-        n_steps=nfev,
-    )
+    return minx, far, sx, sv
