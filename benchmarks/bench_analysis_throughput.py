@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Throughput of the discrepancy analysis on one hour of 1 kHz two-shaft data from a bag (issue 5).
+"""Throughput of the discrepancy analysis on one hour of 1 kHz two-shaft data from a bag.
 
 Simulates a sweep on the simulated rig (default 36 runs of 100 s: 20 s baseline, 2 s ramp, 78 s
 forcing = 1 hour), writes it as a bag of the suite's own topics (``/encoder/sample``

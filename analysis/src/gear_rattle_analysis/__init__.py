@@ -12,7 +12,11 @@ Equations are numbered as in Ottewill, Neild, Wilson, J. Sound Vib. 321 (2009) 9
 ``rig_sim``    the simulated rig's physics (truth model, with optional hidden effects)
 ``runset``     the gear-rattle-runset/1 interchange format
 ``maps``       contour maps of disconnection amplitude
-``identify``, ``discrepancy``  the science loop of issue 5
+``identify``   what the data alone say: eccentricity, tooth errors, drive tracking, free flight
+``discrepancy``  the science loop of ``./rattle analyse``: baseline model, candidate causes, the decision
+``plan``       the forcing plan (timeline of runs) and its JSON, shared by the nodes and the analysis
+``topics``     the node suite's topic names and message types
+``bag``        rosbag2 MCAP bags: writer, reader, info, recover (no ROS needed)
 """
 
 __version__ = "0.1.0"
