@@ -7,14 +7,30 @@ the field and the value, and exit status 2; nothing partial is left looking comp
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
 
+from .errors import BadInputError, value_text
+
 # fewest runs `rattle analyse` accepts: two folds of two, each predicted from the other
 MIN_RUNS = 4
+# steady periods simulated per run and model (--model-periods): a mean needs a few; more than this many only
+# costs time (the prediction's mean settles within tens of periods)
+MODEL_PERIODS_RANGE = (2, 10_000)
+# most periods simulated per map point (--periods); the fewest is maps.MIN_MAP_PERIODS
+MAX_MAP_PERIODS = 100_000
 
-__all__ = ["main"]
+__all__ = ["OptionError", "main"]
+
+
+class OptionError(BadInputError, ValueError):
+    """A command-line option out of its range: ``"option <--name> = <value>: <reason>"``."""
+
+    def __init__(self, option: str, value: object, reason: str) -> None:
+        super().__init__(f"option {option}", option, value, reason,
+                         message=f"option {option} = {value_text(value)}: {reason}")
 
 
 class _Progress:
@@ -50,38 +66,80 @@ def _alignment(text: str, rig) -> float:
         return ALIGNMENTS[text.upper()]
     if text.lower() == "rig":
         if rig.alignment_rad is None:
-            raise MapError("option --alignment = 'rig': the rig file's alignment_rad is null")
+            raise MapError("--alignment", "rig", "the rig file's alignment_rad is null")
         return rig.alignment_rad
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
-        raise MapError(f"option --alignment = {text!r}: expected A, B, C, rig or a number in rad") from None
+        raise MapError("--alignment", text, "expected A, B, C, rig or a number in rad") from None
+    if not (math.isfinite(value) and abs(value) <= 2.0 * math.pi):
+        raise MapError("--alignment", text, "expected a finite alignment Psi in [-2 pi, 2 pi] rad")
+    return value
+
+
+def _output_dir(option_value: str, option: str) -> Path:
+    """``--out`` as a directory path: refused when it, or the first of its parents that exists, is no directory."""
+    out = Path(option_value)
+    for p in (out, *out.parents):
+        if p.exists():
+            if not p.is_dir():
+                what = "names an existing file" if p == out else f"lies under {str(p)!r}, which is not a directory"
+                raise OptionError(option, option_value, f"{what}: expected a directory (created if missing)")
+            break
+    return out
+
+
+def _whole_number_option(value: int, option: str, bounds: tuple[int, int]) -> int:
+    if not (bounds[0] <= value <= bounds[1]):
+        raise OptionError(option, value, f"expected a whole number in [{bounds[0]}, {bounds[1]}]")
+    return value
+
+
+def _rotation_hz(value: float, max_rotation_hz: float) -> float:
+    from .maps import MapError
+
+    if not (math.isfinite(value) and 0.0 < value <= max_rotation_hz):
+        raise MapError("--rotation-hz", value,
+                       f"expected a finite rotation rate in (0, {max_rotation_hz:g}] Hz (the rig file's drive.max_rotation_hz)")
+    return value
+
+
+def _loss_perturbation(text: str | None) -> tuple[float, float] | None:
+    from .maps import MapError
+
+    if not text:
+        return None
+    try:
+        s, v = (float(p) for p in text.split(","))
+    except ValueError:
+        raise MapError("--sv", text, "expected S_RAD,V_RAD_PER_S") from None
+    if not (math.isfinite(s) and math.isfinite(v)):
+        raise MapError("--sv", text, "expected finite S_RAD,V_RAD_PER_S")
+    return s, v
 
 
 def cmd_map(args: argparse.Namespace) -> int:
-    from .maps import MapError, parse_range, theory_map, write_map
+    from .maps import MIN_MAP_PERIODS, MapError, check_grid_size, parse_range, theory_map, write_map
     from .params import load_rig
 
+    # every option is checked before anything is computed or written
+    out = _output_dir(args.out, "--out")
     config = load_rig(args.rig)
     psi = _alignment(args.alignment, config.rig)
+    check_grid_size(args.eps, "--eps", args.phase, "--phase")
     eps = parse_range(args.eps, "--eps")
     phase = parse_range(args.phase, "--phase")
     if eps.min() < 0 or eps.max() > config.drive.max_eps_rad:
-        raise MapError(f"option --eps = {args.eps!r}: amplitudes must lie in [0, {config.drive.max_eps_rad}] rad")
-    sv = None
-    if args.sv:
-        try:
-            s, v = (float(p) for p in args.sv.split(","))
-        except ValueError:
-            raise MapError(f"option --sv = {args.sv!r}: expected S_RAD,V_RAD_PER_S") from None
-        sv = (s, v)
-    out = Path(args.out)
+        raise MapError("--eps", args.eps, f"amplitudes must lie in [0, {config.drive.max_eps_rad}] rad")
+    sv = _loss_perturbation(args.sv)
+    rotation_hz = _rotation_hz(args.rotation_hz, config.drive.max_rotation_hz)
+    _whole_number_option(args.periods, "--periods", (MIN_MAP_PERIODS, MAX_MAP_PERIODS))
     methods = ["closed_form", "simulation"] if args.method == "both" else [args.method]
     prog = _Progress(args.quiet)
     written = []
     for m in methods:
         t0 = time.perf_counter()
-        amap = theory_map(config.rig, config.model, psi, eps, phase, args.rotation_hz, m, args.interface,
+        amap = theory_map(config.rig, config.model, psi, eps, phase, rotation_hz, m, args.interface,
                           sv if m == "closed_form" else None, args.periods,
                           progress=lambda i, n, m=m: prog(f"map {m}", i, n))
         stem = f"map_{m}_psi{psi:.3f}" + (f"_S{sv[0]:g}_V{sv[1]:+g}" if sv and m == "closed_form" else "")
@@ -101,6 +159,8 @@ def cmd_analyse(args: argparse.Namespace) -> int:
     from .report import write_report
 
     t0 = time.perf_counter()
+    out = _output_dir(args.out, "--out")
+    _whole_number_option(args.model_periods, "--model-periods", MODEL_PERIODS_RANGE)
     rig = None
     if args.rig:
         from .params import load_rig
@@ -119,13 +179,13 @@ def cmd_analyse(args: argparse.Namespace) -> int:
     result = analyse_runs(data.runs, data.rig, ModelChoices(), n_steady_periods=args.model_periods, progress=prog)
     prog.close()
     result.notes[:0] = data.notes
-    js = write_report(result, Path(args.out), str(args.input))
+    js = write_report(result, out, str(args.input))
     dt = time.perf_counter() - t0
     print(f"cause: {js['cause']}  gain: {js['gain']:.3f}  "
           f"error baseline {1e3 * js['error_baseline_rad']:.3f} mrad -> extended {1e3 * js['error_extended_rad']:.3f} "
           f"mrad  ({len(data.runs)} runs, {dt:.1f} s)", file=sys.stderr)
-    print(Path(args.out) / "report.json")
-    print(Path(args.out) / "report.md")
+    print(out / "report.json")
+    print(out / "report.md")
     return 0
 
 
@@ -166,20 +226,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from .inputs import InputError
-    from .maps import MapError
-    from .params import RigFileError
-    from .runset import RunsetError
-
-    user_errors: tuple[type[BaseException], ...] = (RigFileError, RunsetError, MapError, InputError)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("rattle: interrupted; no report written", file=sys.stderr)
         return 130
-    except user_errors as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"rattle {args.command}: error: {msg}", file=sys.stderr)
+    except BadInputError as exc:
+        print(f"rattle {args.command}: error: {exc.one_line()}", file=sys.stderr)
         return 2
 
 

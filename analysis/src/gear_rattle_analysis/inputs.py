@@ -16,6 +16,7 @@ import numpy as np
 
 from . import topics as suite_topics
 from .discrepancy import MeasuredRun
+from .errors import BadInputError
 from .params import GearRig
 
 __all__ = ["InputError", "Measurements", "load_measurements", "runs_from_runset", "runs_from_bag"]
@@ -33,11 +34,11 @@ SETPOINT_FIELDS = ("header.stamp.sec", "header.stamp.nanosec", "segment", "run_i
                    "rotation_hz")
 
 
-class InputError(ValueError):
+class InputError(BadInputError, ValueError):
     """Malformed measured input: ``"<file>: field '<field>' = <value>: <reason>"``."""
 
     def __init__(self, source: str, field_name: str, value, reason: str) -> None:
-        super().__init__(f"{source}: field '{field_name}' = {value!r}: {reason}")
+        super().__init__(source, field_name, value, reason)
 
 
 @dataclass

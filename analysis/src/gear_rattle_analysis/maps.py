@@ -26,29 +26,63 @@ from pathlib import Path
 import numpy as np
 
 from . import geometry, theory
+from .errors import BadInputError, value_text
 from .params import GearRig, ModelChoices
 
-__all__ = ["MapError", "AmplitudeMap", "theory_map", "parse_range", "ALIGNMENTS", "plot_map", "write_map", "scattered_map_grid"]
+__all__ = ["MapError", "AmplitudeMap", "theory_map", "parse_range", "check_grid_size", "ALIGNMENTS", "plot_map",
+           "write_map", "scattered_map_grid", "MAX_AXIS_POINTS", "MAX_GRID_POINTS", "MIN_MAP_PERIODS"]
 
 TWO_PI = 2.0 * math.pi
 ALIGNMENTS = {"A": 0.0, "B": math.pi / 2, "C": math.pi}
+# grid bounds: a map holds a few arrays of eps x phase floats and the closed form visits every point in
+# Python; 2,000 points per axis and 250,000 in all (a 500 x 500 map) keep a map within minutes and megabytes
+MAX_AXIS_POINTS = 2000
+MAX_GRID_POINTS = 250_000
+# simulated maps drop TRANSIENT_PERIODS forcing periods and average at least MIN_STEADY_PERIODS more
+TRANSIENT_PERIODS = 20
+MIN_STEADY_PERIODS = 10
+MIN_MAP_PERIODS = TRANSIENT_PERIODS + MIN_STEADY_PERIODS
 
 
-class MapError(ValueError):
-    """Bad map arguments (names the option and the value)."""
+class MapError(BadInputError, ValueError):
+    """Bad map arguments: ``"option <--name> = <value>: <reason>"``."""
+
+    def __init__(self, option: str, value: object, reason: str) -> None:
+        super().__init__(f"option {option}", option, value, reason,
+                         message=f"option {option} = {value_text(value)}: {reason}")
 
 
-def parse_range(text: str, option: str) -> np.ndarray:
-    """``START:STOP:N`` -> ``linspace(START, STOP, N)`` (N >= 2), or a single value."""
+def _range_parts(text: str, option: str) -> list[float]:
     try:
         parts = [float(p) for p in text.split(":")]
     except ValueError:
-        raise MapError(f"option {option} = {text!r}: expected START:STOP:N of numbers") from None
+        raise MapError(option, text, "expected START:STOP:N of numbers") from None
+    if not all(map(math.isfinite, parts)):
+        raise MapError(option, text, "expected finite numbers")
+    if len(parts) == 1:
+        return parts
+    if len(parts) != 3 or parts[2] < 2 or parts[2] != int(parts[2]):
+        raise MapError(option, text, "expected START:STOP:N with a whole N >= 2")
+    if parts[2] > MAX_AXIS_POINTS:
+        raise MapError(option, text, f"at most {MAX_AXIS_POINTS} points per axis")
+    return parts
+
+
+def parse_range(text: str, option: str) -> np.ndarray:
+    """``START:STOP:N`` -> ``linspace(START, STOP, N)`` (2 <= N <= MAX_AXIS_POINTS), or a single finite value."""
+    parts = _range_parts(text, option)
     if len(parts) == 1:
         return np.array(parts)
-    if len(parts) != 3 or parts[2] < 2 or parts[2] != int(parts[2]) or not all(map(math.isfinite, parts)):
-        raise MapError(f"option {option} = {text!r}: expected START:STOP:N with a whole N >= 2")
     return np.linspace(parts[0], parts[1], int(parts[2]))
+
+
+def check_grid_size(eps_text: str, eps_option: str, phase_text: str, phase_option: str) -> None:
+    """Refuse (MapError) an eps x phase grid of more than MAX_GRID_POINTS points, before any is made."""
+    sizes = [1 if len(p) == 1 else int(p[2]) for p in
+             (_range_parts(eps_text, eps_option), _range_parts(phase_text, phase_option))]
+    if sizes[0] * sizes[1] > MAX_GRID_POINTS:
+        raise MapError(f"{eps_option} x {phase_option}", f"{eps_text} x {phase_text}",
+                       f"{sizes[0]} x {sizes[1]} points: at most {MAX_GRID_POINTS} in all")
 
 
 @dataclass
@@ -75,7 +109,7 @@ def theory_map(
     interface: str = "ste",
     loss_perturbation: tuple[float, float] | None = None,
     n_periods: int = 60,
-    transient_periods: int = 20,
+    transient_periods: int = TRANSIENT_PERIODS,
     progress: Callable[[int, int], None] | None = None,
 ) -> AmplitudeMap:
     """Closed-form (Section 5) or full-simulation (Eq. 43) map for one alignment Psi.
@@ -83,7 +117,12 @@ def theory_map(
     ``loss_perturbation = (S_rad, V_rad_per_s)`` applies Eq. 67 (closed form only).
     """
     if method not in ("closed_form", "simulation"):
-        raise MapError(f"option --method = {method!r}: expected closed_form or simulation")
+        raise MapError("--method", method, "expected closed_form or simulation")
+    if method == "simulation" and n_periods < transient_periods + MIN_STEADY_PERIODS:
+        raise MapError("--periods", n_periods, f"at least {transient_periods} transient + {MIN_STEADY_PERIODS} "
+                       "steady periods per simulated point")
+    if not (math.isfinite(rotation_hz) and rotation_hz > 0.0):
+        raise MapError("--rotation-hz", rotation_hz, "expected a finite rotation rate > 0 Hz")
     delta = rig.delta(rotation_hz)
     amp_ste, d = geometry.eccentricity_ste(rig, alignment_rad)
     h = np.zeros((eps_rad.size, phase_rel_rad.size))
@@ -173,17 +212,35 @@ def plot_map(ax, m: AmplitudeMap, vmax: float | None = None, show_hcrit: bool = 
 
 
 def write_map(m: AmplitudeMap, out_dir: Path, stem: str) -> list[Path]:
-    """Write ``stem.npz``, ``stem.csv`` (long format) and ``stem.png``; returns the paths."""
+    """Write ``stem.npz``, ``stem.csv`` (long format) and ``stem.png``; returns the paths.
+
+    The three are written under temporary names first and renamed only when all are written: a
+    failure leaves none of them.
+    """
+    import os
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    final = [out_dir / f"{stem}.npz", out_dir / f"{stem}.csv", out_dir / f"{stem}.png"]
+    partial = [p.with_name(f".{p.stem}.partial{p.suffix}") for p in final]
+    try:
+        _write_map_files(m, *partial)
+        for tmp, path in zip(partial, final, strict=True):
+            os.replace(tmp, path)
+    finally:
+        for tmp in partial:
+            tmp.unlink(missing_ok=True)
+    return final
+
+
+def _write_map_files(m: AmplitudeMap, npz: Path, csv_path: Path, png: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    npz = out_dir / f"{stem}.npz"
-    np.savez(npz, eps_rad=m.eps_rad, phase_rel_rad=m.phase_rel_rad, amplitude_rad=m.amplitude_rad,
-             h_over_h_crit=m.h_ratio, method=m.method, title=m.title)
-    csv_path = out_dir / f"{stem}.csv"
+    with npz.open("wb") as fh:
+        np.savez(fh, eps_rad=m.eps_rad, phase_rel_rad=m.phase_rel_rad, amplitude_rad=m.amplitude_rad,
+                 h_over_h_crit=m.h_ratio, method=m.method, title=m.title)
     with csv_path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["eps_rad", "phase_rel_rad", "amplitude_rad", "h_over_h_crit"])
@@ -191,9 +248,9 @@ def write_map(m: AmplitudeMap, out_dir: Path, stem: str) -> list[Path]:
             for k, p in enumerate(m.phase_rel_rad):
                 w.writerow([f"{e:.6f}", f"{p:.6f}", f"{m.amplitude_rad[i, k]:.6e}", f"{m.h_ratio[i, k]:.6f}"])
     fig, ax = plt.subplots(figsize=(7, 5))
-    plot_map(ax, m)
-    fig.tight_layout()
-    png = out_dir / f"{stem}.png"
-    fig.savefig(png, dpi=110)
-    plt.close(fig)
-    return [npz, csv_path, png]
+    try:
+        plot_map(ax, m)
+        fig.tight_layout()
+        fig.savefig(png, dpi=110, format="png")
+    finally:
+        plt.close(fig)

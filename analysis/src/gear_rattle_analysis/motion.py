@@ -34,6 +34,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .errors import BadInputError
+
 __all__ = [
     "MotionError",
     "IDLE",
@@ -64,14 +66,11 @@ _MAX_EPS_RAD = 3.0
 _MAX_ROTATION_HZ = 100.0
 
 
-class MotionError(ValueError):
+class MotionError(BadInputError, ValueError):
     """An invalid schedule parameter: names the field and the value."""
 
     def __init__(self, field_name: str, value: Any, reason: str) -> None:
-        self.field_name = field_name
-        self.value = value
-        self.reason = reason
-        super().__init__(f"motion schedule: field '{field_name}' = {value!r}: {reason}")
+        super().__init__("motion schedule", field_name, value, reason)
 
 
 def run_id_for(eps_rad: float, phase_rad: float) -> str:

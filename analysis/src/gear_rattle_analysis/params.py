@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .errors import BadInputError
+
 __all__ = [
     "RigFileError",
     "GearRig",
@@ -50,15 +52,11 @@ __all__ = [
 ]
 
 
-class RigFileError(ValueError):
+class RigFileError(BadInputError, ValueError):
     """A rig file or rig block is malformed: names the file, the field and the value."""
 
     def __init__(self, source: str, field_name: str, value: Any, reason: str) -> None:
-        self.source = source
-        self.field_name = field_name
-        self.value = value
-        self.reason = reason
-        super().__init__(f"{source}: field '{field_name}' = {value!r}: {reason}")
+        super().__init__(source, field_name, value, reason)
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from .errors import BadInputError
 from .geometry import eccentricity_ste
 from .motion import RunSchedule
 from .params import DriveParameters, RigConfig
@@ -75,14 +76,11 @@ servo_bandwidth_hz        true drive inertia J1 = J_nom (f_tuned / f_bw)^2, f_tu
 """
 
 
-class RigSimError(ValueError):
+class RigSimError(BadInputError, ValueError):
     """The simulated rig cannot be built or driven: names the field and the value."""
 
     def __init__(self, field_name: str, value: object, reason: str) -> None:
-        self.field_name = field_name
-        self.value = value
-        self.reason = reason
-        super().__init__(f"simulated rig: field '{field_name}' = {value!r}: {reason}")
+        super().__init__("simulated rig", field_name, value, reason)
 
 
 # ----------------------------------------------------------------------------------------

@@ -36,6 +36,7 @@ from typing import Any
 import numba
 import numpy as np
 
+from .errors import BadInputError
 from .motion import RunSchedule
 from .params import GearRig, RigFileError, gear_rig_from_mapping
 
@@ -74,18 +75,12 @@ _RUN_RANGES: dict[str, tuple[str, float, float, bool]] = {
 }
 
 
-class RunsetError(ValueError):
+class RunsetError(BadInputError, ValueError):
     """A malformed run-set: ``str`` is one line naming the file, the field and the value."""
 
     def __init__(self, file: str | os.PathLike, field_name: str, value: Any, reason: str) -> None:
-        self.file = str(file)
-        self.field_name = field_name
-        self.value = value
-        self.reason = reason
-        text = repr(value)
-        if len(text) > 80:
-            text = text[:77] + "..."
-        super().__init__(f"{self.file}: field '{field_name}' = {text}: {reason}".replace("\n", " "))
+        super().__init__(file, field_name, value, reason)
+        self.file = self.source
 
 
 @dataclass(frozen=True)

@@ -33,19 +33,17 @@ import enum
 import math
 from dataclasses import dataclass
 
+from .errors import BadInputError
 from .params import DriveParameters, RigConfig
 
 __all__ = ["ServoError", "ServoState", "ServoOutput", "PDServo", "pd_step", "filter_alpha", "nominal_feedforward"]
 
 
-class ServoError(ValueError):
+class ServoError(BadInputError, ValueError):
     """Invalid servo construction parameter: names the field and the value."""
 
     def __init__(self, field_name: str, value: object, reason: str) -> None:
-        self.field_name = field_name
-        self.value = value
-        self.reason = reason
-        super().__init__(f"PD servo: field '{field_name}' = {value!r}: {reason}")
+        super().__init__("PD servo", field_name, value, reason)
 
 
 class ServoState(enum.IntEnum):

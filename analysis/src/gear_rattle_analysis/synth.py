@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import BadInputError
 from .motion import SweepSchedule
 from .params import RigConfig
 from .rig_sim import RunRecord, simulate_run
@@ -37,14 +38,11 @@ from .runset import write_runset
 __all__ = ["SynthError", "synthesize_runset", "run_seeds"]
 
 
-class SynthError(ValueError):
+class SynthError(BadInputError, ValueError):
     """Invalid synthesis request: names the field and the value."""
 
     def __init__(self, field_name: str, value: object, reason: str) -> None:
-        self.field_name = field_name
-        self.value = value
-        self.reason = reason
-        super().__init__(f"synthesize_runset: field '{field_name}' = {value!r}: {reason}")
+        super().__init__("synthesize_runset", field_name, value, reason)
 
 
 def run_seeds(seed: int, index: int) -> tuple[int, float, float]:

@@ -24,6 +24,8 @@ This module imports nothing heavy; it only holds the error classes shared by the
 
 from __future__ import annotations
 
+from ..errors import BadInputError
+
 __all__ = [
     "BagCorruptError",
     "BagError",
@@ -35,7 +37,7 @@ __all__ = [
 ]
 
 
-class BagError(Exception):
+class BagError(BadInputError):
     """Any problem with a bag; the message is one line naming file, topic/field and reason.
 
     Parameters
@@ -49,11 +51,11 @@ class BagError(Exception):
     """
 
     def __init__(self, path: object, reason: str, topic: str | None = None) -> None:
-        self.path = str(path)
-        self.reason = reason
+        where = f"{path}: topic {topic}: " if topic else f"{path}: "
+        super().__init__(path, f"topic {topic}" if topic else "<bag>", topic if topic else str(path), reason,
+                         message=where + reason)
+        self.path = self.source
         self.topic = topic
-        where = f"{self.path}: topic {topic}: " if topic else f"{self.path}: "
-        super().__init__(where + reason)
 
 
 class BagNotFoundError(BagError):
