@@ -2,6 +2,11 @@
 # Format: gear-rattle-rig/1 (schema, units and ranges: analysis/src/gear_rattle_analysis/params.py).
 # SI units and radians everywhere; each key carries its unit.  "seed Sec. x" = stated in the
 # paper; "chosen" = the paper leaves it out, the justification follows.
+# Required: format, every key of rig: (alignment_rad may be null: unknown) and every key of drive:
+# (a torque limit or gain nobody wrote is never taken from a default).  Optional, key by key, with
+# the values below as defaults: name, model: (modelling choices), effects: (a simulated rig's
+# hidden truth, all off) and noise:.  The centre distance must let the teeth mesh:
+# module * teeth <= centre_distance_m <= module * (teeth + 2).  UTF-8 text, at most 1 MiB.
 format: gear-rattle-rig/1
 name: seed rig
 

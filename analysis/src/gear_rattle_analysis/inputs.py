@@ -4,6 +4,10 @@ Both become a list of :class:`~gear_rattle_analysis.discrepancy.MeasuredRun` plu
 :class:`~gear_rattle_analysis.params.GearRig`.  Problems in the input raise one
 :class:`InputError` (or :class:`~gear_rattle_analysis.runset.RunsetError`) whose message names
 the file, the field and the value.
+
+A run whose encoder samples hold a gap of more than :data:`MAX_GAP_SAMPLE_PERIODS` sample
+periods (a recovered bag with a dropped chunk, a CSV with missing rows) is skipped, with a note
+naming the run and the gap; when no run is left the input is refused.
 """
 
 from __future__ import annotations
@@ -19,7 +23,8 @@ from .discrepancy import MeasuredRun
 from .errors import BadInputError
 from .params import GearRig
 
-__all__ = ["InputError", "Measurements", "load_measurements", "runs_from_runset", "runs_from_bag"]
+__all__ = ["InputError", "Measurements", "load_measurements", "runs_from_runset", "runs_from_bag",
+           "MAX_GAP_SAMPLE_PERIODS"]
 
 TWO_PI = 2.0 * math.pi
 
@@ -54,6 +59,39 @@ class Measurements:
 # this (the phase of the forcing against the eccentricity sinusoid drifts by 2 pi Omega T times the
 # difference: 0.02 rad over a minute at 1 Hz here); runset.ROTATION_RATE_TOLERANCE rejects larger ones
 ROTATION_CORRECTION_THRESHOLD = 5e-5
+# longest step between two encoder samples a run may hold, in sample periods: longer ones are gaps (lost
+# samples) that the fits of free flight, baseline and eccentricity would bridge with a straight line
+MAX_GAP_SAMPLE_PERIODS = 5.0
+
+
+def _without_gaps(data: Measurements, sample_rate_hz: float) -> Measurements:
+    """``data`` without the runs whose samples have a gap; a note names each run skipped and its gap.
+
+    Raises
+    ------
+    InputError
+        No run is left.
+    """
+    limit_s = MAX_GAP_SAMPLE_PERIODS / sample_rate_hz
+    kept, skipped = [], []
+    for run in data.runs:
+        steps = np.diff(run.time_s)
+        worst = int(np.argmax(steps)) if steps.size else 0
+        if steps.size and steps[worst] > limit_s:
+            skipped.append(f"{run.id} ({steps[worst]:.4g} s without samples from t = {run.time_s[worst]:.4g} s)")
+        else:
+            kept.append(run)
+    if not skipped:
+        return data
+    if not kept:
+        raise InputError(data.source, "runs", f"<{len(skipped)} runs>",
+                         f"every run has a gap of more than {MAX_GAP_SAMPLE_PERIODS:g} sample periods in its samples "
+                         f"(first: {skipped[0]})")
+    data.notes.append(f"{len(skipped)} run(s) skipped: their encoder samples have a gap longer than "
+                      f"{MAX_GAP_SAMPLE_PERIODS:g} sample periods ({1e3 * limit_s:.3g} ms): "
+                      f"{'; '.join(skipped[:6])}{' ...' if len(skipped) > 6 else ''}")
+    data.runs = kept
+    return data
 
 
 def runs_from_runset(path: Path) -> Measurements:
@@ -84,7 +122,8 @@ def runs_from_runset(path: Path) -> Measurements:
                      f"differ by more than {ROTATION_CORRECTION_THRESHOLD:.0e} (a scaled time axis or a rounded "
                      f"rate; the forcing phase would drift against the eccentricity sinusoid): "
                      f"{'; '.join(corrected[:6])}{' ...' if len(corrected) > 6 else ''} Hz")
-    return Measurements(rs.rig, runs, str(path), getattr(rs, "description", ""), notes)
+    return _without_gaps(Measurements(rs.rig, runs, str(path), getattr(rs, "description", ""), notes),
+                         rs.rig.sample_rate_hz)
 
 
 def _segments_from_setpoints(stamps_s: np.ndarray, segment: np.ndarray, run_ids: np.ndarray) -> dict[str, dict]:
@@ -204,7 +243,7 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
                                 t_enc[j0:j1] - t0, th1[j0:j1], th2[j0:j1]))
     if not runs:
         raise InputError(str(path), "topic", ENCODER_TOPIC, "no complete run (baseline and forcing) in the bag")
-    return Measurements(rig, runs, str(path))
+    return _without_gaps(Measurements(rig, runs, str(path)), rig.sample_rate_hz)
 
 
 def _time_sorted(arrays: dict[str, np.ndarray], names: tuple[str, ...]) -> list[np.ndarray]:
@@ -238,7 +277,7 @@ def _measurements_from_plan(path: Path, rig: GearRig, t_enc: np.ndarray, th1: np
                                 r["forcing_s"], t_enc[j0:j1] - t0, th1[j0:j1], th2[j0:j1]))
     if not runs:
         raise InputError(str(path), "topic", ENCODER_TOPIC, "no planned run is completely recorded in the bag")
-    return Measurements(rig, runs, str(path))
+    return _without_gaps(Measurements(rig, runs, str(path)), rig.sample_rate_hz)
 
 
 def load_measurements(path: Path, rig: GearRig | None = None) -> Measurements:
@@ -246,6 +285,8 @@ def load_measurements(path: Path, rig: GearRig | None = None) -> Measurements:
     path = Path(path)
     if not path.exists():
         raise InputError(str(path), "<input>", str(path), "no such file or directory")
+    if not (path.is_dir() or path.is_file()):
+        raise InputError(str(path), "<input>", str(path), "not a regular file or a directory")
     if path.name == "runset.json":
         return runs_from_runset(path.parent)
     if path.is_dir() and (path / "runset.json").exists():

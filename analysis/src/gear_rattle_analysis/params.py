@@ -24,6 +24,15 @@ values it leaves out are chosen here and justified next to each field:
 * restitution 0.7 for the impact law (Eqs. 49-50);
 * drive side (motor rotor + shaft + gear) inertia 4e-3 kg m^2 and a PD servo of about
   30 Hz bandwidth (Kp = 142 N m/rad, Kd = 1.06 N m s/rad), torque limit 5.5 N m.
+
+Required keys of a rig file (:data:`REQUIRED_SECTIONS`): ``format``; every key of ``rig:`` (the
+measured gear pair; ``alignment_rad`` may be null) and of ``drive:`` (the servomotor, its gains
+and the accepted forcing limits: a torque limit nobody wrote is a safety value, never a default).
+``name`` and the sections ``model:`` (the modelling choices above), ``effects:`` (a simulated
+rig's hidden truth, all off) and ``noise:`` are optional, key by key; a missing one takes the
+value listed here.  The gear pair must mesh: the centre distance lies between the standard one
+(pitch circles touching, ``module * teeth``) and the tip circles touching (``module * (teeth + 2)``).
+A rig file is a regular file of at most :data:`MAX_RIG_FILE_BYTES` bytes of UTF-8 text.
 """
 
 from __future__ import annotations
@@ -49,7 +58,14 @@ __all__ = [
     "load_rig",
     "rig_from_mapping",
     "gear_rig_from_mapping",
+    "REQUIRED_SECTIONS",
+    "MAX_RIG_FILE_BYTES",
 ]
+
+# sections of a rig file whose every key must be written (the others default key by key)
+REQUIRED_SECTIONS = ("rig", "drive")
+# largest rig file read (the seed rig's is 5 kB)
+MAX_RIG_FILE_BYTES = 1 << 20
 
 
 class RigFileError(BadInputError, ValueError):
@@ -259,7 +275,10 @@ def _convert(cls: type, data: Mapping[str, Any], source: str, prefix: str) -> An
         if isinstance(raw, bool) or not isinstance(raw, int | float):
             raise RigFileError(source, prefix + name, raw, "expected a number" + (
                 f" in {spec.unit}" if spec.unit not in ("1", "") else " (dimensionless)"))
-        value = float(raw)
+        try:
+            value = float(raw)
+        except OverflowError:  # an int beyond the float range
+            value = math.inf
         if not math.isfinite(value):
             raise RigFileError(source, prefix + name, raw, "must be finite")
         if spec.integer:
@@ -274,20 +293,42 @@ def _convert(cls: type, data: Mapping[str, Any], source: str, prefix: str) -> An
     return cls(**values)
 
 
+def _require_keys(cls: type, data: Mapping[str, Any], source: str, prefix: str) -> None:
+    for fld in dataclasses.fields(cls):
+        if fld.name not in data:
+            raise RigFileError(source, prefix + fld.name, None, "missing key")
+
+
+def _check_gear_pair(rig: GearRig, source: str) -> GearRig:
+    """The teeth must mesh: standard centre distance <= centre distance <= tip circles touching."""
+    low, high = rig.module_m * rig.teeth, rig.module_m * (rig.teeth + 2)
+    if rig.centre_distance_m < low * (1.0 - 1e-12):
+        raise RigFileError(source, "rig.centre_distance_m", rig.centre_distance_m,
+                           f"below the standard centre distance module * teeth = {low:.6g} m (the pitch circles overlap)")
+    if rig.centre_distance_m > high:
+        raise RigFileError(source, "rig.centre_distance_m", rig.centre_distance_m,
+                           f"above module * (teeth + 2) = {high:.6g} m (the tip circles do not reach: no mesh)")
+    return rig
+
+
 def gear_rig_from_mapping(data: Mapping[str, Any], source: str = "<rig>", *, required: bool = False) -> GearRig:
-    """Build a :class:`GearRig` from a run-set ``rig`` block (all keys required if ``required``)."""
-    if required and isinstance(data, Mapping):
-        for fld in dataclasses.fields(GearRig):
-            if fld.name not in data:
-                raise RigFileError(source, "rig." + fld.name, None, "missing key")
-    return _convert(GearRig, data, source, "rig.")
+    """Build a :class:`GearRig` from a run-set ``rig`` block (all keys required if ``required``).
+
+    Values are checked first (range, type), then missing keys, then that the gear pair meshes.
+    """
+    rig = _convert(GearRig, data, source, "rig.")
+    if required:
+        _require_keys(GearRig, data, source, "rig.")
+    return _check_gear_pair(rig, source)
 
 
 def rig_from_mapping(data: Mapping[str, Any], source: str = "<rig>") -> RigConfig:
     """Build a :class:`RigConfig` from the parsed contents of a rig file."""
     if not isinstance(data, Mapping):
         raise RigFileError(source, "<top>", type(data).__name__, "a rig file must be a mapping")
-    fmt = data.get("format", "gear-rattle-rig/1")
+    if "format" not in data:
+        raise RigFileError(source, "format", None, "missing key (expected 'gear-rattle-rig/1')")
+    fmt = data["format"]
     if fmt != "gear-rattle-rig/1":
         raise RigFileError(source, "format", fmt, "expected 'gear-rattle-rig/1'")
     sections: dict[str, Any] = {}
@@ -295,12 +336,38 @@ def rig_from_mapping(data: Mapping[str, Any], source: str = "<rig>") -> RigConfi
         if key in ("format", "name"):
             continue
         if key not in _SECTIONS:
-            raise RigFileError(source, key, value, f"unknown section (known: {', '.join(_SECTIONS)})")
-        sections[key] = _convert(_SECTIONS[key], value or {}, source, key + ".")
+            raise RigFileError(source, str(key), value, f"unknown section (known: {', '.join(_SECTIONS)})")
+        sections[key] = _convert(_SECTIONS[key], {} if value is None else value, source, f"{key}.")
+    for key in REQUIRED_SECTIONS:
+        if key not in data:
+            raise RigFileError(source, key, None, "missing section (every key of it is required)")
+        _require_keys(_SECTIONS[key], data[key] or {}, source, f"{key}.")
     name = data.get("name", "unnamed rig")
     if not isinstance(name, str):
         raise RigFileError(source, "name", name, "expected a string")
+    _check_gear_pair(sections["rig"], source)
     return RigConfig(name=name, **sections)
+
+
+def _read_rig_text(path: Path, source: str) -> str:
+    """The file's text: a regular file (a FIFO would block) of bounded size, UTF-8."""
+    import os
+    import stat
+
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise RigFileError(source, "<file>", str(path), "not a regular file")
+        if st.st_size > MAX_RIG_FILE_BYTES:
+            raise RigFileError(source, "<file>", f"{st.st_size} bytes", f"larger than {MAX_RIG_FILE_BYTES} bytes")
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise RigFileError(source, "<file>", str(path), f"cannot read: {exc.strerror or exc}") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise RigFileError(source, "<file>", f"byte 0x{raw[exc.start]:02x} at offset {exc.start}",
+                           "not UTF-8 text") from None
 
 
 def load_rig(path: str | Path) -> RigConfig:
@@ -314,10 +381,7 @@ def load_rig(path: str | Path) -> RigConfig:
     """
     path = Path(path)
     source = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise RigFileError(source, "<file>", str(path), f"cannot read: {exc.strerror or exc}") from None
+    text = _read_rig_text(path, source)
     try:
         if path.suffix == ".json":
             data = json.loads(text)

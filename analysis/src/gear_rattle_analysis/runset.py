@@ -17,6 +17,11 @@ rotation, arbitrary zero offsets, quantised.
 Every malformed input raises :class:`RunsetError`, whose ``str`` is ONE line naming the
 file, the field and the value (the CLI prints it and exits 2).
 
+Bounds on what a run-set can make the analysis hold: ``runset.json`` is a regular file of at
+most :data:`MAX_INDEX_BYTES` of UTF-8 JSON; at most :data:`MAX_RUNS` runs, no two naming the
+same CSV file, whose sizes add up to at most :data:`MAX_TOTAL_CSV_BYTES` (about 50 million
+samples, 14 hours at 1 kHz; the seed's 64-run sweep is 0.2 GB); every CSV a regular file.
+
 CSV reading uses numpy's C tokenizer (``np.loadtxt`` on numpy >= 1.23, measured faster than
 ``np.fromstring`` and the ``csv`` module here); only when it fails does a slow row-by-row
 pass run, to name the offending line and cell.
@@ -28,6 +33,7 @@ import dataclasses
 import json
 import math
 import os
+import stat
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -52,6 +58,9 @@ __all__ = [
     "read_run_csv",
     "write_runset",
     "MIN_BASELINE_REVOLUTIONS",
+    "MAX_INDEX_BYTES",
+    "MAX_RUNS",
+    "MAX_TOTAL_CSV_BYTES",
 ]
 
 FORMAT = "gear-rattle-runset/1"
@@ -59,6 +68,9 @@ INDEX_NAME = "runset.json"
 CSV_COLUMNS = ("time_s", "drive_angle_rad", "driven_angle_rad")
 RUN_KEYS = ("id", "file", "epsilon_rad", "phase_rad", "rotation_hz", "baseline_s", "ramp_s", "forcing_s")
 MIN_BASELINE_REVOLUTIONS = 2.0
+MAX_INDEX_BYTES = 16 << 20
+MAX_RUNS = 2000
+MAX_TOTAL_CSV_BYTES = 2 << 30
 _GROSS_RATE_TOLERANCE = 0.1  # measured gross rate within 10 % of 2 pi Omega
 # the baseline's measured rotation rate within 0.1 % of rotation_hz (a 0.1 % error moves the forcing by
 # 0.4 rad against the eccentricity sinusoid over a minute at 1 Hz; smaller ones are corrected, inputs.py)
@@ -239,10 +251,61 @@ def _parse_run(src: str, i: int, entry: Any, base: Path, rig: GearRig) -> Run:
             f"baseline too short: {revs:g} revolutions < {MIN_BASELINE_REVOLUTIONS:g} (the eccentricity fit needs them)",
         )
     csv_path = base / pure
-    if not csv_path.is_file():
+    if not csv_path.exists():
         raise RunsetError(src, f"{where}.file", fname, f"file not found in {base}")
+    if not csv_path.is_file():
+        raise RunsetError(src, f"{where}.file", fname, "not a regular file")
     extra = {k: v for k, v in entry.items() if k not in RUN_KEYS}
     return Run(run_id, fname, csv_path=csv_path, sample_rate_hz=rig.sample_rate_hz, extra=extra, **values)
+
+
+def _read_index(index: Path, src: str) -> Any:
+    """The parsed ``runset.json``: a regular file of bounded size holding UTF-8 JSON."""
+    try:
+        st = index.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise RunsetError(src, "<file>", str(index), "not a regular file")
+        if st.st_size > MAX_INDEX_BYTES:
+            raise RunsetError(src, "<file>", f"{st.st_size} bytes", f"larger than {MAX_INDEX_BYTES} bytes")
+        raw = index.read_bytes()
+    except OSError as exc:
+        raise RunsetError(src, "<file>", str(index), f"cannot read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise RunsetError(src, "<file>", f"byte 0x{raw[exc.start]:02x} at offset {exc.start}", "not UTF-8 text") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise RunsetError(src, "<file>", index.name, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    except RecursionError:
+        raise RunsetError(src, "<file>", index.name, "JSON nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer beyond Python's digit limit
+        raise RunsetError(src, "<file>", index.name, f"not valid JSON ({str(exc).splitlines()[0][:60]})") from None
+
+
+def _parse_runs(src: str, runs_raw: list, base: Path, rig: GearRig) -> list[Run]:
+    """Every run entry, with no id or CSV file twice and the CSVs' sizes within MAX_TOTAL_CSV_BYTES."""
+    runs: list[Run] = []
+    seen: set[str] = set()
+    files: dict[tuple[int, int], int] = {}
+    total_bytes = 0
+    for i, entry in enumerate(runs_raw):
+        run = _parse_run(src, i, entry, base, rig)
+        if run.id in seen:
+            raise RunsetError(src, f"runs[{i}].id", run.id, "duplicate run id")
+        seen.add(run.id)
+        st = run.csv_path.stat()
+        identity = (st.st_dev, st.st_ino)  # the same file under another name or link counts too
+        if identity in files:
+            raise RunsetError(src, f"runs[{i}].file", run.file, f"the same CSV file as runs[{files[identity]}]")
+        files[identity] = i
+        total_bytes += st.st_size
+        if total_bytes > MAX_TOTAL_CSV_BYTES:
+            raise RunsetError(src, f"runs[{i}].file", run.file,
+                              f"the CSV files add up to more than {MAX_TOTAL_CSV_BYTES} bytes")
+        runs.append(run)
+    return runs
 
 
 def load_runset(path: str | os.PathLike, *, eager: bool = False) -> RunSet:
@@ -268,14 +331,7 @@ def load_runset(path: str | os.PathLike, *, eager: bool = False) -> RunSet:
     """
     base, index = _index_path(path)
     src = str(index)
-    try:
-        text = index.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise RunsetError(src, "<file>", str(index), f"cannot read: {exc.strerror or exc}") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise RunsetError(src, "<file>", index.name, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    data = _read_index(index, src)
     if not isinstance(data, Mapping):
         raise RunsetError(src, "<top>", type(data).__name__, "expected a JSON object")
     if data.get("format") != FORMAT:
@@ -307,14 +363,9 @@ def load_runset(path: str | os.PathLike, *, eager: bool = False) -> RunSet:
     runs_raw = data.get("runs")
     if not isinstance(runs_raw, list) or not runs_raw:
         raise RunsetError(src, "runs", runs_raw, "expected a non-empty list of runs")
-    runs: list[Run] = []
-    seen: set[str] = set()
-    for i, entry in enumerate(runs_raw):
-        run = _parse_run(src, i, entry, base, rig)
-        if run.id in seen:
-            raise RunsetError(src, f"runs[{i}].id", run.id, "duplicate run id")
-        seen.add(run.id)
-        runs.append(run)
+    if len(runs_raw) > MAX_RUNS:
+        raise RunsetError(src, "runs", f"<{len(runs_raw)} runs>", f"at most {MAX_RUNS} runs per run-set")
+    runs = _parse_runs(src, runs_raw, base, rig)
     rs = RunSet(base, description, rig, runs, ignored)
     if eager:
         for run in runs:
@@ -428,7 +479,9 @@ def _check_against_run(path: Path, run: Run, t: np.ndarray, a1: np.ndarray, a2: 
     w = 2.0 * math.pi * run.rotation_hz
     span = float(t[-1] - t[0])
     for name, a in (("drive_angle_rad", a1), ("driven_angle_rad", a2)):
-        jump = np.flatnonzero(np.abs(np.diff(a)) >= math.pi)
+        # a wrap is a step of pi or more beyond the gross rotation over that step (lost samples, a gap
+        # the analysis skips with a note, advance the angle by 2 pi Omega dt and are no wrap)
+        jump = np.flatnonzero(np.abs(np.diff(a) - w * dt) >= math.pi)
         if jump.size:
             raise RunsetError(
                 path,
