@@ -28,10 +28,12 @@ status 3; Ctrl-C gives status 0 (130 if the shutdown itself had to kill somethin
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import re
 import signal
 import socket
+import stat
 import subprocess
 import sys
 import tempfile
@@ -43,6 +45,8 @@ from typing import Any
 
 import yaml
 
+from gear_rattle_analysis.errors import BadInputError
+
 __all__ = ["LaunchConfig", "LaunchError", "Launcher", "load_config", "main"]
 
 EXIT_CRITICAL = 3
@@ -51,12 +55,20 @@ EXIT_CONFIG = 2
 _VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
 
 
-class LaunchError(ValueError):
-    """A launch config is malformed (one clear line naming the file and the field)."""
+class LaunchError(BadInputError, ValueError):
+    """A launch config or a ``--set`` override is malformed: one line naming the file, the field and the value.
+
+    ``"<source>: field '<field>' = <value>: <reason>"``; ``source`` is the config file or ``option --set``.
+    """
+
+    def __init__(self, source: object, field_name: str, value: Any, reason: str) -> None:
+        super().__init__(source, field_name, value, reason)
 
 
 @dataclass
 class ProcessSpec:
+    """One OS process of a launch config (``processes[i]``)."""
+
     name: str
     module: str
     args: list[str] = field(default_factory=list)
@@ -70,6 +82,8 @@ class ProcessSpec:
 
 @dataclass
 class LaunchConfig:
+    """A validated launch config: processes, ROS parameters, resolved variables and launcher settings."""
+
     name: str
     source: Path
     processes: list[ProcessSpec]
@@ -82,6 +96,64 @@ class LaunchConfig:
     safe_stop: dict[str, Any] = field(default_factory=dict)
 
 
+# bounds on a launch config: a regular file of UTF-8 YAML of at most this size, resolved values of at most
+# MAX_VALUE_CHARS (a chain of ${a}${a} doubling per variable would otherwise grow without bound)
+MAX_CONFIG_BYTES = 1 << 20
+MAX_VALUE_CHARS = 1 << 16
+# settings of the ``launch:`` block: name -> (type, default); timeouts in [0, MAX_TIMEOUT_S] s
+_LAUNCH_KEYS: dict[str, tuple[type, Any]] = {
+    "name": (str, None), "use_sim_time": (bool, False), "stop_timeout_s": (float, 5.0),
+    "motor_stop_timeout_s": (float, 2.0), "drain_s": (float, 0.0), "safe_stop": (dict, None),
+}
+_SAFE_STOP_KEYS = ("controller_host", "controller_port", "pc_host", "pc_port")
+MAX_TIMEOUT_S = 3600.0
+_BUILTIN_VARIABLES = ("config_dir", "repo_root", "python", "stamp")
+_MODULE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
+# values the nodes refuse, checked by name in variables (--set) and in parameters before any node starts:
+# name -> (test, what is expected); a name ending in "_port" is a UDP port
+_CHOICES = {"stamp_source": ("hardware", "synced", "receipt"), "clock_mode": ("lockstep", "realtime")}
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return (_is_int(value) or isinstance(value, float)) and math.isfinite(value)
+
+
+def _node_rule(name: str) -> tuple[Any, str] | None:
+    """The check a node applies to a parameter or variable called ``name``, or None."""
+    if name.endswith("_port"):
+        return (lambda v: _is_int(v) and 1 <= v <= 65535), "a UDP port, a whole number in [1, 65535]"
+    if name in _CHOICES:
+        return (lambda v: v in _CHOICES[name]), "one of " + ", ".join(_CHOICES[name])
+    if name == "watchdog_timeout_s":
+        return (lambda v: _is_number(v) and v > 0), "a finite time > 0 s"
+    if name in ("clock_every", "batch_size", "stream_depth"):
+        return (lambda v: _is_int(v) and v >= 1), "a whole number >= 1"
+    return None
+
+
+def _check_node_value(source: object, where: str, name: str, value: Any) -> None:
+    rule = _node_rule(name)
+    if rule is not None and not rule[0](value):
+        raise LaunchError(source, where, value, f"expected {rule[1]}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise LaunchError(source, where, value, "must be finite")
+
+
+def _as_yaml_scalar(text: str) -> Any:
+    """A substituted or overriding value as the YAML scalar it spells (numbers stay numbers)."""
+    if not text.strip():
+        return text
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+    return value if isinstance(value, str | int | float | bool) else text
+
+
 def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
@@ -89,20 +161,18 @@ def _free_udp_port() -> int:
 
 
 def _substitute(value: Any, variables: dict[str, str], source: str, where: str) -> Any:
+    """``value`` with every ``${name}`` replaced by its (resolved) variable; a whole-value substitution
+    keeps numbers numbers.  Raises LaunchError for an unknown variable."""
     if isinstance(value, str):
         def repl(match: re.Match) -> str:
             key = match.group(1)
             if key not in variables:
-                raise LaunchError(f"{source}: {where}: unknown variable ${{{key}}} (known: {', '.join(variables)})")
+                raise LaunchError(source, where, value, f"unknown variable ${{{key}}} (known: {', '.join(variables)})")
             return str(variables[key])
 
         full = _VAR.fullmatch(value)
-        if full:  # a whole-value substitution keeps numbers numbers
-            raw = repl(full)
-            try:
-                return yaml.safe_load(raw) if raw.strip() else raw
-            except yaml.YAMLError:
-                return raw
+        if full:
+            return _as_yaml_scalar(repl(full))
         return _VAR.sub(repl, value)
     if isinstance(value, list):
         return [_substitute(v, variables, source, f"{where}[{i}]") for i, v in enumerate(value)]
@@ -111,26 +181,124 @@ def _substitute(value: Any, variables: dict[str, str], source: str, where: str) 
     return value
 
 
-def load_config(path: str | Path, overrides: dict[str, str] | None = None) -> LaunchConfig:
-    """Parse and validate a launch config; ``overrides`` replace entries of ``variables``."""
-    path = Path(path)
-    source = str(path)
+def _resolve_variables(variables: dict[str, str], source: str) -> dict[str, str]:
+    """Variables that refer to others, resolved in dependency order; a cycle or an unknown name is refused."""
+    deps = {key: set(_VAR.findall(value)) for key, value in variables.items()}
+    for key, names in deps.items():
+        unknown = sorted(names - set(variables))
+        if unknown:
+            raise LaunchError(source, f"variables.{key}", variables[key],
+                              f"unknown variable ${{{unknown[0]}}} (known: {', '.join(variables)})")
+    resolved: dict[str, str] = {}
+    pending = dict(deps)
+    while pending:
+        ready = [key for key, names in pending.items() if names <= resolved.keys()]
+        if not ready:
+            raise LaunchError(source, f"variables.{min(pending)}", variables[min(pending)],
+                              "substitution cycle: " + _cycle(min(pending), pending))
+        for key in ready:
+            value = _VAR.sub(lambda m: resolved[m.group(1)], variables[key])
+            if len(value) > MAX_VALUE_CHARS:
+                raise LaunchError(source, f"variables.{key}", variables[key],
+                                  f"resolves to more than {MAX_VALUE_CHARS} characters")
+            resolved[key] = value
+            del pending[key]
+    return resolved
+
+
+def _cycle(start: str, pending: dict[str, set[str]]) -> str:
+    """``${a} -> ${b} -> ${a}``: a cycle through unresolved variables, found from ``start``."""
+    path = [start]
+    while True:
+        nxt = min(n for n in pending[path[-1]] if n in pending)
+        if nxt in path:
+            loop = path[path.index(nxt):] + [nxt]
+            return " -> ".join(f"${{{k}}}" for k in loop)
+        path.append(nxt)
+
+
+def _override(name: str, value: Any, declared: dict[str, Any], source: str) -> str:
+    """An override (``--set NAME=VALUE``) checked against the config's own value of NAME: the same type
+    (a number for a number, a bool for a bool, a port for ``auto_port``), finite, and what a node accepts."""
+    where = "option --set"
+    if name not in declared and name not in _BUILTIN_VARIABLES:
+        raise LaunchError(where, name, value, f"not a variable of {source} (known: {', '.join(declared)})")
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    else:
+        text = str(value)
+    parsed = _as_yaml_scalar(text)
+    old = declared.get(name)
+    if old == "auto_port":
+        if parsed != "auto_port" and not (_is_int(parsed) and 1 <= parsed <= 65535):
+            raise LaunchError(where, name, value, "expected auto_port or a UDP port in [1, 65535]")
+        return text
+    if isinstance(old, bool) and not isinstance(parsed, bool):
+        raise LaunchError(where, name, value, f"expected true or false, as the config's {name}: {old}")
+    if _is_int(old) and not _is_int(parsed):
+        raise LaunchError(where, name, value, f"expected a whole number, as the config's {name}: {old}")
+    if isinstance(old, float) and not (_is_int(parsed) or isinstance(parsed, float)):
+        raise LaunchError(where, name, value, f"expected a number, as the config's {name}: {old}")
+    if _is_int(parsed) or isinstance(parsed, float):
+        if not math.isfinite(parsed):
+            raise LaunchError(where, name, value, "must be finite")
+        if _is_number(old) and old >= 0 and parsed < 0:
+            raise LaunchError(where, name, value, f"must be >= 0, as the config's {name}: {old}")
+    _check_node_value(where, name, name, parsed)
+    return text
+
+
+def _read_config(path: Path, source: str) -> dict:
+    """The parsed YAML mapping of a launch config: a regular file of bounded size, UTF-8."""
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise LaunchError(source, "<file>", str(path), "not a regular file")
+        if st.st_size > MAX_CONFIG_BYTES:
+            raise LaunchError(source, "<file>", f"{st.st_size} bytes", f"larger than {MAX_CONFIG_BYTES} bytes")
+        raw = path.read_bytes()
     except OSError as exc:
-        raise LaunchError(f"{source}: cannot read: {exc.strerror or exc}") from None
+        raise LaunchError(source, "<file>", str(path), f"cannot read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise LaunchError(source, "<file>", f"byte 0x{raw[exc.start]:02x} at offset {exc.start}",
+                          "not UTF-8 text") from None
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise LaunchError(f"{source}: not valid YAML: {exc}") from None
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        raise LaunchError(source, "<file>", path.name, f"not valid YAML{where}") from None
+    except (RecursionError, ValueError):  # nesting beyond the parser's stack, a number beyond int's digits
+        raise LaunchError(source, "<file>", path.name, "not a launch config YAML (nested too deeply or unparsable)") from None
     if not isinstance(data, dict):
-        raise LaunchError(f"{source}: a launch config must be a mapping")
-    unknown = set(data) - {"launch", "variables", "processes", "parameters"}
+        raise LaunchError(source, "<top>", type(data).__name__, "a launch config must be a mapping")
+    unknown = sorted(str(k) for k in set(data) - {"launch", "variables", "processes", "parameters"})
     if unknown:
-        raise LaunchError(f"{source}: unknown top-level key(s) {sorted(unknown)}")
-    launch = data.get("launch") or {}
-    variables = {str(k): v for k, v in (data.get("variables") or {}).items()}
-    for key, value in (overrides or {}).items():
-        variables[key] = value
-    # built-ins
+        raise LaunchError(source, unknown[0], data.get(unknown[0]),
+                          "unknown top-level key (known: launch, variables, processes, parameters)")
+    return data
+
+
+def _declared_variables(data: dict, source: str) -> dict[str, Any]:
+    raw = data.get("variables")
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise LaunchError(source, "variables", raw, "expected a mapping of name: value")
+    for key, value in raw.items():
+        if not isinstance(key, str) or not _VAR.fullmatch("${" + key + "}"):
+            raise LaunchError(source, f"variables.{key}", value, "a variable name is a letter or _ then letters, digits, _")
+        if value is not None and not isinstance(value, str | int | float | bool):
+            raise LaunchError(source, f"variables.{key}", value, "expected a single value (string, number, bool)")
+    return raw
+
+
+def _variables(path: Path, declared: dict[str, Any], overrides: dict[str, Any], source: str) -> dict[str, str]:
+    variables = dict(declared)
+    for key, value in overrides.items():
+        variables[key] = _override(key, value, declared, source)
     variables.setdefault("config_dir", str(path.resolve().parent))
     variables.setdefault("repo_root", str(Path(__file__).resolve().parents[2]))
     variables.setdefault("python", sys.executable)
@@ -142,50 +310,143 @@ def load_config(path: str | Path, overrides: dict[str, str] | None = None) -> La
             variables[key] = ""
         else:
             variables[key] = str(value)
-    # variables may refer to earlier variables
-    for _ in range(3):
-        for key, value in list(variables.items()):
-            if isinstance(value, str) and _VAR.search(value):
-                variables[key] = str(_substitute(value, variables, source, f"variables.{key}"))
-    procs_raw = data.get("processes")
-    if not isinstance(procs_raw, list) or not procs_raw:
-        raise LaunchError(f"{source}: 'processes' must be a non-empty list")
-    processes: list[ProcessSpec] = []
-    seen: set[str] = set()
-    known_fields = set(ProcessSpec.__dataclass_fields__)
-    for i, raw in enumerate(procs_raw):
-        if not isinstance(raw, dict) or "name" not in raw or "module" not in raw:
-            raise LaunchError(f"{source}: processes[{i}] needs 'name' and 'module'")
-        bad = set(raw) - known_fields
-        if bad:
-            raise LaunchError(f"{source}: processes[{i}] ({raw['name']}): unknown key(s) {sorted(bad)}")
-        raw = _substitute(raw, variables, source, f"processes[{i}]")
-        spec = ProcessSpec(**raw)
-        spec.args = [str(a) for a in spec.args]
-        spec.env = {str(k): str(v) for k, v in spec.env.items()}
-        if spec.name in seen:
-            raise LaunchError(f"{source}: processes[{i}]: duplicate name {spec.name!r}")
-        seen.add(spec.name)
-        processes.append(spec)
+    return _resolve_variables(variables, source)
+
+
+def _list_of(source: str, where: str, value: Any, what: str, item_ok) -> list:
+    if value is None:
+        return []
+    if not isinstance(value, list):
+        raise LaunchError(source, where, value, f"expected a list of {what}")
+    for j, item in enumerate(value):
+        if not item_ok(item):
+            raise LaunchError(source, f"{where}[{j}]", item, f"expected {what}")
+    return value
+
+
+def _process(i: int, raw: Any, variables: dict[str, str], source: str) -> ProcessSpec:
+    where = f"processes[{i}]"
+    if not isinstance(raw, dict) or "name" not in raw or "module" not in raw:
+        raise LaunchError(source, where, raw, "needs 'name' and 'module'")
+    known = set(ProcessSpec.__dataclass_fields__)
+    bad = sorted(str(k) for k in set(raw) - known)
+    if bad:
+        raise LaunchError(source, f"{where}.{bad[0]}", raw.get(bad[0]),
+                          f"unknown key (known: {', '.join(ProcessSpec.__dataclass_fields__)})")
+    raw = _substitute(raw, variables, source, where)
+    name, module = raw["name"], raw["module"]
+    if not isinstance(name, str) or not name.strip():
+        raise LaunchError(source, f"{where}.name", name, "expected a non-empty string")
+    if not isinstance(module, str) or not _MODULE.fullmatch(module):
+        raise LaunchError(source, f"{where}.module", module, "expected a Python module name (a.b.c)")
+    scalar = lambda v: isinstance(v, str | int | float | bool)  # noqa: E731
+    args = _list_of(source, f"{where}.args", raw.get("args"), "command-line words (strings or numbers)", scalar)
+    nodes = _list_of(source, f"{where}.nodes", raw.get("nodes"), "node names (strings)",
+                     lambda v: isinstance(v, str) and bool(v.strip()))
+    flags = {}
+    for key in ("critical", "motor", "last", "ros_args"):
+        if key in raw and not isinstance(raw[key], bool):
+            raise LaunchError(source, f"{where}.{key}", raw[key], "expected true or false")
+        if key in raw:
+            flags[key] = raw[key]
+    env = raw.get("env") or {}
+    if not isinstance(env, dict) or not all(isinstance(k, str) and scalar(v) for k, v in env.items()):
+        raise LaunchError(source, f"{where}.env", env, "expected a mapping of NAME: value")
+    return ProcessSpec(name=name, module=module, args=[str(a) for a in args], nodes=list(nodes),
+                       env={k: str(v) for k, v in env.items()}, **flags)
+
+
+def _check_parameter_values(source: str, where: str, block: Any) -> None:
+    if isinstance(block, dict):
+        for key, value in block.items():
+            if isinstance(value, dict | list):
+                _check_parameter_values(source, f"{where}.{key}", value)
+            else:
+                _check_node_value(source, f"{where}.{key}", str(key), value)
+    elif isinstance(block, list):
+        for value in block:
+            if isinstance(value, float) and not math.isfinite(value):
+                raise LaunchError(source, where, value, "must be finite")
+
+
+def _parameters(data: dict, variables: dict[str, str], source: str) -> dict[str, Any]:
     params = data.get("parameters") or {}
     if not isinstance(params, dict):
-        raise LaunchError(f"{source}: 'parameters' must be a ROS parameter mapping")
+        raise LaunchError(source, "parameters", params, "expected a ROS parameter mapping node: {ros__parameters: ...}")
     for node, block in params.items():
         if not isinstance(block, dict) or set(block) != {"ros__parameters"}:
-            raise LaunchError(f"{source}: parameters.{node}: expected exactly one key 'ros__parameters'")
+            raise LaunchError(source, f"parameters.{node}", block, "expected exactly one key 'ros__parameters'")
+        if not isinstance(block["ros__parameters"], dict | type(None)):
+            raise LaunchError(source, f"parameters.{node}.ros__parameters", block["ros__parameters"],
+                              "expected a mapping of parameter: value")
     params = _substitute(params, variables, source, "parameters")
-    return LaunchConfig(
-        name=str(launch.get("name", path.stem)),
-        source=path,
-        processes=processes,
-        parameters=params,
-        variables=variables,
-        use_sim_time=bool(launch.get("use_sim_time", False)),
-        stop_timeout_s=float(launch.get("stop_timeout_s", 5.0)),
-        motor_stop_timeout_s=float(launch.get("motor_stop_timeout_s", 2.0)),
-        drain_s=float(launch.get("drain_s", 0.0)),
-        safe_stop=_substitute(dict(launch.get("safe_stop") or {}), variables, source, "launch.safe_stop"),
-    )
+    _check_parameter_values(source, "parameters", params)
+    return params
+
+
+def _launch_settings(data: dict, path: Path, variables: dict[str, str], source: str) -> dict[str, Any]:
+    launch = data.get("launch")
+    launch = {} if launch is None else launch
+    if not isinstance(launch, dict):
+        raise LaunchError(source, "launch", launch, "expected a mapping of launcher settings")
+    settings: dict[str, Any] = {}
+    for key, value in launch.items():
+        if key not in _LAUNCH_KEYS:
+            raise LaunchError(source, f"launch.{key}", value, f"unknown key (known: {', '.join(_LAUNCH_KEYS)})")
+        kind = _LAUNCH_KEYS[key][0]
+        if kind is float:
+            if not (_is_number(value) and 0.0 <= value <= MAX_TIMEOUT_S):
+                raise LaunchError(source, f"launch.{key}", value, f"expected a time in [0, {MAX_TIMEOUT_S:g}] s")
+            value = float(value)
+        elif value is not None and not isinstance(value, kind):
+            raise LaunchError(source, f"launch.{key}", value, f"expected a {kind.__name__}")
+        settings[key] = value
+    safe_stop = _substitute(dict(settings.pop("safe_stop", None) or {}), variables, source, "launch.safe_stop")
+    for key, value in safe_stop.items():
+        if key not in _SAFE_STOP_KEYS:
+            raise LaunchError(source, f"launch.safe_stop.{key}", value, f"unknown key (known: {', '.join(_SAFE_STOP_KEYS)})")
+        if value not in (None, ""):
+            if key.endswith("_host") and not isinstance(value, str):
+                raise LaunchError(source, f"launch.safe_stop.{key}", value, "expected a host name or address")
+            _check_node_value(source, f"launch.safe_stop.{key}", key, value)
+    settings["safe_stop"] = safe_stop
+    settings["name"] = settings.get("name") or path.stem
+    return settings
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> LaunchConfig:
+    """Parse and validate a launch config; ``overrides`` replace entries of ``variables``.
+
+    Everything is checked before any process starts: the file (a regular file of UTF-8 YAML), every
+    block's type, the variables (no unknown name, no cycle), the overrides (a variable of the config,
+    the type of its configured value, finite, not negative where the configured value is not) and the
+    values the nodes refuse (UDP ports in [1, 65535], ``watchdog_timeout_s`` > 0, the enumerations
+    ``stamp_source`` and ``clock_mode``, whole ``batch_size``, ``stream_depth``, ``clock_every`` >= 1).
+
+    Raises
+    ------
+    LaunchError
+        One line naming the file (or ``option --set``), the field and the value.
+    """
+    path = Path(path)
+    source = str(path)
+    data = _read_config(path, source)
+    variables = _variables(path, _declared_variables(data, source), dict(overrides or {}), source)
+    try:
+        procs_raw = data.get("processes")
+        if not isinstance(procs_raw, list) or not procs_raw:
+            raise LaunchError(source, "processes", procs_raw, "expected a non-empty list of processes")
+        processes: list[ProcessSpec] = []
+        for i, raw in enumerate(procs_raw):
+            spec = _process(i, raw, variables, source)
+            if any(p.name == spec.name for p in processes):
+                raise LaunchError(source, f"processes[{i}].name", spec.name, "duplicate process name")
+            processes.append(spec)
+        params = _parameters(data, variables, source)
+        settings = _launch_settings(data, path, variables, source)
+    except RecursionError:
+        raise LaunchError(source, "<file>", path.name, "nested too deeply") from None
+    return LaunchConfig(source=path, processes=processes, parameters=params, variables=variables, **settings)
 
 
 def ros_environment(domain_id: int | str | None = None) -> dict[str, str]:
@@ -423,11 +684,13 @@ class Launcher:
 
 
 def parse_overrides(items: list[str]) -> dict[str, str]:
+    """``["NAME=VALUE", ...]`` (the ``--set`` options) as a mapping; raises LaunchError for an item without ``=``
+    or with an empty name."""
     out: dict[str, str] = {}
     for item in items:
-        if "=" not in item:
-            raise LaunchError(f"--set expects NAME=VALUE, got {item!r}")
-        key, value = item.split("=", 1)
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise LaunchError("option --set", "--set", item, "expected NAME=VALUE")
         out[key.strip()] = value
     return out
 

@@ -22,6 +22,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import struct
@@ -307,6 +308,10 @@ def _parse(argv: Sequence[str] | None) -> PlayerOptions:
     )
     p.add_argument("--no-type-check", action="store_true", help="play even if installed types differ")
     a = p.parse_args(argv)
+    for option, value in (("--rate", a.rate), ("--start-offset-s", a.start_offset_s), ("--clock-hz", a.clock_hz),
+                          ("--delay-s", a.delay_s), ("--wait-for-subscribers-s", a.wait_for_subscribers_s)):
+        if not math.isfinite(value):
+            raise PlayerError(f"option {option} = {value!r}: must be finite")
     return PlayerOptions(
         bag=Path(a.bag),
         rate=a.rate,
@@ -334,9 +339,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     int
         0 after playing, 2 for a bag or type problem (one line on stderr).
     """
-    opts = _parse(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     try:
+        opts = _parse(argv)
         check_bag(opts)  # fail fast, before starting ROS
     except (BagError, PlayerError) as exc:
         print(f"rattle play: error: {exc}", file=sys.stderr)
