@@ -133,7 +133,8 @@ def cmd_map(args: argparse.Namespace) -> int:
         raise MapError("--eps", args.eps, f"amplitudes must lie in [0, {config.drive.max_eps_rad}] rad")
     sv = _loss_perturbation(args.sv)
     rotation_hz = _rotation_hz(args.rotation_hz, config.drive.max_rotation_hz)
-    _whole_number_option(args.periods, "--periods", (MIN_MAP_PERIODS, MAX_MAP_PERIODS))
+    if args.method in ("simulation", "both"):
+        _whole_number_option(args.periods, "--periods", (MIN_MAP_PERIODS, MAX_MAP_PERIODS))
     methods = ["closed_form", "simulation"] if args.method == "both" else [args.method]
     prog = _Progress(args.quiet)
     written = []
