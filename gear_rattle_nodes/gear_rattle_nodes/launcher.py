@@ -33,7 +33,6 @@ import os
 import re
 import signal
 import socket
-import stat
 import subprocess
 import sys
 import tempfile
@@ -45,7 +44,7 @@ from typing import Any
 
 import yaml
 
-from gear_rattle_analysis.errors import BadInputError
+from gear_rattle_analysis.errors import BadInputError, read_input_text
 
 __all__ = ["LaunchConfig", "LaunchError", "Launcher", "load_config", "main"]
 
@@ -250,20 +249,7 @@ def _override(name: str, value: Any, declared: dict[str, Any], source: str) -> s
 
 def _read_config(path: Path, source: str) -> dict:
     """The parsed YAML mapping of a launch config: a regular file of bounded size, UTF-8."""
-    try:
-        st = os.stat(path)
-        if not stat.S_ISREG(st.st_mode):
-            raise LaunchError(source, "<file>", str(path), "not a regular file")
-        if st.st_size > MAX_CONFIG_BYTES:
-            raise LaunchError(source, "<file>", f"{st.st_size} bytes", f"larger than {MAX_CONFIG_BYTES} bytes")
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise LaunchError(source, "<file>", str(path), f"cannot read: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise LaunchError(source, "<file>", f"byte 0x{raw[exc.start]:02x} at offset {exc.start}",
-                          "not UTF-8 text") from None
+    text = read_input_text(path, MAX_CONFIG_BYTES, lambda *fact: LaunchError(source, *fact))
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

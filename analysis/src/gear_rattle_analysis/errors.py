@@ -10,9 +10,13 @@ option or component), the field, the value and the reason.  The command line cat
 
 from __future__ import annotations
 
+import os
+import stat
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
-__all__ = ["BadInputError", "value_text", "MAX_VALUE_CHARS"]
+__all__ = ["BadInputError", "value_text", "read_input_text", "MAX_VALUE_CHARS"]
 
 # longest value text a message quotes: a whole section or a 5,000-digit number stays one short line
 MAX_VALUE_CHARS = 80
@@ -74,3 +78,23 @@ def _rebuild(cls: type, state: dict, message: str) -> BadInputError:
     Exception.__init__(exc, message)
     exc.__dict__.update(state)
     return exc
+
+
+def read_input_text(path: str | os.PathLike, max_bytes: int, refuse: Callable[[str, Any, str], BadInputError]) -> str:
+    """The UTF-8 text of an input file: a regular file (a FIFO would block the reader) of at most ``max_bytes``.
+
+    ``refuse(field, value, reason)`` builds the concern's error; the field is ``"<file>"``.
+    """
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise refuse("<file>", str(path), "not a regular file")
+        if st.st_size > max_bytes:
+            raise refuse("<file>", f"{st.st_size} bytes", f"larger than {max_bytes} bytes")
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise refuse("<file>", str(path), f"cannot read: {exc.strerror or exc}") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise refuse("<file>", f"byte 0x{raw[exc.start]:02x} at offset {exc.start}", "not UTF-8 text") from None

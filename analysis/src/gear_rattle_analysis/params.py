@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import BadInputError
+from .errors import BadInputError, read_input_text
 
 __all__ = [
     "RigFileError",
@@ -349,27 +349,6 @@ def rig_from_mapping(data: Mapping[str, Any], source: str = "<rig>") -> RigConfi
     return RigConfig(name=name, **sections)
 
 
-def _read_rig_text(path: Path, source: str) -> str:
-    """The file's text: a regular file (a FIFO would block) of bounded size, UTF-8."""
-    import os
-    import stat
-
-    try:
-        st = os.stat(path)
-        if not stat.S_ISREG(st.st_mode):
-            raise RigFileError(source, "<file>", str(path), "not a regular file")
-        if st.st_size > MAX_RIG_FILE_BYTES:
-            raise RigFileError(source, "<file>", f"{st.st_size} bytes", f"larger than {MAX_RIG_FILE_BYTES} bytes")
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise RigFileError(source, "<file>", str(path), f"cannot read: {exc.strerror or exc}") from None
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise RigFileError(source, "<file>", f"byte 0x{raw[exc.start]:02x} at offset {exc.start}",
-                           "not UTF-8 text") from None
-
-
 def load_rig(path: str | Path) -> RigConfig:
     """Load and validate a rig file (YAML, or JSON by suffix).
 
@@ -381,7 +360,7 @@ def load_rig(path: str | Path) -> RigConfig:
     """
     path = Path(path)
     source = str(path)
-    text = _read_rig_text(path, source)
+    text = read_input_text(path, MAX_RIG_FILE_BYTES, lambda *fact: RigFileError(source, *fact))
     try:
         if path.suffix == ".json":
             data = json.loads(text)

@@ -33,7 +33,6 @@ import dataclasses
 import json
 import math
 import os
-import stat
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -42,7 +41,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from .errors import BadInputError
+from .errors import BadInputError, read_input_text
 from .motion import RunSchedule
 from .params import GearRig, RigFileError, gear_rig_from_mapping
 
@@ -261,19 +260,7 @@ def _parse_run(src: str, i: int, entry: Any, base: Path, rig: GearRig) -> Run:
 
 def _read_index(index: Path, src: str) -> Any:
     """The parsed ``runset.json``: a regular file of bounded size holding UTF-8 JSON."""
-    try:
-        st = index.stat()
-        if not stat.S_ISREG(st.st_mode):
-            raise RunsetError(src, "<file>", str(index), "not a regular file")
-        if st.st_size > MAX_INDEX_BYTES:
-            raise RunsetError(src, "<file>", f"{st.st_size} bytes", f"larger than {MAX_INDEX_BYTES} bytes")
-        raw = index.read_bytes()
-    except OSError as exc:
-        raise RunsetError(src, "<file>", str(index), f"cannot read: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise RunsetError(src, "<file>", f"byte 0x{raw[exc.start]:02x} at offset {exc.start}", "not UTF-8 text") from None
+    text = read_input_text(index, MAX_INDEX_BYTES, lambda *fact: RunsetError(src, *fact))
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
