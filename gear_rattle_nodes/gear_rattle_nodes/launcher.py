@@ -46,7 +46,7 @@ import yaml
 
 from gear_rattle_analysis.errors import BadInputError, read_input_text
 
-__all__ = ["LaunchConfig", "LaunchError", "Launcher", "load_config", "main"]
+__all__ = ["LaunchConfig", "LaunchError", "Launcher", "ProcessSpec", "load_config", "main", "parse_overrides"]
 
 EXIT_CRITICAL = 3
 EXIT_CONFIG = 2
