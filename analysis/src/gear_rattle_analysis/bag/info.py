@@ -25,6 +25,8 @@ if TYPE_CHECKING:
     import os
     from collections.abc import Sequence
 
+    from .reader import BagReader
+
 __all__ = ["BagInfo", "TopicSummary", "bag_info", "format_info", "main"]
 
 
@@ -56,6 +58,11 @@ class BagInfo:
     compression: str
     topics: list[TopicSummary] = field(default_factory=list)
     checked: bool = False
+    indexed_by: str = "summary"
+    schemas: list[dict[str, object]] = field(default_factory=list)
+    channels: list[dict[str, object]] = field(default_factory=list)
+    attachments: list[dict[str, object]] = field(default_factory=list)
+    metadata: list[dict[str, object]] = field(default_factory=list)
 
 
 def bag_info(path: os.PathLike | str, *, check: bool = False) -> BagInfo:
@@ -64,14 +71,14 @@ def bag_info(path: os.PathLike | str, *, check: bool = False) -> BagInfo:
     Parameters
     ----------
     path : path-like
-        Bag directory or ``.mcap`` file.
+        Bag directory or ``.mcap`` file (of this suite, rosbag2 or any MCAP writer).
     check : bool, optional
         Read all chunks to verify them (slower).
 
     Returns
     -------
     BagInfo
-        The summary.
+        The summary, with every schema, channel, attachment and metadata record of the file.
 
     Raises
     ------
@@ -87,33 +94,23 @@ def bag_info(path: os.PathLike | str, *, check: bool = False) -> BagInfo:
         if meta_count is not None and int(meta_count) != reader.message_count:
             raise BagCorruptError(
                 reader.path,
-                f"metadata.yaml says {meta_count} messages, MCAP statistics say "
+                f"metadata.yaml says {meta_count} messages, the MCAP file holds "
                 f"{reader.message_count}: run `rattle bag recover`",
             )
     if check:
         seen = sum(1 for _ in reader.raw_messages())
         if seen != reader.message_count:
             raise BagCorruptError(reader.path, f"chunks hold {seen} messages, statistics say {reader.message_count}")
-    size = sum(f.stat().st_size for f in reader.files)
     duration = reader.duration_ns / 1e9
-    comps = set()
     topics = []
     for t in sorted(reader.topics.values(), key=lambda t: t.name):
         rate = (t.message_count - 1) / duration if duration > 0 and t.message_count > 1 else 0.0
         topics.append(TopicSummary(t.name, t.msgtype, t.message_count, rate, t.serialization_format))
-    try:
-        from mcap.reader import make_reader
-
-        for f in reader.files:
-            with open(f, "rb") as fh:
-                summary = make_reader(fh).get_summary()
-                comps.update(ci.compression or "none" for ci in (summary.chunk_indexes if summary else []))
-    except Exception:  # noqa: BLE001 - compression is cosmetic here; the reader checked the summary
-        comps.add("?")
+    comps = set().union(*(ix.compressions for ix in reader.indexes))
     return BagInfo(
         path=str(reader.path),
         files=[f.name for f in reader.files],
-        size_bytes=size,
+        size_bytes=sum(f.stat().st_size for f in reader.files),
         storage="mcap",
         ros_distro=str(meta.get("ros_distro", "") or ""),
         version=meta.get("version"),
@@ -124,7 +121,27 @@ def bag_info(path: os.PathLike | str, *, check: bool = False) -> BagInfo:
         compression="/".join(sorted(comps)) or "none",
         topics=topics,
         checked=check,
+        indexed_by="scan" if any(ix.scanned for ix in reader.indexes) else "summary",
+        **_records(reader),
     )
+
+
+def _records(reader: BagReader) -> dict[str, list[dict[str, object]]]:
+    """Schemas, channels, attachments and metadata records of the reader's files, JSON-ready."""
+    counts: dict[tuple[int, int], int] = {}
+    for ix_file, ix in enumerate(reader.indexes):
+        counts.update({(ix_file, cid): n for cid, n in ix.counts.items()})
+    return {
+        "schemas": [{"file": fi, "id": sid, "name": s.name, "encoding": s.encoding, "size_bytes": len(s.data)}
+                    for (fi, sid), s in sorted(reader.schemas.items())],
+        "channels": [{"file": fi, "id": cid, "topic": c.topic, "message_encoding": c.message_encoding,
+                      "schema_id": c.schema_id, "metadata": dict(c.metadata), "message_count": counts.get((fi, cid), 0)}
+                     for (fi, cid), c in sorted(reader.channels.items())],
+        "attachments": [{"file": fi, "name": a.name, "media_type": a.media_type, "log_time_ns": a.log_time_ns,
+                         "create_time_ns": a.create_time_ns, "size_bytes": a.size_bytes}
+                        for fi, a in reader.attachments],
+        "metadata": [{"name": name, "metadata": dict(values)} for name, values in reader.metadata_records],
+    }
 
 
 def _human_size(n: float) -> str:
@@ -135,8 +152,8 @@ def _human_size(n: float) -> str:
     return f"{n:.1f} GiB"
 
 
-def _stamp(ns: int) -> str:
-    if not ns:
+def _stamp(ns: int, known: bool) -> str:
+    if not known:
         return "-"
     dt = datetime.fromtimestamp(ns / 1e9, tz=UTC)
     return f"{dt:%Y-%m-%d %H:%M:%S}.{ns % 1_000_000_000:09d} UTC ({ns // 1_000_000_000}.{ns % 1_000_000_000:09d})"
@@ -161,8 +178,8 @@ def format_info(info: BagInfo) -> str:
         f"Storage id:        {info.storage} (chunk compression: {info.compression})",
         f"ROS Distro:        {info.ros_distro or '-'} (metadata version {info.version if info.version else '-'})",
         f"Duration:          {info.duration_s:.9f}s",
-        f"Start:             {_stamp(info.start_ns)}",
-        f"End:               {_stamp(info.end_ns)}",
+        f"Start:             {_stamp(info.start_ns, info.message_count > 0)}",
+        f"End:               {_stamp(info.end_ns, info.message_count > 0)}",
         f"Messages:          {info.message_count}",
     ]
     width = max((len(t.name) for t in info.topics), default=0)
@@ -175,6 +192,14 @@ def format_info(info: BagInfo) -> str:
         )
     if not info.topics:
         lines.append("Topic information: (none)")
+    for i, a in enumerate(info.attachments):
+        head = "Attachments:       " if i == 0 else " " * 19
+        lines.append(f"{head}{a['name']} | {a['media_type']} | {a['size_bytes']} bytes")
+    for i, m in enumerate(info.metadata):
+        head = "Metadata:          " if i == 0 else " " * 19
+        lines.append(f"{head}{m['name']} ({len(m['metadata'])} keys)")
+    if info.indexed_by == "scan":
+        lines.append("Index:             scanned (the file's summary lacks statistics, chunk indexes or channels)")
     if info.checked:
         lines.append("Check:             all chunks read, CRCs and counts consistent")
     return "\n".join(lines)

@@ -26,8 +26,9 @@ naming file, topic and reason.
 
 from __future__ import annotations
 
+import os
+import shutil
 import struct
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -36,6 +37,19 @@ import numpy as np
 import yaml
 
 from . import BagCorruptError, BagError, BagNotFoundError, BagTopicError, BagTypeError
+from .index import (
+    MCAP_MAGIC,
+    OP_CHUNK,
+    OP_MESSAGE,
+    AttachmentRecord,
+    ChannelRecord,
+    FileIndex,
+    SchemaRecord,
+    Span,
+    decode_chunk,
+    index_mcap,
+    iter_chunk_records,
+)
 
 if TYPE_CHECKING:
     import os
@@ -50,20 +64,15 @@ __all__ = [
     "TopicInfo",
     "decode_chunk",
     "iter_chunk_records",
-    "parse_channel",
-    "parse_schema",
 ]
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_METADATA, OP_DATA_END = 0x07, 0x08, 0x09, 0x0C, 0x0F
+#: First bytes of a zstd frame: a storage file compressed as a whole (rosbag2 file compression).
+ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
+_NO_SCHEMA = SchemaRecord("", "", b"")
 
 _U16 = struct.Struct("<H")
-_U32 = struct.Struct("<I")
-_U64 = struct.Struct("<Q")
 _OPLEN = struct.Struct("<BQ")
 _MSGHEAD = struct.Struct("<HIQQ")
-_CHUNKHEAD = struct.Struct("<QQQI")
 
 _PRIM = {
     "bool": ("?", 1),
@@ -105,148 +114,6 @@ class TopicInfo:
     serialization_format: str
     offered_qos_profiles: str
     type_hash: str
-
-
-# -- low-level MCAP records (shared with recover) ----------------------------------------------
-def _string(buf: bytes | memoryview, pos: int) -> tuple[str, int]:
-    (n,) = _U32.unpack_from(buf, pos)
-    pos += 4
-    if pos + n > len(buf):
-        raise ValueError("string runs past record end")
-    return bytes(buf[pos : pos + n]).decode("utf-8"), pos + n
-
-
-def parse_schema(body: bytes | memoryview) -> tuple[int, str, str, bytes]:
-    """Parse a Schema record body.
-
-    Parameters
-    ----------
-    body : bytes-like
-        Record body (after opcode and length).
-
-    Returns
-    -------
-    tuple
-        ``(id, name, encoding, data)``.
-    """
-    (sid,) = _U16.unpack_from(body, 0)
-    name, pos = _string(body, 2)
-    enc, pos = _string(body, pos)
-    (n,) = _U32.unpack_from(body, pos)
-    pos += 4
-    if pos + n > len(body):
-        raise ValueError("schema data runs past record end")
-    return sid, name, enc, bytes(body[pos : pos + n])
-
-
-def parse_channel(body: bytes | memoryview) -> tuple[int, int, str, str, dict[str, str]]:
-    """Parse a Channel record body.
-
-    Parameters
-    ----------
-    body : bytes-like
-        Record body.
-
-    Returns
-    -------
-    tuple
-        ``(id, schema_id, topic, message_encoding, metadata)``.
-    """
-    cid, sid = struct.unpack_from("<HH", body, 0)
-    topic, pos = _string(body, 4)
-    enc, pos = _string(body, pos)
-    (n,) = _U32.unpack_from(body, pos)
-    pos += 4
-    end = pos + n
-    meta: dict[str, str] = {}
-    while pos < end:
-        key, pos = _string(body, pos)
-        val, pos = _string(body, pos)
-        meta[key] = val
-    return cid, sid, topic, enc, meta
-
-
-def iter_chunk_records(data: bytes | memoryview) -> Iterator[tuple[int, memoryview]]:
-    """Iterate ``(opcode, body)`` over the records of a decompressed chunk.
-
-    Parameters
-    ----------
-    data : bytes-like
-        Uncompressed chunk records.
-
-    Yields
-    ------
-    tuple
-        Opcode and record body.
-
-    Raises
-    ------
-    ValueError
-        A record runs past the end of the data.
-    """
-    view = memoryview(data)
-    pos, end = 0, len(view)
-    while pos < end:
-        if pos + 9 > end:
-            raise ValueError(f"torn record header at chunk offset {pos}")
-        op, length = _OPLEN.unpack_from(view, pos)
-        pos += 9
-        if pos + length > end:
-            raise ValueError(f"record at chunk offset {pos - 9} runs past the chunk end")
-        yield op, view[pos : pos + length]
-        pos += length
-
-
-def decode_chunk(body: bytes | memoryview, *, check_crc: bool = True) -> tuple[int, int, bytes]:
-    """Decompress a Chunk record body and check size and CRC.
-
-    Parameters
-    ----------
-    body : bytes-like
-        Chunk record body.
-    check_crc : bool, optional
-        Verify the uncompressed CRC when the writer stored one.
-
-    Returns
-    -------
-    tuple
-        ``(message_start_time, message_end_time, records)``.
-
-    Raises
-    ------
-    ValueError
-        Unknown compression, size or CRC mismatch, torn compressed data.
-    """
-    start, end, usize, crc = _CHUNKHEAD.unpack_from(body, 0)
-    comp, pos = _string(body, 28)
-    (clen,) = _U64.unpack_from(body, pos)
-    pos += 8
-    if pos + clen > len(body):
-        raise ValueError("chunk data runs past record end")
-    raw = bytes(body[pos : pos + clen])
-    if comp == "":
-        data = raw
-    elif comp == "zstd":
-        import zstandard
-
-        try:
-            data = zstandard.ZstdDecompressor().decompress(raw, max_output_size=usize)
-        except zstandard.ZstdError as exc:
-            raise ValueError(f"zstd: {exc}") from None
-    elif comp == "lz4":
-        import lz4.frame
-
-        try:
-            data = lz4.frame.decompress(raw)
-        except RuntimeError as exc:
-            raise ValueError(f"lz4: {exc}") from None
-    else:
-        raise ValueError(f"unsupported chunk compression {comp!r}")
-    if len(data) != usize:
-        raise ValueError(f"chunk holds {len(data)} bytes, header says {usize}")
-    if check_crc and crc and zlib.crc32(data) != crc:
-        raise ValueError("chunk CRC mismatch")
-    return start, end, data
 
 
 # -- vectorised CDR decoding -------------------------------------------------------------------
@@ -434,6 +301,7 @@ class BagReader:
         self.check_crc = check_crc
         self._registry = registry
         self._types: TypeRegistry | None = None
+        self._decodable: set[str] = set()
         self.metadata: dict[str, Any] = {}
         self.files: list[Path] = []
         self._resolve()
@@ -476,54 +344,84 @@ class BagReader:
                 raise BagCorruptError(f, "listed in metadata.yaml but missing: run `rattle bag recover` on the bag")
 
     def _open_summary(self) -> None:
-        self.schemas: dict[tuple[int, int], tuple[str, str, bytes]] = {}
-        self.channels: dict[tuple[int, int], tuple[str, str, str, dict[str, str]]] = {}
-        self.chunks: list[tuple[int, int, int, int, int]] = []  # (file, start, end, offset, length)
-        self.stats_count = 0
+        self.schemas: dict[tuple[int, int], SchemaRecord] = {}
+        self.channels: dict[tuple[int, int], ChannelRecord] = {}
+        self.chunks: list[tuple[int, Span]] = []  # (file index, span), by start time
+        self.attachments: list[tuple[int, AttachmentRecord]] = []
+        self.metadata_records: list[tuple[str, dict[str, str]]] = []
+        self.indexes: list[FileIndex] = []
+        self._storage: list[Path] = []
         self.start_ns = 2**63 - 1
         self.end_ns = 0
         counts: dict[tuple[int, int], int] = {}
-        self._schema_of: dict[tuple[int, int], int] = {}
         for fi, f in enumerate(self.files):
-            self._read_summary(fi, f, counts)
-        if not self.chunks:
+            index = self._index_file(fi, f)
+            self.indexes.append(index)
+            self.schemas.update({(fi, sid): s for sid, s in index.schemas.items()})
+            self.channels.update({(fi, cid): c for cid, c in index.channels.items()})
+            counts.update({(fi, cid): n for cid, n in index.counts.items()})
+            self.chunks.extend((fi, span) for span in index.spans)
+            self.attachments.extend((fi, a) for a in index.attachments)
+            self.metadata_records.extend(index.metadata)
+            if index.message_count:
+                self.start_ns = min(self.start_ns, index.start_ns)
+                self.end_ns = max(self.end_ns, index.end_ns)
+        self.chunks.sort(key=lambda c: (c[1].start_ns, c[0], c[1].offset))
+        self.stats_count = sum(counts.values())
+        if not self.stats_count:
             self.start_ns = self.end_ns = 0
         self.topics: dict[str, TopicInfo] = {}
         self._topic_channels: dict[str, list[tuple[int, int]]] = {}
-        for key, (topic, enc, _schema, meta) in self.channels.items():
-            msgtype = self.schemas.get((key[0], self._schema_of[key]), ("", "", b""))[0]
-            info = self.topics.get(topic)
+        for key, chan in self.channels.items():
+            msgtype = self.schema_of(key).name
+            info = self.topics.get(chan.topic)
             if info is None:
-                info = TopicInfo(
-                    topic,
-                    msgtype,
-                    0,
-                    key[1],
-                    enc,
-                    meta.get("offered_qos_profiles", ""),
-                    meta.get("topic_type_hash", ""),
-                )
-                self.topics[topic] = info
+                info = TopicInfo(chan.topic, msgtype, 0, key[1], chan.message_encoding,
+                                 chan.metadata.get("offered_qos_profiles", ""), chan.metadata.get("topic_type_hash", ""))
+                self.topics[chan.topic] = info
             elif msgtype and info.msgtype and msgtype != info.msgtype:
-                raise BagCorruptError(self.path, f"recorded with two types ({info.msgtype}, {msgtype})", topic)
+                raise BagCorruptError(self.path, f"recorded with two types ({info.msgtype}, {msgtype})", chan.topic)
             info.message_count += counts.get(key, 0)
-            self._topic_channels.setdefault(topic, []).append(key)
+            self._topic_channels.setdefault(chan.topic, []).append(key)
         for t in self.metadata.get("topics_with_message_count", []) or []:
             tm = t.get("topic_metadata", {})
             if tm.get("name") in self.topics and not self.topics[tm["name"]].msgtype:
                 self.topics[tm["name"]].msgtype = tm.get("type", "")
 
-    def _read_summary(self, fi: int, f: Path, counts: dict[tuple[int, int], int]) -> None:
-        from mcap.exceptions import McapError
-        from mcap.reader import make_reader
+    def schema_of(self, channel: tuple[int, int]) -> SchemaRecord:
+        """Return the schema of channel ``(file index, channel id)`` (an empty record when it has none).
 
+        Parameters
+        ----------
+        channel : tuple of int
+            Key of :attr:`channels`.
+
+        Returns
+        -------
+        SchemaRecord
+            Name, encoding and data; name ``''`` for a channel without schema.
+        """
+        sid = self.channels[channel].schema_id
+        return self.schemas.get((channel[0], sid), _NO_SCHEMA) if sid else _NO_SCHEMA
+
+    def _index_file(self, fi: int, f: Path) -> FileIndex:
         try:
             size = f.stat().st_size
             if size == 0:
                 raise BagCorruptError(f, "empty file (recording stopped before its first write?)")
             with open(f, "rb") as fh:
+                magic = fh.read(8)
+            if magic[:4] == ZSTD_MAGIC:
+                storage = self._decompressed(f)
+                size = storage.stat().st_size
+            elif magic != MCAP_MAGIC:
+                raise BagCorruptError(f, "not an MCAP file (bad magic)")
+            else:
+                storage = f
+            self._storage.append(storage)
+            with open(storage, "rb") as fh:
                 if fh.read(8) != MCAP_MAGIC:
-                    raise BagCorruptError(f, "not an MCAP file (bad magic)")
+                    raise BagCorruptError(f, "not an MCAP file inside the zstd compression (bad magic)")
                 if size < 8 + 9 + 37:
                     raise BagCorruptError(f, f"truncated ({size} bytes): run `rattle bag recover`")
                 fh.seek(-8, 2)
@@ -531,40 +429,46 @@ class BagReader:
                     raise BagCorruptError(
                         f, "truncated or torn (no closing MCAP magic, recording killed?): run `rattle bag recover`"
                     )
-                fh.seek(0)
-                summary = make_reader(fh).get_summary()
-        except BagError:
-            raise
+                return index_mcap(fh, f, size, check_crc=self.check_crc)
         except OSError as exc:
             raise BagCorruptError(f, f"cannot read: {exc.strerror or exc}") from None
-        except (McapError, struct.error, ValueError, EOFError, KeyError, StopIteration) as exc:
-            raise BagCorruptError(
-                f, f"corrupt MCAP summary ({type(exc).__name__}: {exc}): run `rattle bag recover`"
-            ) from None
-        if summary is None or summary.statistics is None:
-            raise BagCorruptError(f, "MCAP file has no summary/statistics: run `rattle bag recover`")
-        for sid, s in summary.schemas.items():
-            self.schemas[(fi, sid)] = (s.name, s.encoding, bytes(s.data))
-        for cid, c in summary.channels.items():
-            self.channels[(fi, cid)] = (c.topic, c.message_encoding, "", dict(c.metadata))
-            self._schema_of[(fi, cid)] = c.schema_id
-        st = summary.statistics
-        for cid, n in st.channel_message_counts.items():
-            counts[(fi, cid)] = counts.get((fi, cid), 0) + n
-        self.stats_count += st.message_count
-        if st.message_count:
-            self.start_ns = min(self.start_ns, st.message_start_time)
-            self.end_ns = max(self.end_ns, st.message_end_time)
-        for ci in summary.chunk_indexes:
-            if ci.chunk_start_offset + ci.chunk_length > size:
-                raise BagCorruptError(f, f"chunk at offset {ci.chunk_start_offset} runs past the file end")
-            self.chunks.append((fi, ci.message_start_time, ci.message_end_time, ci.chunk_start_offset, ci.chunk_length))
-        self.chunks.sort(key=lambda c: (c[1], c[0], c[3]))
 
-    # -- properties --------------------------------------------------------------------------
+    def _decompressed(self, f: Path) -> Path:
+        """Decompress a file-compressed storage file (rosbag2 ``--compression-mode file``, zstd of
+        the whole ``.mcap``) into a temporary file removed with the reader."""
+        import tempfile
+        import weakref
+
+        import zstandard
+
+        fd, name = tempfile.mkstemp(prefix=f".{f.name}.", suffix=".mcap")
+        weakref.finalize(self, _unlink_quietly, name)
+        try:
+            with open(f, "rb") as src, os.fdopen(fd, "wb") as dst:
+                shutil.copyfileobj(zstandard.ZstdDecompressor().stream_reader(src, read_across_frames=True), dst,
+                                   4 * 2**20)
+        except zstandard.ZstdError as exc:
+            raise BagCorruptError(f, f"zstd file compression is corrupt or torn: {exc}") from None
+        return Path(name)
+
+    def iter_attachments(self) -> Iterator[tuple[AttachmentRecord, bytes]]:
+        """Iterate the attachments of the bag's files with their data, in file order.
+
+        Yields
+        ------
+        tuple
+            ``(AttachmentRecord, data)``: name, media type, times and size, then the bytes.
+        """
+        from .index import read_attachment
+
+        for fi, att in self.attachments:
+            with open(self._storage[fi], "rb") as fh:
+                yield att, read_attachment(fh, att)
+
     @property
     def message_count(self) -> int:
-        """int: total number of messages (from the MCAP statistics)."""
+        """int: total number of messages the reader delivers (from the summary's statistics when its
+        indexes are complete, else counted by the scan)."""
         return self.stats_count
 
     @property
@@ -582,8 +486,8 @@ class BagReader:
 
             base = self._registry.prefixes if self._registry is not None else None
             self._types = TypeRegistry(get_typestore(Stores.EMPTY), prefixes=base)
-            for name, enc, data in self.schemas.values():
-                if enc in ("ros2msg", "ros2idl") and data:
+            for name, enc, data in ((s.name, s.encoding, s.data) for s in self.schemas.values()):
+                if enc in ("ros2msg", "ros2idl") and name:  # empty data: a type without fields
                     try:
                         self._types.register_schema(name, enc, data.decode("utf-8"))
                     except BagError as exc:
@@ -591,12 +495,26 @@ class BagReader:
         return self._types
 
     def _ensure_type(self, topic: str, msgtype: str) -> None:
+        if topic in self._decodable:
+            return
+        info = self.topics[topic]
+        if info.serialization_format != "cdr":
+            raise BagTypeError(self.path, f"serialization format is {info.serialization_format!r}, not cdr: only CDR "
+                               "is decoded (raw_messages passes the bytes through)", topic)
+        if not msgtype:
+            raise BagTypeError(self.path, "has no schema (no message type): not decoded "
+                               "(raw_messages passes the bytes through)", topic)
+        encoding = self.schema_of(self._topic_channels[topic][0]).encoding
+        if encoding not in ("", "ros2msg", "ros2idl"):
+            raise BagTypeError(self.path, f"schema {msgtype} has encoding {encoding!r}: only ros2msg and ros2idl "
+                               "schemas are decoded (raw_messages passes the bytes through)", topic)
         types = self.types
         if not types.knows(msgtype):
             try:
                 types.ensure(msgtype)
             except BagError as exc:
                 raise BagTypeError(self.path, f"no schema in the bag and {exc.reason}", topic) from None
+        self._decodable.add(topic)
 
     def topic(self, name: str, msgtype: str | None = None) -> TopicInfo:
         """Return the info of topic ``name``, checking its type.
@@ -629,25 +547,37 @@ class BagReader:
         return info
 
     # -- iteration ---------------------------------------------------------------------------
+    def _span_records(self, handles: dict[int, Any], fi: int, span: Span) -> bytes:
+        """The records of ``span`` of file ``fi``: a chunk decompressed (size and CRC checked), or the
+        raw records of a run outside chunks."""
+        fh = handles.get(fi)
+        if fh is None:
+            fh = handles[fi] = open(self._storage[fi], "rb")  # noqa: SIM115 - closed by the callers
+        fh.seek(span.offset)
+        rec = fh.read(span.length)
+        where = self.files[fi]
+        if len(rec) != span.length or (span.chunk and rec[0] != OP_CHUNK):
+            raise BagCorruptError(where, f"no chunk record at offset {span.offset} (file truncated or corrupt)")
+        if not span.chunk:
+            return rec
+        try:
+            return decode_chunk(memoryview(rec)[9:], check_crc=self.check_crc)[2]
+        except (ValueError, struct.error) as exc:
+            raise BagCorruptError(
+                where, f"corrupt chunk at offset {span.offset}: {exc}: run `rattle bag recover`"
+            ) from None
+
     def _iter_chunk_messages(
         self, wanted: set[tuple[int, int]] | None, start_ns: int | None, end_ns: int | None
     ) -> Iterator[tuple[int, int, int, int, int, bytes]]:
-        """Yield (file, channel, log, publish, sequence, data) chunk by chunk, each chunk time-sorted."""
+        """Yield (file, channel, log, publish, sequence, data) span by span, each span time-sorted."""
         handles: dict[int, Any] = {}
         try:
-            for fi, cstart, cend, offset, length in self.chunks:
-                if (start_ns is not None and cend < start_ns) or (end_ns is not None and cstart >= end_ns):
+            for fi, span in self.chunks:
+                if (start_ns is not None and span.end_ns < start_ns) or (end_ns is not None and span.start_ns >= end_ns):
                     continue
-                fh = handles.get(fi)
-                if fh is None:
-                    fh = handles[fi] = open(self.files[fi], "rb")
-                fh.seek(offset)
-                rec = fh.read(length)
-                where = self.files[fi]
-                if len(rec) != length or rec[0] != OP_CHUNK:
-                    raise BagCorruptError(where, f"no chunk record at offset {offset} (file truncated or corrupt)")
+                data = self._span_records(handles, fi, span)
                 try:
-                    _, _, data = decode_chunk(memoryview(rec)[9:], check_crc=self.check_crc)
                     batch = []
                     for op, body in iter_chunk_records(data):
                         if op != OP_MESSAGE:
@@ -660,7 +590,7 @@ class BagReader:
                         batch.append((log, fi, cid, pub, seq, bytes(body[22:])))
                 except (ValueError, struct.error) as exc:
                     raise BagCorruptError(
-                        where, f"corrupt chunk at offset {offset}: {exc}: run `rattle bag recover`"
+                        self.files[fi], f"corrupt chunk at offset {span.offset}: {exc}: run `rattle bag recover`"
                     ) from None
                 batch.sort(key=lambda m: m[0])
                 for log, f, cid, pub, seq, payload in batch:
@@ -698,18 +628,17 @@ class BagReader:
         import heapq
 
         wanted = self._wanted(topics)
-        names = {
-            k: (v[0], self.schemas.get((k[0], self._schema_of[k]), ("",))[0] or self.topics[v[0]].msgtype)
-            for k, v in self.channels.items()
-        }
+        names = {k: (c.topic, self.schema_of(k).name or self.topics[c.topic].msgtype) for k, c in self.channels.items()}
         # Chunks of one writer do not overlap in time; merge lazily in case another writer's do.
-        overlapping = any(b[1] < a[2] for a, b in zip(self.chunks, self.chunks[1:]))
+        overlapping = any(b[1].start_ns < a[1].end_ns for a, b in zip(self.chunks, self.chunks[1:]))
         it = self._iter_chunk_messages(wanted, start_ns, end_ns)
         if overlapping:
             it = iter(heapq.merge(*[iter([m]) for m in it], key=lambda m: m[2]))
         for fi, cid, log, pub, seq, data in it:
-            topic, msgtype = names[(fi, cid)]
-            yield RawMessage(topic, msgtype, log, pub, seq, data)
+            name = names.get((fi, cid))
+            if name is None:
+                raise BagCorruptError(self.files[fi], f"message on channel id {cid}, which no Channel record defines")
+            yield RawMessage(name[0], name[1], log, pub, seq, data)
 
     def messages(
         self, topics: Iterable[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
@@ -747,20 +676,12 @@ class BagReader:
         unpack_oplen = _OPLEN.unpack_from
         unpack_u16 = _U16.unpack_from
         try:
-            for fi, _cstart, _cend, offset, length in self.chunks:
+            for fi, span in self.chunks:
                 cids = {cid for f, cid in wanted if f == fi}
                 if not cids:
                     continue
-                fh = handles.get(fi)
-                if fh is None:
-                    fh = handles[fi] = open(self.files[fi], "rb")  # noqa: SIM115 - closed below
-                fh.seek(offset)
-                rec = fh.read(length)
-                where = self.files[fi]
-                if len(rec) != length or rec[0] != OP_CHUNK:
-                    raise BagCorruptError(where, f"no chunk record at offset {offset} (file truncated or corrupt)")
+                data = self._span_records(handles, fi, span)
                 try:
-                    _, _, data = decode_chunk(memoryview(rec)[9:], check_crc=self.check_crc)
                     positions: list[int] = []
                     lengths: list[int] = []
                     pos, end = 0, len(data)
@@ -774,9 +695,8 @@ class BagReader:
                         pos += 9 + rlen
                 except (ValueError, struct.error) as exc:
                     raise BagCorruptError(
-                        where, f"corrupt chunk at offset {offset}: {exc}: run `rattle bag recover`"
+                        self.files[fi], f"corrupt chunk at offset {span.offset}: {exc}: run `rattle bag recover`"
                     ) from None
-                del rec
                 if not positions:
                     continue
                 # keep only this topic's records where the chunk holds much else (every topic recorded
@@ -1010,6 +930,14 @@ class BagReader:
 # (zero-copy) rather than compacted to those records: compacting a chunk of one topic only cost 30 %
 # of the decoding time (bench_bag_decode.py) and saves at most the other third.
 KEEP_WHOLE_CHUNK_SHARE = 0.67
+
+
+def _unlink_quietly(name: str) -> None:
+    """Remove a temporary file (the decompressed copy of a file-compressed storage file)."""
+    try:
+        os.unlink(name)
+    except OSError:
+        pass
 
 
 def _u64_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:

@@ -35,8 +35,9 @@ from typing import TYPE_CHECKING, Any
 import yaml
 
 from . import BagCorruptError, BagError, BagExistsError, BagNotFoundError
-from .reader import (
+from .index import (
     MCAP_MAGIC,
+    OP_ATTACHMENT,
     OP_CHANNEL,
     OP_CHUNK,
     OP_DATA_END,
@@ -45,35 +46,47 @@ from .reader import (
     OP_MESSAGE,
     OP_METADATA,
     OP_SCHEMA,
+    ChannelRecord,
+    SchemaRecord,
     decode_chunk,
     iter_chunk_records,
+    parse_attachment,
     parse_channel,
+    parse_metadata,
     parse_schema,
 )
 
 if TYPE_CHECKING:
     from collections.abc import Iterator, Sequence
 
-__all__ = ["RecoverReport", "main", "recover_bag", "scan_mcap"]
+    from .writer import BagWriter
+
+__all__ = ["RecoverReport", "ScanResult", "main", "recover_bag", "scan_mcap"]
 
 _OPLEN = struct.Struct("<BQ")
 _MSGHEAD = struct.Struct("<HIQQ")
 _KNOWN_OPS = set(range(0x01, 0x10))
 #: Records larger than this are taken as garbage (a torn length field), not as data.
 MAX_RECORD = 2**32
+#: The metadata record rosbag2 writes (the bag's own, rewritten by the recovered bag's writer).
+ROSBAG2_METADATA = "rosbag2"
 
 
 @dataclass
 class ScanResult:
     """What a scan of one MCAP file found."""
 
-    schemas: dict[int, tuple[str, str, bytes]] = field(default_factory=dict)
-    channels: dict[int, tuple[int, str, str, dict[str, str]]] = field(default_factory=dict)
+    schemas: dict[int, SchemaRecord] = field(default_factory=dict)
+    channels: dict[int, ChannelRecord] = field(default_factory=dict)
+    attachments: list[tuple[str, str, int, int, bytes]] = field(default_factory=list)  # name, media, log, create, data
+    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
     chunks_ok: int = 0
     chunks_bad: int = 0
     bad_chunk_offsets: list[int] = field(default_factory=list)
+    bad_records: int = 0
     loose_messages: int = 0
     orphan_messages: int = 0
+    channels_written: set[int] = field(default_factory=set)
     complete: bool = False
     data_end_offset: int = 0
     file_size: int = 0
@@ -96,6 +109,9 @@ class RecoverReport:
     stop_reason: str
     start_ns: int
     end_ns: int
+    attachments: int = 0
+    metadata: int = 0
+    lost: list[str] = field(default_factory=list)
 
     def lines(self) -> list[str]:
         """Return the report as text lines.
@@ -103,12 +119,13 @@ class RecoverReport:
         Returns
         -------
         list of str
-            Human-readable summary.
+            Human-readable summary: what was kept, then every loss (``lost:`` lines).
         """
         out = [
             f"recovered {self.messages} messages from {self.source} into {self.output}",
             f"  chunks kept: {self.chunks_ok}, dropped (corrupt): {self.chunks_dropped}, "
             f"torn tail dropped: {self.bytes_dropped} bytes ({self.stop_reason})",
+            f"  attachments kept: {self.attachments}, metadata records kept: {self.metadata}",
         ]
         if self.messages:
             out.append(
@@ -116,6 +133,7 @@ class RecoverReport:
             )
         for t, n in sorted(self.topics.items()):
             out.append(f"  {t}: {n}")
+        out.extend(f"  lost: {text}" for text in self.lost)
         if self.was_complete:
             out.append("  note: the data section was complete (DataEnd present); summary, indexes and metadata rebuilt")
         return out
@@ -126,13 +144,53 @@ def _find_mcap(src: Path) -> Path:
         raise BagNotFoundError(src, "no such file or directory")
     if src.is_file():
         return src
-    mcaps = sorted(src.glob("*.mcap"))
+    mcaps = sorted([*src.glob("*.mcap"), *src.glob("*.mcap.zstd")])
     if not mcaps:
         raise BagNotFoundError(src, "no .mcap file in the directory: nothing to recover")
     if len(mcaps) > 1:
         names = ", ".join(m.name for m in mcaps)
         raise BagCorruptError(src, f"several .mcap files ({names}); split bags are not supported by recover")
     return mcaps[0]
+
+
+def _chunk_messages(body: bytes, result: ScanResult) -> list[tuple[int, int, int, int, bytes]]:
+    """The messages of a chunk (schemas and channels inside it collected); ValueError if corrupt."""
+    _, _, data = decode_chunk(body)
+    msgs: list[tuple[int, int, int, int, bytes]] = []
+    for iop, ibody in iter_chunk_records(data):
+        if iop == OP_MESSAGE:
+            cid, seq, log, pub = _MSGHEAD.unpack_from(ibody, 0)
+            msgs.append((cid, seq, log, pub, bytes(ibody[22:])))
+        elif iop == OP_SCHEMA:
+            sid, schema = parse_schema(ibody)
+            result.schemas.setdefault(sid, schema)
+        elif iop == OP_CHANNEL:
+            cid, channel = parse_channel(ibody)
+            result.channels.setdefault(cid, channel)
+    return msgs
+
+
+def _top_level(op: int, body: bytes, result: ScanResult) -> tuple[int, int, int, int, bytes] | None:
+    """A record outside chunks: collected into ``result``; a message is returned."""
+    if op == OP_MESSAGE:
+        cid, seq, log, pub = _MSGHEAD.unpack_from(body, 0)
+        result.loose_messages += 1
+        return cid, seq, log, pub, bytes(body[22:])
+    if op == OP_SCHEMA:
+        sid, schema = parse_schema(body)
+        result.schemas.setdefault(sid, schema)
+    elif op == OP_CHANNEL:
+        cid, channel = parse_channel(body)
+        result.channels.setdefault(cid, channel)
+    elif op == OP_ATTACHMENT:
+        result.attachments.append(parse_attachment(body))
+    elif op == OP_METADATA:
+        name, values = parse_metadata(body)
+        if name == ROSBAG2_METADATA:
+            _read_custom_data(values, result)
+        else:
+            result.metadata.append((name, values))
+    return None
 
 
 def scan_mcap(path: Path, result: ScanResult) -> Iterator[tuple[int, int, int, int, bytes]]:
@@ -143,7 +201,7 @@ def scan_mcap(path: Path, result: ScanResult) -> Iterator[tuple[int, int, int, i
     path : pathlib.Path
         The ``.mcap`` file.
     result : ScanResult
-        Filled with schemas, channels and counters while iterating.
+        Filled with schemas, channels, attachments, metadata and counters while iterating.
 
     Yields
     ------
@@ -185,71 +243,31 @@ def scan_mcap(path: Path, result: ScanResult) -> Iterator[tuple[int, int, int, i
             rec_pos = pos
             pos += 9 + length
             result.data_end_offset = pos
-            if op == OP_CHUNK:
-                try:
-                    _, _, data = decode_chunk(body)
-                    msgs: list[tuple[int, int, int, int, bytes]] = []
-                    for iop, ibody in iter_chunk_records(data):
-                        if iop == OP_MESSAGE:
-                            cid, seq, log, pub = _MSGHEAD.unpack_from(ibody, 0)
-                            msgs.append((cid, seq, log, pub, bytes(ibody[22:])))
-                        elif iop == OP_SCHEMA:
-                            sid, name, enc, sdata = parse_schema(ibody)
-                            result.schemas.setdefault(sid, (name, enc, sdata))
-                        elif iop == OP_CHANNEL:
-                            cid, sid, topic, enc, meta = parse_channel(ibody)
-                            result.channels.setdefault(cid, (sid, topic, enc, meta))
-                except (ValueError, struct.error, UnicodeDecodeError):
-                    result.chunks_bad += 1
-                    result.bad_chunk_offsets.append(rec_pos)
-                    continue
-                result.chunks_ok += 1
-                yield from msgs
-            elif op == OP_MESSAGE:
-                try:
-                    cid, seq, log, pub = _MSGHEAD.unpack_from(body, 0)
-                except struct.error:
-                    continue
-                result.loose_messages += 1
-                yield cid, seq, log, pub, bytes(body[22:])
-            elif op == OP_SCHEMA:
-                try:
-                    sid, name, enc, sdata = parse_schema(body)
-                except (ValueError, struct.error, UnicodeDecodeError):
-                    continue
-                result.schemas.setdefault(sid, (name, enc, sdata))
-            elif op == OP_CHANNEL:
-                try:
-                    cid, sid, topic, enc, meta = parse_channel(body)
-                except (ValueError, struct.error, UnicodeDecodeError):
-                    continue
-                result.channels.setdefault(cid, (sid, topic, enc, meta))
-            elif op == OP_METADATA:
-                _read_custom_data(body, result)
-            elif op in (OP_DATA_END, OP_FOOTER):
+            if op in (OP_DATA_END, OP_FOOTER):
                 result.complete = True
                 result.stop_reason = "data end"
                 break
+            try:
+                if op == OP_CHUNK:
+                    msgs = _chunk_messages(body, result)
+                    result.chunks_ok += 1
+                    yield from msgs
+                elif (msg := _top_level(op, body, result)) is not None:
+                    yield msg
+            except (ValueError, struct.error, UnicodeDecodeError):
+                if op == OP_CHUNK:
+                    result.chunks_bad += 1
+                    result.bad_chunk_offsets.append(rec_pos)
+                else:
+                    result.bad_records += 1
 
 
-def _read_custom_data(body: bytes, result: ScanResult) -> None:
-    from .reader import _string
-
+def _read_custom_data(values: dict[str, str], result: ScanResult) -> None:
     try:
-        name, pos = _string(body, 0)
-        if name != "rosbag2":
-            return
-        (n,) = struct.unpack_from("<I", body, pos)
-        pos += 4
-        end = pos + n
-        while pos < end:
-            key, pos = _string(body, pos)
-            val, pos = _string(body, pos)
-            if key == "serialized_metadata":
-                meta = yaml.safe_load(val) or {}
-                custom = meta.get("custom_data") or {}
-                result.custom_data.update({str(k): str(v) for k, v in custom.items()})
-    except (ValueError, struct.error, UnicodeDecodeError, yaml.YAMLError, AttributeError):
+        meta = yaml.safe_load(values.get("serialized_metadata", "")) or {}
+        custom = meta.get("custom_data") or {}
+        result.custom_data.update({str(k): str(v) for k, v in custom.items()})
+    except (yaml.YAMLError, AttributeError):
         return
 
 
@@ -270,6 +288,7 @@ def recover_bag(
     *,
     in_place: bool = False,
     compression: str = "zstd",
+    fsync: bool = True,
 ) -> RecoverReport:
     """Rebuild a complete bag from a torn one.
 
@@ -283,6 +302,8 @@ def recover_bag(
         Replace ``src`` by the recovered bag, keeping the original as ``<src>.torn``.
     compression : str, optional
         Chunk compression of the output.
+    fsync : bool, optional
+        ``fsync`` the output before it is renamed into place (a scratch copy may skip it).
 
     Returns
     -------
@@ -318,54 +339,20 @@ def recover_bag(
     if tmp.exists():
         shutil.rmtree(tmp)
     result = ScanResult()
-    writer = BagWriter(tmp, name=final.name, compression=compression, max_chunk_interval_s=None, fsync=True)
-    topics: dict[int, int] = {}
-    messages = 0
-    start, end = 2**63 - 1, 0
+    writer = BagWriter(tmp, name=final.name, compression=compression, max_chunk_interval_s=None, fsync=fsync)
     try:
         writer.open()
-        for cid, seq, log, pub, data in scan_mcap(mcap_path, result):
-            out_cid = topics.get(cid)
-            if out_cid is None:
-                chan = result.channels.get(cid)
-                if chan is None:
-                    result.orphan_messages += 1
-                    continue
-                sid, topic, enc, meta = chan
-                name, senc, sdata = result.schemas.get(sid, ("", "", b""))
-                if not name:
-                    result.orphan_messages += 1
-                    continue
-                out_cid = writer.add_topic(
-                    topic,
-                    name,
-                    definition=sdata.decode("utf-8", "replace"),
-                    type_hash=meta.get("topic_type_hash", ""),
-                    qos=_qos_list(meta),
-                    serialization_format=enc,
-                    schema_encoding=senc or "ros2msg",
-                )
-                topics[cid] = out_cid
-            writer.write(out_cid, log, data, pub, seq)
-            messages += 1
-            start, end = min(start, log), max(end, log)
-        # Channels without messages are kept too, as rosbag2 keeps subscribed but silent topics.
-        for cid, (sid, topic, enc, meta) in result.channels.items():
-            if cid not in topics and sid in result.schemas:
-                name, senc, sdata = result.schemas[sid]
-                writer.add_topic(
-                    topic,
-                    name,
-                    definition=sdata.decode("utf-8", "replace"),
-                    type_hash=meta.get("topic_type_hash", ""),
-                    qos=_qos_list(meta),
-                    serialization_format=enc,
-                    schema_encoding=senc or "ros2msg",
-                )
-        if not result.channels and not messages:
+        with _plain_mcap(mcap_path, tmp) as plain:
+            messages, start, end = _copy_messages(scan_mcap(plain, result), result, writer)
+        _copy_silent_channels(result, writer)
+        if not (result.complete or result.channels or messages or result.attachments or result.metadata):
             raise BagCorruptError(
-                mcap_path, f"nothing recoverable: no complete chunk or channel ({result.stop_reason})"
+                mcap_path, f"nothing recoverable: no complete chunk, channel, attachment or metadata ({result.stop_reason})"
             )
+        for name, media, log, create, data in result.attachments:
+            writer.add_attachment(name, data, media_type=media, log_time_ns=log, create_time_ns=create)
+        for name, values in result.metadata:
+            writer.add_metadata(name, values)
         writer.custom_data.update(result.custom_data)
         writer.custom_data["recovered_from"] = str(mcap_path)
         writer.close()
@@ -379,18 +366,98 @@ def recover_bag(
     counts = {t.topic: t.count for t in writer.topics.values()}
     dropped = result.file_size - result.data_end_offset if not result.complete else 0
     return RecoverReport(
-        str(src),
-        str(final),
-        messages,
-        counts,
-        result.chunks_ok,
-        result.chunks_bad,
-        dropped,
-        result.complete,
-        result.stop_reason,
-        start if messages else 0,
-        end,
+        str(src), str(final), messages, counts, result.chunks_ok, result.chunks_bad, dropped, result.complete,
+        result.stop_reason, start if messages else 0, end, len(result.attachments), len(result.metadata),
+        _losses(result, dropped),
     )
+
+
+def _copy_messages(messages: Iterator[tuple[int, int, int, int, bytes]], result: ScanResult,
+                   writer: BagWriter) -> tuple[int, int, int]:
+    """Write the scanned messages; returns ``(count, first log time, last log time)``."""
+    out_channels: dict[int, int] = {}
+    count, start, end = 0, 2**63 - 1, 0
+    for cid, seq, log, pub, data in messages:
+        out_cid = out_channels.get(cid)
+        if out_cid is None:
+            chan = result.channels.get(cid)
+            if chan is None:
+                result.orphan_messages += 1
+                continue
+            out_cid = out_channels[cid] = _add_channel(writer, chan, result)
+        writer.write(out_cid, log, data, pub, seq)
+        count += 1
+        start, end = min(start, log), max(end, log)
+    result.channels_written = set(out_channels)
+    return count, start, end
+
+
+def _add_channel(writer: BagWriter, chan: ChannelRecord, result: ScanResult) -> int:
+    """The channel (and its schema) in the output, metadata copied as it is."""
+    schema = result.schemas.get(chan.schema_id) if chan.schema_id else None
+    return writer.add_topic(
+        chan.topic,
+        schema.name if schema is not None else "",
+        definition=schema.data if schema is not None else b"",
+        type_hash=chan.metadata.get("topic_type_hash", ""),
+        qos=_qos_list(chan.metadata),
+        serialization_format=chan.message_encoding,
+        schema_encoding=schema.encoding if schema is not None else "",
+        channel_metadata=chan.metadata,
+    )
+
+
+def _copy_silent_channels(result: ScanResult, writer: BagWriter) -> None:
+    """Channels without messages are kept too, as rosbag2 keeps subscribed but silent topics."""
+    for cid, chan in result.channels.items():
+        if cid not in result.channels_written:
+            _add_channel(writer, chan, result)
+
+
+def _losses(result: ScanResult, torn_bytes: int) -> list[str]:
+    """What the recovery could not keep, one text each."""
+    lost = []
+    if result.chunks_bad:
+        offsets = ", ".join(str(o) for o in result.bad_chunk_offsets[:5])
+        lost.append(f"{result.chunks_bad} corrupt chunks (at offsets {offsets}), their messages with them")
+    if torn_bytes:
+        lost.append(f"{torn_bytes} bytes of torn tail ({result.stop_reason})")
+    if result.orphan_messages:
+        lost.append(f"{result.orphan_messages} messages on channel ids that no Channel record defines")
+    if result.bad_records:
+        lost.append(f"{result.bad_records} corrupt records outside chunks")
+    missing = sorted({c.schema_id for c in result.channels.values() if c.schema_id and c.schema_id not in result.schemas})
+    if missing:
+        lost.append(f"schema ids {missing} (referenced by channels, found nowhere): those channels kept without schema")
+    return lost
+
+
+class _plain_mcap:  # noqa: N801 - used as a context manager like a function
+    """The MCAP file itself, or its decompressed copy when the storage file is zstd-compressed as a
+    whole (rosbag2 file compression); a torn compressed file is decompressed as far as it goes."""
+
+    def __init__(self, path: Path, workdir: Path) -> None:
+        self.path, self.workdir, self.copy = path, workdir, None
+
+    def __enter__(self) -> Path:
+        with open(self.path, "rb") as fh:
+            if fh.read(4) != b"\x28\xb5\x2f\xfd":
+                return self.path
+        import zstandard
+
+        self.copy = self.workdir / (self.path.name + ".decompressed")
+        with open(self.path, "rb") as src, open(self.copy, "wb") as dst:
+            reader = zstandard.ZstdDecompressor().stream_reader(src, read_across_frames=True)
+            try:
+                while block := reader.read(2**20):
+                    dst.write(block)
+            except zstandard.ZstdError:
+                pass  # torn: keep what decompressed
+        return self.copy
+
+    def __exit__(self, *exc: object) -> None:
+        if self.copy is not None:
+            self.copy.unlink(missing_ok=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -415,9 +482,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     group.add_argument("-o", "--output", help="output bag directory (default: BAG_recovered)")
     group.add_argument("--in-place", action="store_true", help="replace BAG, keep the original as BAG.torn")
     parser.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd")
+    parser.add_argument("--no-fsync", action="store_true", help="do not fsync the output (scratch copies)")
     args = parser.parse_args(argv)
     try:
-        report = recover_bag(args.bag, args.output, in_place=args.in_place, compression=args.compression)
+        report = recover_bag(args.bag, args.output, in_place=args.in_place, compression=args.compression,
+                             fsync=not args.no_fsync)
     except BagError as exc:
         print(f"rattle bag recover: error: {exc}", file=sys.stderr)
         return 2

@@ -593,11 +593,12 @@ class BagWriter:
         topic: str,
         msgtype: str,
         *,
-        definition: str | None = None,
+        definition: str | bytes | None = None,
         type_hash: str | None = None,
         qos: Sequence[Mapping[str, Any]] = (),
         serialization_format: str = "cdr",
         schema_encoding: str = "ros2msg",
+        channel_metadata: Mapping[str, str] | None = None,
     ) -> int:
         """Register a topic (MCAP schema if new, and channel) and return its channel id.
 
@@ -606,9 +607,11 @@ class BagWriter:
         topic : str
             Topic name.
         msgtype : str
-            ``pkg/msg/Type``.
-        definition : str, optional
-            Schema text; default from the registry (with dependencies).
+            ``pkg/msg/Type``; ``''`` for a channel without schema (schema id 0, as MCAP files
+            of other tools may hold: ``bag recover`` copies them so).
+        definition : str or bytes, optional
+            Schema data (text, or bytes copied as they are); default from the registry (with
+            dependencies). An empty definition is a type without fields, not a missing one.
         type_hash : str, optional
             ``RIHS01_...``; default from the registry (prefer the one the graph reports).
         qos : sequence of Mapping, optional
@@ -617,6 +620,9 @@ class BagWriter:
             Message encoding, ``cdr``.
         schema_encoding : str, optional
             ``ros2msg`` (or ``ros2idl`` when ``definition`` is IDL).
+        channel_metadata : Mapping[str, str], optional
+            The channel's metadata as it is to be written (``bag recover`` copies the source's);
+            default rosbag2's ``offered_qos_profiles`` (from ``qos``) and ``topic_type_hash``.
 
         Returns
         -------
@@ -634,22 +640,22 @@ class BagWriter:
             if have.msgtype != msgtype:
                 raise BagTypeError(self.path, f"already recorded as {have.msgtype}, not {msgtype}", topic)
             return have.channel_id
-        if definition is None:
+        if definition is None and msgtype:
             definition = self.registry.definition(msgtype)
-        if type_hash is None:
+        if type_hash is None and msgtype:
             try:
                 type_hash = self.registry.type_hash(msgtype)
             except BagError:
                 type_hash = ""
+        type_hash = type_hash or ""
         qos_list = [normalize_qos_dict(q) for q in qos]
-        if msgtype not in self._schemas:
-            self._schemas[msgtype] = self._guard(
-                lambda: self._writer.register_schema(msgtype, schema_encoding, definition.encode())
-            )
-        meta = {"offered_qos_profiles": qos_yaml(qos_list, self.version), "topic_type_hash": type_hash}
-        cid = self._guard(
-            lambda: self._writer.register_channel(topic, serialization_format, self._schemas[msgtype], meta)
-        )
+        if msgtype and msgtype not in self._schemas:
+            data = definition.encode() if isinstance(definition, str) else bytes(definition or b"")
+            self._schemas[msgtype] = self._guard(lambda: self._writer.register_schema(msgtype, schema_encoding, data))
+        meta = (dict(channel_metadata) if channel_metadata is not None
+                else {"offered_qos_profiles": qos_yaml(qos_list, self.version), "topic_type_hash": type_hash})
+        schema_id = self._schemas[msgtype] if msgtype else 0
+        cid = self._guard(lambda: self._writer.register_channel(topic, serialization_format, schema_id, meta))
         rec = TopicRecord(topic, msgtype, cid, type_hash, qos_list, serialization_format)
         self.topics[topic] = rec
         self._by_channel[cid] = rec
@@ -700,6 +706,49 @@ class BagWriter:
             times.start_ns = log_time_ns
         if log_time_ns > times.end_ns:
             times.end_ns = log_time_ns
+
+    def add_attachment(self, name: str, data: bytes, *, media_type: str = "application/octet-stream",
+                       log_time_ns: int = 0, create_time_ns: int = 0) -> None:
+        """Write an MCAP Attachment record (outside chunks; indexed in the summary).
+
+        Parameters
+        ----------
+        name : str
+            Attachment name (e.g. a file name).
+        data : bytes
+            Its content.
+        media_type : str, optional
+            Media type.
+        log_time_ns, create_time_ns : int, optional
+            When it was recorded and created [ns] (0: unknown).
+
+        Raises
+        ------
+        BagWriteError
+            The disk refused the data.
+        """
+        if self._writer is None or self.closed:
+            raise BagError(self.path, "bag is not open")
+        self._guard(lambda: self._writer.add_attachment(create_time_ns, log_time_ns, name, media_type, bytes(data)))
+
+    def add_metadata(self, name: str, values: Mapping[str, str]) -> None:
+        """Write an MCAP Metadata record (``rosbag2`` is written by :meth:`close` itself).
+
+        Parameters
+        ----------
+        name : str
+            Record name.
+        values : Mapping[str, str]
+            Its key-value pairs.
+
+        Raises
+        ------
+        BagWriteError
+            The disk refused the data.
+        """
+        if self._writer is None or self.closed:
+            raise BagError(self.path, "bag is not open")
+        self._guard(lambda: self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()}))
 
     def poll(self) -> bool:
         """Close the chunk in progress if it is older than ``max_chunk_interval_s``.
