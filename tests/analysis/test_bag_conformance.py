@@ -141,3 +141,93 @@ def test_recover_keeps_every_record(mcap, tmp_path, capsys):
     assert got["metadata"] == exp["metadata"]
     assert sorted(got["schemas"].values()) == sorted(exp["schemas"].values())
     assert _by_content(got) == _by_content(exp)
+
+
+# -- rosbag2 cases -------------------------------------------------------------------------------
+def _bag_with(tmp: Path, name: str, topics: list[tuple[str, str, str]], messages: list[tuple[int, int, bytes]]) -> Path:
+    """A bag written by the suite's writer: ``topics`` = (topic, type, serialization format),
+    ``messages`` = (topic index, log time, data)."""
+    from gear_rattle_analysis.bag.writer import BagWriter, TypeRegistry
+
+    writer = BagWriter(tmp / name, registry=TypeRegistry(prefixes=[]), max_chunk_interval_s=None, fsync=False)
+    with writer:
+        ids = [writer.add_topic(t, typ, serialization_format=fmt) for t, typ, fmt in topics]
+        for k, log, data in messages:
+            writer.write(ids[k], log, data)
+    return tmp / name
+
+
+def test_empty_schema_is_a_type_without_fields(tmp_path):
+    from gear_rattle_analysis.bag.writer import TypeRegistry
+
+    empty = bytes(TypeRegistry(prefixes=[]).serialize(TypeRegistry(prefixes=[]).typestore.types[
+        "std_msgs/msg/Empty"](), "std_msgs/msg/Empty"))
+    bag = _bag_with(tmp_path, "empty", [("/tick", "std_msgs/msg/Empty", "cdr")], [(0, 10 + i, empty) for i in range(3)])
+    reader = BagReader(bag)  # decodes with the bag's own schemas only (no store, nothing installed)
+    assert [s.data for s in reader.schemas.values()] == [b""]
+    arrays = reader.topic_arrays("/tick", "std_msgs/msg/Empty")
+    assert list(arrays["log_time_ns"]) == [10, 11, 12]
+    assert [type(m).__name__ for _, _, m in reader.messages()] == ["std_msgs__msg__Empty"] * 3
+
+
+def _file_compressed(bag: Path) -> Path:
+    """The bag as ``ros2 bag record --compression-mode file --compression-format zstd`` leaves it:
+    the storage file zstd-compressed as a whole, ``.mcap.zstd``, named so in metadata.yaml."""
+    import yaml
+    import zstandard
+
+    mcap = next(bag.glob("*.mcap"))
+    packed = mcap.with_name(mcap.name + ".zstd")
+    packed.write_bytes(zstandard.ZstdCompressor().compress(mcap.read_bytes()))
+    mcap.unlink()
+    meta_path = bag / "metadata.yaml"
+    doc = yaml.safe_load(meta_path.read_text())
+    info = doc["rosbag2_bagfile_information"]
+    info.update(compression_format="zstd", compression_mode="FILE", relative_file_paths=[packed.name])
+    info["files"][0]["path"] = packed.name
+    meta_path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return packed
+
+
+def test_file_compressed_bag_reads_and_recovers(tmp_path, capsys):
+    from gear_rattle_analysis.bag.writer import TypeRegistry
+
+    reg = TypeRegistry(prefixes=[])
+    datas = [bytes(reg.serialize(reg.typestore.types["std_msgs/msg/UInt32"](data=i), "std_msgs/msg/UInt32"))
+             for i in range(50)]
+    bag = _bag_with(tmp_path, "packed", [("/n", "std_msgs/msg/UInt32", "cdr")],
+                    [(0, 1000 + i, d) for i, d in enumerate(datas)])
+    _file_compressed(bag)
+    assert list(BagReader(bag).topic_arrays("/n")["data"]) == list(range(50))
+    assert info_mod.main([str(bag), "--check"]) == 0
+    assert "packed_0.mcap.zstd" in capsys.readouterr().out
+    assert recover_mod.main([str(bag), "-o", str(tmp_path / "out"), "--no-fsync"]) == 0
+    assert list(BagReader(tmp_path / "out").topic_arrays("/n")["data"]) == list(range(50))
+
+
+def test_serialization_other_than_cdr_is_not_decoded_as_cdr(tmp_path, capsys):
+    from gear_rattle_analysis.bag import BagTypeError
+
+    payload = [b'{"data": "a"}', b'{"data": "b"}']
+    bag = _bag_with(tmp_path, "json", [("/text", "std_msgs/msg/String", "json")],
+                    [(0, 5 + i, p) for i, p in enumerate(payload)])
+    reader = BagReader(bag)
+    with pytest.raises(BagTypeError, match="serialization format is 'json', not cdr"):
+        reader.topic_arrays("/text")
+    with pytest.raises(BagTypeError, match="not cdr"):
+        list(reader.messages())
+    assert [m.data for m in reader.raw_messages()] == payload  # passed through untouched
+    assert info_mod.main([str(bag)]) == 0
+    assert "| json" in capsys.readouterr().out
+
+
+def test_sim_time_bag_starting_at_zero_shows_its_start(tmp_path, capsys):
+    from gear_rattle_analysis.bag.writer import TypeRegistry
+
+    reg = TypeRegistry(prefixes=[])
+    data = bytes(reg.serialize(reg.typestore.types["std_msgs/msg/UInt32"](data=1), "std_msgs/msg/UInt32"))
+    bag = _bag_with(tmp_path, "sim", [("/n", "std_msgs/msg/UInt32", "cdr")], [(0, 0, data), (0, 2_000_000, data)])
+    assert info_mod.main([str(bag)]) == 0
+    out = capsys.readouterr().out
+    assert "Start:             1970-01-01 00:00:00.000000000 UTC (0.000000000)" in out
+    assert "End:               1970-01-01 00:00:00.002000000 UTC (0.002000000)" in out

@@ -485,7 +485,8 @@ class BagReader:
             from .writer import TypeRegistry
 
             base = self._registry.prefixes if self._registry is not None else None
-            self._types = TypeRegistry(get_typestore(Stores.EMPTY), prefixes=base)
+            sources = self._registry.source_dirs if self._registry is not None else ()
+            self._types = TypeRegistry(get_typestore(Stores.EMPTY), prefixes=base, source_dirs=sources)
             for name, enc, data in ((s.name, s.encoding, s.data) for s in self.schemas.values()):
                 if enc in ("ros2msg", "ros2idl") and name:  # empty data: a type without fields
                     try:

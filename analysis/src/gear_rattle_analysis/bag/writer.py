@@ -200,8 +200,11 @@ class TypeRegistry:
     """Message definitions for the bag tools, from rosbags' store plus installed ``.msg`` files.
 
     Types not in rosbags' Kilted store (such as ``gear_rattle_msgs``) are looked up as
-    ``<prefix>/share/<pkg>/msg/<Type>.msg`` for each prefix of ``AMENT_PREFIX_PATH``, parsed
-    with :func:`rosbags.typesys.get_types_from_msg`, and registered with their dependencies.
+    ``<prefix>/share/<pkg>/msg/<Type>.msg`` for each prefix of ``AMENT_PREFIX_PATH``, then as
+    ``<dir>/<pkg>/msg/<Type>.msg`` for each of ``source_dirs`` (a source tree: without ROS
+    installed, ``TypeRegistry(source_dirs=[REPO])`` takes the repository's
+    ``gear_rattle_msgs/msg/*.msg``), parsed with :func:`rosbags.typesys.get_types_from_msg`, and
+    registered with their dependencies.
 
     Parameters
     ----------
@@ -209,15 +212,20 @@ class TypeRegistry:
         Store to extend; default a fresh ``Stores.ROS2_KILTED`` store.
     prefixes : iterable of path-like, optional
         Install prefixes to search; default ``AMENT_PREFIX_PATH``.
+    source_dirs : iterable of path-like, optional
+        Directories holding message packages as sources (``<dir>/<pkg>/msg/<Type>.msg``),
+        searched after the prefixes.
     """
 
-    def __init__(self, typestore: Typestore | None = None, prefixes: Iterable[os.PathLike | str] | None = None):
+    def __init__(self, typestore: Typestore | None = None, prefixes: Iterable[os.PathLike | str] | None = None,
+                 source_dirs: Iterable[os.PathLike | str] = ()):
         from rosbags.typesys import Stores, get_typestore
 
         self.typestore = typestore if typestore is not None else get_typestore(Stores.ROS2_KILTED)
         if prefixes is None:
             prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
         self.prefixes = [Path(p) for p in prefixes]
+        self.source_dirs = [Path(p) for p in source_dirs]
 
     def find_msg_file(self, msgtype: str) -> Path | None:
         """Return the installed ``.msg`` file of ``msgtype`` or None.
@@ -230,13 +238,14 @@ class TypeRegistry:
         Returns
         -------
         pathlib.Path or None
-            First match along the prefixes.
+            First match along the prefixes, then the source directories.
         """
         pkg, kind, name = self._parts(msgtype)
-        for prefix in self.prefixes:
-            candidate = prefix / "share" / pkg / kind / f"{name}.msg"
-            if candidate.is_file():
-                return candidate
+        candidates = [prefix / "share" / pkg / kind for prefix in self.prefixes]
+        candidates += [source / pkg / kind for source in self.source_dirs]
+        for folder in candidates:
+            if (folder / f"{name}.msg").is_file():
+                return folder / f"{name}.msg"
         return None
 
     @staticmethod
@@ -287,7 +296,7 @@ class TypeRegistry:
                 continue
             path = self.find_msg_file(typ)
             if path is None:
-                searched = ", ".join(str(p) for p in self.prefixes) or "AMENT_PREFIX_PATH is empty"
+                searched = ", ".join(str(p) for p in [*self.prefixes, *self.source_dirs]) or "AMENT_PREFIX_PATH is empty"
                 raise BagTypeError("<types>", f"message type {typ} is not installed (searched {searched})")
             try:
                 types = get_types_from_msg(path.read_text(encoding="utf-8"), typ)
