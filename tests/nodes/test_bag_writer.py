@@ -483,28 +483,73 @@ def test_writer_refuses_existing_and_unwritable(tmp_path, reg):
             w.add_topic("/x", "nonexistent_msgs/msg/Thing")
 
 
-def test_disk_full_gives_bag_write_error(tmp_path, reg, monkeypatch):
-    if not os.path.exists("/dev/full"):
-        pytest.skip("no /dev/full")
-    real_open = open
-    monkeypatch.setattr(
-        writer_mod,
-        "open",
-        lambda p, m="r", **k: real_open("/dev/full", "wb") if m == "xb" else real_open(p, m, **k),
-        raising=False,
-    )
+def _disk_of(monkeypatch, budget_bytes: int) -> dict:
+    """Writes to the bag's storage file fail with ENOSPC once ``budget_bytes`` are written (a disk
+    that fills up: the write that crosses the budget is written in part, then refused)."""
+    import errno
+
+    real_write = os.write
+    state = {"written": 0, "fds": set()}
+    real_init = writer_mod.StorageFile.__init__
+
+    def init(self, path):
+        real_init(self, path)
+        state["fds"].add(self.fd)
+
+    def write(fd, data):
+        if fd not in state["fds"]:
+            return real_write(fd, data)
+        room = budget_bytes - state["written"]
+        if room <= 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        n = real_write(fd, bytes(data[:room]))
+        state["written"] += n
+        return n
+
+    monkeypatch.setattr(writer_mod.StorageFile, "__init__", init)
+    monkeypatch.setattr(writer_mod.os, "write", write)
+    return state
+
+
+def test_disk_full_gives_bag_write_error_and_true_counts(tmp_path, reg, monkeypatch):
+    _disk_of(monkeypatch, 60_000)
     w = BagWriter(tmp_path / "full", registry=reg, max_chunk_interval_s=None, fsync=False)
     w.open()
     cid = w.add_topic("/encoder", ENCODER)
     with pytest.raises(BagWriteError, match="No space left on device"):
         for i in range(10_000):
             w.write(cid, i, encoder_bytes(reg, i))
-            if i % 100 == 0:
+            if i % 100 == 99:
                 w.flush()
+    assert 0 < w.durable_message_count < w.message_count  # the chunk that failed is not counted
+    assert w.durable_message_count % 100 == 0
     with pytest.raises(BagWriteError):  # stays failed, no crash, no metadata.yaml
         w.close()
-    w.abort()
+    w.abort(cut_to_durable=True)
+    monkeypatch.undo()
+    mcap = tmp_path / "full" / "full_0.mcap"
+    assert mcap.stat().st_size == w.durable_offset  # the partial chunk is cut away
     assert not (tmp_path / "full" / "metadata.yaml").exists()
+    from gear_rattle_analysis.bag.recover import recover_bag
+
+    report = recover_bag(tmp_path / "full", fsync=False)
+    assert report.messages == w.durable_message_count and report.bytes_dropped == 0
+
+
+def test_recover_refuses_a_bag_being_recorded(tmp_path, reg, capsys):
+    from gear_rattle_analysis.bag import recover as recover_mod
+
+    w = write_encoder_bag(tmp_path / "live", reg, 50, per_chunk_s=0.01, period_s=0.001, clock=FakeClock(), close=False)
+    w.flush()
+    assert writer_mod.is_open_for_writing(w.file_path)
+    assert recover_mod.main([str(tmp_path / "live"), "--in-place"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "open for writing" in err[0] and "live_0.mcap" in err[0]
+    assert not (tmp_path / "live.torn").exists() and (tmp_path / "live" / "live_0.mcap").exists()
+    w.abort()  # as a killed recorder leaves it: the lock is gone, recovery goes ahead
+    assert not writer_mod.is_open_for_writing(w.file_path)
+    assert recover_mod.main([str(tmp_path / "live"), "--in-place", "--no-fsync"]) == 0
+    assert BagReader(tmp_path / "live").topics["/encoder"].message_count == 50
 
 
 def test_info_cli(bag, capsys, tmp_path):

@@ -25,6 +25,7 @@ This module imports nothing heavy; it only holds the error classes shared by the
 from __future__ import annotations
 
 __all__ = [
+    "BagBusyError",
     "BagCorruptError",
     "BagError",
     "BagExistsError",
@@ -78,6 +79,10 @@ class BagExistsError(BagError):
 
 class BagWriteError(BagError):
     """Writing failed (disk full, unwritable path, I/O error)."""
+
+
+class BagBusyError(BagError):
+    """The bag is open for writing (a recording in progress holds its lock)."""
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
-from . import BagCorruptError, BagError, BagExistsError, BagNotFoundError
+from . import BagBusyError, BagCorruptError, BagError, BagExistsError, BagNotFoundError
 from .index import (
     MCAP_MAGIC,
     OP_ATTACHMENT,
@@ -318,11 +318,16 @@ def recover_bag(
         The output exists.
     BagCorruptError
         Not an MCAP file, or nothing recoverable.
+    BagBusyError
+        The bag is still being recorded (its writer holds the file's lock).
     """
-    from .writer import BagWriter
+    from .writer import BagWriter, is_open_for_writing
 
     src = Path(src)
     mcap_path = _find_mcap(src)
+    if is_open_for_writing(mcap_path):
+        raise BagBusyError(mcap_path, "is open for writing (a recording in progress holds its lock): "
+                           "stop the recorder first, then recover what it leaves")
     base = src if src.is_dir() else src.with_suffix("")
     if in_place:
         if not src.is_dir():

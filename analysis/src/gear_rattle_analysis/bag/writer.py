@@ -46,7 +46,9 @@ __all__ = [
     "BagWriter",
     "TopicRecord",
     "TypeRegistry",
+    "StorageFile",
     "default_qos_dict",
+    "is_open_for_writing",
     "mcap_file_name",
     "normalize_qos_dict",
     "qos_yaml",
@@ -445,6 +447,7 @@ class TopicRecord:
     qos: list[dict[str, Any]]
     serialization_format: str = "cdr"
     count: int = 0
+    flushed: int = 0
 
 
 @dataclass
@@ -525,6 +528,7 @@ class BagWriter:
         self._stream: Any = None
         self._chunk_opened_at: float | None = None
         self.chunks_written = 0
+        self.durable_offset = 0
         self.closed = False
         self.failed: BagWriteError | None = None
 
@@ -557,7 +561,7 @@ class BagWriter:
             raise BagExistsError(self.path, "exists already; bags are never overwritten")
         try:
             self.path.mkdir(parents=True)
-            self._stream = open(self.file_path, "xb")  # noqa: SIM115 - closed in close()/abort()
+            self._stream = StorageFile(self.file_path)
         except OSError as exc:
             raise BagWriteError(self.path, f"cannot create bag: {exc.strerror or exc}") from None
         ctype = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
@@ -791,13 +795,28 @@ class BagWriter:
         had_chunk = self._chunk_opened_at is not None
         self._guard(_do)
         self._chunk_opened_at = None
+        self._mark_durable()
         if had_chunk:
             self.chunks_written += 1
+
+    def _mark_durable(self) -> None:
+        """Everything written so far is on disk (fsync-ed, or handed to the OS with ``fsync=False``)."""
+        for rec in self.topics.values():
+            rec.flushed = rec.count
+        self.durable_offset = self._stream.tell()
+
+    @property
+    def durable_message_count(self) -> int:
+        """int: messages in chunks written and fsync-ed (with ``fsync=False``: handed to the OS,
+        which survives a SIGKILL, not a power loss); what a recovery finds after a crash. The
+        messages of the chunk in progress (:attr:`message_count` minus this) are not counted."""
+        return sum(t.flushed for t in self.topics.values())
 
     # -- metadata ----------------------------------------------------------------------------
     @property
     def message_count(self) -> int:
-        """int: messages written so far."""
+        """int: messages handed to :meth:`write` so far (the chunk in progress included; see
+        :attr:`durable_message_count`)."""
         return sum(t.count for t in self.topics.values())
 
     def metadata(self) -> dict[str, Any]:
@@ -871,10 +890,9 @@ class BagWriter:
             self._writer.flush()
             self._writer.add_metadata("rosbag2", {"serialized_metadata": inner})
             self._writer.finish()
-            self._stream.flush()
             if self.fsync:
                 os.fsync(self._stream.fileno())
-            self._stream.close()
+            self._mark_durable()
             text = yaml.safe_dump({"rosbag2_bagfile_information": meta}, default_flow_style=False, sort_keys=False)
             tmp = self.metadata_path.with_suffix(".yaml.tmp")
             with open(tmp, "w", encoding="utf-8") as fh:
@@ -885,15 +903,113 @@ class BagWriter:
             os.replace(tmp, self.metadata_path)
             if self.fsync:
                 self._fsync_dir(self.path)
+            self._stream.close()  # the lock goes with it, once the bag is complete
 
         self._guard(_finish)
         self.closed = True
 
-    def abort(self) -> None:
-        """Close the file without summary or metadata (the bag stays torn)."""
+    def abort(self, *, cut_to_durable: bool = False) -> None:
+        """Close the file without summary or metadata (the bag stays torn; ``bag recover`` rebuilds it).
+
+        Parameters
+        ----------
+        cut_to_durable : bool, optional
+            Truncate the file to the end of the last chunk written completely (what a failed
+            write left behind it goes, and its space is given back: after a disk-full error).
+        """
         self.closed = True
         if self._stream is not None:
-            try:
-                self._stream.close()
-            except OSError:
-                pass
+            if cut_to_durable and self.durable_offset:
+                try:
+                    self._stream.truncate(self.durable_offset)
+                    if self.fsync:
+                        os.fsync(self._stream.fileno())
+                except OSError:
+                    pass
+            self._stream.close()
+
+
+class StorageFile:
+    """The MCAP file being written: whole buffers through ``os.write`` (no user-space buffer, so
+    what a failed write leaves can be cut back exactly), held under an exclusive ``flock`` while
+    open so that ``bag recover`` can tell a bag still being recorded (:func:`is_open_for_writing`).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        File to create; must not exist.
+    """
+
+    def __init__(self, path: Path) -> None:
+        import fcntl
+
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o644)
+        self.pos = 0
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(self.fd)
+            raise
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        """Write all of ``data`` (looping over short writes); OSError on a refused write."""
+        view = memoryview(data).cast("B")
+        total = len(view)
+        while view:
+            n = os.write(self.fd, view)
+            self.pos += n
+            view = view[n:]
+        return total
+
+    def tell(self) -> int:
+        """Bytes written so far."""
+        return self.pos
+
+    def flush(self) -> None:
+        """Nothing is buffered here."""
+
+    def fileno(self) -> int:
+        """The file descriptor."""
+        return self.fd
+
+    def truncate(self, size: int) -> None:
+        """Cut the file to ``size`` bytes and continue writing there."""
+        os.ftruncate(self.fd, size)
+        os.lseek(self.fd, size, os.SEEK_SET)
+        self.pos = size
+
+    def close(self) -> None:
+        """Close the file (and release the lock); idempotent."""
+        if self.fd >= 0:
+            fd, self.fd = self.fd, -1
+            os.close(fd)
+
+
+def is_open_for_writing(path: os.PathLike | str) -> bool:
+    """Return whether a :class:`BagWriter` (of any process) holds ``path`` open for writing.
+
+    Parameters
+    ----------
+    path : path-like
+        An ``.mcap`` storage file.
+
+    Returns
+    -------
+    bool
+        True while a writer holds the file's lock (a recording in progress); False after it
+        closed it or died (the lock goes with the process).
+    """
+    import errno
+    import fcntl
+
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError as exc:
+        return exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN)
+    finally:
+        os.close(fd)
+    return False
