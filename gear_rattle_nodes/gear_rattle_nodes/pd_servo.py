@@ -164,7 +164,7 @@ class PdServoNode(Node):
         self.flow_topic = str(g("flow_control_status_topic"))
         self.flow_max_lag = int(g("flow_control_max_lag"))
         self.flow_max_wait_s = float(g("flow_control_max_wait_s"))
-        self.flow_received: int | None = None  # messages the recorder has taken (written + queued)
+        self.flow_received: int | None = None  # messages the recorder has taken (written + lost + queued)
         self.flow_offset: int | None = None
         self.flow_waits = 0
         self.flow_wait_s = 0.0
@@ -222,7 +222,8 @@ class PdServoNode(Node):
         import re
 
         m = re.search(r"queue (\d+)", msg.detail)
-        received = int(msg.datagrams_accepted) + (int(m.group(1)) if m else 0)
+        # taken by the recorder: on disk + lost (a full disk stops its recording, not the rig) + waiting
+        received = int(msg.datagrams_accepted) + int(msg.datagrams_rejected) + (int(m.group(1)) if m else 0)
         if self.flow_offset is None:  # messages published before the recorder subscribed never count
             self.flow_offset = self.published_streams - received
         self.flow_received = received

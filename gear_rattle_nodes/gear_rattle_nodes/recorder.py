@@ -163,9 +163,10 @@ class _TopicState:
     msgtype: str
     channel_id: int
     received: int = 0
+    handed: int = 0  # to the bag writer (in the chunk in progress or on disk)
     dropped_queue: int = 0
     dropped_fault: int = 0
-    written: int = 0
+    written: int = 0  # on disk: in chunks written and fsync-ed (--no-fsync: handed to the OS)
     gaps: int = 0
 
 
@@ -377,33 +378,12 @@ class Recorder:
 
     def _writer_loop(self) -> None:
         queue = self.queue
-        popleft = queue.popleft
         bag = self.bag
         assert bag is not None
-        last_seq = self._last_pub_seq
-        by_channel = self._by_channel
         while True:
             if queue:
                 with self._lock:
-                    while queue:
-                        cid, log, pub, pseq, gid, data = popleft()
-                        state = by_channel[cid]
-                        if pseq is not None:
-                            key = (cid, bytes(gid["data"]) if isinstance(gid, dict) and "data" in gid else b"")
-                            prev = last_seq.get(key)
-                            if prev is not None and pseq > prev + 1:
-                                state.gaps += pseq - prev - 1
-                            last_seq[key] = pseq
-                        if self.fault is not None:
-                            state.dropped_fault += 1
-                            continue
-                        try:
-                            bag.write(cid, log, data, pub, state.written)
-                        except BagWriteError as exc:
-                            state.dropped_fault += 1
-                            self._set_fault(str(exc))
-                            continue
-                        state.written += 1
+                    self._drain(queue)
             elif self._stop_writer.is_set():
                 break
             else:
@@ -413,7 +393,62 @@ class Recorder:
                     with self._lock:
                         bag.poll()
                 except BagWriteError as exc:
-                    self._set_fault(str(exc))
+                    self._write_fault(exc)
+            self._sync_written()
+
+    def _drain(self, queue: collections.deque) -> None:
+        """Write what the queue holds (after a fault: drop and count it, the subscriptions keep
+        being taken so that no publisher ever waits on the recorder)."""
+        popleft = queue.popleft
+        bag = self.bag
+        assert bag is not None
+        last_seq = self._last_pub_seq
+        by_channel = self._by_channel
+        while queue:
+            cid, log, pub, pseq, gid, data = popleft()
+            state = by_channel[cid]
+            if pseq is not None:
+                key = (cid, bytes(gid["data"]) if isinstance(gid, dict) and "data" in gid else b"")
+                prev = last_seq.get(key)
+                if prev is not None and pseq > prev + 1:
+                    state.gaps += pseq - prev - 1
+                last_seq[key] = pseq
+            if self.fault is not None:
+                state.dropped_fault += 1
+                continue
+            try:
+                bag.write(cid, log, data, pub, state.handed)
+            except BagWriteError as exc:
+                state.dropped_fault += 1
+                self._write_fault(exc)
+                continue
+            state.handed += 1
+
+    def _sync_written(self) -> None:
+        """``written`` = what the bag has on disk (chunks written and fsync-ed; ``--no-fsync``:
+        handed to the OS), never the chunk still in memory."""
+        bag = self.bag
+        if bag is None:
+            return
+        for state in self._by_channel.values():
+            rec = bag.topics.get(state.topic)
+            if rec is not None:
+                state.written = rec.flushed
+
+    def _write_fault(self, exc: BagWriteError) -> None:
+        """The disk refused a write: stop the recording, not the graph. The messages handed to the
+        bag but not yet on disk are lost (counted), the file is cut back to its last complete
+        chunk and closed (a torn bag for ``bag recover``), one FAULT line and a status go out."""
+        bag = self.bag
+        assert bag is not None
+        for state in self._by_channel.values():
+            rec = bag.topics.get(state.topic)
+            if rec is not None:
+                state.dropped_fault += rec.count - rec.flushed
+                state.written = rec.flushed
+        bag.abort(cut_to_durable=True)
+        self._set_fault(f"{exc}; recording stopped, {bag.durable_message_count} messages on disk "
+                        f"(run `rattle bag recover {self.options.output}`)")
 
     def _set_fault(self, text: str) -> None:
         if self.fault is None:
@@ -442,7 +477,11 @@ class Recorder:
         }
 
     def publish_status(self) -> None:
-        """Publish a RigStatus: OK, WARN after any loss, FAULT after a write failure."""
+        """Publish a RigStatus: OK, WARN after any loss, FAULT after a write failure.
+
+        ``datagrams_accepted`` = messages on disk, ``datagrams_rejected`` = messages lost, the
+        ``queue N`` of ``detail`` = messages taken but not on disk yet: together every message the
+        recorder took from its subscriptions (what lockstep flow control counts)."""
         if self._status_pub is None or self._RigStatus is None:
             return
         R = self._RigStatus
@@ -460,10 +499,15 @@ class Recorder:
             faults.append(f"{gaps} messages missing (sequence gaps)")
         msg.level = R.LEVEL_FAULT if self.fault else (R.LEVEL_WARN if faults else R.LEVEL_OK)
         msg.faults = faults
+        queued = len(self.queue)
+        buffered = 0 if self.fault else sum(max(0, s.handed - s.written) for s in self.topics.values())
         msg.datagrams_accepted = sum(s.written for s in self.topics.values())
         msg.datagrams_rejected = lost
         msg.sequence_gaps = gaps
-        msg.detail = f"bag {self.options.output}; {len(self.topics)} topics; queue {len(self.queue)}"
+        # taken = accepted (on disk) + rejected (lost) + queue (waiting: in the writer queue or the open chunk)
+        msg.detail = (f"bag {self.options.output}; {len(self.topics)} topics; queue {queued + buffered} "
+                      f"({queued} queued, {buffered} in the open chunk)"
+                      + ("; recording stopped" if self.fault else ""))
         try:
             self._status_pub.publish(msg)
         except Exception:  # noqa: BLE001 - status is best effort during shutdown
@@ -505,9 +549,10 @@ class Recorder:
             try:
                 self.bag.close()
             except BagWriteError as exc:
-                self._set_fault(str(exc))
+                self._write_fault(exc)
         elif self.bag is not None:
             self.bag.abort()
+        self._sync_written()
         self.publish_status()
         return 0 if self.fault is None else 1
 
@@ -553,6 +598,9 @@ def _parse(argv: Sequence[str] | None) -> RecorderOptions:
     p.add_argument("--max-duration-s", type=float, default=None, help="stop after this long")
     p.add_argument("--no-status", action="store_true", help=f"do not publish RigStatus on {STATUS_TOPIC}")
     args = p.parse_args(argv)
+    problem = _invalid_argument(args)
+    if problem is not None:
+        raise RecorderError(problem)
     out = Path(args.output) if args.output else Path(f"rattle_{datetime.now():%Y%m%d_%H%M%S}")
     opts = RecorderOptions(
         output=out,
@@ -569,6 +617,21 @@ def _parse(argv: Sequence[str] | None) -> RecorderOptions:
     )
     opts.max_duration_s = args.max_duration_s  # type: ignore[attr-defined]
     return opts
+
+
+def _invalid_argument(args: argparse.Namespace) -> str | None:
+    """The first recorder argument out of range, as one line naming option and value, or None."""
+    import math
+
+    at_least_one = {"--max-queue": args.max_queue, "--qos-depth": args.qos_depth, "--chunk-size": args.chunk_size}
+    for name, value in at_least_one.items():
+        if value < 1:
+            return f"{name} {value}: must be at least 1 (a recorder that can hold no message records nothing)"
+    if not (math.isfinite(args.chunk_interval_s) and args.chunk_interval_s > 0):
+        return f"--chunk-interval-s {args.chunk_interval_s}: must be a finite time above 0 s"
+    if args.max_duration_s is not None and not (math.isfinite(args.max_duration_s) and args.max_duration_s > 0):
+        return f"--max-duration-s {args.max_duration_s}: must be a finite time above 0 s"
+    return None
 
 
 def _spin(executor: Any) -> None:
@@ -591,9 +654,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        0 complete bag, 1 write fault during recording, 2 bag not created.
+        0 complete bag, 1 write fault during recording, 2 bad arguments or bag not created.
     """
-    opts = _parse(argv)
+    try:
+        opts = _parse(argv)
+    except RecorderError as exc:
+        print(f"rattle record: error: {exc}", file=sys.stderr)
+        return 2
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions

@@ -150,6 +150,37 @@ def test_recover_nothing_recoverable(tmp_path, torn_source):
     assert not (tmp_path / "early_recovered").exists()
 
 
+LIVE_WRITER = r"""
+import sys, time
+from gear_rattle_analysis.bag.writer import BagWriter, TypeRegistry
+reg = TypeRegistry(prefixes=[])
+w = BagWriter(sys.argv[1], registry=reg, max_chunk_interval_s=None, fsync=False).open()
+cid = w.add_topic("/n", "std_msgs/msg/UInt32")
+for i in range(100):
+    w.write(cid, 1000 + i, bytes(reg.serialize(reg.typestore.types["std_msgs/msg/UInt32"](data=i), "std_msgs/msg/UInt32")))
+w.flush()
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def test_recover_refuses_a_bag_another_process_records(tmp_path, capsys):
+    bag = tmp_path / "live"
+    proc = subprocess.Popen([sys.executable, "-c", LIVE_WRITER, str(bag)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        assert recover_mod.main([str(bag), "--in-place"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "open for writing" in err[0]
+        assert not (tmp_path / "live.torn").exists() and not (bag / "metadata.yaml").exists()
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    # killed: the lock went with the process, the torn recording is recovered
+    assert recover_mod.main([str(bag), "--in-place", "--no-fsync"]) == 0
+    assert BagReader(bag).message_count == 100 and (tmp_path / "live.torn").is_dir()
+
+
 # ---------------------------------------------------------------------------------------------
 # With ROS: SIGKILL a recording recorder at a random moment, recover, check the sequence numbers.
 # ---------------------------------------------------------------------------------------------

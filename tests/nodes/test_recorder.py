@@ -165,24 +165,19 @@ def test_unwritable_output_is_one_fault_line_exit_2(tmp_path, capsys, ros_domain
     assert len(faults) == 1 and "exists already" in faults[0]
 
 
-def test_disk_full_mid_run_reports_fault_and_keeps_running(tmp_path, monkeypatch, ros_context):
+def test_disk_full_stops_the_recording_not_the_graph(tmp_path, monkeypatch, ros_context):
+    """A disk that fills mid-run (simulated ENOSPC): one FAULT line, a FAULT status, the file cut
+    back to its last complete chunk, the subscriptions still drained (publishers never wait), and
+    counts that a recovery confirms."""
     pytest.importorskip("rclpy")
-    if not os.path.exists("/dev/full"):
-        pytest.skip("no /dev/full")
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from gear_rattle_analysis.bag import writer as writer_mod
+    from gear_rattle_analysis.bag.recover import recover_bag
     from gear_rattle_msgs.msg import RigStatus
     from gear_rattle_nodes import recorder as rec_mod
 
-    real_open = open
-    monkeypatch.setattr(
-        writer_mod,
-        "open",
-        lambda p, m="r", **k: real_open("/dev/full", "wb") if m == "xb" else real_open(p, m, **k),
-        raising=False,
-    )
+    disk = bw._disk_of(monkeypatch, 12_000)
     rec = rec_mod.Recorder(
         rec_mod.RecorderOptions(
             output=tmp_path / "full", topics=("/encoder/sample",), chunk_interval_s=0.05, fsync=False
@@ -205,23 +200,52 @@ def test_disk_full_mid_run_reports_fault_and_keeps_running(tmp_path, monkeypatch
         return cond()
 
     assert spin_until(lambda: pub.get_subscription_count() > 0, 20)
-    for i in range(300):
+    i = 0
+    while rec.fault is None and i < 5000:
         pub.publish(_encoder(i))
         ex.spin_once(timeout_sec=0.001)
-    assert spin_until(lambda: rec.fault is not None, 10)
-    assert "No space left on device" in rec.fault
+        i += 1
+        if i % 50 == 0:
+            time.sleep(0.06)  # let a chunk close
+    assert rec.fault is not None and "No space left on device" in rec.fault and disk["written"] == 12_000
     assert spin_until(lambda: any(s.level == RigStatus.LEVEL_FAULT for s in statuses), 10)
     fault = next(s for s in statuses if s.level == RigStatus.LEVEL_FAULT)
     assert fault.node == "recorder" and "No space left on device" in fault.faults[0]
-    for i in range(300, 320):  # still alive, counting what it cannot write
-        pub.publish(_encoder(i))
-    spin_until(lambda: rec.topics["/encoder/sample"].received >= 320, 5)
+    assert "recording stopped" in fault.detail
+    sent = i
+    for k in range(sent, sent + 200):  # still taking (and dropping) what is published
+        pub.publish(_encoder(k))
+    assert spin_until(lambda: rec.topics["/encoder/sample"].received >= sent + 200 and not rec.queue, 10)
+    state = rec.topics["/encoder/sample"]
+    mcap = tmp_path / "full" / "full_0.mcap"
+    assert mcap.stat().st_size == rec.bag.durable_offset  # cut back to the last complete chunk
     assert rec.close() == 1
     lost = rec.lost()["/encoder/sample"]
-    assert lost["dropped_fault"] > 0 and lost["written"] + lost["dropped_fault"] == lost["received"]
+    assert lost["dropped_fault"] >= 200 and lost["written"] + lost["dropped_fault"] == lost["received"]
     assert "FAULT" in rec.summary_lines()[0]
+    statuses.clear()
+    rec.publish_status()
+    assert spin_until(lambda: bool(statuses), 5)
+    last = statuses[-1]
+    waiting = int(last.detail.split("queue ")[1].split()[0])
+    assert last.datagrams_accepted + last.datagrams_rejected + waiting == state.received  # every message taken
+    monkeypatch.undo()
+    report = recover_bag(tmp_path / "full", fsync=False)
+    assert 0 < report.messages == state.written == last.datagrams_accepted  # the count on disk is true
     rec.node.destroy_node()
     src.destroy_node()
+
+
+@pytest.mark.parametrize("args", [["--max-queue", "0"], ["--chunk-interval-s", "nan"], ["--chunk-interval-s", "-1"],
+                                  ["--chunk-interval-s", "inf"], ["--qos-depth", "0"], ["--chunk-size", "0"],
+                                  ["--max-duration-s", "nan"]])
+def test_bad_recorder_arguments_are_one_line_exit_2(tmp_path, capsys, args):
+    from gear_rattle_nodes import recorder as rec_mod
+
+    assert rec_mod.main(["-o", str(tmp_path / "bag"), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rattle record: error: ") and args[0] in err[0] and args[1] in err[0]
+    assert not (tmp_path / "bag").exists()
 
 
 def test_loss_accounting_queue_overflow_and_sequence_gaps(tmp_path, ros_context):
