@@ -36,8 +36,21 @@ def _corpus() -> Path:
 
 CORPUS = _corpus()
 FILES = sorted(CORPUS.glob("*/*.mcap")) if CORPUS.is_dir() else []
+# one test per corpus folder (the files of a folder checked in a loop, every failing file named):
+# a node id per file would be some 1,250 of them, too many for the rclpy-free runner's command line
+GROUPS = sorted({f.parent.name for f in FILES})
 
 pytestmark = pytest.mark.skipif(not FILES, reason=f"MCAP conformance corpus not found at {CORPUS}")
+
+
+def _each_file(group: str, check) -> None:  # noqa: ANN001 - check(mcap) raises AssertionError
+    failures = []
+    for mcap in (f for f in FILES if f.parent.name == group):
+        try:
+            check(mcap)
+        except AssertionError as exc:
+            failures.append(f"{mcap.name}: {str(exc).splitlines()[0] if str(exc) else 'assertion failed'}")
+    assert not failures, f"{len(failures)} files: " + "; ".join(failures[:10])
 
 
 def _value(v: object) -> object:
@@ -88,12 +101,22 @@ def _read_back(reader: BagReader, *, skip_metadata: tuple[str, ...] = ()) -> dic
             "attachments": attachments, "metadata": metadata}
 
 
-def _ids(path: Path) -> str:
-    return path.name
+@pytest.mark.parametrize("group", GROUPS)
+def test_reader_gives_every_record(group):
+    _each_file(group, _check_reader)
 
 
-@pytest.mark.parametrize("mcap", FILES, ids=_ids)
-def test_reader_gives_every_record(mcap):
+@pytest.mark.parametrize("group", GROUPS)
+def test_bag_info_lists_every_record(group, capsys):
+    _each_file(group, lambda mcap: _check_info(mcap, capsys))
+
+
+@pytest.mark.parametrize("group", GROUPS)
+def test_recover_keeps_every_record(group, tmp_path, capsys):
+    _each_file(group, lambda mcap: _check_recover(mcap, tmp_path / mcap.stem, capsys))
+
+
+def _check_reader(mcap: Path) -> None:
     exp = _expected(mcap)
     reader = BagReader(mcap)
     got = _read_back(reader)
@@ -105,8 +128,7 @@ def test_reader_gives_every_record(mcap):
     assert {t: i.message_count for t, i in reader.topics.items() if i.message_count} == per_topic
 
 
-@pytest.mark.parametrize("mcap", FILES, ids=_ids)
-def test_bag_info_lists_every_record(mcap, capsys):
+def _check_info(mcap: Path, capsys) -> None:  # noqa: ANN001 - pytest's capture fixture
     exp = _expected(mcap)
     assert info_mod.main([str(mcap), "--check", "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
@@ -126,10 +148,8 @@ def test_bag_info_lists_every_record(mcap, capsys):
     assert sorted((m["name"], sorted(m["metadata"].items())) for m in info["metadata"]) == exp["metadata"]
 
 
-@pytest.mark.parametrize("mcap", FILES, ids=_ids)
-def test_recover_keeps_every_record(mcap, tmp_path, capsys):
+def _check_recover(mcap: Path, out: Path, capsys) -> None:  # noqa: ANN001 - pytest's capture fixture
     exp = _expected(mcap)
-    out = tmp_path / "out"
     assert recover_mod.main([str(mcap), "-o", str(out), "--no-fsync"]) == 0
     report = capsys.readouterr().out
     assert f"recovered {len(exp['messages'])} messages" in report
