@@ -6,6 +6,7 @@ Writes a bag of EncoderSample at 1 kHz (default 60 s = 60,000 samples, one force
 seed protocol) with a short String topic beside it, then times
 
 - ``BagWriter.write`` (CDR bytes in, MCAP chunks out, 0.5 s chunks, zstd),
+- opening the bag with ``BagReader`` (the indexed fast path),
 - ``BagReader.topic_arrays`` vectorised (all fields as numpy arrays),
 - the same message by message with rosbags' typestore (``vectorized=False``),
 - rosbags' own ``AnyReader`` + ``deserialize`` loop reading one field,
@@ -100,7 +101,26 @@ def main(argv: list[str] | None = None) -> int:
         size = (bag / "bench_0.mcap").stat().st_size
         print(f"write            {dt:7.3f} s  {n / dt:10.0f} msg/s  ({size / 2**20:.1f} MiB, {w.chunks_written} chunks)")
 
-        r = BagReader(bag)
+        t0 = time.perf_counter()
+        for _ in range(20):
+            r = BagReader(bag)
+        dt_open = (time.perf_counter() - t0) / 20
+        print(f"open (summary)   {dt_open * 1e3:7.2f} ms  (BagReader: summary, chunk indexes, data-section gaps)")
+        chunked = tmp / "chunked"  # the same messages in chunks of 64 KiB (~0.5 s of a recording each)
+        with BagWriter(chunked, registry=reg, fsync=False, chunk_size=64 * 2**10, max_chunk_interval_s=None) as wc:
+            ccid = wc.add_topic("/encoder/sample", ENCODER)
+            for i, d in enumerate(datas):
+                wc.write(ccid, base + i * 10**6, d)
+        t0 = time.perf_counter()
+        for _ in range(20):
+            rc = BagReader(chunked)
+        dt_open = (time.perf_counter() - t0) / 20
+        print(f"open (chunked)   {dt_open * 1e3:7.2f} ms  ({len(rc.chunks)} chunks)")
+        rc.topic_arrays("/encoder/sample")
+        t0 = time.perf_counter()
+        rc.topic_arrays("/encoder/sample", ENCODER)
+        dt = time.perf_counter() - t0
+        print(f"arrays (chunked) {dt:7.3f} s  {n / dt:10.0f} msg/s")
         r.topic_arrays("/encoder/sample")  # warm up (type registration)
         t0 = time.perf_counter()
         fast = r.topic_arrays("/encoder/sample", ENCODER)

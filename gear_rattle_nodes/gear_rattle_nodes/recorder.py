@@ -28,10 +28,13 @@
 - SIGINT / SIGTERM: keep taking messages until the topics have been quiet for 0.2 s (at most
   3 s: what the middleware already holds is not lost), stop subscribing, drain the queue,
   write summary and ``metadata.yaml``. A second signal during this only prints a note.
+- Counts are true: ``written`` is what is on disk (chunks written and fsync-ed; with
+  ``--no-fsync`` handed to the OS), never the chunk still in memory.
 - Disk full or unwritable path: one ``FAULT`` line on stderr and a RigStatus with
-  ``LEVEL_FAULT``; the recorder stops writing but keeps running (and reporting) until it is
-  stopped, so the rest of the graph is unaffected. Exit status 1 after a fault, 2 when the bag
-  could not be created at all.
+  ``LEVEL_FAULT``; the recording stops (the file is cut back to its last complete chunk and
+  closed, the open chunk's messages are counted lost) but the recorder keeps taking its
+  subscriptions, dropping and counting, until it is stopped, so that no publisher ever waits on
+  it. Exit status 1 after a fault, 2 for bad arguments or when the bag could not be created.
 """
 
 from __future__ import annotations

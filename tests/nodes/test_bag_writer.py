@@ -542,6 +542,8 @@ def test_recover_refuses_a_bag_being_recorded(tmp_path, reg, capsys):
     w = write_encoder_bag(tmp_path / "live", reg, 50, per_chunk_s=0.01, period_s=0.001, clock=FakeClock(), close=False)
     w.flush()
     assert writer_mod.is_open_for_writing(w.file_path)
+    with pytest.raises(BagCorruptError, match="is being recorded"):
+        BagReader(w.file_path)
     assert recover_mod.main([str(tmp_path / "live"), "--in-place"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "open for writing" in err[0] and "live_0.mcap" in err[0]

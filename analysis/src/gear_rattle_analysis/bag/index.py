@@ -35,6 +35,7 @@ __all__ = [
     "FileIndex",
     "SchemaRecord",
     "Span",
+    "collect_definition",
     "decode_chunk",
     "index_mcap",
     "iter_chunk_records",
@@ -171,6 +172,22 @@ def parse_channel(body: bytes | memoryview) -> tuple[int, ChannelRecord]:
     enc, pos = _string(body, pos)
     meta, _ = _string_map(body, pos)
     return cid, ChannelRecord(sid, topic, enc, meta)
+
+
+def collect_definition(op: int, body: bytes | memoryview, schemas: dict[int, SchemaRecord],
+                       channels: dict[int, ChannelRecord]) -> bool:
+    """Put a Schema or Channel record into ``schemas`` / ``channels`` (the first record of an id
+    counts); return False for any other record. ValueError, struct.error or UnicodeDecodeError
+    for a corrupt one."""
+    if op == OP_SCHEMA:
+        sid, schema = parse_schema(body)
+        schemas.setdefault(sid, schema)
+    elif op == OP_CHANNEL:
+        cid, channel = parse_channel(body)
+        channels.setdefault(cid, channel)
+    else:
+        return False
+    return True
 
 
 def parse_metadata(body: bytes | memoryview) -> tuple[str, dict[str, str]]:
@@ -369,13 +386,7 @@ def _top_level_record(fh: BinaryIO, path: Path, op: int, pos: int, length: int, 
         return
     body = fh.read(length)
     try:
-        if op == OP_SCHEMA:
-            sid, schema = parse_schema(body)
-            out.schemas.setdefault(sid, schema)
-        elif op == OP_CHANNEL:
-            cid, channel = parse_channel(body)
-            out.channels.setdefault(cid, channel)
-        else:
+        if not collect_definition(op, body, out.schemas, out.channels):
             out.metadata.append(parse_metadata(body))
     except (ValueError, struct.error, UnicodeDecodeError) as exc:
         raise BagCorruptError(path, f"record at offset {pos} (opcode {op:#x}) is corrupt: {exc}") from None
@@ -404,12 +415,8 @@ def _chunk_contents(fh: BinaryIO, path: Path, chunk: list[int], out: FileIndex, 
             if op == OP_MESSAGE:
                 (cid,) = _U16.unpack_from(body, 0)
                 counts[cid] = counts.get(cid, 0) + 1
-            elif op == OP_SCHEMA:
-                sid, schema = parse_schema(body)
-                out.schemas.setdefault(sid, schema)
-            elif op == OP_CHANNEL:
-                cid, channel = parse_channel(body)
-                out.channels.setdefault(cid, channel)
+            else:
+                collect_definition(op, body, out.schemas, out.channels)
     except (ValueError, struct.error, UnicodeDecodeError) as exc:
         raise BagCorruptError(path, f"corrupt chunk at offset {offset}: {exc}: run `rattle bag recover`") from None
     return counts

@@ -105,7 +105,7 @@ def bag_info(path: os.PathLike | str, *, check: bool = False) -> BagInfo:
     topics = []
     for t in sorted(reader.topics.values(), key=lambda t: t.name):
         rate = (t.message_count - 1) / duration if duration > 0 and t.message_count > 1 else 0.0
-        topics.append(TopicSummary(t.name, t.msgtype, t.message_count, rate, t.serialization_format))
+        topics.append(TopicSummary(t.name, t.msgtype or "(no schema)", t.message_count, rate, t.serialization_format))
     comps = set().union(*(ix.compressions for ix in reader.indexes))
     return BagInfo(
         path=str(reader.path),

@@ -426,6 +426,11 @@ class BagReader:
                     raise BagCorruptError(f, f"truncated ({size} bytes): run `rattle bag recover`")
                 fh.seek(-8, 2)
                 if fh.read(8) != MCAP_MAGIC:
+                    from .writer import is_open_for_writing
+
+                    if is_open_for_writing(f):
+                        raise BagCorruptError(f, "is being recorded (open for writing): not complete until the "
+                                              "recorder stops")
                     raise BagCorruptError(
                         f, "truncated or torn (no closing MCAP magic, recording killed?): run `rattle bag recover`"
                     )

@@ -38,22 +38,19 @@ from . import BagBusyError, BagCorruptError, BagError, BagExistsError, BagNotFou
 from .index import (
     MCAP_MAGIC,
     OP_ATTACHMENT,
-    OP_CHANNEL,
     OP_CHUNK,
     OP_DATA_END,
     OP_FOOTER,
     OP_HEADER,
     OP_MESSAGE,
     OP_METADATA,
-    OP_SCHEMA,
     ChannelRecord,
     SchemaRecord,
+    collect_definition,
     decode_chunk,
     iter_chunk_records,
     parse_attachment,
-    parse_channel,
     parse_metadata,
-    parse_schema,
 )
 
 if TYPE_CHECKING:
@@ -161,12 +158,8 @@ def _chunk_messages(body: bytes, result: ScanResult) -> list[tuple[int, int, int
         if iop == OP_MESSAGE:
             cid, seq, log, pub = _MSGHEAD.unpack_from(ibody, 0)
             msgs.append((cid, seq, log, pub, bytes(ibody[22:])))
-        elif iop == OP_SCHEMA:
-            sid, schema = parse_schema(ibody)
-            result.schemas.setdefault(sid, schema)
-        elif iop == OP_CHANNEL:
-            cid, channel = parse_channel(ibody)
-            result.channels.setdefault(cid, channel)
+        else:
+            collect_definition(iop, ibody, result.schemas, result.channels)
     return msgs
 
 
@@ -176,13 +169,9 @@ def _top_level(op: int, body: bytes, result: ScanResult) -> tuple[int, int, int,
         cid, seq, log, pub = _MSGHEAD.unpack_from(body, 0)
         result.loose_messages += 1
         return cid, seq, log, pub, bytes(body[22:])
-    if op == OP_SCHEMA:
-        sid, schema = parse_schema(body)
-        result.schemas.setdefault(sid, schema)
-    elif op == OP_CHANNEL:
-        cid, channel = parse_channel(body)
-        result.channels.setdefault(cid, channel)
-    elif op == OP_ATTACHMENT:
+    if collect_definition(op, body, result.schemas, result.channels):
+        return None
+    if op == OP_ATTACHMENT:
         result.attachments.append(parse_attachment(body))
     elif op == OP_METADATA:
         name, values = parse_metadata(body)

@@ -591,6 +591,10 @@ class BagWriter:
         else:
             self.abort()
 
+    def _require_open(self) -> None:
+        if self._writer is None or self.closed:
+            raise BagError(self.path, "bag is not open")
+
     def _guard(self, func: Callable[[], Any]) -> Any:
         if self.failed is not None:
             raise self.failed
@@ -647,8 +651,7 @@ class BagWriter:
         BagError
             Bag not open, topic already added with another type, or type unknown.
         """
-        if self._writer is None or self.closed:
-            raise BagError(self.path, "bag is not open")
+        self._require_open()
         if (have := self.topics.get(topic)) is not None:
             if have.msgtype != msgtype:
                 raise BagTypeError(self.path, f"already recorded as {have.msgtype}, not {msgtype}", topic)
@@ -740,8 +743,7 @@ class BagWriter:
         BagWriteError
             The disk refused the data.
         """
-        if self._writer is None or self.closed:
-            raise BagError(self.path, "bag is not open")
+        self._require_open()
         self._guard(lambda: self._writer.add_attachment(create_time_ns, log_time_ns, name, media_type, bytes(data)))
 
     def add_metadata(self, name: str, values: Mapping[str, str]) -> None:
@@ -759,8 +761,7 @@ class BagWriter:
         BagWriteError
             The disk refused the data.
         """
-        if self._writer is None or self.closed:
-            raise BagError(self.path, "bag is not open")
+        self._require_open()
         self._guard(lambda: self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()}))
 
     def poll(self) -> bool:
