@@ -35,7 +35,10 @@ from pathlib import Path
 src = sys.argv[1]
 sys.path[:0] = [src + "/analysis/src", src + "/gear_rattle_nodes"]
 from gear_rattle_analysis import inputs
-import gear_rattle_analysis.bag.reader as reader
+try:
+    import gear_rattle_analysis.bag.reader as reader
+except ImportError:  # revisions where the bag package lived in gear_rattle_nodes
+    import gear_rattle_nodes.bag.reader as reader
 assert reader.__file__.startswith(src), (reader.__file__, src)
 import numpy as np  # noqa: F401  (imports done before the peak is reset)
 from rosbags.typesys import get_typestore  # noqa: F401
