@@ -597,3 +597,20 @@ def test_version_8_metadata_is_read_by_rosbags(tmp_path, reg):
     with Reader(tmp_path / "v8") as r:
         (conn,) = r.connections
         assert conn.ext.offered_qos_profiles[0].depth == 10 and r.message_count == 1
+
+
+def test_corrupt_summary_over_an_intact_data_section_is_scanned(bag, capsys):
+    mcap = bag / "run1_0.mcap"
+    reference = BagReader(bag).topic_arrays("/encoder", ENCODER)
+    data = bytearray(mcap.read_bytes())
+    summary_start = int.from_bytes(data[-8 - 20 : -8 - 12], "little")
+    assert summary_start > 0
+    data[summary_start + 1 : summary_start + 9] = (2**40).to_bytes(8, "little")  # first summary record's length
+    mcap.write_bytes(bytes(data))
+    reader = BagReader(bag)
+    assert reader.indexes[0].scanned and "summary" in reader.indexes[0].scan_reason
+    assert reader.message_count == 550
+    again = reader.topic_arrays("/encoder", ENCODER)
+    assert all(np.array_equal(again[k], reference[k]) for k in reference)
+    assert bag_info_mod.main([str(bag), "--check"]) == 0
+    assert "Index:             scan (" in capsys.readouterr().out

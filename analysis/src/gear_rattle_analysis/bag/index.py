@@ -123,7 +123,12 @@ class FileIndex:
     end_ns: int = 0
     compressions: set[str] = field(default_factory=set)
     statistics_count: int | None = None
-    scanned: bool = False
+    scan_reason: str = ""  # why the data section was scanned ('' : indexed from the summary)
+
+    @property
+    def scanned(self) -> bool:
+        """bool: the data section was scanned (the summary was missing, incomplete or corrupt)."""
+        return bool(self.scan_reason)
 
     @property
     def message_count(self) -> int:
@@ -456,29 +461,33 @@ def _summary(fh: BinaryIO, path: Path):  # noqa: ANN202 - mcap.summary.Summary o
                               ) from None
 
 
-def _from_summary(fh: BinaryIO, path: Path, summary, data_stop: int, out: FileIndex) -> bool:  # noqa: ANN001
-    """Index from the summary when it is complete; False when the file must be scanned instead."""
+def _from_summary(fh: BinaryIO, path: Path, summary, data_stop: int, out: FileIndex) -> str:  # noqa: ANN001
+    """Index from the summary when it is complete; else return why the file must be scanned."""
     st = summary.statistics if summary is not None else None
-    if st is None or (st.message_count and not summary.chunk_indexes):
-        return False
+    if st is None:
+        return "no summary" if summary is None else "no statistics in the summary"
+    if st.message_count and not summary.chunk_indexes:
+        return "no chunk index in the summary"
     if any(cid not in summary.channels for cid in st.channel_message_counts):
-        return False
+        return "channels missing from the summary"
     if any(c.schema_id and c.schema_id not in summary.schemas for c in summary.channels.values()):
-        return False
+        return "schemas missing from the summary"
     if sum(st.channel_message_counts.values()) != st.message_count:
-        return False
+        return "statistics disagree with themselves"
     indexes = sorted(summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset)
     walk, pos = _Walk(), 8
     for ci in indexes:
         if ci.chunk_start_offset < pos or ci.chunk_start_offset + ci.chunk_length > data_stop:
-            return False
+            return "chunk indexes overlap or point outside the data section"
         _walk(fh, path, pos, ci.chunk_start_offset, out, walk)
         pos = ci.chunk_start_offset + ci.chunk_length + ci.message_index_length
     if pos > data_stop:
-        return False
+        return "chunk indexes point outside the data section"
     _walk(fh, path, pos, data_stop, out, walk)
-    if walk.chunks or walk.loose:
-        return False  # chunks the summary does not index, or messages outside chunks: scan
+    if walk.chunks:
+        return "chunks the summary does not index"
+    if walk.loose:
+        return "messages outside chunks"
     for sid, s in summary.schemas.items():
         out.schemas.setdefault(sid, SchemaRecord(s.name, s.encoding, bytes(s.data)))
     for cid, c in summary.channels.items():
@@ -488,12 +497,13 @@ def _from_summary(fh: BinaryIO, path: Path, summary, data_stop: int, out: FileIn
                  for ci in indexes]
     out.compressions = {ci.compression or "none" for ci in indexes}
     out.start_ns, out.end_ns = (st.message_start_time, st.message_end_time) if st.message_count else (0, 0)
-    return True
+    return ""
 
 
 def _from_scan(fh: BinaryIO, path: Path, data_stop: int, out: FileIndex, check_crc: bool) -> None:
     """Index by walking the whole data section (and decompressing chunks where needed)."""
-    out.scanned = True
+    out.schemas.clear()
+    out.channels.clear()
     out.attachments.clear()
     out.metadata.clear()
     walk = _Walk()
@@ -550,12 +560,17 @@ def index_mcap(fh: BinaryIO, path: Path, size: int, *, check_crc: bool = True) -
     """
     summary_start, data_stop = _read_footer(fh, path, size)
     out = FileIndex()
-    summary = _summary(fh, path) if summary_start else None
+    summary, problem = None, ""
+    if summary_start:
+        try:
+            summary = _summary(fh, path)
+        except BagCorruptError as exc:
+            problem = exc.reason.split(": run")[0]  # the data section may well be intact: scan it
     if summary is not None and summary.statistics is not None:
         out.statistics_count = summary.statistics.message_count
-    if not _from_summary(fh, path, summary, data_stop, out):
-        out.schemas.clear()
-        out.channels.clear()
+    reason = problem or _from_summary(fh, path, summary, data_stop, out)
+    if reason:
+        out.scan_reason = reason
         _from_scan(fh, path, data_stop, out, check_crc)
     out.spans.sort(key=lambda s: (s.start_ns, s.offset))
     return out

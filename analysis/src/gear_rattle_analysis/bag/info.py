@@ -58,7 +58,7 @@ class BagInfo:
     compression: str
     topics: list[TopicSummary] = field(default_factory=list)
     checked: bool = False
-    indexed_by: str = "summary"
+    indexed_by: str = "summary"  # or "scan (<why>)"
     schemas: list[dict[str, object]] = field(default_factory=list)
     channels: list[dict[str, object]] = field(default_factory=list)
     attachments: list[dict[str, object]] = field(default_factory=list)
@@ -121,7 +121,7 @@ def bag_info(path: os.PathLike | str, *, check: bool = False) -> BagInfo:
         compression="/".join(sorted(comps)) or "none",
         topics=topics,
         checked=check,
-        indexed_by="scan" if any(ix.scanned for ix in reader.indexes) else "summary",
+        indexed_by=next((f"scan ({ix.scan_reason})" for ix in reader.indexes if ix.scanned), "summary"),
         **_records(reader),
     )
 
@@ -198,8 +198,8 @@ def format_info(info: BagInfo) -> str:
     for i, m in enumerate(info.metadata):
         head = "Metadata:          " if i == 0 else " " * 19
         lines.append(f"{head}{m['name']} ({len(m['metadata'])} keys)")
-    if info.indexed_by == "scan":
-        lines.append("Index:             scanned (the file's summary lacks statistics, chunk indexes or channels)")
+    if info.indexed_by != "summary":
+        lines.append(f"Index:             {info.indexed_by}: the data section was read record by record")
     if info.checked:
         lines.append("Check:             all chunks read, CRCs and counts consistent")
     return "\n".join(lines)
