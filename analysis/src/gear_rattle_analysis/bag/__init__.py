@@ -14,6 +14,9 @@ writer
 reader
     :class:`~gear_rattle_analysis.bag.reader.BagReader`: iterate messages or load whole topics
     as numpy arrays (vectorised CDR decoding).
+index
+    :func:`~gear_rattle_analysis.bag.index.index_mcap`: where an MCAP file's records are (the
+    summary's chunk indexes when complete, else a scan of the data section).
 recover
     ``bag recover``: rebuild a readable bag from what a killed recorder left on disk.
 info

@@ -19,6 +19,12 @@ peak is about the decoded fields plus some 40 MB, whatever the bag's length. ``f
 fields wanted (the others are stepped over). Types with sequences of strings or of nested messages
 fall back to decoding message by message with rosbags. Both paths are tested against each other.
 
+Any valid MCAP file is read, whoever wrote it: :mod:`.index` takes the summary's chunk indexes
+where the summary is complete and scans the data section where it is not (no summary, messages
+outside chunks, channels only inside chunks); counts are always those of the messages delivered.
+Channels whose message encoding is not ``cdr`` are passed through by :meth:`BagReader.raw_messages`
+and refused for decoding.
+
 Schemas embedded in the bag are the authority for decoding; the installed ``.msg`` files are
 used only when a bag has no schema. Every failure is a :class:`~gear_rattle_analysis.bag.BagError`
 naming file, topic and reason.
@@ -52,7 +58,6 @@ from .index import (
 )
 
 if TYPE_CHECKING:
-    import os
     from collections.abc import Iterable, Iterator
 
     from .writer import TypeRegistry
@@ -319,7 +324,7 @@ class BagReader:
                 self.files = [path]
                 return
         meta_path = path / "metadata.yaml"
-        mcaps = sorted(path.glob("*.mcap"))
+        mcaps = sorted([*path.glob("*.mcap"), *path.glob("*.mcap.zstd")])
         if not meta_path.exists():
             if mcaps:
                 raise BagCorruptError(
