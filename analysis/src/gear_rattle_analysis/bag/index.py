@@ -488,10 +488,7 @@ def _from_summary(fh: BinaryIO, path: Path, summary, data_stop: int, out: FileIn
         return "chunks the summary does not index"
     if walk.loose:
         return "messages outside chunks"
-    for sid, s in summary.schemas.items():
-        out.schemas.setdefault(sid, SchemaRecord(s.name, s.encoding, bytes(s.data)))
-    for cid, c in summary.channels.items():
-        out.channels.setdefault(cid, ChannelRecord(c.schema_id, c.topic, c.message_encoding, dict(c.metadata)))
+    _definitions_from_summary(summary, out)
     out.counts = {cid: n for cid, n in st.channel_message_counts.items() if n}
     out.spans = [Span(ci.message_start_time, ci.message_end_time, ci.chunk_start_offset, ci.chunk_length, chunk=True)
                  for ci in indexes]
@@ -500,19 +497,32 @@ def _from_summary(fh: BinaryIO, path: Path, summary, data_stop: int, out: FileIn
     return ""
 
 
-def _from_scan(fh: BinaryIO, path: Path, data_stop: int, out: FileIndex, check_crc: bool) -> None:
-    """Index by walking the whole data section (and decompressing chunks where needed)."""
+def _definitions_from_summary(summary, out: FileIndex) -> None:  # noqa: ANN001 - mcap.summary.Summary or None
+    if summary is None:
+        return
+    for sid, s in summary.schemas.items():
+        out.schemas.setdefault(sid, SchemaRecord(s.name, s.encoding, bytes(s.data)))
+    for cid, c in summary.channels.items():
+        out.channels.setdefault(cid, ChannelRecord(c.schema_id, c.topic, c.message_encoding, dict(c.metadata)))
+
+
+def _from_scan(fh: BinaryIO, path: Path, data_stop: int, out: FileIndex, check_crc: bool,
+               summary) -> None:  # noqa: ANN001 - mcap.summary.Summary or None
+    """Index by walking the whole data section (and decompressing chunks where needed); the
+    summary's schemas and channels (if any) stand in for definitions the data section lacks."""
     out.schemas.clear()
     out.channels.clear()
     out.attachments.clear()
     out.metadata.clear()
     walk = _Walk()
     _walk(fh, path, 8, data_stop, out, walk)
+    _definitions_from_summary(summary, out)
     counts = dict(walk.loose_counts)
     known = all(c is not None for c in walk.chunk_counts)
     referenced = set(counts).union(*(c for c in walk.chunk_counts if c is not None))
-    if known and not all(cid in out.channels for cid in referenced):
-        known = False  # channels only inside the chunks: read them
+    if known and not all(cid in out.channels and out.channels[cid].schema_id in (0, *out.schemas)
+                         for cid in referenced):
+        known = False  # channels or schemas only inside the chunks: read them
     per_chunk = (walk.chunk_counts if known
                  else [_chunk_contents(fh, path, ch, out, check_crc) for ch in walk.chunks])
     for chunk, chunk_counts in zip(walk.chunks, per_chunk):
@@ -571,6 +581,6 @@ def index_mcap(fh: BinaryIO, path: Path, size: int, *, check_crc: bool = True) -
     reason = problem or _from_summary(fh, path, summary, data_stop, out)
     if reason:
         out.scan_reason = reason
-        _from_scan(fh, path, data_stop, out, check_crc)
+        _from_scan(fh, path, data_stop, out, check_crc, summary)
     out.spans.sort(key=lambda s: (s.start_ns, s.offset))
     return out
