@@ -251,3 +251,51 @@ def test_sim_time_bag_starting_at_zero_shows_its_start(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "Start:             1970-01-01 00:00:00.000000000 UTC (0.000000000)" in out
     assert "End:               1970-01-01 00:00:00.002000000 UTC (0.002000000)" in out
+
+
+# -- damaged files ---------------------------------------------------------------------------------
+def _damaged(data: bytes, rng) -> bytes:  # noqa: ANN001 - random.Random
+    """``data`` cut short, with bytes overwritten, or with bytes inserted (one of the three)."""
+    b = bytearray(data)
+    kind = rng.randrange(3)
+    if kind == 0:
+        return bytes(b[: rng.randrange(len(b))])
+    if kind == 1:
+        for _ in range(3):
+            b[rng.randrange(len(b))] = rng.randrange(256)
+        return bytes(b)
+    i = rng.randrange(len(b))
+    b[i:i] = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 20)))
+    return bytes(b)
+
+
+@pytest.mark.parametrize("group", GROUPS)
+def test_damaged_files_are_read_or_refused_in_one_line(group, tmp_path):
+    """Every corpus file damaged three ways (seeded): the reader raises only BagError, ``bag info
+    --check`` and ``bag recover`` exit 0, or 2 with exactly one line on stderr; no traceback."""
+    import contextlib
+    import io
+    import random
+
+    from gear_rattle_analysis.bag import BagError
+
+    rng = random.Random(group)
+
+    def check(mcap: Path) -> None:
+        for k in range(3):
+            path = tmp_path / f"{mcap.stem}-{k}.mcap"
+            path.write_bytes(_damaged(mcap.read_bytes(), rng))
+            try:
+                reader = BagReader(path)
+                list(reader.raw_messages())
+                list(reader.iter_attachments())
+            except BagError:
+                pass
+            for argv in ([str(path), "--check"], [str(path), "-o", str(tmp_path / f"{path.stem}-out"), "--no-fsync"]):
+                err = io.StringIO()
+                with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+                    rc = (info_mod if "--check" in argv else recover_mod).main(argv)
+                assert rc in (0, 2), (path.name, argv, rc)
+                assert rc == 0 or len(err.getvalue().strip().splitlines()) == 1, (path.name, err.getvalue())
+
+    _each_file(group, check)
