@@ -200,6 +200,10 @@ def test_disk_full_stops_the_recording_not_the_graph(tmp_path, monkeypatch, ros_
         return cond()
 
     assert spin_until(lambda: pub.get_subscription_count() > 0, 20)
+    statuses.clear()
+    rec.publish_status()  # before any message: where the servo's flow control takes its offset
+    assert spin_until(lambda: bool(statuses), 5)
+    first = statuses[0]
     i = 0
     while rec.fault is None and i < 5000:
         pub.publish(_encoder(i))
@@ -229,6 +233,16 @@ def test_disk_full_stops_the_recording_not_the_graph(tmp_path, monkeypatch, ros_
     last = statuses[-1]
     waiting = int(last.detail.split("queue ")[1].split()[0])
     assert last.datagrams_accepted + last.datagrams_rejected + waiting == state.received  # every message taken
+    # the lockstep servo's flow control, fed these statuses, sees the recorder caught up: no wait
+    import types
+
+    from gear_rattle_nodes.pd_servo import PdServoNode
+
+    servo = types.SimpleNamespace(flow_offset=None, flow_received=None, published_streams=0)
+    PdServoNode._on_flow_status(servo, first)
+    servo.published_streams = state.received
+    PdServoNode._on_flow_status(servo, last)
+    assert PdServoNode.flow_lag(servo) == 0
     monkeypatch.undo()
     report = recover_bag(tmp_path / "full", fsync=False)
     assert 0 < report.messages == state.written == last.datagrams_accepted  # the count on disk is true
