@@ -144,20 +144,21 @@ def _compare_boundaries(runs, rig, tooth_rms_rad: float, tooth_seed: int, ks, fi
     first run's frame by the shift that correlates it best with the *baselines'* boundary (which can
     only favour that one)."""
     from gear_rattle_analysis import discrepancy
+    from gear_rattle_analysis.discrepancy import tooth_boundaries
     from gear_rattle_analysis.predict import ModelChoices
 
     t0 = time.perf_counter()
     analyses = [discrepancy.analyse_run(r, rig) for r in runs]
-    bp = discrepancy._baseline_profiles(analyses, rig)
+    bp = tooth_boundaries.baseline_profiles(analyses, rig)
     choices = ModelChoices()
     compliance = {a.run.id: bp.compliance.get(round(a.run.rotation_hz, 6)) for a in analyses}
     a0 = analyses[0]
     compliant = all(c is not None for c in compliance.values())
-    base = discrepancy._contact_boundary(bp.relative[a0.run.id], bp.drive[a0.run.id], a0.run.rotation_hz, rig,
-                                         choices, compliant)
+    base = tooth_boundaries.contact_boundary(bp.relative[a0.run.id], bp.drive[a0.run.id], a0.run.rotation_hz, rig,
+                                             choices, compliant)
     t1 = time.perf_counter()
-    fc = discrepancy._forced_contact_boundary(analyses, rig, choices, base.harmonics,
-                                              compliance[a0.run.id] if compliant else None)
+    fc = tooth_boundaries.forced_contact_boundary(analyses, rig, choices, base.harmonics,
+                                                  compliance[a0.run.id] if compliant else None)
     t_fc = time.perf_counter() - t1
     print(f"\n{len(runs)} forced runs (identified in {t1 - t0:.1f} s, forced-contact fit {t_fc:.1f} s); boundaries in "
           f"run {a0.run.id}'s drive angle against the true profile (drive compliance "

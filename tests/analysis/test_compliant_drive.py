@@ -476,6 +476,7 @@ def test_on_the_simulated_rig_the_forced_contact_reads_the_mesh_harmonic_the_bas
     against 0.199, harmonic 18 within 0.031 rad against 1.137).  The truth stays in the
     test: the analysis gets the quantised angles only."""
     from gear_rattle_analysis import discrepancy
+    from gear_rattle_analysis.discrepancy import tooth_boundaries
     from gear_rattle_analysis.motion import SweepSchedule
     from gear_rattle_analysis.params import SimulatedEffects
     from gear_rattle_analysis.predict import ModelChoices
@@ -494,13 +495,13 @@ def test_on_the_simulated_rig_the_forced_contact_reads_the_mesh_harmonic_the_bas
             runs.append(discrepancy.MeasuredRun(f"e{eps}_p{k_ph}", eps, ph, 1.0, 10.0, 2.0, 20.0, rec.time_s,
                                                 rec.drive_angle_rad, rec.driven_angle_rad))
     analyses = [discrepancy.analyse_run(r, rig) for r in runs]
-    bp = discrepancy._baseline_profiles(analyses, rig)
+    bp = tooth_boundaries.baseline_profiles(analyses, rig)
     choices = ModelChoices()
     compliance = {a.run.id: bp.compliance.get(round(a.run.rotation_hz, 6)) for a in analyses}
     assert all(c is not None for c in compliance.values())
     a0 = analyses[0]
-    baseline = discrepancy._contact_boundary(bp.relative[a0.run.id], bp.drive[a0.run.id], 1.0, rig, choices, True)
-    fc = discrepancy._forced_contact_boundary(analyses, rig, choices, baseline.harmonics, compliance[a0.run.id])
+    baseline = tooth_boundaries.contact_boundary(bp.relative[a0.run.id], bp.drive[a0.run.id], 1.0, rig, choices, True)
+    fc = tooth_boundaries.forced_contact_boundary(analyses, rig, choices, baseline.harmonics, compliance[a0.run.id])
     assert fc is not None
     forced = identify.rotated_profile(fc.profile, a0.fit.phase_rad)  # in run 0's drive angle, the simulator's
     tc, ts = true_profile(rig.teeth, 1.2e-4, 7, "pos")

@@ -1,5 +1,5 @@
 """Where the model puts the driven gear's gravity (Eqs. 25-26): the rig geometry unless free flight
-measures it elsewhere (``discrepancy._gravity_registration``)."""
+measures it elsewhere (``discrepancy.gravity.gravity_registration``)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import math
 import pytest
 
 from gear_rattle_analysis import discrepancy, identify
+from gear_rattle_analysis.discrepancy.gravity import gravity_registration
+from gear_rattle_analysis.discrepancy.run_analysis import model_inputs
 from gear_rattle_analysis.geometry import eccentricity_ste
 from gear_rattle_analysis.params import ModelChoices, RigConfig
 
@@ -32,7 +34,7 @@ def test_the_geometry_is_kept_unless_free_flight_contradicts_it():
     _, d_geo = eccentricity_ste(rig)
     geometry = math.remainder(d_geo - rig.alignment_rad + rig.half_backlash_rad, 2 * math.pi)
     g_rig = rig.driven_mass_kg * choices.gravity_m_per_s2 * rig.eccentricity_driven_m / rig.driven_inertia_kgm2
-    reg = discrepancy._gravity_registration
+    reg = gravity_registration
     # agreeing within the 0.3 rad floor: geometry
     r = reg(_flight_fit(g_rig, geometry + 0.25, 0.003), rig, choices)
     assert r.source == "geometry" and r.geometry_phase_rad == pytest.approx(geometry)
@@ -77,7 +79,7 @@ def test_the_models_gravity_offset_follows_the_registration():
 
     a = discrepancy.RunAnalysis.__new__(discrepancy.RunAnalysis)
     a.run, a.fit, a.drive_zero_rad, a.gravity_phase_rad = _Run(), _Fit(), 0.0, None
-    geo = discrepancy._inputs(a, rig, ModelChoices()).gravity_angle_offset_rad
+    geo = model_inputs(a, rig, ModelChoices()).gravity_angle_offset_rad
     a.gravity_phase_rad = geometry
-    measured = discrepancy._inputs(a, rig, ModelChoices()).gravity_angle_offset_rad
+    measured = model_inputs(a, rig, ModelChoices()).gravity_angle_offset_rad
     assert math.remainder(geo - measured, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)

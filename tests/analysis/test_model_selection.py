@@ -1,4 +1,4 @@
-"""Choosing between extensions on a training fold (discrepancy.loo_fit_error)."""
+"""Choosing between extensions on a training fold (discrepancy.scoring.loo_fit_error)."""
 
 from __future__ import annotations
 
@@ -69,19 +69,20 @@ def _fake_runs(amplitudes_mrad, half_backlash=0.015):
 
 
 def test_the_back_flank_test_decides_on_the_runs_near_it_only(monkeypatch):
-    """discrepancy._back_flank: the varying band (Eq. 6) is used when it lowers the error of the runs
+    """discrepancy.back_flank.back_flank_test: the varying band (Eq. 6) is used when it lowers the error of the runs
     near the back flank by at least MIN_GAIN, only those runs are re-predicted, and it refuses to decide
     without Psi, without eccentricity, or with fewer than 3 runs near the flank."""
     import dataclasses
     import math
     from types import SimpleNamespace
 
-    from gear_rattle_analysis import discrepancy
+    from gear_rattle_analysis import geometry
+    from gear_rattle_analysis.discrepancy import back_flank
     from gear_rattle_analysis.params import GearRig, ModelChoices
     from gear_rattle_analysis.predict import RunModelInputs
 
     rig, choices = GearRig(alignment_rad=3.14159), ModelChoices()
-    monkeypatch.setattr(discrepancy, "_inputs", lambda a, rig_, ch: RunModelInputs(rig_, ch, 1.0, 0.4, 0.0))
+    monkeypatch.setattr(back_flank, "model_inputs", lambda a, rig_, ch: RunModelInputs(rig_, ch, 1.0, 0.4, 0.0))
     runs = _fake_runs([5.0, 24.0, 25.0, 26.0, 27.0])  # 30 mrad backlash: four runs near the back flank, under the clip
     base = {a.run.id: SimpleNamespace(mean_amplitude_rad=a.mean_amplitude_rad + 1e-3) for a in runs}
     calls = []
@@ -91,12 +92,12 @@ def test_the_back_flank_test_decides_on_the_runs_near_it_only(monkeypatch):
         it = iter([a for a in runs if a.mean_amplitude_rad >= 0.75 * 0.03])
         pred = lambda inp: (calls.append(inp.backlash_variation),  # noqa: E731
                             SimpleNamespace(mean_amplitude_rad=next(it).mean_amplitude_rad + err_varying_rad))[1]
-        return discrepancy._back_flank(runs, rig, choices, base, pred)
+        return back_flank.back_flank_test(runs, rig, choices, base, pred)
 
     test, varied = run_test(0.5e-3)  # half the constant band's 1 mrad error
     assert test.used and test.n_runs == 4 and set(varied) == {"r1", "r2", "r3", "r4"}
     assert test.error_constant_band_rad == pytest.approx(1e-3) and test.error_varying_band_rad == pytest.approx(0.5e-3)
-    amp, _ = discrepancy.geometry.backlash_variation(rig)
+    amp, _ = geometry.backlash_variation(rig)
     assert all(c[0] == amp for c in calls)
     # with the gravity placed by the geometry, the band's time phase is the STE's own (d_t)
     assert [math.remainder(c[1] - a.fit.time_phase_rad, 2 * math.pi) for c, a in zip(calls, runs[1:])] == pytest.approx(
@@ -105,7 +106,7 @@ def test_the_back_flank_test_decides_on_the_runs_near_it_only(monkeypatch):
     assert not test.used and varied == {}
     for bad_rig, word in ((dataclasses.replace(rig, alignment_rad=None), "Psi"),
                           (dataclasses.replace(rig, eccentricity_drive_m=0.0, eccentricity_driven_m=0.0), "constant")):
-        test, varied = discrepancy._back_flank(runs, bad_rig, choices, base, lambda inp: None)
+        test, varied = back_flank.back_flank_test(runs, bad_rig, choices, base, lambda inp: None)
         assert not test.used and word in test.reason and varied == {}
-    test, _ = discrepancy._back_flank(runs[:3], rig, choices, base, lambda inp: None)
+    test, _ = back_flank.back_flank_test(runs[:3], rig, choices, base, lambda inp: None)
     assert not test.used and test.n_runs == 2

@@ -362,23 +362,62 @@ def boundary_from_forced_contact(
     ForcedContactBoundary or None
         None when fewer than 10 samples per unknown are in contact or the normal equations are singular.
     """
-    from .identify import ToothErrorProfile
-
     hs = np.asarray(harmonics, dtype=np.int64)
     n_cols = 2 * hs.size
     if n_cols == 0:
         return None
     k, cc = contact_stiffness_nm_per_rad, contact_damping_nms_per_rad
-    rigid = k is None or not math.isfinite(k)
     decay_s = 2.0 * driven_inertia_kgm2 / max(damping_nms_per_rad + cc, 1e-12)
     if drive is not None and drive.damping_nms_per_rad > 0:
         decay_s = max(decay_s, 2.0 * drive.inertia_kgm2 / drive.damping_nms_per_rad)
     entry_guard_s = min(max(FORCED_CONTACT_DECAY_TIMES * decay_s, 0.02), 0.5)
+
     def transfer(w):
         return mesh_transfer(w, drive, driven_inertia_kgm2, damping_nms_per_rad, k, cc)
 
-    speeds, psis, xs, nuis, rates, masks, tables = [], [], [], [], [], [], []
-    n_total = 0
+    cr = _contact_runs(runs, hs, transfer, driven_inertia_kgm2, k, resolution_rad, entry_guard_s)
+    coef = np.zeros(n_cols)
+    for _pass in range(FORCED_CONTACT_PASSES):
+        last = _pass + 1 == FORCED_CONTACT_PASSES
+        fit = _accumulate(cr, hs, coef, FORCED_CONTACT_FIT_STEP if last else FORCED_CONTACT_MASK_PASS_STEP)
+        if fit.n_used < 10 * n_cols:
+            return None
+        cond = float(np.linalg.cond(fit.ata))
+        if not math.isfinite(cond) or cond > 1e8:
+            return None
+        coef = np.linalg.solve(fit.ata, fit.atb)
+        sigma = math.sqrt(max(fit.yy - 2.0 * coef @ fit.atb + coef @ fit.ata @ coef, 0.0) / max(fit.n_used - n_cols, 1))
+        if last:
+            break
+        _refine_masks(cr, hs, coef, sigma, entry_guard_s)
+    cov = np.linalg.inv(fit.ata) * sigma**2
+    var = np.diag(cov)
+    noise_power = _halves_noise_power(var[0::2] + var[1::2], fit)
+    prof = _fitted_profile(hs, coef, var, noise_power, sigma, n_cols, fit.n_used)
+    share = sum(int(m.sum()) for m in cr.masks) / max(cr.n_total, 1)
+    return ForcedContactBoundary(prof, noise_power, fit.n_used, fit.n_runs, share, sigma, cond)
+
+
+@dataclass
+class _ContactRuns:
+    """Per forced run: the drive speed, registered angle, relative angle, nuisance columns, sample rate,
+    contact mask and transfer table of :func:`boundary_from_forced_contact`."""
+
+    speeds: list
+    psis: list
+    xs: list
+    nuis: list
+    rates: list
+    masks: list
+    tables: list
+    n_total: int
+
+
+def _contact_runs(runs, hs: np.ndarray, transfer, driven_inertia_kgm2: float, k: float | None,
+                  resolution_rad: float, entry_guard_s: float) -> _ContactRuns:
+    """The runs' samples, their first contact masks (the flank threshold) and transfer tables."""
+    rigid = k is None or not math.isfinite(k)
+    cr = _ContactRuns([], [], [], [], [], [], [], 0)
     for r in runs:
         t = np.asarray(r.time_s, dtype=float)
         fs = (t.size - 1) / max(float(t[-1] - t[0]), 1e-12)
@@ -386,111 +425,121 @@ def boundary_from_forced_contact(
         deflection = 0.0 if rigid else driven_inertia_kgm2 * abs(r.eps_rad) * (TWO_PI * r.rotation_hz) ** 2 / k
         thr = FORCED_CONTACT_MARGIN_COUNTS * resolution_rad + 2.0 * deflection
         w_rot = TWO_PI * r.rotation_hz
-        speeds.append(_drive_speed(t, r.drive_angle_rad, r.rotation_hz))
-        tables.append(_transfer_table(speeds[-1], hs, transfer))
-        psis.append(np.asarray(r.drive_angle_rad, dtype=float) + r.registration_rad)
-        xs.append(x)
-        nuis.append(np.column_stack([np.ones_like(t), np.cos(w_rot * t), np.sin(w_rot * t)]))
-        rates.append(fs)
-        masks.append(_contact_mask(x > -thr, fs, entry_guard_s))
-        n_total += t.size
+        cr.speeds.append(_drive_speed(t, r.drive_angle_rad, r.rotation_hz))
+        cr.tables.append(_transfer_table(cr.speeds[-1], hs, transfer))
+        cr.psis.append(np.asarray(r.drive_angle_rad, dtype=float) + r.registration_rad)
+        cr.xs.append(x)
+        cr.nuis.append(np.column_stack([np.ones_like(t), np.cos(w_rot * t), np.sin(w_rot * t)]))
+        cr.rates.append(fs)
+        cr.masks.append(_contact_mask(x > -thr, fs, entry_guard_s))
+        cr.n_total += t.size
+    return cr
 
-    # the normal equations of two halves of the runs (alternate runs), for the noise from their scatter
-    half_ata = [np.zeros((n_cols, n_cols)), np.zeros((n_cols, n_cols))]
-    half_atb = [np.zeros(n_cols), np.zeros(n_cols)]
 
-    def accumulate(step: int):
-        ata = np.zeros((n_cols, n_cols))
-        atb = np.zeros(n_cols)
-        yy, n_used, n_runs = 0.0, 0, 0
-        for m_ in (*half_ata, *half_atb):
-            m_[...] = 0.0
-        for i in range(len(xs)):
-            idx = np.nonzero(masks[i])[0][::step]
-            if idx.size < 8:
-                continue
-            # the normal equations with the run's nuisance projected out, in blocks of bounded memory (an
-            # hour-long run would be 1e6 rows x 2 harmonics): with Q the nuisance's orthonormal basis,
-            # A'(1 - QQ')A = A'A - (A'Q)(Q'A) and likewise for A'y and y'y
-            tab, s0, ds = tables[i]
-            q, _ = np.linalg.qr(nuis[i][idx])
-            y_run = xs[i][idx]
-            ata_i, atb_i, aq = np.zeros((n_cols, n_cols)), np.zeros(n_cols), np.zeros((n_cols, q.shape[1]))
-            for j0 in range(0, idx.size, FOURIER_BLOCK_ROWS):
-                blk = idx[j0:j0 + FOURIER_BLOCK_ROWS]
-                cols = np.empty((blk.size, n_cols))
-                _forced_contact_design(speeds[i][blk], psis[i][blk], hs, tab, s0, ds, coef, cols, _EMPTY)
-                ata_i += cols.T @ cols
-                atb_i += cols.T @ y_run[j0:j0 + FOURIER_BLOCK_ROWS]
-                aq += cols.T @ q[j0:j0 + FOURIER_BLOCK_ROWS]
-            qy = q.T @ y_run
-            ata_i -= aq @ aq.T
-            atb_i -= aq @ qy
-            y_sq = float(y_run @ y_run) - float(qy @ qy)
-            ata += ata_i
-            atb += atb_i
-            half_ata[n_runs % 2] += ata_i
-            half_atb[n_runs % 2] += atb_i
-            yy += y_sq
-            n_used += idx.size
-            n_runs += 1
-        return ata, atb, yy, n_used, n_runs
+@dataclass
+class _NormalEquations:
+    """The pooled normal equations of one pass, those of two halves of the runs (alternate runs, for
+    the noise from their scatter), ``y'y``, the samples and the runs used."""
 
-    coef = np.zeros(n_cols)
-    for _pass in range(FORCED_CONTACT_PASSES):
-        last = _pass + 1 == FORCED_CONTACT_PASSES
-        ata, atb, yy, n_used, n_runs = accumulate(FORCED_CONTACT_FIT_STEP if last else FORCED_CONTACT_MASK_PASS_STEP)
-        if n_used < 10 * n_cols:
-            return None
-        cond = float(np.linalg.cond(ata))
-        if not math.isfinite(cond) or cond > 1e8:
-            return None
-        coef = np.linalg.solve(ata, atb)
-        sigma = math.sqrt(max(yy - 2.0 * coef @ atb + coef @ ata @ coef, 0.0) / max(n_used - n_cols, 1))
-        if last:
-            break
-        # the next pass's contact: where the fitted contact trajectory explains the sample (a 5 ms mean of
-        # the residual above -4 of its standard errors), whatever the flank threshold said
-        for i in range(len(xs)):
-            m = masks[i]
-            if int(m.sum()) < 8:
-                continue
-            pred = np.empty(xs[i].size)
-            tab, s0, ds = tables[i]
-            _forced_contact_design(speeds[i], psis[i], hs, tab, s0, ds, coef, _EMPTY_2D, pred)
-            raw = xs[i] - pred
-            b = np.linalg.lstsq(nuis[i][m], raw[m], rcond=None)[0]
-            res = raw - nuis[i] @ b
-            nwin = max(int(round(0.005 * rates[i])), 1)
-            smooth = np.convolve(res, np.ones(nwin) / nwin, mode="same")
-            masks[i] = _contact_mask(smooth > -4.0 * sigma / math.sqrt(nwin), rates[i], entry_guard_s)
-    cov = np.linalg.inv(ata) * sigma**2
-    var = np.diag(cov)
-    noise_power = var[0::2] + var[1::2]  # E|Z_h - Z_h_true|^2 with Z = cos - i sin, for white residuals
-    # The quantisation is not white: where the drive's counts per sample pass a whole number the
-    # encoders stall on a grid phase for a while.  The two halves' difference measures the noise as it
-    # is: E|Z_a - Z_b|^2 / 4 is the pooled fit's noise power (halves of equal weight), averaged over
-    # bands of FORCED_CONTACT_NOISE_BAND harmonics; the larger of it and the white formula is kept.
+    ata: np.ndarray
+    atb: np.ndarray
+    half_ata: list
+    half_atb: list
+    yy: float
+    n_used: int
+    n_runs: int
+
+
+def _accumulate(cr: _ContactRuns, hs: np.ndarray, coef: np.ndarray, step: int) -> _NormalEquations:
+    """The normal equations over every ``step``-th contact sample, each run's nuisance projected out."""
+    n_cols = 2 * hs.size
+    ne = _NormalEquations(np.zeros((n_cols, n_cols)), np.zeros(n_cols),
+                          [np.zeros((n_cols, n_cols)), np.zeros((n_cols, n_cols))], [np.zeros(n_cols), np.zeros(n_cols)],
+                          0.0, 0, 0)
+    for i in range(len(cr.xs)):
+        idx = np.nonzero(cr.masks[i])[0][::step]
+        if idx.size < 8:
+            continue
+        # the normal equations with the run's nuisance projected out, in blocks of bounded memory (an
+        # hour-long run would be 1e6 rows x 2 harmonics): with Q the nuisance's orthonormal basis,
+        # A'(1 - QQ')A = A'A - (A'Q)(Q'A) and likewise for A'y and y'y
+        tab, s0, ds = cr.tables[i]
+        q, _ = np.linalg.qr(cr.nuis[i][idx])
+        y_run = cr.xs[i][idx]
+        ata_i, atb_i, aq = np.zeros((n_cols, n_cols)), np.zeros(n_cols), np.zeros((n_cols, q.shape[1]))
+        for j0 in range(0, idx.size, FOURIER_BLOCK_ROWS):
+            blk = idx[j0:j0 + FOURIER_BLOCK_ROWS]
+            cols = np.empty((blk.size, n_cols))
+            _forced_contact_design(cr.speeds[i][blk], cr.psis[i][blk], hs, tab, s0, ds, coef, cols, _EMPTY)
+            ata_i += cols.T @ cols
+            atb_i += cols.T @ y_run[j0:j0 + FOURIER_BLOCK_ROWS]
+            aq += cols.T @ q[j0:j0 + FOURIER_BLOCK_ROWS]
+        qy = q.T @ y_run
+        ata_i -= aq @ aq.T
+        atb_i -= aq @ qy
+        y_sq = float(y_run @ y_run) - float(qy @ qy)
+        ne.ata += ata_i
+        ne.atb += atb_i
+        ne.half_ata[ne.n_runs % 2] += ata_i
+        ne.half_atb[ne.n_runs % 2] += atb_i
+        ne.yy += y_sq
+        ne.n_used += idx.size
+        ne.n_runs += 1
+    return ne
+
+
+def _refine_masks(cr: _ContactRuns, hs: np.ndarray, coef: np.ndarray, sigma: float, entry_guard_s: float) -> None:
+    """The next pass's contact: where the fitted contact trajectory explains the sample (a 5 ms mean of
+    the residual above -4 of its standard errors), whatever the flank threshold said."""
+    for i in range(len(cr.xs)):
+        m = cr.masks[i]
+        if int(m.sum()) < 8:
+            continue
+        pred = np.empty(cr.xs[i].size)
+        tab, s0, ds = cr.tables[i]
+        _forced_contact_design(cr.speeds[i], cr.psis[i], hs, tab, s0, ds, coef, _EMPTY_2D, pred)
+        raw = cr.xs[i] - pred
+        b = np.linalg.lstsq(cr.nuis[i][m], raw[m], rcond=None)[0]
+        res = raw - cr.nuis[i] @ b
+        nwin = max(int(round(0.005 * cr.rates[i])), 1)
+        smooth = np.convolve(res, np.ones(nwin) / nwin, mode="same")
+        cr.masks[i] = _contact_mask(smooth > -4.0 * sigma / math.sqrt(nwin), cr.rates[i], entry_guard_s)
+
+
+def _halves_noise_power(noise_power: np.ndarray, ne: _NormalEquations) -> np.ndarray:
+    """The larger of the white-residual noise power and the two halves' scatter.
+
+    The quantisation is not white: where the drive's counts per sample pass a whole number the
+    encoders stall on a grid phase for a while.  The two halves' difference measures the noise as it
+    is: E|Z_a - Z_b|^2 / 4 is the pooled fit's noise power (halves of equal weight), averaged over
+    bands of FORCED_CONTACT_NOISE_BAND harmonics."""
     try:
-        za = np.linalg.solve(half_ata[0], half_atb[0])
-        zb = np.linalg.solve(half_ata[1], half_atb[1])
+        za = np.linalg.solve(ne.half_ata[0], ne.half_atb[0])
+        zb = np.linalg.solve(ne.half_ata[1], ne.half_atb[1])
     except np.linalg.LinAlgError:
         za = zb = None
-    if za is not None and n_runs >= 2 and np.all(np.isfinite(za)) and np.all(np.isfinite(zb)):
+    if za is not None and ne.n_runs >= 2 and np.all(np.isfinite(za)) and np.all(np.isfinite(zb)):
         d2 = (za[0::2] - zb[0::2]) ** 2 + (za[1::2] - zb[1::2]) ** 2
         band = np.empty(d2.size)
         for j0 in range(0, d2.size, FORCED_CONTACT_NOISE_BAND):
             band[j0:j0 + FORCED_CONTACT_NOISE_BAND] = float(np.mean(d2[j0:j0 + FORCED_CONTACT_NOISE_BAND])) / 4.0
         noise_power = np.maximum(noise_power, band)
+    return noise_power
+
+
+def _fitted_profile(hs: np.ndarray, coef: np.ndarray, var: np.ndarray, noise_power: np.ndarray, sigma: float,
+                    n_cols: int, n_used: int):
+    """The fit's coefficients as a ToothErrorProfile (``E|Z_h - Z_h_true|^2 = var_c + var_s`` for white
+    residuals, Z = cos - i sin)."""
+    from .identify import ToothErrorProfile
+
     c, s = coef[0::2], coef[1::2]
     # columns are Re{F e^{i h psi}} and Im{F e^{i h psi}}: x = c Re{..} + s Im{..} = Re{(c - i s) F e^{i h psi}}
     coef_sigma = float(math.sqrt(np.mean(var))) if var.size else 0.0
     chi2 = float(np.sum((c * c + s * s) / np.maximum(var[0::2] + var[1::2], 1e-300) * 2.0))
     rms = math.sqrt(0.5 * float(np.sum(c * c + s * s)))
     debiased = math.sqrt(max(0.5 * float(np.sum(c * c + s * s - noise_power)), 0.0))
-    prof = ToothErrorProfile(hs, c, s, sigma, coef_sigma, chi2, n_cols, rms, debiased, n_used)
-    share = sum(int(m.sum()) for m in masks) / max(n_total, 1)
-    return ForcedContactBoundary(prof, noise_power, n_used, n_runs, share, sigma, cond)
+    return ToothErrorProfile(hs, c, s, sigma, coef_sigma, chi2, n_cols, rms, debiased, n_used)
 
 
 FORCED_CONTACT_NOISE_BAND = 8  # harmonics per band of the halves' noise estimate

@@ -1,0 +1,114 @@
+"""The interface every candidate cause implements, and the record of its result.
+
+A candidate is one effect the baseline model may be missing.  Its module measures the evidence
+for it in the data without looking at the amplitudes where it can (``measure``), identifies its
+parameters on all runs for the report and on each training fold (``fit``), extends the model for
+one run with the fold's parameters (``inputs_for``), and so predicts every run held out
+(``predict``).  :meth:`Candidate.evaluate` runs these in order and scores the predictions
+(:mod:`.scoring`); the decision (:mod:`.decision`) reads only the resulting
+:class:`CandidateResult` records.
+
+A new cause is a new module with a :class:`Candidate` subclass, listed in the loop's
+``candidate_set``.  A combined extension (several causes at once) is a candidate whose
+``inputs_for`` composes others'; a calibrated threshold is a candidate's ``Evidence.threshold``.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+from ..predict import RunModelInputs
+from .context import AnalysisContext
+from .run_analysis import RunAnalysis
+from .scoring import FOLDS, Predictions, rms_error, score
+
+__all__ = ["Evidence", "CandidateResult", "Candidate"]
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """What the data say about one candidate before any extended prediction.
+
+    ``statistic`` is compared with ``threshold`` (same units; significant when it exceeds it);
+    ``direct``: measured directly in the data (STE spectrum, drive encoder, free flight), not
+    inferred from a fit to the amplitudes; ``text``: the report's evidence sentence; ``notes``:
+    what the report's notes say about it."""
+
+    text: str
+    statistic: float
+    threshold: float
+    significant: bool
+    direct: bool
+    notes: tuple[str, ...] = ()
+
+
+@dataclass
+class CandidateResult:
+    """One candidate effect: its identified parameters, evidence, significance and held-out score.
+
+    ``parameters`` is the report's dict (its keys and values are the report's); ``predictions``:
+    run id -> RunPrediction, every run predicted with parameters fitted on the other fold."""
+
+    name: str
+    parameters: dict
+    significant: bool
+    evidence: str
+    score: float = float("nan")
+    error_rad: float = float("nan")
+    predictions: Predictions = field(default_factory=dict)
+    direct: bool = False  # significance measured directly in the data, not inferred from the amplitudes
+    statistic: float = float("nan")
+    threshold: float = float("nan")
+    notes: tuple[str, ...] = ()  # what the report's notes say about it (in the loop's order)
+
+    @property
+    def scored(self) -> bool:
+        return math.isfinite(self.score)
+
+
+class Candidate(ABC):
+    """One candidate cause (see the module docstring)."""
+
+    #: the report's name of the cause
+    name: str
+
+    @abstractmethod
+    def measure(self, ctx: AnalysisContext) -> Evidence:
+        """The evidence and its significance."""
+
+    @abstractmethod
+    def parameters(self, ctx: AnalysisContext) -> dict:
+        """The parameters identified on all runs, as the report gives them."""
+
+    @abstractmethod
+    def fit(self, ctx: AnalysisContext, fold: int) -> object:
+        """The parameters identified on the training runs of ``fold`` (those predicting it)."""
+
+    @abstractmethod
+    def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: object) -> RunModelInputs:
+        """The extended model's inputs for one run with a fold's fitted parameters."""
+
+    #: the progress stage of the held-out predictions
+    stage: str = "candidate"
+
+    def predict(self, ctx: AnalysisContext) -> Predictions:
+        """Every run predicted with the parameters fitted on the other fold."""
+        fitted = {f: self.fit(ctx, f) for f in FOLDS}
+        return ctx.predict_all(self.stage, lambda a, f: self.inputs_for(ctx, a, fitted[f]))
+
+    def evaluate(self, ctx: AnalysisContext) -> CandidateResult:
+        """measure, identify, predict held out, score."""
+        ev = self.measure(ctx)
+        result = CandidateResult(self.name, self.parameters(ctx), ev.significant, ev.text, direct=ev.direct,
+                                 statistic=ev.statistic, threshold=ev.threshold, notes=ev.notes)
+        result.predictions = self.predict(ctx)
+        finish_score(result, ctx)
+        return result
+
+
+def finish_score(result: CandidateResult, ctx: AnalysisContext) -> None:
+    """The held-out error and score of a result's predictions."""
+    result.error_rad = rms_error(result.predictions, ctx.analyses)
+    result.score = score(result.error_rad, ctx.error_baseline_rad)

@@ -1,0 +1,141 @@
+"""Every threshold and constant of the science loop, with what sets it and which test pins it.
+
+"Physics": follows from the model or the measurement principle; "measurement": the rig's encoders
+or sampling; "measured": a figure measured on the simulated rigs (``docs/discrepancy.md`` gives it).
+Tests named pin the behaviour the value produces (``tests/analysis/...``); the golden reports
+(``test_golden_report.py``) pin all of them together.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "MIN_GAIN", "CLOSE_SCORE", "SIGNIFICANCE_SIGMA", "FAR_FLANK_FRACTION", "CLEARLY_BETTER_SIGMA",
+    "FREE_FLIGHT_MIN_SEGMENTS", "FREE_FLIGHT_MAX_RELATIVE_SIGMA", "FREE_FLIGHT_DAMPING_MIN_CHANGE",
+    "FREE_FLIGHT_FRICTION_FLOOR", "AMPLITUDE_FIT_DAMPING_MIN_CHANGE", "AMPLITUDE_FIT_FRICTION_FLOOR",
+    "AMPLITUDE_FIT_TOLERANCE", "AMPLITUDE_FIT_POINTS", "AMPLITUDE_FIT_REFINE_POINTS",
+    "DRAG_PREFERENCE_STRONG_CHI2", "DRAG_PREFERENCE_STRONG_SHARE",
+    "SERVO_MIN_RATIO_CHANGE",
+    "TOOTH_FLANK_MIN_SIGMA", "TOOTH_FLOOR_COUNTS", "TOOTH_FLOOR_MIN_RAD", "TOOTH_PROFILE_SCALES",
+    "PROFILE_POOL_MIN_CORRELATION", "BOUNDARY_NOISE_MIN_RUNS", "FORCED_CONTACT_BOUNDARY",
+    "BOUNDARY_SOURCE_PERIODS", "EQ67_V_GRID_SCALES",
+    "GRAVITY_MIN_SIGNIFICANCE", "GRAVITY_CONTRADICTS_SIGMA", "GRAVITY_CONTRADICTS_MIN_RAD", "GRAVITY_MAX_RATIO",
+    "FREE_FLIGHT_GRAVITY_MAX_CONCENTRATION", "GRAVITY_MIN_SEGMENTS",
+    "BACK_FLANK_NEAR_FRACTION", "BACK_FLANK_MIN_RUNS",
+    "CONTACT_RUN_MAX_AMPLITUDE", "CONTACT_SEPARATION_MAX_COUNTS", "IMPACT_CONTRADICTS_FACTOR",
+]
+
+# ---- naming the cause --------------------------------------------------------------------------------
+#: held-out share of the baseline error a candidate must explain to be named; measured (none-scenarios
+#: score 0, real effects 0.3-0.99); pinned by test_hidden_effects.py (none |gain| < 0.15, effects >= 0.3)
+MIN_GAIN = 0.2
+#: scores closer than this are "almost as well" (a note; the drag-pair tie rule); measured (a joint fit
+#: splitting a damping change into two drags scored within 0.01); pinned by test_decision.py
+CLOSE_SCORE = 0.05
+#: standard errors a statistic must exceed to be significant; statistics (4 sigma: one false alarm in
+#: ~16,000 per candidate for Gaussian errors); pinned by test_hidden_effects.py (none named none)
+SIGNIFICANCE_SIGMA = 4.0
+#: amplitudes are compared up to this share of the backlash (beyond it a run measures the backlash);
+#: physics (the far flank); pinned by test_golden_report.py
+FAR_FLANK_FRACTION = 0.95
+#: a fitted alternative replaces the physical default only when its paired leave-one-out squared errors
+#: are lower by this many standard errors; statistics; pinned by test_model_selection.py
+CLEARLY_BETTER_SIGMA = 2.0
+
+# ---- damping and Coulomb friction --------------------------------------------------------------------
+#: disconnections needed for a joint free-flight fit; measured (fewer gave 86-160 % standard errors on
+#: the third rig); pinned by test_golden_report.py (few_flights) and test_identify.py
+FREE_FLIGHT_MIN_SEGMENTS = 8
+#: free flight is usable when c/I is known to this share of the rig file's; measured; pinned by
+#: test_hidden_effects.py (damping and friction from free flight)
+FREE_FLIGHT_MAX_RELATIVE_SIGMA = 0.02
+#: the smallest damping change named (share of the rig file's); the detection limit stated in the report;
+#: pinned by test_hidden_effects.py (damping drawn 12-25 % off)
+FREE_FLIGHT_DAMPING_MIN_CHANGE = 0.05
+#: the smallest free-flight dry deceleration named (share of the viscous drag at the gross speed);
+#: measured (without friction it stayed within 0.64 % on 16 sets, four rigs, two simulators); pinned by
+#: test_hidden_effects.py and test_foreign_rig.py
+FREE_FLIGHT_FRICTION_FLOOR = 0.02
+#: the same limits where damping is fitted to the amplitudes; measured; pinned by test_golden_report.py
+AMPLITUDE_FIT_DAMPING_MIN_CHANGE = 0.05
+#: friction fitted to the amplitudes (share of the viscous drag at the gross speed); measured; pinned by
+#: test_golden_report.py (few_flights)
+AMPLITUDE_FIT_FRICTION_FLOOR = 0.03
+#: errors within this factor of the best are ties of the amplitude fit (ties go to the nominal value);
+#: measurement (the amplitudes' noise); pinned by test_golden_report.py (few_flights: a bound)
+AMPLITUDE_FIT_TOLERANCE = 1.02
+#: points of the amplitude fit's coarse grid and of its refinement; numerics; pinned by test_golden_report.py
+AMPLITUDE_FIT_POINTS = 13
+AMPLITUDE_FIT_REFINE_POINTS = 9
+#: the free flights' preference between one-drag hypotheses is called weak below this chi-square
+#: difference (9 sigma squared) or sign-kept bootstrap share; statistics; pinned by test_golden_report.py
+DRAG_PREFERENCE_STRONG_CHI2 = 81.0
+DRAG_PREFERENCE_STRONG_SHARE = 0.95
+
+# ---- servo tracking ----------------------------------------------------------------------------------
+#: the smallest departure of the achieved/commanded ratio from 1 named; measurement (encoder-limited
+#: ratio estimates scatter by ~1e-4); pinned by test_hidden_effects.py (servo_tracking)
+SERVO_MIN_RATIO_CHANGE = 0.005
+
+# ---- tooth errors ------------------------------------------------------------------------------------
+#: a baseline STE profile is significant (and a run's flank) this many standard errors above noise;
+#: measured (no tooth errors: under 3 sigma); pinned by test_hidden_effects.py
+TOOTH_FLANK_MIN_SIGMA = 8.0
+#: RMS floor of a profile in encoder counts (integer counts per sample leave a repeatable ~0.15-count
+#: pattern), and its absolute minimum [rad]; measured (simulated rig, no tooth errors); pinned by
+#: test_hidden_effects.py (none)
+TOOTH_FLOOR_COUNTS = 0.3
+TOOTH_FLOOR_MIN_RAD = 1.5e-5
+#: scale grid of the 1-DOF extension's boundary (1: as measured); measured (a free scale chose 0.5 on
+#: 3 folds of 4 and lost held-out gain); pinned by test_foreign_rig.py
+TOOTH_PROFILE_SCALES = (0.5, 0.75, 1.0)
+#: the runs' baseline profiles are pooled when each correlates with the pooled one at least this well
+#: (median over runs); measured; pinned by test_compliant_drive.py
+PROFILE_POOL_MIN_CORRELATION = 0.7
+#: runs per rotation rate for the boundary's noise from their scatter; statistics; pinned by
+#: test_compliant_drive.py
+BOUNDARY_NOISE_MIN_RUNS = 4
+#: measure the boundary in the forced runs' contact phases where they allow it; measured (seed case:
+#: correlation with the true profile 0.9812 -> 0.9988); pinned by test_golden_report.py (tooth_errors)
+FORCED_CONTACT_BOUNDARY = True
+#: steady periods of the one-member predictions that choose a fold's boundary; numerics (cost); pinned
+#: by test_golden_report.py (tooth_errors)
+BOUNDARY_SOURCE_PERIODS = 12
+#: the Eq. 67 alternative's contact-loss velocity grid, in units of the profile's RMS slip speed;
+#: numerics (one parameter, S = 0: a two-parameter grid over-fitted); pinned by test_golden_report.py
+EQ67_V_GRID_SCALES = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)
+
+# ---- gravity -----------------------------------------------------------------------------------------
+#: measured gravity amplitude over its standard error, to be used at all; statistics; pinned by
+#: test_gravity_registration.py
+GRAVITY_MIN_SIGNIFICANCE = 4.0
+#: the measured phase replaces the geometry's this many standard errors and at least this far away;
+#: statistics and measured (0.04 rad between them on the paper's STE); pinned by test_gravity_registration.py
+GRAVITY_CONTRADICTS_SIGMA = 3.0
+GRAVITY_CONTRADICTS_MIN_RAD = 0.3
+#: a measured gravity amplitude further than this factor from the rig file's m g E2 / J is not gravity;
+#: measured (54 against 0.11 rad/s^2 from one run's flights); pinned by test_gravity_registration.py
+GRAVITY_MAX_RATIO = 5.0
+#: free-flight segments needed to measure gravity; statistics; pinned by test_gravity_registration.py
+GRAVITY_MIN_SEGMENTS = 8
+#: flights whose angles concentrate more than this (mean resultant length; 0.04 for a phase sweep, 0.95
+#: for five runs at one phase) hold gravity at the rig file's; measured; pinned by test_golden_report.py
+FREE_FLIGHT_GRAVITY_MAX_CONCENTRATION = 0.6
+
+# ---- back flank --------------------------------------------------------------------------------------
+#: runs that may meet the back flank: measured or baseline amplitude at least this share of the backlash;
+#: physics; pinned by test_model_selection.py
+BACK_FLANK_NEAR_FRACTION = 0.75
+#: runs near the back flank needed to tell the two bands apart; statistics; pinned by test_model_selection.py
+BACK_FLANK_MIN_RUNS = 3
+
+# ---- contact stiffness -------------------------------------------------------------------------------
+#: share of the backlash under which every steady period of a forced run counts as permanent contact;
+#: physics; pinned by test_identify.py
+CONTACT_RUN_MAX_AMPLITUDE = 0.02
+#: encoder counts by which a run in contact may exceed the baseline's excursions off the flank
+#: (micro-separations); measured (392-1090 N m/rad from runs near the onset without it); pinned by
+#: test_foreign_rig.py
+CONTACT_SEPARATION_MAX_COUNTS = 1.5
+#: the impacts' stiffness replaces the assumed one only when more than this factor away; measured (527
+#: against the true 259.3 N m/rad where the drive yields within the impact); pinned by test_foreign_rig.py
+IMPACT_CONTRADICTS_FACTOR = 3.0
