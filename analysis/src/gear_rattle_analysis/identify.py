@@ -30,8 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import dte
-
 __all__ = [
     "ToothErrorProfile",
     "tooth_error_profile",
@@ -690,11 +688,6 @@ def flight_angle_concentration(segments) -> float:
         return 1.0
     a = np.concatenate(angles)
     return float(abs(np.mean(np.exp(1j * a))))
-
-
-def excursion_for_identification(fit: dte.EccentricityFit, drive_angle_rad, driven_angle_rad) -> np.ndarray:
-    """Smoothed ``-x`` used to find free-flight segments."""
-    return dte.moving_average(-dte.dynamic_transmission_error(fit, drive_angle_rad, driven_angle_rad))
 
 
 @dataclass(frozen=True)

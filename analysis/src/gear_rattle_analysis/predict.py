@@ -494,11 +494,6 @@ def predict_amplitude(
                             "eq37_stiff_eccentricity_gravity")
 
 
-def with_updates(inp: RunModelInputs, **changes) -> RunModelInputs:
-    """``dataclasses.replace`` for :class:`RunModelInputs` (kept for readability at call sites)."""
-    return replace(inp, **changes)
-
-
 # The identified boundary's uncertainty (mean_over_boundary_uncertainty): per harmonic, a complex
 # relative error of this RMS.  Measured on the simulated rig, identified G against the true profile
 # (power-weighted relative error, seeds 100-107): 0.17-0.26, median 0.20.

@@ -15,7 +15,6 @@ A new cause is a new module with a :class:`Candidate` subclass, listed in the lo
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
@@ -62,10 +61,6 @@ class CandidateResult:
     statistic: float = float("nan")
     threshold: float = float("nan")
     notes: tuple[str, ...] = ()  # what the report's notes say about it (in the loop's order)
-
-    @property
-    def scored(self) -> bool:
-        return math.isfinite(self.score)
 
 
 class Candidate(ABC):
