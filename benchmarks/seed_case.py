@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The seed's own case (issue 5): tooth errors of the seed's magnitudes on alignment case C.
+"""The seed's own case: tooth errors of the seed's magnitudes on alignment case C.
 
 Simulates the paper's sweep (eps 0.39..0.46 step 0.01, phase 0..2 pi step 0.7854, Section 2.3)
 on the simulated rig with case C (Psi = pi) and tooth errors of the seed's magnitudes (profile

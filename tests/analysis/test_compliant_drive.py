@@ -304,7 +304,7 @@ def test_the_pooled_noise_power_from_the_runs_scatter():
 
 @pytest.mark.parametrize("model", ["one_dof", "compliant"])
 def test_a_model_with_a_profile_in_permanent_contact_has_no_disconnection(model):
-    """Issue 5's amplitude is the excursion from the positive flank, 0 in permanent contact.  A model
+    """The report's amplitude is the excursion from the positive flank, 0 in permanent contact.  A model
     whose boundary carries tooth errors is measured from its own flank (its contact trajectory with no
     forcing, predict.model_flank_rad): well below the onset (eps 0.2, a contact of 1e4 N m/rad whose
     mode is far above the mesh harmonics) it stays under 10 % of the profile's RMS, where the

@@ -7,9 +7,9 @@ tooth-error shape (per-tooth pitch staircase) and run-set writer: they fail when
 tuned to its own simulator.  The scenarios are built by ``bench_foreign_runsets.build_scenario``
 (the benchmark that prints the full confusion matrix); the truth stays in this process.
 
-Chosen seeds: on the seed rig, tooth errors 1 and 2, the two weakest of the wide sweep's four in
-session 5 (held-out gains 0.12 / 0.15 then, 0.50 / 0.53 with a measured-scale boundary and the
-contact stiffness taken from runs without micro-separations), and ``none`` seed 0; on the variant
+Chosen seeds: on the seed rig, tooth errors 1 and 2, the two weakest of the wide sweep's four
+(held-out gains 0.12 / 0.15 with a fitted boundary scale, 0.50 / 0.53 with a measured-scale boundary
+and the contact stiffness taken from runs without micro-separations), and ``none`` seed 0; on the variant
 rig (24 teeth, 0.02 rad backlash, 20,000 counts, 1.5 Hz, involute STE), tooth errors seed 1, the
 weaker of two (0.10 with the seed's assumed contact, 0.37 with the stiffness from impacts).
 Stated tolerances: tooth-error RMS within 30 % (as in ``test_hidden_effects.py``), gain >= 0.3,
@@ -65,7 +65,7 @@ def test_the_foreign_simulators_hidden_effect_is_found(foreign, rig_name, effect
         assert report["back_flank"]["used"] is False, report["back_flank"]
         # its stiff contact (1e4 N m/rad) deflects under 3 standard errors in the forced contact runs (at
         # least 5.3e3) and penetrates under 2 counts at the impacts (at least 9.8e3): the model takes the
-        # larger bound (session 9; 5.3e3 before), asserted within 30 % of the truth
+        # larger bound, asserted within 30 % of the truth
         k_true = foreign.rig_and_physics(rig_name)[1].contact_stiffness_nm_per_rad
         assert report["contact_stiffness"]["used_nm_per_rad"] == pytest.approx(k_true, rel=0.3), report["contact_stiffness"]
         return
@@ -79,7 +79,7 @@ def test_the_variants_gravity_is_placed_where_free_flight_measures_it(foreign, t
     """The variant's involute STE puts the eccentricity sinusoid at another phase than the seed's
     Eq. 7, so the rig geometry misplaces the driven mass's gravity by 2.2 rad; free flight measures
     it.  Truth: the positive flank's sinusoid phase (centre-distance and runout parts of
-    ``foreign_rig.ste_ecc_table``) - Psi + beta.  Measured (session 7): -0.157 rad against -0.110, and
+    ``foreign_rig.ste_ecc_table``) - Psi + beta.  Measured: -0.157 rad against -0.110, and
     the baseline model's held-out error 0.23 mrad (0.66 with the geometry's phase); asserted: within
     0.15 rad; ``none`` named, |gain| < 0.15."""
     import cmath
@@ -100,7 +100,7 @@ def test_the_variants_gravity_is_placed_where_free_flight_measures_it(foreign, t
     assert abs(math.remainder(grav["measured_phase_rad"] - truth, 2 * math.pi)) < 0.15, msg
     assert report["cause"] == "none" and abs(report["gain"]) < 0.15, msg
     # the involute's back flank recedes where the front one does (the band widens with the centre
-    # distance, Eq. 6): measured (session 9) 0.317 -> 0.100 mrad on the 11 runs near it, and the baseline
+    # distance, Eq. 6): measured 0.317 -> 0.100 mrad on the 11 runs near it, and the baseline
     # error over all runs 0.224 -> 0.095 mrad; asserted: the varying band used, and under 0.15 mrad
     assert report["back_flank"]["used"] is True, report["back_flank"]
     assert report["error_baseline_rad"] < 1.5e-4, msg
@@ -134,10 +134,9 @@ def test_the_back_flanks_geometry_is_the_independent_simulators_involute(foreign
 @pytest.mark.slow
 def test_the_variants_servo_lag_is_found_above_its_back_flank(foreign, tmp_path):
     """The variant's servo-tracking seed 0: a 4-8 Hz low-pass drive whose effect on the amplitudes was
-    under the constant band's floor (held-out gain 0.248 in session 8, the extension's error 0.136 mrad
-    against the baseline's 0.181).  With the back flank following the centre distance (session 9):
-    0.408.  Asserted: named, the drive's gain and lag at the forcing frequency within 0.5 % and 2 %
-    (direct evidence; measured 0.3392 rad against 0.3392), the varying band used, and the issue's
+    under the constant band's floor (held-out gain 0.248 with the constant band, the extension's error
+    0.136 mrad against the baseline's 0.181); 0.408 with the back flank following the centre distance.  Asserted: named, the drive's gain and lag at the forcing frequency within 0.5 % and 2 %
+    (direct evidence; measured 0.3392 rad against 0.3392), the varying band used, and a
     gain >= 0.3."""
     info = _scenario(foreign, "variant", "servo_tracking", 0, tmp_path)
     out = tmp_path / "report"

@@ -24,7 +24,7 @@ def _fit_cos(t, y):
 
 
 def test_eps_crit_seed():
-    # Issue 3 / Section 4: delta = 2.7 gives eps_crit ~ 0.395 rad, lower end of the 0.39-0.46 range
+    # Section 4: delta = 2.7 gives eps_crit ~ 0.395 rad, lower end of the 0.39-0.46 range
     assert SEED.delta(1.0) == pytest.approx(2.7, rel=2e-3)
     assert theory.eps_crit(2.7) == pytest.approx(0.3948, abs=5e-4)
     assert 0.39 <= theory.eps_crit(SEED.delta(1.0)) <= 0.40

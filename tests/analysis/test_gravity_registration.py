@@ -55,8 +55,8 @@ def test_the_geometry_is_kept_unless_free_flight_contradicts_it():
     r = reg(_flight_fit(0.1 * g_rig, 1.0, 0.004), no_psi, choices)
     assert r.source == "none" and r.geometry_phase_rad is None
     assert r.to_json()["source"] == "none"
-    # significant and far off, but 6x the rig file's m g E2 / I (a degenerate fit of few flights, session
-    # 8: 54 against 0.11 rad/s^2 on one run): not gravity, its phase unused; 4x is still taken
+    # significant and far off, but 6x the rig file's m g E2 / I (a degenerate fit of few flights:
+    # 54 against 0.11 rad/s^2 on one run): not gravity, its phase unused; 4x is still taken
     assert reg(_flight_fit(6 * g_rig, geometry + 2.0, 0.003), rig, choices).source == "geometry"
     assert reg(_flight_fit(4 * g_rig, geometry + 2.0, 0.003), rig, choices).source == "free flight"
     assert reg(_flight_fit(6 * g_rig, 1.0, 0.003), no_psi, choices).source == "none"

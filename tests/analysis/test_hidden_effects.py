@@ -1,4 +1,4 @@
-"""Blind hidden-effect tests (issue 5): the simulated rig hides one effect; the analysis must find it.
+"""Blind hidden-effect tests: the simulated rig hides one effect; the analysis must find it.
 
 The test keeps the truth (:class:`gear_rattle_analysis.hidden.Scenario`); the analysis gets only the
 run-set directory, through the same command a rig engineer runs (``rattle analyse DIR --out OUT``).

@@ -94,7 +94,7 @@ def test_alignment_null_and_extra_keys(tmp_path):
     assert json.loads((d / "runset.json").read_text())["rig"]["alignment_rad"] is None
 
 
-def test_the_issue_example_parses(tmp_path):
+def test_the_format_example_parses(tmp_path):
     doc = {
         "format": "gear-rattle-runset/1",
         "description": "free text",

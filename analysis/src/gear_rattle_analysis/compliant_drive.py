@@ -1,4 +1,4 @@
-"""The drive as an inertia on its servo: the two-degree-of-freedom extension for tooth errors (issue 5).
+"""The drive as an inertia on its servo: the two-degree-of-freedom extension for tooth errors.
 
 The paper's model (Eq. 43) treats the drive gear as a displacement source: it follows Eq. 1
 exactly whatever the mesh does.  A real drive is an inertia ``J1`` held on its command by a

@@ -1,4 +1,4 @@
-"""Identification from measured data alone (issue 5, step 1).
+"""Identification from measured data alone (step 1 of the science loop).
 
 Everything here reads only what a rig records (time, both shaft angles, the commanded forcing
 and the rig file); nothing reads a simulated rig's hidden settings.
@@ -325,7 +325,7 @@ def contact_boundary_profile(
 
 
 # A harmonic of the boundary is kept when its power exceeds the noise's expected power (its estimated
-# signal power P - N is positive) and shrunk by 1 - N / P (power subtraction).  Session 7, held-out
+# signal power P - N is positive) and shrunk by 1 - N / P (power subtraction).  Held-out
 # tooth-error gains over 13 run-sets of four simulated rigs (docs/discrepancy.md): mean 0.530, min
 # 0.361 with this ratio 1; 0.526, min 0.277 with a stricter 4 (a noise-only harmonic passing with
 # probability e^-4 instead of e^-1).
@@ -356,7 +356,7 @@ def boundary_noise_power(
     ``|H|`` grows as ``I w^2 / k``: the correction multiplies the driven encoder's noise by it.  On
     the project's second simulated rig (24 teeth at 1.5 Hz, 2x the inertia, 16384 counts) it is
     18 at 150 Hz, and the boundary's harmonics above the true profile's (about 110 Hz) read
-    4e-6..2e-5 rad each from the noise alone, against 1e-6..3e-6 in ``Y`` (session 7).
+    4e-6..2e-5 rad each from the noise alone, against 1e-6..3e-6 in ``Y``.
     """
     sigma2 = float(relative_profile.coefficient_sigma_rad) ** 2
     h = np.asarray(relative_profile.harmonics, dtype=float)
@@ -626,7 +626,7 @@ def identify_free_flight(
         Hold the gravity terms at these values [rad/s^2] instead of fitting them: where the flights
         cover a narrow range of angles (one forcing phase) the constant ``b`` and the gravity terms
         are nearly collinear and a free fit trades them (0.90 +- 0.13 rad/s^2 of "friction" on
-        friction-free data, session 8).
+        friction-free data).
 
     Returns
     -------
@@ -718,7 +718,7 @@ class DragHypotheses:
         and failed where 122 short, noisy flights split 70 : 52 against a chi-square of -35).  Used
         only where the amplitudes cannot tell the two apart (scores within 0.05, or both fitted to
         amplitudes), so a weak preference is better than that coin toss; the caller notes it as
-        weak.  Measured (session 5): shares 0.77-1.0 on seven such sets, all of the right sign.
+        weak.  Measured: shares 0.77-1.0 on seven such sets, all of the right sign.
         """
         if self.n_segments < 2 or not math.isfinite(self.delta_chi2) or abs(self.delta_chi2) < min_delta_chi2:
             return None
@@ -767,7 +767,7 @@ def friction_at_fixed_damping(segments, a_per_s: float, n_bootstrap: int = 200, 
     (e.g. 5.4-8.9 rad/s) the joint fit trades ``a`` against ``b`` (a 1 % low ``a`` reads as
     ``0.01 a v`` more ``b``); where the flights do not contradict the rig file's damping, the
     friction hypothesis ("dry friction, damping as in the rig file") is this fit, and it is what the
-    model that uses the rig file's damping needs.  Measured (session 7): foreign variant T_f/I
+    model that uses the rig file's damping needs.  Measured: foreign variant T_f/I
     2.11 / 2.23 jointly (c/I 1.6 / 1.1 % low) against the true 1.71 / 1.97.  None with fewer than two
     segments.
     """

@@ -329,7 +329,7 @@ def model_flank_rad(inp: RunModelInputs, sample_tau: np.ndarray, per_period: int
     """The positive flank a model with a tooth-error boundary sees, along the run's drive angle.
 
     The disconnection amplitude is the excursion away from the positive-drive flank, 0 in permanent
-    contact (issue 5's definition).  With tooth errors that flank is not the eccentricity sinusoid:
+    contact (the report's definition).  With tooth errors that flank is not the eccentricity sinusoid:
     a measurement takes it as the run's own baseline, the relative angle in contact with no forcing
     (``discrepancy.analyse_run``); a model with the measured profile as its boundary is measured the
     same way, from its own contact trajectory with no forcing (``eps = 0``, the run's drive zero and

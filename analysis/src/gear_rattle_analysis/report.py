@@ -1,6 +1,6 @@
 """The outputs of ``./rattle analyse``: report.json, report.md with figures, and the data behind them.
 
-Figures (issue 5, step 3; the seed's figure numbers in brackets):
+Figures (the seed's figure numbers in brackets):
 
 * ``maps.png`` - measured, baseline-model and extended-model amplitude over eps and phase
   relative to the eccentricity sinusoid, and the residual map (Figs. 10, 11, 16);
