@@ -62,7 +62,7 @@ def test_hidden_effect_is_found(effect, seed, tmp_path):
 
 
 def _tooth_gain_shortfall(report, msg):
-    # Known shortfall, reported in docs/discrepancy.md and the closing note: the tooth-error
+    # Known shortfall (docs/discrepancy.md, "Blind hidden-effect tests"): the tooth-error
     # extension's held-out gain over seeds has a median above 0.5 but single seeds fall below 0.3
     # (the amplitudes of near-threshold runs are very sensitive to the profile).  The cause and the
     # identified RMS must still be right (asserted before this is called).

@@ -30,9 +30,9 @@ friction raised 30 %: eps_crit goes from 0.395 to about 0.49).
 
 A second rig, :func:`other_rig_config` (24 teeth, module 4 mm, 0.02 rad backlash, twice the
 inertia and three times the damping, 16384 counts per revolution, 1.5 Hz rotation, alignment not
-given in the run-set), checks that nothing in the analysis is tuned to the seed rig: on it the
-free-flight identification first found no segment at all (every flight crossed the small backlash
-in ~50 samples, under the 40-sample minimum after trimming), which the tests now guard.
+given in the run-set), checks that nothing in the analysis is tuned to the seed rig: its flights
+cross the small backlash in ~50 samples, near the free-flight identification's 40-sample minimum
+after trimming, and the tests guard that they are found.
 """
 
 from __future__ import annotations

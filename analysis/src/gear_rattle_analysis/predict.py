@@ -444,7 +444,7 @@ def gravity_phase_from_geometry(rig: GearRig) -> float | None:
     driven gear's eccentricity points at ``theta2 = theta1 + Psi`` (Eq. 26), gravity acting as
     ``m g E2 cos(theta2)`` (Eq. 25).  In the angle ``psi = theta1 + d`` (the STE's own phase) and with
     ``theta2 = theta1 - beta`` in contact, gravity is ``m g E2 cos(psi - (d - Psi + beta))``.  This is
-    the phase the free-flight fit measures (``discrepancy._gravity_registration``, which checks it).
+    the phase the free-flight fit measures (``discrepancy.gravity.gravity_registration``, which checks it).
     None when the alignment is unknown.
     """
     if rig.alignment_rad is None:
@@ -546,7 +546,7 @@ def mean_over_boundary_uncertainty(predict: Callable[[RunModelInputs], RunPredic
     seeds 100-107 (held-out gain): one boundary median 0.527, min 0.142; this ensemble (4 pairs,
     0.2) median 0.585, min 0.345; with 0.1 (8 random members) median 0.56, min 0.24; in the 1-DOF
     extension on a foreign simulator with an ideal drive (benchmarks/foreign_rig.py) two sets
-    went from -0.08 to -0.03 and 0.14 to 0.21 (docs/discrepancy.md).
+    gained 0.05 and 0.07 with it (-0.03 against -0.08, 0.21 against 0.14).
 
     Returns the identified boundary's :class:`RunPrediction`
     (trajectory and per-period amplitudes: that member) with ``mean_amplitude_rad`` the mean over

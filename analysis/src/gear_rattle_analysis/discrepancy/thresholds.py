@@ -42,8 +42,8 @@ FAR_FLANK_FRACTION = 0.95
 CLEARLY_BETTER_SIGMA = 2.0
 
 # ---- damping and Coulomb friction --------------------------------------------------------------------
-#: disconnections needed for a joint free-flight fit; measured (fewer gave 86-160 % standard errors on
-#: the third rig); pinned by test_golden_report.py (few_flights) and test_identify.py
+#: disconnections needed for a joint free-flight fit; measured (4 segments gave 86-160 % standard errors
+#: on the third rig); pinned by test_golden_report.py (few_flights: 3 segments)
 FREE_FLIGHT_MIN_SEGMENTS = 8
 #: free flight is usable when c/I is known to this share of the rig file's; measured; pinned by
 #: test_hidden_effects.py (damping and friction from free flight)
@@ -66,19 +66,21 @@ AMPLITUDE_FIT_TOLERANCE = 1.02
 #: points of the amplitude fit's coarse grid and of its refinement; numerics; pinned by test_golden_report.py
 AMPLITUDE_FIT_POINTS = 13
 AMPLITUDE_FIT_REFINE_POINTS = 9
-#: the free flights' preference between one-drag hypotheses is called weak below this chi-square
-#: difference (9 sigma squared) or sign-kept bootstrap share; statistics; pinned by test_golden_report.py
+#: the free flights' preference between one-drag hypotheses is called weak where the chi-square
+#: difference squared is under this (|delta chi2| under 9) or its sign is kept in fewer bootstrap
+#: resamples than this share; statistics; pinned by test_golden_report.py (few_flights: not weak)
 DRAG_PREFERENCE_STRONG_CHI2 = 81.0
 DRAG_PREFERENCE_STRONG_SHARE = 0.95
 
 # ---- servo tracking ----------------------------------------------------------------------------------
-#: the smallest departure of the achieved/commanded ratio from 1 named; measurement (encoder-limited
-#: ratio estimates scatter by ~1e-4); pinned by test_hidden_effects.py (servo_tracking)
+#: the smallest departure of the achieved/commanded ratio from 1 named; measured (without a servo
+#: effect the simulated rig's ratio reads 0.9997); pinned by test_hidden_effects.py (servo_tracking, none)
 SERVO_MIN_RATIO_CHANGE = 0.005
 
 # ---- tooth errors ------------------------------------------------------------------------------------
 #: a baseline STE profile is significant (and a run's flank) this many standard errors above noise;
-#: measured (no tooth errors: under 3 sigma); pinned by test_hidden_effects.py
+#: statistics (white noise does not reach it; the repeatable quantisation pattern does, 29-37 sigma, and
+#: the RMS floor below excludes it); pinned by test_hidden_effects.py
 TOOTH_FLANK_MIN_SIGMA = 8.0
 #: RMS floor of a profile in encoder counts (integer counts per sample leave a repeatable ~0.15-count
 #: pattern), and its absolute minimum [rad]; measured (simulated rig, no tooth errors); pinned by
@@ -89,10 +91,10 @@ TOOTH_FLOOR_MIN_RAD = 1.5e-5
 #: 3 folds of 4 and lost held-out gain); pinned by test_foreign_rig.py
 TOOTH_PROFILE_SCALES = (0.5, 0.75, 1.0)
 #: the runs' baseline profiles are pooled when each correlates with the pooled one at least this well
-#: (median over runs); measured; pinned by test_compliant_drive.py
+#: (median over runs); measured (0.99 on the simulated rigs); pinned by test_golden_report.py (pooled)
 PROFILE_POOL_MIN_CORRELATION = 0.7
 #: runs per rotation rate for the boundary's noise from their scatter; statistics; pinned by
-#: test_compliant_drive.py
+#: test_golden_report.py (tooth_errors: 8 runs at one rate)
 BOUNDARY_NOISE_MIN_RUNS = 4
 #: measure the boundary in the forced runs' contact phases where they allow it; measured (seed case:
 #: correlation with the true profile 0.9812 -> 0.9988); pinned by test_golden_report.py (tooth_errors)
@@ -116,6 +118,7 @@ GRAVITY_CONTRADICTS_MIN_RAD = 0.3
 #: measured (54 against 0.11 rad/s^2 from one run's flights); pinned by test_gravity_registration.py
 GRAVITY_MAX_RATIO = 5.0
 #: free-flight segments needed to measure gravity; statistics; pinned by test_gravity_registration.py
+#: (5 segments: the geometry kept)
 GRAVITY_MIN_SEGMENTS = 8
 #: flights whose angles concentrate more than this (mean resultant length; 0.04 for a phase sweep, 0.95
 #: for five runs at one phase) hold gravity at the rig file's; measured; pinned by test_golden_report.py
@@ -130,7 +133,7 @@ BACK_FLANK_MIN_RUNS = 3
 
 # ---- contact stiffness -------------------------------------------------------------------------------
 #: share of the backlash under which every steady period of a forced run counts as permanent contact;
-#: physics; pinned by test_identify.py
+#: physics; pinned by test_golden_report.py (friction: 4 runs in contact)
 CONTACT_RUN_MAX_AMPLITUDE = 0.02
 #: encoder counts by which a run in contact may exceed the baseline's excursions off the flank
 #: (micro-separations); measured (392-1090 N m/rad from runs near the onset without it); pinned by
