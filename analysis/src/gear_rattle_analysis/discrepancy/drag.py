@@ -267,14 +267,18 @@ def measure_drags(ctx: AnalysisContext) -> DragMeasurement:
     return DragMeasurement(s, pref, hyp_fold, fixed_a, tie)
 
 
-class DampingCandidate(Candidate):
+class _DragCandidate(Candidate):
+    """A candidate reading the shared :class:`DragMeasurement`."""
+
+    def __init__(self, drags: DragMeasurement) -> None:
+        self.drags = drags
+
+
+class DampingCandidate(_DragCandidate):
     """The driven gear's viscous damping differs from the rig file's."""
 
     name = "damping"
     stage = "candidate damping"
-
-    def __init__(self, drags: DragMeasurement) -> None:
-        self.drags = drags
 
     def measure(self, ctx: AnalysisContext) -> Evidence:
         s = self.drags.state
@@ -307,14 +311,11 @@ class DampingCandidate(Candidate):
         return damped(ctx, a, fitted)
 
 
-class CoulombFrictionCandidate(Candidate):
+class CoulombFrictionCandidate(_DragCandidate):
     """A dry (Coulomb) friction torque on the driven gear, absent from the seed's model."""
 
     name = "coulomb_friction"
     stage = "candidate friction"
-
-    def __init__(self, drags: DragMeasurement) -> None:
-        self.drags = drags
 
     def measure(self, ctx: AnalysisContext) -> Evidence:
         s = self.drags.state
