@@ -12,7 +12,7 @@ Equations are numbered as in Ottewill, Neild, Wilson, J. Sound Vib. 321 (2009) 9
 ``rig_sim``    the simulated rig's physics (truth model, with optional hidden effects)
 ``runset``     the gear-rattle-runset/1 interchange format
 ``maps``       contour maps of disconnection amplitude
-``identify``, ``discrepancy``  the science loop (what the model gets wrong)
+``identify``, ``discrepancy``  the science loop of issue 5
 """
 
 __version__ = "0.1.0"
