@@ -2,11 +2,11 @@
 
 A candidate is one effect the baseline model may be missing.  Its module measures the evidence
 for it in the data without looking at the amplitudes where it can (``measure``), identifies its
-parameters on all runs for the report and on each training fold (``fit``), extends the model for
-one run with the fold's parameters (``inputs_for``), and so predicts every run held out
-(``predict``).  :meth:`Candidate.evaluate` runs these in order and scores the predictions
-(:mod:`.scoring`); the decision (:mod:`.decision`) reads only the resulting
-:class:`CandidateResult` records.
+parameters on all runs for the report (``parameters``) and predicts every run held out
+(``predict``); a :class:`FoldFittedCandidate` does the latter by fitting its parameters on each
+training fold (``fit``) and extending the model for one run with them (``inputs_for``).
+:meth:`Candidate.evaluate` runs these in order and scores the predictions (:mod:`.scoring`); the
+decision (:mod:`.decision`) reads only the resulting :class:`CandidateResult` records.
 
 A new cause is a new module with a :class:`Candidate` subclass, listed in the loop's
 ``candidate_set``.  A combined extension (several causes at once) is a candidate whose
@@ -23,7 +23,7 @@ from .context import AnalysisContext
 from .run_analysis import RunAnalysis
 from .scoring import FOLDS, Predictions, rms_error, score
 
-__all__ = ["Evidence", "CandidateResult", "Candidate"]
+__all__ = ["Evidence", "CandidateResult", "Candidate", "FoldFittedCandidate"]
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,8 @@ class Candidate(ABC):
 
     #: the report's name of the cause
     name: str
+    #: the progress stage of the held-out predictions
+    stage: str = "candidate"
 
     @abstractmethod
     def measure(self, ctx: AnalysisContext) -> Evidence:
@@ -78,20 +80,8 @@ class Candidate(ABC):
         """The parameters identified on all runs, as the report gives them."""
 
     @abstractmethod
-    def fit(self, ctx: AnalysisContext, fold: int) -> object:
-        """The parameters identified on the training runs of ``fold`` (those predicting it)."""
-
-    @abstractmethod
-    def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: object) -> RunModelInputs:
-        """The extended model's inputs for one run with a fold's fitted parameters."""
-
-    #: the progress stage of the held-out predictions
-    stage: str = "candidate"
-
     def predict(self, ctx: AnalysisContext) -> Predictions:
-        """Every run predicted with the parameters fitted on the other fold."""
-        fitted = {f: self.fit(ctx, f) for f in FOLDS}
-        return ctx.predict_all(self.stage, lambda a, f: self.inputs_for(ctx, a, fitted[f]))
+        """Every run predicted by the extended model, with parameters fitted on the other fold."""
 
     def evaluate(self, ctx: AnalysisContext) -> CandidateResult:
         """measure, identify, predict held out, score."""
@@ -101,6 +91,22 @@ class Candidate(ABC):
         result.predictions = self.predict(ctx)
         finish_score(result, ctx)
         return result
+
+
+class FoldFittedCandidate(Candidate):
+    """A candidate whose extension is the baseline model with parameters fitted per training fold."""
+
+    @abstractmethod
+    def fit(self, ctx: AnalysisContext, fold: int) -> object:
+        """The parameters identified on the training runs of ``fold`` (those predicting it)."""
+
+    @abstractmethod
+    def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: object) -> RunModelInputs:
+        """The extended model's inputs for one run with a fold's fitted parameters."""
+
+    def predict(self, ctx: AnalysisContext) -> Predictions:
+        fitted = {f: self.fit(ctx, f) for f in FOLDS}
+        return ctx.predict_all(self.stage, lambda a, f: self.inputs_for(ctx, a, fitted[f]))
 
 
 def finish_score(result: CandidateResult, ctx: AnalysisContext) -> None:

@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import identify
 from ..predict import RunModelInputs, predict_mean_fast
-from .candidate import Candidate, Evidence
+from .candidate import Evidence, FoldFittedCandidate
 from .context import AnalysisContext
 from .run_analysis import RunAnalysis
 from .scoring import FOLDS, clip_amplitude
@@ -267,7 +267,7 @@ def measure_drags(ctx: AnalysisContext) -> DragMeasurement:
     return DragMeasurement(s, pref, hyp_fold, fixed_a, tie)
 
 
-class _DragCandidate(Candidate):
+class _DragCandidate(FoldFittedCandidate):
     """A candidate reading the shared :class:`DragMeasurement`."""
 
     def __init__(self, drags: DragMeasurement) -> None:

@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..predict import DriveMotion, RunModelInputs
-from .candidate import Candidate, Evidence
+from .candidate import Evidence, FoldFittedCandidate
 from .context import AnalysisContext
 from .run_analysis import RunAnalysis
 from .thresholds import SERVO_MIN_RATIO_CHANGE, SIGNIFICANCE_SIGMA
@@ -32,7 +32,7 @@ def mean_tracking_ratio(analyses: Sequence[RunAnalysis]) -> tuple[complex, float
     return mean, sd
 
 
-class ServoTrackingCandidate(Candidate):
+class ServoTrackingCandidate(FoldFittedCandidate):
     """The drive's achieved forcing differs from the commanded one."""
 
     name = "servo_tracking"

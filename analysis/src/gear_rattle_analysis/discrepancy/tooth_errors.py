@@ -370,13 +370,12 @@ class ToothErrorsCandidate(Candidate):
         return {"tooth_error_rms_rad": float(np.median(rms)),
                 "strongest_harmonic_per_rev": int(np.median(k_peak)) if k_peak else 0, "teeth": ctx.rig.teeth}
 
-    def fit(self, ctx: AnalysisContext, fold: int) -> object:  # pragma: no cover - evaluate does the folds
-        raise NotImplementedError("the tooth-error extension is fitted per fold in evaluate")
-
-    def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: object) -> RunModelInputs:  # pragma: no cover
-        raise NotImplementedError("the tooth-error extension predicts per fold in evaluate")
+    def predict(self, ctx: AnalysisContext) -> Predictions:
+        return self.evaluate(ctx).predictions
 
     def evaluate(self, ctx: AnalysisContext) -> CandidateResult:
+        """The boundaries, their source per fold, the extension (compliant drive or 1-DOF), the Eq. 67
+        alternative and the extension per fold; then the score."""
         ev = self.measure(ctx)
         result = CandidateResult(self.name, self.parameters(ctx), ev.significant, ev.text, direct=ev.direct,
                                  statistic=ev.statistic, threshold=ev.threshold)
