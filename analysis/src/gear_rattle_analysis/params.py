@@ -91,7 +91,7 @@ def _spec(unit: str, low: float, high: float, doc: str, integer: bool = False, n
 
 @dataclass(frozen=True)
 class GearRig:
-    """The measured gear pair: the keys of a run-set's ``rig`` block (issue 5 format)."""
+    """The measured gear pair: the keys of a run-set's ``rig`` block."""
 
     teeth: int = field(default=18, metadata=_spec("1", 6, 400, "teeth on each gear (1:1 pair)", True))
     module_m: float = field(default=0.006, metadata=_spec("m", 1e-4, 0.1, "gear module"))
@@ -198,7 +198,7 @@ class DriveParameters:
 
 @dataclass(frozen=True)
 class SimulatedEffects:
-    """Effects the simulated rig can carry, each off by default (issue 4 / issue 5).
+    """Effects the simulated rig can carry, each off by default.
 
     These are the *hidden truth* of a simulated rig.  The analysis never reads them.
     """

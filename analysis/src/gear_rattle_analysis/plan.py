@@ -13,7 +13,7 @@ Eq. 1 in its own clock ``tau = t - T_k``:
 continuous, the ramp-down (eps back to 0 over ``rampdown_s``) keeps the angle continuous between
 runs, the spin-up / spin-down are the cosine-smoothed profile of ``RunSchedule.spinup_s``.
 
-No ROS here: the node (``gear_rattle_nodes.forcing_generator``) and the analysis both import it.
+No ROS here: the forcing generator node and the analysis both import it.
 """
 
 from __future__ import annotations
