@@ -1,5 +1,9 @@
 # Launch config: the node suite on the REAL rig (embedded I/O controller over the GRIO UDP protocol).
-#   ./rattle launch gear_rattle_nodes/config/real_rig.yaml --set controller_host=192.168.10.2 [--set ...]
+#   ./rattle launch gear_rattle_nodes/config/real_rig.yaml --set pc_host=192.168.10.1 \
+#       --set key_file=/etc/gear_rattle/grio.key [--set controller_host=192.168.10.2 ...]
+# pc_host (the address of the PC's rig network interface: the bridge binds only it, never 0.0.0.0)
+# and key_file (the GRIO key shared with the controller, an owner-only file: docs/protocol.md) have
+# no default: the launcher refuses to start without them.
 # Same nodes as the simulated rig; no sim_controller, no /clock: every node runs on the wall clock and
 # the encoder bridge maps the controller's hardware stamps onto ROS time (stamp_source: synced).
 launch:
@@ -12,12 +16,12 @@ launch:
     controller_port: ${controller_port}
     pc_host: ${pc_host}
     pc_port: ${pc_port}
+    key_file: ${key_file}
 
 variables:
   controller_host: 192.168.10.2   # the rig's I/O controller (a parameter: --set controller_host=...)
   controller_port: 17400
-  pc_host: 0.0.0.0                # local address the bridge binds (the rig network interface)
-  pc_port: 17401
+  pc_port: 17401                  # pc_host and key_file: given with --set (see the top)
   rig_file: ${repo_root}/rigs/seed_rig.yaml
   watchdog_timeout_s: 0.005       # 5 control periods without a fresh sample while driving -> latched fault
   bag: bags/rig_${stamp}
@@ -45,6 +49,7 @@ processes:
     nodes: [encoder_bridge, pd_servo]
     critical: true
     motor: true
+    env: {GRIO_KEY_FILE: "${key_file}"}   # the UDP driver's shared key file
   - name: forcing
     module: gear_rattle_nodes.forcing_generator
     nodes: [forcing_generator]

@@ -15,11 +15,14 @@ launch:
     controller_port: ${controller_port}
     pc_host: 127.0.0.1
     pc_port: ${bridge_port}
+    key_file: ${key_file}
 
 variables:
   rig_file: ${repo_root}/rigs/seed_rig.yaml
   controller_port: auto_port    # the simulated controller's UDP port
   bridge_port: auto_port        # the encoder bridge's UDP port (the rig PC side)
+  key_file: auto_key_file       # the GRIO key shared by the simulated rig and the bridge: a fresh owner-only
+                                #   file per launch, removed when the launcher exits
   clock_mode: lockstep          # lockstep (as fast as possible, deterministic) | realtime (1 kHz wall clock)
   clock_every: 100              # /clock every N control periods (100 ms of sim time; each publish costs the rig
                                 #   ~1 ms and wakes every sim-time node: 20 took ~5 % of the lockstep step budget)
@@ -47,6 +50,7 @@ processes:
   - name: sim_rig
     module: gear_rattle_nodes.hardware.sim_controller
     args: [--rig, "${rig_file}", --listen, "127.0.0.1:${controller_port}", --peer, "127.0.0.1:${bridge_port}",
+           --key-file, "${key_file}",
            --clock-mode, "${clock_mode}", --publish-clock, --clock-every, "${clock_every}", --seed, "${seed}"]
     ros_args: false
     critical: true
@@ -63,6 +67,7 @@ processes:
     nodes: [encoder_bridge, pd_servo]
     critical: true
     motor: true                 # stopped first on Ctrl-C or a critical death
+    env: {GRIO_KEY_FILE: "${key_file}"}   # the UDP driver's shared key file
   - name: forcing
     module: gear_rattle_nodes.forcing_generator
     nodes: [forcing_generator]

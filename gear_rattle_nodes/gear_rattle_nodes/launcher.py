@@ -3,7 +3,8 @@
 A launch config (``gear_rattle_nodes/config/*.yaml``) has three blocks::
 
     launch:      # launcher settings: name, use_sim_time, shutdown timeouts, safe-stop target
-    variables:   # ${name} substitutions used in args and parameters ("auto_port" picks a free UDP port)
+    variables:   # ${name} substitutions used in args and parameters ("auto_port" picks a free UDP port,
+                 #   "auto_key_file" makes a fresh owner-only GRIO key file, removed at exit)
     processes:   # one entry per OS process: module, args, nodes, critical, motor
     parameters:  # a ROS parameter file: node_name: {ros__parameters: {...}}
 
@@ -138,6 +139,10 @@ def load_config(path: str | Path, overrides: dict[str, str] | None = None) -> La
     for key, value in list(variables.items()):
         if value == "auto_port":
             variables[key] = str(_free_udp_port())
+        elif value == "auto_key_file":  # a fresh owner-only GRIO key for the simulated rig
+            from gear_rattle_nodes.hardware.keyfile import create_temporary_key_file
+
+            variables[key] = str(create_temporary_key_file())
         elif value is None:
             variables[key] = ""
         else:
@@ -308,10 +313,11 @@ class Launcher:
 
     # ---------------------------------------------------------------- stop
     def _send_zero_torque(self) -> None:
-        """Last resort: zero-torque datagrams straight to the rig controller (servo dead).
+        """Last resort: zero torque, motor disabled, straight to the rig controller (servo dead).
 
-        The controller accepts commands only from the rig PC's endpoint, so the datagrams are
-        sent from the bridge's own address (``pc_host:pc_port``, free once the servo is dead).
+        :func:`gear_rattle_nodes.hardware.motor_stop.stop_motor` opens an authenticated session of
+        its own from the bridge's address (``pc_host:pc_port``, free once the servo is dead), with
+        the shared key file ``key_file``, and reports whether the controller confirmed the stop.
         """
         target = self.config.safe_stop
         host, port = target.get("controller_host"), target.get("controller_port")
@@ -319,35 +325,13 @@ class Launcher:
             self.log("no launch.safe_stop controller address: cannot send zero torque directly")
             return
         try:
-            from gear_rattle_nodes import protocol
+            from gear_rattle_nodes.hardware.motor_stop import stop_motor
 
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                if target.get("pc_port"):
-                    sock.bind((str(target.get("pc_host") or "127.0.0.1"), int(target["pc_port"])))
-                sock.settimeout(0.3)
-                addr = (str(host), int(port))
-                # HELLO starts a new command session and makes the controller re-send its current
-                # sample; the zero-torque command answers that sample (lockstep needs the match)
-                hello = protocol.HelloDatagram(sequence=0, hardware_stamp_ns=time.monotonic_ns(), session_id=0)
-                sock.sendto(protocol.encode(hello), addr)
-                answers = 0
-                deadline = time.monotonic() + 0.3
-                while time.monotonic() < deadline:
-                    try:
-                        msg = protocol.decode(sock.recv(2048))
-                    except (TimeoutError, protocol.ProtocolError, OSError):
-                        break
-                    if isinstance(msg, protocol.EncoderSampleDatagram):
-                        answers = msg.sequence
-                        break
-                for seq in range(1, 4):
-                    cmd = protocol.TorqueCommandDatagram(
-                        sequence=seq, hardware_stamp_ns=time.monotonic_ns(), torque_nm=0.0, enable=False,
-                        answers_sequence=answers,
-                    )
-                    sock.sendto(protocol.encode(cmd), addr)
-            self.log(f"sent zero torque (motor disabled) to the rig controller {host}:{port}")
+            report = stop_motor(
+                str(host), int(port), str(target.get("pc_host") or "127.0.0.1"), int(target.get("pc_port") or 0),
+                str(target.get("key_file") or ""),
+            )
+            self.log(f"sent zero torque (motor disabled) to the rig controller {host}:{port}: {report.summary()}")
         except Exception as exc:  # noqa: BLE001 - the safe stop must not raise
             self.log(f"could not send zero torque to {host}:{port}: {exc}")
 

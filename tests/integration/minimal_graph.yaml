@@ -9,17 +9,19 @@ launch:
     controller_port: ${controller_port}
     pc_host: 127.0.0.1
     pc_port: ${bridge_port}
+    key_file: ${key_file}
 variables:
   rig_file: ${repo_root}/rigs/seed_rig.yaml
   controller_port: auto_port
   bridge_port: auto_port
+  key_file: auto_key_file
   clock_mode: lockstep
   watchdog_timeout_s: 1.0
 processes:
   - name: sim_rig
     module: gear_rattle_nodes.hardware.sim_controller
     args: [--rig, "${rig_file}", --listen, "127.0.0.1:${controller_port}", --peer, "127.0.0.1:${bridge_port}",
-           --clock-mode, "${clock_mode}", --publish-clock, --clock-every, "20"]
+           --key-file, "${key_file}", --clock-mode, "${clock_mode}", --publish-clock, --clock-every, "20"]
     ros_args: false
     critical: true
     last: true
@@ -28,6 +30,7 @@ processes:
     nodes: [encoder_bridge, pd_servo]
     critical: true
     motor: true
+    env: {GRIO_KEY_FILE: "${key_file}"}
   - name: forcing
     module: gear_rattle_nodes.forcing_generator
     nodes: [forcing_generator]

@@ -79,6 +79,7 @@ def test_duplicates_and_reordering_rejected_and_counted():
         "accepted": 3,
         "rejected_duplicate": 2,
         "rejected_stale": 1,
+        "rejected_far_ahead": 0,
         "sequence_gaps": 1,
         "samples_missing": 1,
         "resyncs": 0,
@@ -107,6 +108,24 @@ def test_controller_restart_resyncs_after_consecutive_stale():
     assert r is not None and not r.resynced and r.counts_drive == 8
     c = t.counters
     assert c["resyncs"] == 1 and c["rejected_stale"] == 2 and adds_up(t)
+
+
+def test_far_ahead_sample_rejected_never_adopted_alone_then_resync_after_a_run():
+    t = EncoderTracker(CPR, resync_after_stale=4)
+    t.update(sample(100, 1000))
+    assert t.update(sample(100 + 1000, 2000)).missing_before == 999  # exactly the window: a gap
+    for k in range(3):  # a single jump (or three) beyond the window is never adopted
+        assert t.update(sample(5_000_000 + k, 7)) is None
+    r = t.update(sample(1101, 2001))  # the stream goes on where it was: nobody locked out
+    assert r is not None and not r.resynced and r.missing_before == 0 and r.counts_drive == 2001
+    for k in range(3):
+        assert t.update(sample(9_000_000 + k, 50 + k)) is None
+    r = t.update(sample(9_000_003, 53))  # a run of resync_after_stale out-of-window samples: a restart
+    assert r is not None and r.resynced and r.counts_drive == 53
+    c = t.counters
+    assert c["rejected_far_ahead"] == 6 and c["resyncs"] == 1 and adds_up(t)
+    with pytest.raises(ValueError):
+        EncoderTracker(CPR, window=0)
 
 
 def test_stamp_regression_is_counted_not_rejected():

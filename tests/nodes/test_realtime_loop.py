@@ -16,6 +16,7 @@ import socket
 import time
 
 import pytest
+from grio_support import SCHEDULE, answer_hello
 
 from gear_rattle_nodes import protocol as P
 from gear_rattle_nodes.hardware.udp_driver import UdpRigDriver
@@ -67,27 +68,29 @@ def test_loop_stats_counts_collections_only_while_started():
     assert s.gc_runs[2] == 1
 
 
-def _sample(seq: int) -> bytes:
+def _sample(seq: int, keys) -> bytes:
     return P.encode(P.EncoderSampleDatagram(sequence=seq, hardware_stamp_ns=seq * 1_000_000, counts_drive=seq,
-                                            counts_driven=seq, status=P.StatusBits.MOTOR_ENABLED))
+                                            counts_driven=seq, status=P.StatusBits.MOTOR_ENABLED), keys.controller_to_pc)
 
 
 @pytest.mark.parametrize("stamped", [True, False])
 def test_driver_reports_how_long_a_sample_waited_in_the_socket(stamped):
     ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     ctrl.bind(("127.0.0.1", 0))
-    drv = UdpRigDriver("127.0.0.1", ctrl.getsockname()[1], "127.0.0.1", 0, send_hello=False,
+    drv = UdpRigDriver("127.0.0.1", ctrl.getsockname()[1], "127.0.0.1", 0, key_schedule=SCHEDULE, send_hello=False,
                        kernel_timestamps=stamped)
     drv.open()
     try:
+        drv.hello()
+        keys = answer_hello(drv, ctrl.getsockname())
         addr = drv.local_address
         # a first datagram to warm up: Linux turns its arrival stamping on asynchronously after the
         # socket asks for it, and a datagram that arrives before gets stamped when it is read instead
         # (a wait of ~20 us reported for 50 ms, 2 runs in 18 on this machine)
-        ctrl.sendto(_sample(1), addr)
+        ctrl.sendto(_sample(1, keys), addr)
         time.sleep(0.02)
         assert drv.read(1.0) is not None
-        ctrl.sendto(_sample(2), addr)
+        ctrl.sendto(_sample(2, keys), addr)
         t_sent = time.time_ns()
         time.sleep(0.05)
         reading = drv.read(1.0)

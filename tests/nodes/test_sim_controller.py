@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
+from grio_support import SCHEDULE, write_key_file
 
 from gear_rattle_nodes.hardware import UdpRigDriver
 from gear_rattle_nodes.protocol import StatusBits, StatusEvent
@@ -52,9 +53,9 @@ def _free_udp_port() -> int:
 class SimProcess:
     """A sim_controller child plus an open UdpRigDriver bound to its peer address."""
 
-    def __init__(self, rig_file: Path, env: dict[str, str], *args: str) -> None:
+    def __init__(self, rig_file: Path, key_file: Path, env: dict[str, str], *args: str) -> None:
         self.controller_port = _free_udp_port()
-        self.driver = UdpRigDriver("127.0.0.1", self.controller_port, "127.0.0.1", 0, 40000)
+        self.driver = UdpRigDriver("127.0.0.1", self.controller_port, "127.0.0.1", 0, 40000, str(key_file))
         self.driver.open()
         self.statuses: list = []
         self.driver.on_status(self.statuses.append)
@@ -68,6 +69,8 @@ class SimProcess:
             f"127.0.0.1:{self.controller_port}",
             "--peer",
             f"127.0.0.1:{self.driver.local_address[1]}",
+            "--key-file",
+            str(key_file),
             *args,
         ]
         self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -119,11 +122,12 @@ class SimProcess:
 
 
 @pytest.fixture
-def sim(rig_file, ros_env):
+def sim(rig_file, ros_env, tmp_path):
     started: list[SimProcess] = []
+    key_file = write_key_file(tmp_path)
 
     def start(*args: str) -> SimProcess:
-        p = SimProcess(rig_file, ros_env, *args)
+        p = SimProcess(rig_file, key_file, ros_env, *args)
         started.append(p)
         return p
 
@@ -151,7 +155,7 @@ def test_lockstep_pd_follows_constant_speed_then_sigterm_zeroes_torque(sim):
     first = p.first_sample()
     assert first.sequence == 2**32 - 700
     # A command answering a sample that does not exist is stale: no step, the waiting sample is re-sent.
-    assert p.driver.write(0.0, True, (first.sequence + 5) % 2**32)
+    assert p.driver.write(0.1, True, (first.sequence + 5) % 2**32)  # not a stop: a stop would be applied
     assert p.driver.read(0.3) is None
     assert p.driver.counters["rejected_duplicate"] >= 1
     kp, kd, omega = 142.0, 1.06, 2 * math.pi  # rig drive gains, 1 Hz rotation
@@ -196,7 +200,11 @@ def test_lockstep_pd_follows_constant_speed_then_sigterm_zeroes_torque(sim):
     assert max(rel[300:]) - min(rel[300:]) < 0.05
     c = p.driver.counters
     assert p.driver.unaccounted() == 0 and c["samples_accepted"] == 2001 and c["samples_missing"] == 0
-    assert c["datagrams_rejected"] == c["rejected_duplicate"]  # only re-sends of a waiting sample
+    # only re-sends of a waiting sample, and what answered the HELLOs repeated while the controller
+    # started (each SESSION but the last is unsolicited; its STATUS and sample are not for the PC's session)
+    superseded = c["rejected_bad_mac"] + c["rejected_no_session"]  # sealed for a session not (or no longer) the PC's
+    assert c["datagrams_rejected"] == c["rejected_duplicate"] + c["rejected_unsolicited"] + superseded
+    assert superseded <= 3 * c["rejected_unsolicited"] and c["sessions_started"] == 1
     summary = p.stop(signal.SIGTERM)
     st = summary["_status"]
     assert st.applied_torque_nm == 0.0 and st.status & StatusBits.SHUTTING_DOWN
@@ -307,15 +315,27 @@ def test_lockstep_publishes_clock(sim, ros_domain_id):
 def test_bad_arguments_exit_2(tmp_path, capsys):
     from gear_rattle_nodes.hardware.sim_controller import main
 
-    ends = ["--listen", "127.0.0.1:0", "--peer", "127.0.0.1:9"]
+    key = write_key_file(tmp_path)
+    ends = ["--listen", "127.0.0.1:0", "--peer", "127.0.0.1:9", "--key-file", str(key)]
     assert main(["--rig", str(tmp_path / "missing.yaml"), *ends]) == 2
     assert "missing.yaml" in capsys.readouterr().err
     with pytest.raises(SystemExit) as info:
-        main(["--rig", "x", "--listen", "nonsense", "--peer", "127.0.0.1:9"])
+        main(["--rig", "x", "--listen", "nonsense", "--peer", "127.0.0.1:9", "--key-file", str(key)])
     assert info.value.code == 2 and "HOST:PORT" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:  # the key file is required
+        main(["--rig", "x", "--listen", "127.0.0.1:0", "--peer", "127.0.0.1:9"])
+    assert info.value.code == 2 and "--key-file" in capsys.readouterr().err
     rig = tmp_path / "rig.json"
     rig.write_text("{}")
     assert main(["--rig", str(rig), *ends, "--watchdog-ms", "0"]) == 2
+    capsys.readouterr()
+    open_key = write_key_file(tmp_path, mode=0o644, name="open.key")
+    assert main(["--rig", str(rig), *ends[:4], "--key-file", str(open_key)]) == 2
+    err = capsys.readouterr().err
+    assert str(open_key) in err and "0644" in err and len(err.strip().splitlines()) == 1
+    anywhere = ["--listen", "0.0.0.0:0", "--peer", "127.0.0.1:9", "--key-file", str(key)]
+    assert main(["--rig", str(rig), *anywhere]) == 2
+    assert "0.0.0.0" in capsys.readouterr().err
 
 
 class _FakePhysics:
@@ -344,77 +364,113 @@ class _FakePhysics:
         return self._reading()
 
 
-def test_controller_logic_in_process():
-    """Lockstep stepping, stale / malformed / foreign datagrams, clipping, HELLO, RESET, watchdog latch."""
-    from gear_rattle_analysis.params import RigConfig
-    from gear_rattle_nodes.hardware.sim_controller import SimController, SimControllerConfig
-    from gear_rattle_nodes.protocol import (
-        EncoderSampleDatagram,
-        HelloDatagram,
-        ResetDatagram,
-        StatusDatagram,
-        TorqueCommandDatagram,
-        decode,
-        encode,
-    )
-
+def _pc_socket():
     pc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     pc.bind(("127.0.0.1", 0))
     pc.settimeout(1.0)
+    return pc
+
+
+def test_controller_logic_in_process():
+    """Lockstep stepping, stale / replayed / unauthenticated / foreign datagrams, clipping, HELLO,
+    RESET, watchdog latch, the stop rule."""
+    from gear_rattle_analysis.params import RigConfig
+    from gear_rattle_nodes.hardware.grio_session import PcEndpoint
+    from gear_rattle_nodes.hardware.sim_controller import SimController, SimControllerConfig
+    from gear_rattle_nodes.protocol import (
+        EncoderSampleDatagram,
+        ResetDatagram,
+        SessionDatagram,
+        StatusDatagram,
+        TorqueCommandDatagram,
+        encode,
+    )
+
+    pc = _pc_socket()
     peer = pc.getsockname()
     phys = _FakePhysics()
     ctl = SimController(
-        RigConfig(), SimControllerConfig(listen=("127.0.0.1", 0), peer=peer, status_period_s=0.0), physics=phys
+        RigConfig(),
+        SimControllerConfig(listen=("127.0.0.1", 0), peer=peer, status_period_s=0.0),
+        physics=phys,
+        key_schedule=SCHEDULE,
     )
+    end = PcEndpoint(SCHEDULE)
     try:
         ctl.reading = phys.reset()
-        ctl.send_sample()
-        first = decode(pc.recv(100))
+        ctl.send_sample()  # no session yet: nothing is sent
+        ctl.handle_datagram(encode(TorqueCommandDatagram(0, 0, 1.0, True, 0), SCHEDULE.hello), peer, 0)  # no session
+        assert ctl.c["commands_unauthenticated"] == 1 and phys.k == 0
+        ctl.handle_datagram(end.hello(0, 0), peer, 0)
+        assert isinstance(end.open(pc.recv(100)), SessionDatagram) and end.has_session
+        startup, ack, first = (end.open(pc.recv(100)) for _ in range(3))
+        assert (startup.event, ack.event) == (StatusEvent.STARTUP, StatusEvent.HELLO_ACK)
         assert isinstance(first, EncoderSampleDatagram) and first.sequence == 0
 
         def cmd(seq, torque, answers, enable=True):
-            return encode(TorqueCommandDatagram(seq, 0, torque, enable, answers))
+            return end.seal(TorqueCommandDatagram(seq, 0, torque, enable, answers))
 
-        ctl.handle_datagram(cmd(0, 1.0, 0), peer, 0)  # valid: one step
-        s1 = decode(pc.recv(100))
+        ctl.handle_datagram(cmd(1, 1.0, 0), peer, 0)  # valid: one step
+        s1 = end.open(pc.recv(100))
         assert s1.sequence == 1 and s1.applied_torque_nm == 1.0 and s1.status & StatusBits.MOTOR_ENABLED
-        ctl.handle_datagram(cmd(1, 1.0, 0), peer, 0)  # answers an old sample: stale
-        ctl.handle_datagram(cmd(0, 1.0, 1), peer, 0)  # repeated command sequence: stale
-        ctl.handle_datagram(cmd(2, 1.0, 1), ("127.0.0.1", peer[1] + 1), 0)  # foreign source
+        ctl.handle_datagram(cmd(2, 1.0, 0), peer, 0)  # answers an old sample: stale
+        ctl.handle_datagram(cmd(1, 1.0, 1), peer, 0)  # repeated command sequence: replayed
+        ctl.handle_datagram(cmd(3, 1.0, 1), ("127.0.0.1", peer[1] + 1), 0)  # foreign source
         ctl.handle_datagram(b"GRIO garbage", peer, 0)  # malformed
-        ctl.handle_datagram(encode(StatusDatagram(0, 0, StatusBits.NONE, 1)), peer, 0)  # wrong direction
+        ctl.handle_datagram(encode(StatusDatagram(0, 0, StatusBits.NONE, 1), SCHEDULE.hello), peer, 0)  # direction
+        forged = bytearray(cmd(4, 5.0, 1))
+        forged[24] ^= 1
+        ctl.handle_datagram(bytes(forged), peer, 0)  # a bit flipped: MAC mismatch
+        ctl.handle_datagram(cmd(5000, 5.0, 1), peer, 0)  # far ahead: rejected, never adopted
         assert phys.k == 1
-        ctl.handle_datagram(cmd(3, 99.0, 1), peer, 0)  # clipped at the 5.5 N m limit
-        s2 = decode(pc.recv(100))
+        ctl.handle_datagram(cmd(5, 99.0, 1), peer, 0)  # clipped at the 5.5 N m limit
+        s2 = end.open(pc.recv(100))
         assert s2.applied_torque_nm == 5.5 and s2.status & StatusBits.TORQUE_SATURATED
         assert s2.status & StatusBits.COMMAND_REJECTED and s2.command_answers_sequence == 1
-        ctl.handle_datagram(cmd(4, 2.0, 2, enable=False), peer, 0)  # disabled: zero torque
-        assert decode(pc.recv(100)).applied_torque_nm == 0.0
+        ctl.handle_datagram(cmd(6, 2.0, 2, enable=False), peer, 0)  # disabled: zero torque
+        assert end.open(pc.recv(100)).applied_torque_nm == 0.0
         assert phys.torques == [1.0, 5.5, 0.0]
         c = ctl.c
-        assert c["commands_stale"] == 2 and c["commands_malformed"] == 1 and c["wrong_direction"] == 1
-        assert c["dropped_wrong_source"] == 1 and c["commands_rejected"] == 4 and c["commands_accepted"] == 3
-        # HELLO restarts the command sequence and re-sends the current sample after a STATUS.
-        ctl.handle_datagram(encode(HelloDatagram(0, 0, 42)), peer, 0)
-        ack, again = decode(pc.recv(100)), decode(pc.recv(100))
-        assert ack.event == StatusEvent.HELLO_ACK and again.sequence == 3
-        ctl.handle_datagram(cmd(0, 0.5, 3), peer, 0)  # sequence 0 accepted again after HELLO
-        assert decode(pc.recv(100)).sequence == 4
+        assert c["commands_stale"] == 1 and c["commands_replayed"] == 1 and c["commands_far_ahead"] == 1
+        assert c["commands_malformed"] == 1 and c["wrong_direction"] == 1 and c["commands_unauthenticated"] == 2
+        assert c["dropped_wrong_source"] == 1 and c["commands_rejected"] == 7 and c["commands_accepted"] == 3
+        # HELLO: a new session; its window starts at the HELLO's sequence, the motor is disabled.
+        ctl.handle_datagram(end.hello(100, 0), peer, 0)
+        session = end.open(pc.recv(100))
+        ack, again = end.open(pc.recv(100)), end.open(pc.recv(100))
+        assert isinstance(session, SessionDatagram) and ack.event == StatusEvent.HELLO_ACK and again.sequence == 3
+        ctl.handle_datagram(cmd(101, 0.5, 3), peer, 0)
+        assert end.open(pc.recv(100)).sequence == 4
         # Watchdog latch: torque zero even for enabled commands, until RESET.
         ctl.watchdog_armed, ctl.last_command_time_ns = True, 0
         ctl._check_watchdog(10**9)
-        wd = decode(pc.recv(100))
+        wd = end.open(pc.recv(100))
         assert wd.event == StatusEvent.WATCHDOG and wd.status & StatusBits.WATCHDOG_TRIPPED
-        ctl.handle_datagram(cmd(1, 1.0, 4), peer, 0)
-        s5 = decode(pc.recv(100))
+        ctl.handle_datagram(cmd(102, 1.0, 4), peer, 0)
+        s5 = end.open(pc.recv(100))
         assert s5.applied_torque_nm == 0.0 and not s5.status & StatusBits.MOTOR_ENABLED
-        ctl.handle_datagram(encode(ResetDatagram(2, 0)), peer, 0)
-        done = decode(pc.recv(100))
+        # RESET clears the latch, forgets the last command and arms the watchdog.
+        ctl.handle_datagram(end.seal(ResetDatagram(103, 0)), peer, 10**9)
+        done = end.open(pc.recv(100))
         assert done.event == StatusEvent.RESET_DONE and not done.status & StatusBits.WATCHDOG_TRIPPED
-        ctl.handle_datagram(cmd(3, 1.0, 5), peer, 0)
-        assert decode(pc.recv(100)).applied_torque_nm == 1.0
+        assert not done.status & StatusBits.MOTOR_ENABLED and done.applied_torque_nm == 0.0
+        assert ctl.watchdog_armed and ctl.commanded_torque_nm == 0.0 and not ctl.enabled
+        ctl.handle_datagram(end.seal(ResetDatagram(103, 0)), peer, 10**9)  # a replayed RESET: refused
+        assert ctl.c["resets"] == 1 and ctl.c["commands_replayed"] == 2
+        ctl.handle_datagram(cmd(104, 1.0, 5), peer, 10**9)
+        assert end.open(pc.recv(100)).applied_torque_nm == 1.0
+        # The stop rule: a stop answering a sample already passed is applied at once, without a step.
+        ctl.handle_datagram(cmd(105, 2.0, 6), peer, 10**9)  # step: sample 7
+        end.open(pc.recv(100))
+        steps = phys.k
+        ctl.handle_datagram(cmd(106, 0.0, 6, enable=False), peer, 10**9)
+        stop = end.open(pc.recv(100))
+        assert stop.event == StatusEvent.STOP_APPLIED and stop.applied_torque_nm == 0.0
+        assert not stop.status & StatusBits.MOTOR_ENABLED and phys.k == steps and ctl.c["stops_applied"] == 1
+        ctl.handle_datagram(cmd(107, 3.0, 6), peer, 10**9)  # an enabled torque answering the past: stale
+        assert ctl.c["commands_stale"] == 2 and not ctl.enabled
         summary = ctl.shutdown()
-        final = decode(pc.recv(100))
+        final = end.open(pc.recv(100))
         assert final.event == StatusEvent.SHUTDOWN and final.applied_torque_nm == 0.0
         assert final.status & StatusBits.SHUTTING_DOWN and summary["last_applied_torque_nm"] == 0.0
     finally:
@@ -427,13 +483,14 @@ def test_realtime_loop_in_process_runs_for_duration():
     from gear_rattle_analysis.params import RigConfig
     from gear_rattle_nodes.hardware.sim_controller import SimController, SimControllerConfig
 
-    drv = UdpRigDriver("127.0.0.1", _free_udp_port(), "127.0.0.1", 0, 40000, send_hello=False)
+    drv = UdpRigDriver("127.0.0.1", _free_udp_port(), "127.0.0.1", 0, 40000, key_schedule=SCHEDULE, send_hello=False)
     drv.open()
     settings = SimControllerConfig(
         listen=drv.controller_address, peer=drv.local_address, clock_mode="realtime", duration_s=0.1
     )
-    ctl = SimController(RigConfig(), settings, physics=_FakePhysics())
+    ctl = SimController(RigConfig(), settings, physics=_FakePhysics(), key_schedule=SCHEDULE)
     try:
+        drv.hello()  # taken by the controller's first drain, before its first period
         t0 = time.monotonic()
         ctl.run()
         wall_s = time.monotonic() - t0
@@ -456,9 +513,8 @@ def test_fault_injection_in_process():
     """--drop-probability loses samples (the lockstep re-send recovers them); --fault-at-s latches a fault."""
     from gear_rattle_analysis.params import RigConfig
     from gear_rattle_nodes.hardware.sim_controller import SimController, SimControllerConfig
-    from gear_rattle_nodes.protocol import ResetDatagram, encode
 
-    drv = UdpRigDriver("127.0.0.1", _free_udp_port(), "127.0.0.1", 0, 40000, send_hello=False)
+    drv = UdpRigDriver("127.0.0.1", _free_udp_port(), "127.0.0.1", 0, 40000, key_schedule=SCHEDULE, send_hello=False)
     drv.open()
     settings = SimControllerConfig(
         listen=drv.controller_address,
@@ -468,10 +524,14 @@ def test_fault_injection_in_process():
         status_period_s=0.0,
         seed=5,
     )
-    ctl = SimController(RigConfig(), settings, physics=_FakePhysics())
+    ctl = SimController(RigConfig(), settings, physics=_FakePhysics(), key_schedule=SCHEDULE)
     try:
         ctl.reading = ctl.physics.reset()
-        got = []
+        drv.hello()
+        ctl._drain()
+        first = drv.read(0.5)
+        assert first is not None and first.sequence == 0 and drv.has_session  # re-sent after SESSION
+        got = [first]
         for _ in range(100):
             ctl.step()
             r = drv.read(0.02)
@@ -484,11 +544,12 @@ def test_fault_injection_in_process():
         assert 10 < dropped < 60
         c = drv.counters
         assert c["samples_accepted"] == len(got) and drv.unaccounted() == 0
-        assert c["samples_missing"] == 100 - len(got)  # only samples whose re-send was dropped too
+        assert c["samples_missing"] == 100 - (len(got) - 1)  # only samples whose re-send was dropped too
         assert drv.last_status.event == StatusEvent.FAULT and drv.last_status.status & StatusBits.CONTROLLER_FAULT
         faulted = [r for r in got if r.sequence >= 50]
         assert faulted and all(r.faulted and not r.motor_enabled for r in faulted)
-        ctl.handle_datagram(encode(ResetDatagram(0, 0)), drv.local_address, 0)
+        assert drv.reset_faults()
+        ctl._drain()
         assert drv.read(0.0) is None
         assert (
             drv.last_status.event == StatusEvent.RESET_DONE and not drv.last_status.status & StatusBits.CONTROLLER_FAULT

@@ -9,16 +9,19 @@ into :class:`~gear_rattle_nodes.hardware.interface.EncoderReading`:
 * classifies each sample by its uint32 sequence number, with wrap-around
   (:func:`~gear_rattle_nodes.protocol.sequence_delta`):
 
-  - ``d > 0``: accepted; ``d - 1`` samples are missing (a gap, counted, not an error);
+  - ``0 < d <= window``: accepted; ``d - 1`` samples are missing (a gap, counted, not an error);
+  - ``d > window`` (:data:`~gear_rattle_nodes.protocol.SEQUENCE_WINDOW`, 1000): **far ahead**,
+    rejected and never adopted on its own;
   - ``d == 0`` or a sequence among the last ``history`` accepted ones: **duplicate**, rejected;
   - ``d < 0`` otherwise: **stale** (arrived after a later one: reordered), rejected;
 
-* after ``resync_after_stale`` consecutive stale samples it assumes the controller restarted,
-  accepts the sample with ``resynced=True`` and restarts unwrapping from its raw counters.
+* after ``resync_after_stale`` consecutive stale or far-ahead samples it assumes the controller
+  restarted (or the PC lost more than a window of samples), accepts the sample with
+  ``resynced=True`` and restarts unwrapping from its raw counters.
 
 Counters add up at all times::
 
-    received == accepted + rejected_duplicate + rejected_stale
+    received == accepted + rejected_duplicate + rejected_stale + rejected_far_ahead
 
 A rejected sample is never returned.  Informational counters (not part of the sum):
 ``sequence_gaps`` (number of gaps), ``samples_missing`` (their total size), ``resyncs``,
@@ -29,12 +32,12 @@ from __future__ import annotations
 
 from collections import deque
 
-from ..protocol import EncoderSampleDatagram, sequence_delta, wrap_int32
+from ..protocol import SEQUENCE_WINDOW, EncoderSampleDatagram, sequence_delta, wrap_int32
 from .interface import EncoderReading, angle_rad
 
 __all__ = ["TRACKER_REJECTIONS", "EncoderTracker"]
 
-TRACKER_REJECTIONS = ("rejected_duplicate", "rejected_stale")
+TRACKER_REJECTIONS = ("rejected_duplicate", "rejected_stale", "rejected_far_ahead")
 """Counter names of the tracker's rejection reasons (they add up with ``accepted`` to ``received``)."""
 
 
@@ -46,19 +49,26 @@ class EncoderTracker:
     counts_per_rev : int
         Encoder resolution [counts/rev], > 0.
     resync_after_stale : int
-        Consecutive stale samples after which the stream is assumed restarted (>= 1).
+        Consecutive stale or far-ahead samples after which the stream is assumed restarted (>= 1).
     history : int
         How many recently accepted sequence numbers are remembered to tell a duplicate from a
         reordered (stale) sample.
+    window : int
+        Largest forward step of the sequence accepted (>= 1).
     """
 
-    def __init__(self, counts_per_rev: int, *, resync_after_stale: int = 16, history: int = 64) -> None:
+    def __init__(
+        self, counts_per_rev: int, *, resync_after_stale: int = 16, history: int = 64, window: int = SEQUENCE_WINDOW
+    ) -> None:
         if isinstance(counts_per_rev, bool) or not isinstance(counts_per_rev, int) or counts_per_rev <= 0:
             raise ValueError(f"counts_per_rev must be a positive integer, got {counts_per_rev!r}")
         if resync_after_stale < 1:
             raise ValueError(f"resync_after_stale must be >= 1, got {resync_after_stale!r}")
         if history < 1:
             raise ValueError(f"history must be >= 1, got {history!r}")
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window!r}")
+        self.window = window
         self.counts_per_rev = counts_per_rev
         self.resync_after_stale = resync_after_stale
         self._history_len = history
@@ -71,6 +81,7 @@ class EncoderTracker:
             "accepted": 0,
             "rejected_duplicate": 0,
             "rejected_stale": 0,
+            "rejected_far_ahead": 0,
             "sequence_gaps": 0,
             "samples_missing": 0,
             "resyncs": 0,
@@ -116,7 +127,7 @@ class EncoderTracker:
         Returns
         -------
         EncoderReading or None
-            ``None`` for a duplicate or stale sample.
+            ``None`` for a duplicate, stale or far-ahead sample.
         """
         c = self._counters
         c["received"] += 1
@@ -128,13 +139,13 @@ class EncoderTracker:
             un1, un2 = raw1, raw2
         else:
             d = sequence_delta(seq, self._last_sequence)
-            if d <= 0:
-                if d == 0 or seq in self._recent_set:
+            if d <= 0 or d > self.window:
+                if d <= 0 and (d == 0 or seq in self._recent_set):
                     c["rejected_duplicate"] += 1
                     return None
                 self._consecutive_stale += 1
                 if self._consecutive_stale < self.resync_after_stale:
-                    c["rejected_stale"] += 1
+                    c["rejected_stale" if d <= 0 else "rejected_far_ahead"] += 1
                     return None
                 # The controller restarted (or jumped back): start the stream anew here.
                 c["resyncs"] += 1

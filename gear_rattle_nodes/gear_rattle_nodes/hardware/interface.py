@@ -18,7 +18,8 @@ bridge) runs a read - update - write loop and never knows which driver it talks 
 Drivers are chosen by configuration through :func:`make_driver`; ``"udp"`` (the GRIO protocol of
 ``docs/protocol.md``, served by the rig's I/O controller or by ``sim_controller``) is the only
 kind shipped; :func:`register_driver` leaves room for others (a CAN or EtherCAT driver, an
-in-process fake).
+in-process fake).  This module is the bottom of the hardware package: it imports no driver; the
+package (``hardware/__init__.py``) registers ``"udp"`` when it is imported.
 """
 
 from __future__ import annotations
@@ -195,16 +196,8 @@ def register_driver(kind: str, factory: Callable[..., RigDriver]) -> None:
     _REGISTRY[kind] = factory
 
 
-def _register_builtin() -> None:
-    if "udp" not in _REGISTRY:
-        from .udp_driver import UdpRigDriver
-
-        _REGISTRY["udp"] = UdpRigDriver
-
-
 def driver_kinds() -> list[str]:
     """Names accepted by :func:`make_driver`."""
-    _register_builtin()
     return sorted(_REGISTRY)
 
 
@@ -217,7 +210,8 @@ def make_driver(kind: str, **params: Any) -> RigDriver:
         Driver kind, one of :func:`driver_kinds` (``"udp"``).
     **params
         Keyword arguments of that driver's constructor, e.g. for ``"udp"``:
-        ``controller_host``, ``controller_port``, ``local_host``, ``local_port``, ``counts_per_rev``.
+        ``controller_host``, ``controller_port``, ``local_host``, ``local_port``, ``counts_per_rev``,
+        ``key_file``, ``allow_any_interface``.
 
     Returns
     -------
@@ -229,7 +223,6 @@ def make_driver(kind: str, **params: Any) -> RigDriver:
     DriverConfigError
         Unknown kind, unknown parameter, or a parameter the driver rejects.
     """
-    _register_builtin()
     factory = _REGISTRY.get(kind)
     if factory is None:
         raise DriverConfigError(f"unknown driver kind {kind!r} (known: {', '.join(sorted(_REGISTRY))})")

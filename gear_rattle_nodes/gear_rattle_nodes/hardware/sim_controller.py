@@ -5,8 +5,13 @@ controller does, so that the production :class:`~gear_rattle_nodes.hardware.udp_
 and everything above it run unchanged in simulation::
 
     python -m gear_rattle_nodes.hardware.sim_controller --rig rigs/seed_rig.yaml \\
-        --listen 127.0.0.1:17400 --peer 127.0.0.1:17401 --clock-mode lockstep [--publish-clock] \\
-        [--seed N] [--duration-s T]
+        --listen 127.0.0.1:17400 --peer 127.0.0.1:17401 --key-file KEY --clock-mode lockstep \\
+        [--publish-clock] [--seed N] [--duration-s T]
+
+Every datagram is authenticated (``docs/protocol.md``): the controller sends nothing before the
+PC's first HELLO, answers each HELLO with a SESSION datagram (the session's keys), STATUS(HELLO_ACK)
+and its current sample, and takes commands and RESETs only of the current session, newer than
+the last accepted one and at most ``SEQUENCE_WINDOW`` ahead.
 
 Physics: :class:`gear_rattle_analysis.rig_sim.RigSimulator` (``reset()``, ``step(torque_nm)``
 advancing one control period).  The controller plays the amplifier: it clips the torque at
@@ -19,13 +24,16 @@ Clock modes
     One ENCODER_SAMPLE every control period (1 ms) on the wall clock: a deadline loop on
     ``time.perf_counter_ns`` (deadline k = t0 + k * period, never ``sleep(period)``, so no drift),
     waiting in ``select`` so that commands are taken as they arrive.  Each period applies the latest
-    valid TORQUE_COMMAND.  Watchdog: once a command has been applied, if none arrives for
-    ``--watchdog-ms`` the controller zeroes the torque itself, latches WATCHDOG_TRIPPED and sends
-    STATUS(WATCHDOG); only RESET clears the latch.
+    valid TORQUE_COMMAND.  Watchdog: once a command has been applied (or a RESET received), if
+    none arrives for ``--watchdog-ms`` the controller zeroes the torque itself, latches
+    WATCHDOG_TRIPPED and sends STATUS(WATCHDOG); only RESET clears the latch, and it leaves the
+    motor disabled and the watchdog armed until the next command.
 ``lockstep``
     Sends the initial sample, then waits for the TORQUE_COMMAND answering the current sample
     (``answers_sequence == sequence``), advances exactly one control period and replies with the next
-    sample.  Commands answering any other sample are stale and ignored.  While waiting it re-sends
+    sample.  Commands answering any other sample are stale and ignored, except a stop (``enable``
+    0 or zero torque): it is applied at once, without a step, and answered by STATUS(STOP_APPLIED).
+    While waiting it re-sends
     the current sample every ``--resend-ms`` (a lost datagram cannot dead-lock the loop; the PC's
     tracker counts the copies as duplicates).  No watchdog: sim time cannot advance without a
     command.  With ``--publish-clock`` it publishes ``rosgraph_msgs/Clock`` on ``/clock`` (every
@@ -59,23 +67,33 @@ from ..protocol import (
     EncoderSampleDatagram,
     HeaderFlags,
     HelloDatagram,
+    KeySchedule,
     ProtocolError,
+    Reason,
     ResetDatagram,
     StatusBits,
     StatusDatagram,
     StatusEvent,
     TorqueCommandDatagram,
-    decode,
-    encode,
-    sequence_delta,
     wrap_int32,
     wrap_uint32,
 )
+from .grio_session import ControllerEndpoint
+from .keyfile import KeyFileError, load_key_file
 
 __all__ = ["SimController", "SimControllerConfig", "main", "parse_endpoint", "LATCHED_BITS"]
 
 LATCHED_BITS = StatusBits.WATCHDOG_TRIPPED | StatusBits.CONTROLLER_FAULT
 """Status bits that stay set until a RESET clears them."""
+
+_REJECTION_COUNTERS = {
+    Reason.BAD_MAC: "commands_unauthenticated",
+    Reason.NO_SESSION: "commands_unauthenticated",
+    Reason.WRONG_DIRECTION: "wrong_direction",
+    Reason.REPLAYED: "commands_replayed",
+    Reason.FAR_AHEAD: "commands_far_ahead",
+}
+"""Controller counter of each refusal reason; every other reason counts as ``commands_malformed``."""
 
 
 def parse_endpoint(text: str) -> tuple[str, int]:
@@ -211,9 +229,13 @@ class SimController:
     physics : object, optional
         Anything with ``reset()`` and ``step(torque_nm)`` returning an object with ``time_s``,
         ``counts_drive``, ``counts_driven``, ``hardware_stamp_ns``; default ``RigSimulator(rig, seed)``.
+    key_schedule : KeySchedule
+        Keys derived from the shared key (``--key-file``).
     """
 
-    def __init__(self, rig: Any, settings: SimControllerConfig, physics: Any | None = None) -> None:
+    def __init__(
+        self, rig: Any, settings: SimControllerConfig, physics: Any | None = None, *, key_schedule: KeySchedule
+    ) -> None:
         if settings.clock_mode not in ("lockstep", "realtime"):
             raise ValueError(f"clock_mode must be 'lockstep' or 'realtime', got {settings.clock_mode!r}")
         if settings.clock_every < 1:
@@ -227,6 +249,7 @@ class SimController:
         self.period_ns = round(1e9 / rig.drive.control_rate_hz)
         self.torque_limit_nm = float(rig.drive.torque_limit_nm)
         self.physics = physics if physics is not None else _default_physics(rig, settings.seed)
+        self.auth = ControllerEndpoint(key_schedule)
         self.flags = HeaderFlags.SIMULATED | (HeaderFlags.LOCKSTEP if self.lockstep else HeaderFlags.NONE)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -249,7 +272,6 @@ class SimController:
         self.saturated = False
         self.command_received = False
         self.command_answers = 0
-        self.last_command_sequence: int | None = None
         self.last_command_time_ns: int | None = None
         self.watchdog_armed = False
         self.reading: Any = None
@@ -259,8 +281,12 @@ class SimController:
             "commands_accepted": 0,
             "commands_rejected": 0,
             "commands_stale": 0,
+            "commands_replayed": 0,
+            "commands_far_ahead": 0,
+            "commands_unauthenticated": 0,
             "commands_malformed": 0,
             "wrong_direction": 0,
+            "stops_applied": 0,
             "hellos": 0,
             "resets": 0,
             "steps": 0,
@@ -301,8 +327,13 @@ class SimController:
 
     # ----------------------------------------------------------------- sending
     def _send(self, msg: Any) -> None:
+        self._send_bytes(self.auth.seal(msg))
+
+    def _send_bytes(self, data: bytes | None) -> None:
+        if data is None:  # no session: nothing leaves the controller
+            return
         try:
-            self.sock.sendto(encode(msg), self.s.peer)
+            self.sock.sendto(data, self.s.peer)
         except OSError:
             self.c["send_errors"] += 1
 
@@ -319,6 +350,9 @@ class SimController:
         return bits
 
     def send_sample(self, resend: bool = False) -> None:
+        """Send the current sample (nothing before the first session)."""
+        if not self.auth.has_session:
+            return
         r = self.reading
         msg = EncoderSampleDatagram(
             sequence=self.sequence,
@@ -338,6 +372,9 @@ class SimController:
         self._send(msg)
 
     def send_status(self, event: StatusEvent) -> None:
+        """Send a STATUS (nothing before the first session)."""
+        if not self.auth.has_session:
+            return
         msg = StatusDatagram(
             sequence=self.status_sequence,
             hardware_stamp_ns=int(self.reading.hardware_stamp_ns) if self.reading is not None else 0,
@@ -392,47 +429,75 @@ class SimController:
         self.event_bits |= StatusBits.COMMAND_REJECTED
 
     def handle_datagram(self, data: bytes, source: tuple[str, int], now_ns: int) -> None:
-        """Account for one datagram from the PC; in lockstep a valid command advances one step."""
+        """Account for one datagram from the PC; in lockstep a valid command advances one step.
+
+        Only authentic datagrams of the current session that pass the sequence rules
+        (:class:`~.grio_session.ControllerEndpoint`) change anything; every other one is counted
+        and sets ``COMMAND_REJECTED`` in the next sample.
+        """
         self.c["datagrams_received"] += 1
         if source[0] != self.s.peer[0] or source[1] != self.s.peer[1]:
             self.c["dropped_wrong_source"] += 1
             return
         try:
-            msg = decode(data)
-        except ProtocolError:
-            self._reject_command("commands_malformed")
+            msg = self.auth.open(data)
+        except ProtocolError as exc:
+            self._reject_command(_REJECTION_COUNTERS.get(exc.reason, "commands_malformed"))
             return
-        if isinstance(msg, TorqueCommandDatagram):
-            if self.last_command_sequence is not None and sequence_delta(msg.sequence, self.last_command_sequence) <= 0:
-                self._reject_command("commands_stale")
-                return
-            if self.lockstep and msg.answers_sequence != self.sequence:
-                self._reject_command("commands_stale")
-                return
-            self.last_command_sequence = msg.sequence
-            self.last_command_time_ns = now_ns
-            self.commanded_torque_nm = msg.torque_nm
-            self.enabled = msg.enable
-            self.command_answers = msg.answers_sequence
-            self.command_received = True
-            self.watchdog_armed = True
-            self.c["commands_accepted"] += 1
-            if self.lockstep and not self.stop_requested:
-                self.step()
-        elif isinstance(msg, HelloDatagram):
-            self.c["hellos"] += 1
-            self.last_command_sequence = None  # a new session may restart its command sequence
-            self.send_status(StatusEvent.HELLO_ACK)
+        if type(msg) is TorqueCommandDatagram:
+            self._command(msg, now_ns)
+        elif type(msg) is HelloDatagram:
+            self._hello(msg)
+        elif type(msg) is ResetDatagram:
+            self._reset(msg, now_ns)
+
+    def _command(self, msg: TorqueCommandDatagram, now_ns: int) -> None:
+        stop = not msg.enable or msg.torque_nm == 0.0
+        if self.lockstep and msg.answers_sequence != self.sequence and not stop:
+            self._reject_command("commands_stale")
+            return
+        self.last_command_time_ns = now_ns
+        self.commanded_torque_nm = msg.torque_nm
+        self.enabled = msg.enable
+        self.command_received = True
+        self.watchdog_armed = True
+        self.c["commands_accepted"] += 1
+        if self.lockstep and msg.answers_sequence != self.sequence:
+            # a stop answering a sample already passed: always safe, applied at once, no step
+            self.c["stops_applied"] += 1
+            self._amplifier()
+            self.send_status(StatusEvent.STOP_APPLIED)
+            return
+        self.command_answers = msg.answers_sequence
+        if self.lockstep and not self.stop_requested:
+            self.step()
+
+    def _hello(self, msg: HelloDatagram) -> None:
+        """A new session: SESSION, STATUS (STARTUP once, HELLO_ACK), the current sample again.
+        The motor is disabled until the new session's first command."""
+        self.c["hellos"] += 1
+        stamp_ns = int(self.reading.hardware_stamp_ns) if self.reading is not None else 0
+        self._send_bytes(self.auth.start_session(msg, self.status_sequence, stamp_ns, self.flags))
+        self.status_sequence = wrap_uint32(self.status_sequence + 1)
+        self.enabled = False
+        self.commanded_torque_nm = 0.0
+        if self.auth.sessions_started == 1:
+            self.send_status(StatusEvent.STARTUP)
+        self.send_status(StatusEvent.HELLO_ACK)
+        if self.reading is not None:
             self.send_sample(resend=True)
-        elif isinstance(msg, ResetDatagram):
-            self.c["resets"] += 1
-            mask = msg.clear_mask or LATCHED_BITS
-            self.latched &= ~mask
-            if not self.latched & StatusBits.WATCHDOG_TRIPPED:
-                self.watchdog_armed = False  # re-armed by the next command
-            self.send_status(StatusEvent.RESET_DONE)
-        else:
-            self._reject_command("wrong_direction")  # a controller message sent to the controller
+
+    def _reset(self, msg: ResetDatagram, now_ns: int) -> None:
+        """Clear latches; forget the last command (no torque until a fresh one) and arm the watchdog."""
+        self.c["resets"] += 1
+        mask = msg.clear_mask or LATCHED_BITS
+        self.latched &= ~mask
+        self.enabled = False
+        self.commanded_torque_nm = 0.0
+        self._amplifier()
+        self.watchdog_armed = True
+        self.last_command_time_ns = now_ns
+        self.send_status(StatusEvent.RESET_DONE)
 
     def _drain(self) -> None:
         while True:
@@ -524,7 +589,6 @@ class SimController:
         """Reset the physics, announce STARTUP and the initial sample, run until stopped."""
         self.physics.step(0.0)  # warm-up: a JIT-compiled physics compiles here, not in the first period
         self.reading = self.physics.reset()
-        self.send_status(StatusEvent.STARTUP)
         if self.clock is not None:  # the clock of an instant goes out before its sample
             self.clock.publish(round(float(self.reading.time_s) * 1e9))
         self.send_sample()
@@ -577,6 +641,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rig", required=True, help="rig file (YAML or JSON), e.g. rigs/seed_rig.yaml")
     p.add_argument("--listen", required=True, type=parse_endpoint, help="own HOST:PORT (commands in, samples out)")
     p.add_argument("--peer", required=True, type=parse_endpoint, help="HOST:PORT of the rig PC's driver")
+    p.add_argument("--key-file", required=True, help="the shared GRIO key file (owner-only, docs/protocol.md)")
+    p.add_argument(
+        "--allow-any-interface", action="store_true", help="accept --listen 0.0.0.0 (listen on every interface)"
+    )
     p.add_argument("--clock-mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--publish-clock", action="store_true", help="publish rosgraph_msgs/Clock on /clock via rclpy")
     p.add_argument("--clock-every", type=int, default=1, help="publish /clock every N steps (default 1)")
@@ -609,6 +677,18 @@ def main(argv: list[str] | None = None) -> int:
         if not math.isfinite(value) or value <= 0:
             print(f"sim_controller: {name} must be > 0, got {value}", file=sys.stderr)
             return 2
+    if args.listen[0] == "0.0.0.0" and not args.allow_any_interface:
+        print(
+            "sim_controller: --listen 0.0.0.0 listens on every interface: give the interface's address "
+            "(or --allow-any-interface)",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        schedule = KeySchedule(load_key_file(args.key_file))
+    except KeyFileError as exc:
+        print(f"sim_controller: --key-file: {exc}", file=sys.stderr)
+        return 2
     settings = SimControllerConfig(
         listen=args.listen,
         peer=args.peer,
@@ -626,7 +706,7 @@ def main(argv: list[str] | None = None) -> int:
         fault_at_s=args.fault_at_s,
     )
     try:
-        ctl = SimController(rig, settings)
+        ctl = SimController(rig, settings, key_schedule=schedule)
     except (OSError, ValueError) as exc:
         print(f"sim_controller: {exc}", file=sys.stderr)
         return 2
