@@ -32,7 +32,27 @@ import timeit
 from pathlib import Path
 
 from gear_rattle_nodes.hardware import UdpRigDriver
-from gear_rattle_nodes.protocol import EncoderSampleDatagram, StatusBits, StatusEvent, decode, encode
+from gear_rattle_nodes.hardware.keyfile import create_temporary_key_file
+from gear_rattle_nodes.protocol import (
+    EncoderSampleDatagram,
+    KeySchedule,
+    SessionDatagram,
+    StatusBits,
+    StatusEvent,
+    decode,
+    encode,
+    pc_receive_keys,
+)
+
+_KEY_FILE = None
+
+
+def _key_file() -> str:
+    """One fresh owner-only key file for this run's driver / controller pairs."""
+    global _KEY_FILE
+    if _KEY_FILE is None:
+        _KEY_FILE = str(create_temporary_key_file())
+    return _KEY_FILE
 
 
 def _percentiles(values_us: list[float]) -> dict[str, float]:
@@ -47,17 +67,26 @@ def _percentiles(values_us: list[float]) -> dict[str, float]:
 
 
 def bench_codec() -> dict[str, float]:
+    schedule = KeySchedule(bytes(range(32)))
+    drv = UdpRigDriver("127.0.0.1", 9, "127.0.0.1", 0, key_schedule=schedule, send_hello=False)
+    drv.open()
+    drv.hello()
+    ctl_nonce = bytes(16)
+    offer = SessionDatagram(0, 0, drv.pending_hello_nonce, ctl_nonce)
+    keys = schedule.session(drv.pending_hello_nonce, ctl_nonce)
+    drv.handle_datagram(encode(offer, schedule.session_offer), ("127.0.0.1", 9))
+    drv.close()
+    key, table = keys.controller_to_pc, pc_receive_keys(schedule, keys)
     msg = EncoderSampleDatagram(123, 456, -7, 8, StatusBits.MOTOR_ENABLED, 122, 0.5)
-    data = encode(msg)
-    drv = UdpRigDriver("127.0.0.1", 9, "127.0.0.1", 0)
+    data = encode(msg, key)
     n = 50_000
     seq = iter(range(1, 10**9))
-    frames = [encode(EncoderSampleDatagram(next(seq), 0, 0, 0)) for _ in range(n)]
+    frames = [encode(EncoderSampleDatagram(next(seq), 0, 0, 0), key) for _ in range(n)]
     it = iter(frames)
     t_handle = timeit.timeit(lambda: drv.handle_datagram(next(it), ("127.0.0.1", 9)), number=n) / n
     return {
-        "encode_us": timeit.timeit(lambda: encode(msg), number=n) / n * 1e6,
-        "decode_us": timeit.timeit(lambda: decode(data), number=n) / n * 1e6,
+        "encode_us": timeit.timeit(lambda: encode(msg, key), number=n) / n * 1e6,
+        "decode_us": timeit.timeit(lambda: decode(data, table), number=n) / n * 1e6,
         "handle_datagram_us": t_handle * 1e6,
     }
 
@@ -72,9 +101,9 @@ def _free_port() -> int:
 
 def _start(rig: str, *args: str) -> tuple[subprocess.Popen, UdpRigDriver]:
     port = _free_port()
-    drv = UdpRigDriver("127.0.0.1", port, "127.0.0.1", 0, 40000)
+    drv = UdpRigDriver("127.0.0.1", port, "127.0.0.1", 0, 40000, _key_file())
     drv.open()
-    cmd = [sys.executable, "-m", "gear_rattle_nodes.hardware.sim_controller", "--rig", rig]
+    cmd = [sys.executable, "-m", "gear_rattle_nodes.hardware.sim_controller", "--rig", rig, "--key-file", _key_file()]
     cmd += ["--listen", f"127.0.0.1:{port}", "--peer", f"127.0.0.1:{drv.local_address[1]}", *args]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     return proc, drv

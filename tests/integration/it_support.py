@@ -137,8 +137,16 @@ def reliable_qos(depth: int = 1000, latched: bool = True):
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
+def grio_key_file(directory: Path) -> Path:
+    """The GRIO key file shared by the processes of one test (``directory/grio.key``, owner-only)."""
+    from gear_rattle_nodes.hardware.keyfile import create_key_file
+
+    path = directory / "grio.key"
+    return path if path.exists() else create_key_file(path)
+
+
 def start_module(module: str, args: list[str], domain_id: int, log: Path, ros_params: dict | None = None,
-                 node_names: list[str] | None = None) -> subprocess.Popen:
+                 node_names: list[str] | None = None, env: dict[str, str] | None = None) -> subprocess.Popen:
     """Start ``python -m module args`` (with a ROS parameter file if given) in its own session."""
     cmd = [sys.executable, "-m", module, *args]
     if ros_params is not None:
@@ -148,7 +156,8 @@ def start_module(module: str, args: list[str], domain_id: int, log: Path, ros_pa
         pfile.write_text(yaml.safe_dump({n: {"ros__parameters": ros_params.get(n, {})} for n in node_names}))
         cmd += ["--ros-args", "--params-file", str(pfile)]
     fh = log.open("w")
-    return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=ros_env(domain_id), start_new_session=True)
+    return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=ros_env(domain_id, **(env or {})),
+                            start_new_session=True)
 
 
 def free_udp_port() -> int:
@@ -169,7 +178,7 @@ def start_servo_process(domain_id: int, log: Path, controller_port: int, bridge_
         {"encoder_bridge": {"controller_port": controller_port, "local_port": bridge_port, "stamp_source": "synced",
                             **(bridge or {})},
          "pd_servo": {"rig_file": str(SEED_RIG), **(servo or {})}},
-        ["encoder_bridge", "pd_servo"],
+        ["encoder_bridge", "pd_servo"], env={"GRIO_KEY_FILE": str(grio_key_file(log.parent))},
     )
 
 
@@ -198,7 +207,7 @@ def start_realtime_sim_controller(controller_port: int, bridge_port: int, domain
     return start_module(
         "gear_rattle_nodes.hardware.sim_controller",
         ["--rig", str(SEED_RIG), "--listen", f"127.0.0.1:{controller_port}", "--peer", f"127.0.0.1:{bridge_port}",
-         "--clock-mode", "realtime", "--watchdog-ms", "200", *extra_args],
+         "--key-file", str(grio_key_file(log.parent)), "--clock-mode", "realtime", "--watchdog-ms", "200", *extra_args],
         domain_id, log,
     )
 
