@@ -13,7 +13,7 @@ Prints one JSON object (also written to ``--out``)::
 * ``forging``: the real simulated controller (``python -m ...sim_controller --key-file``) driven by
   the production driver while forged datagrams are sent from the driver's own address (a spoofed
   source): a wrong key, no MAC, bit flips of genuine commands, replays of genuine commands and of the
-  HELLO, far-ahead sequences, another session's datagrams.  ``forged_accepted`` must be 0 and
+  driver's HELLOs, far-ahead sequences, another session's datagrams.  ``forged_accepted`` must be 0 and
   every sample's applied torque the genuine one.
 
 The null MAC exists only in this script: the suite itself has no unauthenticated mode.
@@ -213,7 +213,7 @@ def _forgeries(rng: random.Random, genuine: list[bytes], hello: bytes, tx_sequen
         encode(far, alien_keys.pc_to_controller),
         encode(big, other_session.pc_to_controller),
         encode(big, other_session.pc_to_controller)[:-16] + bytes(16),
-        hello,  # a replayed HELLO (the one the controller answered: its nonce was seen)
+        hello,  # a replayed HELLO (answered: nonce seen; or lost: older than the live session)
     ]
     if genuine:
         g = bytearray(rng.choice(genuine[-50:]))
@@ -250,12 +250,12 @@ def bench_forging(steps: int) -> dict:
         r = drv.read(60.0)
         if r is None:
             raise RuntimeError("no first sample from sim_controller")
-        hello = [d for d in sent if d[5] == 4][-1]  # the HELLO the controller answered (the last one sent)
+        hellos = [d for d in sent if d[5] == 4]  # every HELLO of the driver: answered, or lost while the controller started
         for _ in range(steps):
             drv.write(GENUINE_TORQUE_NM, True, r.sequence)
             genuine_commands += 1
             commands = [d for d in sent[-60:] if d[5] == 2]  # genuine TORQUE_COMMANDs, for flips and replays
-            for data in _forgeries(rng, commands, hello, drv._tx_sequence):
+            for data in _forgeries(rng, commands, rng.choice(hellos), drv._tx_sequence):
                 drv._sock.sendto(data, drv.controller_address)  # from the PC's own address: spoofed
                 forged += 1
             r = drv.read(5.0)

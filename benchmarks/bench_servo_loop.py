@@ -258,6 +258,36 @@ def controller_socket() -> tuple[socket.socket, int]:
     return ctrl, pc_port
 
 
+def bench_key(tmp: Path):
+    """A fresh owner-only GRIO key file in ``tmp`` and this script's controller end of the protocol."""
+    from gear_rattle_nodes.hardware.grio_session import ControllerEndpoint
+    from gear_rattle_nodes.hardware.keyfile import create_key_file, load_key_file
+    from gear_rattle_nodes.protocol import KeySchedule
+
+    key_file = create_key_file(tmp / "grio.key")
+    return key_file, ControllerEndpoint(KeySchedule(load_key_file(key_file)))
+
+
+def servo_env(key_file: Path) -> dict[str, str]:
+    """The servo process's environment: this one plus the GRIO key file for its UDP driver."""
+    return {**os.environ, "GRIO_KEY_FILE": str(key_file)}
+
+
+def open_pc_datagram(endpoint, data: bytes, sock: socket.socket, addr):
+    """A PC datagram as the rig's controller takes it: a HELLO is answered with SESSION (``None``
+    returned), a refused datagram gives ``None``, a command or RESET is returned."""
+    from gear_rattle_nodes.protocol import HeaderFlags, HelloDatagram, ProtocolError
+
+    try:
+        msg = endpoint.open(data)
+    except ProtocolError:
+        return None
+    if type(msg) is HelloDatagram:
+        sock.sendto(endpoint.start_session(msg, 0, 0, HeaderFlags.NONE), addr)
+        return None
+    return msg
+
+
 def servo_params_file(tmp: Path, controller_port: int, bridge_port: int, rig_file: Path, watchdog_s: float,
                       prio: int, batch_size: int, servo_cpus=()) -> Path:
     """ROS parameter file of the servo process: best-effort streams, the given watchdog, priority, batches."""
@@ -288,8 +318,10 @@ def bench_servo(duration_s: float, rig_file: Path, prio: int, batch_size: int = 
     ctrl, pc_port = controller_socket()
     tmp = Path(tempfile.mkdtemp(prefix="bench_servo_"))
     params = servo_params_file(tmp, ctrl.getsockname()[1], pc_port, rig_file, 0.5, prio, batch_size, servo_cpus)
+    key_file, endpoint = bench_key(tmp)
     servo = subprocess.Popen([sys.executable, "-m", "gear_rattle_nodes.servo_process", "--ros-args", "--params-file",
-                              str(params)], start_new_session=True, stdout=subprocess.PIPE, text=True)
+                              str(params)], start_new_session=True, stdout=subprocess.PIPE, text=True,
+                             env=servo_env(key_file))
     # publish a long forcing plan so that the servo is RUNNING the whole time
     import rclpy
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -311,8 +343,9 @@ def bench_servo(duration_s: float, rig_file: Path, prio: int, batch_size: int = 
     while time.monotonic() < end:
         r, _, _ = select.select([ctrl], [], [], 0.1)
         if r:
-            ctrl.recvfrom(2048)
-            break
+            open_pc_datagram(endpoint, ctrl.recv(2048), ctrl, addr)  # HELLO: SESSION answers
+            if endpoint.has_session:
+                break
     while pub.get_subscription_count() < 1 and time.monotonic() < end + 30.0:
         rclpy.spin_once(node, timeout_sec=0.05)
     plan_start = node.get_clock().now().nanoseconds + 1_500_000_000
@@ -342,10 +375,7 @@ def bench_servo(duration_s: float, rig_file: Path, prio: int, batch_size: int = 
                 nbytes, anc, _f, _src = ctrl.recvmsg_into(bufs, cms)
             except BlockingIOError:
                 return
-            try:
-                msg = P.decode(bytes(bufs[0][:nbytes]))
-            except P.ProtocolError:
-                continue
+            msg = open_pc_datagram(endpoint, bytes(bufs[0][:nbytes]), ctrl, addr)
             if isinstance(msg, P.TorqueCommandDatagram):
                 k_ans = msg.answers_sequence
                 if 0 <= k_ans < n and back_rt[k_ans] == 0:
@@ -385,7 +415,7 @@ def bench_servo(duration_s: float, rig_file: Path, prio: int, batch_size: int = 
         counts = P.wrap_int32(int(math.floor(th * cpr / (2 * math.pi))))
         d = P.EncoderSampleDatagram(sequence=k, hardware_stamp_ns=slot * PERIOD_NS, counts_drive=counts,
                                     counts_driven=counts, status=P.StatusBits.MOTOR_ENABLED)
-        payload = P.encode(d)
+        payload = endpoint.seal(d)
         sent_rt[k] = time.time_ns()
         ctrl.sendto(payload, addr)
     time.sleep(0.05)

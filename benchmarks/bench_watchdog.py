@@ -108,8 +108,9 @@ class Controller:
     consistent with the wall clock.
     """
 
-    def __init__(self, sock: socket.socket, addr, cpr: int, inertia: float, protocol) -> None:
+    def __init__(self, sock: socket.socket, addr, cpr: int, inertia: float, protocol, endpoint) -> None:
         self.sock, self.addr, self.cpr, self.inertia, self.P = sock, addr, cpr, inertia, protocol
+        self.endpoint = endpoint  # the controller's end of the GRIO session (bench_servo_loop.bench_key)
         self.log = CommandLog()
         self.torque = 0.0
         self.enabled = False
@@ -131,10 +132,7 @@ class Controller:
             except BlockingIOError:
                 return
             stamp = bsl._kernel_stamp(anc) or time.time_ns()
-            try:
-                msg = P.decode(bytes(self._bufs[0][:nbytes]))
-            except P.ProtocolError:
-                continue
+            msg = bsl.open_pc_datagram(self.endpoint, bytes(self._bufs[0][:nbytes]), self.sock, self.addr)
             if isinstance(msg, P.TorqueCommandDatagram):
                 self.log.append(stamp, bool(msg.enable), float(msg.torque_nm), int(msg.answers_sequence))
                 self.enabled = bool(msg.enable)
@@ -176,7 +174,7 @@ class Controller:
         counts = P.wrap_int32(int(math.floor(self.th * self.cpr / (2 * math.pi))))
         d = P.EncoderSampleDatagram(sequence=P.wrap_uint32(self.slot), hardware_stamp_ns=self.slot * PERIOD_NS,
                                     counts_drive=counts, counts_driven=counts, status=P.StatusBits.MOTOR_ENABLED)
-        payload = P.encode(d)
+        payload = self.endpoint.seal(d)
         self.last_sent_perf = time.perf_counter_ns()
         self.last_sent_rt = time.time_ns()
         self.sock.sendto(payload, self.addr)
@@ -201,11 +199,13 @@ def run(args) -> dict:
     ctrl, pc_port = bsl.controller_socket()
     tmp = Path(tempfile.mkdtemp(prefix="bench_watchdog_"))
     params = bsl.servo_params_file(tmp, ctrl.getsockname()[1], pc_port, args.rig, W, args.rt_priority, args.batch_size)
+    key_file, endpoint = bsl.bench_key(tmp)
     servo_out, servo_err = tmp / "servo.stdout", tmp / "servo.stderr"
     # stdout / stderr to files: a pipe nobody reads during the run could fill and block the servo
     with open(servo_out, "w") as fo, open(servo_err, "w") as fe:
         servo = subprocess.Popen([sys.executable, "-m", "gear_rattle_nodes.servo_process", "--ros-args",
-                                  "--params-file", str(params)], start_new_session=True, stdout=fo, stderr=fe)
+                                  "--params-file", str(params)], start_new_session=True, stdout=fo, stderr=fe,
+                                 env=bsl.servo_env(key_file))
     rclpy = node = executor = spinner = None
     stop_spin = threading.Event()
     out: dict = {"watchdog_timeout_s": W, "rt_priority": args.rt_priority, "batch_size": args.batch_size,
@@ -233,8 +233,9 @@ def run(args) -> dict:
         while time.monotonic() < end:  # the servo's HELLO: its driver is open
             r, _, _ = select.select([ctrl], [], [], 0.1)
             if r:
-                ctrl.recvfrom(2048)
-                break
+                bsl.open_pc_datagram(endpoint, ctrl.recv(2048), ctrl, ("127.0.0.1", pc_port))  # SESSION answers
+                if endpoint.has_session:
+                    break
             if servo.poll() is not None:
                 raise RuntimeError(f"servo process exited ({servo.returncode}); see {servo_err}")
         else:
@@ -252,7 +253,7 @@ def run(args) -> dict:
         spinner.start()
         cpr = rig.rig.encoder_counts_per_rev
         inertia = rig.drive.drive_inertia_kgm2 + rig.rig.driven_inertia_kgm2
-        c = Controller(ctrl, ("127.0.0.1", pc_port), cpr, inertia, P)
+        c = Controller(ctrl, ("127.0.0.1", pc_port), cpr, inertia, P, endpoint)
         bsl._rt(args.rt_priority)  # this (main) thread only, as in bench_servo_loop
         import gc
 

@@ -9,7 +9,10 @@ with their key table, then apply the receiver rules of docs/protocol.md, section
 * PC: a SESSION datagram is taken only if it answers the pending HELLO (its nonce, single use);
   a STATUS only if its sequence is newer than the last accepted STATUS (``REPLAYED``).  Samples
   are policed by :class:`~.encoder_tracker.EncoderTracker`.
-* controller: a HELLO whose nonce was seen before is ``REPLAYED``; a TORQUE_COMMAND or RESET is
+* controller: a HELLO whose nonce was seen before is ``REPLAYED``, and so is, while the session is
+  live (an authentic PC datagram within ``session_idle_s``), a HELLO not newer than the session's
+  last accepted PC datagram (a HELLO captured earlier and replayed cannot end a live session); a
+  TORQUE_COMMAND or RESET is
   accepted only if its sequence is newer than the last accepted PC datagram of the session and at
   most :data:`~gear_rattle_nodes.protocol.SEQUENCE_WINDOW` ahead (``REPLAYED`` / ``FAR_AHEAD``,
   never adopted).  The window of a session starts at the HELLO's sequence.
@@ -133,6 +136,9 @@ class ControllerEndpoint:
         Largest forward step of the PC's sequence accepted (:data:`SEQUENCE_WINDOW`).
     remembered_hellos : int
         How many HELLO nonces are remembered to refuse replayed HELLOs.
+    session_idle_s : float
+        A session without an authentic PC datagram for this long [s] takes any fresh HELLO (a
+        restarted PC starts its sequence anew).
     """
 
     def __init__(
@@ -142,6 +148,7 @@ class ControllerEndpoint:
         *,
         window: int = SEQUENCE_WINDOW,
         remembered_hellos: int = 256,
+        session_idle_s: float = 0.5,
     ) -> None:
         self.schedule = schedule
         self._nonce_source = nonce_source
@@ -152,35 +159,52 @@ class ControllerEndpoint:
         self._seen: deque[bytes] = deque(maxlen=remembered_hellos)
         self._seen_set: set[bytes] = set()
         self.sessions_started = 0
+        self._idle_ns = round(session_idle_s * 1e9)
+        self._last_authentic_ns: int | None = None
 
     @property
     def has_session(self) -> bool:
         return self.session is not None
 
-    def open(self, data: bytes | bytearray | memoryview) -> Datagram:
+    def open(self, data: bytes | bytearray | memoryview, now_ns: int = 0) -> Datagram:
         """Decode and authenticate a PC datagram and apply the replay and window rules.
 
         A TORQUE_COMMAND or RESET that passes moves the session's last accepted sequence.
 
+        Parameters
+        ----------
+        data : bytes-like
+            The datagram.
+        now_ns : int
+            Controller clock at receipt [ns] (for the session's idle time).
+
         Raises
         ------
         ProtocolError
-            ``decode``'s reasons, ``REPLAYED`` (sequence not newer, or a HELLO nonce seen
-            before), ``FAR_AHEAD`` (more than ``window`` ahead).
+            ``decode``'s reasons, ``REPLAYED`` (sequence not newer, a HELLO nonce seen before,
+            or a HELLO not newer than a live session's last PC datagram), ``FAR_AHEAD`` (more
+            than ``window`` ahead).
         """
         msg = decode(data, self.receive_keys)
         if type(msg) is HelloDatagram:
             if msg.pc_nonce in self._seen_set:
                 raise ProtocolError(Reason.REPLAYED, "HELLO nonce seen before")
+            live = self._last_authentic_ns is not None and now_ns - self._last_authentic_ns < self._idle_ns
+            if self.session is not None and live and sequence_delta(msg.sequence, self.last_pc_sequence) <= 0:
+                raise ProtocolError(
+                    Reason.REPLAYED, f"HELLO sequence {msg.sequence} not newer than the live session's {self.last_pc_sequence}"
+                )
             if len(self._seen) == self._seen.maxlen:
                 self._seen_set.discard(self._seen[0])
             self._seen.append(msg.pc_nonce)
             self._seen_set.add(msg.pc_nonce)
+            self._last_authentic_ns = now_ns
             return msg
         verdict = sequence_verdict(msg.sequence, self.last_pc_sequence, self.window)
         if verdict is not None:
             raise ProtocolError(verdict, f"PC sequence {msg.sequence}, last accepted {self.last_pc_sequence}")
         self.last_pc_sequence = msg.sequence
+        self._last_authentic_ns = now_ns
         return msg
 
     def start_session(self, hello: HelloDatagram, sequence: int, stamp_ns: int, flags: HeaderFlags) -> bytes:

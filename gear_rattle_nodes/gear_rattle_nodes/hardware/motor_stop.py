@@ -63,7 +63,7 @@ def stop_motor(
     pc_port: int,
     key_file: str,
     *,
-    timeout_s: float = 1.0,
+    timeout_s: float = 2.0,
     allow_any_interface: bool = False,
 ) -> StopReport:
     """Disable the motor through a fresh authenticated session and confirm it from the controller.
@@ -77,7 +77,8 @@ def stop_motor(
     key_file : str
         The shared key file (empty: ``GRIO_KEY_FILE``).
     timeout_s : float
-        How long to wait for the session, and then for the confirmation [s].
+        How long to wait for the session (the controller takes the new HELLO once the dead
+        servo's session has been idle for 0.5 s), and then for the confirmation [s].
     allow_any_interface : bool
         Accept ``pc_host = "0.0.0.0"``.
 

@@ -440,7 +440,7 @@ class SimController:
             self.c["dropped_wrong_source"] += 1
             return
         try:
-            msg = self.auth.open(data)
+            msg = self.auth.open(data, now_ns)
         except ProtocolError as exc:
             self._reject_command(_REJECTION_COUNTERS.get(exc.reason, "commands_malformed"))
             return
