@@ -88,12 +88,8 @@ def _percentiles(values: list[float]) -> dict[str, float]:
     return {"n": len(v), "p50": v[len(v) // 2], "p99": v[min(len(v) - 1, int(0.99 * len(v)))]}
 
 
-def _per_call_us(fn, n: int) -> float:
-    """Best of 5 runs of ``n`` calls [us per call] (the least disturbed by the machine's load)."""
-    return min(timeit.repeat(fn, number=n, repeat=5)) / n * 1e6
-
-
-def _codec_figures(kind: str, n: int) -> dict[str, float]:
+def _codec_calls(kind: str) -> dict[str, object]:
+    """The four timed calls of one MAC kind (encode + decode, decode only; a sample and a command)."""
     sched = _schedule(kind)
     keys = sched.session(bytes(16), bytes(16))
     pc_table, ctl_table = pc_receive_keys(sched, keys), controller_receive_keys(sched, keys)
@@ -101,16 +97,25 @@ def _codec_figures(kind: str, n: int) -> dict[str, float]:
     command = TorqueCommandDatagram(9, 1, 0.5, True, 7)
     s_bytes, c_bytes = encode(sample, keys.controller_to_pc), encode(command, keys.pc_to_controller)
     return {
-        "sample_encode_decode_us": _per_call_us(lambda: decode(encode(sample, keys.controller_to_pc), pc_table), n),
-        "command_encode_decode_us": _per_call_us(lambda: decode(encode(command, keys.pc_to_controller), ctl_table), n),
-        "sample_decode_us": _per_call_us(lambda: decode(s_bytes, pc_table), n),
-        "command_decode_us": _per_call_us(lambda: decode(c_bytes, ctl_table), n),
+        "sample_encode_decode_us": lambda: decode(encode(sample, keys.controller_to_pc), pc_table),
+        "command_encode_decode_us": lambda: decode(encode(command, keys.pc_to_controller), ctl_table),
+        "sample_decode_us": lambda: decode(s_bytes, pc_table),
+        "command_decode_us": lambda: decode(c_bytes, ctl_table),
     }
 
 
-def bench_codec(n: int = 20000) -> dict:
-    out = {kind: _codec_figures(kind, n) for kind in ("mac", "null")}
-    out["ratio_mac_over_null"] = {k: out["mac"][k] / out["null"][k] for k in out["mac"]}
+def bench_codec(n: int = 5000, repeats: int = 20) -> dict:
+    """Per call [us]: the best of ``repeats`` runs of ``n`` calls, the two kinds interleaved run by
+    run so that the machine's load falls on both alike."""
+    calls = {kind: _codec_calls(kind) for kind in ("mac", "null")}
+    best = {kind: dict.fromkeys(calls[kind], float("inf")) for kind in calls}
+    for _ in range(repeats):
+        for kind, fns in calls.items():
+            for name, fn in fns.items():
+                best[kind][name] = min(best[kind][name], timeit.timeit(fn, number=n) / n * 1e6)
+    out: dict = dict(best)
+    out["ratio_mac_over_null"] = {k: best["mac"][k] / best["null"][k] for k in best["mac"]}
+    out["mac_cost_us"] = {k: best["mac"][k] - best["null"][k] for k in best["mac"]}
     return out
 
 
@@ -296,13 +301,11 @@ def main() -> int:
     args = ap.parse_args()
     result = {"cpus": os.cpu_count(), "loadavg_1min_at_start": os.getloadavg()[0], "codec": bench_codec()}
     result["round_trip_us"] = bench_round_trip(args.steps)
-    result["forging"] = bench_forging(args.forge_steps)
-    result["loadavg_1min_at_end"] = os.getloadavg()[0]
-    text = json.dumps(result, indent=2)
-    print(text)
+    result.update(forging=bench_forging(args.forge_steps), loadavg_1min_at_end=os.getloadavg()[0])
+    print(json.dumps(result, indent=2))
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
     return 0
 
 

@@ -83,6 +83,7 @@ def test_duplicates_and_reordering_rejected_and_counted():
         "sequence_gaps": 1,
         "samples_missing": 1,
         "resyncs": 0,
+        "repeats": 0,
         "stamp_regressions": 0,
     }
     assert adds_up(t)
@@ -126,6 +127,20 @@ def test_far_ahead_sample_rejected_never_adopted_alone_then_resync_after_a_run()
     assert c["rejected_far_ahead"] == 6 and c["resyncs"] == 1 and adds_up(t)
     with pytest.raises(ValueError):
         EncoderTracker(CPR, window=0)
+
+
+def test_one_repeat_of_the_last_sample_after_a_new_session():
+    t = EncoderTracker(CPR)
+    t.update(sample(7, 70))
+    t.allow_one_repeat()
+    r = t.update(sample(7, 70))  # the current sample re-sent in the new session: delivered again
+    assert r is not None and r.sequence == 7 and r.missing_before == 0 and r.counts_drive == 70
+    assert t.update(sample(7, 70)) is None  # only once
+    t.allow_one_repeat()
+    assert t.update(sample(8, 80)).sequence == 8  # the permission lapses with the next sample
+    assert t.update(sample(8, 80)) is None
+    c = t.counters
+    assert c["repeats"] == 1 and c["rejected_duplicate"] == 2 and c["samples_missing"] == 0 and adds_up(t)
 
 
 def test_stamp_regression_is_counted_not_rejected():

@@ -177,7 +177,7 @@ def test_malformed_classes_rejected_with_their_reason(valid):
         assert _reason(data + b"\0") is Reason.LONG
         assert _reason(data + bytes(2000)) is Reason.LONG
         assert _reason(b"GRIX" + data[4:]) is Reason.BAD_MAGIC
-        assert _reason(data[:4] + b"\x01" + data[5:]) is Reason.BAD_VERSION  # version 1 (CRC-32, no MAC)
+        assert _reason(data[:4] + b"\x01" + data[5:]) is Reason.BAD_VERSION  # version 1
         assert _reason(data[:4] + b"\x00" + data[5:]) is Reason.BAD_VERSION
         assert _reason(data[:5] + b"\x00" + data[6:]) is Reason.BAD_TYPE
         assert _reason(data[:5] + b"\x09" + data[6:]) is Reason.BAD_TYPE

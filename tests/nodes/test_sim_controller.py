@@ -557,3 +557,35 @@ def test_fault_injection_in_process():
     finally:
         ctl.close()
         drv.close()
+
+
+@pytest.mark.integration
+def test_motor_stop_confirms_the_stop_through_a_session_of_its_own(sim, tmp_path):
+    """The launcher's last resort: the PC side dies with the motor enabled (no stop sent); stop_motor
+    binds the same PC endpoint, says HELLO, stops the motor and sees the controller confirm it."""
+    from gear_rattle_nodes.hardware.motor_stop import stop_motor
+
+    p = sim("--clock-mode", "lockstep", "--resend-ms", "50")
+    r = p.first_sample()
+    for _ in range(20):
+        assert p.driver.write(1.5, True, r.sequence)
+        r = p.driver.read(5.0)
+    assert r.motor_enabled and r.applied_torque_nm == 1.5
+    pc_port = p.driver.local_address[1]
+    p.driver._sock.close()  # the servo dies: no last command
+    p.driver._sock = None
+    report = stop_motor("127.0.0.1", p.controller_port, "127.0.0.1", pc_port, str(tmp_path / "grio.key"))
+    assert report.session and report.commands_sent == 3 and report.confirmed, report.summary()
+    assert report.applied_torque_nm == 0.0 and not report.status & StatusBits.MOTOR_ENABLED
+    assert "confirmed" in report.summary()
+    p.proc.send_signal(signal.SIGTERM)
+    out, _ = p.proc.communicate(timeout=10)
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["last_applied_torque_nm"] == 0.0 and summary["hellos"] >= 2
+
+
+def test_motor_stop_without_a_controller_reports_no_session(tmp_path):
+    from gear_rattle_nodes.hardware.motor_stop import stop_motor
+
+    report = stop_motor("127.0.0.1", _free_udp_port(), "127.0.0.1", 0, str(write_key_file(tmp_path)), timeout_s=0.3)
+    assert not report.session and not report.confirmed and "did not answer" in report.summary()

@@ -245,6 +245,24 @@ def test_silence_after_a_session_says_hello_again(rig):
     assert isinstance(hello, HelloDatagram) and drv.counters["hellos_sent"] >= 2
 
 
+def test_a_new_session_delivers_the_current_sample_once_more(rig):
+    """Lockstep: the controller re-sends its current sample after a HELLO and waits for it to be
+    answered in the new session; the driver hands it to the loop once more (not as a duplicate)."""
+    ctl, drv = rig
+    ctl.send(_sample(5, 50))
+    assert drv.read(1.0).sequence == 5
+    assert drv.hello()
+    ctl.accept_hello()
+    ctl.send(_sample(5, 50))
+    ctl.send(_sample(5, 50))  # a later re-send is a duplicate again
+    again = drv.read(1.0)
+    assert again is not None and again.sequence == 5 and again.counts_drive == 50 and again.missing_before == 0
+    assert drv.read(0.2) is None
+    c = drv.counters
+    assert c["repeats"] == 1 and c["rejected_duplicate"] == 1 and c["sessions_started"] == 2
+    assert drv.unaccounted() == 0
+
+
 def test_read_timeout_and_lifecycle(tmp_path):
     ctl = FakeController()
     key_file = write_key_file(tmp_path)

@@ -15,6 +15,9 @@ into :class:`~gear_rattle_nodes.hardware.interface.EncoderReading`:
   - ``d == 0`` or a sequence among the last ``history`` accepted ones: **duplicate**, rejected;
   - ``d < 0`` otherwise: **stale** (arrived after a later one: reordered), rejected;
 
+* after :meth:`EncoderTracker.allow_one_repeat` (the driver calls it when a new session starts)
+  the next sample may repeat the last accepted one (``d == 0``): it is accepted again
+  (``repeats`` +1), so that the loop answers it again in the new session;
 * after ``resync_after_stale`` consecutive stale or far-ahead samples it assumes the controller
   restarted (or the PC lost more than a window of samples), accepts the sample with
   ``resynced=True`` and restarts unwrapping from its raw counters.
@@ -24,7 +27,7 @@ Counters add up at all times::
     received == accepted + rejected_duplicate + rejected_stale + rejected_far_ahead
 
 A rejected sample is never returned.  Informational counters (not part of the sum):
-``sequence_gaps`` (number of gaps), ``samples_missing`` (their total size), ``resyncs``,
+``sequence_gaps`` (number of gaps), ``samples_missing`` (their total size), ``resyncs``, ``repeats``,
 ``stamp_regressions`` (accepted samples whose hardware stamp went backwards).
 """
 
@@ -85,6 +88,7 @@ class EncoderTracker:
             "sequence_gaps": 0,
             "samples_missing": 0,
             "resyncs": 0,
+            "repeats": 0,
             "stamp_regressions": 0,
         }
         self._restart()
@@ -97,6 +101,12 @@ class EncoderTracker:
         self._recent: deque[int] = deque(maxlen=self._history_len)
         self._recent_set: set[int] = set()
         self._consecutive_stale = 0
+        self._repeat_allowed = False
+
+    def allow_one_repeat(self) -> None:
+        """Let the next sample repeat the last accepted one (a new session re-sends the current
+        sample, which a lockstep controller waits to see answered in that session)."""
+        self._repeat_allowed = True
 
     @property
     def counters(self) -> dict[str, int]:
@@ -134,11 +144,15 @@ class EncoderTracker:
         seq = sample.sequence
         resynced = False
         missing = 0
+        repeat_allowed, self._repeat_allowed = self._repeat_allowed, False
         if self._last_sequence is None:
             raw1, raw2 = sample.counts_drive, sample.counts_driven
             un1, un2 = raw1, raw2
         else:
             d = sequence_delta(seq, self._last_sequence)
+            if d == 0 and repeat_allowed:
+                c["repeats"] += 1
+                d = 1  # accepted as the continuation of itself: nothing missing, counts unchanged
             if d <= 0 or d > self.window:
                 if d <= 0 and (d == 0 or seq in self._recent_set):
                     c["rejected_duplicate"] += 1

@@ -14,7 +14,8 @@ Every received datagram ends in exactly one of these counters, so that they alwa
                           + rejected_duplicate + rejected_stale + rejected_far_ahead
 
 (:meth:`UdpRigDriver.unaccounted` returns the difference, always 0).  Informational counters:
-``sequence_gaps``, ``samples_missing``, ``resyncs``, ``stamp_regressions`` (from the tracker),
+``sequence_gaps``, ``samples_missing``, ``resyncs``, ``repeats`` (the current sample re-sent when a
+new session starts, accepted again), ``stamp_regressions`` (from the tracker),
 ``commands_sent``, ``commands_non_finite`` (a NaN/inf torque replaced by zero torque with the
 motor disabled), ``commands_no_session`` (not sent: no session yet), ``send_errors``,
 ``socket_errors`` (receive errors, not datagrams), ``hellos_sent``, ``resets_sent``, ``sessions_started``.
@@ -68,7 +69,7 @@ DRIVER_REJECTIONS = (
 
 _ANY_INTERFACE = "0.0.0.0"
 
-_TRACKER_INFO = ("sequence_gaps", "samples_missing", "resyncs", "stamp_regressions")
+_TRACKER_INFO = ("sequence_gaps", "samples_missing", "resyncs", "repeats", "stamp_regressions")
 
 
 def _resolve_ipv4(host: str, what: str) -> str:
@@ -386,6 +387,7 @@ class UdpRigDriver(RigDriver):
             return None
         assert type(msg) is SessionDatagram  # the endpoint's key table admits nothing else
         c["session_received"] += 1
+        self._tracker.allow_one_repeat()  # the new session's re-sent current sample is answered again
         return None
 
     def _hello_due(self, now_ns: int) -> bool:
