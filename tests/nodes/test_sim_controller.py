@@ -589,3 +589,71 @@ def test_motor_stop_without_a_controller_reports_no_session(tmp_path):
 
     report = stop_motor("127.0.0.1", _free_udp_port(), "127.0.0.1", 0, str(write_key_file(tmp_path)), timeout_s=0.3)
     assert not report.session and not report.confirmed and "did not answer" in report.summary()
+
+
+@pytest.mark.integration
+def test_forged_replayed_and_far_ahead_commands_never_move_the_simulated_rig(sim):
+    """The controller process in lockstep, forged datagrams sent from the PC's own address (a
+    spoofed source) between genuine commands: none accepted, the applied torque is always the
+    genuine one, and an authentic command far ahead locks nobody out."""
+    from grio_support import OTHER_SCHEDULE
+
+    from gear_rattle_nodes.protocol import TorqueCommandDatagram, encode
+
+    p = sim("--clock-mode", "lockstep", "--resend-ms", "50", "--status-period-s", "0")
+    r = p.first_sample()
+    drv = p.driver
+    sent: list[bytes] = []
+    real_send = drv._send
+    drv._send = lambda data: sent.append(data) or real_send(data)  # keep genuine datagrams to replay
+    alien = OTHER_SCHEDULE.session(bytes(16), bytes(16)).pc_to_controller
+    assert drv.write(0.5, True, r.sequence)
+    r = drv.read(5.0)
+    genuine = 1
+    for step in range(200):
+        seq = drv._tx_sequence  # forged first, then the genuine command: its answer shows all were taken
+        forged = [
+            encode(TorqueCommandDatagram(seq, 0, 5.0, True, r.sequence), alien),  # another key
+            sent[-1][:-16] + bytes(16),  # no MAC
+            sent[-1],  # a replay of the PC's last command
+            bytes(b ^ (1 if i == 24 else 0) for i, b in enumerate(sent[-1])),  # a flipped bit
+        ]
+        for data in forged:
+            drv._sock.sendto(data, drv.controller_address)
+        if step == 100:  # an authentic command far ahead of the window: rejected, never adopted
+            far = drv._endpoint.seal(TorqueCommandDatagram((seq + 5000) % 2**32, 0, 5.0, True, r.sequence))
+            drv._sock.sendto(far, drv.controller_address)
+        assert drv.write(0.5, True, r.sequence)
+        genuine += 1
+        r = drv.read(5.0)
+        assert r is not None and r.applied_torque_nm == 0.5, (step, r)
+    summary = p.stop(signal.SIGTERM)
+    assert summary["commands_accepted"] == genuine == summary["steps"]
+    assert summary["commands_unauthenticated"] == 3 * 200 and summary["commands_replayed"] == 200
+    assert summary["commands_far_ahead"] == 1
+
+
+@pytest.mark.integration
+def test_realtime_reset_rearms_the_watchdog_and_applies_no_torque(sim):
+    p = sim("--clock-mode", "realtime", "--watchdog-ms", "100")
+    r = p.first_sample()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.3:  # drive with 2 N m
+        r = p.driver.read(0.2)
+        if r is not None:
+            p.driver.write(2.0, True, r.sequence)
+    mark = len(p.statuses)
+    p.driver.write(2.0, True, p.driver.last_reading.sequence)
+    p.wait_status(StatusEvent.WATCHDOG, timeout_s=5.0, since=mark)  # commands stop: the watchdog trips
+    mark = len(p.statuses)
+    assert p.driver.reset_faults()
+    done = p.wait_status(StatusEvent.RESET_DONE, since=mark)
+    assert not done.status & StatusBits.WATCHDOG_TRIPPED and done.applied_torque_nm == 0.0
+    # No command after the reset: no torque (the last command is forgotten) and the watchdog, armed by
+    # the reset, trips again.
+    again = p.wait_status(StatusEvent.WATCHDOG, timeout_s=5.0, since=mark)
+    assert again.status & StatusBits.WATCHDOG_TRIPPED
+    later = p.driver.read(1.0)
+    assert later is not None and later.applied_torque_nm == 0.0 and not later.motor_enabled
+    summary = p.stop(signal.SIGINT)
+    assert summary["watchdog_trips"] >= 2 and summary["resets"] == 1
