@@ -21,7 +21,9 @@ launch:
 variables:
   controller_host: 192.168.10.2   # the rig's I/O controller (a parameter: --set controller_host=...)
   controller_port: 17400
-  pc_port: 17401                  # pc_host and key_file: given with --set (see the top)
+  pc_host: required              # the PC's rig network interface address (--set pc_host=...)
+  pc_port: 17401
+  key_file: required             # the GRIO key file shared with the controller, owner-only (--set key_file=...)
   rig_file: ${repo_root}/rigs/seed_rig.yaml
   watchdog_timeout_s: 0.005       # 5 control periods without a fresh sample while driving -> latched fault
   bag: bags/rig_${stamp}

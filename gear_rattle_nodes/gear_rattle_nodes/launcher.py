@@ -4,7 +4,8 @@ A launch config (``gear_rattle_nodes/config/*.yaml``) has three blocks::
 
     launch:      # launcher settings: name, use_sim_time, shutdown timeouts, safe-stop target
     variables:   # ${name} substitutions used in args and parameters ("auto_port" picks a free UDP port,
-                 #   "auto_key_file" makes a fresh owner-only GRIO key file, removed at exit)
+                 #   "auto_key_file" makes a fresh owner-only GRIO key file, removed at exit; "required" has
+                 #   no default: --set NAME=VALUE must give it)
     processes:   # one entry per OS process: module, args, nodes, critical, motor
     parameters:  # a ROS parameter file: node_name: {ros__parameters: {...}}
 
@@ -105,7 +106,9 @@ _LAUNCH_KEYS: dict[str, tuple[type, Any]] = {
     "name": (str, None), "use_sim_time": (bool, False), "stop_timeout_s": (float, 5.0),
     "motor_stop_timeout_s": (float, 2.0), "drain_s": (float, 0.0), "safe_stop": (dict, None),
 }
-_SAFE_STOP_KEYS = ("controller_host", "controller_port", "pc_host", "pc_port")
+REQUIRED = "required"
+"""A variable declared ``NAME: required`` has no default: the launch is refused unless ``--set NAME=VALUE`` gives it."""
+_SAFE_STOP_KEYS = ("controller_host", "controller_port", "pc_host", "pc_port", "key_file")
 MAX_TIMEOUT_S = 3600.0
 _BUILTIN_VARIABLES = ("config_dir", "repo_root", "python", "stamp")
 _MODULE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
@@ -229,6 +232,11 @@ def _override(name: str, value: Any, declared: dict[str, Any], source: str) -> s
         text = str(value)
     parsed = _as_yaml_scalar(text)
     old = declared.get(name)
+    if old == REQUIRED:
+        if not text.strip():
+            raise LaunchError(where, name, value, "expected a value (the config requires it)")
+        _check_node_value(where, name, name, parsed)
+        return text
     if old == "auto_port":
         if parsed != "auto_port" and not (_is_int(parsed) and 1 <= parsed <= 65535):
             raise LaunchError(where, name, value, "expected auto_port or a UDP port in [1, 65535]")
@@ -299,6 +307,8 @@ def _variables(path: Path, declared: dict[str, Any], overrides: dict[str, Any], 
             variables[key] = str(create_temporary_key_file())
         elif value is None:
             variables[key] = ""
+        elif value == REQUIRED:
+            raise LaunchError(source, f"variables.{key}", value, f"no value: give it with --set {key}=VALUE")
         else:
             variables[key] = str(value)
     return _resolve_variables(variables, source)

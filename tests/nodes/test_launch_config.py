@@ -55,9 +55,12 @@ def _refused(path, overrides=None, *needles) -> str:
     return text
 
 
-def test_the_shipped_configs_load():
-    for path in (SIM_CONFIG, REAL_CONFIG):
-        cfg = load_config(path)
+def test_the_shipped_configs_load(tmp_path):
+    key = tmp_path / "grio.key"
+    key.write_bytes(os.urandom(32))
+    key.chmod(0o600)
+    for path, given in ((SIM_CONFIG, {}), (REAL_CONFIG, {"pc_host": "192.168.10.1", "key_file": str(key)})):
+        cfg = load_config(path, given)
         assert cfg.processes and all(isinstance(a, str) for p in cfg.processes for a in p.args)
     cfg = load_config(SIM_CONFIG, {"bag": "b", "baseline_s": "3.0", "batch_size": "1", "reliable_streams": "false",
                                    "bridge_port": "17999"})
@@ -179,3 +182,21 @@ def test_play_refuses_a_non_finite_option_in_one_line(tmp_path, capsys, option):
     assert player.main([str(tmp_path / "bag"), option, "nan"]) == 2
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and f"option {option} = nan" in err[0] and "finite" in err[0]
+
+
+def test_real_rig_requires_the_pc_address_and_the_key_file(tmp_path: Path) -> None:
+    """``real_rig.yaml`` declares ``pc_host`` and ``key_file`` as ``required``: refused without them, loaded
+    with them, and the safe stop speaks to the controller with the same key."""
+    key = tmp_path / "grio.key"
+    key.write_bytes(os.urandom(32))
+    key.chmod(0o600)
+    for missing in ("pc_host", "key_file"):
+        given = {"pc_host": "192.168.10.1", "key_file": str(key)}
+        del given[missing]
+        with pytest.raises(LaunchError, match=rf"variables\.{missing}' = 'required': no value: give it with --set"):
+            load_config(REAL_CONFIG, given)
+    config = load_config(REAL_CONFIG, {"pc_host": "192.168.10.1", "key_file": str(key)})
+    assert config.safe_stop["pc_host"] == "192.168.10.1"
+    assert config.safe_stop["key_file"] == str(key)
+    with pytest.raises(LaunchError, match="expected a value"):
+        load_config(REAL_CONFIG, {"pc_host": " ", "key_file": str(key)})
