@@ -325,8 +325,7 @@ def test_bad_arguments_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as info:  # the key file is required
         main(["--rig", "x", "--listen", "127.0.0.1:0", "--peer", "127.0.0.1:9"])
     assert info.value.code == 2 and "--key-file" in capsys.readouterr().err
-    rig = tmp_path / "rig.json"
-    rig.write_text("{}")
+    rig = Path(__file__).resolve().parents[2] / "rigs" / "seed_rig.yaml"  # a valid rig file: the key is what is refused
     assert main(["--rig", str(rig), *ends, "--watchdog-ms", "0"]) == 2
     capsys.readouterr()
     open_key = write_key_file(tmp_path, mode=0o644, name="open.key")
