@@ -30,8 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import foreign_rig as fr  # noqa: E402
+from gear_rattle_analysis.simulators import foreign_rig as fr
 
 ROOT = Path(__file__).resolve().parent.parent
 EFFECTS = ("none", "tooth_errors", "servo_tracking", "coulomb_friction", "damping")

@@ -81,6 +81,10 @@ from pathlib import Path
 import numba
 import numpy as np
 
+__all__ = ["Rig", "Physics", "Hidden", "RunSpec", "ForeignRig", "base_radius", "eccentricity_terms",
+           "ste_ecc_table", "tooth_error_table", "write_runset", "critical_eps", "crosscheck_geometry",
+           "disconnection_amplitudes"]
+
 TWO_PI = 2.0 * math.pi
 GRAVITY = 9.81
 
@@ -119,7 +123,11 @@ class Physics:
 
 @dataclass
 class Hidden:
-    """The hidden truth of one scenario (kept by the benchmark, never written to the run-set)."""
+    """The hidden truth of one scenario (kept by the benchmark, never written to the run-set).
+
+    Each effect acts when its value is set (several at once make a compound scenario); ``effect``
+    names the scenario only.
+    """
     effect: str = "none"
     tooth_error_rms_rad: float = 0.0
     servo_bandwidth_hz: float = 0.0         # 0: ideal drive
@@ -360,7 +368,7 @@ class ForeignRig:
         self.phys = phys or Physics()
         self.n = rig.teeth * TABLE_POINTS_PER_TOOTH
         s, ds, s_n, ds_n = ste_ecc_table(rig, self.phys, self.n)
-        if hidden.effect == "tooth_errors" and hidden.tooth_error_rms_rad > 0:
+        if hidden.tooth_error_rms_rad > 0:
             trng = np.random.default_rng(hidden.tooth_seed)
             tp, dtp = tooth_error_table(rig.teeth, hidden.tooth_error_rms_rad, trng, self.n)
             tn, dtn = tooth_error_table(rig.teeth, hidden.tooth_error_rms_rad, trng, self.n)
@@ -386,9 +394,9 @@ class ForeignRig:
         k = ph.contact_stiffness_nm_per_rad
         c = rig.damping_nms_per_rad * hid.damping_factor
         w = TWO_PI * run.rotation_hz
-        ideal = 0.0 if (hid.effect == "servo_tracking" and hid.servo_bandwidth_hz > 0) else 1.0
+        ideal = 0.0 if hid.servo_bandwidth_hz > 0 else 1.0
         wb = TWO_PI * max(hid.servo_bandwidth_hz, 1e-9)
-        fc = hid.friction_torque_nm if hid.effect == "coulomb_friction" else 0.0
+        fc = hid.friction_torque_nm
         mge = rig.driven_mass_kg * GRAVITY * rig.eccentricity_driven_m
         th0 = start_angle_rad
         # steady rotation in contact on the drive flank: q = beta + s_pos + static deflection
