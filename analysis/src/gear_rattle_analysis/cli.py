@@ -1,4 +1,4 @@
-"""``./rattle map`` and ``./rattle analyse``: the analysis commands (no ROS needed).
+"""``./rattle map``, ``./rattle analyse`` and ``./rattle campaign``: the analysis commands (no ROS needed).
 
 Errors in user input (rig files, run-sets, bags, options) end in one line naming the file,
 the field and the value, and exit status 2; nothing partial is left looking complete.
@@ -129,6 +129,16 @@ def cmd_analyse(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_analyse_inputs(args: argparse.Namespace) -> int:
+    """One input and no cluster option: :func:`cmd_analyse`; else many inputs (:mod:`.batch`)."""
+    from .batch import analyse_many, is_plain_single
+
+    if not is_plain_single(args):
+        return analyse_many(args)
+    args.input = args.input[0]
+    return cmd_analyse(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rattle", description="Gear rattle analysis commands (no ROS needed).")
     sub = p.add_subparsers(dest="command", required=True)
@@ -154,12 +164,18 @@ def build_parser() -> argparse.ArgumentParser:
                        "on held-out runs. INPUT is a gear-rattle-runset/1 directory (runset.json + CSV files) or a bag "
                        "recorded by the suite, with at least 4 runs. Writes report.json, report.md, figures and data "
                        "into --out.")
-    a.add_argument("input", help="run-set directory (or its runset.json) or rosbag2 directory / .mcap file")
+    a.add_argument("input", nargs="+", help="run-set directory (or its runset.json) or rosbag2 directory / .mcap "
+                   "file; several (or globs): one report each under OUT/<name>/ and OUT/index.csv, index.md")
     a.add_argument("--out", required=True, help="output directory")
+    a.add_argument("--scheduler", default=None, help="analyse the inputs on this Dask scheduler (tcp://host:port)")
+    a.add_argument("--workers", type=int, default=None, help="analyse the inputs on N local worker processes")
     a.add_argument("--rig", default=None, help="rig file the bag was recorded with (bags only; default: the seed rig)")
     a.add_argument("--model-periods", type=int, default=30, help="steady periods simulated per run and model (30)")
     a.add_argument("--quiet", action="store_true", help="no progress bars")
-    a.set_defaults(func=cmd_analyse)
+    a.set_defaults(func=cmd_analyse_inputs)
+    from .campaign.command import add_parser as add_campaign_parser
+
+    add_campaign_parser(sub)
     return p
 
 
