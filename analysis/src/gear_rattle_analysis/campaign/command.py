@@ -11,6 +11,7 @@ spec's task in its ``set.json``; a rerun skips those.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -127,49 +128,36 @@ def _prepare_dir(spec_path: Path, out: Path) -> None:
 
 def run_campaign(spec_path: Path, out: Path, scheduler: str | None = None, workers: int | None = None,
                  quiet: bool = False) -> int:
-    """Validate, run what is missing, write the summary; exit status (0, 1 if any set failed, 130 on Ctrl-C)."""
-    from .engine import EngineError, open_engine, run_all
+    """Validate, run what is missing, write the summary; exit status (0, 1 if any set failed, 130 on Ctrl-C).
+
+    The SPEC and the cluster are checked before anything is written: a bad SPEC, a bad option or
+    an unreachable scheduler raise before ``out`` is touched.
+    """
+    from .engine import EngineError, open_engine
 
     spec = load_spec(spec_path)
     if workers is not None and workers < 1:
         raise EngineError(f"option --workers = {workers!r}: expected a whole number >= 1")
     tasks = expand_tasks(spec)
-    _prepare_dir(spec_path, out)
     done = finished_sets(out, tasks)
     todo = [t for t in tasks if t.set_id not in done]
-    print(f"rattle campaign: {spec.name}: {len(tasks)} sets, {len(done)} already done, {len(todo)} to run",
-          file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    by_id = {t.set_id: t for t in todo}
     interrupted = False
     engine_address = None
-
-    def on_done(set_id: str, result: dict) -> None:
-        if result.get("error"):
-            _record_failure(out, by_id[set_id], f"analysis refused the run-set: {result['error']}")
-            return
-        done[set_id] = _store_set(out, by_id[set_id], result)
-
-    def on_failed(set_id: str, error: str) -> None:
-        _record_failure(out, by_id[set_id], error)
-
-    if todo:
-        from tqdm import tqdm
-
-        from .tasks import run_set
-
-        try:
-            with open_engine(scheduler, workers) as engine:
-                engine_address = engine.address
-                engine.announce(sys.stderr)
-                with tqdm(total=len(todo), desc="campaign", unit="set", file=sys.stderr, disable=quiet,
-                          dynamic_ncols=True) as bar:
-                    run_all(engine, [(t.set_id, run_set, (t.to_json(),)) for t in todo], retries=spec.retries,
-                            on_done=on_done, on_failed=on_failed, on_each=lambda: bar.update(1))
-        except KeyboardInterrupt:
-            interrupted = True
-            print("rattle campaign: interrupted; every finished set is kept, the summary describes them",
-                  file=sys.stderr, flush=True)
+    with contextlib.ExitStack() as stack:
+        engine = stack.enter_context(open_engine(scheduler, workers)) if todo else None
+        _prepare_dir(spec_path, out)
+        print(f"rattle campaign: {spec.name}: {len(tasks)} sets, {len(done)} already done, {len(todo)} to run",
+              file=sys.stderr, flush=True)
+        if engine is not None:
+            engine_address = engine.address
+            engine.announce(sys.stderr)
+            try:
+                _run_sets(engine, out, todo, spec.retries, done, quiet)
+            except KeyboardInterrupt:
+                interrupted = True
+                print("rattle campaign: interrupted; every finished set is kept, the summary describes them",
+                      file=sys.stderr, flush=True)
     meta = {"format": "gear-rattle-campaign-summary/1", "name": spec.name, "spec": str(spec_path),
             "engine": {"scheduler": engine_address, "embedded": scheduler is None, "workers": workers},
             "this_run": {"ran": len(todo), "wall_s": time.perf_counter() - t0, "interrupted": interrupted}}
@@ -183,6 +171,29 @@ def run_campaign(spec_path: Path, out: Path, scheduler: str | None = None, worke
     if interrupted:
         return 130
     return 1 if counts["failed"] else 0
+
+
+def _run_sets(engine, out: Path, todo: list[SetTask], retries: int, done: dict, quiet: bool) -> None:
+    """Submit the sets, store each as it finishes (a progress bar with the time left)."""
+    from tqdm import tqdm
+
+    from .engine import run_all
+    from .tasks import run_set
+
+    by_id = {t.set_id: t for t in todo}
+
+    def on_done(set_id: str, result: dict) -> None:
+        if result.get("error"):
+            _record_failure(out, by_id[set_id], f"analysis refused the run-set: {result['error']}")
+            return
+        done[set_id] = _store_set(out, by_id[set_id], result)
+
+    def on_failed(set_id: str, error: str) -> None:
+        _record_failure(out, by_id[set_id], error)
+
+    with tqdm(total=len(todo), desc="campaign", unit="set", file=sys.stderr, disable=quiet, dynamic_ncols=True) as bar:
+        run_all(engine, [(t.set_id, run_set, (t.to_json(),)) for t in todo], retries=retries,
+                on_done=on_done, on_failed=on_failed, on_each=lambda: bar.update(1))
 
 
 def write_summary(out: Path, tasks: list[SetTask], meta: dict) -> dict:
