@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from ..params import RigFileError
+
 __all__ = ["CampaignSpecError", "CampaignSpec", "SetTask", "CAUSES", "SIMULATORS", "load_spec", "parse_spec",
            "expand_tasks", "draw_magnitude"]
 
@@ -45,15 +47,9 @@ _TOP_KEYS = {"format": False, "name": True, "seed": True, "retries": False, "rig
 _FOREIGN_OPTIONS = {"ste_model": ("paper", "involute"), "random_start_angle": (True, False)}
 
 
-class CampaignSpecError(ValueError):
-    """A campaign SPEC is malformed: names the file, the field and the value."""
-
-    def __init__(self, source: str, field_name: str, value: Any, reason: str) -> None:
-        self.source = source
-        self.field_name = field_name
-        self.value = value
-        self.reason = reason
-        super().__init__(f"{source}: field '{field_name}' = {value!r}: {reason}")
+class CampaignSpecError(RigFileError):
+    """A campaign SPEC is malformed: names the file, the field and the value (``source``,
+    ``field_name``, ``value``, ``reason``, as for a rig file)."""
 
 
 @dataclass(frozen=True)
@@ -185,7 +181,7 @@ def _numbers(value: Any, source: str, name: str, low: float, high: float, unit: 
 
 # ----------------------------------------------------------------------------- rigs
 def _rigs(value: Any, source: str, base_dir: Path) -> list[dict]:
-    from ..params import RigConfig, RigFileError, SimulatedEffects, load_rig
+    from ..params import RigConfig, SimulatedEffects, load_rig
 
     rigs: list[dict] = []
     for i, entry in enumerate(_list(value, source, "rigs")):
@@ -252,7 +248,7 @@ def _variations(value: Any, source: str, where: str) -> list[dict]:
 
 def _one_rig(config, name: str, overrides: dict, rotation: Any, alignment_known: bool, combo: dict,
              source: str, where: str) -> dict:
-    from ..params import RigFileError, rig_from_mapping
+    from ..params import rig_from_mapping
 
     mapping = config.to_mapping()
     mapping["rig"].update(overrides)
