@@ -102,12 +102,18 @@ BAD_SPECS = [
     ("eps above the drive's limit", {"grid": {**TINY_GRID, "eps_rad": [0.43, 0.95]}}, "grid.eps_rad", "0.95"),
     ("unknown simulator", {"simulators": ["wind_tunnel"]}, "simulators[0].name", "wind_tunnel"),
     ("too few runs", {"grid": {**TINY_GRID, "eps_rad": [0.43], "phase_rad": [0.3, 3.5]}}, "grid.phase_rad", "3.5"),
+    ("sample rate the simulated rig cannot make", {"rigs": [{"name": "odd", "rig": {"sample_rate_hz": 300}}]},
+     "rigs[0].rig.sample_rate_hz", "300"),
+    ("compound with none", {"effects": [{"cause": ["none", "damping"], "count": 1}]}, "effects[0].cause", "none"),
+    ("not YAML", None, "<file>", "not valid YAML"),
 ]
 
 
 @pytest.mark.parametrize("case,changes,field,value", BAD_SPECS, ids=[c[0] for c in BAD_SPECS])
 def test_a_bad_spec_is_one_line_naming_file_field_and_value(case, changes, field, value, tmp_path, capsys):
-    spec = _write_spec(tmp_path / "bad.yaml", **changes)
+    spec = _write_spec(tmp_path / "bad.yaml", **changes) if changes else tmp_path / "bad.yaml"
+    if changes is None:
+        spec.write_text("name: [unclosed\n")
     out = tmp_path / "out"
     assert cli.main(["campaign", str(spec), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
@@ -287,3 +293,45 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert lines[-1].startswith("rattle campaign: error: option --scheduler = ") and address in lines[-1], proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.slow
+def test_a_task_that_raises_is_retried_then_reported_failed(tmp_path):
+    from gear_rattle_analysis.campaign.engine import open_engine, run_all
+
+    marker = str(tmp_path / "tries")
+
+    def flaky(path: str) -> str:  # fails on its first try only
+        import os
+
+        tries = len(os.listdir(path)) if os.path.isdir(path) else 0
+        os.makedirs(path, exist_ok=True)
+        open(os.path.join(path, f"try{tries}"), "w").close()
+        if tries == 0:
+            raise RuntimeError("first try fails")
+        return "ok"
+
+    def broken(path: str) -> str:
+        raise ValueError(f"always fails ({path})")
+
+    done, failed = {}, {}
+    with open_engine(None, 1) as engine:
+        run_all(engine, [("flaky", flaky, (marker + "_f",)), ("broken", broken, (marker + "_b",))], retries=2,
+                on_done=done.__setitem__, on_failed=failed.__setitem__)
+    assert done == {"flaky": "ok"} and len(os.listdir(marker + "_f")) == 2
+    assert failed == {"broken": f"ValueError: always fails ({marker}_b)"}
+
+
+def test_a_failed_set_is_in_the_summary_and_run_again_on_resume(tmp_path):
+    from gear_rattle_analysis.campaign import command
+
+    spec_path = _write_spec(tmp_path / "s.yaml")
+    tasks = expand_tasks(load_spec(spec_path))
+    out = tmp_path / "campaign"
+    command._record_failure(out, tasks[4], "KilledWorker: lost its worker 4 times")
+    summary = command.write_summary(out, tasks, {"name": "test"})
+    assert summary["counts"] == {"expected": 6, "finished": 0, "failed": 1, "missing": 5}
+    assert summary["failed"] == [{"id": tasks[4].set_id, "seed": tasks[4].seed, "truth": {"causes": ["damping"]},
+                                  "error": "KilledWorker: lost its worker 4 times"}]
+    assert summary["confusion_matrix"]["matrix"] == {"damping": {"failed": 1}}
+    assert command.finished_sets(out, tasks) == {}  # not done: a rerun tries it again

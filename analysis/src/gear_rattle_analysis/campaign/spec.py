@@ -390,12 +390,28 @@ def _analysis(value: Any, source: str) -> dict:
 
 
 def _check_runs_fit(spec: CampaignSpec) -> None:
-    """Every rig accepts the grid's amplitudes; the foreign rig needs a known true alignment."""
+    """Every rig accepts the grid (amplitudes, the schedule, its sample rate); the foreign rig needs
+    a known true alignment."""
+    from ..motion import MotionError, SweepSchedule
     from ..params import rig_from_mapping
 
+    grid_keys = {"eps_values_rad": "grid.eps_rad", "phase_values_rad": "grid.phase_rad", "run_id": "grid.phase_rad"}
     for rig in spec.rigs:
         config = rig_from_mapping(rig["config"], spec.source)
-        for eps in _eps_values(spec.grid, config, rig["rotation_hz"]):
+        eps_values = _eps_values(spec.grid, config, rig["rotation_hz"])
+        try:
+            SweepSchedule(eps_values, spec.grid["phase_rad"], rig["rotation_hz"], spec.grid["baseline_s"],
+                          spec.grid["ramp_s"], spec.grid["forcing_s"])
+        except MotionError as exc:
+            raise CampaignSpecError(spec.source, grid_keys.get(exc.field_name, f"grid.{exc.field_name}"), exc.value,
+                                    exc.reason) from None
+        ratio = config.drive.control_rate_hz / config.rig.sample_rate_hz
+        if any(s["name"] == "simulated_rig" for s in spec.simulators) and (
+                ratio < 1 or abs(ratio - round(ratio)) > 1e-9):
+            raise CampaignSpecError(spec.source, rig["where"] + ".rig.sample_rate_hz", config.rig.sample_rate_hz,
+                                    f"the simulated rig samples at a divisor of drive.control_rate_hz = "
+                                    f"{config.drive.control_rate_hz:g} Hz")
+        for eps in eps_values:
             if eps > config.drive.max_eps_rad:
                 name = "grid.eps_rad" if "eps_rad" in spec.grid else "grid.eps_factor"
                 raise CampaignSpecError(spec.source, name, round(eps, 6),
