@@ -191,10 +191,25 @@ def test_analyse_on_several_inputs_gives_the_reports_of_one_by_one(tiny_runsets,
     capsys.readouterr()
 
 
-def test_analyse_many_names_a_missing_input(tiny_runsets, tmp_path, capsys):
-    assert cli.main(["analyse", str(tiny_runsets[0]), str(tmp_path / "nowhere*"), "--out", str(tmp_path / "o")]) == 2
+@pytest.mark.parametrize("extra,named", [(["{missing}"], "nowhere*"), (["--workers", "0"], "--workers")])
+def test_analyse_many_refuses_a_missing_input_or_a_bad_option(extra, named, tiny_runsets, tmp_path, capsys):
+    extra = [e.format(missing=tmp_path / "nowhere*") for e in extra]
+    assert cli.main(["analyse", str(tiny_runsets[0]), *extra, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "nowhere*" in err, err
+    assert len(err.splitlines()) == 1 and named in err, err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("option,value", [("--workers", "0"), ("--out", "a_file")])
+def test_campaign_refuses_a_bad_option(option, value, tmp_path, capsys):
+    spec = _write_spec(tmp_path / "s.yaml")
+    (tmp_path / "a_file").write_text("")
+    args = {"--workers": "2", "--out": str(tmp_path / "o")}
+    args[option] = str(tmp_path / value) if option == "--out" else value
+    assert cli.main(["campaign", str(spec), *[x for kv in args.items() for x in kv]]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"option {option} = " in err, err
+    assert not (tmp_path / "o").exists()
 
 
 # ----------------------------------------------------------------------------- campaigns

@@ -25,25 +25,25 @@ import tempfile
 import time
 from pathlib import Path
 
+from .errors import BadInputError, value_text
+
 __all__ = ["BatchInputError", "is_plain_single", "expand_inputs", "analyse_to_files", "analyse_many",
            "write_files_atomically"]
 
 _GLOB_CHARS = "*?["
 
 
-class BatchInputError(ValueError):
-    """An input argument names nothing: names the option and the value."""
+class BatchInputError(BadInputError, ValueError):
+    """An input argument names nothing: ``"input = <value>: <reason>"``."""
 
-    def __init__(self, field_name: str, value: object, reason: str) -> None:
-        self.field_name = field_name
-        self.value = value
-        super().__init__(f"{field_name} = {value!r}: {reason}")
+    def __init__(self, value: object, reason: str) -> None:
+        super().__init__("input", "input", value, reason, message=f"input = {value_text(value)}: {reason}")
 
 
 def is_plain_single(args: argparse.Namespace) -> bool:
     """True for one existing input and neither ``--scheduler`` nor ``--workers``: the single-report path."""
     inputs = list(args.input)
-    if len(inputs) != 1 or getattr(args, "scheduler", None) or getattr(args, "workers", None):
+    if len(inputs) != 1 or getattr(args, "scheduler", None) or getattr(args, "workers", None) is not None:
         return False
     return Path(inputs[0]).exists() or not any(c in inputs[0] for c in _GLOB_CHARS)
 
@@ -59,7 +59,7 @@ def expand_inputs(patterns: list[str]) -> list[tuple[str, Path]]:
             continue
         matches = sorted(glob.glob(pattern)) if any(c in pattern for c in _GLOB_CHARS) else []
         if not matches:
-            raise BatchInputError("input", pattern, "no such file or directory" + (" (the pattern matches nothing)"
+            raise BatchInputError(pattern, "no such file or directory" + (" (the pattern matches nothing)"
                                                                                   if any(c in pattern for c in _GLOB_CHARS) else ""))
         paths += [Path(m) for m in matches]
     named: list[tuple[str, Path]] = []
@@ -85,10 +85,6 @@ def analyse_to_files(input_path: str | Path, out_dir: str | Path, *, rig: str | 
         retries them).
     """
     from .cli import cmd_analyse
-    from .inputs import InputError
-    from .maps import MapError
-    from .params import RigFileError
-    from .runset import RunsetError
 
     out_dir = Path(out_dir)
     args = argparse.Namespace(input=str(input_path), out=str(out_dir), rig=rig, model_periods=model_periods, quiet=True)
@@ -97,8 +93,8 @@ def analyse_to_files(input_path: str | Path, out_dir: str | Path, *, rig: str | 
     with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
         try:
             cmd_analyse(args)
-        except (RigFileError, RunsetError, MapError, InputError) as exc:
-            error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        except BadInputError as exc:
+            error = exc.one_line()
     files = {p.name: p.read_bytes() for p in sorted(out_dir.iterdir()) if p.is_file()} if out_dir.is_dir() else {}
     report = json.loads(files["report.json"]) if error is None and "report.json" in files else None
     return {"report": report, "files": files, "log": log.getvalue(), "error": error}
@@ -162,27 +158,25 @@ def _write_index(out: Path, rows: list[dict]) -> None:
 
 
 def analyse_many(args: argparse.Namespace) -> int:
-    """The many-inputs ``./rattle analyse``: reports under ``args.out``, the index; exit status."""
-    from .campaign.engine import EngineError
+    """The many-inputs ``./rattle analyse``: reports under ``args.out``, the index; exit status.
 
-    try:
-        inputs = expand_inputs(list(args.input))
-        if args.workers is not None and args.workers < 1:
-            raise BatchInputError("option --workers", args.workers, "expected a whole number >= 1")
-    except BatchInputError as exc:
-        print(f"rattle analyse: error: {exc}", file=sys.stderr)
-        return 2
-    out = Path(args.out)
+    Raises
+    ------
+    BadInputError
+        An input names nothing, ``--out`` is a file, a cluster option is wrong or its scheduler
+        cannot be reached (before any input is analysed).
+    """
+    from .cli import _output_dir
+
+    inputs = expand_inputs(list(args.input))
+    out = _output_dir(args.out, "--out")
     results: dict[str, dict] = {}
     failures: dict[str, str] = {}
     try:
-        if args.scheduler or args.workers:
+        if args.scheduler or args.workers is not None:
             _run_on_cluster(args, inputs, out, results, failures)
         else:
             _run_here(args, inputs, out, results)
-    except EngineError as exc:
-        print(f"rattle analyse: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("rattle analyse: interrupted; the index lists what finished", file=sys.stderr)
         _write_index(out, [_index_row(n, p, results.get(n), failures.get(n, "interrupted")) for n, p in inputs])

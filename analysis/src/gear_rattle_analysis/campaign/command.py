@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .spec import CampaignSpecError, SetTask, expand_tasks, load_spec
+from .spec import SetTask, expand_tasks, load_spec
 
 __all__ = ["add_parser", "cmd_campaign", "run_campaign", "finished_sets", "write_summary"]
 
@@ -43,15 +43,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
-    """Run the command; bad SPEC or options -> one line on stderr, exit 2."""
-    from ..params import RigFileError
-    from .engine import EngineError
+    """Run the command (a bad SPEC or option raises a BadInputError: one line, exit 2, from the CLI)."""
+    from ..cli import _output_dir
 
-    try:
-        return run_campaign(Path(args.spec), Path(args.out), args.scheduler, args.workers, args.quiet)
-    except (CampaignSpecError, EngineError, RigFileError) as exc:
-        print(f"rattle campaign: error: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return 2
+    return run_campaign(Path(args.spec), _output_dir(args.out, "--out"), args.scheduler, args.workers, args.quiet)
 
 
 def _write_json_atomically(path: Path, data: dict) -> None:
@@ -133,11 +128,11 @@ def run_campaign(spec_path: Path, out: Path, scheduler: str | None = None, worke
     The SPEC and the cluster are checked before anything is written: a bad SPEC, a bad option or
     an unreachable scheduler raise before ``out`` is touched.
     """
-    from .engine import EngineError, open_engine
+    from .engine import MAX_WORKERS, EngineError, open_engine
 
     spec = load_spec(spec_path)
-    if workers is not None and workers < 1:
-        raise EngineError(f"option --workers = {workers!r}: expected a whole number >= 1")
+    if workers is not None and not 1 <= workers <= MAX_WORKERS:
+        raise EngineError("--workers", workers, f"expected a whole number in [1, {MAX_WORKERS}]")
     tasks = expand_tasks(spec)
     done = finished_sets(out, tasks)
     todo = [t for t in tasks if t.set_id not in done]

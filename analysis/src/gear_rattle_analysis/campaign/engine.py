@@ -19,14 +19,18 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import IO, Any
 
-__all__ = ["EngineError", "Engine", "CONNECT_TIMEOUT_S", "open_engine", "run_all"]
+from ..cli import OptionError
+
+__all__ = ["EngineError", "Engine", "CONNECT_TIMEOUT_S", "MAX_WORKERS", "open_engine", "run_all"]
 
 #: seconds to wait for a scheduler given by --scheduler before giving up
 CONNECT_TIMEOUT_S = 10.0
+#: most worker processes of an embedded cluster
+MAX_WORKERS = 4096
 
 
-class EngineError(RuntimeError):
-    """The cluster cannot be used (unreachable scheduler, bad option): one line, exit 2."""
+class EngineError(OptionError):
+    """The cluster an option names cannot be used (unreachable scheduler, no workers): one line, exit 2."""
 
 
 @dataclass
@@ -62,8 +66,8 @@ class Engine:
 @contextlib.contextmanager
 def open_engine(scheduler: str | None, workers: int | None) -> Iterator[Engine]:
     """Connect to ``scheduler`` or start a LocalCluster of ``workers`` processes; close on exit."""
-    if workers is not None and workers < 1:
-        raise EngineError(f"option --workers = {workers!r}: expected a whole number >= 1")
+    if workers is not None and not 1 <= workers <= MAX_WORKERS:
+        raise EngineError("--workers", workers, f"expected a whole number in [1, {MAX_WORKERS}]")
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -71,8 +75,8 @@ def open_engine(scheduler: str | None, workers: int | None) -> Iterator[Engine]:
             client = Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
         except (OSError, TimeoutError, ValueError) as exc:
             reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise EngineError(f"option --scheduler = {scheduler!r}: cannot reach the scheduler within "
-                              f"{CONNECT_TIMEOUT_S:g} s ({reason})") from None
+            raise EngineError("--scheduler", scheduler, f"cannot reach the scheduler within {CONNECT_TIMEOUT_S:g} s "
+                              f"({reason})") from None
         try:
             yield Engine(client, scheduler, embedded=False)
         finally:

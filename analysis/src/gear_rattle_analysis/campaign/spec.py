@@ -44,6 +44,8 @@ RIG_RUN_KEYS = ("rotation_hz",)
 _NAME = re.compile(r"^[A-Za-z0-9_.]+$")
 _TOP_KEYS = {"format": False, "name": True, "seed": True, "retries": False, "rigs": True, "simulators": True,
              "effects": True, "grid": True, "analysis": False}
+#: largest SPEC file read
+MAX_SPEC_BYTES = 1 << 20
 _FOREIGN_OPTIONS = {"ste_model": ("paper", "involute"), "random_start_angle": (True, False)}
 
 
@@ -98,12 +100,11 @@ class CampaignSpec:
 
 def load_spec(path: str | Path) -> CampaignSpec:
     """Read and validate a SPEC file (YAML); raise :class:`CampaignSpecError` on any fault."""
+    from ..errors import read_input_text
+
     path = Path(path)
     source = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise CampaignSpecError(source, "<file>", source, f"cannot read: {exc.strerror or exc}") from None
+    text = read_input_text(path, MAX_SPEC_BYTES, lambda *fact: CampaignSpecError(source, *fact))
     import yaml
 
     try:
