@@ -146,6 +146,16 @@ def test_a_spec_expands_into_deterministic_distinct_tasks(tmp_path):
     assert eps[(1.0, 4e-3)] < eps[(1.0, 2.5e-3)]
 
 
+def test_a_list_of_variations_gives_one_rig_each(tmp_path):
+    variants = [{"teeth": 24, "module_m": 0.005, "centre_distance_m": 0.1225}, {"encoder_counts_per_rev": 16384}]
+    spec = load_spec(_write_spec(tmp_path / "s.yaml", [{"cause": "none", "count": 1}],
+                                 rigs=[{"name": "seed", "vary": variants}]))
+    rigs = {t.rig_name: t.rig_config["rig"] for t in expand_tasks(spec)}
+    assert sorted(rigs) == ["seed.v00", "seed.v01"]
+    assert (rigs["seed.v00"]["teeth"], rigs["seed.v00"]["encoder_counts_per_rev"]) == (24, 40000)
+    assert (rigs["seed.v01"]["teeth"], rigs["seed.v01"]["encoder_counts_per_rev"]) == (18, 16384)
+
+
 def test_wilson_interval():
     lo, hi = wilson_interval(0, 20)
     assert lo == 0.0 and hi == pytest.approx(0.1611, abs=1e-4)

@@ -146,7 +146,7 @@ def backlash_variation(rig: GearRig, alignment_rad: float | None = None) -> tupl
     ``2 pi / z - 4 T_Rbar / 2Rbar`` over a revolution of ``R_bar = R + A sin(theta1 + d)``, fitted with a
     sinusoid, has this amplitude within 0.2 % and this phase within 1e-3 rad at three alignments
     (``tests/analysis/test_geometry_theory.py``); and against the band of the independent simulator's
-    involute kinematics, ``s_pos - s_neg`` of ``benchmarks/foreign_rig.py``, within 0.1 %
+    involute kinematics, ``s_pos - s_neg`` of ``simulators/foreign_rig.py``, within 0.1 %
     (``tests/analysis/test_foreign_rig.py``).
     """
     g = eccentricity_geometry(rig, alignment_rad)

@@ -241,6 +241,8 @@ def _builtin_rotation(name: Any) -> float:
 def _variations(value: Any, source: str, where: str) -> list[dict]:
     if value is None:
         return [{}]
+    if isinstance(value, list):  # explicit variations, each a mapping of keys that go together
+        return [dict(_mapping(v, source, f"{where}[{i}]")) for i, v in enumerate(_list(value, source, where))]
     value = _mapping(value, source, where)
     keys = list(value)
     lists = [_list(value[k], source, f"{where}.{k}") for k in keys]
