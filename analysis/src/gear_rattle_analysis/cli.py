@@ -119,7 +119,7 @@ def _loss_perturbation(text: str | None) -> tuple[float, float] | None:
 
 
 def cmd_map(args: argparse.Namespace) -> int:
-    from .maps import MIN_MAP_PERIODS, MapError, check_grid_size, parse_range, theory_map, write_map
+    from .maps import MIN_MAP_PERIODS, MapError, check_grid_size, parse_range
     from .params import load_rig
 
     # every option is checked before anything is computed or written
@@ -136,18 +136,23 @@ def cmd_map(args: argparse.Namespace) -> int:
     if args.method in ("simulation", "both"):
         _whole_number_option(args.periods, "--periods", (MIN_MAP_PERIODS, MAX_MAP_PERIODS))
     methods = ["closed_form", "simulation"] if args.method == "both" else [args.method]
+    from .map_tiles import map_computer, parse_stack, write_maps
+
+    stack = parse_stack(args.stack, config.rig, psi) if args.stack else None
     prog = _Progress(args.quiet)
     written = []
-    for m in methods:
-        t0 = time.perf_counter()
-        amap = theory_map(config.rig, config.model, psi, eps, phase, rotation_hz, m, args.interface,
-                          sv if m == "closed_form" else None, args.periods,
-                          progress=lambda i, n, m=m: prog(f"map {m}", i, n))
-        stem = f"map_{m}_psi{psi:.3f}" + (f"_S{sv[0]:g}_V{sv[1]:+g}" if sv and m == "closed_form" else "")
-        written += write_map(amap, out, stem)
-        prog.close()
-        prog.stage = None
-        print(f"{m}: {eps.size} x {phase.size} points in {time.perf_counter() - t0:.2f} s", file=sys.stderr)
+    with map_computer(args.scheduler, args.workers, args.tile) as computer:
+        for m in methods:
+            t0 = time.perf_counter()
+            maps = computer.maps(stack[2] if stack else [(config.rig, psi)], config.model, eps, phase, rotation_hz, m,
+                                 args.interface, sv if m == "closed_form" else None, args.periods,
+                                 progress=lambda i, n, m=m: prog(f"map {m}", i, n))
+            stem = f"map_{m}_psi{psi:.3f}" + (f"_S{sv[0]:g}_V{sv[1]:+g}" if sv and m == "closed_form" else "")
+            written += write_maps(maps, stack, out, stem)
+            prog.close()
+            prog.stage = None
+            print(f"{m}: " + (f"{len(maps)} maps of " if stack else "") + f"{eps.size} x {phase.size} points in "
+                  f"{time.perf_counter() - t0:.2f} s", file=sys.stderr)
     for p in written:
         print(p)
     return 0
@@ -218,6 +223,11 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--periods", type=int, default=60, help="forcing periods per simulated point (default 60)")
     m.add_argument("--rotation-hz", type=float, default=1.0, help="gross rotation rate Omega, Hz (default 1)")
     m.add_argument("--out", required=True, help="output directory")
+    m.add_argument("--stack", default=None, help="NAME=START:STOP:N: one map per value of damping, inertia, backlash "
+                   "or alignment, and one NPZ of the stack")
+    m.add_argument("--scheduler", default=None, help="compute the map in tiles on this Dask scheduler (tcp://host:port)")
+    m.add_argument("--workers", type=int, default=None, help="compute the map in tiles on N local worker processes")
+    m.add_argument("--tile", type=int, default=32, help="tile edge in grid points on a cluster (default 32)")
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.set_defaults(func=cmd_map)
     a = sub.add_parser("analyse", aliases=["analyze"], help="what the model gets wrong, from a bag or a run-set",
