@@ -12,6 +12,7 @@ time of a set on its worker.
 
     ./rattle exec nice -n 5 python benchmarks/bench_campaign.py [--sets 4] [--runs 8] [--forcing-s 8]
     ./rattle exec nice -n 5 python benchmarks/bench_campaign.py --sets 2 --runs 40 --forcing-s 56   # calibration-size sets
+    ./rattle exec nice -n 5 python benchmarks/bench_campaign.py --map 256 [--map-method simulation]  # a map in tiles
 """
 
 from __future__ import annotations
@@ -75,12 +76,42 @@ def _measure(workers: int, tasks: list[dict]) -> dict:
             "roundtrip_s": statistics.median(roundtrips)}
 
 
+def _bench_map(n: int, method: str, periods: int) -> None:
+    """An n x n map computed at once in this process and in 32 x 32 tiles on 2 workers."""
+    import numpy as np
+
+    from gear_rattle_analysis.map_tiles import map_computer
+    from gear_rattle_analysis.params import RigConfig
+
+    config = RigConfig()
+    eps = np.linspace(0.39, 0.46, n)
+    phase = np.linspace(0.0, 2 * np.pi, n)
+    args = (config.model, eps, phase, 1.0, method, "ste", None, periods)
+    t0 = time.perf_counter()
+    with map_computer(None, None, 32) as here:
+        plain = here.maps([(config.rig, np.pi)], *args)[0]
+    plain_s = time.perf_counter() - t0
+    with map_computer(None, 2, 32) as cluster:
+        t1 = time.perf_counter()
+        tiled = cluster.maps([(config.rig, np.pi)], *args)[0]
+        tiled_s = time.perf_counter() - t1
+    same = np.array_equal(plain.amplitude_rad, tiled.amplitude_rad, equal_nan=True)
+    print(f"\n{n} x {n} {method} map ({periods} periods): at once {plain_s:.1f} s, in 32 x 32 tiles on 2 workers "
+          f"{tiled_s:.1f} s (cluster start not included); identical: {same}")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sets", type=int, default=4, help="sets per configuration (default 4)")
     p.add_argument("--runs", type=int, default=8, help="runs per set, at most 40 (default 8; a calibration set: 40)")
     p.add_argument("--forcing-s", type=float, default=8.0, help="forcing seconds per run (default 8)")
+    p.add_argument("--map", type=int, default=0, help="also time an N x N map at once and in tiles (e.g. 256)")
+    p.add_argument("--map-method", default="closed_form", choices=["closed_form", "simulation"])
+    p.add_argument("--map-periods", type=int, default=60, help="periods per simulated map point (default 60)")
     args = p.parse_args(argv)
+    if args.map:
+        _bench_map(args.map, args.map_method, args.map_periods)
+        return 0
     tasks = _tasks(args.sets, min(args.runs, 40), args.forcing_s)
     n_runs = len(tasks[0]["grid"]["eps_rad"]) * len(tasks[0]["grid"]["phase_rad"])
     print(f"{len(tasks)} sets of {n_runs} runs x {3 + 1 + args.forcing_s:g} s, seed rig, none and damping")
