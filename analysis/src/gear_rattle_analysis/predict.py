@@ -329,7 +329,7 @@ def model_flank_rad(inp: RunModelInputs, sample_tau: np.ndarray, per_period: int
     """The positive flank a model with a tooth-error boundary sees, along the run's drive angle.
 
     The disconnection amplitude is the excursion away from the positive-drive flank, 0 in permanent
-    contact (issue 5's definition).  With tooth errors that flank is not the eccentricity sinusoid:
+    contact (the report's definition).  With tooth errors that flank is not the eccentricity sinusoid:
     a measurement takes it as the run's own baseline, the relative angle in contact with no forcing
     (``discrepancy.analyse_run``); a model with the measured profile as its boundary is measured the
     same way, from its own contact trajectory with no forcing (``eps = 0``, the run's drive zero and
@@ -444,7 +444,7 @@ def gravity_phase_from_geometry(rig: GearRig) -> float | None:
     driven gear's eccentricity points at ``theta2 = theta1 + Psi`` (Eq. 26), gravity acting as
     ``m g E2 cos(theta2)`` (Eq. 25).  In the angle ``psi = theta1 + d`` (the STE's own phase) and with
     ``theta2 = theta1 - beta`` in contact, gravity is ``m g E2 cos(psi - (d - Psi + beta))``.  This is
-    the phase the free-flight fit measures (``discrepancy._gravity_registration``, which checks it).
+    the phase the free-flight fit measures (``discrepancy.gravity.gravity_registration``, which checks it).
     None when the alignment is unknown.
     """
     if rig.alignment_rad is None:
@@ -492,11 +492,6 @@ def predict_amplitude(
     hj = interface_forcing(eps_rad, phase_rad, ste_amplitude_rad, ste_phase_rad, inp.delta)
     return PredictionResult(pred.mean_amplitude_rad, pred.standard_error_rad, hj.h, hj.h_crit, hj.j_rad,
                             "eq37_stiff_eccentricity_gravity")
-
-
-def with_updates(inp: RunModelInputs, **changes) -> RunModelInputs:
-    """``dataclasses.replace`` for :class:`RunModelInputs` (kept for readability at call sites)."""
-    return replace(inp, **changes)
 
 
 # The identified boundary's uncertainty (mean_over_boundary_uncertainty): per harmonic, a complex
@@ -551,7 +546,7 @@ def mean_over_boundary_uncertainty(predict: Callable[[RunModelInputs], RunPredic
     seeds 100-107 (held-out gain): one boundary median 0.527, min 0.142; this ensemble (4 pairs,
     0.2) median 0.585, min 0.345; with 0.1 (8 random members) median 0.56, min 0.24; in the 1-DOF
     extension on a foreign simulator with an ideal drive (benchmarks/foreign_rig.py) two sets
-    went from -0.08 to -0.03 and 0.14 to 0.21 (docs/discrepancy.md).
+    gained 0.05 and 0.07 with it (-0.03 against -0.08, 0.21 against 0.14).
 
     Returns the identified boundary's :class:`RunPrediction`
     (trajectory and per-period amplitudes: that member) with ``mean_amplitude_rad`` the mean over

@@ -46,7 +46,9 @@ __all__ = [
     "BagWriter",
     "TopicRecord",
     "TypeRegistry",
+    "StorageFile",
     "default_qos_dict",
+    "is_open_for_writing",
     "mcap_file_name",
     "normalize_qos_dict",
     "qos_yaml",
@@ -200,8 +202,11 @@ class TypeRegistry:
     """Message definitions for the bag tools, from rosbags' store plus installed ``.msg`` files.
 
     Types not in rosbags' Kilted store (such as ``gear_rattle_msgs``) are looked up as
-    ``<prefix>/share/<pkg>/msg/<Type>.msg`` for each prefix of ``AMENT_PREFIX_PATH``, parsed
-    with :func:`rosbags.typesys.get_types_from_msg`, and registered with their dependencies.
+    ``<prefix>/share/<pkg>/msg/<Type>.msg`` for each prefix of ``AMENT_PREFIX_PATH``, then as
+    ``<dir>/<pkg>/msg/<Type>.msg`` for each of ``source_dirs`` (a source tree: without ROS
+    installed, ``TypeRegistry(source_dirs=[REPO])`` takes the repository's
+    ``gear_rattle_msgs/msg/*.msg``), parsed with :func:`rosbags.typesys.get_types_from_msg`, and
+    registered with their dependencies.
 
     Parameters
     ----------
@@ -209,15 +214,20 @@ class TypeRegistry:
         Store to extend; default a fresh ``Stores.ROS2_KILTED`` store.
     prefixes : iterable of path-like, optional
         Install prefixes to search; default ``AMENT_PREFIX_PATH``.
+    source_dirs : iterable of path-like, optional
+        Directories holding message packages as sources (``<dir>/<pkg>/msg/<Type>.msg``),
+        searched after the prefixes.
     """
 
-    def __init__(self, typestore: Typestore | None = None, prefixes: Iterable[os.PathLike | str] | None = None):
+    def __init__(self, typestore: Typestore | None = None, prefixes: Iterable[os.PathLike | str] | None = None,
+                 source_dirs: Iterable[os.PathLike | str] = ()):
         from rosbags.typesys import Stores, get_typestore
 
         self.typestore = typestore if typestore is not None else get_typestore(Stores.ROS2_KILTED)
         if prefixes is None:
             prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
         self.prefixes = [Path(p) for p in prefixes]
+        self.source_dirs = [Path(p) for p in source_dirs]
 
     def find_msg_file(self, msgtype: str) -> Path | None:
         """Return the installed ``.msg`` file of ``msgtype`` or None.
@@ -230,13 +240,14 @@ class TypeRegistry:
         Returns
         -------
         pathlib.Path or None
-            First match along the prefixes.
+            First match along the prefixes, then the source directories.
         """
         pkg, kind, name = self._parts(msgtype)
-        for prefix in self.prefixes:
-            candidate = prefix / "share" / pkg / kind / f"{name}.msg"
-            if candidate.is_file():
-                return candidate
+        candidates = [prefix / "share" / pkg / kind for prefix in self.prefixes]
+        candidates += [source / pkg / kind for source in self.source_dirs]
+        for folder in candidates:
+            if (folder / f"{name}.msg").is_file():
+                return folder / f"{name}.msg"
         return None
 
     @staticmethod
@@ -287,7 +298,7 @@ class TypeRegistry:
                 continue
             path = self.find_msg_file(typ)
             if path is None:
-                searched = ", ".join(str(p) for p in self.prefixes) or "AMENT_PREFIX_PATH is empty"
+                searched = ", ".join(str(p) for p in [*self.prefixes, *self.source_dirs]) or "AMENT_PREFIX_PATH is empty"
                 raise BagTypeError("<types>", f"message type {typ} is not installed (searched {searched})")
             try:
                 types = get_types_from_msg(path.read_text(encoding="utf-8"), typ)
@@ -436,6 +447,7 @@ class TopicRecord:
     qos: list[dict[str, Any]]
     serialization_format: str = "cdr"
     count: int = 0
+    flushed: int = 0
 
 
 @dataclass
@@ -516,6 +528,7 @@ class BagWriter:
         self._stream: Any = None
         self._chunk_opened_at: float | None = None
         self.chunks_written = 0
+        self.durable_offset = 0
         self.closed = False
         self.failed: BagWriteError | None = None
 
@@ -548,7 +561,7 @@ class BagWriter:
             raise BagExistsError(self.path, "exists already; bags are never overwritten")
         try:
             self.path.mkdir(parents=True)
-            self._stream = open(self.file_path, "xb")  # noqa: SIM115 - closed in close()/abort()
+            self._stream = StorageFile(self.file_path)
         except OSError as exc:
             raise BagWriteError(self.path, f"cannot create bag: {exc.strerror or exc}") from None
         ctype = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
@@ -578,6 +591,10 @@ class BagWriter:
         else:
             self.abort()
 
+    def _require_open(self) -> None:
+        if self._writer is None or self.closed:
+            raise BagError(self.path, "bag is not open")
+
     def _guard(self, func: Callable[[], Any]) -> Any:
         if self.failed is not None:
             raise self.failed
@@ -593,11 +610,12 @@ class BagWriter:
         topic: str,
         msgtype: str,
         *,
-        definition: str | None = None,
+        definition: str | bytes | None = None,
         type_hash: str | None = None,
         qos: Sequence[Mapping[str, Any]] = (),
         serialization_format: str = "cdr",
         schema_encoding: str = "ros2msg",
+        channel_metadata: Mapping[str, str] | None = None,
     ) -> int:
         """Register a topic (MCAP schema if new, and channel) and return its channel id.
 
@@ -606,9 +624,11 @@ class BagWriter:
         topic : str
             Topic name.
         msgtype : str
-            ``pkg/msg/Type``.
-        definition : str, optional
-            Schema text; default from the registry (with dependencies).
+            ``pkg/msg/Type``; ``''`` for a channel without schema (schema id 0, as MCAP files
+            of other tools may hold: ``bag recover`` copies them so).
+        definition : str or bytes, optional
+            Schema data (text, or bytes copied as they are); default from the registry (with
+            dependencies). An empty definition is a type without fields, not a missing one.
         type_hash : str, optional
             ``RIHS01_...``; default from the registry (prefer the one the graph reports).
         qos : sequence of Mapping, optional
@@ -617,6 +637,9 @@ class BagWriter:
             Message encoding, ``cdr``.
         schema_encoding : str, optional
             ``ros2msg`` (or ``ros2idl`` when ``definition`` is IDL).
+        channel_metadata : Mapping[str, str], optional
+            The channel's metadata as it is to be written (``bag recover`` copies the source's);
+            default rosbag2's ``offered_qos_profiles`` (from ``qos``) and ``topic_type_hash``.
 
         Returns
         -------
@@ -628,28 +651,27 @@ class BagWriter:
         BagError
             Bag not open, topic already added with another type, or type unknown.
         """
-        if self._writer is None or self.closed:
-            raise BagError(self.path, "bag is not open")
+        self._require_open()
         if (have := self.topics.get(topic)) is not None:
             if have.msgtype != msgtype:
                 raise BagTypeError(self.path, f"already recorded as {have.msgtype}, not {msgtype}", topic)
             return have.channel_id
-        if definition is None:
+        if definition is None and msgtype:
             definition = self.registry.definition(msgtype)
-        if type_hash is None:
+        if type_hash is None and msgtype:
             try:
                 type_hash = self.registry.type_hash(msgtype)
             except BagError:
                 type_hash = ""
+        type_hash = type_hash or ""
         qos_list = [normalize_qos_dict(q) for q in qos]
-        if msgtype not in self._schemas:
-            self._schemas[msgtype] = self._guard(
-                lambda: self._writer.register_schema(msgtype, schema_encoding, definition.encode())
-            )
-        meta = {"offered_qos_profiles": qos_yaml(qos_list, self.version), "topic_type_hash": type_hash}
-        cid = self._guard(
-            lambda: self._writer.register_channel(topic, serialization_format, self._schemas[msgtype], meta)
-        )
+        if msgtype and msgtype not in self._schemas:
+            data = definition.encode() if isinstance(definition, str) else bytes(definition or b"")
+            self._schemas[msgtype] = self._guard(lambda: self._writer.register_schema(msgtype, schema_encoding, data))
+        meta = (dict(channel_metadata) if channel_metadata is not None
+                else {"offered_qos_profiles": qos_yaml(qos_list, self.version), "topic_type_hash": type_hash})
+        schema_id = self._schemas[msgtype] if msgtype else 0
+        cid = self._guard(lambda: self._writer.register_channel(topic, serialization_format, schema_id, meta))
         rec = TopicRecord(topic, msgtype, cid, type_hash, qos_list, serialization_format)
         self.topics[topic] = rec
         self._by_channel[cid] = rec
@@ -701,6 +723,47 @@ class BagWriter:
         if log_time_ns > times.end_ns:
             times.end_ns = log_time_ns
 
+    def add_attachment(self, name: str, data: bytes, *, media_type: str = "application/octet-stream",
+                       log_time_ns: int = 0, create_time_ns: int = 0) -> None:
+        """Write an MCAP Attachment record (outside chunks; indexed in the summary).
+
+        Parameters
+        ----------
+        name : str
+            Attachment name (e.g. a file name).
+        data : bytes
+            Its content.
+        media_type : str, optional
+            Media type.
+        log_time_ns, create_time_ns : int, optional
+            When it was recorded and created [ns] (0: unknown).
+
+        Raises
+        ------
+        BagWriteError
+            The disk refused the data.
+        """
+        self._require_open()
+        self._guard(lambda: self._writer.add_attachment(create_time_ns, log_time_ns, name, media_type, bytes(data)))
+
+    def add_metadata(self, name: str, values: Mapping[str, str]) -> None:
+        """Write an MCAP Metadata record (``rosbag2`` is written by :meth:`close` itself).
+
+        Parameters
+        ----------
+        name : str
+            Record name.
+        values : Mapping[str, str]
+            Its key-value pairs.
+
+        Raises
+        ------
+        BagWriteError
+            The disk refused the data.
+        """
+        self._require_open()
+        self._guard(lambda: self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()}))
+
     def poll(self) -> bool:
         """Close the chunk in progress if it is older than ``max_chunk_interval_s``.
 
@@ -733,13 +796,28 @@ class BagWriter:
         had_chunk = self._chunk_opened_at is not None
         self._guard(_do)
         self._chunk_opened_at = None
+        self._mark_durable()
         if had_chunk:
             self.chunks_written += 1
+
+    def _mark_durable(self) -> None:
+        """Everything written so far is on disk (fsync-ed, or handed to the OS with ``fsync=False``)."""
+        for rec in self.topics.values():
+            rec.flushed = rec.count
+        self.durable_offset = self._stream.tell()
+
+    @property
+    def durable_message_count(self) -> int:
+        """int: messages in chunks written and fsync-ed (with ``fsync=False``: handed to the OS,
+        which survives a SIGKILL, not a power loss); what a recovery finds after a crash. The
+        messages of the chunk in progress (:attr:`message_count` minus this) are not counted."""
+        return sum(t.flushed for t in self.topics.values())
 
     # -- metadata ----------------------------------------------------------------------------
     @property
     def message_count(self) -> int:
-        """int: messages written so far."""
+        """int: messages handed to :meth:`write` so far (the chunk in progress included; see
+        :attr:`durable_message_count`)."""
         return sum(t.count for t in self.topics.values())
 
     def metadata(self) -> dict[str, Any]:
@@ -813,10 +891,9 @@ class BagWriter:
             self._writer.flush()
             self._writer.add_metadata("rosbag2", {"serialized_metadata": inner})
             self._writer.finish()
-            self._stream.flush()
             if self.fsync:
                 os.fsync(self._stream.fileno())
-            self._stream.close()
+            self._mark_durable()
             text = yaml.safe_dump({"rosbag2_bagfile_information": meta}, default_flow_style=False, sort_keys=False)
             tmp = self.metadata_path.with_suffix(".yaml.tmp")
             with open(tmp, "w", encoding="utf-8") as fh:
@@ -827,15 +904,113 @@ class BagWriter:
             os.replace(tmp, self.metadata_path)
             if self.fsync:
                 self._fsync_dir(self.path)
+            self._stream.close()  # the lock goes with it, once the bag is complete
 
         self._guard(_finish)
         self.closed = True
 
-    def abort(self) -> None:
-        """Close the file without summary or metadata (the bag stays torn)."""
+    def abort(self, *, cut_to_durable: bool = False) -> None:
+        """Close the file without summary or metadata (the bag stays torn; ``bag recover`` rebuilds it).
+
+        Parameters
+        ----------
+        cut_to_durable : bool, optional
+            Truncate the file to the end of the last chunk written completely (what a failed
+            write left behind it goes, and its space is given back: after a disk-full error).
+        """
         self.closed = True
         if self._stream is not None:
-            try:
-                self._stream.close()
-            except OSError:
-                pass
+            if cut_to_durable and self.durable_offset:
+                try:
+                    self._stream.truncate(self.durable_offset)
+                    if self.fsync:
+                        os.fsync(self._stream.fileno())
+                except OSError:
+                    pass
+            self._stream.close()
+
+
+class StorageFile:
+    """The MCAP file being written: whole buffers through ``os.write`` (no user-space buffer, so
+    what a failed write leaves can be cut back exactly), held under an exclusive ``flock`` while
+    open so that ``bag recover`` can tell a bag still being recorded (:func:`is_open_for_writing`).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        File to create; must not exist.
+    """
+
+    def __init__(self, path: Path) -> None:
+        import fcntl
+
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o644)
+        self.pos = 0
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(self.fd)
+            raise
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        """Write all of ``data`` (looping over short writes); OSError on a refused write."""
+        view = memoryview(data).cast("B")
+        total = len(view)
+        while view:
+            n = os.write(self.fd, view)
+            self.pos += n
+            view = view[n:]
+        return total
+
+    def tell(self) -> int:
+        """Bytes written so far."""
+        return self.pos
+
+    def flush(self) -> None:
+        """Nothing is buffered here."""
+
+    def fileno(self) -> int:
+        """The file descriptor."""
+        return self.fd
+
+    def truncate(self, size: int) -> None:
+        """Cut the file to ``size`` bytes and continue writing there."""
+        os.ftruncate(self.fd, size)
+        os.lseek(self.fd, size, os.SEEK_SET)
+        self.pos = size
+
+    def close(self) -> None:
+        """Close the file (and release the lock); idempotent."""
+        if self.fd >= 0:
+            fd, self.fd = self.fd, -1
+            os.close(fd)
+
+
+def is_open_for_writing(path: os.PathLike | str) -> bool:
+    """Return whether a :class:`BagWriter` (of any process) holds ``path`` open for writing.
+
+    Parameters
+    ----------
+    path : path-like
+        An ``.mcap`` storage file.
+
+    Returns
+    -------
+    bool
+        True while a writer holds the file's lock (a recording in progress); False after it
+        closed it or died (the lock goes with the process).
+    """
+    import errno
+    import fcntl
+
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError as exc:
+        return exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN)
+    finally:
+        os.close(fd)
+    return False
