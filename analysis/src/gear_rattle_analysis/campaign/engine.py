@@ -3,7 +3,8 @@
 :func:`open_engine` connects to an existing scheduler (``--scheduler ADDRESS``; an unreachable one
 raises :class:`EngineError` after :data:`CONNECT_TIMEOUT_S`) or starts an embedded
 ``LocalCluster`` of worker processes, one thread each (``--workers N``, default the machine's
-cores).  :func:`run_all` submits every call with ``retries`` (a task that raises is run again, up
+cores), each running the compiled kernels' parallel loops on ``cores // N`` threads
+(``NUMBA_NUM_THREADS``) so that the workers do not oversubscribe the cores.  :func:`run_all` submits every call with ``retries`` (a task that raises is run again, up
 to that many times) and reports each outcome as it arrives; a task whose worker dies is
 rescheduled on another worker by the scheduler itself (up to its
 ``distributed.scheduler.allowed-failures`` deaths, then it fails with ``KilledWorker``).
@@ -82,9 +83,12 @@ def open_engine(scheduler: str | None, workers: int | None) -> Iterator[Engine]:
         finally:
             client.close()
         return
-    n = workers or os.cpu_count() or 1
+    cores = os.cpu_count() or 1
+    n = workers or cores
+    # the compiled kernels' own threads (numba prange) share the cores with the other workers
+    numba_threads = str(max(1, cores // n))
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                           silence_logs=logging.ERROR)
+                           silence_logs=logging.ERROR, env={"NUMBA_NUM_THREADS": numba_threads})
     client = Client(cluster, set_as_default=False)
     try:
         yield Engine(client, cluster.scheduler_address, embedded=True)
