@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
 import sys
 import time
@@ -124,9 +125,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r['workers']:>7d} {r['start_s']:>8.1f} {r['warm_s']:>9.1f} {r['wall_s']:>8.1f} {rate:>8.0f} "
               f"{median_set:>12.2f} {1e3 * r['roundtrip_s']:>13.1f} {100 * r['roundtrip_s'] / median_set:>8.3f}%")
     one, two = results
-    print(f"\nspeed-up 1 -> 2 workers: {one['wall_s'] / two['wall_s']:.2f} (2 cores, shared with other processes)")
+    print(f"\nspeed-up 1 -> 2 workers: {one['wall_s'] / two['wall_s']:.2f} on {os.cpu_count()} cores (load average "
+          f"{os.getloadavg()[0]:.1f}; one worker's kernels already run on several threads)")
     cost_s = statistics.median(one["per_set"])
-    print(f"\n1,000 sets like these ({cost_s:.1f} s each on a free core, engine round trip "
+    print(f"\n1,000 sets like these ({cost_s:.1f} s each on one worker process, engine round trip "
           f"{1e3 * one['roundtrip_s']:.0f} ms), cluster start {one['start_s']:.0f} s:")
     for n in (1, 2, 8, 32, 128):
         hours = (math.ceil(1000 / n) * (cost_s + one["roundtrip_s"]) + one["start_s"] + one["warm_s"]) / 3600.0
