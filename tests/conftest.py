@@ -133,13 +133,16 @@ def _ros_import_error() -> str | None:
 _ANALYSIS_DIR = REPO_ROOT / "tests" / "analysis"
 _ANALYSIS_RUNNER = "test_analysis_without_ros.py::test_analysis_tests_pass_without_ros"
 _ANALYSIS_NODEIDS = pytest.StashKey[list]()
+_ANALYSIS_RUN = pytest.StashKey[object]()
 
 
 def _route_analysis_tests(config: pytest.Config, items: list[pytest.Item]) -> None:
     """When the rclpy-free runner (tests/foundation/test_analysis_without_ros.py) is selected,
     the selected tests of tests/analysis run there, in a subprocess that cannot import rclpy,
     instead of a second time in this session (they are reported as deselected here and the
-    runner fails with their output if any fails).  RATTLE_ANALYSIS_IN_SESSION=1 keeps them here."""
+    runner fails with their output if any fails).  They start at once, beside the session
+    (RATTLE_ANALYSIS_CONCURRENT=0: only when the runner test comes).  RATTLE_ANALYSIS_IN_SESSION=1
+    keeps them in the session."""
     if os.environ.get("RATTLE_ANALYSIS_IN_SESSION") == "1":
         return
     if not any(item.nodeid.endswith(_ANALYSIS_RUNNER) for item in items):
@@ -151,6 +154,25 @@ def _route_analysis_tests(config: pytest.Config, items: list[pytest.Item]) -> No
     moved_ids = {id(item) for item in moved}
     items[:] = [item for item in items if id(item) not in moved_ids]
     config.hook.pytest_deselected(items=moved)
+    if os.environ.get("RATTLE_ANALYSIS_CONCURRENT", "1") != "0":
+        # start them now: they run on the other core while the ROS session's tests (mostly waiting on
+        # processes and sockets) go on; the runner test waits for them
+        sys.path.insert(0, str(REPO_ROOT / "tests" / "foundation"))
+        from analysis_runner import start_analysis_tests
+
+        config.stash[_ANALYSIS_RUN] = start_analysis_tests(config.stash[_ANALYSIS_NODEIDS])
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    run = config.stash.get(_ANALYSIS_RUN, None)
+    if run is not None:
+        run.stop()  # the session ended (interrupted, -x) without the runner test waiting for it
+
+
+@pytest.fixture
+def analysis_run(request: pytest.FixtureRequest):
+    """The rclpy-free runner's subprocess started at collection (None: not started there)."""
+    return request.config.stash.get(_ANALYSIS_RUN, None)
 
 
 @pytest.fixture
