@@ -25,5 +25,10 @@ uint64 datagrams_rejected
 # Number of gaps found in the sample sequence numbers since start [1].
 uint64 sequence_gaps
 
+# Messages received but not yet processed [1]: a recorder's writer queue (messages taken from the
+# middleware, not yet written to the bag); 0 for nodes without such a queue.  The lockstep flow
+# control counts datagrams_accepted + messages_queued of the recorder as the messages it has taken.
+uint64 messages_queued
+
 # Free-form detail (e.g. driver endpoint, last error) [text].
 string detail

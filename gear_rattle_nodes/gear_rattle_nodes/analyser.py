@@ -117,7 +117,8 @@ class AnalyserNode(_node_base()):  # type: ignore[misc]
 
         from gear_rattle_msgs.msg import DisconnectionMeasurement, EccentricityFit, EncoderSample, EncoderSampleBatch
 
-        from .encoder_bridge import SAMPLE_BATCH_TOPIC, SAMPLE_TOPIC, batch_stream_depth, stream_qos
+        from .encoder_bridge import SAMPLE_BATCH_TOPIC, SAMPLE_TOPIC
+        from .qos import batch_stream_depth, stream_qos
 
         super().__init__("analyser", **kwargs)
         for name, default in self.PARAMS.items():

@@ -25,7 +25,6 @@ Time stamps (parameter ``stamp_source``):
 
 from __future__ import annotations
 
-import sys
 from array import array
 from collections import deque
 
@@ -35,31 +34,12 @@ from gear_rattle_analysis import topics as suite_topics
 
 from .hardware.interface import EncoderReading, make_driver
 from .protocol import StatusBits, StatusDatagram, StatusEvent
+from .qos import STATUS_DEPTH, batch_stream_depth, stream_qos
 
-__all__ = ["EncoderBridge", "main", "stream_qos", "batch_stream_depth", "SAMPLE_TOPIC", "SAMPLE_BATCH_TOPIC"]
+__all__ = ["EncoderBridge", "SAMPLE_TOPIC", "SAMPLE_BATCH_TOPIC"]
 
 SAMPLE_TOPIC = suite_topics.ENCODER_SAMPLE.name  # EncoderSample, one per control period (batch_size 0 or 1)
 SAMPLE_BATCH_TOPIC = suite_topics.ENCODER_SAMPLES.name  # EncoderSampleBatch, batch_size samples per message
-
-
-def batch_stream_depth(stream_depth: int, batch_size: int) -> int:
-    """History depth of a batched stream: ``stream_depth`` samples' worth of batches (at least 64)."""
-    if batch_size <= 1:
-        return int(stream_depth)
-    return max(-(-int(stream_depth) // int(batch_size)), 64)
-
-
-def stream_qos(reliable: bool, depth: int):
-    """QoS of the 1 kHz streams: reliable + deep (lockstep: the recorder must not lose samples)
-    or best-effort keep-last (real time: a slow observer never back-pressures the servo loop)."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=int(depth),
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.VOLATILE,
-    )
 
 
 class EncoderBridge(Node):
@@ -120,7 +100,7 @@ class EncoderBridge(Node):
             qos = stream_qos(bool(g("reliable_streams")), int(g("stream_depth")))
             self.sample_pub = self.create_publisher(EncoderSample, SAMPLE_TOPIC, qos)
         self._new_batch()
-        self.status_pub = self.create_publisher(RigStatus, suite_topics.ENCODER_STATUS.name, 10)
+        self.status_pub = self.create_publisher(RigStatus, suite_topics.ENCODER_STATUS.name, STATUS_DEPTH)
         self._sync: deque[int] = deque(maxlen=max(int(g("sync_window")), 1))
         self._sync_min: int | None = None
         self.controller_events: list[str] = []
@@ -255,13 +235,3 @@ class EncoderBridge(Node):
             )
         self.status_pub.publish(msg)
 
-
-def main(argv: list[str] | None = None) -> int:
-    """The bridge runs inside the servo process (one thread, no 1 kHz ROS hop)."""
-    from .servo_process import main as servo_main
-
-    return servo_main(argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv))

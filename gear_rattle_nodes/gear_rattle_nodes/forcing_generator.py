@@ -45,6 +45,8 @@ from gear_rattle_analysis.plan import (
     check_plan_limits,
 )
 
+from .qos import latched_qos
+
 __all__ = ["ForcingPlan", "PlanSetpoint", "SetpointCache", "ForcingGenerator", "main", "SEGMENT_TEXT",
            "build_sweep", "check_plan_limits"]
 
@@ -98,6 +100,20 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _rig_limits(rig_file: str) -> dict[str, Any]:
+    """Drive limits (``max_*`` parameter defaults) from the ``drive`` section of ``rig_file`` ("": none)."""
+    if not rig_file:
+        return {}
+    from gear_rattle_analysis.params import load_rig
+
+    drive = load_rig(rig_file).drive
+    return {
+        "max_eps_rad": drive.max_eps_rad,
+        "max_rotation_hz": drive.max_rotation_hz,
+        "max_acceleration_rad_per_s2": drive.max_acceleration_rad_per_s2,
+    }
+
+
 def _node_base():
     from rclpy.node import Node
 
@@ -111,7 +127,6 @@ class ForcingGenerator(_node_base()):  # type: ignore[misc]
         from rcl_interfaces.msg import SetParametersResult
         from rclpy.action import ActionServer, CancelResponse, GoalResponse
         from rclpy.callback_groups import ReentrantCallbackGroup
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import String
 
         from gear_rattle_msgs.action import RunSweep
@@ -123,18 +138,17 @@ class ForcingGenerator(_node_base()):  # type: ignore[misc]
         self._ForcingSetpoint = ForcingSetpoint
         self._String = String
         self._RunSweep = RunSweep
-        rig_defaults = self._rig_limits()
+        # the rig file first: its drive section gives the defaults of the limits declared after it
+        rig_file = str(self.declare_parameter("rig_file", PARAMS["rig_file"]).value)
+        rig_defaults = _rig_limits(rig_file)
         for name, default in PARAMS.items():
-            self.declare_parameter(name, rig_defaults.get(name, default))
+            if name != "rig_file":
+                self.declare_parameter(name, rig_defaults.get(name, default))
         self._lock = threading.Lock()
         self._plan: ForcingPlan | None = None
         self._plan_count = 0
         self._goal_active = False
-        latched = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL,
-        )
-        self.plan_pub = self.create_publisher(String, suite_topics.FORCING_PLAN.name, latched)
+        self.plan_pub = self.create_publisher(String, suite_topics.FORCING_PLAN.name, latched_qos())
         self.setpoint_pub = self.create_publisher(ForcingSetpoint, suite_topics.FORCING_SETPOINT.name, 10)
         cb = ReentrantCallbackGroup()
         self.create_service(SetForcing, "~/set_forcing", self._on_set_forcing, callback_group=cb)
@@ -159,22 +173,6 @@ class ForcingGenerator(_node_base()):  # type: ignore[misc]
         self.get_logger().info("ready: ~/set_forcing, ~/run_sweep; plan on /forcing/plan")
 
     # ------------------------------------------------------------------ parameters
-    def _rig_limits(self) -> dict[str, Any]:
-        """Drive limits from the rig file named by the ``rig_file`` parameter override, if any."""
-        overrides = getattr(self, "_parameter_overrides", {})
-        p = overrides.get("rig_file")
-        path = p.value if p is not None else ""
-        if not path:
-            return {}
-        from gear_rattle_analysis.params import load_rig
-
-        drive = load_rig(path).drive
-        return {
-            "max_eps_rad": drive.max_eps_rad,
-            "max_rotation_hz": drive.max_rotation_hz,
-            "max_acceleration_rad_per_s2": drive.max_acceleration_rad_per_s2,
-        }
-
     def p(self, name: str) -> Any:
         return self.get_parameter(name).value
 

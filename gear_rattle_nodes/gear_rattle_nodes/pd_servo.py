@@ -26,7 +26,6 @@ zero torque).
 from __future__ import annotations
 
 import math
-import sys
 import threading
 import time
 from array import array
@@ -39,14 +38,14 @@ from gear_rattle_analysis.params import DriveParameters, load_rig
 from gear_rattle_analysis.plan import ForcingPlan, SetpointCache
 from gear_rattle_analysis.servo import PDServo, ServoState
 
-from .encoder_bridge import batch_stream_depth, stream_qos
 from .hardware.interface import EncoderReading
 from .protocol import StatusBits
+from .qos import STATUS_DEPTH, batch_stream_depth, latched_qos, stream_qos
 
 # controller status bits that mean "the commanded torque is not applied until RESET" (EncoderReading.faulted)
 _CONTROLLER_LATCHES = StatusBits.CONTROLLER_FAULT | StatusBits.WATCHDOG_TRIPPED
 
-__all__ = ["PdServoNode", "TickResult", "main", "COMMAND_TOPIC", "COMMAND_BATCH_TOPIC"]
+__all__ = ["PdServoNode", "TickResult", "COMMAND_TOPIC", "COMMAND_BATCH_TOPIC"]
 
 COMMAND_TOPIC = suite_topics.SERVO_COMMAND.name  # ServoCommand, one per control period (batch_size 0 or 1)
 COMMAND_BATCH_TOPIC = suite_topics.SERVO_COMMANDS.name  # ServoCommandBatch, batch_size commands per message
@@ -98,7 +97,6 @@ class PdServoNode(Node):
     }
 
     def __init__(self, **kwargs) -> None:
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import String
 
         from gear_rattle_msgs.msg import ForcingSetpoint, RigStatus, ServoCommand, ServoCommandBatch
@@ -154,12 +152,8 @@ class PdServoNode(Node):
         self.batch_flush_due = False  # a state change: the loop sends both batches at once
         self._new_batch()
         self.setpoint_pub = self.create_publisher(ForcingSetpoint, suite_topics.SERVO_SETPOINT.name, qos)
-        self.status_pub = self.create_publisher(RigStatus, suite_topics.SERVO_STATUS.name, 10)
-        latched = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL,
-        )
-        self.create_subscription(String, suite_topics.FORCING_PLAN.name, self._on_plan, latched)
+        self.status_pub = self.create_publisher(RigStatus, suite_topics.SERVO_STATUS.name, STATUS_DEPTH)
+        self.create_subscription(String, suite_topics.FORCING_PLAN.name, self._on_plan, latched_qos())
         self.create_service(ResetFault, "~/reset_fault", self._on_reset)
         self.flow_topic = str(g("flow_control_status_topic"))
         self.flow_max_lag = int(g("flow_control_max_lag"))
@@ -170,7 +164,7 @@ class PdServoNode(Node):
         self.flow_wait_s = 0.0
         self.stream_peers: list = []  # nodes of this process whose stream_messages count too (the bridge)
         if self.flow_topic:
-            self.create_subscription(RigStatus, self.flow_topic, self._on_flow_status, 10)
+            self.create_subscription(RigStatus, self.flow_topic, self._on_flow_status, STATUS_DEPTH)
         period = float(g("status_period_s"))
         self.status_period_s = period
         # a timer on the executor; the servo process cancels it and publishes from its loop instead
@@ -219,10 +213,8 @@ class PdServoNode(Node):
         self.get_logger().info(f"plan {plan.plan_id} received ({plan.active_runs} runs)")
 
     def _on_flow_status(self, msg) -> None:
-        import re
-
-        m = re.search(r"queue (\d+)", msg.detail)
-        received = int(msg.datagrams_accepted) + (int(m.group(1)) if m else 0)
+        # the recorder's RigStatus: datagrams_accepted = messages written, messages_queued = taken, not yet written
+        received = int(msg.datagrams_accepted) + int(msg.messages_queued)
         if self.flow_offset is None:  # messages published before the recorder subscribed never count
             self.flow_offset = self.published_streams - received
         self.flow_received = received
@@ -276,7 +268,7 @@ class PdServoNode(Node):
 
     def controller_shutdown(self, reason: str) -> None:
         with self.lock:
-            self.servo._fault(reason)  # noqa: SLF001 - latch through the library's own fault path
+            self.servo.latch_fault(reason)
 
     # ------------------------------------------------------------------ the tick (on the loop thread)
     def update(self, reading: EncoderReading, stamp_ns: int) -> TickResult:
@@ -300,8 +292,8 @@ class PdServoNode(Node):
             # it applies no torque until RESET, whatever we send. Driving on would silently run a plan on
             # a rig that does not move as commanded: latch our fault too (~/reset_fault RESETs both)
             bits = reading.status & _CONTROLLER_LATCHES
-            self.servo._fault(f"rig controller latched {bits.name or int(bits)}: it applies no torque "  # noqa: SLF001
-                              "until RESET (~/reset_fault)")
+            self.servo.latch_fault(f"rig controller latched {bits.name or int(bits)}: it applies no torque "
+                                   "until RESET (~/reset_fault)")
         if self.servo.faulted:
             out = self.servo.update(t_hw, reading.drive_angle_rad, 0.0, 0.0, 0.0)
             return TickResult(0.0, False, out, None, -1, IDLE, 0.0)
@@ -342,11 +334,11 @@ class PdServoNode(Node):
         if elapsed <= self.watchdog_timeout_s:
             return None
         if self.servo.state == ServoState.READY:
-            self.servo._fault(f"watchdog: no encoder sample for {elapsed:.6f} s > {self.watchdog_timeout_s:g} s")  # noqa: SLF001
+            self.servo.latch_fault(f"watchdog: no encoder sample for {elapsed:.6f} s > {self.watchdog_timeout_s:g} s")
         else:
             self.servo.check_watchdog(self.last_hw_t + elapsed)
         if not self.servo.faulted:  # hardware-time bookkeeping disagreed: latch anyway
-            self.servo._fault(f"watchdog: no encoder sample for {elapsed:.6f} s")  # noqa: SLF001
+            self.servo.latch_fault(f"watchdog: no encoder sample for {elapsed:.6f} s")
         out = self.servo.update(self.last_hw_t, 0.0, 0.0, 0.0, 0.0)
         return TickResult(0.0, False, out, None, -1, IDLE, 0.0)
 
@@ -470,13 +462,3 @@ class PdServoNode(Node):
             msg.faults = [*msg.faults, self.refused_plan]
         self.status_pub.publish(msg)
 
-
-def main(argv: list[str] | None = None) -> int:
-    """pd_servo runs inside the servo process with the encoder bridge."""
-    from .servo_process import main as servo_main
-
-    return servo_main(argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv))

@@ -463,6 +463,7 @@ class Recorder:
         msg.datagrams_accepted = sum(s.written for s in self.topics.values())
         msg.datagrams_rejected = lost
         msg.sequence_gaps = gaps
+        msg.messages_queued = len(self.queue)
         msg.detail = f"bag {self.options.output}; {len(self.topics)} topics; queue {len(self.queue)}"
         try:
             self._status_pub.publish(msg)
