@@ -43,10 +43,13 @@ from typing import Any
 
 import yaml
 
+from .diagnostics import SUPERVISOR_FD_ENV, DieWithParent
+
 __all__ = ["LaunchConfig", "LaunchError", "Launcher", "load_config", "main"]
 
 EXIT_CRITICAL = 3
 EXIT_CONFIG = 2
+EXIT_UNCONFIRMED_STOP = 4
 
 _VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
 
@@ -219,21 +222,27 @@ class Launcher:
         self._stop_reason: str | None = None
         self._critical_failure: str | None = None
         self._tmpdir = tempfile.TemporaryDirectory(prefix="rattle-launch-")
+        self._link_w: int | None = None  # write end of the motor processes' liveness pipe
         self.width = log_prefix_width or max(len(p.name) for p in config.processes)
 
     # ---------------------------------------------------------------- output
-    def log(self, text: str) -> None:
+    def _write(self, text: str) -> None:
+        # a closed terminal (SIGHUP) or a gone reader must not stop the shutdown or the pumps: the
+        # children's pipes are drained whatever happens to our own output
         with self._lock:
-            self.out.write(f"[{'launch':<{self.width}}] {text}\n")
-            self.out.flush()
+            try:
+                self.out.write(text)
+                self.out.flush()
+            except (OSError, ValueError):
+                pass
+
+    def log(self, text: str) -> None:
+        self._write(f"[{'launch':<{self.width}}] {text}\n")
 
     def _pump(self, name: str, stream) -> None:
         prefix = f"[{name:<{self.width}}] "
         for line in iter(stream.readline, b""):
-            text = line.decode("utf-8", "replace").rstrip("\n")
-            with self._lock:
-                self.out.write(prefix + text + "\n")
-                self.out.flush()
+            self._write(prefix + line.decode("utf-8", "replace").rstrip("\n") + "\n")
         stream.close()
 
     # ---------------------------------------------------------------- start
@@ -257,25 +266,46 @@ class Launcher:
         return cmd
 
     def start(self) -> None:
+        """Start every process: own session, SIGTERM when the launcher dies, the motor's liveness pipe.
+
+        Each child asks for ``PR_SET_PDEATHSIG`` = SIGTERM between fork and exec (and exits at once
+        if the launcher died before that).  The motor processes also inherit the read end of a
+        pipe whose write end only the launcher holds: when the launcher dies, however, the servo
+        reads EOF and stops the motor (``diagnostics.SUPERVISOR_FD_ENV``).
+        """
         env = ros_environment(os.environ.get("ROS_DOMAIN_ID"))
-        for spec in self.config.processes:
-            cmd = self.command(spec)
-            child_env = dict(env)
-            child_env.update(spec.env)
-            popen = subprocess.Popen(
-                cmd,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                env=child_env,
-                start_new_session=True,
-            )
-            child = _Child(spec, popen)
-            thread = threading.Thread(target=self._pump, args=(spec.name, popen.stdout), daemon=True)
-            thread.start()
-            child.threads.append(thread)
-            self.children.append(child)
-            self.log(f"started {spec.name} (pid {popen.pid}{', critical' if spec.critical else ''})")
+        die_with_parent = DieWithParent(os.getpid())
+        link_r, self._link_w = os.pipe()  # both ends non-inheritable: only pass_fds hands on the read end
+        try:
+            for spec in self.config.processes:
+                self._start_one(spec, env, die_with_parent, link_r)
+        finally:
+            os.close(link_r)
+
+    def _start_one(self, spec: ProcessSpec, env: dict[str, str], die_with_parent, link_r: int) -> None:
+        cmd = self.command(spec)
+        child_env = dict(env)
+        child_env.update(spec.env)
+        pass_fds: tuple[int, ...] = ()
+        if spec.motor:
+            child_env[SUPERVISOR_FD_ENV] = str(link_r)
+            pass_fds = (link_r,)
+        popen = subprocess.Popen(
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=child_env,
+            start_new_session=True,
+            preexec_fn=die_with_parent,
+            pass_fds=pass_fds,
+        )
+        child = _Child(spec, popen)
+        thread = threading.Thread(target=self._pump, args=(spec.name, popen.stdout), daemon=True)
+        thread.start()
+        child.threads.append(thread)
+        self.children.append(child)
+        self.log(f"started {spec.name} (pid {popen.pid}{', critical' if spec.critical else ''})")
 
     # ---------------------------------------------------------------- supervise
     def request_stop(self, reason: str) -> None:
@@ -307,49 +337,44 @@ class Launcher:
         return self.shutdown()
 
     # ---------------------------------------------------------------- stop
-    def _send_zero_torque(self) -> None:
-        """Last resort: zero-torque datagrams straight to the rig controller (servo dead).
+    def _confirm_motor_stop(self) -> bool:
+        """Ask the rig controller whether the motor is stopped; stop it if not; log what it says.
 
-        The controller accepts commands only from the rig PC's endpoint, so the datagrams are
-        sent from the bridge's own address (``pc_host:pc_port``, free once the servo is dead).
+        Talks through the production driver from the bridge's own address (``launch.safe_stop``:
+        ``pc_host:pc_port``, free once the servo process has exited; the controller answers only
+        there).  Any sample the controller sends while it still reports the motor enabled or a
+        torque applied is answered with zero torque and the motor disabled.  Only the controller's
+        own report (motor disabled, 0 N m applied) counts as a stopped motor.
         """
         target = self.config.safe_stop
         host, port = target.get("controller_host"), target.get("controller_port")
         if not host or not port:
-            self.log("no launch.safe_stop controller address: cannot send zero torque directly")
-            return
-        try:
-            from gear_rattle_nodes import protocol
+            self.log("motor stop NOT confirmed: no launch.safe_stop controller address to ask")
+            return False
+        from .hardware.interface import DriverError, make_driver
+        from .motor_stop import MotorStopCheck, stop_and_confirm
 
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                if target.get("pc_port"):
-                    sock.bind((str(target.get("pc_host") or "127.0.0.1"), int(target["pc_port"])))
-                sock.settimeout(0.3)
-                addr = (str(host), int(port))
-                # HELLO starts a new command session and makes the controller re-send its current
-                # sample; the zero-torque command answers that sample (lockstep needs the match)
-                hello = protocol.HelloDatagram(sequence=0, hardware_stamp_ns=time.monotonic_ns(), session_id=0)
-                sock.sendto(protocol.encode(hello), addr)
-                answers = 0
-                deadline = time.monotonic() + 0.3
-                while time.monotonic() < deadline:
-                    try:
-                        msg = protocol.decode(sock.recv(2048))
-                    except (TimeoutError, protocol.ProtocolError, OSError):
-                        break
-                    if isinstance(msg, protocol.EncoderSampleDatagram):
-                        answers = msg.sequence
-                        break
-                for seq in range(1, 4):
-                    cmd = protocol.TorqueCommandDatagram(
-                        sequence=seq, hardware_stamp_ns=time.monotonic_ns(), torque_nm=0.0, enable=False,
-                        answers_sequence=answers,
-                    )
-                    sock.sendto(protocol.encode(cmd), addr)
-            self.log(f"sent zero torque (motor disabled) to the rig controller {host}:{port}")
-        except Exception as exc:  # noqa: BLE001 - the safe stop must not raise
-            self.log(f"could not send zero torque to {host}:{port}: {exc}")
+        params = {k: v for k, v in target.items() if k not in ("controller_host", "controller_port", "pc_host", "pc_port")}
+        try:
+            driver = make_driver(str(params.pop("driver", "udp")), controller_host=str(host), controller_port=int(port),
+                                 local_host=str(target.get("pc_host") or "127.0.0.1"),
+                                 local_port=int(target.get("pc_port") or 0), **params)
+            driver.open()
+        except (DriverError, TypeError, ValueError) as exc:
+            check = MotorStopCheck(False, f"cannot open the driver to {host}:{port}: {exc}")
+        else:
+            try:
+                check = stop_and_confirm(driver)
+            finally:
+                driver.close()
+        if check.commands_sent:
+            self.log(f"sent zero torque (motor disabled) to the rig controller {host}:{port} "
+                     f"({check.commands_sent} command(s))")
+        if check.confirmed:
+            self.log(f"motor stopped: confirmed by the rig controller ({check.detail})")
+        else:
+            self.log(f"motor stop NOT confirmed: {check.detail} ({host}:{port})")
+        return check.confirmed
 
     def _signal(self, child: _Child, sig: int) -> None:
         if child.popen.poll() is None:
@@ -396,11 +421,12 @@ class Launcher:
         clean = True
         # 1. stop the motor first
         motor_dead = any(c.popen.poll() is not None for c in motors)
+        confirmed = True
         if motors:
+            if motor_dead:
+                self.log("the motor process is dead: the launcher stops the motor itself")
             clean &= self._stop_group(motors, self.config.motor_stop_timeout_s)
-            if motor_dead or any(c.popen.returncode not in (0, -signal.SIGINT) for c in motors):
-                self._send_zero_torque()
-            self.log("motor stopped (zero torque)")
+            confirmed = self._confirm_motor_stop()
         # 2. let the observers (analyser, recorder) work through what they have queued: in lockstep
         #    they may be behind the rig, and messages still in a DDS reader history are lost when
         #    a subscription is destroyed
@@ -414,11 +440,17 @@ class Launcher:
         for child in self.children:
             for thread in child.threads:
                 thread.join(timeout=1.0)
+        if self._link_w is not None:
+            os.close(self._link_w)
+            self._link_w = None
         self._tmpdir.cleanup()
         if self._critical_failure:
             self.log(f"exit {EXIT_CRITICAL}: {self._critical_failure}")
             return EXIT_CRITICAL
         self.log("all processes stopped" + ("" if clean else " (some had to be killed)"))
+        if not confirmed:
+            self.log(f"exit {EXIT_UNCONFIRMED_STOP}: the rig controller did not confirm the motor stop")
+            return EXIT_UNCONFIRMED_STOP
         return 0 if clean else 130
 
 
@@ -450,10 +482,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     def on_signal(signum, _frame):
-        launcher.request_stop("Ctrl-C" if signum == signal.SIGINT else f"signal {signum}")
+        launcher.request_stop("Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name)
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    # SIGHUP (the terminal closed) is a stop like Ctrl-C: the graph is shut down in order, never orphaned
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, on_signal)
     return launcher.run()
 
 

@@ -57,11 +57,13 @@ import threading
 import time
 from array import array
 
-__all__ = ["LoopStats", "ServoLoop", "main", "LOOP_EXIT_DEADLINE_S", "TEARDOWN_DEADLINE_S", "HARD_EXIT_DEADLINE_S"]
+__all__ = ["LoopStats", "ServoLoop", "main", "LOOP_EXIT_DEADLINE_S", "TEARDOWN_DEADLINE_S", "HARD_EXIT_DEADLINE_S",
+           "STOP_CONFIRM_TIMEOUT_S"]
 
 LOOP_EXIT_DEADLINE_S = 1.0  # [s] signal -> the loop has written zero torque and left
 TEARDOWN_DEADLINE_S = 2.5  # [s] loop left -> rclpy closed
 HARD_EXIT_DEADLINE_S = 4.5  # [s] signal -> process gone, enforced below the interpreter (launcher allows 6 s)
+STOP_CONFIRM_TIMEOUT_S = 0.5  # [s] zero torque written -> the controller reports the motor stopped (else: said so)
 
 
 class LoopStats:
@@ -329,6 +331,24 @@ class ServoLoop:
         except Exception:  # noqa: BLE001 - the socket may be gone
             pass
 
+    def confirm_stop(self, timeout_s: float = STOP_CONFIRM_TIMEOUT_S):
+        """After :meth:`safe_stop`: zero torque until the controller reports the motor stopped.
+
+        In lockstep the command of :meth:`safe_stop` answers a sample the controller has passed
+        (the loop answered it already), so the sample the controller waits on is answered here.
+
+        Returns
+        -------
+        MotorStopCheck
+            What the controller reported (``confirmed`` only on its own word).
+        """
+        from .motor_stop import MotorStopCheck, stop_and_confirm
+
+        try:
+            return stop_and_confirm(self.bridge.driver, timeout_s)
+        except Exception as exc:  # noqa: BLE001 - the socket may be gone
+            return MotorStopCheck(False, f"cannot talk to the controller: {exc}")
+
 
 class _SocketDelay:
     """``last_socket_delay_ns`` of a driver that reports kernel receive stamps, else 0."""
@@ -380,6 +400,16 @@ def _print_loop_summary(loop: ServoLoop) -> None:
         pass
 
 
+def _log_confirmed_stop(servo, check) -> None:
+    """Say whether the controller confirmed the motor stop (``check``: a MotorStopCheck or None)."""
+    if check is not None and check.confirmed:
+        servo.get_logger().info(f"stopped: zero torque written, motor disabled; confirmed by the controller "
+                                f"({check.detail})")
+    else:
+        why = check.detail if check is not None else "the driver is not open"
+        servo.get_logger().error(f"stopped: zero torque written, motor disabled; NOT confirmed by the controller: {why}")
+
+
 def _spin_forever(executor, loop, timeout_s: float = 1.0) -> None:
     # long waits: each spin_once builds a timeout timer and a wait set in Python (0.2-0.7 ms of
     # interpreter time next to the loop); the teardown wakes it through a guard condition
@@ -393,9 +423,9 @@ def _spin_forever(executor, loop, timeout_s: float = 1.0) -> None:
 
 
 class _SignalGuard:
-    """SIGINT/SIGTERM on a dedicated thread, with exit deadlines (see the module docstring)."""
+    """SIGINT/SIGTERM/SIGHUP on a dedicated thread, the supervisor link, exit deadlines (module docstring)."""
 
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
     def __init__(self, loop: ServoLoop | None = None) -> None:
         self.loop = loop
@@ -403,38 +433,71 @@ class _SignalGuard:
         self.teardown_done = threading.Event()
         self.exit_status = 0
         self.first_signal: int | None = None
+        self.stop_reason: str | None = None
+        self._lock = threading.Lock()
 
     @classmethod
     def block_signals(cls) -> None:
-        """Block SIGINT/SIGTERM in this thread and in every thread started after (call first)."""
+        """Block the stop signals in this thread and in every thread started after (call first)."""
         signal.pthread_sigmask(signal.SIG_BLOCK, set(cls.SIGNALS))
 
     def start(self) -> None:
         threading.Thread(target=self._wait_signals, name="signals", daemon=True).start()
 
+    def watch_supervisor(self, fd: int) -> None:
+        """Stop when the read end ``fd`` of the launcher's liveness pipe sees EOF (the launcher died)."""
+        threading.Thread(target=self._wait_supervisor, args=(fd,), name="supervisor-link", daemon=True).start()
+
     @staticmethod
     def _say(text: str) -> None:
-        sys.stderr.write(f"[servo_process] {text}\n")
-        sys.stderr.flush()
+        try:
+            sys.stderr.write(f"[servo_process] {text}\n")
+            sys.stderr.flush()
+        except (OSError, ValueError):  # the launcher (our stderr's reader) may be gone
+            pass
 
     def _safe_stop(self) -> None:
         if self.loop is not None:
             self.loop.safe_stop()
 
+    def request_stop(self, reason: str) -> bool:
+        """Stop the loop and start the exit deadlines; False when a stop was already under way."""
+        with self._lock:
+            if self.stop_reason is not None:
+                return False
+            self.stop_reason = reason
+        faulthandler.dump_traceback_later(HARD_EXIT_DEADLINE_S, exit=True)
+        if self.loop is not None:
+            self.loop.stop_requested = True
+        threading.Thread(target=self._enforce_deadlines, name="exit-deadlines", daemon=True).start()
+        return True
+
     def _wait_signals(self) -> None:
         while True:
             signum = signal.sigwait(set(self.SIGNALS))
             if self.first_signal is None:
+                # the first signal, also after a stop the supervisor link began (the launcher's death
+                # brings both: EOF on the link and its SIGTERM through PR_SET_PDEATHSIG)
                 self.first_signal = signum
-                faulthandler.dump_traceback_later(HARD_EXIT_DEADLINE_S, exit=True)
-                if self.loop is not None:
-                    self.loop.stop_requested = True
-                threading.Thread(target=self._enforce_deadlines, name="exit-deadlines", daemon=True).start()
+                self.request_stop(signal.Signals(signum).name)
                 continue
             self._say(f"second signal ({signal.Signals(signum).name}): zero torque and exit now; stacks follow")
             self._safe_stop()
             faulthandler.dump_traceback(all_threads=True)
             os._exit(1)
+
+    def _wait_supervisor(self, fd: int) -> None:
+        while True:
+            try:
+                data = os.read(fd, 64)
+            except InterruptedError:
+                continue
+            except OSError:
+                data = b""
+            if not data:
+                break
+        if self.request_stop("the launcher (supervisor) is gone"):
+            self._say("the launcher is gone (liveness pipe closed): zero torque, motor disabled, exit")
 
     def _enforce_deadlines(self) -> None:
         if not self.loop_exited.wait(LOOP_EXIT_DEADLINE_S):
@@ -473,6 +536,11 @@ def main(argv: list[str] | None = None) -> int:
     wake = servo.create_guard_condition(lambda: None)  # ends the executor thread's wait at teardown
     guard.loop = loop
     guard.start()
+    from .diagnostics import SUPERVISOR_FD_ENV
+
+    supervisor_fd = os.environ.pop(SUPERVISOR_FD_ENV, "")
+    if supervisor_fd.isdigit():
+        guard.watch_supervisor(int(supervisor_fd))
     spinner = threading.Thread(target=_spin_forever, args=(executor, loop), name="ros-executor", daemon=True)
     rc = 0
     try:
@@ -495,7 +563,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         loop.safe_stop()
         guard.loop_exited.set()
-        servo.get_logger().info("stopped: zero torque written, motor disabled")
+        _log_confirmed_stop(servo, loop.confirm_stop() if bridge.driver.is_open else None)
         _print_loop_summary(loop)
         loop.stats.close()
         try:

@@ -61,7 +61,7 @@ def test_critical_death_gives_zero_torque_and_nonzero_exit(victim, tmp_path, it_
         run.close()
     assert rc == 3, text[-3000:]
     assert f"critical process {victim} exited" in text
-    assert "motor stopped (zero torque)" in text
+    assert "motor stopped: confirmed by the rig controller" in text
     summary = _sim_summary(text)
     assert summary["last_applied_torque_nm"] == 0.0, summary
     if victim == "servo":  # the servo cannot stop the motor itself: the launcher does, through the protocol
@@ -69,4 +69,4 @@ def test_critical_death_gives_zero_torque_and_nonzero_exit(victim, tmp_path, it_
     else:
         assert "stopped: zero torque written, motor disabled" in text
     # the motor stop came before the others were stopped
-    assert text.index("motor stopped (zero torque)") < text.index('"event": "sim_controller_exit"')
+    assert text.index("motor stopped: confirmed by the rig controller") < text.index('"event": "sim_controller_exit"')

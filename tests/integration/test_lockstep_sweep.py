@@ -85,7 +85,7 @@ def test_sweep_completes_and_the_graph_stops_cleanly(sweep):
     assert sweep["result"].runs_completed == len(EPS) * len(PHASES)
     assert sweep["rc"] == 0, support.tail(sweep["log"])
     text = sweep["log"].read_text()
-    assert "motor stopped (zero torque)" in text
+    assert "motor stopped: confirmed by the rig controller" in text
     assert "complete" in text  # the recorder closed its bag
 
 
