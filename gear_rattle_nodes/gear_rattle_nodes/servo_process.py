@@ -435,6 +435,7 @@ class _SignalGuard:
         self.first_signal: int | None = None
         self.stop_reason: str | None = None
         self._lock = threading.Lock()
+        self._parent_pid = os.getppid()
 
     @classmethod
     def block_signals(cls) -> None:
@@ -480,6 +481,10 @@ class _SignalGuard:
                 # brings both: EOF on the link and its SIGTERM through PR_SET_PDEATHSIG)
                 self.first_signal = signum
                 self.request_stop(signal.Signals(signum).name)
+                continue
+            if signum == signal.SIGTERM and os.getppid() != self._parent_pid:
+                # the launcher died: PR_SET_PDEATHSIG repeats its SIGTERM on each re-parenting (the
+                # launcher's threads, a subreaper); that is the stop under way, not an impatient second signal
                 continue
             self._say(f"second signal ({signal.Signals(signum).name}): zero torque and exit now; stacks follow")
             self._safe_stop()
