@@ -70,3 +70,22 @@ def test_critical_death_gives_zero_torque_and_nonzero_exit(victim, tmp_path, it_
         assert "stopped: zero torque written, motor disabled" in text
     # the motor stop came before the others were stopped
     assert text.index("motor stopped: confirmed by the rig controller") < text.index('"event": "sim_controller_exit"')
+
+
+def test_a_motor_stop_the_controller_does_not_confirm_is_said_and_exits_4(tmp_path, it_domains):
+    domain = it_domains()
+    run = support.GraphRun(support.MINIMAL_CONFIG, {}, domain, tmp_path / "launch.log")
+    run.config.safe_stop["controller_port"] = support.free_udp_port()  # nobody answers there
+    run.start()
+    try:
+        run.wait_started()
+        _start_run_and_wait_for_torque(run, domain)
+        rc = run.stop(60.0)
+        text = run.log_text()
+    finally:
+        run.close()
+    assert rc == 4, text[-3000:]
+    assert "motor stop NOT confirmed: no answer from the controller" in text
+    assert "motor stopped: confirmed" not in text
+    # the servo itself still stopped the motor, and the controller told it so
+    assert "motor disabled; confirmed by the controller" in text
