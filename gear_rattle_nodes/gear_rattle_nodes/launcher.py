@@ -13,16 +13,24 @@ Every child runs in its own session (process group), so a terminal Ctrl-C reache
 launcher, which then shuts the graph down in a fixed order:
 
 1. the motor process(es) (``motor: true``, the servo) get SIGINT first: the servo writes zero
-   torque to the driver before anything else stops; if the servo is already dead or does not
-   exit in time, the launcher itself sends zero-torque datagrams to the rig controller
-   (``launch.safe_stop``) through the same UDP protocol;
-2. after ``launch.drain_s`` (observers catch up with their queues) the other nodes get SIGINT
+   torque to the driver before anything else stops and has the controller confirm it;
+2. the launcher asks the rig controller itself (``launch.safe_stop``, from the bridge's address,
+   through the production driver): it stops the motor if the controller still reports it enabled
+   or a torque applied, and says "motor stopped" only on the controller's own report
+   (``motor_stop.stop_and_confirm``), else "motor stop NOT confirmed";
+3. after ``launch.drain_s`` (observers catch up with their queues) the other nodes get SIGINT
    (recorder included: it closes the bag), escalating to SIGTERM and SIGKILL after
    ``launch.stop_timeout_s``;
-3. the rig process (``last: true``, the simulated rig) stops last.
+4. the rig process (``last: true``, the simulated rig) stops last.
 
-When a ``critical`` process dies the launcher performs the same safe stop and exits with
-status 3; Ctrl-C gives status 0 (130 if the shutdown itself had to kill something).
+SIGTERM and SIGHUP (the terminal closed) stop the graph like Ctrl-C.  The graph never outlives the
+launcher: each child gets SIGTERM when the launcher dies, even by SIGKILL (``PR_SET_PDEATHSIG``,
+:class:`~gear_rattle_nodes.diagnostics.DieWithParent`), and the motor processes hold the read end
+of a liveness pipe whose EOF stops the servo.
+
+Exit status: 0 after a stop by signal, 3 when a ``critical`` process died (after the same safe
+stop), 4 when the controller did not confirm the motor stop, 130 when the shutdown had to kill
+something, 2 for a bad config.
 """
 
 from __future__ import annotations

@@ -28,18 +28,23 @@ command).  The flow gate counts messages, batches or not.
 
 Run: ``python -m gear_rattle_nodes.servo_process --ros-args --params-file FILE`` (the launcher
 does this with the ``encoder_bridge`` and ``pd_servo`` sections of the launch config).
-SIGINT / SIGTERM: zero torque with the motor disabled is written first, then the nodes close.
+SIGINT / SIGTERM / SIGHUP, or EOF on the launcher's liveness pipe (its read end named by
+``RATTLE_SUPERVISOR_FD``, ``diagnostics.SUPERVISOR_FD_ENV``: the launcher died): zero torque with
+the motor disabled is written first; then the samples the controller still sends are answered with
+zero torque until it reports the motor disabled with 0 N m applied (``ServoLoop.confirm_stop``, at
+most ``STOP_CONFIRM_TIMEOUT_S``; the log says whether it did), then the nodes close.
 
 Signals are taken by a dedicated thread (``signal.sigwait``; blocked in every other thread, the
 DDS threads included, so no system call of theirs is interrupted), not by a Python handler that
-would need the loop thread to run bytecode.  Exit deadlines after the first signal:
+would need the loop thread to run bytecode.  Exit deadlines after the first signal (or the EOF):
 
 - the loop must leave within ``LOOP_EXIT_DEADLINE_S``; otherwise the stacks of all threads are
   dumped to stderr, zero torque is written from the signal thread and the process exits 1;
 - the rclpy teardown (after zero torque and the last status messages) gets
   ``TEARDOWN_DEADLINE_S``; otherwise the stacks are dumped and the process exits with the
   loop's status, saying so (the motor is already safe);
-- a second signal: zero torque, stacks, exit 1 at once;
+- a second signal: zero torque, stacks, exit 1 at once (not the SIGTERM the kernel repeats, through
+  ``PR_SET_PDEATHSIG``, each time the process is re-parented after its launcher died);
 - a C-level ``faulthandler`` timer ends the process (status 1, stacks) after
   ``HARD_EXIT_DEADLINE_S`` whatever holds the interpreter.
 

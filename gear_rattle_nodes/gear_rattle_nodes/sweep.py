@@ -5,6 +5,10 @@ started for the suite topics before the goal is sent and stopped (bag closed) af
 While it runs, the action feedback is shown as a progress line, and at the end of every run the
 live measured mean disconnection amplitude is printed beside the predictor's value.
 
+A dead graph (the action server gone from the graph, or no feedback for ``--dead-after-s``) ends
+the client with one line and status 3; Ctrl-C (SIGTERM, SIGHUP) cancels the goal and exits with one
+line and status 130.
+
 Example::
 
     ./rattle launch gear_rattle_nodes/config/sim_rig.yaml &      # the graph
