@@ -545,16 +545,8 @@ class Launcher:
         if spec.motor:
             child_env[SUPERVISOR_FD_ENV] = str(link_r)
             pass_fds = (link_r,)
-        popen = subprocess.Popen(
-            cmd,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            env=child_env,
-            start_new_session=True,
-            preexec_fn=die_with_parent,
-            pass_fds=pass_fds,
-        )
+        popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 env=child_env, start_new_session=True, preexec_fn=die_with_parent, pass_fds=pass_fds)
         child = _Child(spec, popen)
         thread = threading.Thread(target=self._pump, args=(spec.name, popen.stdout), daemon=True)
         thread.start()

@@ -22,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 
 import it_support as support
 import pytest
@@ -81,8 +82,9 @@ def _one_line(sweep: SweepProcess) -> str:
     return lines[0]
 
 
-@pytest.mark.parametrize("how", ["forcing_killed", "graph_stopped"])
-def test_the_sweep_client_leaves_a_dead_graph_with_one_line(how, tmp_path, it_domains):
+@contextmanager
+def _graph_with_a_running_sweep(tmp_path, it_domains):
+    """(graph, sweep client process) once the client's progress line shows the sweep running."""
     domain = it_domains()
     run = support.GraphRun(support.MINIMAL_CONFIG, {}, domain, tmp_path / "launch.log").start()
     sweep = None
@@ -90,6 +92,16 @@ def test_the_sweep_client_leaves_a_dead_graph_with_one_line(how, tmp_path, it_do
         run.wait_started()
         sweep = SweepProcess(domain)
         assert sweep.wait_running(90.0), sweep.report() + support.tail(run.log_path)
+        yield run, sweep
+    finally:
+        if sweep is not None:
+            sweep.kill()
+        run.close()
+
+
+@pytest.mark.parametrize("how", ["forcing_killed", "graph_stopped"])
+def test_the_sweep_client_leaves_a_dead_graph_with_one_line(how, tmp_path, it_domains):
+    with _graph_with_a_running_sweep(tmp_path, it_domains) as (run, sweep):
         t0 = time.monotonic()
         if how == "forcing_killed":
             os.kill(run.child("forcing").popen.pid, signal.SIGKILL)
@@ -97,31 +109,17 @@ def test_the_sweep_client_leaves_a_dead_graph_with_one_line(how, tmp_path, it_do
             run.stop(60.0)
         rc = sweep.wait(HANG_CATCHER_S)
         print(f"{how}: the sweep client exited {time.monotonic() - t0:.1f} s after the graph went")
-    finally:
-        if sweep is not None:
-            sweep.kill()
-        run.close()
     assert rc == 3, sweep.report()
     line = _one_line(sweep)
     assert line.startswith("rattle sweep: the graph is gone (") and "the sweep did not finish" in line
 
 
 def test_ctrl_c_cancels_the_sweep_and_exits_with_one_line(tmp_path, it_domains):
-    domain = it_domains()
-    run = support.GraphRun(support.MINIMAL_CONFIG, {}, domain, tmp_path / "launch.log").start()
-    sweep = None
-    try:
-        run.wait_started()
-        sweep = SweepProcess(domain)
-        assert sweep.wait_running(90.0), sweep.report() + support.tail(run.log_path)
+    with _graph_with_a_running_sweep(tmp_path, it_domains) as (run, sweep):
         sweep.proc.send_signal(signal.SIGINT)
         rc = sweep.wait(HANG_CATCHER_S)
         time.sleep(0.5)
         log = run.log_text()
-    finally:
-        if sweep is not None:
-            sweep.kill()
-        run.close()
     assert rc == 130, sweep.report()
     assert _one_line(sweep) == ("rattle sweep: stopped (Ctrl-C): sweep cancelled (the current run ramps down, the drive "
                                 "spins down)")
