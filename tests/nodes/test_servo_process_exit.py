@@ -8,7 +8,10 @@ recorder) without looking at the stop request.  These tests pin the two fixes:
 * ``_SignalGuard`` (signals on their own thread, exit deadlines) ends a process whose loop never
   stops (zero torque from the signal thread, exit 1, stacks), one whose teardown hangs after the
   zero torque (exit with the loop's status, 0), one that holds the interpreter lock (the C-level
-  faulthandler timer, exit 1), and exits at once on a second signal.
+  faulthandler timer, exit 1), and exits at once on a second signal;
+* the supervisor: EOF on the liveness pipe stops the process like a signal; a process started with
+  ``DieWithParent`` gets SIGTERM when its parent dies, and a SIGTERM after that is not taken as an
+  impatient second signal.
 
 The child processes here are plain Python (no rclpy); timeouts only catch hangs.
 """
@@ -32,7 +35,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 CHILD = textwrap.dedent(
     """
-    import re, sys, time
+    import os, re, sys, time
     from gear_rattle_nodes.servo_process import _SignalGuard
 
     class FakeLoop:
@@ -43,6 +46,8 @@ CHILD = textwrap.dedent(
     guard = _SignalGuard(FakeLoop())
     guard.block_signals()
     guard.start()
+    if os.environ.get("RATTLE_SUPERVISOR_FD"):
+        guard.watch_supervisor(int(os.environ["RATTLE_SUPERVISOR_FD"]))
     mode = sys.argv[1]
     print("READY", flush=True)
     if mode == "stuck_loop":        # never looks at stop_requested
@@ -63,6 +68,7 @@ CHILD = textwrap.dedent(
         while not guard.loop.stop_requested:
             time.sleep(0.01)
         guard.loop.safe_stop()
+        print("REASON", guard.stop_reason, flush=True)
         guard.loop_exited.set()
         guard.teardown_done.set()
         sys.exit(0)
@@ -149,3 +155,59 @@ def test_the_deadlines_end_the_process_before_the_simulated_rig_launch_config_es
     motor_stop_timeout_s = config["launch"]["motor_stop_timeout_s"]
     assert servo_process.LOOP_EXIT_DEADLINE_S + servo_process.TEARDOWN_DEADLINE_S < servo_process.HARD_EXIT_DEADLINE_S
     assert servo_process.HARD_EXIT_DEADLINE_S < motor_stop_timeout_s
+
+
+def test_eof_on_the_supervisor_pipe_stops_like_a_signal():
+    import os
+
+    read_end, write_end = os.pipe()
+    env = dict(os.environ, RATTLE_SUPERVISOR_FD=str(read_end))
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, "clean"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env, pass_fds=(read_end,))
+    os.close(read_end)
+    try:
+        assert proc.stdout.readline().strip() == "READY"
+        os.close(write_end)  # the launcher dies: the only write end goes
+        out, err = proc.communicate(timeout=HANG_CATCHER_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert out.count("SAFE_STOP") == 1
+    assert "REASON the launcher (supervisor) is gone" in out
+
+
+def test_the_parents_death_brings_sigterm_and_a_later_sigterm_is_not_a_second_signal(tmp_path):
+    import os
+
+    import psutil
+
+    log = tmp_path / "child.err"
+    parent = textwrap.dedent(
+        f"""
+        import os, subprocess, sys, time
+        from gear_rattle_nodes.diagnostics import DieWithParent
+        out, err = open({str(log) + ".out"!r}, "w"), open({str(log)!r}, "w")
+        child = subprocess.Popen([sys.executable, "-c", {CHILD!r}, "hung_teardown"], stdout=out, stderr=err,
+                                 preexec_fn=DieWithParent(os.getpid()))
+        while "READY" not in open({str(log) + ".out"!r}).read():
+            time.sleep(0.02)
+        print(child.pid, flush=True)
+        """
+    )
+    mid = subprocess.run([sys.executable, "-c", parent], capture_output=True, text=True, timeout=HANG_CATCHER_S)
+    assert mid.returncode == 0, mid.stderr
+    child = psutil.Process(int(mid.stdout.split()[0]))
+    try:
+        time.sleep(0.5)  # the SIGTERM of the parent's death has started the stop
+        if child.is_running():
+            os.kill(child.pid, signal.SIGTERM)  # as the kernel repeats it on each re-parenting
+        child.wait(timeout=HANG_CATCHER_S)
+    finally:
+        if child.is_running():
+            child.kill()
+    err = log.read_text()
+    assert "rclpy teardown did not finish" in err  # it stopped, and ended through its teardown deadline
+    assert "second signal" not in err
+    assert "SAFE_STOP" in (tmp_path / "child.err.out").read_text()
