@@ -7,7 +7,8 @@ launch:
   use_sim_time: false
   motor_stop_timeout_s: 1.0     # Ctrl-C: the servo process writes zero torque (motor disabled) first
   stop_timeout_s: 8.0
-  safe_stop:                    # last resort if the servo process is dead: zero torque straight to the controller
+  safe_stop:                    # the launcher asks the controller here (from the bridge's address) to confirm the
+                                #   motor stop after the servo exits, and stops the motor itself if it is not
     controller_host: ${controller_host}
     controller_port: ${controller_port}
     pc_host: ${pc_host}

@@ -10,7 +10,8 @@ launch:
                                 #   2-core machine once needed more than 2 s + 2 s to tear down rclpy)
   drain_s: 4.0                  # then the observers get this long to work through their queues
   stop_timeout_s: 8.0           # then the rest (the recorder closes its bag)
-  safe_stop:                    # last resort if the servo process is dead: zero torque straight to the rig
+  safe_stop:                    # the launcher asks the rig controller here (from the bridge's address) to confirm the
+                                #   motor stop after the servo exits, and stops the motor itself if it is not
     controller_host: 127.0.0.1
     controller_port: ${controller_port}
     pc_host: 127.0.0.1

@@ -211,3 +211,15 @@ def test_the_parents_death_brings_sigterm_and_a_later_sigterm_is_not_a_second_si
     assert "rclpy teardown did not finish" in err  # it stopped, and ended through its teardown deadline
     assert "second signal" not in err
     assert "SAFE_STOP" in (tmp_path / "child.err.out").read_text()
+
+
+def test_the_flow_gate_counts_the_recorders_typed_fields_not_its_text():
+    from gear_rattle_msgs.msg import RigStatus
+    from gear_rattle_nodes.pd_servo import PdServoNode
+
+    node = types.SimpleNamespace(flow_offset=None, flow_received=None, published_streams=100)
+    PdServoNode._on_flow_status(node, RigStatus(datagrams_accepted=10, messages_queued=5, detail="queue 999"))
+    assert node.flow_received == 15  # written + queued, whatever the free text says
+    assert node.flow_offset == 85  # what was published before the recorder's first status never counts
+    PdServoNode._on_flow_status(node, RigStatus(datagrams_accepted=40, messages_queued=0, detail="queue 7"))
+    assert node.flow_received == 40
