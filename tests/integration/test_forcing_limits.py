@@ -120,3 +120,23 @@ def test_action_rejects_out_of_limit_sweep_with_a_reason(generator):
     assert not result.success
     assert result.message.startswith("rejected:") and "max_eps_rad" in result.message
     client.destroy()
+
+
+def test_the_rig_files_drive_limits_are_the_defaults_and_explicit_values_win(tmp_path, it_domains):
+    from rclpy.parameter import Parameter
+
+    from gear_rattle_nodes.forcing_generator import ForcingGenerator
+
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(support.SEED_RIG.read_text().replace("max_eps_rad: 0.8 ", "max_eps_rad: 0.55 "))
+    with support.ros_context(it_domains()) as ctx:
+        node = ForcingGenerator(context=ctx, parameter_overrides=[Parameter("rig_file", value=str(rig))])
+        explicit = ForcingGenerator(context=ctx, parameter_overrides=[
+            Parameter("rig_file", value=str(rig)), Parameter("max_eps_rad", value=0.5)])
+        try:
+            assert node.get_parameter("max_eps_rad").value == 0.55
+            assert explicit.get_parameter("max_eps_rad").value == 0.5
+            assert node.get_parameter("rig_file").value == str(rig)
+        finally:
+            node.destroy_node()
+            explicit.destroy_node()
