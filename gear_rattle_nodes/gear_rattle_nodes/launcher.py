@@ -527,6 +527,9 @@ class Launcher:
         if the launcher died before that).  The motor processes also inherit the read end of a
         pipe whose write end only the launcher holds: when the launcher dies, however, the servo
         reads EOF and stops the motor (``diagnostics.SUPERVISOR_FD_ENV``).
+
+        The kernel ties ``PR_SET_PDEATHSIG`` to the starting *thread*: call this (or :meth:`run`)
+        from a thread that lives until :meth:`shutdown` has returned.
         """
         env = ros_environment(os.environ.get("ROS_DOMAIN_ID"))
         die_with_parent = DieWithParent(os.getpid())
