@@ -77,8 +77,9 @@ class SweepClient:
     Its loops spin the node's executor in steps of 50 ms and check, at each step, whether a stop
     was requested (:meth:`request_stop`, from a signal handler: raises :class:`SweepInterrupted`)
     and, while a goal runs, whether the graph is still there (:class:`GraphGone`): the action
-    server gone from the graph for ``dead_after_s``, or no feedback for ``dead_after_s`` (plus
-    :data:`FIRST_FEEDBACK_GRACE_S` before the first one; the generator sends feedback at 4 Hz).
+    server gone from the graph for ``dead_after_s``, no answer to the goal for ``dead_after_s``, or
+    no feedback for ``dead_after_s`` (plus :data:`FIRST_FEEDBACK_GRACE_S` before the first one; the
+    generator sends feedback at 4 Hz).
     """
 
     def __init__(self, node_name: str = "rattle_sweep", context=None, dead_after_s: float = 3.0) -> None:
@@ -144,11 +145,15 @@ class SweepClient:
             state["server_seen"] = now
         elif now - state["server_seen"] > self.dead_after_s:
             raise GraphGone(f"the action server {ACTION} left the graph {now - state['server_seen']:.1f} s ago")
+        if state["accepted"] is None:  # the goal's answer (the generator accepts at once)
+            if now - state["sent"] > self.dead_after_s:
+                raise GraphGone(f"no answer to the goal from {ACTION} for {now - state['sent']:.1f} s")
+            return
         if self._last_feedback_mono is None:
             limit, since = self.dead_after_s + FIRST_FEEDBACK_GRACE_S, state["accepted"]
         else:
             limit, since = self.dead_after_s, self._last_feedback_mono
-        if state["accepted"] is not None and now - since > limit:
+        if now - since > limit:
             raise GraphGone(f"no feedback from {ACTION} for {now - since:.1f} s")
 
     def run(self, eps, phases, rotation_hz, baseline_s, ramp_s, forcing_s, prefix="", timeout_s=3600.0,
@@ -176,8 +181,9 @@ class SweepClient:
             if progress is not None:
                 progress(fb.feedback, self)
 
-        state = {"server_seen": time.monotonic(), "accepted": None}
+        state = {"server_seen": time.monotonic(), "sent": time.monotonic(), "accepted": None}
         self.gone_reason = ""
+        self._last_feedback_mono = None
         fut = self.client.send_goal_async(goal, feedback_callback=on_feedback)
         end = time.monotonic() + timeout_s
         try:
