@@ -525,8 +525,10 @@ class Launcher:
 
         Each child asks for ``PR_SET_PDEATHSIG`` = SIGTERM between fork and exec (and exits at once
         if the launcher died before that).  The motor processes also inherit the read end of a
-        pipe whose write end only the launcher holds: when the launcher dies, however, the servo
-        reads EOF and stops the motor (``diagnostics.SUPERVISOR_FD_ENV``).
+        pipe whose write end only the launcher holds: however the launcher dies, the servo reads
+        EOF and stops the motor (``diagnostics.SUPERVISOR_FD_ENV``).  All children are forked
+        before the threads that pump their output start (no other thread of the launcher runs
+        while a child is between fork and exec).
 
         The kernel ties ``PR_SET_PDEATHSIG`` to the starting *thread*: call this (or :meth:`run`)
         from a thread that lives until :meth:`shutdown` has returned.
@@ -536,11 +538,17 @@ class Launcher:
         link_r, self._link_w = os.pipe()  # both ends non-inheritable: only pass_fds hands on the read end
         try:
             for spec in self.config.processes:
-                self._start_one(spec, env, die_with_parent, link_r)
+                self.children.append(_Child(spec, self._spawn(spec, env, die_with_parent, link_r)))
         finally:
             os.close(link_r)
+            for child in self.children:
+                thread = threading.Thread(target=self._pump, args=(child.spec.name, child.popen.stdout), daemon=True)
+                thread.start()
+                child.threads.append(thread)
+                critical = ", critical" if child.spec.critical else ""
+                self.log(f"started {child.spec.name} (pid {child.popen.pid}{critical})")
 
-    def _start_one(self, spec: ProcessSpec, env: dict[str, str], die_with_parent, link_r: int) -> None:
+    def _spawn(self, spec: ProcessSpec, env: dict[str, str], die_with_parent, link_r: int) -> subprocess.Popen:
         cmd = self.command(spec)
         child_env = dict(env)
         child_env.update(spec.env)
@@ -548,14 +556,8 @@ class Launcher:
         if spec.motor:
             child_env[SUPERVISOR_FD_ENV] = str(link_r)
             pass_fds = (link_r,)
-        popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 env=child_env, start_new_session=True, preexec_fn=die_with_parent, pass_fds=pass_fds)
-        child = _Child(spec, popen)
-        thread = threading.Thread(target=self._pump, args=(spec.name, popen.stdout), daemon=True)
-        thread.start()
-        child.threads.append(thread)
-        self.children.append(child)
-        self.log(f"started {spec.name} (pid {popen.pid}{', critical' if spec.critical else ''})")
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=child_env, start_new_session=True, preexec_fn=die_with_parent, pass_fds=pass_fds)
 
     # ---------------------------------------------------------------- supervise
     def request_stop(self, reason: str) -> None:
