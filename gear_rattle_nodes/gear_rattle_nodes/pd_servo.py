@@ -158,7 +158,7 @@ class PdServoNode(Node):
         self.flow_topic = str(g("flow_control_status_topic"))
         self.flow_max_lag = int(g("flow_control_max_lag"))
         self.flow_max_wait_s = float(g("flow_control_max_wait_s"))
-        self.flow_received: int | None = None  # messages the recorder has taken (written + queued)
+        self.flow_received: int | None = None  # messages the recorder has taken (written + lost + queued)
         self.flow_offset: int | None = None
         self.flow_waits = 0
         self.flow_wait_s = 0.0
@@ -213,8 +213,9 @@ class PdServoNode(Node):
         self.get_logger().info(f"plan {plan.plan_id} received ({plan.active_runs} runs)")
 
     def _on_flow_status(self, msg) -> None:
-        # the recorder's RigStatus: datagrams_accepted = messages written, messages_queued = taken, not yet written
-        received = int(msg.datagrams_accepted) + int(msg.messages_queued)
+        # the recorder's RigStatus: taken = on disk (datagrams_accepted) + lost (datagrams_rejected: a
+        # full disk stops its recording, not the rig) + waiting (messages_queued: writer queue, open chunk)
+        received = int(msg.datagrams_accepted) + int(msg.datagrams_rejected) + int(msg.messages_queued)
         if self.flow_offset is None:  # messages published before the recorder subscribed never count
             self.flow_offset = self.published_streams - received
         self.flow_received = received

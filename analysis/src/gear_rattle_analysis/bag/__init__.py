@@ -14,6 +14,9 @@ writer
 reader
     :class:`~gear_rattle_analysis.bag.reader.BagReader`: iterate messages or load whole topics
     as numpy arrays (vectorised CDR decoding).
+index
+    :func:`~gear_rattle_analysis.bag.index.index_mcap`: where an MCAP file's records are (the
+    summary's chunk indexes when complete, else a scan of the data section).
 recover
     ``bag recover``: rebuild a readable bag from what a killed recorder left on disk.
 info
@@ -27,6 +30,7 @@ from __future__ import annotations
 from ..errors import BadInputError
 
 __all__ = [
+    "BagBusyError",
     "BagCorruptError",
     "BagError",
     "BagExistsError",
@@ -80,6 +84,10 @@ class BagExistsError(BagError):
 
 class BagWriteError(BagError):
     """Writing failed (disk full, unwritable path, I/O error)."""
+
+
+class BagBusyError(BagError):
+    """The bag is open for writing (a recording in progress holds its lock)."""
 
 
 def main(argv: list[str] | None = None) -> int:
