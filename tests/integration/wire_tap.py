@@ -22,9 +22,13 @@ from gear_rattle_nodes import protocol
 __all__ = ["WireRecord", "WireTap"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class WireRecord:
-    """One datagram seen by the tap: ``t_ns`` (monotonic), ``to_controller`` (direction), ``msg``."""
+    """One datagram seen by the tap.
+
+    ``t_ns``: arrival at the tap (``time.monotonic_ns``); ``to_controller``: the direction (PC ->
+    controller); ``msg``: the decoded datagram, or the ProtocolError it raised.
+    """
 
     t_ns: int
     to_controller: bool
