@@ -3,7 +3,9 @@
 A launch config (``gear_rattle_nodes/config/*.yaml``) has three blocks::
 
     launch:      # launcher settings: name, use_sim_time, shutdown timeouts, safe-stop target
-    variables:   # ${name} substitutions used in args and parameters ("auto_port" picks a free UDP port)
+    variables:   # ${name} substitutions used in args and parameters ("auto_port" picks a free UDP port,
+                 #   "auto_key_file" makes a fresh owner-only GRIO key file, removed at exit; "required" has
+                 #   no default: --set NAME=VALUE must give it)
     processes:   # one entry per OS process: module, args, nodes, critical, motor
     parameters:  # a ROS parameter file: node_name: {ros__parameters: {...}}
 
@@ -17,7 +19,7 @@ launcher, which then shuts the graph down in a fixed order:
 2. the launcher asks the rig controller itself (``launch.safe_stop``, from the bridge's address,
    through the production driver): it stops the motor if the controller still reports it enabled
    or a torque applied, and says "motor stopped" only on the controller's own report
-   (``motor_stop.stop_and_confirm``), else "motor stop NOT confirmed";
+   (``hardware.motor_stop.stop_motor``), else "motor stop NOT confirmed";
 3. after ``launch.drain_s`` (observers catch up with their queues) the other nodes get SIGINT
    (recorder included: it closes the bag), escalating to SIGTERM and SIGKILL after
    ``launch.stop_timeout_s``;
@@ -115,7 +117,9 @@ _LAUNCH_KEYS: dict[str, tuple[type, Any]] = {
     "name": (str, None), "use_sim_time": (bool, False), "stop_timeout_s": (float, 5.0),
     "motor_stop_timeout_s": (float, 2.0), "drain_s": (float, 0.0), "safe_stop": (dict, None),
 }
-_SAFE_STOP_KEYS = ("controller_host", "controller_port", "pc_host", "pc_port")
+REQUIRED = "required"
+"""A variable declared ``NAME: required`` has no default: the launch is refused unless ``--set NAME=VALUE`` gives it."""
+_SAFE_STOP_KEYS = ("controller_host", "controller_port", "pc_host", "pc_port", "key_file")
 MAX_TIMEOUT_S = 3600.0
 _BUILTIN_VARIABLES = ("config_dir", "repo_root", "python", "stamp")
 _MODULE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
@@ -239,6 +243,11 @@ def _override(name: str, value: Any, declared: dict[str, Any], source: str) -> s
         text = str(value)
     parsed = _as_yaml_scalar(text)
     old = declared.get(name)
+    if old == REQUIRED:
+        if not text.strip():
+            raise LaunchError(where, name, value, "expected a value (the config requires it)")
+        _check_node_value(where, name, name, parsed)
+        return text
     if old == "auto_port":
         if parsed != "auto_port" and not (_is_int(parsed) and 1 <= parsed <= 65535):
             raise LaunchError(where, name, value, "expected auto_port or a UDP port in [1, 65535]")
@@ -303,8 +312,14 @@ def _variables(path: Path, declared: dict[str, Any], overrides: dict[str, Any], 
     for key, value in list(variables.items()):
         if value == "auto_port":
             variables[key] = str(_free_udp_port())
+        elif value == "auto_key_file":  # a fresh owner-only GRIO key for the simulated rig
+            from gear_rattle_nodes.hardware.keyfile import create_temporary_key_file
+
+            variables[key] = str(create_temporary_key_file())
         elif value is None:
             variables[key] = ""
+        elif value == REQUIRED:
+            raise LaunchError(source, f"variables.{key}", value, f"no value: give it with --set {key}=VALUE")
         else:
             variables[key] = str(value)
     return _resolve_variables(variables, source)
@@ -590,42 +605,37 @@ class Launcher:
 
     # ---------------------------------------------------------------- stop
     def _confirm_motor_stop(self) -> bool:
-        """Ask the rig controller whether the motor is stopped; stop it if not; log what it says.
+        """Have the rig controller confirm the motor stop; stop it if needed; log what it says.
 
-        Talks through the production driver from the bridge's own address (``launch.safe_stop``:
-        ``pc_host:pc_port``, free once the servo process has exited; the controller answers only
-        there).  Any sample the controller sends while it still reports the motor enabled or a
-        torque applied is answered with zero torque and the motor disabled.  Only the controller's
-        own report (motor disabled, 0 N m applied) counts as a stopped motor.
+        :func:`gear_rattle_nodes.hardware.motor_stop.stop_motor` opens an authenticated session of
+        its own from the bridge's address (``launch.safe_stop``: ``pc_host:pc_port``, free once the
+        servo process has exited; the controller answers only there; the shared key file
+        ``key_file``), sends zero torque with the motor disabled and reads the controller's answer.
+        Only the controller's own report (motor disabled, 0 N m applied) counts as a stopped motor.
         """
         target = self.config.safe_stop
         host, port = target.get("controller_host"), target.get("controller_port")
         if not host or not port:
             self.log("motor stop NOT confirmed: no launch.safe_stop controller address to ask")
             return False
-        from .hardware.interface import DriverError, make_driver
-        from .motor_stop import MotorStopCheck, stop_and_confirm
+        from .hardware.motor_stop import stop_motor
+        from .servo_stop import describe_state
 
         try:
-            driver = make_driver("udp", controller_host=str(host), controller_port=int(port),
-                                 local_host=str(target.get("pc_host") or "127.0.0.1"),
-                                 local_port=int(target.get("pc_port") or 0))
-            driver.open()
-        except (DriverError, TypeError, ValueError) as exc:
-            check = MotorStopCheck(False, f"cannot open the driver to {host}:{port}: {exc}")
-        else:
-            try:
-                check = stop_and_confirm(driver)
-            finally:
-                driver.close()
-        if check.commands_sent:
+            report = stop_motor(str(host), int(port), str(target.get("pc_host") or "127.0.0.1"),
+                                int(target.get("pc_port") or 0), str(target.get("key_file") or ""))
+        except Exception as exc:  # noqa: BLE001 - the stop check must not raise
+            self.log(f"motor stop NOT confirmed: cannot talk to the rig controller {host}:{port}: {exc}")
+            return False
+        if report.commands_sent:
             self.log(f"sent zero torque (motor disabled) to the rig controller {host}:{port} "
-                     f"({check.commands_sent} command(s))")
-        if check.confirmed:
-            self.log(f"motor stopped: confirmed by the rig controller ({check.detail})")
+                     f"({report.commands_sent} command(s))")
+        if report.confirmed:
+            _stopped, text = describe_state(int(report.status), float(report.applied_torque_nm))
+            self.log(f"motor stopped: confirmed by the rig controller ({text})")
         else:
-            self.log(f"motor stop NOT confirmed: {check.detail} ({host}:{port})")
-        return check.confirmed
+            self.log(f"motor stop NOT confirmed: {report.summary().removeprefix('NOT confirmed: ')} ({host}:{port})")
+        return report.confirmed
 
     def _signal(self, child: _Child, sig: int) -> None:
         if child.popen.poll() is None:

@@ -347,7 +347,7 @@ class ServoLoop:
         MotorStopCheck
             What the controller reported (``confirmed`` only on its own word).
         """
-        from .motor_stop import MotorStopCheck, stop_and_confirm
+        from .servo_stop import MotorStopCheck, stop_and_confirm
 
         try:
             return stop_and_confirm(self.bridge.driver, timeout_s)

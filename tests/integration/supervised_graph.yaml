@@ -1,6 +1,7 @@
 # The servo process and the forcing generator under the launcher, the rig controller OUTSIDE it (as a
 # real rig's is): the supervisor tests kill the launcher and watch what the controller applies.
-# controller_port is where the bridge sends (the wire tap of the tests), bridge_port the bridge's own.
+# controller_port is where the bridge sends (the wire tap of the tests), bridge_port the bridge's own,
+# key_file the GRIO key the controller was started with.
 launch:
   name: supervised
   use_sim_time: false
@@ -11,10 +12,12 @@ launch:
     controller_port: ${controller_port}
     pc_host: 127.0.0.1
     pc_port: ${bridge_port}
+    key_file: ${key_file}
 variables:
   rig_file: ${repo_root}/rigs/seed_rig.yaml
   controller_port: "0"
   bridge_port: "0"
+  key_file: required            # the GRIO key file shared with the controller (the test's)
   stamp_source: hardware        # lockstep: hardware (= /clock); real time: synced
   sim_time: true                # the forcing generator on /clock (lockstep) or the wall clock (real time)
   watchdog_timeout_s: 1.0       # lockstep 1 s; real time 0.05 (a loaded 2-core machine)
@@ -24,6 +27,7 @@ processes:
     nodes: [encoder_bridge, pd_servo]
     critical: true
     motor: true
+    env: {GRIO_KEY_FILE: "${key_file}"}
   - name: forcing
     module: gear_rattle_nodes.forcing_generator
     nodes: [forcing_generator]

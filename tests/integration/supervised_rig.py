@@ -35,7 +35,8 @@ class SupervisedRig:
         self.workdir = workdir
         self.controller_port = support.free_udp_port()
         self.bridge_port = support.free_udp_port()
-        self.tap = WireTap(self.controller_port, self.bridge_port)
+        self.key_file = support.grio_key_file(workdir)
+        self.tap = WireTap(self.controller_port, self.bridge_port, self.key_file)
         self.controller: subprocess.Popen | None = None
         self.launcher: subprocess.Popen | None = None
         self.children: list[psutil.Process] = []
@@ -44,14 +45,15 @@ class SupervisedRig:
     def start(self) -> SupervisedRig:
         lockstep = self.clock_mode == "lockstep"
         args = ["--rig", str(support.SEED_RIG), "--listen", f"127.0.0.1:{self.controller_port}",
-                "--peer", f"127.0.0.1:{self.tap.controller_side_port}", "--clock-mode", self.clock_mode]
+                "--peer", f"127.0.0.1:{self.tap.controller_side_port}", "--key-file", str(self.key_file),
+                "--clock-mode", self.clock_mode]
         args += ["--publish-clock", "--clock-every", "20"] if lockstep else ["--watchdog-ms", str(CONTROLLER_WATCHDOG_MS)]
         self.controller = support.start_module("gear_rattle_nodes.hardware.sim_controller", args, self.domain_id,
                                                self.workdir / "controller.log")
         overrides = {
             "controller_port": self.tap.pc_side_port, "bridge_port": self.bridge_port,
             "stamp_source": "hardware" if lockstep else "synced", "sim_time": "true" if lockstep else "false",
-            "watchdog_timeout_s": "1.0" if lockstep else "0.05",
+            "watchdog_timeout_s": "1.0" if lockstep else "0.05", "key_file": str(self.key_file),
         }
         cmd = [sys.executable, "-m", "gear_rattle_nodes.launcher", str(SUPERVISED_CONFIG)]
         for key, value in overrides.items():

@@ -85,7 +85,7 @@ def test_a_motor_stop_the_controller_does_not_confirm_is_said_and_exits_4(tmp_pa
     finally:
         run.close()
     assert rc == 4, text[-3000:]
-    assert "motor stop NOT confirmed: no answer from the controller" in text
+    assert "motor stop NOT confirmed: the controller did not answer HELLO" in text
     assert "motor stopped: confirmed" not in text
     # the servo itself still stopped the motor, and the controller told it so
     assert "motor disabled; confirmed by the controller" in text

@@ -3,9 +3,11 @@
 The controller is started with ``--peer 127.0.0.1:<tap.controller_side_port>``; the bridge (and
 the launcher's ``safe_stop``) are given ``controller_port = tap.pc_side_port``.  Every datagram is
 forwarded unchanged (the controller sees the tap as the PC, the PC sees it as the controller: both
-source-address checks hold) and recorded with its arrival time, decoded when it decodes.  What the
-controller applied is read from its own datagrams: the status word (``MOTOR_ENABLED``,
-``WATCHDOG_TRIPPED``) and ``applied_torque_nm`` of its samples and STATUS.
+source-address checks hold) and recorded with its arrival time, decoded and authenticated with the
+shared key file: the tap follows the sessions as the two ends do (HELLO's and SESSION's nonces give
+the session keys, ``KeySchedule.session``).  What the controller applied is read from its own
+datagrams: the status word (``MOTOR_ENABLED``, ``WATCHDOG_TRIPPED``) and ``applied_torque_nm`` of
+its samples and STATUS.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from gear_rattle_nodes import protocol
+from gear_rattle_nodes.hardware.keyfile import load_key_file
 
 __all__ = ["WireRecord", "WireTap"]
 
@@ -50,7 +53,9 @@ class WireRecord:
 class WireTap:
     """Relay and recorder on loopback (see the module docstring); ``close()`` ends it."""
 
-    def __init__(self, controller_port: int, pc_port: int) -> None:
+    def __init__(self, controller_port: int, pc_port: int, key_file) -> None:
+        self.schedule = protocol.KeySchedule(load_key_file(key_file))
+        self.sessions: list[protocol.SessionKeys] = []  # newest first
         self.controller = ("127.0.0.1", int(controller_port))
         self.pc = ("127.0.0.1", int(pc_port))
         self._controller_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -73,11 +78,23 @@ class WireTap:
         """The bridge's ``controller_port`` (the tap plays the controller towards the PC)."""
         return self._pc_side.getsockname()[1]
 
+    def _decode(self, data: bytes, to_controller: bool) -> Any:
+        """The datagram, authenticated with the keys of a session seen on the wire (or none)."""
+        keys_of = protocol.controller_receive_keys if to_controller else protocol.pc_receive_keys
+        error: protocol.ProtocolError | None = None
+        for session in [*self.sessions, None]:
+            try:
+                msg = protocol.decode(data, keys_of(self.schedule, session))
+            except protocol.ProtocolError as exc:
+                error = exc
+                continue
+            if isinstance(msg, protocol.SessionDatagram):
+                self.sessions.insert(0, self.schedule.session(msg.pc_nonce, msg.controller_nonce))
+            return msg
+        return error
+
     def _record(self, data: bytes, to_controller: bool) -> None:
-        try:
-            msg = protocol.decode(data)
-        except protocol.ProtocolError as exc:
-            msg = exc
+        msg = self._decode(data, to_controller)
         with self._lock:
             self.records.append(WireRecord(time.monotonic_ns(), to_controller, msg))
 

@@ -1,12 +1,13 @@
-"""A motor stop the rig controller confirms (no ROS): zero torque, motor disabled, read back.
+"""The servo's motor stop, confirmed by the rig controller (no ROS): zero torque, disabled, read back.
 
-A zero-torque command is not a stopped motor: the command can be lost, or (lockstep) answer a
-sample the controller has already passed and be rejected as stale.  :func:`stop_and_confirm`
-therefore answers every sample the controller sends with zero torque and the motor disabled
-until the controller itself reports the motor disabled with 0 N m applied, in a sample (its status
-word and applied torque) or in a STATUS datagram.  The servo process calls it when it stops, the
-launcher after the servo process has exited (from the bridge's address, the only one the
-controller answers).
+A zero-torque command is not a stopped motor: the command can be lost, or answer a sample the
+controller has already passed.  :func:`stop_and_confirm` therefore answers every sample the
+controller sends with zero torque and the motor disabled until the controller itself reports the
+motor disabled with 0 N m applied, in a sample (its status word and applied torque) or in a STATUS
+datagram.  The servo process calls it on its open driver when it stops; the launcher, once the
+servo has exited, confirms through a session of its own
+(:func:`gear_rattle_nodes.hardware.motor_stop.stop_motor`) and words the result with
+:func:`describe_state`.
 """
 
 from __future__ import annotations
@@ -17,12 +18,12 @@ from dataclasses import dataclass
 from .hardware.interface import RigDriver
 from .protocol import StatusBits
 
-__all__ = ["MotorStopCheck", "stop_and_confirm", "CONFIRM_TIMEOUT_S"]
+__all__ = ["MotorStopCheck", "describe_state", "stop_and_confirm", "CONFIRM_TIMEOUT_S"]
 
 CONFIRM_TIMEOUT_S = 2.0
 """Default time given to the controller to confirm a stop [s]."""
 
-_HELLO_AFTER_S = 0.1  # no sample this long: HELLO makes the controller send STATUS and its current sample
+_HELLO_AFTER_S = 0.1  # no sample this long: a new session (HELLO) starts disabled; STATUS and the sample follow
 _LATCHES = StatusBits.CONTROLLER_FAULT | StatusBits.WATCHDOG_TRIPPED
 
 
@@ -45,8 +46,12 @@ class MotorStopCheck:
     commands_sent: int = 0
 
 
-def _state(status: int, applied_torque_nm: float) -> tuple[bool, str]:
-    """(stopped, description) of a controller status word and applied torque."""
+def describe_state(status: int, applied_torque_nm: float) -> tuple[bool, str]:
+    """(stopped, one-line description) of a controller's status word and applied torque [N m].
+
+    Stopped: ``MOTOR_ENABLED`` clear and exactly 0 N m applied; the description names the
+    latched faults, if any (``motor disabled, 0 N m applied, latched WATCHDOG_TRIPPED``).
+    """
     bits = StatusBits(int(status))
     stopped = not bits & StatusBits.MOTOR_ENABLED and applied_torque_nm == 0.0
     text = f"motor {'enabled' if bits & StatusBits.MOTOR_ENABLED else 'disabled'}, {applied_torque_nm:g} N m applied"
@@ -83,7 +88,7 @@ def stop_and_confirm(driver: RigDriver, timeout_s: float = CONFIRM_TIMEOUT_S) ->
             break
         reading = driver.read(min(left, 0.02))
         if reading is not None:
-            stopped, text = _state(reading.status, reading.applied_torque_nm)
+            stopped, text = describe_state(reading.status, reading.applied_torque_nm)
             if stopped:
                 return MotorStopCheck(True, f"sample {reading.sequence}: {text}", sent)
             last_seen = f"sample {reading.sequence}: {text}"
@@ -92,7 +97,7 @@ def stop_and_confirm(driver: RigDriver, timeout_s: float = CONFIRM_TIMEOUT_S) ->
             continue
         status = getattr(driver, "last_status", None)
         if status is not None and status is not status_before:
-            stopped, text = _state(status.status, status.applied_torque_nm)
+            stopped, text = describe_state(status.status, status.applied_torque_nm)
             event = getattr(status.event, "name", status.event)
             if stopped:
                 return MotorStopCheck(True, f"STATUS {event}: {text}", sent)

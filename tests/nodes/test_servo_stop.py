@@ -1,4 +1,4 @@
-"""``motor_stop.stop_and_confirm``: a stop counts only when the controller reports it.
+"""``servo_stop.stop_and_confirm``: a stop counts only when the controller reports it.
 
 Fake drivers play three controllers: a lockstep one that applies only a command answering the
 sample it waits on (so a zero-torque command answering an older sample changes nothing), one that
@@ -8,8 +8,8 @@ keeps the motor enabled whatever it is sent, and a silent one.  No ROS, no socke
 from __future__ import annotations
 
 from gear_rattle_nodes.hardware.interface import EncoderReading
-from gear_rattle_nodes.motor_stop import stop_and_confirm
 from gear_rattle_nodes.protocol import StatusBits, StatusDatagram, StatusEvent
+from gear_rattle_nodes.servo_stop import stop_and_confirm
 
 ENABLED = StatusBits.MOTOR_ENABLED | StatusBits.COMMAND_RECEIVED
 
