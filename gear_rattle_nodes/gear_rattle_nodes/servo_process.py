@@ -44,7 +44,8 @@ would need the loop thread to run bytecode.  Exit deadlines after the first sign
   ``TEARDOWN_DEADLINE_S``; otherwise the stacks are dumped and the process exits with the
   loop's status, saying so (the motor is already safe);
 - a second signal: zero torque, stacks, exit 1 at once (not the SIGTERM the kernel repeats, through
-  ``PR_SET_PDEATHSIG``, each time the process is re-parented after its launcher died);
+  ``PR_SET_PDEATHSIG``, each time the process is re-parented while its launcher dies: a SIGTERM
+  within ``PDEATHSIG_REPEAT_S`` of the first, or after the parent's pid changed);
 - a C-level ``faulthandler`` timer ends the process (status 1, stacks) after
   ``HARD_EXIT_DEADLINE_S`` whatever holds the interpreter.
 
@@ -68,6 +69,7 @@ __all__ = ["LoopStats", "ServoLoop", "main", "LOOP_EXIT_DEADLINE_S", "TEARDOWN_D
 LOOP_EXIT_DEADLINE_S = 1.0  # [s] signal -> the loop has written zero torque and left
 TEARDOWN_DEADLINE_S = 2.5  # [s] loop left -> rclpy closed
 HARD_EXIT_DEADLINE_S = 4.5  # [s] signal -> process gone, enforced below the interpreter (launcher allows 6 s)
+PDEATHSIG_REPEAT_S = 1.0  # [s] a SIGTERM this soon after the first is the parent-death notice repeated
 STOP_CONFIRM_TIMEOUT_S = 0.5  # [s] zero torque written -> the controller reports the motor stopped (else: said so)
 
 
@@ -441,6 +443,7 @@ class _SignalGuard:
         self.stop_reason: str | None = None
         self._lock = threading.Lock()
         self._parent_pid = os.getppid()
+        self._first_signal_mono = 0.0
 
     @classmethod
     def block_signals(cls) -> None:
@@ -481,15 +484,19 @@ class _SignalGuard:
     def _wait_signals(self) -> None:
         while True:
             signum = signal.sigwait(set(self.SIGNALS))
+            now = time.monotonic()
             if self.first_signal is None:
                 # the first signal, also after a stop the supervisor link began (the launcher's death
                 # brings both: EOF on the link and its SIGTERM through PR_SET_PDEATHSIG)
                 self.first_signal = signum
+                self._first_signal_mono = now
                 self.request_stop(signal.Signals(signum).name)
                 continue
-            if signum == signal.SIGTERM and os.getppid() != self._parent_pid:
-                # the launcher died: PR_SET_PDEATHSIG repeats its SIGTERM on each re-parenting (the
-                # launcher's threads, a subreaper); that is the stop under way, not an impatient second signal
+            if signum == signal.SIGTERM and (os.getppid() != self._parent_pid
+                                             or now - self._first_signal_mono < PDEATHSIG_REPEAT_S):
+                # the launcher is dying: PR_SET_PDEATHSIG repeats its SIGTERM on each re-parenting (from
+                # thread to thread of the launcher, then to a subreaper: the parent's pid changes only at
+                # the last); that is the stop under way, not an impatient second signal
                 continue
             self._say(f"second signal ({signal.Signals(signum).name}): zero torque and exit now; stacks follow")
             self._safe_stop()
