@@ -342,7 +342,8 @@ class ServoLoop:
         """After :meth:`safe_stop`: zero torque until the controller reports the motor stopped.
 
         In lockstep the command of :meth:`safe_stop` answers a sample the controller has passed
-        (the loop answered it already), so the sample the controller waits on is answered here.
+        (the loop answered it already; the controller's stop rule applies it anyway), and the
+        sample the controller waits on is answered here too.
 
         Returns
         -------

@@ -1,7 +1,7 @@
 """The servo's motor stop, confirmed by the rig controller (no ROS): zero torque, disabled, read back.
 
-A zero-torque command is not a stopped motor: the command can be lost, or answer a sample the
-controller has already passed.  :func:`stop_and_confirm` therefore answers every sample the
+A zero-torque command is not a stopped motor until the controller says so: the command can be
+lost, or (lockstep) answer a sample the controller has already passed.  :func:`stop_and_confirm` therefore answers every sample the
 controller sends with zero torque and the motor disabled until the controller itself reports the
 motor disabled with 0 N m applied, in a sample (its status word and applied torque) or in a STATUS
 datagram.  The servo process calls it on its open driver when it stops; the launcher, once the
