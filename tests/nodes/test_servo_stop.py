@@ -2,7 +2,8 @@
 
 Fake drivers play three controllers: a lockstep one that applies only a command answering the
 sample it waits on (so a zero-torque command answering an older sample changes nothing), one that
-keeps the motor enabled whatever it is sent, and a silent one.  No ROS, no sockets.
+keeps the motor enabled whatever it is sent, and a silent one (the first is a controller without
+the stop rule of docs/protocol.md: the worst case for the servo).  No ROS, no sockets.
 """
 
 from __future__ import annotations
