@@ -24,7 +24,7 @@ COMMANDS: dict[str, str] = {
     "sweep": "gear_rattle_nodes.sweep:main",
     "record": "gear_rattle_nodes.recorder:main",
     "play": "gear_rattle_nodes.player:main",
-    "bag": "gear_rattle_analysis.bag:main",
+    "bag": "gear_rattle_analysis.bag.cli:main",
     "sim-rig": "gear_rattle_nodes.hardware.sim_controller:main",
 }
 

@@ -562,7 +562,7 @@ def test_info_cli(bag, capsys, tmp_path):
     assert bag_info_mod.main([str(bag), "--check", "--json"]) == 0
     info = yaml.safe_load(capsys.readouterr().out)
     assert info["message_count"] == 550 and info["duration_s"] == pytest.approx(4.99)
-    from gear_rattle_analysis.bag import main as bag_main
+    from gear_rattle_analysis.bag.cli import main as bag_main
 
     assert bag_main(["info", str(bag)]) == 0 and "Messages:          550" in capsys.readouterr().out
     assert bag_main(["bogus"]) == 2 and "usage: rattle bag" in capsys.readouterr().err

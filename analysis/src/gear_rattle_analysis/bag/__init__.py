@@ -21,6 +21,8 @@ recover
     ``bag recover``: rebuild a readable bag from what a killed recorder left on disk.
 info
     ``bag info``: summary of a bag, one clear line for broken ones.
+cli
+    ``rattle bag {info,recover}``: dispatches to the two.
 
 This module imports nothing heavy; it only holds the error classes shared by the others.
 """
@@ -88,34 +90,4 @@ class BagWriteError(BagError):
 
 class BagBusyError(BagError):
     """The bag is open for writing (a recording in progress holds its lock)."""
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Command line: ``rattle bag {info,recover} ...`` (dispatches to the submodules).
-
-    Parameters
-    ----------
-    argv : list of str, optional
-        ``[SUBCOMMAND, ARGS...]`` (default ``sys.argv[1:]``).
-
-    Returns
-    -------
-    int
-        Exit status of the subcommand; 2 for an unknown one.
-    """
-    import sys
-
-    argv = list(sys.argv[1:] if argv is None else argv)
-    commands = {"info": "summary of a bag (exit 2 for missing/corrupt bags)", "recover": "rebuild a torn bag"}
-    if not argv or argv[0] in ("-h", "--help") or argv[0] not in commands:
-        out = sys.stdout if argv and argv[0] in ("-h", "--help") else sys.stderr
-        print("usage: rattle bag {info,recover} BAG [options]", file=out)
-        for name, text in commands.items():
-            print(f"  {name:<8} {text}", file=out)
-        return 0 if out is sys.stdout else 2
-    if argv[0] == "info":
-        from .info import main as sub
-    else:
-        from .recover import main as sub
-    return sub(argv[1:])
 
