@@ -15,16 +15,24 @@ Every child runs in its own session (process group), so a terminal Ctrl-C reache
 launcher, which then shuts the graph down in a fixed order:
 
 1. the motor process(es) (``motor: true``, the servo) get SIGINT first: the servo writes zero
-   torque to the driver before anything else stops; if the servo is already dead or does not
-   exit in time, the launcher itself sends zero-torque datagrams to the rig controller
-   (``launch.safe_stop``) through the same UDP protocol;
-2. after ``launch.drain_s`` (observers catch up with their queues) the other nodes get SIGINT
+   torque to the driver before anything else stops and has the controller confirm it;
+2. the launcher asks the rig controller itself (``launch.safe_stop``, from the bridge's address,
+   through the production driver): it stops the motor if the controller still reports it enabled
+   or a torque applied, and says "motor stopped" only on the controller's own report
+   (``hardware.motor_stop.stop_motor``), else "motor stop NOT confirmed";
+3. after ``launch.drain_s`` (observers catch up with their queues) the other nodes get SIGINT
    (recorder included: it closes the bag), escalating to SIGTERM and SIGKILL after
    ``launch.stop_timeout_s``;
-3. the rig process (``last: true``, the simulated rig) stops last.
+4. the rig process (``last: true``, the simulated rig) stops last.
 
-When a ``critical`` process dies the launcher performs the same safe stop and exits with
-status 3; Ctrl-C gives status 0 (130 if the shutdown itself had to kill something).
+SIGTERM and SIGHUP (the terminal closed) stop the graph like Ctrl-C.  The graph never outlives the
+launcher: each child gets SIGTERM when the launcher dies, even by SIGKILL (``PR_SET_PDEATHSIG``,
+:class:`~gear_rattle_nodes.diagnostics.DieWithParent`), and the motor processes hold the read end
+of a liveness pipe whose EOF stops the servo.
+
+Exit status: 0 after a stop by signal, 3 when a ``critical`` process died (after the same safe
+stop), 4 when the controller did not confirm the motor stop, 130 when the shutdown had to kill
+something, 2 for a bad config.
 """
 
 from __future__ import annotations
@@ -48,10 +56,13 @@ import yaml
 
 from gear_rattle_analysis.errors import BadInputError, read_input_text
 
+from .diagnostics import SUPERVISOR_FD_ENV, DieWithParent
+
 __all__ = ["LaunchConfig", "LaunchError", "Launcher", "ProcessSpec", "load_config", "main", "parse_overrides"]
 
 EXIT_CRITICAL = 3
 EXIT_CONFIG = 2
+EXIT_UNCONFIRMED_STOP = 4
 
 _VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
 
@@ -481,21 +492,27 @@ class Launcher:
         self._stop_reason: str | None = None
         self._critical_failure: str | None = None
         self._tmpdir = tempfile.TemporaryDirectory(prefix="rattle-launch-")
+        self._link_w: int | None = None  # write end of the motor processes' liveness pipe
         self.width = log_prefix_width or max(len(p.name) for p in config.processes)
 
     # ---------------------------------------------------------------- output
-    def log(self, text: str) -> None:
+    def _write(self, text: str) -> None:
+        # a closed terminal (SIGHUP) or a gone reader must not stop the shutdown or the pumps: the
+        # children's pipes are drained whatever happens to our own output
         with self._lock:
-            self.out.write(f"[{'launch':<{self.width}}] {text}\n")
-            self.out.flush()
+            try:
+                self.out.write(text)
+                self.out.flush()
+            except (OSError, ValueError):
+                pass
+
+    def log(self, text: str) -> None:
+        self._write(f"[{'launch':<{self.width}}] {text}\n")
 
     def _pump(self, name: str, stream) -> None:
         prefix = f"[{name:<{self.width}}] "
         for line in iter(stream.readline, b""):
-            text = line.decode("utf-8", "replace").rstrip("\n")
-            with self._lock:
-                self.out.write(prefix + text + "\n")
-                self.out.flush()
+            self._write(prefix + line.decode("utf-8", "replace").rstrip("\n") + "\n")
         stream.close()
 
     # ---------------------------------------------------------------- start
@@ -519,25 +536,43 @@ class Launcher:
         return cmd
 
     def start(self) -> None:
+        """Start every process: own session, SIGTERM when the launcher dies, the motor's liveness pipe.
+
+        Each child asks for ``PR_SET_PDEATHSIG`` = SIGTERM between fork and exec (and exits at once
+        if the launcher died before that).  The motor processes also inherit the read end of a
+        pipe whose write end only the launcher holds: however the launcher dies, the servo reads
+        EOF and stops the motor (``diagnostics.SUPERVISOR_FD_ENV``).  All children are forked
+        before the threads that pump their output start (no other thread of the launcher runs
+        while a child is between fork and exec).
+
+        The kernel ties ``PR_SET_PDEATHSIG`` to the starting *thread*: call this (or :meth:`run`)
+        from a thread that lives until :meth:`shutdown` has returned.
+        """
         env = ros_environment(os.environ.get("ROS_DOMAIN_ID"))
-        for spec in self.config.processes:
-            cmd = self.command(spec)
-            child_env = dict(env)
-            child_env.update(spec.env)
-            popen = subprocess.Popen(
-                cmd,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                env=child_env,
-                start_new_session=True,
-            )
-            child = _Child(spec, popen)
-            thread = threading.Thread(target=self._pump, args=(spec.name, popen.stdout), daemon=True)
-            thread.start()
-            child.threads.append(thread)
-            self.children.append(child)
-            self.log(f"started {spec.name} (pid {popen.pid}{', critical' if spec.critical else ''})")
+        die_with_parent = DieWithParent(os.getpid())
+        link_r, self._link_w = os.pipe()  # both ends non-inheritable: only pass_fds hands on the read end
+        try:
+            for spec in self.config.processes:
+                self.children.append(_Child(spec, self._spawn(spec, env, die_with_parent, link_r)))
+        finally:
+            os.close(link_r)
+            for child in self.children:
+                thread = threading.Thread(target=self._pump, args=(child.spec.name, child.popen.stdout), daemon=True)
+                thread.start()
+                child.threads.append(thread)
+                critical = ", critical" if child.spec.critical else ""
+                self.log(f"started {child.spec.name} (pid {child.popen.pid}{critical})")
+
+    def _spawn(self, spec: ProcessSpec, env: dict[str, str], die_with_parent, link_r: int) -> subprocess.Popen:
+        cmd = self.command(spec)
+        child_env = dict(env)
+        child_env.update(spec.env)
+        pass_fds: tuple[int, ...] = ()
+        if spec.motor:
+            child_env[SUPERVISOR_FD_ENV] = str(link_r)
+            pass_fds = (link_r,)
+        return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=child_env, start_new_session=True, preexec_fn=die_with_parent, pass_fds=pass_fds)
 
     # ---------------------------------------------------------------- supervise
     def request_stop(self, reason: str) -> None:
@@ -569,28 +604,38 @@ class Launcher:
         return self.shutdown()
 
     # ---------------------------------------------------------------- stop
-    def _send_zero_torque(self) -> None:
-        """Last resort: zero torque, motor disabled, straight to the rig controller (servo dead).
+    def _confirm_motor_stop(self) -> bool:
+        """Have the rig controller confirm the motor stop; stop it if needed; log what it says.
 
         :func:`gear_rattle_nodes.hardware.motor_stop.stop_motor` opens an authenticated session of
-        its own from the bridge's address (``pc_host:pc_port``, free once the servo is dead), with
-        the shared key file ``key_file``, and reports whether the controller confirmed the stop.
+        its own from the bridge's address (``launch.safe_stop``: ``pc_host:pc_port``, free once the
+        servo process has exited; the controller answers only there; the shared key file
+        ``key_file``), sends zero torque with the motor disabled and reads the controller's answer.
+        Only the controller's own report (motor disabled, 0 N m applied) counts as a stopped motor.
         """
         target = self.config.safe_stop
         host, port = target.get("controller_host"), target.get("controller_port")
         if not host or not port:
-            self.log("no launch.safe_stop controller address: cannot send zero torque directly")
-            return
-        try:
-            from gear_rattle_nodes.hardware.motor_stop import stop_motor
+            self.log("motor stop NOT confirmed: no launch.safe_stop controller address to ask")
+            return False
+        from .hardware.motor_stop import stop_motor
+        from .servo_stop import describe_state
 
-            report = stop_motor(
-                str(host), int(port), str(target.get("pc_host") or "127.0.0.1"), int(target.get("pc_port") or 0),
-                str(target.get("key_file") or ""),
-            )
-            self.log(f"sent zero torque (motor disabled) to the rig controller {host}:{port}: {report.summary()}")
-        except Exception as exc:  # noqa: BLE001 - the safe stop must not raise
-            self.log(f"could not send zero torque to {host}:{port}: {exc}")
+        try:
+            report = stop_motor(str(host), int(port), str(target.get("pc_host") or "127.0.0.1"),
+                                int(target.get("pc_port") or 0), str(target.get("key_file") or ""))
+        except Exception as exc:  # noqa: BLE001 - the stop check must not raise
+            self.log(f"motor stop NOT confirmed: cannot talk to the rig controller {host}:{port}: {exc}")
+            return False
+        if report.commands_sent:
+            self.log(f"sent zero torque (motor disabled) to the rig controller {host}:{port} "
+                     f"({report.commands_sent} command(s))")
+        if report.confirmed:
+            _stopped, text = describe_state(int(report.status), float(report.applied_torque_nm))
+            self.log(f"motor stopped: confirmed by the rig controller ({text})")
+        else:
+            self.log(f"motor stop NOT confirmed: {report.summary().removeprefix('NOT confirmed: ')} ({host}:{port})")
+        return report.confirmed
 
     def _signal(self, child: _Child, sig: int) -> None:
         if child.popen.poll() is None:
@@ -637,11 +682,12 @@ class Launcher:
         clean = True
         # 1. stop the motor first
         motor_dead = any(c.popen.poll() is not None for c in motors)
+        confirmed = True
         if motors:
+            if motor_dead:
+                self.log("the motor process is dead: the launcher stops the motor itself")
             clean &= self._stop_group(motors, self.config.motor_stop_timeout_s)
-            if motor_dead or any(c.popen.returncode not in (0, -signal.SIGINT) for c in motors):
-                self._send_zero_torque()
-            self.log("motor stopped (zero torque)")
+            confirmed = self._confirm_motor_stop()
         # 2. let the observers (analyser, recorder) work through what they have queued: in lockstep
         #    they may be behind the rig, and messages still in a DDS reader history are lost when
         #    a subscription is destroyed
@@ -655,11 +701,17 @@ class Launcher:
         for child in self.children:
             for thread in child.threads:
                 thread.join(timeout=1.0)
+        if self._link_w is not None:
+            os.close(self._link_w)
+            self._link_w = None
         self._tmpdir.cleanup()
         if self._critical_failure:
             self.log(f"exit {EXIT_CRITICAL}: {self._critical_failure}")
             return EXIT_CRITICAL
         self.log("all processes stopped" + ("" if clean else " (some had to be killed)"))
+        if not confirmed:
+            self.log(f"exit {EXIT_UNCONFIRMED_STOP}: the rig controller did not confirm the motor stop")
+            return EXIT_UNCONFIRMED_STOP
         return 0 if clean else 130
 
 
@@ -693,10 +745,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     def on_signal(signum, _frame):
-        launcher.request_stop("Ctrl-C" if signum == signal.SIGINT else f"signal {signum}")
+        launcher.request_stop("Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name)
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    # SIGHUP (the terminal closed) is a stop like Ctrl-C: the graph is shut down in order, never orphaned
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, on_signal)
     return launcher.run()
 
 

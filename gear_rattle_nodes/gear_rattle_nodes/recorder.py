@@ -507,6 +507,7 @@ class Recorder:
         msg.datagrams_accepted = sum(s.written for s in self.topics.values())
         msg.datagrams_rejected = lost
         msg.sequence_gaps = gaps
+        msg.messages_queued = queued + buffered
         # taken = accepted (on disk) + rejected (lost) + queue (waiting: in the writer queue or the open chunk)
         msg.detail = (f"bag {self.options.output}; {len(self.topics)} topics; queue {queued + buffered} "
                       f"({queued} queued, {buffered} in the open chunk)"

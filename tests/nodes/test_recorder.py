@@ -231,7 +231,7 @@ def test_disk_full_stops_the_recording_not_the_graph(tmp_path, monkeypatch, ros_
     rec.publish_status()
     assert spin_until(lambda: bool(statuses), 5)
     last = statuses[-1]
-    waiting = int(last.detail.split("queue ")[1].split()[0])
+    waiting = last.messages_queued
     assert last.datagrams_accepted + last.datagrams_rejected + waiting == state.received  # every message taken
     # the lockstep servo's flow control, fed these statuses, sees the recorder caught up: no wait
     import types
