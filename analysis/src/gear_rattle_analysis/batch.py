@@ -2,7 +2,7 @@
 
 Inputs are run-set directories (or their ``runset.json``), bag directories or ``.mcap`` files,
 and glob patterns of them (expanded here when the shell did not).  Each input is analysed by the
-same code as a single ``./rattle analyse INPUT`` (:func:`gear_rattle_analysis.cli.cmd_analyse`),
+same code as a single ``./rattle analyse INPUT`` (:func:`gear_rattle_analysis.commands.cmd_analyse`),
 its report written into ``OUT/<input name>/``; ``OUT/index.csv`` and ``OUT/index.md`` list every
 input with its status, named cause, gain and time.  An input the analysis refuses is listed as
 failed with its one-line error; the others go on.
@@ -84,7 +84,7 @@ def analyse_to_files(input_path: str | Path, out_dir: str | Path, *, rig: str | 
         when the analysis refused the input, else None).  Unexpected exceptions propagate (a cluster
         retries them).
     """
-    from .cli import cmd_analyse
+    from .commands import cmd_analyse
 
     out_dir = Path(out_dir)
     args = argparse.Namespace(input=str(input_path), out=str(out_dir), rig=rig, model_periods=model_periods, quiet=True)
@@ -166,10 +166,10 @@ def analyse_many(args: argparse.Namespace) -> int:
         An input names nothing, ``--out`` is a file, a cluster option is wrong or its scheduler
         cannot be reached (before any input is analysed).
     """
-    from .cli import _output_dir
+    from .commands import output_dir
 
     inputs = expand_inputs(list(args.input))
-    out = _output_dir(args.out, "--out")
+    out = output_dir(args.out, "--out")
     results: dict[str, dict] = {}
     failures: dict[str, str] = {}
     try:

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["BadInputError", "value_text", "read_input_text", "MAX_VALUE_CHARS"]
+__all__ = ["BadInputError", "OptionError", "value_text", "read_input_text", "MAX_VALUE_CHARS"]
 
 # longest value text a message quotes: a whole section or a 5,000-digit number stays one short line
 MAX_VALUE_CHARS = 80
@@ -98,3 +98,11 @@ def read_input_text(path: str | os.PathLike, max_bytes: int, refuse: Callable[[s
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise refuse("<file>", f"byte 0x{raw[exc.start]:02x} at offset {exc.start}", "not UTF-8 text") from None
+
+
+class OptionError(BadInputError, ValueError):
+    """A command-line option out of its range: ``"option <--name> = <value>: <reason>"``."""
+
+    def __init__(self, option: str, value: object, reason: str) -> None:
+        super().__init__(f"option {option}", option, value, reason,
+                         message=f"option {option} = {value_text(value)}: {reason}")

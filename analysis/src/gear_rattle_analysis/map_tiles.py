@@ -64,7 +64,7 @@ def map_computer(scheduler: str | None, workers: int | None, tile: int) -> Itera
     if not scheduler and workers is None:
         yield MapComputer()
         return
-    from .cli import OptionError
+    from .errors import OptionError
 
     if not 1 <= tile <= MAX_TILE:
         raise OptionError("--tile", tile, f"expected a whole number in [1, {MAX_TILE}]")

@@ -44,9 +44,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def cmd_campaign(args: argparse.Namespace) -> int:
     """Run the command (a bad SPEC or option raises a BadInputError: one line, exit 2, from the CLI)."""
-    from ..cli import _output_dir
+    from ..commands import output_dir
 
-    return run_campaign(Path(args.spec), _output_dir(args.out, "--out"), args.scheduler, args.workers, args.quiet)
+    return run_campaign(Path(args.spec), output_dir(args.out, "--out"), args.scheduler, args.workers, args.quiet)
 
 
 def _write_json_atomically(path: Path, data: dict) -> None:

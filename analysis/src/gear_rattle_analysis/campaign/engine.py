@@ -20,7 +20,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import IO, Any
 
-from ..cli import OptionError
+from ..errors import OptionError
 
 __all__ = ["EngineError", "Engine", "CONNECT_TIMEOUT_S", "MAX_WORKERS", "open_engine", "run_all"]
 

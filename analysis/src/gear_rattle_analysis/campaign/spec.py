@@ -377,7 +377,7 @@ def _grid(value: Any, source: str) -> dict:
     grid["baseline_s"] = _number(value["baseline_s"], source, "grid.baseline_s", 1.0, 600.0, "s")
     grid["ramp_s"] = _number(value["ramp_s"], source, "grid.ramp_s", 0.0, 600.0, "s")
     grid["forcing_s"] = _number(value["forcing_s"], source, "grid.forcing_s", 2.0, 3600.0, "s")
-    from ..cli import MIN_RUNS
+    from ..discrepancy.thresholds import MIN_RUNS
 
     runs = len(grid.get("eps_rad", grid.get("eps_factor"))) * len(grid["phase_rad"])
     if runs < MIN_RUNS:

@@ -21,7 +21,7 @@ __all__ = [
     "GRAVITY_MIN_SIGNIFICANCE", "GRAVITY_CONTRADICTS_SIGMA", "GRAVITY_CONTRADICTS_MIN_RAD", "GRAVITY_MAX_RATIO",
     "FREE_FLIGHT_GRAVITY_MAX_CONCENTRATION", "GRAVITY_MIN_SEGMENTS",
     "BACK_FLANK_NEAR_FRACTION", "BACK_FLANK_MIN_RUNS",
-    "CONTACT_RUN_MAX_AMPLITUDE", "CONTACT_SEPARATION_MAX_COUNTS", "IMPACT_CONTRADICTS_FACTOR",
+    "CONTACT_RUN_MAX_AMPLITUDE", "CONTACT_SEPARATION_MAX_COUNTS", "IMPACT_CONTRADICTS_FACTOR", "MIN_RUNS",
 ]
 
 # ---- naming the cause --------------------------------------------------------------------------------
@@ -142,3 +142,7 @@ CONTACT_SEPARATION_MAX_COUNTS = 1.5
 #: the impacts' stiffness replaces the assumed one only when more than this factor away; measured (527
 #: against the true 259.3 N m/rad where the drive yields within the impact); pinned by test_foreign_rig.py
 IMPACT_CONTRADICTS_FACTOR = 3.0
+
+#: fewest runs ``./rattle analyse`` accepts: two folds of two, each predicted from a model identified on the other
+#: (set by the cross-validation; pinned by tests/analysis/test_cli.py, the too-few-runs case)
+MIN_RUNS = 4
