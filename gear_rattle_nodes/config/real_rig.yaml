@@ -52,7 +52,6 @@ processes:
     nodes: [encoder_bridge, pd_servo]
     critical: true
     motor: true
-    env: {GRIO_KEY_FILE: "${key_file}"}   # the UDP driver's shared key file
   - name: forcing
     module: gear_rattle_nodes.forcing_generator
     nodes: [forcing_generator]
@@ -68,6 +67,7 @@ parameters:
   encoder_bridge:
     ros__parameters:
       driver: udp
+      key_file: ${key_file}       # the GRIO key shared with the controller (owner-only file)
       controller_host: ${controller_host}
       controller_port: ${controller_port}
       local_host: ${pc_host}

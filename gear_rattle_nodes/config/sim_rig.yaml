@@ -68,7 +68,6 @@ processes:
     nodes: [encoder_bridge, pd_servo]
     critical: true
     motor: true                 # stopped first on Ctrl-C or a critical death
-    env: {GRIO_KEY_FILE: "${key_file}"}   # the UDP driver's shared key file
   - name: forcing
     module: gear_rattle_nodes.forcing_generator
     nodes: [forcing_generator]
@@ -88,6 +87,7 @@ parameters:
       use_sim_time: false       # stamps come from the controller's hardware clock (= /clock in lockstep);
                                 # no /clock subscription waking the 1 kHz process
       driver: udp
+      key_file: ${key_file}       # the GRIO key shared with the controller (owner-only file)
       controller_host: 127.0.0.1
       controller_port: ${controller_port}
       local_host: 127.0.0.1

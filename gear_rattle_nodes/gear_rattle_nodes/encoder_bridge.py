@@ -32,7 +32,7 @@ from rclpy.node import Node
 
 from gear_rattle_analysis import topics as suite_topics
 
-from .hardware.interface import EncoderReading, make_driver
+from .hardware.interface import DriverConfigError, EncoderReading, make_driver
 from .protocol import StatusBits, StatusDatagram, StatusEvent
 from .qos import STATUS_DEPTH, batch_stream_depth, stream_qos
 
@@ -52,6 +52,10 @@ class EncoderBridge(Node):
         "local_host": "127.0.0.1",
         "local_port": 17401,
         "counts_per_rev": 40000,
+        # the GRIO key shared with the controller (an owner-only file, docs/protocol.md); "" takes GRIO_KEY_FILE
+        "key_file": "",
+        # bind local_host even when it is 0.0.0.0 (every interface); refused otherwise
+        "allow_any_interface": False,
         "stamp_source": "hardware",
         "hardware_offset_ns": 0,
         "sync_window": 2000,
@@ -77,14 +81,19 @@ class EncoderBridge(Node):
         self.hardware_offset_ns = int(g("hardware_offset_ns"))
         self.frame_id = str(g("frame_id"))
         self.counts_per_rev = int(g("counts_per_rev"))
-        self.driver = make_driver(
-            str(g("driver")),
-            controller_host=str(g("controller_host")),
-            controller_port=int(g("controller_port")),
-            local_host=str(g("local_host")),
-            local_port=int(g("local_port")),
-            counts_per_rev=self.counts_per_rev,
-        )
+        try:
+            self.driver = make_driver(
+                str(g("driver")),
+                controller_host=str(g("controller_host")),
+                controller_port=int(g("controller_port")),
+                local_host=str(g("local_host")),
+                local_port=int(g("local_port")),
+                counts_per_rev=self.counts_per_rev,
+                key_file=str(g("key_file")),
+                allow_any_interface=bool(g("allow_any_interface")),
+            )
+        except DriverConfigError as exc:  # a bad key file, a bind to every interface, a bad port: one line
+            raise SystemExit(f"encoder_bridge: {exc}") from None
         self._EncoderSample = EncoderSample
         self._RigStatus = RigStatus
         self._msg = EncoderSample()
