@@ -52,8 +52,7 @@ def test_sim_rig_config_makes_a_key_and_hands_it_to_every_end():
     assert _mode(Path(key_file)) == 0o600 and len(load_key_file(key_file)) == 32
     rig = next(p for p in config.processes if p.name == "sim_rig")
     assert rig.args[rig.args.index("--key-file") + 1] == key_file
-    servo = next(p for p in config.processes if p.name == "servo")
-    assert servo.env["GRIO_KEY_FILE"] == key_file
+    assert config.parameters["encoder_bridge"]["ros__parameters"]["key_file"] == key_file
     assert config.safe_stop["key_file"] == key_file
     assert load_config(CONFIG_DIR / "sim_rig.yaml").variables["key_file"] != key_file  # one per launch
     for spec in config.processes:  # the key itself is on no command line
@@ -70,5 +69,4 @@ def test_real_rig_config_requires_the_key_file_and_the_interface_address(tmp_pat
     config = load_config(CONFIG_DIR / "real_rig.yaml", {"pc_host": "192.168.10.1", "key_file": "/etc/grio.key"})
     assert config.parameters["encoder_bridge"]["ros__parameters"]["local_host"] == "192.168.10.1"
     assert config.safe_stop["key_file"] == "/etc/grio.key" and config.safe_stop["pc_host"] == "192.168.10.1"
-    servo = next(p for p in config.processes if p.name == "servo")
-    assert servo.env["GRIO_KEY_FILE"] == "/etc/grio.key"
+    assert config.parameters["encoder_bridge"]["ros__parameters"]["key_file"] == "/etc/grio.key"
