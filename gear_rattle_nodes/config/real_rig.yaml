@@ -19,6 +19,8 @@ launch:
     key_file: ${key_file}
 
 variables:
+  view_host: 127.0.0.1           # the Foxglove view's address and TCP port (view: below, ./rattle launch --view)
+  view_port: 8765
   controller_host: 192.168.10.2   # the rig's I/O controller (a parameter: --set controller_host=...)
   controller_port: 17400
   pc_host: required              # the PC's rig network interface address (--set pc_host=...)
@@ -105,3 +107,11 @@ parameters:
   predictor:
     ros__parameters:
       rig_file: ${rig_file}
+
+# The Foxglove view (gear_rattle_nodes.view, docs/view.md): the suite's topics and the derived sweep channels over
+# the Foxglove WebSocket protocol. Off unless enabled here or with ./rattle launch CONFIG --view.
+view:
+  enabled: false
+  host: ${view_host}            # loopback only; any other address prints a warning (anyone who reaches it sees the rig)
+  port: ${view_port}            # TCP port (0 = any free port)
+  allow_control: false          # read-only: no client publishing, services or parameters (true is refused)

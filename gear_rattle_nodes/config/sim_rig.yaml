@@ -18,6 +18,8 @@ launch:
     key_file: ${key_file}
 
 variables:
+  view_host: 127.0.0.1           # the Foxglove view's address and TCP port (view: below, ./rattle launch --view)
+  view_port: 8765
   rig_file: ${repo_root}/rigs/seed_rig.yaml
   controller_port: auto_port    # the simulated controller's UDP port
   bridge_port: auto_port        # the encoder bridge's UDP port (the rig PC side)
@@ -138,3 +140,11 @@ parameters:
     ros__parameters:
       rig_file: ${rig_file}
       n_steady_periods: 30
+
+# The Foxglove view (gear_rattle_nodes.view, docs/view.md): the suite's topics and the derived sweep channels over
+# the Foxglove WebSocket protocol. Off unless enabled here or with ./rattle launch CONFIG --view.
+view:
+  enabled: false
+  host: ${view_host}            # loopback only; any other address prints a warning (anyone who reaches it sees the rig)
+  port: ${view_port}            # TCP port (0 = any free port)
+  allow_control: false          # read-only: no client publishing, services or parameters (true is refused)

@@ -154,6 +154,8 @@ def parse_args(argv):
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="launch config variable")
     p.add_argument("--domain-id", type=int, default=None, help="ROS domain id (default: $ROS_DOMAIN_ID or 57)")
     p.add_argument("--timeout-s", type=float, default=1800.0)
+    p.add_argument("--view", action="store_true",
+                   help="also serve the sweep live to Foxglove (the config's view: section, default ws://127.0.0.1:8765)")
     return p.parse_args(argv)
 
 
@@ -170,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     overrides = {"bag": str(bag), "baseline_s": str(args.baseline_s), "ramp_s": str(args.ramp_s),
                  "forcing_s": str(args.forcing_s)}
     overrides.update(parse_overrides(args.set))
-    config = load_config(args.config, overrides)
+    config = load_config(args.config, overrides, view=args.view)
     rig_file = config.variables.get("rig_file", "")
     log_path = out / "launch.log"
     log = log_path.open("w", encoding="utf-8")
@@ -183,6 +185,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[demo] launching the suite on the simulated rig ({config.variables.get('clock_mode')}); logs: {log_path}")
     print(f"[demo] sweep: {len(args.eps)} amplitudes x {len(args.phases)} phases = {n_runs} runs, baseline "
           f"{args.baseline_s:g} s, ramp {args.ramp_s:g} s, forcing {args.forcing_s:g} s (sim time)")
+    view = next((p for p in config.processes if p.name == "view"), None)
+    if view is not None:
+        host, port = view.args[view.args.index("--host") + 1], view.args[view.args.index("--port") + 1]
+        print(f"[demo] Foxglove view: open ws://{host}:{port} (layout gear_rattle_nodes/config/foxglove_layout.json)")
     thread.start()
     import rclpy
 

@@ -8,6 +8,7 @@ A launch config (``gear_rattle_nodes/config/*.yaml``) has three blocks::
                  #   no default: --set NAME=VALUE must give it)
     processes:   # one entry per OS process: module, args, nodes, critical, motor
     parameters:  # a ROS parameter file: node_name: {ros__parameters: {...}}
+    view:        # optional: the Foxglove view process (enabled, host, port, allow_control: false); --view adds it
 
 For every process the launcher writes a ROS parameter file holding only that process's nodes
 (plus ``use_sim_time``) and starts ``python -m MODULE ARGS --ros-args --params-file FILE``.
@@ -269,10 +270,10 @@ def _read_config(path: Path, source: str) -> dict:
         raise LaunchError(source, "<file>", path.name, "not a launch config YAML (nested too deeply or unparsable)") from None
     if not isinstance(data, dict):
         raise LaunchError(source, "<top>", type(data).__name__, "a launch config must be a mapping")
-    unknown = sorted(str(k) for k in set(data) - {"launch", "variables", "processes", "parameters"})
+    unknown = sorted(str(k) for k in set(data) - {"launch", "variables", "processes", "parameters", "view"})
     if unknown:
         raise LaunchError(source, unknown[0], data.get(unknown[0]),
-                          "unknown top-level key (known: launch, variables, processes, parameters)")
+                          "unknown top-level key (known: launch, variables, processes, parameters, view)")
     return data
 
 
@@ -415,7 +416,41 @@ def _launch_settings(data: dict, path: Path, variables: dict[str, str], source: 
     return settings
 
 
-def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> LaunchConfig:
+_VIEW_KEYS = {"enabled": bool, "host": str, "port": int, "allow_control": bool}
+
+
+def _view_process(data: dict, variables: dict[str, str], source: str, force: bool) -> ProcessSpec | None:
+    """The view process of a ``view:`` section (or of ``--view`` alone), None when it is off."""
+    raw = data.get("view")
+    raw = {} if raw is None else raw
+    if not isinstance(raw, dict):
+        raise LaunchError(source, "view", raw, "expected a mapping (enabled, host, port, allow_control)")
+    view = _substitute(dict(raw), variables, source, "view")
+    for key, value in view.items():
+        kind = _VIEW_KEYS.get(key)
+        if kind is None:
+            raise LaunchError(source, f"view.{key}", value, f"unknown key (known: {', '.join(_VIEW_KEYS)})")
+        if kind is int and isinstance(value, str) and value.strip().isdigit():
+            value = view[key] = int(value)
+        if kind is bool and isinstance(value, str) and value.lower() in ("true", "false"):
+            value = view[key] = value.lower() == "true"
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            raise LaunchError(source, f"view.{key}", value, f"expected a {kind.__name__}")
+    if view.get("allow_control", False):
+        raise LaunchError(source, "view.allow_control", True,
+                          "the view is read-only: nothing that moves the rig can be done through it")
+    port = view.get("port", 8765)
+    if not 0 <= port <= 65535:
+        raise LaunchError(source, "view.port", port, "expected a TCP port in [0, 65535] (0 = any free port)")
+    if not (force or view.get("enabled", False)):
+        return None
+    args = ["--host", str(view.get("host", "127.0.0.1")), "--port", str(port)]
+    if variables.get("rig_file"):
+        args += ["--rig-file", variables["rig_file"]]
+    return ProcessSpec(name="view", module="gear_rattle_nodes.view", args=args, nodes=["view"], critical=False)
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None, view: bool = False) -> LaunchConfig:
     """Parse and validate a launch config; ``overrides`` replace entries of ``variables``.
 
     Everything is checked before any process starts: the file (a regular file of UTF-8 YAML), every
@@ -423,6 +458,7 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> La
     the type of its configured value, finite, not negative where the configured value is not) and the
     values the nodes refuse (UDP ports in [1, 65535], ``watchdog_timeout_s`` > 0, the enumerations
     ``stamp_source`` and ``clock_mode``, whole ``batch_size``, ``stream_depth``, ``clock_every`` >= 1).
+    The ``view:`` section (or ``view=True``, ``--view``) adds the Foxglove view process ``view``.
 
     Raises
     ------
@@ -443,6 +479,9 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> La
             if any(p.name == spec.name for p in processes):
                 raise LaunchError(source, f"processes[{i}].name", spec.name, "duplicate process name")
             processes.append(spec)
+        view_spec = _view_process(data, variables, source, view)
+        if view_spec is not None and not any(p.name == view_spec.name for p in processes):
+            processes.append(view_spec)
         params = _parameters(data, variables, source)
         settings = _launch_settings(data, path, variables, source)
     except RecursionError:
@@ -680,9 +719,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("config", nargs="?", default=str(Path(__file__).resolve().parents[1] / "config" / "sim_rig.yaml"))
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a variable")
     parser.add_argument("--print-config", action="store_true", help="print the resolved processes and exit")
+    parser.add_argument("--view", action="store_true",
+                        help="add the Foxglove view process (the config's view: section, default 127.0.0.1:8765)")
     args = parser.parse_args(argv)
     try:
-        config = load_config(args.config, parse_overrides(args.set))
+        config = load_config(args.config, parse_overrides(args.set), view=args.view)
     except LaunchError as exc:
         print(f"rattle launch: {exc}", file=sys.stderr)
         return EXIT_CONFIG

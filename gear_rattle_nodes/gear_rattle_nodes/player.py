@@ -1,6 +1,8 @@
 """Player node: the suite's own ``ros2 bag play`` for rosbag2 (MCAP) bags.
 
-``./rattle play BAG [--rate R] [--topics T ...] [--start-offset-s S] [--loop]``
+``./rattle play BAG [--rate R] [--topics T ...] [--start-offset-s S] [--loop]``;
+``./rattle play BAG --view [--view-host H] [--view-port P]`` serves the bag to Foxglove instead
+(``gear_rattle_nodes.view.BagView``: its time range, Foxglove's play / pause / seek / speed; no ROS).
 
 - Publishes the stored CDR bytes unchanged (``Publisher.publish(bytes)``) through publishers of
   the recorded types; the classes are imported as ``<pkg>.msg.<Type>`` (``rosidl_runtime_py``
@@ -288,7 +290,16 @@ class Player:
         return self.published
 
 
-def _parse(argv: Sequence[str] | None) -> PlayerOptions:
+@dataclass(frozen=True)
+class _ViewRequest:
+    """``--view``: serve the bag to Foxglove."""
+
+    bag: Path
+    host: str
+    port: int
+
+
+def _parse(argv: Sequence[str] | None) -> PlayerOptions | _ViewRequest:
     p = argparse.ArgumentParser(
         prog="rattle play", description="Replay a rosbag2 (MCAP) bag into the graph, with /clock."
     )
@@ -307,7 +318,15 @@ def _parse(argv: Sequence[str] | None) -> PlayerOptions:
         help="wait up to this long for every topic to have a subscriber",
     )
     p.add_argument("--no-type-check", action="store_true", help="play even if installed types differ")
+    p.add_argument("--view", action="store_true",
+                   help="serve the bag to Foxglove with playback controls (WebSocket) instead of playing it into ROS")
+    p.add_argument("--view-host", default="127.0.0.1", help="--view: address to bind (default 127.0.0.1)")
+    p.add_argument("--view-port", type=int, default=8765, help="--view: TCP port (default 8765; 0 = any)")
     a = p.parse_args(argv)
+    if a.view:
+        if not 0 <= a.view_port <= 65535:
+            raise PlayerError(f"option --view-port = {a.view_port}: expected a TCP port in [0, 65535]")
+        return _ViewRequest(Path(a.bag), a.view_host, a.view_port)
     for option, value in (("--rate", a.rate), ("--start-offset-s", a.start_offset_s), ("--clock-hz", a.clock_hz),
                           ("--delay-s", a.delay_s), ("--wait-for-subscribers-s", a.wait_for_subscribers_s)):
         if not math.isfinite(value):
@@ -342,6 +361,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     try:
         opts = _parse(argv)
+        if isinstance(opts, _ViewRequest):
+            from .view import serve_bag
+
+            return serve_bag(opts.bag, opts.host, opts.port)
         check_bag(opts)  # fail fast, before starting ROS
     except (BagError, PlayerError) as exc:
         print(f"rattle play: error: {exc}", file=sys.stderr)

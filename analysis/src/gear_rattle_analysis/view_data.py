@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from . import dte
+from . import topics as suite_topics
 from .plan import ForcingPlan
 
 __all__ = [
@@ -47,6 +48,7 @@ __all__ = [
     "SweepMap",
     "StatusBoard",
     "SweepView",
+    "DECODED_TOPICS",
     "stamp_ns",
     "colour_map_rgb",
 ]
@@ -61,6 +63,13 @@ MAP_TOPIC = "/view/map"
 """foxglove.RawImage (rgb8): the sweep map filling in run by run."""
 STATUS_TOPIC = "/view/status"
 """JSON: level, faults and detail of every node reporting a RigStatus."""
+
+DECODED_TOPICS: tuple[str, ...] = (
+    suite_topics.FORCING_PLAN.name, suite_topics.ANALYSIS_ECCENTRICITY.name, suite_topics.ANALYSIS_MEASUREMENT.name,
+    suite_topics.ANALYSIS_PREDICTION.name, suite_topics.ENCODER_SAMPLE.name, suite_topics.ENCODER_SAMPLES.name,
+    suite_topics.ENCODER_STATUS.name, suite_topics.SERVO_STATUS.name, suite_topics.RECORDER_STATUS.name,
+)
+"""The forwarded topics whose messages :meth:`SweepView.on_message` decodes into derived channels."""
 
 _NUMBER = {"type": ["number", "null"]}
 JSON_SCHEMAS: dict[str, dict[str, Any]] = {
@@ -372,6 +381,7 @@ class SweepView:
         self.table = PeriodTable(transient_periods)
         self.map = SweepMap(backlash_rad)
         self.status = StatusBoard()
+        self.status_changes: list[dict[str, Any]] = []
         self.plan_id = ""
 
     def on_plan(self, plan_json: str, at_ns: int) -> list[ViewOutput]:
@@ -420,3 +430,39 @@ class SweepView:
         """A RigStatus: the board, and whether the node's level or faults changed."""
         changed = self.status.update(str(msg.node), int(msg.level), list(msg.faults), str(msg.detail))
         return [ViewOutput(STATUS_TOPIC, stamp_ns(msg.header.stamp), self.status.message())], changed
+
+    def on_message(self, topic: str, msg: Any, at_ns: int) -> list[ViewOutput]:
+        """Dispatch one decoded message of a :data:`DECODED_TOPICS` topic (others give nothing).
+
+        Parameters
+        ----------
+        topic : str
+            The topic it came on.
+        msg : object
+            The decoded message (fields of its definition).
+        at_ns : int
+            Its log time [ns] (the time of the derived messages that carry no stamp of their own).
+
+        Returns
+        -------
+        list of ViewOutput
+            The derived messages to publish; status changes are also in :attr:`status_changes`.
+        """
+        if topic == suite_topics.FORCING_PLAN.name:
+            return self.on_plan(str(msg.data), at_ns)
+        if topic == suite_topics.ANALYSIS_ECCENTRICITY.name:
+            return self.on_fit(msg)
+        if topic == suite_topics.ANALYSIS_MEASUREMENT.name:
+            return self.on_measurement(msg)
+        if topic == suite_topics.ANALYSIS_PREDICTION.name:
+            return self.on_prediction(msg)
+        if topic in (suite_topics.ENCODER_SAMPLE.name, suite_topics.ENCODER_SAMPLES.name):
+            drive, driven = np.atleast_1d(msg.drive_angle_rad), np.atleast_1d(msg.driven_angle_rad)
+            return self.on_samples(drive, driven, at_ns)
+        if topic in (suite_topics.ENCODER_STATUS.name, suite_topics.SERVO_STATUS.name,
+                     suite_topics.RECORDER_STATUS.name):
+            out, changed = self.on_status(msg)
+            if changed:
+                self.status_changes.append(dict(self.status.nodes[str(msg.node)]))
+            return out
+        return []

@@ -1,0 +1,103 @@
+"""The view's launch section and its read-only Foxglove server (no ROS graph; loopback only)."""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import view_client as vc  # noqa: E402
+
+from gear_rattle_nodes import launcher  # noqa: E402
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+SIM_CONFIG = REPO_ROOT / "gear_rattle_nodes" / "config" / "sim_rig.yaml"
+MINIMAL = """
+launch: {name: t}
+processes:
+  - {name: a, module: gear_rattle_nodes.analyser}
+"""
+
+
+def _config(tmp_path: Path, view_block: str) -> Path:
+    path = tmp_path / "c.yaml"
+    path.write_text(MINIMAL + view_block, encoding="utf-8")
+    return path
+
+
+def test_the_shipped_configs_have_the_view_off_and_launch_view_adds_it_on_loopback():
+    assert [p.name for p in launcher.load_config(SIM_CONFIG).processes if p.name == "view"] == []
+    config = launcher.load_config(SIM_CONFIG, {"view_port": "9123"}, view=True)
+    (view,) = [p for p in config.processes if p.name == "view"]
+    assert view.module == "gear_rattle_nodes.view" and view.nodes == ["view"] and not view.critical and not view.motor
+    assert view.args[:4] == ["--host", "127.0.0.1", "--port", "9123"]
+
+
+def test_an_enabled_view_section_adds_the_process(tmp_path):
+    config = launcher.load_config(_config(tmp_path, "view: {enabled: true, port: 0}\n"))
+    assert [p.name for p in config.processes] == ["a", "view"]
+
+
+@pytest.mark.parametrize("block, field, reason", [
+    ("view: {allow_control: true}\n", "view.allow_control", "read-only"),
+    ("view: {port: 70000}\n", "view.port", "TCP port"),
+    ("view: {port: eighty}\n", "view.port", "expected a int"),
+    ("view: {colour: red}\n", "view.colour", "unknown key"),
+    ("view: [1]\n", "view", "expected a mapping"),
+])
+def test_a_bad_view_section_is_one_line_naming_the_field(tmp_path, block, field, reason):
+    with pytest.raises(launcher.LaunchError) as info:
+        launcher.load_config(_config(tmp_path, block))
+    text = str(info.value)
+    assert f"field '{field}'" in text and reason in text and "\n" not in text
+
+
+def test_launch_refuses_allow_control_with_exit_2(tmp_path, capsys):
+    assert launcher.main([str(_config(tmp_path, "view: {allow_control: true}\n")), "--print-config"]) == 2
+    assert "view.allow_control" in capsys.readouterr().err
+
+
+def test_a_non_loopback_address_prints_a_warning(monkeypatch, capsys):
+    import foxglove
+
+    from gear_rattle_nodes import view
+
+    calls = []
+    monkeypatch.setattr(foxglove, "start_server", lambda **kw: calls.append(kw) or "server")
+    assert view.start_view_server("192.0.2.10", 8765, "t") == "server"
+    assert "WARNING" in capsys.readouterr().err
+    assert view.start_view_server("127.0.0.1", 8765, "t") == "server"
+    assert view.start_view_server("localhost", 8765, "t") == "server"
+    assert capsys.readouterr().err == ""
+    assert all(kw["host"] in ("192.0.2.10", "127.0.0.1", "localhost") for kw in calls)
+    assert view.is_loopback("::1") and not view.is_loopback("0.0.0.0")
+
+
+def test_a_client_can_neither_publish_nor_call_services_nor_set_parameters():
+    import foxglove
+
+    from gear_rattle_nodes import view
+
+    ctx = foxglove.Context()
+    server = view.start_view_server("127.0.0.1", 0, "t", context=ctx)
+    try:
+        async def session():
+            async with vc.Client(server.port) as client:
+                await client.run_for(5.0, until=lambda s: bool(s.server_info))
+                await client.send_json({"op": "advertise", "channels": [
+                    {"id": 1, "topic": "/forcing_generator/set_forcing", "encoding": "json", "schemaName": "x"}]})
+                await client.send_binary(b"\x01" + (1).to_bytes(4, "little") + b"{}")  # client message data
+                await client.send_json({"op": "setParameters", "parameters": [{"name": "eps", "value": 1.0}]})
+                await client.send_binary(b"\x02" + bytes(12))  # service call request
+                return await client.run_for(3.0, until=lambda s: len(s.status) >= 3)
+
+        s = asyncio.run(session())
+    finally:
+        server.stop()
+    assert s.server_info["capabilities"] == ["time"]
+    texts = " | ".join(m["message"] for m in s.status)
+    assert all(m["level"] == 2 for m in s.status), texts
+    assert "clientPublish" in texts and "parameters" in texts.lower(), texts
