@@ -118,3 +118,17 @@ def test_a_bad_colour_scale_is_refused(vmax):
 def test_colour_map_ends_and_missing_cells():
     rgb = vd.colour_map_rgb(np.array([0.0, 1.0, 2.0, np.nan]), 1.0)
     assert rgb.tolist() == [[68, 1, 84], [253, 231, 37], [253, 231, 37], [40, 40, 40]]
+
+
+def test_on_message_dispatches_by_topic_and_collects_status_changes():
+    view = vd.SweepView(BACKLASH_RAD, dte_window_samples=10, dte_every=1)
+    assert view.on_message("/forcing/setpoint", NS(), 1) == []
+    assert [o.topic for o in view.on_message("/forcing/plan", NS(data=PLAN.to_json()), 1)] == [vd.RUNS_TOPIC,
+                                                                                              vd.MAP_TOPIC]
+    view.on_message("/analysis/eccentricity", _fit_msg(), 2)
+    batch = NS(drive_angle_rad=np.array([0.1, 0.2]), driven_angle_rad=np.array([0.1, 0.2]))
+    assert view.on_message("/encoder/samples", batch, 3)[0].payload["drive_angle_rad"] == [0.1, 0.2]
+    single = NS(drive_angle_rad=0.3, driven_angle_rad=0.3)
+    assert view.on_message("/encoder/sample", single, 4)[0].payload["drive_angle_rad"][-1] == 0.3
+    view.on_message("/servo/status", NS(node="pd_servo", level=2, faults=["f"], detail="", header=NS(stamp=_stamp(5))), 5)
+    assert view.status_changes == [{"node": "pd_servo", "level": 2, "faults": ["f"], "detail": ""}]
