@@ -38,11 +38,11 @@ COMMANDS: dict[str, str] = {
 
 #: subcommand -> one line of help.
 HELP: dict[str, str] = {
-    "demo": "the main job: launch the suite on the simulated rig (lockstep), run a small sweep, record it, draw the map",
-    "launch": "launch CONFIG.yaml: start the node processes (simulated rig by default), Ctrl-C stops the motor first",
+    "demo": "the main job: launch the suite on the simulated rig (lockstep), run a small sweep, record it, draw the map (--view: live in Foxglove)",
+    "launch": "launch CONFIG.yaml: start the node processes (simulated rig by default), Ctrl-C stops the motor first; --view adds the Foxglove view",
     "sweep": "run an amplitude x phase sweep on a running graph (action client) and record it",
     "record": "record suite topics to a rosbag2 MCAP bag (-o BAG, --topics, --all)",
-    "play": "play BAG into the graph with /clock (--rate, --topics, --start-offset-s, --loop)",
+    "play": "play BAG into the graph with /clock (--rate, --topics, --start-offset-s, --loop); --view: serve it to Foxglove",
     "bag": "bag info BAG | bag recover BAG: summarise a bag, rebuild one after a crash",
     "sim-rig": "run the simulated rig's I/O controller process (UDP, lockstep or real time)",
     "foundation-demo": "publish/receive one message of every gear_rattle_msgs type and write them to an MCAP bag",

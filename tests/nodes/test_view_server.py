@@ -101,3 +101,30 @@ def test_a_client_can_neither_publish_nor_call_services_nor_set_parameters():
     texts = " | ".join(m["message"] for m in s.status)
     assert all(m["level"] == 2 for m in s.status), texts
     assert "clientPublish" in texts and "parameters" in texts.lower(), texts
+
+
+def _message_paths(node) -> list[str]:
+    if isinstance(node, dict):
+        return [p for v in node.values() for p in _message_paths(v)]
+    if isinstance(node, list):
+        return [p for v in node for p in _message_paths(v)]
+    return [node] if isinstance(node, str) and node.startswith("/") else []
+
+
+def test_the_layout_shows_only_channels_the_view_serves_and_every_panel_is_placed():
+    import json
+    import re
+
+    from gear_rattle_analysis import view_data
+    from gear_rattle_nodes.view import FORWARDED_TOPICS
+
+    layout = json.loads((REPO_ROOT / "gear_rattle_nodes" / "config" / "foxglove_layout.json").read_text())
+    served = {t.name for t in FORWARDED_TOPICS} | set(view_data.JSON_SCHEMAS) | {view_data.MAP_TOPIC}
+    paths = _message_paths(layout["configById"])
+    topics = {re.match(r"(/[A-Za-z0-9_/]+?)(\.|$)", p).group(1) for p in paths}
+    assert topics and topics <= served, topics - served
+    fields = {p.split(".", 1)[1].split("[")[0].split(".")[0] for p in paths if p.startswith("/view/") and "." in p}
+    known = {f for schema in view_data.JSON_SCHEMAS.values() for f in schema["properties"]}
+    assert fields <= known, fields - known
+    placed = set(re.findall(r"[A-Za-z0-9 ]+![a-z_]+", json.dumps(layout["layout"])))
+    assert placed == set(layout["configById"])
