@@ -82,8 +82,9 @@ async def _client(port: int, seconds: float) -> dict:
             "per_topic_messages": {t: c[0] for t, c in sorted(counts.items())}}
 
 
-def _start_view(port: int) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "gear_rattle_nodes.view", "--host", "127.0.0.1", "--port", str(port)],
+def _start_view(port: int, nice: int) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "gear_rattle_nodes.view", "--host", "127.0.0.1", "--port", str(port),
+                             "--nice", str(nice)],
                             start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -97,14 +98,15 @@ def _stop(proc: subprocess.Popen) -> str:
         return proc.communicate()[0] or ""
 
 
-def run_round(with_view: bool, duration_s: float, batch_size: int, rig: Path) -> dict:
+def run_round(with_view: bool, duration_s: float, batch_size: int, rig: Path, view_nice: int = 5,
+              client_nice: int = 5) -> dict:
     """One servo-path measurement, with or without the view and its client."""
     view = client = None
     if with_view:
         port = _free_tcp_port()
-        view = _start_view(port)
-        client = subprocess.Popen([sys.executable, __file__, "--client", str(port), str(duration_s + 40.0)],
-                                  start_new_session=True, stdout=subprocess.PIPE, text=True)
+        view = _start_view(port, view_nice)
+        client = subprocess.Popen(["nice", "-n", str(client_nice), sys.executable, __file__, "--client", str(port),
+                                   str(duration_s + 40.0)], start_new_session=True, stdout=subprocess.PIPE, text=True)
         time.sleep(3.0)  # the view subscribes and the client connects
     try:
         res = servo_bench.bench_servo(duration_s, rig, 0, batch_size, stall_probe=False)
@@ -119,6 +121,7 @@ def run_round(with_view: bool, duration_s: float, batch_size: int, rig: Path) ->
     out = {k: res.get(k) for k in keep}
     out["with_view"] = with_view
     if with_view:
+        out["view_nice"], out["client_nice"] = view_nice, client_nice
         out["client"] = res.get("client", {})
         out["view_log_tail"] = res.get("view_log_tail", [])
     out["load_average"] = os.getloadavg()
@@ -135,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=2, help="pairs of rounds, without then with the view (default 2)")
     p.add_argument("--batch-size", type=int, default=20, help="servo observer batches (real_rig.yaml: 20)")
     p.add_argument("--rig", type=Path, default=REPO / "rigs" / "seed_rig.yaml")
+    p.add_argument("--view-nice", type=int, default=5, help="the view's --nice (the configs' observer_nice: 5)")
+    p.add_argument("--client-nice", type=int, default=5, help="nice of the Foxglove client process")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -142,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     rounds = []
     for _ in range(args.rounds):
         for with_view in (False, True):
-            r = run_round(with_view, args.duration, args.batch_size, args.rig)
+            r = run_round(with_view, args.duration, args.batch_size, args.rig, args.view_nice, args.client_nice)
             rounds.append(r)
             print(json.dumps(r), flush=True)
     print(f"\n{'view':>5} | {'p50 ms':>7} | {'p99 ms':>7} | {'max ms':>7} | {'missed':>6} | {'client msgs':>11} | load")

@@ -447,6 +447,8 @@ def _view_process(data: dict, variables: dict[str, str], source: str, force: boo
     args = ["--host", str(view.get("host", "127.0.0.1")), "--port", str(port)]
     if variables.get("rig_file"):
         args += ["--rig-file", variables["rig_file"]]
+    if variables.get("observer_nice"):
+        args += ["--nice", variables["observer_nice"]]
     return ProcessSpec(name="view", module="gear_rattle_nodes.view", args=args, nodes=["view"], critical=False)
 
 

@@ -241,6 +241,7 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port (default {DEFAULT_PORT}; 0 = any)")
     p.add_argument("--rig-file", default="", help="rig file (the backlash scales the map)")
     p.add_argument("--name", default="gear rattle rig", help="server name shown by Foxglove")
+    p.add_argument("--nice", type=int, default=0, help="lower this process's CPU priority by N (an observer)")
     return p.parse_known_args(argv)[0]
 
 
@@ -268,6 +269,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not 0 <= args.port <= 65535:
         print(f"view: error: option --port = {args.port}: expected a TCP port in [0, 65535]", file=sys.stderr)
         return 2
+    if args.nice:
+        try:
+            os.nice(args.nice)
+        except OSError as exc:
+            print(f"[view] --nice {args.nice} ignored: {exc}", file=sys.stderr)
     enable_stack_dumps()
     try:
         server = start_view_server(args.host, args.port, args.name)

@@ -35,7 +35,7 @@ def _measurement(run_id: str, k: int, amp: float) -> NS:
 
 
 def test_the_dte_trace_is_the_analysis_dte_against_the_wrapped_drive_angle():
-    view = vd.SweepView(BACKLASH_RAD, dte_window_samples=100, dte_every=1)
+    view = vd.SweepView(BACKLASH_RAD, dte_window_samples=100, dte_every=1, dte_interval_ns=0)
     drive = np.linspace(0.0, 20.0, 300)
     driven = drive - 0.002 - 0.0005 * np.sin(3 * drive)
     assert view.on_samples(drive, driven, 5) == []  # no fit yet: nothing to show
@@ -121,7 +121,7 @@ def test_colour_map_ends_and_missing_cells():
 
 
 def test_on_message_dispatches_by_topic_and_collects_status_changes():
-    view = vd.SweepView(BACKLASH_RAD, dte_window_samples=10, dte_every=1)
+    view = vd.SweepView(BACKLASH_RAD, dte_window_samples=10, dte_every=1, dte_interval_ns=0)
     assert view.on_message("/forcing/setpoint", NS(), 1) == []
     assert [o.topic for o in view.on_message("/forcing/plan", NS(data=PLAN.to_json()), 1)] == [vd.RUNS_TOPIC,
                                                                                               vd.MAP_TOPIC]
@@ -132,3 +132,10 @@ def test_on_message_dispatches_by_topic_and_collects_status_changes():
     assert view.on_message("/encoder/sample", single, 4)[0].payload["drive_angle_rad"][-1] == 0.3
     view.on_message("/servo/status", NS(node="pd_servo", level=2, faults=["f"], detail="", header=NS(stamp=_stamp(5))), 5)
     assert view.status_changes == [{"node": "pd_servo", "level": 2, "faults": ["f"], "detail": ""}]
+
+
+def test_the_dte_trace_goes_out_at_most_once_per_interval_of_log_time():
+    view = vd.SweepView(BACKLASH_RAD, dte_window_samples=10, dte_every=1, dte_interval_ns=100)
+    view.on_fit(_fit_msg())
+    sent = [t for t in range(0, 400, 20) if view.on_samples(np.array([0.1]), np.array([0.1]), t)]
+    assert sent == [0, 100, 200, 300]

@@ -373,11 +373,15 @@ class SweepView:
         See :class:`DteTrace`.
     transient_periods : int
         See :class:`PeriodTable`.
+    dte_interval_ns : int
+        Least log time between two published DTE traces (0.1 s: 10 Hz; 0 = every sample message).
     """
 
     def __init__(self, backlash_rad: float, dte_window_samples: int = 1000, dte_every: int = 4,
-                 transient_periods: int = dte.DEFAULT_TRANSIENT_PERIODS) -> None:
+                 transient_periods: int = dte.DEFAULT_TRANSIENT_PERIODS, dte_interval_ns: int = 100_000_000) -> None:
         self.trace = DteTrace(dte_window_samples, dte_every)
+        self.dte_interval_ns = int(dte_interval_ns)
+        self._last_dte_ns: int | None = None
         self.table = PeriodTable(transient_periods)
         self.map = SweepMap(backlash_rad)
         self.status = StatusBoard()
@@ -405,9 +409,13 @@ class SweepView:
         return []
 
     def on_samples(self, drive_angle_rad: Any, driven_angle_rad: Any, at_ns: int) -> list[ViewOutput]:
-        """Encoder samples (one or a batch): the DTE trace, once a fit is known."""
+        """Encoder samples (one or a batch): the DTE trace, once a fit is known, at most once per
+        ``dte_interval_ns`` of log time."""
         if not self.trace.push(np.asarray(drive_angle_rad), np.asarray(driven_angle_rad)):
             return []
+        if self._last_dte_ns is not None and 0 <= at_ns - self._last_dte_ns < self.dte_interval_ns:
+            return []
+        self._last_dte_ns = at_ns
         return [ViewOutput(DTE_TOPIC, at_ns, self.trace.message(at_ns))]
 
     def on_measurement(self, msg: Any) -> list[ViewOutput]:
