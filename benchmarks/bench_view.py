@@ -4,13 +4,15 @@ everything, beside the same without the view, in one run.
 The servo path is that of ``bench_servo_loop.py`` (this script plays the rig's I/O controller over
 UDP with GRIO datagrams; the production servo process answers each sample; latency = kernel
 arrival of the command minus the send of its sample; *missed* = no command one period after the
-sample). Rounds alternate: without the view, then with the view process
-(``python -m gear_rattle_nodes.view``, loopback) and a Foxglove protocol client in its own process
-subscribed to every advertised channel (it counts the messages and bytes it receives), so that
-both conditions see the same machine load over the run. The load average is printed with the
+sample). Rounds alternate between the conditions (``--conditions``): without the view; with the
+view process (``python -m gear_rattle_nodes.view``, loopback) and a Foxglove protocol client in its
+own process subscribed to every advertised channel (it counts the messages and bytes it receives),
+both at a lower nice level or both under SCHED_IDLE; the view alone under SCHED_IDLE. So every
+condition sees the same machine load over the run. The load average is printed with the
 figures (the machine is shared).
 
-    ./rattle exec python benchmarks/bench_view.py [--duration 20] [--rounds 2] [--batch-size 20] [--json out.json]
+    ./rattle exec python benchmarks/bench_view.py [--duration 20] [--rounds 2] [--batch-size 20]
+        [--conditions none nice idle idle-noclient] [--json out.json]
 """
 
 from __future__ import annotations
@@ -82,10 +84,20 @@ async def _client(port: int, seconds: float) -> dict:
             "per_topic_messages": {t: c[0] for t, c in sorted(counts.items())}}
 
 
-def _start_view(port: int, nice: int) -> subprocess.Popen:
+def _start_view(port: int, nice: int, sched_idle: bool) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "gear_rattle_nodes.view", "--host", "127.0.0.1", "--port", str(port),
-                             "--nice", str(nice)],
+                             "--nice", str(nice), *(["--sched-idle"] if sched_idle else [])],
                             start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _cpu_s(proc: subprocess.Popen) -> float:
+    import psutil
+
+    try:
+        t = psutil.Process(proc.pid).cpu_times()
+        return round(t.user + t.system, 2)
+    except psutil.Error:
+        return float("nan")
 
 
 def _stop(proc: subprocess.Popen) -> str:
@@ -98,19 +110,32 @@ def _stop(proc: subprocess.Popen) -> str:
         return proc.communicate()[0] or ""
 
 
-def run_round(with_view: bool, duration_s: float, batch_size: int, rig: Path, view_nice: int = 5,
+CONDITIONS = {
+    "none": "without the view",
+    "nice": "view + client at nice --view-nice / --client-nice",
+    "idle": "view + client under SCHED_IDLE",
+    "idle-noclient": "view under SCHED_IDLE, no client connected",
+}
+
+
+def run_round(condition: str, duration_s: float, batch_size: int, rig: Path, view_nice: int = 5,
               client_nice: int = 5) -> dict:
-    """One servo-path measurement, with or without the view and its client."""
+    """One servo-path measurement in one of :data:`CONDITIONS`."""
     view = client = None
+    with_view, sched_idle = condition != "none", condition.startswith("idle")
     if with_view:
         port = _free_tcp_port()
-        view = _start_view(port, view_nice)
-        client = subprocess.Popen(["nice", "-n", str(client_nice), sys.executable, __file__, "--client", str(port),
-                                   str(duration_s + 40.0)], start_new_session=True, stdout=subprocess.PIPE, text=True)
+        view = _start_view(port, view_nice, sched_idle)
+        lower = ["chrt", "-i", "0"] if sched_idle else ["nice", "-n", str(client_nice)]
+        if condition != "idle-noclient":
+            client = subprocess.Popen([*lower, sys.executable, __file__, "--client", str(port), str(duration_s + 40.0)],
+                                      start_new_session=True, stdout=subprocess.PIPE, text=True)
         time.sleep(3.0)  # the view subscribes and the client connects
     try:
         res = servo_bench.bench_servo(duration_s, rig, 0, batch_size, stall_probe=False)
     finally:
+        if with_view:  # CPU seconds the view and the client took over the whole round
+            res["cpu_s"] = {name: _cpu_s(proc) for name, proc in (("view", view), ("client", client)) if proc}
         if client is not None:
             client_out = _stop(client)
             res["client"] = json.loads(client_out.strip().splitlines()[-1]) if client_out.strip() else {}
@@ -119,9 +144,10 @@ def run_round(with_view: bool, duration_s: float, batch_size: int, rig: Path, vi
     keep = ("samples", "answered", "p50_ms", "p99_ms", "max_ms", "missed_cycles", "missed_fraction", "missed_events",
             "unanswered", "servo_running_fraction", "controller_slots_skipped")
     out = {k: res.get(k) for k in keep}
-    out["with_view"] = with_view
+    out["with_view"], out["condition"] = with_view, condition
     if with_view:
-        out["view_nice"], out["client_nice"] = view_nice, client_nice
+        out["view_nice"], out["client_nice"], out["sched_idle"] = view_nice, client_nice, sched_idle
+        out["cpu_s"] = res.get("cpu_s", {})
         out["client"] = res.get("client", {})
         out["view_log_tail"] = res.get("view_log_tail", [])
     out["load_average"] = os.getloadavg()
@@ -140,21 +166,33 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rig", type=Path, default=REPO / "rigs" / "seed_rig.yaml")
     p.add_argument("--view-nice", type=int, default=5, help="the view's --nice (the configs' observer_nice: 5)")
     p.add_argument("--client-nice", type=int, default=5, help="nice of the Foxglove client process")
+    p.add_argument("--conditions", nargs="+", default=["none", "nice", "idle"], choices=list(CONDITIONS),
+                   help="conditions of each round, in order: " + "; ".join(f"{k}: {v}" for k, v in CONDITIONS.items()))
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.setdefault("ROS_DOMAIN_ID", "59")
     rounds = []
     for _ in range(args.rounds):
-        for with_view in (False, True):
-            r = run_round(with_view, args.duration, args.batch_size, args.rig, args.view_nice, args.client_nice)
+        for condition in args.conditions:
+            r = run_round(condition, args.duration, args.batch_size, args.rig, args.view_nice, args.client_nice)
             rounds.append(r)
             print(json.dumps(r), flush=True)
-    print(f"\n{'view':>5} | {'p50 ms':>7} | {'p99 ms':>7} | {'max ms':>7} | {'missed':>6} | {'client msgs':>11} | load")
+    print(f"\n{'condition':>24} | {'p50 ms':>7} | {'p99 ms':>7} | {'max ms':>7} | {'missed':>6} | {'client msgs':>11} | load")
     for r in rounds:
         c = r.get("client", {})
-        print(f"{'yes' if r['with_view'] else 'no':>5} | {r['p50_ms']:7.3f} | {r['p99_ms']:7.3f} | {r['max_ms']:7.3f} | "
+        print(f"{r['condition']:>24} | {r['p50_ms']:7.3f} | {r['p99_ms']:7.3f} | {r['max_ms']:7.3f} | "
               f"{r['missed_cycles']:6d} | {c.get('messages', '-')!s:>11} | {r['load_average'][0]:.2f}")
+    import numpy as np
+
+    for condition in dict.fromkeys(r["condition"] for r in rounds):
+        sel = [r for r in rounds if r["condition"] == condition]
+        print(f"median over {len(sel)} rounds, {condition}: p99 "
+              f"{np.median([r['p99_ms'] for r in sel]):.3f} ms, missed {np.median([r['missed_cycles'] for r in sel]):.0f}"
+              f" of {sel[0]['samples']}, load {np.mean([r['load_average'][0] for r in sel]):.2f}")
+    for r in rounds:
+        if r["with_view"]:
+            print(f"CPU seconds, {r['condition']}: {r['cpu_s']} (round of {r['samples'] / 1000:.0f} s + start-up)")
     if args.json:
         args.json.write_text(json.dumps(rounds, indent=1))
     return 0

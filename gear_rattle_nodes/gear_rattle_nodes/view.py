@@ -234,6 +234,17 @@ class ViewNode(_node_base()):  # type: ignore[misc]
         return on_message
 
 
+def _lower_priority(nice: int, sched_idle: bool) -> None:
+    """Before any thread starts (the SDK's and rclpy's inherit it): ``nice`` and / or SCHED_IDLE."""
+    try:
+        if nice:
+            os.nice(nice)
+        if sched_idle:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except OSError as exc:
+        print(f"[view] --nice {nice} / --sched-idle ignored: {exc}", file=sys.stderr)
+
+
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m gear_rattle_nodes.view",
                                 description="Serve the suite's topics and the derived view channels to Foxglove.")
@@ -242,6 +253,8 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--rig-file", default="", help="rig file (the backlash scales the map)")
     p.add_argument("--name", default="gear rattle rig", help="server name shown by Foxglove")
     p.add_argument("--nice", type=int, default=0, help="lower this process's CPU priority by N (an observer)")
+    p.add_argument("--sched-idle", action="store_true",
+                   help="run under SCHED_IDLE: only on CPU time no normal task wants (never preempts the servo loop)")
     return p.parse_known_args(argv)[0]
 
 
@@ -269,11 +282,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not 0 <= args.port <= 65535:
         print(f"view: error: option --port = {args.port}: expected a TCP port in [0, 65535]", file=sys.stderr)
         return 2
-    if args.nice:
-        try:
-            os.nice(args.nice)
-        except OSError as exc:
-            print(f"[view] --nice {args.nice} ignored: {exc}", file=sys.stderr)
+    _lower_priority(args.nice, args.sched_idle)
     enable_stack_dumps()
     try:
         server = start_view_server(args.host, args.port, args.name)
