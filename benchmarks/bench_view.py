@@ -7,8 +7,8 @@ arrival of the command minus the send of its sample; *missed* = no command one p
 sample). Rounds alternate between the conditions (``--conditions``): without the view; with the
 view process (``python -m gear_rattle_nodes.view``, loopback) and a Foxglove protocol client in its
 own process subscribed to every advertised channel (it counts the messages and bytes it receives),
-both at a lower nice level or both under SCHED_IDLE; the view alone under SCHED_IDLE. So every
-condition sees the same machine load over the run. The load average is printed with the
+both at a lower nice level or both under SCHED_IDLE; the view alone under SCHED_IDLE. The order of
+the conditions rotates from round to round, so that a load drifting over the run favours none. The load average is printed with the
 figures (the machine is shared).
 
     ./rattle exec python benchmarks/bench_view.py [--duration 20] [--rounds 2] [--batch-size 20]
@@ -145,6 +145,11 @@ def run_round(condition: str, duration_s: float, batch_size: int, rig: Path, vie
             "unanswered", "servo_running_fraction", "controller_slots_skipped")
     out = {k: res.get(k) for k in keep}
     out["with_view"], out["condition"] = with_view, condition
+    loop = res.get("servo_process_loop") or {}  # the servo process's own figures: wake-up, compute, publishing
+    out["servo_loop"] = {"socket_p99_ms": loop.get("socket", {}).get("p99_ms"),
+                         "compute_p99_ms": loop.get("compute", {}).get("p99_ms"),
+                         "after_write_mean_ms": loop.get("after_write", {}).get("mean_ms"),
+                         "publish_max_ms": loop.get("after_write", {}).get("publish_max_ms")}
     if with_view:
         out["view_nice"], out["client_nice"], out["sched_idle"] = view_nice, client_nice, sched_idle
         out["cpu_s"] = res.get("cpu_s", {})
@@ -173,8 +178,9 @@ def main(argv: list[str] | None = None) -> int:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.setdefault("ROS_DOMAIN_ID", "59")
     rounds = []
-    for _ in range(args.rounds):
-        for condition in args.conditions:
+    for i in range(args.rounds):  # the order rotates from round to round: a drifting load favours no condition
+        k = i % len(args.conditions)
+        for condition in args.conditions[k:] + args.conditions[:k]:
             r = run_round(condition, args.duration, args.batch_size, args.rig, args.view_nice, args.client_nice)
             rounds.append(r)
             print(json.dumps(r), flush=True)

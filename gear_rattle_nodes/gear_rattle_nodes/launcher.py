@@ -8,7 +8,7 @@ A launch config (``gear_rattle_nodes/config/*.yaml``) has three blocks::
                  #   no default: --set NAME=VALUE must give it)
     processes:   # one entry per OS process: module, args, nodes, critical, motor
     parameters:  # a ROS parameter file: node_name: {ros__parameters: {...}}
-    view:        # optional: the Foxglove view process (enabled, host, port, allow_control: false); --view adds it
+    view:        # optional: the Foxglove view process (enabled, host, port, allow_control: false, sched_idle); --view adds it
 
 For every process the launcher writes a ROS parameter file holding only that process's nodes
 (plus ``use_sim_time``) and starts ``python -m MODULE ARGS --ros-args --params-file FILE``.
@@ -416,7 +416,7 @@ def _launch_settings(data: dict, path: Path, variables: dict[str, str], source: 
     return settings
 
 
-_VIEW_KEYS = {"enabled": bool, "host": str, "port": int, "allow_control": bool}
+_VIEW_KEYS = {"enabled": bool, "host": str, "port": int, "allow_control": bool, "sched_idle": bool}
 
 
 def _view_process(data: dict, variables: dict[str, str], source: str, force: bool) -> ProcessSpec | None:
@@ -424,7 +424,7 @@ def _view_process(data: dict, variables: dict[str, str], source: str, force: boo
     raw = data.get("view")
     raw = {} if raw is None else raw
     if not isinstance(raw, dict):
-        raise LaunchError(source, "view", raw, "expected a mapping (enabled, host, port, allow_control)")
+        raise LaunchError(source, "view", raw, f"expected a mapping ({', '.join(_VIEW_KEYS)})")
     view = _substitute(dict(raw), variables, source, "view")
     for key, value in view.items():
         kind = _VIEW_KEYS.get(key)
@@ -449,6 +449,8 @@ def _view_process(data: dict, variables: dict[str, str], source: str, force: boo
         args += ["--rig-file", variables["rig_file"]]
     if variables.get("observer_nice"):
         args += ["--nice", variables["observer_nice"]]
+    if view.get("sched_idle", False):
+        args.append("--sched-idle")
     return ProcessSpec(name="view", module="gear_rattle_nodes.view", args=args, nodes=["view"], critical=False)
 
 

@@ -128,3 +128,12 @@ def test_the_layout_shows_only_channels_the_view_serves_and_every_panel_is_place
     assert fields <= known, fields - known
     placed = set(re.findall(r"[A-Za-z0-9 ]+![a-z_]+", json.dumps(layout["layout"])))
     assert placed == set(layout["configById"])
+
+
+def test_the_real_rig_runs_the_view_under_sched_idle_and_the_simulated_one_does_not():
+    real = REPO_ROOT / "gear_rattle_nodes" / "config" / "real_rig.yaml"
+    spec = next(p for p in launcher.load_config(real, {"pc_host": "127.0.0.1", "key_file": "/nonexistent"},
+                                                 view=True).processes if p.name == "view")
+    assert "--sched-idle" in spec.args
+    spec = next(p for p in launcher.load_config(SIM_CONFIG, view=True).processes if p.name == "view")
+    assert "--sched-idle" not in spec.args and spec.args[spec.args.index("--nice") + 1] == "5"
