@@ -471,11 +471,8 @@ def serve_bag(bag: os.PathLike | str, host: str, port: int) -> int:
         print(f"rattle play: error: {exc}", file=sys.stderr)
         return 2
 
-    def on_signal(_signum: int, _frame: object) -> None:
-        view.stop_event.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: view.stop_event.set())
     print(f"[view] serving {bag} ({(view.end_ns - view.start_ns) / 1e9:.3f} s, {len(view.topics)} topics) on "
           f"ws://{host}:{view.server.port}; open it in Foxglove and use the playback controls", flush=True)
     try:
