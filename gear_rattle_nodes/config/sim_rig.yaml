@@ -146,6 +146,6 @@ parameters:
 view:
   enabled: false
   host: ${view_host}            # loopback only; any other address prints a warning (anyone who reaches it sees the rig)
-  port: ${view_port}            # TCP port (0 = any free port)
+  port: ${view_port}            # TCP port
   allow_control: false          # read-only: no client publishing, services or parameters (true is refused)
   sched_idle: false             # SCHED_IDLE: lockstep keeps both CPUs busy: an idle-class view would hardly run

@@ -167,12 +167,16 @@ def main(argv: list[str] | None = None) -> int:
     out = (args.out or root / "out" / ("demo-" + datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ"))).resolve()
     out.mkdir(parents=True, exist_ok=True)
     bag = out / "bag"
-    from .launcher import Launcher, load_config, parse_overrides
+    from .launcher import Launcher, LaunchError, load_config, parse_overrides
 
     overrides = {"bag": str(bag), "baseline_s": str(args.baseline_s), "ramp_s": str(args.ramp_s),
                  "forcing_s": str(args.forcing_s)}
-    overrides.update(parse_overrides(args.set))
-    config = load_config(args.config, overrides, view=args.view)
+    try:
+        overrides.update(parse_overrides(args.set))
+        config = load_config(args.config, overrides, view=args.view)
+    except LaunchError as exc:
+        print(f"rattle demo: {exc}", file=sys.stderr)
+        return 2
     rig_file = config.variables.get("rig_file", "")
     log_path = out / "launch.log"
     log = log_path.open("w", encoding="utf-8")

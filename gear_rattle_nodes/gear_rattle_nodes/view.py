@@ -35,8 +35,8 @@ from gear_rattle_analysis import view_data
 from gear_rattle_analysis.bag import BagError
 from gear_rattle_analysis.bag.writer import TypeRegistry
 
-__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "FORWARDED_TOPICS", "ViewError", "DerivedChannels", "start_view_server",
-           "ViewNode", "BagView", "main"]
+__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "FORWARDED_TOPICS", "ViewError", "DerivedChannels", "is_loopback",
+           "start_view_server", "ViewNode", "BagView", "serve_bag", "main"]
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
