@@ -659,12 +659,45 @@ class CompliantResult:
     drive_deviation_rad: np.ndarray
 
 
+# cos and sin of 2 pi k tau on the integrator's half-step grid tau = j / n_half (j = 0..n_half),
+# k = 1..K, per grid for the largest K asked so far: every table of every simulation on that grid
+# (forcing, boundaries and their derivatives, over runs, ensemble members and folds) reuses them
+_PERIOD_TRIG: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+_PERIOD_TRIG_GRIDS = 2  # grids kept (one per rotation speed and sampling in use)
+
+
+def _period_trig(n_half: int, n_harmonics: int) -> tuple[np.ndarray, np.ndarray]:
+    """``cos(th), sin(th)`` with ``th = 2 pi outer(tau, k)`` as :meth:`FourierSeries.__call__` forms
+    them on ``tau = j / n_half`` for ``k = 1..n_harmonics`` (the same elements, the same layout)."""
+    cached = _PERIOD_TRIG.get(n_half)
+    if cached is None or cached[0].shape[1] < n_harmonics:
+        tau = np.arange(n_half + 1) / n_half
+        th = 2.0 * np.pi * np.multiply.outer(tau, np.arange(1, n_harmonics + 1))
+        cached = (np.cos(th), np.sin(th))
+        if n_half not in _PERIOD_TRIG and len(_PERIOD_TRIG) >= _PERIOD_TRIG_GRIDS:
+            _PERIOD_TRIG.clear()
+        _PERIOD_TRIG[n_half] = cached
+    cos_m, sin_m = cached
+    return np.ascontiguousarray(cos_m[:, :n_harmonics]), np.ascontiguousarray(sin_m[:, :n_harmonics])
+
+
+def _series_on_grid(series: FourierSeries, n_half: int, derivative: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """``series(tau)`` (and ``series.derivative(1)(tau)``) on ``tau = j / n_half``, computed as
+    :meth:`FourierSeries.__call__` computes them, from the shared :func:`_period_trig` matrices."""
+    cos_m, sin_m = _period_trig(n_half, series.n_harmonics)
+    values = series.mean + cos_m @ series.cos + sin_m @ series.sin
+    if not derivative:
+        return values, None
+    d = series.derivative(1)
+    return values, d.mean + cos_m @ d.cos + sin_m @ d.sin
+
+
 def _table(series: FourierSeries | None, n_half: int, constant: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Values and tau-derivatives of a series at tau = j / n_half, j = 0..n_half (one period)."""
-    tau = np.arange(n_half + 1) / n_half
     if series is None:
-        return np.full(tau.size, constant), np.zeros(tau.size)
-    return constant + np.asarray(series(tau), dtype=float), np.asarray(series.derivative(1)(tau), dtype=float)
+        return np.full(n_half + 1, constant), np.zeros(n_half + 1)
+    values, deriv = _series_on_grid(series, n_half, derivative=True)
+    return constant + values, deriv
 
 
 def simulate_compliant(
@@ -692,8 +725,7 @@ def simulate_compliant(
     steps = int(samples_per_period) * int(steps_per_sample)
     h = 1.0 / steps
     n_half = 2 * steps
-    tau = np.arange(n_half + 1) / n_half
-    f_tab = np.asarray(spec.forcing(tau), dtype=float)
+    f_tab, _ = _series_on_grid(spec.forcing, n_half, derivative=False)
     beta = spec.half_backlash_rad
     bp, dbp = _table(spec.boundary_pos, n_half, beta)
     bn, dbn = _table(spec.boundary_neg, n_half, -beta)

@@ -100,6 +100,9 @@ class ToothErrorProfile:
         th = np.asarray(drive_angle_rad, dtype=float)
         k = self.harmonics.astype(float)
         flat = th.reshape(-1)
+        if flat.size <= PROFILE_TRIG_MAX_SAMPLES:
+            cos_m, sin_m = _profile_trig(flat, k)
+            return (cos_m @ self.cos + sin_m @ self.sin).reshape(th.shape)
         out = np.empty(flat.size)
         for i0 in range(0, flat.size, FOURIER_CHUNK_SAMPLES):  # samples x harmonics in bounded memory
             arg = np.multiply.outer(flat[i0:i0 + FOURIER_CHUNK_SAMPLES], k)
@@ -115,6 +118,29 @@ class ToothErrorProfile:
 # as one matrix and 4.6 GB peak with its temporaries); in blocks the memory is bounded whatever the
 # run-set's length.
 FOURIER_CHUNK_SAMPLES = 32768
+
+
+# A model's boundary is its profile evaluated on one period's drive angles (predict.build_model_spec):
+# the same angles for every member of a boundary ensemble and every fold, with other coefficients.
+# Evaluations of at most this many samples keep their cos/sin matrices (the last
+# PROFILE_TRIG_ENTRIES angle-and-harmonics sets): the same elements in the same layout as computed
+# afresh, so the values are the same to the bit.
+PROFILE_TRIG_MAX_SAMPLES = 8192
+PROFILE_TRIG_ENTRIES = 4
+_PROFILE_TRIG: dict[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _profile_trig(angle_rad: np.ndarray, harmonics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``cos, sin`` of ``outer(angle_rad, harmonics)``, kept for the last few sets of both."""
+    key = (angle_rad.tobytes(), harmonics.tobytes())
+    hit = _PROFILE_TRIG.pop(key, None)
+    if hit is None:
+        arg = np.multiply.outer(angle_rad, harmonics)
+        hit = (np.cos(arg), np.sin(arg))
+        while len(_PROFILE_TRIG) >= PROFILE_TRIG_ENTRIES:
+            _PROFILE_TRIG.pop(next(iter(_PROFILE_TRIG)))
+    _PROFILE_TRIG[key] = hit  # most recent last
+    return hit
 
 
 def _least_squares(design: np.ndarray, y: np.ndarray) -> np.ndarray:
