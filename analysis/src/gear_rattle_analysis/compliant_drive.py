@@ -47,6 +47,7 @@ the 1-DOF limit is the stated check.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numba
@@ -664,6 +665,7 @@ class CompliantResult:
 # (forcing, boundaries and their derivatives, over runs, ensemble members and folds) reuses them
 _PERIOD_TRIG: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 _PERIOD_TRIG_GRIDS = 2  # grids kept (one per rotation speed and sampling in use)
+_PERIOD_TRIG_LOCK = threading.Lock()
 
 
 def _period_trig(n_half: int, n_harmonics: int) -> tuple[np.ndarray, np.ndarray]:
@@ -674,9 +676,12 @@ def _period_trig(n_half: int, n_harmonics: int) -> tuple[np.ndarray, np.ndarray]
         tau = np.arange(n_half + 1) / n_half
         th = 2.0 * np.pi * np.multiply.outer(tau, np.arange(1, n_harmonics + 1))
         cached = (np.cos(th), np.sin(th))
-        if n_half not in _PERIOD_TRIG and len(_PERIOD_TRIG) >= _PERIOD_TRIG_GRIDS:
-            _PERIOD_TRIG.clear()
-        _PERIOD_TRIG[n_half] = cached
+        with _PERIOD_TRIG_LOCK:  # ensemble members are predicted in threads
+            if n_half not in _PERIOD_TRIG and len(_PERIOD_TRIG) >= _PERIOD_TRIG_GRIDS:
+                _PERIOD_TRIG.clear()
+            held = _PERIOD_TRIG.get(n_half)
+            if held is None or held[0].shape[1] < n_harmonics:
+                _PERIOD_TRIG[n_half] = cached
     cos_m, sin_m = cached
     return np.ascontiguousarray(cos_m[:, :n_harmonics]), np.ascontiguousarray(sin_m[:, :n_harmonics])
 

@@ -147,9 +147,9 @@ def moving_average(x: np.ndarray, n: int = SMOOTHING_SAMPLES) -> np.ndarray:
         return x.copy()
     c = np.cumsum(np.concatenate([[0.0], x]))
     out = np.empty_like(x)
-    k = np.arange(x.size)
-    lo = np.maximum(k + 1 - n, 0)
-    out[:] = (c[k + 1] - c[lo]) / (k + 1 - lo)
+    head = min(n - 1, x.size)  # outputs over the samples available so far
+    out[:head] = c[1:head + 1] / np.arange(1, head + 1)
+    out[head:] = (c[n:] - c[:x.size - n + 1]) / n
     return out
 
 
@@ -194,16 +194,21 @@ def per_period_amplitudes(
     margin = far_flank_margin_rad if far_flank_margin_rad is not None else 0.05 * backlash_rad
     period = 1.0 / rotation_hz
     start = _first_boundary_time(forcing_start_s, rotation_hz, phase_rad, boundary_phase_rad)
-    out: list[PeriodMeasurement] = []
-    k = 0
+    starts = []
     while start + period <= end_s + 1e-9:
-        i0, i1 = np.searchsorted(t, [start, start + period], side="left")
-        if i1 > i0:
-            amp = float(np.clip(np.max(e[i0:i1]), 0.0, backlash_rad))
-            out.append(PeriodMeasurement(k, start, amp, amp >= backlash_rad - margin))
-        k += 1
+        starts.append(start)
         start += period
-    return out
+    if not starts:
+        return []
+    bounds = np.searchsorted(t, np.append(starts, start), side="left")  # period k: [bounds[k], bounds[k + 1])
+    full = np.flatnonzero(bounds[1:] > bounds[:-1])
+    if full.size == 0:
+        return []
+    # the periods tile the samples, so the non-empty ones are consecutive slices of e[:last end]
+    peaks = np.maximum.reduceat(e[: bounds[full[-1] + 1]], bounds[full])
+    amps = np.clip(peaks, 0.0, backlash_rad)
+    return [PeriodMeasurement(int(k), starts[k], float(a), bool(a >= backlash_rad - margin))
+            for k, a in zip(full, amps)]
 
 
 def steady_state_mean(

@@ -26,6 +26,7 @@ and the rig file); nothing reads a simulated rig's hidden settings.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -128,18 +129,23 @@ FOURIER_CHUNK_SAMPLES = 32768
 PROFILE_TRIG_MAX_SAMPLES = 8192
 PROFILE_TRIG_ENTRIES = 4
 _PROFILE_TRIG: dict[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray]] = {}
+_PROFILE_TRIG_LOCK = threading.Lock()  # ensemble members are predicted in threads
 
 
 def _profile_trig(angle_rad: np.ndarray, harmonics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``cos, sin`` of ``outer(angle_rad, harmonics)``, kept for the last few sets of both."""
     key = (angle_rad.tobytes(), harmonics.tobytes())
-    hit = _PROFILE_TRIG.pop(key, None)
-    if hit is None:
-        arg = np.multiply.outer(angle_rad, harmonics)
-        hit = (np.cos(arg), np.sin(arg))
+    with _PROFILE_TRIG_LOCK:
+        hit = _PROFILE_TRIG.pop(key, None)
+        if hit is not None:
+            _PROFILE_TRIG[key] = hit  # most recent last
+            return hit
+    arg = np.multiply.outer(angle_rad, harmonics)
+    hit = (np.cos(arg), np.sin(arg))
+    with _PROFILE_TRIG_LOCK:
         while len(_PROFILE_TRIG) >= PROFILE_TRIG_ENTRIES:
             _PROFILE_TRIG.pop(next(iter(_PROFILE_TRIG)))
-    _PROFILE_TRIG[key] = hit  # most recent last
+        _PROFILE_TRIG[key] = hit
     return hit
 
 

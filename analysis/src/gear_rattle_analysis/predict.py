@@ -19,7 +19,9 @@ tooth-error profile by the drive fluctuation exact (``g(theta1(tau))`` with
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -526,6 +528,24 @@ def perturbed_profile(profile, factor: np.ndarray):
                    rms_rad=math.sqrt(0.5 * float(np.sum(np.abs(z) ** 2))))
 
 
+def _ensemble_workers() -> int:
+    """Threads that predict the members of a boundary ensemble: the cores this process may use
+    (the members are independent; the compiled integrators release the GIL)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - platforms without affinity
+        return max(1, os.cpu_count() or 1)
+
+
+def _predicted_means(predict: Callable[[RunModelInputs], RunPrediction], members: list[RunModelInputs]) -> list[float]:
+    """``predict(m).mean_amplitude_rad`` for each member, in order, over :func:`_ensemble_workers` threads."""
+    workers = min(_ensemble_workers(), len(members))
+    if workers <= 1:
+        return [predict(m).mean_amplitude_rad for m in members]
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return [p.mean_amplitude_rad for p in pool.map(predict, members)]
+
+
 def mean_over_boundary_uncertainty(predict: Callable[[RunModelInputs], RunPrediction], inp: RunModelInputs,
                                    n_pairs: int | None = None, relative_sigma: float | None = None,
                                    seed: int = 0) -> RunPrediction:
@@ -560,9 +580,8 @@ def mean_over_boundary_uncertainty(predict: Callable[[RunModelInputs], RunPredic
     if profile is None or n_pairs == 0 or relative_sigma == 0.0:
         return nominal
     factors = boundary_ensemble_factors(len(profile.cos), n_pairs, relative_sigma, seed)
-    means = [nominal.mean_amplitude_rad]
-    for f in factors:
-        means.append(predict(replace(inp, tooth_profile=perturbed_profile(profile, f))).mean_amplitude_rad)
+    members = [replace(inp, tooth_profile=perturbed_profile(profile, f)) for f in factors]
+    means = [nominal.mean_amplitude_rad] + _predicted_means(predict, members)
     m = np.asarray(means, dtype=float)
     spread = float(np.std(m, ddof=1) / math.sqrt(m.size)) if m.size > 1 else 0.0
     return replace(nominal, mean_amplitude_rad=float(np.mean(m)),
