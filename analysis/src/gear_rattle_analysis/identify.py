@@ -26,8 +26,12 @@ and the rig file); nothing reads a simulated rig's hidden settings.
 from __future__ import annotations
 
 import math
+import os
 import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -56,6 +60,7 @@ __all__ = [
 ]
 
 TWO_PI = 2.0 * math.pi
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -105,9 +110,12 @@ class ToothErrorProfile:
             cos_m, sin_m = _profile_trig(flat, k)
             return (cos_m @ self.cos + sin_m @ self.sin).reshape(th.shape)
         out = np.empty(flat.size)
-        for i0 in range(0, flat.size, FOURIER_CHUNK_SAMPLES):  # samples x harmonics in bounded memory
-            arg = np.multiply.outer(flat[i0:i0 + FOURIER_CHUNK_SAMPLES], k)
-            out[i0:i0 + FOURIER_CHUNK_SAMPLES] = np.cos(arg) @ self.cos + np.sin(arg) @ self.sin
+
+        def block(sl: slice) -> None:  # samples x harmonics in bounded memory
+            arg = np.multiply.outer(flat[sl], k)
+            out[sl] = np.cos(arg) @ self.cos + np.sin(arg) @ self.sin
+
+        _over_blocks(block, flat.size)
         return out.reshape(th.shape)
 
     def amplitude_spectrum(self) -> np.ndarray:
@@ -119,6 +127,26 @@ class ToothErrorProfile:
 # as one matrix and 4.6 GB peak with its temporaries); in blocks the memory is bounded whatever the
 # run-set's length.
 FOURIER_CHUNK_SAMPLES = 32768
+
+
+def _block_workers() -> int:
+    """Threads that work on the blocks of one Fourier evaluation or fit: the cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - platforms without affinity
+        return max(1, os.cpu_count() or 1)
+
+
+def _over_blocks(work: Callable[[slice], T], n_samples: int) -> list[T]:
+    """``work(block)`` for the blocks of :data:`FOURIER_CHUNK_SAMPLES` samples of ``n_samples``, in
+    order; the blocks (independent: numpy's trigonometry and BLAS release the GIL) in threads
+    over :func:`_block_workers` cores, one block's matrices per thread in memory."""
+    blocks = [slice(i0, i0 + FOURIER_CHUNK_SAMPLES) for i0 in range(0, n_samples, FOURIER_CHUNK_SAMPLES)]
+    workers = min(_block_workers(), len(blocks))
+    if workers <= 1:
+        return [work(b) for b in blocks]
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(work, blocks))
 
 
 # A model's boundary is its profile evaluated on one period's drive angles (predict.build_model_spec):
@@ -193,13 +221,15 @@ def tooth_error_profile(
         # an ill-conditioned one falls back to a least-squares solution of the normal equations)
         # and the residual's sum of squares from them, r.r - 2 c.A'r + c.A'A.c (one pass; the
         # cancellation costs ~1e-14 relative at the residual-to-signal ratios of 1e-2 met here)
+        def normal_block(sl: slice) -> tuple[np.ndarray, np.ndarray]:
+            d = design(sl)
+            return d.T @ d, d.T @ r[sl]
+
         ata = np.zeros((n_cols, n_cols))
         atb = np.zeros(n_cols)
-        for i0 in range(0, th.size, FOURIER_CHUNK_SAMPLES):
-            sl = slice(i0, i0 + FOURIER_CHUNK_SAMPLES)
-            d = design(sl)
-            ata += d.T @ d
-            atb += d.T @ r[sl]
+        for ata_block, atb_block in _over_blocks(normal_block, th.size):  # summed in block order
+            ata += ata_block
+            atb += atb_block
         if np.linalg.cond(ata) < 1e10:
             coef = np.linalg.solve(ata, atb)
         else:
