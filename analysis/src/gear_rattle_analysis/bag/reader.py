@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
+import numba
 import numpy as np
 import yaml
 
@@ -692,29 +693,31 @@ class BagReader:
                 if not cids:
                     continue
                 data = self._span_records(handles, fi, span)
-                try:
-                    positions: list[int] = []
-                    lengths: list[int] = []
-                    pos, end = 0, len(data)
-                    while pos < end:
-                        op, rlen = unpack_oplen(data, pos)
-                        if pos + 9 + rlen > end:
-                            raise ValueError(f"record at chunk offset {pos} runs past the chunk end")
-                        if op == OP_MESSAGE and unpack_u16(data, pos + 9)[0] in cids:
-                            positions.append(pos + 9)
-                            lengths.append(rlen)
-                        pos += 9 + rlen
-                except (ValueError, struct.error) as exc:
-                    raise BagCorruptError(
-                        self.files[fi], f"corrupt chunk at offset {span.offset}: {exc}: run `rattle bag recover`"
-                    ) from None
-                if not positions:
+                found = _message_records(np.frombuffer(data, dtype=np.uint8), np.array(sorted(cids), dtype=np.int64))
+                if found is None:  # a record the compiled walk cannot read: the same walk, with its error
+                    try:
+                        positions: list[int] = []
+                        lengths: list[int] = []
+                        pos, end = 0, len(data)
+                        while pos < end:
+                            op, rlen = unpack_oplen(data, pos)
+                            if pos + 9 + rlen > end:
+                                raise ValueError(f"record at chunk offset {pos} runs past the chunk end")
+                            if op == OP_MESSAGE and unpack_u16(data, pos + 9)[0] in cids:
+                                positions.append(pos + 9)
+                                lengths.append(rlen)
+                            pos += 9 + rlen
+                    except (ValueError, struct.error) as exc:
+                        raise BagCorruptError(
+                            self.files[fi], f"corrupt chunk at offset {span.offset}: {exc}: run `rattle bag recover`"
+                        ) from None
+                    found = np.asarray(positions, dtype=np.int64), np.asarray(lengths, dtype=np.int64)
+                rec_p, rec_l = found
+                if not rec_p.size:
                     continue
                 # keep only this topic's records where the chunk holds much else (every topic recorded
                 # with it: a bag of interleaved per-sample topics otherwise keeps all of them in memory
                 # for each topic read); a chunk mostly of this topic is kept as it is (no copy)
-                rec_p = np.asarray(positions, dtype=np.int64)
-                rec_l = np.asarray(lengths, dtype=np.int64)
                 total = int(rec_l.sum())
                 if total >= KEEP_WHOLE_CHUNK_SHARE * len(data):
                     compact, compact_start = np.frombuffer(data, dtype=np.uint8), rec_p
@@ -949,6 +952,50 @@ def _unlink_quietly(name: str) -> None:
         os.unlink(name)
     except OSError:
         pass
+
+
+@numba.njit(cache=True, nogil=True)
+def _walk_message_records(data, cids, positions, lengths):  # pragma: no cover - compiled
+    """Body offsets and lengths of the Message records on ``cids`` in a chunk's records (as many
+    as ``positions`` holds); their count, or -1 at a record that runs past the end (or whose
+    channel id is cut off)."""
+    n = data.size
+    pos = 0
+    count = 0
+    while pos < n:
+        if n - pos < 9:
+            return -1
+        rlen = np.uint64(0)
+        for b in range(8):
+            rlen |= np.uint64(data[pos + 1 + b]) << np.uint64(8 * b)
+        if rlen > np.uint64(n - pos - 9):
+            return -1
+        if data[pos] == OP_MESSAGE:
+            if n - pos < 11:
+                return -1
+            cid = np.int64(data[pos + 9]) | (np.int64(data[pos + 10]) << 8)
+            for c in cids:
+                if c == cid:
+                    if count < positions.size:
+                        positions[count] = pos + 9
+                        lengths[count] = np.int64(rlen)
+                    count += 1
+                    break
+        pos += 9 + np.int64(rlen)
+    return count
+
+
+def _message_records(data: np.ndarray, cids: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(body offsets, lengths) of a chunk's Message records on ``cids`` (counted, then read); None
+    when a record is cut off: the caller's walk then names it."""
+    none = np.zeros(0, dtype=np.int64)
+    count = _walk_message_records(data, cids, none, none)
+    if count < 0:
+        return None
+    positions = np.empty(count, dtype=np.int64)
+    lengths = np.empty(count, dtype=np.int64)
+    _walk_message_records(data, cids, positions, lengths)
+    return positions, lengths
 
 
 def _u64_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:
