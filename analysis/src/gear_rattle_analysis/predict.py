@@ -18,8 +18,11 @@ tooth-error profile by the drive fluctuation exact (``g(theta1(tau))`` with
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
+import pickle
+import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -371,6 +374,28 @@ class RunPrediction:
         return np.array([p.amplitude_rad for p in self.periods])
 
 
+# The loop's stages predict the same run with the same inputs more than once (the model of the
+# context again in the back-flank test, a candidate's unchanged runs): each distinct set of inputs
+# and options is simulated once while it is among the last PREDICTION_MEMO_ENTRIES (keyed by a
+# digest of their pickle: equal bytes, equal inputs, the same deterministic computation).
+PREDICTION_MEMO_ENTRIES = 96
+_PREDICTION_MEMO: dict[bytes, RunPrediction] = {}
+_PREDICTION_MEMO_LOCK = threading.Lock()  # ensemble members are predicted in threads
+
+
+def _memo_key(*parts: object) -> bytes | None:
+    """A digest of ``parts``' pickle; None when they do not pickle."""
+    try:
+        return hashlib.blake2b(pickle.dumps(parts, protocol=pickle.HIGHEST_PROTOCOL), digest_size=20).digest()
+    except (pickle.PicklingError, TypeError, AttributeError):
+        return None
+
+
+def _fresh(pred: RunPrediction) -> RunPrediction:
+    """A kept prediction with its own containers (a caller may modify what it gets)."""
+    return replace(pred, periods=list(pred.periods), time_s=pred.time_s.copy(), dte_rad=pred.dte_rad.copy())
+
+
 def predict_run(
     inp: RunModelInputs,
     n_steady_periods: int = 40,
@@ -384,8 +409,30 @@ def predict_run(
     The model starts at rest on the positive flank; the first ``transient_periods`` periods are
     dropped as for measurements.  The trajectory is sampled at the rig's encoder rate and
     smoothed by the same moving average as measured data.  Returned times are seconds from
-    the model's period-0 boundary.
+    the model's period-0 boundary.  A prediction of the same inputs and options made recently
+    is reused (:data:`PREDICTION_MEMO_ENTRIES`).
     """
+    key = _memo_key(inp, n_steady_periods, transient_periods, sample_rate_hz, boundary_phase_rad, smoothing_samples)
+    if key is not None:
+        with _PREDICTION_MEMO_LOCK:
+            hit = _PREDICTION_MEMO.pop(key, None)
+            if hit is not None:
+                _PREDICTION_MEMO[key] = hit  # most recent last
+                return _fresh(hit)
+    pred = _simulated_prediction(inp, n_steady_periods, transient_periods, sample_rate_hz, boundary_phase_rad,
+                                 smoothing_samples)
+    if key is not None:
+        with _PREDICTION_MEMO_LOCK:
+            while len(_PREDICTION_MEMO) >= PREDICTION_MEMO_ENTRIES:
+                _PREDICTION_MEMO.pop(next(iter(_PREDICTION_MEMO)))
+            _PREDICTION_MEMO[key] = _fresh(pred)
+    return pred
+
+
+def _simulated_prediction(inp: RunModelInputs, n_steady_periods: int, transient_periods: int,
+                          sample_rate_hz: float | None, boundary_phase_rad: float,
+                          smoothing_samples: int | None) -> RunPrediction:
+    """:func:`predict_run` computed."""
     spec = build_model_spec(inp, boundary_phase_rad)
     n_periods = transient_periods + n_steady_periods
     fs = sample_rate_hz if sample_rate_hz is not None else inp.rig.sample_rate_hz
