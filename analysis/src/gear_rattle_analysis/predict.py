@@ -378,7 +378,7 @@ class RunPrediction:
 # context again in the back-flank test, a candidate's unchanged runs): each distinct set of inputs
 # and options is simulated once while it is among the last PREDICTION_MEMO_ENTRIES (keyed by a
 # digest of their pickle: equal bytes, equal inputs, the same deterministic computation).
-PREDICTION_MEMO_ENTRIES = 96
+PREDICTION_MEMO_ENTRIES = 160  # ~0.5 MB each (two 1 kHz traces of 34 periods): ~80 MB at most
 _PREDICTION_MEMO: dict[bytes, RunPrediction] = {}
 _PREDICTION_MEMO_LOCK = threading.Lock()  # ensemble members are predicted in threads
 
