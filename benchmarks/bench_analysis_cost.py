@@ -130,9 +130,10 @@ def main(argv: list[str] | None = None) -> int:
         n = int(count.read_text())
         out = work / "reports" / "hour_bag"
         best = _timed_pair(codes, bag, out, args.repeat, order)
-        (w0, _), (w1, _) = best["reference"], best["this tree"]
-        print(f"bag, {n} samples: reference {w0:.1f} s ({n / w0:,.0f} samples/s), this tree {w1:.1f} s "
-              f"({n / w1:,.0f} samples/s), same report {same_report(out / 'reference', out / 'this tree')}")
+        (w0, c0), (w1, c1) = best["reference"], best["this tree"]
+        print(f"bag, {n} samples: reference {w0:.1f} s (CPU {c0:.1f} s, {n / w0:,.0f} samples/s), this tree "
+              f"{w1:.1f} s (CPU {c1:.1f} s, {n / w1:,.0f} samples/s), "
+              f"same report {same_report(out / 'reference', out / 'this tree')}")
     print(f"load average at end: {os.getloadavg()[0]:.1f} (2 cores shared: wall times include waiting)")
     return 0
 
