@@ -18,8 +18,13 @@ tooth-error profile by the drive fluctuation exact (``g(theta1(tau))`` with
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import pickle
+import threading
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -369,6 +374,28 @@ class RunPrediction:
         return np.array([p.amplitude_rad for p in self.periods])
 
 
+# The loop's stages predict the same run with the same inputs more than once (the model of the
+# context again in the back-flank test, a candidate's unchanged runs): each distinct set of inputs
+# and options is simulated once while it is among the last PREDICTION_MEMO_ENTRIES (keyed by a
+# digest of their pickle: equal bytes, equal inputs, the same deterministic computation).
+PREDICTION_MEMO_ENTRIES = 160  # ~0.5 MB each (two 1 kHz traces of 34 periods): ~80 MB at most
+_PREDICTION_MEMO: dict[bytes, RunPrediction] = {}
+_PREDICTION_MEMO_LOCK = threading.Lock()  # ensemble members are predicted in threads
+
+
+def _memo_key(*parts: object) -> bytes | None:
+    """A digest of ``parts``' pickle; None when they do not pickle."""
+    try:
+        return hashlib.blake2b(pickle.dumps(parts, protocol=pickle.HIGHEST_PROTOCOL), digest_size=20).digest()
+    except (pickle.PicklingError, TypeError, AttributeError):
+        return None
+
+
+def _fresh(pred: RunPrediction) -> RunPrediction:
+    """A kept prediction with its own containers (a caller may modify what it gets)."""
+    return replace(pred, periods=list(pred.periods), time_s=pred.time_s.copy(), dte_rad=pred.dte_rad.copy())
+
+
 def predict_run(
     inp: RunModelInputs,
     n_steady_periods: int = 40,
@@ -382,8 +409,30 @@ def predict_run(
     The model starts at rest on the positive flank; the first ``transient_periods`` periods are
     dropped as for measurements.  The trajectory is sampled at the rig's encoder rate and
     smoothed by the same moving average as measured data.  Returned times are seconds from
-    the model's period-0 boundary.
+    the model's period-0 boundary.  A prediction of the same inputs and options made recently
+    is reused (:data:`PREDICTION_MEMO_ENTRIES`).
     """
+    key = _memo_key(inp, n_steady_periods, transient_periods, sample_rate_hz, boundary_phase_rad, smoothing_samples)
+    if key is not None:
+        with _PREDICTION_MEMO_LOCK:
+            hit = _PREDICTION_MEMO.pop(key, None)
+            if hit is not None:
+                _PREDICTION_MEMO[key] = hit  # most recent last
+                return _fresh(hit)
+    pred = _simulated_prediction(inp, n_steady_periods, transient_periods, sample_rate_hz, boundary_phase_rad,
+                                 smoothing_samples)
+    if key is not None:
+        with _PREDICTION_MEMO_LOCK:
+            while len(_PREDICTION_MEMO) >= PREDICTION_MEMO_ENTRIES:
+                _PREDICTION_MEMO.pop(next(iter(_PREDICTION_MEMO)))
+            _PREDICTION_MEMO[key] = _fresh(pred)
+    return pred
+
+
+def _simulated_prediction(inp: RunModelInputs, n_steady_periods: int, transient_periods: int,
+                          sample_rate_hz: float | None, boundary_phase_rad: float,
+                          smoothing_samples: int | None) -> RunPrediction:
+    """:func:`predict_run` computed."""
     spec = build_model_spec(inp, boundary_phase_rad)
     n_periods = transient_periods + n_steady_periods
     fs = sample_rate_hz if sample_rate_hz is not None else inp.rig.sample_rate_hz
@@ -526,6 +575,24 @@ def perturbed_profile(profile, factor: np.ndarray):
                    rms_rad=math.sqrt(0.5 * float(np.sum(np.abs(z) ** 2))))
 
 
+def _ensemble_workers() -> int:
+    """Threads that predict the members of a boundary ensemble: the cores this process may use
+    (the members are independent; the compiled integrators release the GIL)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - platforms without affinity
+        return max(1, os.cpu_count() or 1)
+
+
+def _predicted_means(predict: Callable[[RunModelInputs], RunPrediction], members: list[RunModelInputs]) -> list[float]:
+    """``predict(m).mean_amplitude_rad`` for each member, in order, over :func:`_ensemble_workers` threads."""
+    workers = min(_ensemble_workers(), len(members))
+    if workers <= 1:
+        return [predict(m).mean_amplitude_rad for m in members]
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return [p.mean_amplitude_rad for p in pool.map(predict, members)]
+
+
 def mean_over_boundary_uncertainty(predict: Callable[[RunModelInputs], RunPrediction], inp: RunModelInputs,
                                    n_pairs: int | None = None, relative_sigma: float | None = None,
                                    seed: int = 0) -> RunPrediction:
@@ -560,9 +627,8 @@ def mean_over_boundary_uncertainty(predict: Callable[[RunModelInputs], RunPredic
     if profile is None or n_pairs == 0 or relative_sigma == 0.0:
         return nominal
     factors = boundary_ensemble_factors(len(profile.cos), n_pairs, relative_sigma, seed)
-    means = [nominal.mean_amplitude_rad]
-    for f in factors:
-        means.append(predict(replace(inp, tooth_profile=perturbed_profile(profile, f))).mean_amplitude_rad)
+    members = [replace(inp, tooth_profile=perturbed_profile(profile, f)) for f in factors]
+    means = [nominal.mean_amplitude_rad] + _predicted_means(predict, members)
     m = np.asarray(means, dtype=float)
     spread = float(np.std(m, ddof=1) / math.sqrt(m.size)) if m.size > 1 else 0.0
     return replace(nominal, mean_amplitude_rad=float(np.mean(m)),
