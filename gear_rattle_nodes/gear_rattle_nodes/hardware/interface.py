@@ -110,7 +110,7 @@ class EncoderReading:
 
     @property
     def relative_angle_rad(self) -> float:
-        """Drive minus driven angle [rad] (nearly constant in mesh, DESIGN.md conventions)."""
+        """Drive minus driven angle [rad] (nearly constant in mesh; both angles positive in the direction of gross rotation)."""
         return self.drive_angle_rad - self.driven_angle_rad
 
     @property
