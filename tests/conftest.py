@@ -161,6 +161,9 @@ def _route_analysis_tests(config: pytest.Config, items: list[pytest.Item]) -> No
         from analysis_runner import start_analysis_tests
 
         config.stash[_ANALYSIS_RUN] = start_analysis_tests(config.stash[_ANALYSIS_NODEIDS])
+        # and the runner test, which waits for them, goes last
+        runner = [item for item in items if item.nodeid.endswith(_ANALYSIS_RUNNER)]
+        items[:] = [item for item in items if not item.nodeid.endswith(_ANALYSIS_RUNNER)] + runner
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
