@@ -13,7 +13,10 @@ Drive gear: a displacement source.  Command (Eq. 1 plus the run-set ramp)::
 
     theta1_cmd(t) = 2 pi Omega t + u(t),   u(t) = eps(t) cos(2 pi Omega t + phi)
 
-Ideal drive: theta1 = theta1_cmd.  ``servo_tracking`` effect: the achieved fluctuation p(t) is
+Ideal drive: theta1 = theta1_cmd.  Drive distortion (``drive_harmonic2_fraction`` h, a nonlinear
+drive): the fluctuation carries a second harmonic, ``u(t) = eps(t) [cos(2 pi Omega t + phi) + h cos(2 (2 pi
+Omega t + phi) + phi_2)]``; a pure lag (``drive_delay_s`` T): the fluctuation is ``u(t - T)``.  A
+backlash other than the run-set's (``backlash_rad``).  ``servo_tracking`` effect: the achieved fluctuation p(t) is
 u(t) through a 2nd-order low-pass, ``p'' = wb^2 (u - p) - 2 zeta wb p'`` (wb = 2 pi f_b,
 zeta = 0.7); the gross rotation is unchanged.  (The project's own sim instead models a PD servo
 on a motor inertia with feed-forward; this is a different, purely kinematic, tracking error.)
@@ -127,6 +130,10 @@ class Hidden:
     friction_torque_nm: float = 0.0
     damping_factor: float = 1.0             # actual c / nominal c
     tooth_seed: int = 0
+    drive_harmonic2_fraction: float = 0.0   # second harmonic of the drive fluctuation, share of eps
+    drive_harmonic2_phase_rad: float = 0.0
+    drive_delay_s: float = 0.0              # the fluctuation this late
+    backlash_rad: float = 0.0               # true full backlash (0: the run-set's)
 
 
 @dataclass
@@ -247,19 +254,20 @@ def _interp(tab, th, n):
 
 
 @numba.njit(cache=True)
-def _cmd(t, omega_hz, eps, phase, t_base, t_ramp):
-    """Command fluctuation u(t) (Eq. 1 with the run-set ramp)."""
+def _cmd(t, omega_hz, eps, phase, t_base, t_ramp, h2=0.0, ph2=0.0):
+    """Command fluctuation u(t) (Eq. 1 with the run-set ramp; h2: a second harmonic, share of eps)."""
     if t <= t_base:
         e = 0.0
     elif t < t_base + t_ramp:
         e = eps * (t - t_base) / t_ramp
     else:
         e = eps
-    return e * math.cos(TWO_PI * omega_hz * t + phase)
+    a = TWO_PI * omega_hz * t + phase
+    return e * (math.cos(a) + h2 * math.cos(2.0 * a + ph2))
 
 
 @numba.njit(cache=True)
-def _cmd_dot(t, omega_hz, eps, phase, t_base, t_ramp):
+def _cmd_dot(t, omega_hz, eps, phase, t_base, t_ramp, h2=0.0, ph2=0.0):
     w = TWO_PI * omega_hz
     if t <= t_base:
         return 0.0
@@ -269,7 +277,9 @@ def _cmd_dot(t, omega_hz, eps, phase, t_base, t_ramp):
     else:
         e = eps
         de = 0.0
-    return de * math.cos(w * t + phase) - e * w * math.sin(w * t + phase)
+    a = w * t + phase
+    return (de * (math.cos(a) + h2 * math.cos(2.0 * a + ph2))
+            - e * w * (math.sin(a) + 2.0 * h2 * math.sin(2.0 * a + ph2)))
 
 
 @numba.njit(cache=True)
@@ -279,16 +289,17 @@ def _rhs(t, y, par, spos, dspos, sneg, dsneg, n):
     ideal = par[5]; wb = par[6]; zb = par[7]
     beta = par[8]; k = par[9]; cc = par[10]; c = par[11]; fc = par[12]; ws = par[13]
     j2 = par[14]; mge = par[15]; th0 = par[16]; th2g0 = par[17]
+    h2 = par[18]; ph2 = par[19]; tl = t - par[20]
     w = TWO_PI * omega_hz
     if ideal > 0.5:
-        p = _cmd(t, omega_hz, eps, phase, tb, tr)
-        pd = _cmd_dot(t, omega_hz, eps, phase, tb, tr)
+        p = _cmd(tl, omega_hz, eps, phase, tb, tr, h2, ph2)
+        pd = _cmd_dot(tl, omega_hz, eps, phase, tb, tr, h2, ph2)
         dp = 0.0
         dpd = 0.0
     else:
         p = y[0]
         pd = y[1]
-        u = _cmd(t, omega_hz, eps, phase, tb, tr)
+        u = _cmd(tl, omega_hz, eps, phase, tb, tr, h2, ph2)
         dp = pd
         dpd = wb * wb * (u - p) - 2.0 * zb * wb * pd
     th1 = w * t + p
@@ -382,7 +393,7 @@ class ForeignRig:
         fs = rig.sample_rate_hz
         dur = run.baseline_s + run.ramp_s + run.forcing_s
         nsamp = int(round(dur * fs))
-        beta = 0.5 * rig.backlash_rad
+        beta = 0.5 * (hid.backlash_rad if hid.backlash_rad > 0 else rig.backlash_rad)
         k = ph.contact_stiffness_nm_per_rad
         c = rig.damping_nms_per_rad * hid.damping_factor
         w = TWO_PI * run.rotation_hz
@@ -401,7 +412,8 @@ class ForeignRig:
         th2g0 = th2_0 - (th0 + rig.alignment_rad)
         par = np.array([run.rotation_hz, run.epsilon_rad, run.phase_rad, run.baseline_s, run.ramp_s,
                         ideal, wb, hid.servo_damping_ratio, beta, k, self.contact_damping, c, fc,
-                        ph.friction_velocity_scale, rig.driven_inertia_kgm2, mge, th0, th2g0])
+                        ph.friction_velocity_scale, rig.driven_inertia_kgm2, mge, th0, th2g0,
+                        hid.drive_harmonic2_fraction, hid.drive_harmonic2_phase_rad, hid.drive_delay_s])
         y0 = np.array([0.0, 0.0, th2_0, w2_0])
         out1 = np.empty(nsamp)
         out2 = np.empty(nsamp)

@@ -47,6 +47,7 @@ import numpy as np
 from .params import RigConfig, SimulatedEffects
 
 __all__ = ["EFFECTS", "Scenario", "draw_scenario", "make_scenario_runset", "SWEEP_EPS_RAD", "SWEEP_PHASE_RAD",
+           "DRIVE_BACKLASH_KINDS", "drive_backlash_scenario",
            "other_rig_config", "OTHER_RIG_ROTATION_HZ", "OTHER_RIG_EPS_RAD", "third_rig_config",
            "THIRD_RIG_ROTATION_HZ", "THIRD_RIG_EPS_RAD"]
 
@@ -76,6 +77,8 @@ class Scenario:
             return "friction_torque_nm", self.magnitude
         if self.effect == "damping":
             return "damping_nms_per_rad", self.magnitude * config.rig.damping_nms_per_rad
+        if self.effect == "backlash":
+            return "backlash_rad", self.effects.actual_backlash_rad
         if self.effect == "servo_tracking":
             from .rig_sim import closed_loop_response
 
@@ -112,6 +115,30 @@ def third_rig_config() -> RigConfig:
 
 THIRD_RIG_ROTATION_HZ = 0.8
 THIRD_RIG_EPS_RAD = (0.4307, 0.4516, 0.4767, 0.5018)  # 1.03 .. 1.2 x eps_crit (delta 2.89 at 0.8 Hz)
+
+
+#: the drive and backlash effects of :func:`drive_backlash_scenario` and the cause each should be named
+DRIVE_BACKLASH_KINDS = {"cogging": "servo_tracking", "lag": "servo_tracking", "backlash": "backlash"}
+
+
+def drive_backlash_scenario(kind: str, magnitude: float, seed: int, config: RigConfig | None = None,
+                            cogging_order: int = 2) -> Scenario:
+    """A scenario with one drive or backlash effect of a stated magnitude (the tests choose it).
+
+    ``cogging``: a cogging torque of ``magnitude`` N m at ``cogging_order`` cycles per drive
+    revolution on the drive motor (harmonic distortion of the drive motion); ``lag``: the drive's
+    fluctuation ``magnitude`` s late (a pure lag); ``backlash``: the true backlash ``magnitude`` times
+    the rig file's (``config``'s).  ``Scenario.effect`` is the cause the analysis should name.
+    """
+    if kind not in DRIVE_BACKLASH_KINDS:
+        raise ValueError(f"kind {kind!r} is not one of {tuple(DRIVE_BACKLASH_KINDS)}")
+    if kind == "cogging":
+        eff = SimulatedEffects(drive_cogging_torque_nm=float(magnitude), drive_cogging_order=int(cogging_order))
+    elif kind == "lag":
+        eff = SimulatedEffects(servo_delay_s=float(magnitude))
+    else:
+        eff = SimulatedEffects(actual_backlash_rad=float(magnitude) * (config or RigConfig()).rig.backlash_rad)
+    return Scenario(DRIVE_BACKLASH_KINDS[kind], float(magnitude), eff, seed)
 
 
 def draw_scenario(effect: str, seed: int, config: RigConfig | None = None) -> Scenario:

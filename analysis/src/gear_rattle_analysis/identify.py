@@ -15,6 +15,8 @@ and the rig file); nothing reads a simulated rig's hidden settings.
   profile (the measurement includes the contact's dynamic deflection).
 * :func:`drive_tracking` - the drive motion actually achieved during forcing: harmonics of
   ``theta1 - 2 pi Omega t`` and the complex ratio of its fundamental to the commanded Eq. 1.
+* :func:`far_flank_impacts` - the peaks of the excursion where the driven gear strikes the back
+  flank (the full backlash plus the impact's penetration) and the speed it arrives at.
 * :func:`free_flight_segments`, :func:`identify_free_flight` - during disconnections the driven
   gear flies freely, ``I theta2'' = -c theta2' - T_f + m g E2 cos(theta2 + psi_g)`` (Eq. 25 with
   b = 0 and a Coulomb term).  Integrating twice over each segment gives a model that is linear
@@ -44,6 +46,7 @@ __all__ = [
     "profile_correlation",
     "DriveTracking",
     "drive_tracking",
+    "far_flank_impacts",
     "FreeFlightFit",
     "DragHypotheses",
     "ContactStiffnessFit",
@@ -435,7 +438,10 @@ class DriveTracking:
 
     ``phasors[k-1]`` is harmonic k of ``theta1 - 2 pi Omega t - theta0`` in the cosine
     convention (see :class:`gear_rattle_analysis.predict.DriveMotion`); ``ratio`` is
-    ``phasors[0] / (eps e^{i phi})``: 1 for perfect tracking.
+    ``phasors[0] / (eps e^{i phi})``: 1 for perfect tracking.  ``phasor_sigma_rad[k-1]``: the
+    standard error of each of harmonic k's two components (cosine, sine) from the fit residual,
+    ``sigma sqrt(2 / N_eff)`` with the residual's RMS ``sigma`` and ``N_eff = N (1 - r) / (1 + r)``
+    samples (``r`` its lag-one autocorrelation: the residual of encoder counts is not white).
     """
 
     phasors: np.ndarray
@@ -443,6 +449,7 @@ class DriveTracking:
     residual_rms_rad: float
     rate_error_rad_per_s: float
     n_samples: int
+    phasor_sigma_rad: np.ndarray | None = None
 
     @property
     def gain(self) -> float:
@@ -478,7 +485,51 @@ def drive_tracking(
     phasors, coef, resid = _fourier_phasors(t, y, rotation_hz, n_harmonics, trend=True)
     command = eps_rad * np.exp(1j * phase_rad)
     ratio = complex(phasors[0] / command) if abs(command) > 0 else complex("nan")
-    return DriveTracking(phasors, ratio, float(np.sqrt(np.mean(resid**2))), float(coef[1]), int(t.size))
+    rms = float(np.sqrt(np.mean(resid**2)))
+    sigma = np.full(phasors.size, _harmonic_sigma_rad(resid, rms, 2 * n_harmonics + 2))
+    return DriveTracking(phasors, ratio, rms, float(coef[1]), int(t.size), sigma)
+
+
+def _harmonic_sigma_rad(resid: np.ndarray, rms: float, n_parameters: int) -> float:
+    """Standard error of one Fourier component fitted over many periods: ``rms sqrt(2 / N_eff)``,
+    with the effective sample count of an AR(1) residual (lag-one autocorrelation ``r``)."""
+    n = resid.size
+    if n <= n_parameters + 2 or not rms > 0.0:
+        return float("nan") if n <= n_parameters + 2 else 0.0
+    r = float(np.dot(resid[1:], resid[:-1]) / max(float(np.dot(resid, resid)), 1e-300))
+    r = min(max(r, 0.0), 0.999)
+    n_eff = max((n - n_parameters) * (1.0 - r) / (1.0 + r), 1.0)
+    return float(rms * math.sqrt(2.0 / n_eff))
+
+
+def far_flank_impacts(
+    excursion_rad: np.ndarray, period_slices, sample_rate_hz: float, near_rad: float, quarter_samples: int,
+    window_samples: int, min_speed_rad_per_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The back-flank impacts of one trajectory: per period its largest excursion and its arrival speed.
+
+    ``excursion_rad`` is ``-x`` (0 on the positive flank, the full backlash at the back flank), raw (not
+    smoothed: the average flattens the impact's peak).  In each of ``period_slices`` the largest
+    excursion is an impact when it reaches ``near_rad`` and the gear arrived fast: the excursion's mean
+    speed over ``window_samples`` ending ``quarter_samples`` (the contact's rise time) before the peak is
+    at least ``min_speed_rad_per_s`` (the most a free flight's turning point can show over that span).
+    Returns ``(peak_rad, speed_rad_per_s)`` of the impacts.
+    """
+    e = np.asarray(excursion_rad, dtype=float)
+    peaks, speeds = [], []
+    for sl in period_slices:
+        idx = np.arange(e.size)[sl]
+        if idx.size < 3:
+            continue
+        i = int(idx[np.argmax(e[idx])])
+        j = i - quarter_samples - window_samples
+        if e[i] < near_rad or j < 0:
+            continue
+        v = (e[i - quarter_samples] - e[j]) * sample_rate_hz / window_samples
+        if v >= min_speed_rad_per_s:
+            peaks.append(float(e[i]))
+            speeds.append(float(v))
+    return np.array(peaks), np.array(speeds)
 
 
 @dataclass(frozen=True)

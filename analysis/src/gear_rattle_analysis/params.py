@@ -218,6 +218,18 @@ class SimulatedEffects:
         default=None,
         metadata=_spec("Hz", 0.05, 1e4, "second-order bandwidth limiting how the drive gear follows its command"),
     )
+    drive_cogging_torque_nm: float = field(
+        default=0.0, metadata=_spec("N m", 0.0, 5.0, "cogging torque amplitude on the drive motor (harmonic distortion)")
+    )
+    drive_cogging_order: int = field(
+        default=2, metadata=_spec("1", 1, 400, "cycles of the cogging torque per drive revolution", True)
+    )
+    servo_delay_s: float = field(
+        default=0.0, metadata=_spec("s", 0.0, 0.5, "pure delay of the drive's fluctuation behind its command")
+    )
+    actual_backlash_rad: float | None = field(
+        default=None, metadata=_spec("rad", 1e-4, 0.5, "true full backlash if it differs from the rig file")
+    )
 
 
 @dataclass(frozen=True)

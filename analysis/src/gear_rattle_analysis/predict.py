@@ -148,6 +148,9 @@ class RunModelInputs:
         back flank follows the positive one less this change (the centre distance's, Eq. 6,
         :func:`gear_rattle_analysis.geometry.backlash_variation`); None keeps the seed's band of
         constant width (Eqs. 29-30).
+    backlash_rad : float or None
+        The model's full backlash in place of the rig file's (``backlash``); the amplitudes are still
+        read against the rig file's backlash, as a measurement's are.
     """
 
     rig: GearRig
@@ -168,6 +171,7 @@ class RunModelInputs:
     ste_linearised: bool = False
     encoder_grid: EncoderGrid | None = None
     backlash_variation: tuple[float, float] | None = None
+    backlash_rad: float | None = None
 
     @property
     def damping(self) -> float:
@@ -252,7 +256,7 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
         lp = (s_rad, v_rad_per_s / omega)
     return ModelSpec(
         delta=delta,
-        half_backlash_rad=rig.half_backlash_rad,
+        half_backlash_rad=rig.half_backlash_rad if inp.backlash_rad is None else 0.5 * inp.backlash_rad,
         forcing=forcing,
         contact_law=inp.contact_law,  # type: ignore[arg-type]
         kappa=kappa,

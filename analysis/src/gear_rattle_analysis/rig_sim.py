@@ -33,6 +33,7 @@ Hidden effects (``params.SimulatedEffects``, all off by default) are described i
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -73,6 +74,10 @@ coulomb_friction_nm       F_c tanh(omega2 / 0.01 rad/s) opposing the driven shaf
 actual_damping_nms_per_rad the true viscous damping c (the rig file keeps its nominal value)
 servo_bandwidth_hz        true drive inertia J1 = J_nom (f_tuned / f_bw)^2, f_tuned = sqrt(Kp/J_nom)/2pi;
                           the servo's feedforward keeps J_nom, so the drive lags/overshoots its command
+drive_cogging_torque_nm   T_cog sin(N theta1) on the drive shaft, N = drive_cogging_order: harmonic
+                          distortion of the drive motion at N per revolution (the servo resists it with Kp)
+servo_delay_s             the drive's fluctuation follows its command this late (a pure lag)
+actual_backlash_rad       the true full backlash (the rig file keeps its nominal value)
 """
 
 
@@ -226,6 +231,8 @@ class TruthParameters:
     alignment_rad: float  # Psi
     tooth_error_rms_rad: float
     nominal_loop_bandwidth_hz: float  # f_tuned = sqrt(Kp / J_nom) / 2 pi
+    cogging_torque_nm: float = 0.0  # T_cog of T_cog sin(N theta1) on the drive shaft
+    cogging_order: int = 2  # N
 
     def as_array(self, tooth_bound_rad: float) -> np.ndarray:
         return np.array(
@@ -243,6 +250,8 @@ class TruthParameters:
                 self.alignment_rad,
                 1.0 if self.tooth_error_rms_rad > 0.0 else 0.0,
                 tooth_bound_rad,
+                self.cogging_torque_nm,
+                float(self.cogging_order),
             ]
         )
 
@@ -267,7 +276,7 @@ def truth_parameters(config: RigConfig) -> TruthParameters:
         damping_nms_per_rad=c,
         contact_stiffness_nm_per_rad=model.contact_stiffness_nm_per_rad,
         contact_damping_nms_per_rad=model.contact_damping_nms_per_rad,
-        half_backlash_rad=rig.half_backlash_rad,
+        half_backlash_rad=0.5 * (rig.backlash_rad if eff.actual_backlash_rad is None else eff.actual_backlash_rad),
         ste_amplitude_rad=amp,
         ste_phase_rad=phase,
         coulomb_friction_nm=eff.coulomb_friction_nm,
@@ -275,6 +284,8 @@ def truth_parameters(config: RigConfig) -> TruthParameters:
         alignment_rad=float(rig.alignment_rad),
         tooth_error_rms_rad=eff.tooth_error_rms_rad,
         nominal_loop_bandwidth_hz=f_tuned,
+        cogging_torque_nm=eff.drive_cogging_torque_nm,
+        cogging_order=eff.drive_cogging_order,
     )
 
 
@@ -342,6 +353,8 @@ def _rhs(th1, w1, th2, w2, tm, p, tab_pos, tab_neg, s1b, c1b, d1, s2b, c2b, d2):
     mge = p[9]
     tooth = p[11] > 0.0
     bound = p[12]
+    if p[13] != 0.0:  # cogging torque of the drive motor, a function of the drive angle
+        tm = tm + p[13] * math.sin(p[14] * th1)
     sn1, cs1 = _sincos_shift(s1b, c1b, d1)
     sa = a * sn1
     dsa = a * cs1
@@ -749,9 +762,10 @@ def simulate_run(
     n = int(round(schedule.end_s / dt)) + 1
     t = np.arange(n) * dt
     sp = schedule.setpoint(t)
-    sp_a = np.ascontiguousarray(sp.angle_rad, dtype=float)
-    sp_v = np.ascontiguousarray(sp.velocity_rad_per_s, dtype=float)
-    sp_acc = np.ascontiguousarray(sp.acceleration_rad_per_s2, dtype=float)
+    sp_servo = _delayed_setpoint(schedule, t, config.effects.servo_delay_s)
+    sp_a = np.ascontiguousarray(sp_servo.angle_rad, dtype=float)
+    sp_v = np.ascontiguousarray(sp_servo.velocity_rad_per_s, dtype=float)
+    sp_acc = np.ascontiguousarray(sp_servo.acceleration_rad_per_s2, dtype=float)
     if schedule.spinup_s > 0.0:
         y = plant.contact_state(0.0, 0.0, True)
     else:
@@ -798,7 +812,7 @@ def simulate_run(
         driven_angle_rad=c2 * res,
         counts_drive=c1,
         counts_driven=c2,
-        commanded_angle_rad=sp_a,
+        commanded_angle_rad=np.asarray(sp.angle_rad, dtype=float),
         torque_nm=tq,
         true_drive_angle_rad=th1,
         true_driven_angle_rad=th2,
@@ -807,6 +821,21 @@ def simulate_run(
         saturated_samples=int(n_sat),
         substeps=plant.substeps,
     )
+
+
+def _delayed_setpoint(schedule: RunSchedule, t_s: np.ndarray, delay_s: float):
+    """The setpoint the servo follows under ``servo_delay_s``: the gross rotation on time, the
+    fluctuation of Eq. 1 (ramp included) ``delay_s`` late (zero before it starts)."""
+    sp = schedule.setpoint(t_s)
+    if delay_s <= 0.0:
+        return sp
+    gross = dataclasses.replace(schedule, eps_rad=0.0)
+    now, late, late_gross = gross.setpoint(t_s), schedule.setpoint(t_s - delay_s), gross.setpoint(t_s - delay_s)
+    return sp._replace(
+        angle_rad=now.angle_rad + late.angle_rad - late_gross.angle_rad,
+        velocity_rad_per_s=now.velocity_rad_per_s + late.velocity_rad_per_s - late_gross.velocity_rad_per_s,
+        acceleration_rad_per_s2=(now.acceleration_rad_per_s2 + late.acceleration_rad_per_s2
+                                 - late_gross.acceleration_rad_per_s2))
 
 
 def closed_loop_response(
@@ -822,8 +851,9 @@ def closed_loop_response(
     ``G(s) = (J_ff s^2 + (c_ff + Kd) s + Kp) / (J_load s^2 + (c_load + Kd F(s)) s + Kp)`` with
     the true drive inertia (servo-bandwidth effect included), the driven gear carried in
     mesh (``J_load = J1 + I``, ``c_load = c``) if ``in_contact``, the velocity filter
-    ``F(s) = 1 / (1 + s / 2 pi f_v)``, and half-sample delays ``e^{-s dt/2}`` for the torque
-    hold and for the backward difference of the encoder angle.  Saturation and quantisation are ignored.
+    ``F(s) = 1 / (1 + s / 2 pi f_v)``, half-sample delays ``e^{-s dt/2}`` for the torque
+    hold and for the backward difference of the encoder angle, and the command's delay
+    ``e^{-s servo_delay_s}``.  Saturation and quantisation are ignored.
     """
     from .servo import nominal_feedforward
 
@@ -841,4 +871,4 @@ def closed_loop_response(
     diff = hold  # the backward difference (1 - z^-1)/dt ~ s e^{-s dt/2}
     num = hold * (jff * s * s + cff * s + d.servo_kd_nms_per_rad * s + d.servo_kp_nm_per_rad)
     den = j_load * s * s + c_load * s + hold * (d.servo_kd_nms_per_rad * filt * diff * s + d.servo_kp_nm_per_rad)
-    return complex(num / den)
+    return complex(num / den * np.exp(-s * config.effects.servo_delay_s))

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from ..params import GearRig, ModelChoices
+from .backlash import BacklashCandidate
 from .candidate import Candidate, CandidateResult
 from .context import AnalysisContext, build_context
 from .decision import name_cause
@@ -17,12 +18,13 @@ from .tooth_errors import ToothErrorsCandidate
 __all__ = ["CANDIDATES", "analyse_runs", "candidate_set"]
 
 #: the causes the loop can name (besides ``"none"``)
-CANDIDATES = ("tooth_errors", "servo_tracking", "coulomb_friction", "damping")
+CANDIDATES = ("tooth_errors", "servo_tracking", "coulomb_friction", "damping", "backlash")
 
 
 def candidate_set(drags: DragMeasurement) -> list[Candidate]:
     """The candidates, in the order they are evaluated, reported and their ties broken."""
-    return [DampingCandidate(drags), CoulombFrictionCandidate(drags), ServoTrackingCandidate(), ToothErrorsCandidate()]
+    return [DampingCandidate(drags), CoulombFrictionCandidate(drags), ServoTrackingCandidate(), ToothErrorsCandidate(),
+            BacklashCandidate()]
 
 
 def analyse_runs(

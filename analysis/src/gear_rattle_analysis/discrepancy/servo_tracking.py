@@ -1,15 +1,31 @@
-"""Servo tracking: the drive achieves another fluctuation than the commanded Eq. 1.
+"""Servo tracking: the drive achieves another motion than the commanded Eq. 1.
 
-Measured directly: the achieved over commanded drive fluctuation at the rotation frequency
-(:func:`gear_rattle_analysis.identify.drive_tracking`), averaged over the forced runs.  The
-extension drives the model with the commanded fluctuation times the training fold's mean ratio.
+Measured directly on the drive encoder (:func:`gear_rattle_analysis.identify.drive_tracking`):
+each forced run's drive fluctuation as harmonics 1..5 of the rotation, each with a standard error
+from the fit residual.  The departure from the command (harmonic 1 less ``eps e^{i phi}``,
+harmonics 2..5 as they are) is measured as a share of the commanded forcing: the driven gear is
+forced by the drive's acceleration (Eq. 43: ``f = theta1'' + delta theta1'``), so harmonic ``k``
+of amplitude ``|D_k|`` forces it by ``k^2 |D_k| / eps`` of the commanded forcing.  A harmonic is
+significant when that departure, over the runs, exceeds its standard error by
+``SIGNIFICANCE_SIGMA`` and the practical floor ``SERVO_MIN_FORCING_CHANGE`` (the smallest change of
+the forcing that moves a rattling run's amplitude beyond its measurement noise).
+
+The extension drives the model with each run's own measured drive motion: its measured phasor of
+every harmonic found significant on the training fold (the commanded one, or none, elsewhere).  No
+amplitude is fitted, and the predicted run's drive encoder is an input of the model, like its own
+eccentricity sinusoid: the model (Eq. 43) predicts the driven gear's excursion *given* the drive's
+motion, and the drive motion is measured on the other shaft.  The drive's own recoil from the
+impacts, which the drive encoder also sees, stays under the practical floor where the drive does
+what it is told (sets without a drive effect: no harmonic significant, the extension is the
+baseline).  Not a held-out leak: nothing measured on the driven shaft, and nothing fitted to any
+run's amplitudes, enters the prediction.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -17,9 +33,65 @@ from ..predict import DriveMotion, RunModelInputs
 from .candidate import Evidence, FoldFittedCandidate
 from .context import AnalysisContext
 from .run_analysis import RunAnalysis
-from .thresholds import SERVO_MIN_RATIO_CHANGE, SIGNIFICANCE_SIGMA
+from .thresholds import SERVO_MIN_FORCING_CHANGE, SIGNIFICANCE_SIGMA
 
-__all__ = ["mean_tracking_ratio", "ServoTrackingCandidate"]
+__all__ = ["HarmonicDeparture", "drive_departures", "mean_tracking_ratio", "significant_harmonics",
+           "ServoTrackingCandidate"]
+
+
+@dataclass(frozen=True)
+class HarmonicDeparture:
+    """How far harmonic ``harmonic`` of the achieved drive motion departs from the command, over the runs.
+
+    ``departure``: the RMS over the forced runs of ``k^2 |D_k| / eps`` (share of the commanded forcing),
+    debiased by the noise; ``statistic``: ``(chi2 - 2 n) / sqrt(4 n)`` with ``chi2 = sum |D_k|^2 / s_k^2``
+    over the ``n`` runs (each run's two components, standard error ``s_k``: a z of the departure, ~N(0, 1)
+    without one); ``threshold``: ``SIGNIFICANCE_SIGMA`` or the statistic a departure of
+    ``SERVO_MIN_FORCING_CHANGE`` gives, whichever is larger."""
+
+    harmonic: int
+    departure: float
+    statistic: float
+    threshold: float
+    n_runs: int
+
+    @property
+    def significant(self) -> bool:
+        return bool(self.n_runs > 0 and self.statistic > self.threshold)
+
+
+def _forced(analyses: Sequence[RunAnalysis]) -> list[RunAnalysis]:
+    return [a for a in analyses if a.run.eps_rad > 0 and a.tracking.phasor_sigma_rad is not None
+            and np.all(np.isfinite(a.tracking.phasors)) and np.all(np.isfinite(a.tracking.phasor_sigma_rad))]
+
+
+def drive_departures(analyses: Sequence[RunAnalysis]) -> list[HarmonicDeparture]:
+    """Each fitted harmonic's departure from the command over the forced runs (see the module docstring)."""
+    runs = _forced(analyses)
+    n_harm = min((a.tracking.phasors.size for a in runs), default=0)
+    out = []
+    for k in range(1, n_harm + 1):
+        d, s = [], []
+        for a in runs:
+            y = complex(a.tracking.phasors[k - 1])
+            if k == 1:
+                y -= a.run.eps_rad * np.exp(1j * a.run.phase_rad)
+            scale = k * k / a.run.eps_rad
+            d.append(abs(y) * scale)
+            s.append(max(float(a.tracking.phasor_sigma_rad[k - 1]) * scale, 1e-300))
+        d_arr, s_arr = np.array(d), np.array(s)
+        n = d_arr.size
+        chi2 = float(np.sum((d_arr / s_arr) ** 2))
+        statistic = (chi2 - 2.0 * n) / math.sqrt(4.0 * n)
+        at_floor = float(np.sum((SERVO_MIN_FORCING_CHANGE / s_arr) ** 2)) / math.sqrt(4.0 * n)
+        departure = math.sqrt(max(float(np.mean(d_arr ** 2 - 2.0 * s_arr ** 2)), 0.0))
+        out.append(HarmonicDeparture(k, departure, statistic, max(SIGNIFICANCE_SIGMA, at_floor), n))
+    return out
+
+
+def significant_harmonics(analyses: Sequence[RunAnalysis]) -> tuple[int, ...]:
+    """The harmonics of the drive motion that depart from the command significantly over these runs."""
+    return tuple(h.harmonic for h in drive_departures(analyses) if h.significant)
 
 
 def mean_tracking_ratio(analyses: Sequence[RunAnalysis]) -> tuple[complex, float]:
@@ -32,6 +104,18 @@ def mean_tracking_ratio(analyses: Sequence[RunAnalysis]) -> tuple[complex, float
     return mean, sd
 
 
+def achieved_drive(a: RunAnalysis, harmonics: Sequence[int]) -> DriveMotion | None:
+    """The run's own measured drive motion at ``harmonics`` (the commanded fundamental, no other
+    harmonic, elsewhere); None (the commanded Eq. 1) without any."""
+    if not harmonics:
+        return None
+    measured = a.tracking.phasors
+    command = complex(a.run.eps_rad * np.exp(1j * a.run.phase_rad))
+    phasors = [complex(measured[k - 1]) if k in harmonics else (command if k == 1 else 0j)
+               for k in range(1, max(harmonics) + 1)]
+    return DriveMotion(tuple(phasors))
+
+
 class ServoTrackingCandidate(FoldFittedCandidate):
     """The drive's achieved forcing differs from the commanded one."""
 
@@ -40,19 +124,35 @@ class ServoTrackingCandidate(FoldFittedCandidate):
 
     def measure(self, ctx: AnalysisContext) -> Evidence:
         ratio, sd = mean_tracking_ratio(ctx.analyses)
-        off = abs(ratio - 1.0)
-        threshold = max(SIGNIFICANCE_SIGMA * sd if math.isfinite(sd) else 0.0, SERVO_MIN_RATIO_CHANGE)
+        harmonics = drive_departures(ctx.analyses)
+        if not harmonics:
+            return Evidence("no forced run's drive motion could be measured", float("nan"), float("nan"), False, True)
+        strongest = max(harmonics, key=lambda h: h.statistic / h.threshold)
+        used = [h.harmonic for h in harmonics if h.significant]
         text = (f"achieved/commanded drive fluctuation at the rotation frequency: gain {abs(ratio):.4f}, "
-                f"lag {-np.angle(ratio):.4f} rad (standard error {sd:.1e}) over {len(ctx.analyses)} runs")
-        return Evidence(text, off, threshold, off > threshold, True)  # the drive encoder against the command
+                f"lag {-np.angle(ratio):.4f} rad (standard error {sd:.1e}) over {len(ctx.analyses)} runs; "
+                "departure of the drive's forcing from the command, harmonics " + ", ".join(
+                    f"{h.harmonic}: {h.departure:.2%} (z {h.statistic:.3g}, threshold {h.threshold:.3g})" for h in harmonics)
+                + (f"; significant: {', '.join(str(k) for k in used)}" if used else "; none significant"))
+        # the drive encoder against the command: a direct measurement
+        return Evidence(text, strongest.statistic, strongest.threshold, bool(used), True)
 
     def parameters(self, ctx: AnalysisContext) -> dict:
         ratio, sd = mean_tracking_ratio(ctx.analyses)
+        harmonics = drive_departures(ctx.analyses)
         return {"drive_tracking_gain": abs(ratio), "drive_tracking_lag_rad": float(-np.angle(ratio)),
-                "drive_tracking_ratio_sigma": sd}
+                "drive_tracking_ratio_sigma": sd,
+                "drive_harmonic_departures": [h.departure for h in harmonics],
+                "drive_harmonics_used": [h.harmonic for h in harmonics if h.significant]}
 
-    def fit(self, ctx: AnalysisContext, fold: int) -> complex:
-        return mean_tracking_ratio(ctx.folds.training[fold])[0]
+    def fit(self, ctx: AnalysisContext, fold: int) -> tuple[int, ...]:
+        return significant_harmonics(ctx.folds.training[fold])
 
-    def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: complex) -> RunModelInputs:
-        return replace(ctx.inputs(a), drive=DriveMotion((complex(fitted * a.run.eps_rad * np.exp(1j * a.run.phase_rad)),)))
+    def extend(self, ctx: AnalysisContext, a: RunAnalysis, inputs: RunModelInputs,
+               fitted: tuple[int, ...]) -> RunModelInputs:
+        """The run's own measured drive motion at the harmonics found significant on the training fold."""
+        drive = achieved_drive(a, fitted)
+        return inputs if drive is None else replace(inputs, drive=drive)
+
+    def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: tuple[int, ...]) -> RunModelInputs:
+        return self.extend(ctx, a, ctx.inputs(a), fitted)

@@ -14,7 +14,7 @@ __all__ = [
     "FREE_FLIGHT_FRICTION_FLOOR", "AMPLITUDE_FIT_DAMPING_MIN_CHANGE", "AMPLITUDE_FIT_FRICTION_FLOOR",
     "AMPLITUDE_FIT_TOLERANCE", "AMPLITUDE_FIT_POINTS", "AMPLITUDE_FIT_REFINE_POINTS",
     "DRAG_PREFERENCE_STRONG_CHI2", "DRAG_PREFERENCE_STRONG_SHARE",
-    "SERVO_MIN_RATIO_CHANGE",
+    "SERVO_MIN_FORCING_CHANGE", "BACKLASH_FLOOR_COUNTS", "BACKLASH_MIN_RUNS", "BACKLASH_SPEED_WINDOW_S",
     "TOOTH_FLANK_MIN_SIGMA", "TOOTH_FLOOR_COUNTS", "TOOTH_FLOOR_MIN_RAD", "TOOTH_PROFILE_SCALES",
     "PROFILE_POOL_MIN_CORRELATION", "BOUNDARY_NOISE_MIN_RUNS", "FORCED_CONTACT_BOUNDARY",
     "BOUNDARY_SOURCE_PERIODS", "EQ67_V_GRID_SCALES",
@@ -73,9 +73,27 @@ DRAG_PREFERENCE_STRONG_CHI2 = 81.0
 DRAG_PREFERENCE_STRONG_SHARE = 0.95
 
 # ---- servo tracking ----------------------------------------------------------------------------------
-#: the smallest departure of the achieved/commanded ratio from 1 named; measured (without a servo
-#: effect the simulated rig's ratio reads 0.9997); pinned by test_hidden_effects.py (servo_tracking, none)
-SERVO_MIN_RATIO_CHANGE = 0.005
+#: the smallest departure of the drive's forcing from the command named, per harmonic k of the drive
+#: motion (k^2 |achieved - commanded| / eps: share of the commanded forcing acceleration); physics: the
+#: amplitudes of the runs in the rattle band rise from 0 to the backlash over ~20 % of eps, so a 0.5 %
+#: change of the forcing moves them by ~2.5 % of the backlash (0.75 mrad on the seed rig), beyond the runs'
+#: amplitude standard errors (docs/discrepancy.md); without a drive effect the simulated rig's
+#: fundamental departs by 0.03 %; pinned by test_hidden_effects.py (servo_tracking, none) and
+#: test_hidden_drive_backlash.py (cogging, lag near the limit)
+SERVO_MIN_FORCING_CHANGE = 0.005
+
+# ---- backlash ----------------------------------------------------------------------------------------
+#: the smallest backlash change named, in encoder counts (or the traversing runs' amplitude standard
+#: error, if larger); physics: a traversing run's amplitude moves one for one with the backlash and is
+#: read through two encoders, each to a count; pinned by test_hidden_drive_backlash.py (none, +-3 %)
+BACKLASH_FLOOR_COUNTS = 2.0
+#: runs that strike the back flank needed to measure the backlash (its standard error is their scatter);
+#: statistics; pinned by test_hidden_drive_backlash.py (not measurable without them)
+BACKLASH_MIN_RUNS = 3
+#: the span over which a back-flank impact's arrival speed is read, ending the contact's rise time before
+#: the peak; measurement (5 samples at 1 kHz: a count's quantisation reads as 0.03 rad/s); pinned by
+#: test_hidden_drive_backlash.py
+BACKLASH_SPEED_WINDOW_S = 0.005
 
 # ---- tooth errors ------------------------------------------------------------------------------------
 #: a baseline STE profile is significant (and a run's flank) this many standard errors above noise;

@@ -1,0 +1,193 @@
+"""Backlash: the true backlash differs from the rig file's (a centre distance set or measured imprecisely).
+
+Measured directly where runs traverse the gap: at a back-flank impact the driven gear's excursion
+``-x`` peaks at the full backlash plus the contact's static deflection on the positive flank (``x = 0``
+there under the drag's load ``c 2 pi Omega / k``) plus the impact's penetration
+(:func:`identify.far_flank_impacts`).  The penetration per arrival speed is the one the re-mesh impacts
+on the positive flank measure (:func:`identify.contact_stiffness_from_impacts`: the same contact, and
+the drive's yield within an impact included), else the chosen contact's ``e^{-zeta / sqrt(1 - zeta^2)
+atan(sqrt(1 - zeta^2) / zeta)} / w``, ``w = sqrt(k / I)``.  Each run's impacts give one value (their
+median); the standard error is the scatter of the values over the runs.
+
+Significant when the measured backlash departs from the rig file's by more than ``SIGNIFICANCE_SIGMA``
+standard errors and the practical floor: a traversing run's amplitude moves one for one with the
+backlash, so a change smaller than the amplitudes' measurement noise (``BACKLASH_FLOOR_COUNTS`` encoder
+counts, or the runs' amplitude standard error) cannot show.  Without runs that strike the back flank the
+backlash is not measurable and the candidate is not significant.
+
+The extension replaces the rig's ``backlash_rad`` in the model's inputs (the back flank's variation with
+the centre distance, when used, is kept).  The report's metric keeps clipping amplitudes at 95 % of the
+rig file's backlash: it is the one ruler for the baseline and every candidate, and a measured backlash
+in it would move the ruler with the candidate (a smaller clip hides the very runs that show a smaller
+backlash).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .. import dte, identify
+from ..predict import RunModelInputs
+from .candidate import Evidence, FoldFittedCandidate
+from .context import AnalysisContext
+from .run_analysis import RunAnalysis
+from .thresholds import (
+    BACK_FLANK_NEAR_FRACTION,
+    BACKLASH_FLOOR_COUNTS,
+    BACKLASH_MIN_RUNS,
+    BACKLASH_SPEED_WINDOW_S,
+    SIGNIFICANCE_SIGMA,
+)
+
+__all__ = ["BacklashMeasurement", "measure_backlash", "BacklashCandidate"]
+
+
+@dataclass(frozen=True)
+class BacklashMeasurement:
+    """The full backlash measured from the back-flank impacts (NaN when not measurable)."""
+
+    backlash_rad: float
+    sigma_rad: float
+    rig_file_rad: float
+    floor_rad: float
+    n_runs: int
+    n_impacts: int
+    penetration_s: float  # penetration per arrival speed taken out [rad per rad/s]
+    reason: str
+
+    @property
+    def measured(self) -> bool:
+        return math.isfinite(self.backlash_rad) and math.isfinite(self.sigma_rad) and self.sigma_rad > 0.0
+
+    @property
+    def statistic(self) -> float:
+        return abs(self.backlash_rad - self.rig_file_rad) / self.sigma_rad if self.measured else float("nan")
+
+    @property
+    def threshold(self) -> float:
+        return max(SIGNIFICANCE_SIGMA, self.floor_rad / self.sigma_rad) if self.measured else float("nan")
+
+    @property
+    def significant(self) -> bool:
+        return bool(self.measured and self.statistic > self.threshold)
+
+
+@dataclass(frozen=True)
+class _ImpactModel:
+    """What the impacts are read with: the contact's rise time, penetration per arrival speed, the
+    free flight's largest turning speed."""
+
+    quarter_samples: int
+    window_samples: int
+    penetration_s: float
+    min_speed_rad_per_s: float
+    near_rad: float
+    sample_rate_hz: float
+    static_deflection_rad: float
+
+
+def _impact_model(ctx: AnalysisContext, analyses: Sequence[RunAnalysis]) -> _ImpactModel:
+    rig, ch = ctx.rig, ctx.choices
+    inertia = rig.driven_inertia_kgm2
+    w = math.sqrt(ch.contact_stiffness_nm_per_rad / inertia)
+    zeta = min(ch.contact_damping_nms_per_rad / (2.0 * math.sqrt(ch.contact_stiffness_nm_per_rad * inertia)), 0.99)
+    root = math.sqrt(1.0 - zeta * zeta)
+    rise_s = math.atan(root / zeta) / (w * root) if zeta > 0 else 0.5 * math.pi / w
+    penetration_s = math.exp(-zeta / root * math.atan(root / zeta)) / w if zeta > 0 else 1.0 / w
+    impact = ctx.contact.impact
+    if impact is not None and not impact.resolution_limited and math.isfinite(impact.seconds_per_rad_per_s):
+        penetration_s = float(impact.seconds_per_rad_per_s)
+    fs = rig.sample_rate_hz
+    quarter = max(int(round(rise_s * fs)), 1)
+    window = max(int(round(BACKLASH_SPEED_WINDOW_S * fs)), 2)
+    # the largest relative acceleration of a free flight: the drive's forcing, the drag at the gross speed
+    # and gravity; over the span the speed is read on, a turning point shows at most this speed
+    gravity = rig.driven_mass_kg * ch.gravity_m_per_s2 * rig.eccentricity_driven_m / inertia
+    acc = max((a.run.eps_rad * (2 * math.pi * a.run.rotation_hz) ** 2
+               + rig.damping_nms_per_rad * 2 * math.pi * a.run.rotation_hz / inertia + gravity for a in analyses),
+              default=0.0)
+    static = rig.damping_nms_per_rad * 2 * math.pi * ctx.rotation_hz / ch.contact_stiffness_nm_per_rad
+    return _ImpactModel(quarter, window, penetration_s, acc * (quarter + window) / fs,
+                        BACK_FLANK_NEAR_FRACTION * rig.backlash_rad, fs, static)
+
+
+def _period_slices(time_s: np.ndarray, periods, rotation_hz: float) -> list[slice]:
+    out = []
+    for p in periods:
+        if p.period_index < dte.DEFAULT_TRANSIENT_PERIODS:
+            continue
+        i0, i1 = np.searchsorted(time_s, [p.start_time_s, p.start_time_s + 1.0 / rotation_hz])
+        out.append(slice(int(i0), int(i1)))
+    return out
+
+
+def _run_value(excursion: np.ndarray, slices: list[slice], im: _ImpactModel) -> tuple[float, int]:
+    """One trajectory's backlash from its impacts (median of peak less penetration) and their count."""
+    peaks, speeds = identify.far_flank_impacts(excursion, slices, im.sample_rate_hz, im.near_rad, im.quarter_samples,
+                                               im.window_samples, im.min_speed_rad_per_s)
+    if peaks.size == 0:
+        return float("nan"), 0
+    return float(np.median(peaks - im.penetration_s * speeds)) - im.static_deflection_rad, int(peaks.size)
+
+
+def measure_backlash(ctx: AnalysisContext, analyses: Sequence[RunAnalysis]) -> BacklashMeasurement:
+    """The backlash from the back-flank impacts of ``analyses`` (see the module docstring)."""
+    rig = ctx.rig
+    im = _impact_model(ctx, analyses)
+    data, noise, n_imp = [], [], 0
+    for a in analyses:
+        value, n = _run_value(-a.dte_rad, _period_slices(a.run.time_s, a.periods, a.run.rotation_hz), im)
+        if n:
+            data.append(value)
+            noise.append(a.standard_error_rad)
+            n_imp += n
+    # the traversing runs' amplitudes move one for one with the backlash: the floor is their measurement noise
+    floor = max(BACKLASH_FLOOR_COUNTS * rig.encoder_resolution_rad,
+                float(np.median([s for s in noise if math.isfinite(s)] or [0.0])))
+    if len(data) < BACKLASH_MIN_RUNS:
+        return BacklashMeasurement(float("nan"), float("nan"), rig.backlash_rad, floor, len(data), n_imp,
+                                   im.penetration_s, f"{len(data)} runs strike the back flank (at least "
+                                   f"{BACKLASH_MIN_RUNS} needed): the backlash is not measurable")
+    se = float(np.std(data, ddof=1) / math.sqrt(len(data)))
+    reason = (f"{n_imp} back-flank impacts in {len(data)} runs, penetration {im.penetration_s * 1e3:.2f} mrad per "
+              f"rad/s of arrival speed")
+    return BacklashMeasurement(float(np.mean(data)), se, rig.backlash_rad, floor, len(data), n_imp, im.penetration_s,
+                               reason)
+
+
+class BacklashCandidate(FoldFittedCandidate):
+    """The true backlash differs from the rig file's."""
+
+    name = "backlash"
+    stage = "candidate backlash"
+
+    def measure(self, ctx: AnalysisContext) -> Evidence:
+        m = measure_backlash(ctx, ctx.analyses)
+        if not m.measured:
+            return Evidence(f"backlash: {m.reason}", float("nan"), float("nan"), False, True)
+        text = (f"full backlash from the back-flank impacts {m.backlash_rad * 1e3:.3f} +- {m.sigma_rad * 1e3:.3f} mrad "
+                f"against the rig file's {m.rig_file_rad * 1e3:.3f} mrad ({m.reason}; practical floor "
+                f"{m.floor_rad * 1e3:.3f} mrad)")
+        return Evidence(text, m.statistic, m.threshold, m.significant, True)  # the encoders at the far flank
+
+    def parameters(self, ctx: AnalysisContext) -> dict:
+        m = measure_backlash(ctx, ctx.analyses)
+        return {"backlash_rad": m.backlash_rad, "backlash_sigma_rad": m.sigma_rad,
+                "backlash_rig_file_rad": m.rig_file_rad, "backlash_impact_runs": m.n_runs}
+
+    def fit(self, ctx: AnalysisContext, fold: int) -> float | None:
+        m = measure_backlash(ctx, ctx.folds.training[fold])
+        return m.backlash_rad if m.measured else None
+
+    def extend(self, ctx: AnalysisContext, a: RunAnalysis, inputs: RunModelInputs, fitted: float | None) -> RunModelInputs:
+        """The model with the fold's measured backlash in place of the rig file's (its band variation kept)."""
+        if fitted is None:
+            return inputs
+        return replace(inputs, backlash_rad=float(fitted))
+
+    def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: float | None) -> RunModelInputs:
+        return self.extend(ctx, a, ctx.inputs(a), fitted)
