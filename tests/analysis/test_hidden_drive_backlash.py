@@ -12,9 +12,9 @@ forcing) or the other rig's 16 runs; the independent simulator's 24 runs of 20 s
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
-import sys
 from pathlib import Path
 
 import pytest
@@ -30,12 +30,11 @@ OTHER_RIG_RUNSET = dict(baseline_s=6.0, ramp_s=1.5, forcing_s=16.0, eps_values=h
 
 @pytest.fixture(scope="module")
 def bench():
-    sys.path.insert(0, str(BENCHMARKS))
-    try:
-        import bench_attribution_drive
-    finally:
-        sys.path.remove(str(BENCHMARKS))
-    return bench_attribution_drive
+    """``benchmarks/bench_attribution_drive.py`` (its foreign-simulator run-sets), imported by path."""
+    spec = importlib.util.spec_from_file_location("bench_attribution_drive", BENCHMARKS / "bench_attribution_drive.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _analyse(runset: Path, tmp_path: Path) -> dict:
@@ -61,11 +60,13 @@ def _msg(report: dict) -> str:
 
 
 @pytest.mark.slow
-def test_a_cogging_drive_is_named_servo_tracking_with_its_harmonics(tmp_path):
-    """0.5 N m of cogging at twice the drive angle: harmonics 2 and 3 of the forcing 2.5-2.9 % off the
+@pytest.mark.parametrize("torque_nm,seed", [(0.5, 11), (0.15, 14)])
+def test_a_cogging_drive_is_named_servo_tracking_with_its_harmonics(torque_nm, seed, tmp_path):
+    """Cogging at twice the drive angle.  0.5 N m: harmonics 2 and 3 of the forcing 2.5-2.9 % off the
     command, the fundamental 0.3 %; the extension with the runs' own drive motion explains most of the
-    error (the fundamental's ratio alone made it worse: score -0.19, cause none)."""
-    _, _, report = _own("cogging", 0.5, 11, tmp_path)
+    error (the fundamental's ratio alone made it worse: score -0.19, cause none).  0.15 N m: 0.76-0.86 %,
+    just over the 0.5 % floor."""
+    _, _, report = _own("cogging", torque_nm, seed, tmp_path)
     msg = _msg(report)
     assert report["cause"] == "servo_tracking", msg
     assert 2 in report["parameters"]["drive_harmonics_used"], msg

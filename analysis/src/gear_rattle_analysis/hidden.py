@@ -28,6 +28,11 @@ lower end at which this analysis meets the blind tests' gain requirement (>= 0.3
 The sweep covers eps 0.41 .. 0.51 rad in five levels at four phases (so that some runs rattle even with the damping or
 friction raised 30 %: eps_crit goes from 0.395 to about 0.49).
 
+:func:`drive_backlash_scenario` builds the drive and backlash effects at a magnitude the caller states (the
+tests place them on both sides of the detection limits): a cogging torque on the drive motor (harmonic
+distortion of the drive motion, named ``servo_tracking``), a pure lag of the drive (``servo_tracking``)
+and a true backlash other than the rig file's (``backlash``, identified as ``backlash_rad``).
+
 A second rig, :func:`other_rig_config` (24 teeth, module 4 mm, 0.02 rad backlash, twice the
 inertia and three times the damping, 16384 counts per revolution, 1.5 Hz rotation, alignment not
 given in the run-set), checks that nothing in the analysis is tuned to the seed rig: its flights

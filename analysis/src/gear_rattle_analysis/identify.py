@@ -504,31 +504,33 @@ def _harmonic_sigma_rad(resid: np.ndarray, rms: float, n_parameters: int) -> flo
 
 def far_flank_impacts(
     excursion_rad: np.ndarray, period_slices, sample_rate_hz: float, near_rad: float, quarter_samples: int,
-    window_samples: int, min_speed_rad_per_s: float,
+    window_samples: int, min_asymmetry_rad_per_s: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The back-flank impacts of one trajectory: per period its largest excursion and its arrival speed.
 
     ``excursion_rad`` is ``-x`` (0 on the positive flank, the full backlash at the back flank), raw (not
     smoothed: the average flattens the impact's peak).  In each of ``period_slices`` the largest
-    excursion is an impact when it reaches ``near_rad`` and the gear arrived fast: the excursion's mean
-    speed over ``window_samples`` ending ``quarter_samples`` (the contact's rise time) before the peak is
-    at least ``min_speed_rad_per_s`` (the most a free flight's turning point can show over that span).
-    Returns ``(peak_rad, speed_rad_per_s)`` of the impacts.
+    excursion is an impact when it reaches ``near_rad`` and the gear's speed is not symmetric about it:
+    the mean speeds over ``window_samples`` ending ``quarter_samples`` (the contact's rise time) before
+    the peak and starting as long after it, ``v_in + v_out``, at least ``min_asymmetry_rad_per_s``.  A free
+    flight turns smoothly (``v_out = -v_in`` but for the drive's jerk); an impact stops the gear within the
+    contact's rise time and the drive carries it back slowly.  Returns ``(peak_rad, v_in_rad_per_s)``.
     """
     e = np.asarray(excursion_rad, dtype=float)
+    q, w = quarter_samples, window_samples
     peaks, speeds = [], []
     for sl in period_slices:
         idx = np.arange(e.size)[sl]
         if idx.size < 3:
             continue
         i = int(idx[np.argmax(e[idx])])
-        j = i - quarter_samples - window_samples
-        if e[i] < near_rad or j < 0:
+        if e[i] < near_rad or i - q - w < 0 or i + q + w >= e.size:
             continue
-        v = (e[i - quarter_samples] - e[j]) * sample_rate_hz / window_samples
-        if v >= min_speed_rad_per_s:
+        v_in = (e[i - q] - e[i - q - w]) * sample_rate_hz / w
+        v_out = (e[i + q + w] - e[i + q]) * sample_rate_hz / w
+        if v_in + v_out >= min_asymmetry_rad_per_s:
             peaks.append(float(e[i]))
-            speeds.append(float(v))
+            speeds.append(float(v_in))
     return np.array(peaks), np.array(speeds)
 
 

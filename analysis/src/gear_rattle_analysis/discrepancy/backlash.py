@@ -79,12 +79,12 @@ class BacklashMeasurement:
 @dataclass(frozen=True)
 class _ImpactModel:
     """What the impacts are read with: the contact's rise time, penetration per arrival speed, the
-    free flight's largest turning speed."""
+    smallest asymmetry of the speeds about the peak that a free flight cannot show."""
 
     quarter_samples: int
     window_samples: int
     penetration_s: float
-    min_speed_rad_per_s: float
+    min_asymmetry_rad_per_s: float
     near_rad: float
     sample_rate_hz: float
     static_deflection_rad: float
@@ -104,15 +104,13 @@ def _impact_model(ctx: AnalysisContext, analyses: Sequence[RunAnalysis]) -> _Imp
     fs = rig.sample_rate_hz
     quarter = max(int(round(rise_s * fs)), 1)
     window = max(int(round(BACKLASH_SPEED_WINDOW_S * fs)), 2)
-    # the largest relative acceleration of a free flight: the drive's forcing, the drag at the gross speed
-    # and gravity; over the span the speed is read on, a turning point shows at most this speed
-    gravity = rig.driven_mass_kg * ch.gravity_m_per_s2 * rig.eccentricity_driven_m / inertia
-    acc = max((a.run.eps_rad * (2 * math.pi * a.run.rotation_hz) ** 2
-               + rig.damping_nms_per_rad * 2 * math.pi * a.run.rotation_hz / inertia + gravity for a in analyses),
-              default=0.0)
+    # a free flight's turning point is symmetric but for the drive's jerk eps (2 pi Omega)^3 over the span the
+    # speeds are read on, and each speed is read to two encoder counts over the window; twice both
+    jerk = max((a.run.eps_rad * (2 * math.pi * a.run.rotation_hz) ** 3 for a in analyses), default=0.0)
+    asymmetry = 2.0 * (jerk * ((quarter + window) / fs) ** 2 + 2.0 * rig.encoder_resolution_rad * fs / window)
     static = rig.damping_nms_per_rad * 2 * math.pi * ctx.rotation_hz / ch.contact_stiffness_nm_per_rad
-    return _ImpactModel(quarter, window, penetration_s, acc * (quarter + window) / fs,
-                        BACK_FLANK_NEAR_FRACTION * rig.backlash_rad, fs, static)
+    return _ImpactModel(quarter, window, penetration_s, asymmetry, BACK_FLANK_NEAR_FRACTION * rig.backlash_rad, fs,
+                        static)
 
 
 def _period_slices(time_s: np.ndarray, periods, rotation_hz: float) -> list[slice]:
@@ -128,7 +126,7 @@ def _period_slices(time_s: np.ndarray, periods, rotation_hz: float) -> list[slic
 def _run_value(excursion: np.ndarray, slices: list[slice], im: _ImpactModel) -> tuple[float, int]:
     """One trajectory's backlash from its impacts (median of peak less penetration) and their count."""
     peaks, speeds = identify.far_flank_impacts(excursion, slices, im.sample_rate_hz, im.near_rad, im.quarter_samples,
-                                               im.window_samples, im.min_speed_rad_per_s)
+                                               im.window_samples, im.min_asymmetry_rad_per_s)
     if peaks.size == 0:
         return float("nan"), 0
     return float(np.median(peaks - im.penetration_s * speeds)) - im.static_deflection_rad, int(peaks.size)

@@ -74,12 +74,11 @@ DRAG_PREFERENCE_STRONG_SHARE = 0.95
 
 # ---- servo tracking ----------------------------------------------------------------------------------
 #: the smallest departure of the drive's forcing from the command named, per harmonic k of the drive
-#: motion (k^2 |achieved - commanded| / eps: share of the commanded forcing acceleration); physics: the
-#: amplitudes of the runs in the rattle band rise from 0 to the backlash over ~20 % of eps, so a 0.5 %
-#: change of the forcing moves them by ~2.5 % of the backlash (0.75 mrad on the seed rig), beyond the runs'
-#: amplitude standard errors (docs/discrepancy.md); without a drive effect the simulated rig's
-#: fundamental departs by 0.03 %; pinned by test_hidden_effects.py (servo_tracking, none) and
-#: test_hidden_drive_backlash.py (cogging, lag near the limit)
+#: motion (k^2 |achieved - commanded| / eps: share of the commanded forcing acceleration); physics: on the
+#: seed rig's sweep 0.1 % of forcing moves the rattling runs' amplitudes by ~0.26 mrad, at their standard
+#: errors (0.07-0.24 mrad), and the drive's recoil from the impacts reads up to 0.1 % without a drive effect:
+#: five times that (docs/discrepancy.md); pinned by test_hidden_effects.py (servo_tracking, none) and
+#: test_hidden_drive_backlash.py (cogging on both sides of it)
 SERVO_MIN_FORCING_CHANGE = 0.005
 
 # ---- backlash ----------------------------------------------------------------------------------------
@@ -90,10 +89,10 @@ BACKLASH_FLOOR_COUNTS = 2.0
 #: runs that strike the back flank needed to measure the backlash (its standard error is their scatter);
 #: statistics; pinned by test_hidden_drive_backlash.py (not measurable without them)
 BACKLASH_MIN_RUNS = 3
-#: the span over which a back-flank impact's arrival speed is read, ending the contact's rise time before
-#: the peak; measurement (5 samples at 1 kHz: a count's quantisation reads as 0.03 rad/s); pinned by
-#: test_hidden_drive_backlash.py
-BACKLASH_SPEED_WINDOW_S = 0.005
+#: the span over which the speeds before and after a back-flank impact's peak are read (ending and starting
+#: the contact's rise time from it); measurement (8 samples at 1 kHz: two counts read as 0.04 rad/s at
+#: 40,000 counts); pinned by test_hidden_drive_backlash.py
+BACKLASH_SPEED_WINDOW_S = 0.008
 
 # ---- tooth errors ------------------------------------------------------------------------------------
 #: a baseline STE profile is significant (and a run's flank) this many standard errors above noise;
