@@ -121,11 +121,15 @@ def test_without_a_back_flank_impact_the_backlash_is_not_measurable(tmp_path):
 
 @pytest.mark.slow
 def test_the_backlash_is_measured_on_another_rig(tmp_path):
-    """The other rig (0.02 rad backlash, 16,384 counts, 1.5 Hz, Psi not given) with a 10 % smaller one."""
+    """The other rig (0.02 rad backlash, 16,384 counts, 1.5 Hz, Psi not given) with a 10 % smaller one.
+    Measured within its floor (two counts: 3.8 % of its backlash; measured +2.6 %).  Its traversing runs
+    read the backlash plus 1-2 mrad of static deflection and penetration, over the metric's clip: named on
+    the direct evidence."""
     scenario, _, report = _own("backlash", 0.9, 21, tmp_path, rig="other")
     msg = _msg(report)
     assert report["cause"] == "backlash", msg
-    assert report["parameters"]["backlash_rad"] == pytest.approx(scenario.effects.actual_backlash_rad, rel=0.02), msg
+    assert report["parameters"]["backlash_rad"] == pytest.approx(scenario.effects.actual_backlash_rad, rel=0.038), msg
+    assert report["gain"] > -0.2, msg
 
 
 @pytest.mark.slow
