@@ -50,6 +50,10 @@ effects:                                # hidden truth of a simulated rig: all o
   coulomb_friction_nm: 0.0              # [N m] dry friction on the driven shaft (tanh-regularised, 0.01 rad/s)
   actual_damping_nms_per_rad: null      # [N m s/rad] true viscous damping if it differs from rig.damping_nms_per_rad
   servo_bandwidth_hz: null              # [Hz] true drive loop bandwidth: J1_true = J1 (30 Hz / f)^2, feedforward nominal
+  drive_cogging_torque_nm: 0.0          # [N m] cogging torque T sin(N theta1) on the drive motor (harmonic distortion)
+  drive_cogging_order: 2                # [1] N: cogging cycles per drive revolution
+  servo_delay_s: 0.0                    # [s] the drive's fluctuation follows its command this late (pure lag)
+  actual_backlash_rad: null             # [rad] true full backlash if it differs from rig.backlash_rad
 
 noise:
   seed: 0                               # [1] seed of all simulated noise

@@ -17,9 +17,10 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from gear_rattle_analysis import cli, hidden
+from gear_rattle_analysis import cli, hidden, identify
 from gear_rattle_analysis.hidden import drive_backlash_scenario, make_scenario_runset
 from gear_rattle_analysis.params import RigConfig
 
@@ -57,6 +58,26 @@ def _msg(report: dict) -> str:
     c = report["candidates"]
     return (f"cause {report['cause']} gain {report['gain']:.3f}; servo: {c['servo_tracking']['evidence']}; "
             f"backlash: {c['backlash']['evidence']}")
+
+
+def test_an_impact_is_told_from_a_free_flights_turning_point():
+    """A free flight turning 1 mrad short of the back flank (symmetric parabola, 40 rad/s^2) is no impact;
+    a gear arriving at 0.4 rad/s, penetrating 1 mrad over a 50 Hz contact and carried back at 0.05 rad/s
+    is one, read at its peak and arrival speed."""
+    fs, backlash, w = 1000.0, 0.03, 2 * math.pi * 50.0
+    t = np.arange(1000) / fs
+    turning = backlash - 1e-3 - 0.5 * 40.0 * (t - 0.5) ** 2
+    t_c, pen = 0.5, 1e-3
+    t_end = t_c + math.pi / w
+    impact = np.where(t < t_c, backlash + 0.4 * (t - t_c),
+                      np.where(t < t_end, backlash + pen * np.sin(w * (t - t_c)), backlash - 0.05 * (t - t_end)))
+    kw = dict(sample_rate_hz=fs, near_rad=0.75 * backlash, quarter_samples=5, window_samples=8,
+              min_asymmetry_rad_per_s=0.12)
+    peaks, _ = identify.far_flank_impacts(turning, [slice(0, 1000)], **kw)
+    assert peaks.size == 0
+    peaks, speeds = identify.far_flank_impacts(impact, [slice(0, 1000)], **kw)
+    assert peaks.tolist() == pytest.approx([backlash + pen], abs=2e-5)
+    assert speeds.tolist() == pytest.approx([0.4], rel=0.05)
 
 
 @pytest.mark.slow
