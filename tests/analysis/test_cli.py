@@ -62,7 +62,7 @@ def test_analyse_report_contents(small_runset, tmp_path):
     rep = json.loads((out / "report.json").read_text())
     for key in ("cause", "candidates", "parameters", "metric", "error_baseline_rad", "error_extended_rad", "gain", "runs"):
         assert key in rep
-    assert set(rep["candidates"]) == {"tooth_errors", "servo_tracking", "coulomb_friction", "damping", "none"}
+    assert set(rep["candidates"]) == {"tooth_errors", "servo_tracking", "coulomb_friction", "damping", "backlash", "none"}
     assert len(rep["runs"]) == 6
     for r in rep["runs"]:
         assert math.isfinite(r["measured_amplitude_rad"]) and r["held_out"] is True
