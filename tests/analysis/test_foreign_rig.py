@@ -1,4 +1,4 @@
-"""Blind tests on run-sets from the independent simulator (``benchmarks/foreign_rig.py``).
+"""Blind tests on run-sets from the independent simulator (``gear_rattle_analysis.simulators.foreign_rig``).
 
 The project's own hidden-effect tests (``test_hidden_effects.py``) use the project's simulated rig,
 the same physics as the analysis' model.  These use a simulator written from the paper alone, with

@@ -153,6 +153,9 @@ class RunModelInputs:
         back flank follows the positive one less this change (the centre distance's, Eq. 6,
         :func:`gear_rattle_analysis.geometry.backlash_variation`); None keeps the seed's band of
         constant width (Eqs. 29-30).
+    backlash_rad : float or None
+        The model's full backlash in place of the rig file's (``backlash``); the amplitudes are still
+        read against the rig file's backlash, as a measurement's are.
     """
 
     rig: GearRig
@@ -173,6 +176,7 @@ class RunModelInputs:
     ste_linearised: bool = False
     encoder_grid: EncoderGrid | None = None
     backlash_variation: tuple[float, float] | None = None
+    backlash_rad: float | None = None
 
     @property
     def damping(self) -> float:
@@ -257,7 +261,7 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
         lp = (s_rad, v_rad_per_s / omega)
     return ModelSpec(
         delta=delta,
-        half_backlash_rad=rig.half_backlash_rad,
+        half_backlash_rad=rig.half_backlash_rad if inp.backlash_rad is None else 0.5 * inp.backlash_rad,
         forcing=forcing,
         contact_law=inp.contact_law,  # type: ignore[arg-type]
         kappa=kappa,
@@ -612,7 +616,7 @@ def mean_over_boundary_uncertainty(predict: Callable[[RunModelInputs], RunPredic
     uncertainty is its expectation, the prediction of least expected squared error.  Measured on
     seeds 100-107 (held-out gain): one boundary median 0.527, min 0.142; this ensemble (4 pairs,
     0.2) median 0.585, min 0.345; with 0.1 (8 random members) median 0.56, min 0.24; in the 1-DOF
-    extension on a foreign simulator with an ideal drive (benchmarks/foreign_rig.py) two sets
+    extension on a foreign simulator with an ideal drive (gear_rattle_analysis.simulators.foreign_rig) two sets
     gained 0.05 and 0.07 with it (-0.03 against -0.08, 0.21 against 0.14).
 
     Returns the identified boundary's :class:`RunPrediction`
