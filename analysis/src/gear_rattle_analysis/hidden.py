@@ -38,7 +38,6 @@ after trimming, and the tests guard that they are found.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,7 +45,8 @@ import numpy as np
 
 from .params import RigConfig, SimulatedEffects
 
-__all__ = ["EFFECTS", "Scenario", "draw_scenario", "make_scenario_runset", "SWEEP_EPS_RAD", "SWEEP_PHASE_RAD",
+__all__ = ["EFFECTS", "Scenario", "draw_scenario", "draw_compound_scenario", "draw_ripple_scenario",
+           "RIPPLE_ORDERS", "make_scenario_runset", "SWEEP_EPS_RAD", "SWEEP_PHASE_RAD",
            "other_rig_config", "OTHER_RIG_ROTATION_HZ", "OTHER_RIG_EPS_RAD", "third_rig_config",
            "THIRD_RIG_ROTATION_HZ", "THIRD_RIG_EPS_RAD"]
 
@@ -137,6 +137,39 @@ def draw_scenario(effect: str, seed: int, config: RigConfig | None = None) -> Sc
     return Scenario(effect, m, SimulatedEffects(actual_damping_nms_per_rad=m * c_rig), seed)
 
 
+def draw_compound_scenario(effects: tuple[str, ...], seed: int, config: RigConfig | None = None) -> Scenario:
+    """Several effects at once, each drawn from its documented range (seeds ``seed``, ``seed + 1``, ...);
+    the scenario's ``effect`` is their names joined by ``+`` in the order given, ``magnitude`` the first's."""
+    if len(effects) < 2 or len(set(effects)) != len(effects) or "none" in effects:
+        raise ValueError(f"a compound scenario needs two or more distinct effects other than none, got {effects!r}")
+    default = SimulatedEffects()
+    merged: dict = {}
+    parts = [draw_scenario(e, seed + i, config) for i, e in enumerate(effects)]
+    for part in parts:
+        for f in dataclasses.fields(SimulatedEffects):
+            v = getattr(part.effects, f.name)
+            if v != getattr(default, f.name):
+                merged[f.name] = v
+    return Scenario("+".join(effects), parts[0].magnitude, SimulatedEffects(**merged), seed)
+
+
+#: orders of the driven shaft's torque ripple drawn by :func:`draw_ripple_scenario` (per revolution)
+RIPPLE_ORDERS = (3, 4, 5)
+
+
+def draw_ripple_scenario(seed: int, config: RigConfig | None = None) -> Scenario:
+    """A torque ripple ``R sin(n theta2)`` on the driven shaft (an effect no candidate models):
+    ``R`` 0.011 .. 0.018 N m (0.25 .. 0.4 x the seed rig's viscous drag torque at 1 Hz), ``n`` one of
+    :data:`RIPPLE_ORDERS`.  ``effect`` is ``"driven_torque_ripple"``, ``magnitude`` ``R`` [N m].
+    ``config`` is accepted for symmetry with :func:`draw_scenario` (the range is absolute)."""
+    rng = np.random.default_rng(seed)
+    del config
+    m = float(rng.uniform(0.011, 0.018))
+    order = int(rng.choice(RIPPLE_ORDERS))
+    return Scenario("driven_torque_ripple", m,
+                    SimulatedEffects(driven_torque_ripple_nm=m, driven_torque_ripple_order=order), seed)
+
+
 def make_scenario_runset(
     scenario: Scenario,
     out_dir: str | Path,
@@ -169,5 +202,3 @@ def make_scenario_runset(
         path.write_text(json.dumps(doc, indent=1))
     return out
 
-
-del math

@@ -218,6 +218,13 @@ class SimulatedEffects:
         default=None,
         metadata=_spec("Hz", 0.05, 1e4, "second-order bandwidth limiting how the drive gear follows its command"),
     )
+    # an effect no candidate models (the analysis must call it unexplained, not name a cause)
+    driven_torque_ripple_nm: float = field(
+        default=0.0, metadata=_spec("N m", 0.0, 1.0, "torque ripple R sin(n theta2) on the driven shaft")
+    )
+    driven_torque_ripple_order: int = field(
+        default=3, metadata=_spec("1", 2, 60, "order n of the driven shaft's torque ripple (per revolution)", True)
+    )
 
 
 @dataclass(frozen=True)

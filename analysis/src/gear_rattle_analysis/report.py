@@ -31,6 +31,7 @@ import numpy as np
 
 from . import dte
 from .discrepancy import DiscrepancyResult
+from .discrepancy.thresholds import COMBINED_MIN_DROP, COMBINED_TOLERANCE, MIN_GAIN
 from .maps import AmplitudeMap, plot_map, scattered_map_grid
 
 __all__ = ["write_report"]
@@ -240,11 +241,110 @@ def _periods_csv(result: DiscrepancyResult, path: Path) -> None:
                                 int(p.far_flank_hit)])
 
 
+def _headline(result: DiscrepancyResult, js: dict) -> list[str]:
+    """The named cause(s) and the held-out errors, in a sentence."""
+    errors = (f"held-out RMS error of the run amplitudes: baseline model "
+              f"{1e3 * (js['error_baseline_rad'] or float('nan')):.3f} mrad, extended model "
+              f"{1e3 * (js['error_extended_rad'] or float('nan')):.3f} mrad, gain {js['gain']:.3f}.")
+    if len(result.causes) > 1:
+        shares = ", ".join(f"`{c}` {100 * result.contributions[c]:.0f} %" for c in result.causes)
+        return [f"**Named causes: {' + '.join(f'`{c}`' for c in result.causes)}** (several at once, modelled "
+                f"together; share of the gain: {shares}); {errors}", ""]
+    if result.cause == "unexplained":
+        return [f"**Cause: `unexplained`**: the model misses the data by more than the measurement noise, and no "
+                f"candidate, alone or combined, explains it (see below); {errors}", ""]
+    return [f"**Named cause: `{result.cause}`**; {errors}", ""]
+
+
+def _candidate_table(js: dict) -> list[str]:
+    lines = ["| candidate | significant in data | statistic | threshold | false-alarm rate | score (held-out gain) "
+             "| error (mrad) | evidence |", "|---|---|---|---|---|---|---|---|"]
+
+    def num(v, fmt):
+        return "n/a" if v is None else format(v, fmt)
+
+    for name, c in js["candidates"].items():
+        far = c.get("false_alarm_rate")
+        lines.append(f"| `{name}` | {'yes' if c['significant'] else 'no'} | {num(c.get('statistic'), '.4g')} | "
+                     f"{num(c.get('threshold'), '.4g')} | {'not calibrated' if far is None else f'{far:.1%}'} | "
+                     f"{num(c['score'], '.3f')} | {num(None if c['error_rad'] is None else 1e3 * c['error_rad'], '.3f')} | "
+                     f"{c['evidence']} |")
+    return lines
+
+
+def _causes_section(result: DiscrepancyResult, js: dict) -> list[str]:
+    """Several causes: what each adds; the combinations tried."""
+    d = js.get("discrepancy") or {}
+    combos = d.get("combinations") or {}
+    if not combos and len(result.causes) < 2:
+        return []
+    lines = ["", "## Several causes at once", "",
+             "The candidates significant in the data were also modelled together: each one's change to the model "
+             "(with its parameters from the training fold, as it uses them alone) applied on top of the others', "
+             "and the runs predicted held out again. A cause counts only if leaving it out of the combination "
+             f"lowers the held-out gain by at least {COMBINED_MIN_DROP:g}, and the combination is reported only if it "
+             f"explains at least as much as the best single candidate (less {COMBINED_TOLERANCE:g}). A cause's share "
+             "of the gain is how much gain is lost without it, divided by the sum of those losses over the causes.", ""]
+    if combos:
+        lines += ["| combination | score (held-out gain) | error (mrad) |", "|---|---|---|"]
+        lines += [f"| {k} | {v['score']:.3f} | {1e3 * v['error_rad']:.3f} |" for k, v in combos.items()
+                  if v["score"] is not None and v["error_rad"] is not None]
+    if len(result.causes) > 1:
+        lines += [""] + [f"- `{c}`: gain lost when left out {result.drops[c]:.3f}, share {100 * result.contributions[c]:.0f} %"
+                         for c in result.causes]
+    return lines
+
+
+def _unexplained_section(result: DiscrepancyResult, js: dict) -> list[str]:
+    """What is known about a discrepancy no candidate explains."""
+    d = js.get("discrepancy") or {}
+    lines = []
+    if d:
+        lines += ["", "## The discrepancy against the measurement noise", "",
+                  f"Measurement noise alone would leave an RMS error of {1e3 * (d['noise_floor_rad'] or float('nan')):.3f} "
+                  f"mrad between the measured and predicted amplitudes (from the scatter of each run's periods, measured "
+                  f"and predicted); the baseline model misses by {d['error_over_noise'] or float('nan'):.1f}x that "
+                  f"({'beyond' if d['significant'] else 'within'} the {d['min_error_over_noise']:g}x that counts as a "
+                  "discrepancy)."]
+        pk = d.get("free_flight_residual_peak")
+        if pk is not None:
+            lines += ["", f"The driven gear's free flights, refitted with harmonics of its angle, leave their strongest "
+                      f"structure at order {pk['order']} of its rotation, {pk['amplitude_over_sigma']:.1f} standard "
+                      f"errors (amplitude over its standard error; {'significant' if pk['significant'] else 'not significant'} at "
+                      f"{pk['threshold_sigma']:g}): a significant order is a torque on the driven shaft no candidate "
+                      "models."]
+    u = js.get("unexplained")
+    if u is None:
+        return lines
+    lines += ["", "## Unexplained: what is known", "",
+              "No candidate, alone or combined, explains the discrepancy; none is named rather than the nearest one.", ""]
+    m = u["map"]
+    if m["worst_run"] is not None:
+        w = m["worst_run"]
+        lines.append("- where on the map (measured minus baseline amplitude): by eps "
+                     + ", ".join(f"{e} rad {1e3 * v:+.3f} mrad" for e, v in m["by_eps"].items())
+                     + "; by phase relative to the sinusoid " + ", ".join(f"{q} {1e3 * v:+.3f} mrad"
+                                                                           for q, v in m["by_phase_quadrant"].items())
+                     + f"; worst run `{w['id']}` (eps {w['epsilon_rad']:.3f}, phase {w['phase_rel_rad']:.2f} rad) "
+                     f"{1e3 * w['residual_rad']:+.3f} mrad")
+    fp = u["forcing_period"]
+    if fp["worst_bin"] is not None:
+        lines.append(f"- in the forcing period: the measured and predicted DTE differ most in eighth {fp['worst_bin'] + 1} "
+                     f"of {fp['bins']} from the period boundary ({100 * fp['worst_share']:.0f} % of the squared difference)")
+    for key, label in (("free_flight_spectrum_driven_angle", "driven"), ("free_flight_spectrum_drive_angle", "drive")):
+        sp = u[key]
+        if sp["orders"]:
+            z = sp["amplitude_over_sigma"]
+            top = sorted(range(len(z)), key=lambda i: -z[i])[:3]
+            lines.append(f"- free-flight residual over the {label} angle ({sp['n_segments']} flights), strongest orders: "
+                         + ", ".join(f"{sp['orders'][i]} ({z[i]:.1f} standard errors, {sp['amplitude_rad_per_s2'][i]:.3g} rad/s^2)"
+                                     for i in top) + " (order 1: gravity, in the model)")
+    return lines
+
+
 def _markdown(result: DiscrepancyResult, js: dict, source: str) -> str:
     lines = [f"# Gear rattle discrepancy report: {source}", ""]
-    lines += [f"**Named cause: `{result.cause}`**; held-out RMS error of the run amplitudes: baseline model "
-              f"{1e3 * (js['error_baseline_rad'] or float('nan')):.3f} mrad, extended model "
-              f"{1e3 * (js['error_extended_rad'] or float('nan')):.3f} mrad, gain {js['gain']:.3f}.", ""]
+    lines += _headline(result, js)
     noise = js.get("measurement_noise_rms_rad")
     if noise is not None:
         lines += [f"Measurement noise (RMS standard error of a run's mean amplitude): {1e3 * noise:.3f} mrad.", ""]
@@ -255,17 +355,15 @@ def _markdown(result: DiscrepancyResult, js: dict, source: str) -> str:
               "fold's amplitudes (the tooth-error contact-loss velocity V of Eq. 67; damping and friction when "
               "there is no free flight). The extended model then predicted runs it was not fitted to "
               "(2-fold cross-validation). "
-              "A candidate is named when its parameter is beyond its detection limit and it explains at least "
-              f"{100 * 0.2:.0f}% of the baseline model's error; the one explaining most wins.", "",
-              "| candidate | significant in data | score (held-out gain) | error (mrad) | evidence |",
-              "|---|---|---|---|---|"]
-    for name, c in js["candidates"].items():
-        score = c["score"]
-        err = c["error_rad"]
-        lines.append(f"| `{name}` | {'yes' if c['significant'] else 'no'} | "
-                     f"{score:.3f} | {1e3 * err:.3f} | {c['evidence']} |" if score is not None and err is not None
-                     else f"| `{name}` | {'yes' if c['significant'] else 'no'} | n/a | n/a | {c['evidence']} |")
-    lines += ["", "## Identified parameters of the named effect", ""]
+              "A candidate is significant when its statistic (the measured departure, mostly over its own standard "
+              "error) exceeds its threshold; the false-alarm rate is how often a rig without the effect would pass "
+              "the threshold (not calibrated yet). A candidate is named when it is significant and explains at least "
+              f"{100 * MIN_GAIN:.0f}% of the baseline model's error; the one explaining most wins, or several "
+              "together when each adds to the others (below).", ""]
+    lines += _candidate_table(js)
+    lines += _causes_section(result, js)
+    lines += _unexplained_section(result, js)
+    lines += ["", "## Identified parameters of the named effect(s)", ""]
     if js["parameters"]:
         lines += [f"- `{k}` = {v:.6g}" if isinstance(v, float) else f"- `{k}` = {v}" for k, v in js["parameters"].items()]
     else:

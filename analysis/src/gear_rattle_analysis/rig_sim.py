@@ -73,6 +73,8 @@ coulomb_friction_nm       F_c tanh(omega2 / 0.01 rad/s) opposing the driven shaf
 actual_damping_nms_per_rad the true viscous damping c (the rig file keeps its nominal value)
 servo_bandwidth_hz        true drive inertia J1 = J_nom (f_tuned / f_bw)^2, f_tuned = sqrt(Kp/J_nom)/2pi;
                           the servo's feedforward keeps J_nom, so the drive lags/overshoots its command
+driven_torque_ripple_nm   R sin(n theta2) on the driven shaft, n = driven_torque_ripple_order (per revolution
+                          of the driven shaft; a cogging or bearing-race torque no candidate models)
 """
 
 
@@ -226,6 +228,8 @@ class TruthParameters:
     alignment_rad: float  # Psi
     tooth_error_rms_rad: float
     nominal_loop_bandwidth_hz: float  # f_tuned = sqrt(Kp / J_nom) / 2 pi
+    driven_torque_ripple_nm: float = 0.0  # R of R sin(n theta2)
+    driven_torque_ripple_order: int = 3  # n
 
     def as_array(self, tooth_bound_rad: float) -> np.ndarray:
         return np.array(
@@ -243,6 +247,8 @@ class TruthParameters:
                 self.alignment_rad,
                 1.0 if self.tooth_error_rms_rad > 0.0 else 0.0,
                 tooth_bound_rad,
+                self.driven_torque_ripple_nm,
+                float(self.driven_torque_ripple_order),
             ]
         )
 
@@ -275,6 +281,8 @@ def truth_parameters(config: RigConfig) -> TruthParameters:
         alignment_rad=float(rig.alignment_rad),
         tooth_error_rms_rad=eff.tooth_error_rms_rad,
         nominal_loop_bandwidth_hz=f_tuned,
+        driven_torque_ripple_nm=eff.driven_torque_ripple_nm,
+        driven_torque_ripple_order=eff.driven_torque_ripple_order,
     )
 
 
@@ -378,6 +386,8 @@ def _rhs(th1, w1, th2, w2, tm, p, tab_pos, tab_neg, s1b, c1b, d1, s2b, c2b, d2):
     if mge != 0.0:
         sn2, cs2 = _sincos_shift(s2b, c2b, d2)
         grav = mge * cs2
+    if p[13] != 0.0:
+        grav += p[13] * math.sin(p[14] * th2)
     return w1, (tm - torque) * inv_j1, w2, (torque - c * w2 - fr + grav) * inv_i
 
 
@@ -586,6 +596,7 @@ class _Plant:
                 tp.damping_nms_per_rad * w2
                 + tp.coulomb_friction_nm * math.tanh(w2 / FRICTION_VELOCITY_SCALE_RAD_PER_S)
                 - tp.gravity_torque_nm * math.cos(theta1_rad - tp.half_backlash_rad - s + tp.alignment_rad)
+                - tp.driven_torque_ripple_nm * math.sin(tp.driven_torque_ripple_order * (theta1_rad - tp.half_backlash_rad))
             )
             deflection = max(load, 0.0) / tp.contact_stiffness_nm_per_rad
             th2 = theta1_rad - tp.half_backlash_rad - s - deflection

@@ -5,12 +5,18 @@ for it in the data without looking at the amplitudes where it can (``measure``),
 parameters on all runs for the report (``parameters``) and predicts every run held out
 (``predict``); a :class:`FoldFittedCandidate` does the latter by fitting its parameters on each
 training fold (``fit``) and extending the model for one run with them (``inputs_for``).
+
+Every candidate's change to the model is also available on its own (``extend``: applied on top of
+given inputs, the baseline's or another candidate's extension, with a fold's parameters from
+``fold_parameters``), and so is the model it is predicted with (``predict_extended``: the 1-DOF
+model by default); a combined extension (:mod:`.combined`) composes several candidates' ``extend``
+and predicts with the one candidate's ``predict_extended`` that is not the default (the tooth
+errors' compliant-drive ensemble, run on the combined inputs).
 :meth:`Candidate.evaluate` runs these in order and scores the predictions (:mod:`.scoring`); the
 decision (:mod:`.decision`) reads only the resulting :class:`CandidateResult` records.
 
 A new cause is a new module with a :class:`Candidate` subclass, listed in the loop's
-``candidate_set``.  A combined extension (several causes at once) is a candidate whose
-``inputs_for`` composes others'; a calibrated threshold is a candidate's ``Evidence.threshold``.
+``candidate_set``; a calibrated threshold is a candidate's ``Evidence.threshold``.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
-from ..predict import RunModelInputs
+from ..predict import RunModelInputs, RunPrediction, predict_run
 from .context import AnalysisContext
 from .run_analysis import RunAnalysis
 from .scoring import FOLDS, Predictions, rms_error, score
@@ -83,6 +89,25 @@ class Candidate(ABC):
     def predict(self, ctx: AnalysisContext) -> Predictions:
         """Every run predicted by the extended model, with parameters fitted on the other fold."""
 
+    @abstractmethod
+    def extend(self, ctx: AnalysisContext, a: RunAnalysis, inputs: RunModelInputs,
+               fitted: object) -> RunModelInputs:
+        """This candidate's change to the model (its fold's fitted parameters ``fitted``) applied
+        on top of ``inputs`` (the baseline's, or another candidate's extension)."""
+
+    @abstractmethod
+    def fold_parameters(self, ctx: AnalysisContext) -> dict[int, object]:
+        """fold -> the parameters ``extend`` takes for the runs of that fold (those :meth:`predict`
+        used; available after :meth:`evaluate`)."""
+
+    #: True where :meth:`predict_extended` is not the plain 1-DOF model (a combination predicts with it)
+    own_predictor: bool = False
+
+    def predict_extended(self, ctx: AnalysisContext, a: RunAnalysis, inputs: RunModelInputs,
+                         fitted: object) -> RunPrediction:
+        """The run predicted from (extended) ``inputs``: the 1-DOF model."""
+        return predict_run(inputs, n_steady_periods=ctx.n_steady_periods)
+
     def evaluate(self, ctx: AnalysisContext) -> CandidateResult:
         """measure, identify, predict held out, score."""
         ev = self.measure(ctx)
@@ -100,12 +125,21 @@ class FoldFittedCandidate(Candidate):
     def fit(self, ctx: AnalysisContext, fold: int) -> object:
         """The parameters identified on the training runs of ``fold`` (those predicting it)."""
 
-    @abstractmethod
     def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: object) -> RunModelInputs:
-        """The extended model's inputs for one run with a fold's fitted parameters."""
+        """The extended model's inputs for one run with a fold's fitted parameters: :meth:`extend`
+        on the baseline's inputs."""
+        return self.extend(ctx, a, ctx.inputs(a), fitted)
+
+    def fold_parameters(self, ctx: AnalysisContext) -> dict[int, object]:
+        """The fits per fold, computed once (shared by :meth:`predict` and a combination)."""
+        cached = getattr(self, "_fitted_per_fold", None)
+        if cached is None or cached[0] is not ctx:
+            cached = (ctx, {f: self.fit(ctx, f) for f in FOLDS})
+            self._fitted_per_fold = cached
+        return cached[1]
 
     def predict(self, ctx: AnalysisContext) -> Predictions:
-        fitted = {f: self.fit(ctx, f) for f in FOLDS}
+        fitted = self.fold_parameters(ctx)
         return ctx.predict_all(self.stage, lambda a, f: self.inputs_for(ctx, a, fitted[f]))
 
 

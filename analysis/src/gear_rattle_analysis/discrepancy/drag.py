@@ -307,8 +307,8 @@ class DampingCandidate(_DragCandidate):
         return amplitude_fit(ctx, lambda a, v: damped(ctx, a, v), ctx.folds.training[fold],
                              0.5 * c_nom, 2.0 * c_nom, c_nom)[0]
 
-    def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: float) -> RunModelInputs:
-        return damped(ctx, a, fitted)
+    def extend(self, ctx: AnalysisContext, a: RunAnalysis, inputs: RunModelInputs, fitted: float) -> RunModelInputs:
+        return replace(inputs, damping_nms_per_rad=fitted)
 
 
 class CoulombFrictionCandidate(_DragCandidate):
@@ -345,5 +345,5 @@ class CoulombFrictionCandidate(_DragCandidate):
         return amplitude_fit(ctx, lambda a, v: rubbed(ctx, a, v), ctx.folds.training[fold],
                              0.0, 0.5 * drag * inertia, 0.0)[0]
 
-    def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: float) -> RunModelInputs:
-        return rubbed(ctx, a, fitted)
+    def extend(self, ctx: AnalysisContext, a: RunAnalysis, inputs: RunModelInputs, fitted: float) -> RunModelInputs:
+        return replace(inputs, friction_nm=fitted)

@@ -1,4 +1,5 @@
-"""The science loop, top-down: identify, predict, score every candidate, name the cause."""
+"""The science loop, top-down: identify, predict, score every candidate, combine the significant
+ones, name the causes (or none, or unexplained)."""
 
 from __future__ import annotations
 
@@ -6,13 +7,15 @@ from collections.abc import Callable, Sequence
 
 from ..params import GearRig, ModelChoices
 from .candidate import Candidate, CandidateResult
+from .combined import evaluate_combinations
 from .context import AnalysisContext, build_context
-from .decision import name_cause
+from .decision import DiscrepancySignificance, combination_pool, decide
 from .drag import CoulombFrictionCandidate, DampingCandidate, DragMeasurement, measure_drags
 from .result import DiscrepancyResult
 from .run_analysis import MeasuredRun
 from .servo_tracking import ServoTrackingCandidate
 from .tooth_errors import ToothErrorsCandidate
+from .unexplained import describe_residual, free_flight_spectrum, noise_floor_rad, residual_structure
 
 __all__ = ["CANDIDATES", "analyse_runs", "candidate_set"]
 
@@ -49,15 +52,30 @@ def analyse_runs(
     with threadpool_limits(limits=1, user_api="blas"):
         ctx = build_context(runs, rig, choices, n_steady_periods, progress, identify_contact)
         drags = measure_drags(ctx)
-        results = {c.name: c.evaluate(ctx) for c in candidate_set(drags)}
-        return _result(ctx, results, drags)
+        candidates = {c.name: c for c in candidate_set(drags)}
+        results = {name: c.evaluate(ctx) for name, c in candidates.items()}
+        pool = combination_pool(results, drags.tie_preference)
+        combos = evaluate_combinations(ctx, candidates, pool)
+        return _result(ctx, results, drags, combos)
 
 
-def _result(ctx: AnalysisContext, results: dict[str, CandidateResult], drags: DragMeasurement) -> DiscrepancyResult:
-    decision = name_cause(results, ctx.error_baseline_rad, drags.tie_preference)
+def _result(ctx: AnalysisContext, results: dict[str, CandidateResult], drags: DragMeasurement,
+            combos: dict) -> DiscrepancyResult:
+    discrepancy = DiscrepancySignificance(ctx.error_baseline_rad, noise_floor_rad(ctx, ctx.baseline),
+                                          ctx.rig.backlash_rad)
+    structure = residual_structure(free_flight_spectrum(ctx, "driven"))
+    decision = decide(results, ctx.error_baseline_rad, {k: v.record for k, v in combos.items()}, discrepancy,
+                      drags.tie_preference, structure)
     notes = [*ctx.notes, *(n for r in results.values() for n in r.notes), *decision.notes]
     contact = ctx.contact
+    extended = (combos[frozenset(decision.combination)].predictions if decision.combination is not None else None)
+    residual = describe_residual(ctx, ctx.baseline) if decision.cause == "unexplained" else None
     return DiscrepancyResult(ctx.rig, ctx.choices, list(ctx.analyses), ctx.baseline, results, decision.cause,
                              ctx.error_baseline_rad, decision.error_rad, decision.gain, dict(ctx.folds.fold_of),
                              ctx.free_flights.fit_all, notes, contact.contact, contact.impact, contact.impact_used,
-                             ctx.gravity, ctx.back_flank)
+                             ctx.gravity, ctx.back_flank, causes=list(decision.causes),
+                             contributions=dict(decision.contributions), drops=dict(decision.drops),
+                             combined_predictions=extended, discrepancy=discrepancy, structure=structure,
+                             residual=residual,
+                             combinations={" + ".join(k.record.members): (k.record.score, k.record.error_rad)
+                                           for k in combos.values()})

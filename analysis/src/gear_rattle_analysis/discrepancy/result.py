@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -11,10 +11,12 @@ from .. import identify
 from ..params import GearRig, ModelChoices
 from .back_flank import BackFlankTest
 from .candidate import CandidateResult
+from .decision import DiscrepancySignificance
 from .gravity import GravityRegistration
 from .run_analysis import RunAnalysis
 from .scoring import Predictions, finite
 from .thresholds import IMPACT_CONTRADICTS_FACTOR, MIN_GAIN
+from .unexplained import ResidualStructure
 
 __all__ = ["METRIC", "DiscrepancyResult"]
 
@@ -52,10 +54,20 @@ class DiscrepancyResult:
     impact_used: bool = False
     gravity: GravityRegistration | None = None
     back_flank: BackFlankTest | None = None
+    causes: list[str] = field(default_factory=list)  # strongest first; [] for none and unexplained
+    contributions: dict[str, float] = field(default_factory=dict)  # cause -> share of the gain
+    drops: dict[str, float] = field(default_factory=dict)  # cause -> gain lost when left out
+    combined_predictions: Predictions | None = None  # the combined extension's, when several causes
+    discrepancy: DiscrepancySignificance | None = None
+    structure: ResidualStructure | None = None
+    residual: dict | None = None  # what is known about an unexplained discrepancy
+    combinations: dict[str, tuple[float, float]] = field(default_factory=dict)  # members -> (score, error)
 
     @property
     def extended(self) -> Predictions:
-        if self.cause == "none":
+        if self.combined_predictions is not None:
+            return self.combined_predictions
+        if self.cause in ("none", "unexplained"):
             return self.baseline
         return self.candidates[self.cause].predictions
 
@@ -69,6 +81,9 @@ class DiscrepancyResult:
                 "significant": bool(c.significant),
                 "parameters": c.parameters,
                 "error_rad": finite(c.error_rad),
+                "statistic": finite(c.statistic),
+                "threshold": finite(c.threshold),
+                "false_alarm_rate": None,  # not calibrated yet
             }
         cand["none"] = {
             "score": 0.0,
@@ -100,11 +115,15 @@ class DiscrepancyResult:
                 "drive_tracking_lag_rad": a.tracking.lag_rad,
                 "ste_residual_rms_rad": a.tooth.rms_debiased_rad,
             })
-        params = dict(self.candidates[self.cause].parameters) if self.cause != "none" else {}
+        params = {}
+        for name in self.causes:
+            params.update(self.candidates[name].parameters)
         noise = [a.standard_error_rad for a in self.analyses if math.isfinite(a.standard_error_rad)]
         return {
             "format": "gear-rattle-report/1",
             "cause": self.cause,
+            "causes": list(self.causes),
+            "contributions": {k: finite(v) for k, v in self.contributions.items()},
             "candidates": cand,
             "parameters": params,
             "metric": METRIC,
@@ -117,7 +136,30 @@ class DiscrepancyResult:
             "contact_stiffness": self._contact_json(),
             "gravity": self.gravity.to_json() if self.gravity is not None else None,
             "back_flank": self.back_flank.to_json() if self.back_flank is not None else None,
+            "discrepancy": self._discrepancy_json(),
+            "unexplained": self.residual,
             "runs": runs,
+        }
+
+    def _discrepancy_json(self) -> dict | None:
+        """The discrepancy against the noise, the free-flight residual's strongest order, the combinations."""
+        d, st = self.discrepancy, self.structure
+        if d is None:
+            return None
+        return {
+            "noise_floor_rad": finite(d.noise_floor_rad),
+            "noise_floor_source": "sqrt(mean over runs of the measured and the predicted amplitude's squared standard "
+                                  "errors), each from the scatter of the run's steady periods",
+            "error_over_noise": finite(d.ratio), "min_error_over_noise": d.min_ratio,
+            "practical_floor_rad": d.practical_floor_rad,
+            "practical_floor_source": f"{d.min_backlash_share:.0%} of the backlash: the baseline model's own error on "
+                                      "simulated sets without any effect",
+            "significant": bool(d.significant),
+            "free_flight_residual_peak": None if st is None else {
+                "order": st.order, "amplitude_over_sigma": finite(st.statistic), "threshold_sigma": st.threshold,
+                "significant": bool(st.significant)},
+            "combinations": {k: {"score": finite(v[0]), "error_rad": finite(v[1])} for k, v in self.combinations.items()},
+            "contribution_drops": {k: finite(v) for k, v in self.drops.items()},
         }
 
     def _contact_json(self) -> dict:

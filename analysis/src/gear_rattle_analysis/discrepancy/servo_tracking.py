@@ -54,5 +54,5 @@ class ServoTrackingCandidate(FoldFittedCandidate):
     def fit(self, ctx: AnalysisContext, fold: int) -> complex:
         return mean_tracking_ratio(ctx.folds.training[fold])[0]
 
-    def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: complex) -> RunModelInputs:
-        return replace(ctx.inputs(a), drive=DriveMotion((complex(fitted * a.run.eps_rad * np.exp(1j * a.run.phase_rad)),)))
+    def extend(self, ctx: AnalysisContext, a: RunAnalysis, inputs: RunModelInputs, fitted: complex) -> RunModelInputs:
+        return replace(inputs, drive=DriveMotion((complex(fitted * a.run.eps_rad * np.exp(1j * a.run.phase_rad)),)))

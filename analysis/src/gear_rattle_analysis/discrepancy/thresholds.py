@@ -22,6 +22,9 @@ __all__ = [
     "FREE_FLIGHT_GRAVITY_MAX_CONCENTRATION", "GRAVITY_MIN_SEGMENTS",
     "BACK_FLANK_NEAR_FRACTION", "BACK_FLANK_MIN_RUNS",
     "CONTACT_RUN_MAX_AMPLITUDE", "CONTACT_SEPARATION_MAX_COUNTS", "IMPACT_CONTRADICTS_FACTOR",
+    "COMBINED_MIN_DROP", "COMBINED_TOLERANCE", "COMBINED_MAX_CAUSES", "DISCREPANCY_MIN_NOISE_RATIO",
+    "DISCREPANCY_MIN_BACKLASH_SHARE",
+    "RESIDUAL_MAX_ORDER", "RESIDUAL_STRUCTURE_SIGMA", "UNEXPLAINED_MAX_GAIN",
 ]
 
 # ---- naming the cause --------------------------------------------------------------------------------
@@ -142,3 +145,40 @@ CONTACT_SEPARATION_MAX_COUNTS = 1.5
 #: the impacts' stiffness replaces the assumed one only when more than this factor away; measured (527
 #: against the true 259.3 N m/rad where the drive yields within the impact); pinned by test_foreign_rig.py
 IMPACT_CONTRADICTS_FACTOR = 3.0
+
+
+# ---- several causes at once, and unexplained -------------------------------------------------------
+#: a significant candidate stays in a combined extension only when leaving it out lowers the held-out
+#: gain by at least this; the held-out score's resolution, as CLOSE_SCORE (scores closer are "almost as
+#: well"); pinned by test_decision_multi.py and test_hidden_compound.py
+COMBINED_MIN_DROP = 0.05
+#: a combination is reported only if its gain is at least the best single candidate's minus this (a
+#: combination that scores lower adds a cause the held-out data do not support); pinned by
+#: test_decision_multi.py
+COMBINED_TOLERANCE = 0.02
+#: at most this many significant candidates are combined (every subset of them is predicted: 4 for 3);
+#: numerics (cost); pinned by test_decision_multi.py
+COMBINED_MAX_CAUSES = 3
+#: the baseline's held-out error must exceed the measurement-noise floor by this factor to be a
+#: discrepancy (``unexplained`` when no candidate explains it); statistics (for 12 runs of pure noise the
+#: ratio exceeds 1.7 in about 1 set in 1000); pinned by test_decision_multi.py
+DISCREPANCY_MIN_NOISE_RATIO = 3.0
+#: ... and this share of the backlash, the practical floor: the baseline model's own error on sets without
+#: any effect; measured (1.1 % of the backlash on the seed rig, 2.0 % on the other rig, where it was 3.2x
+#: the noise floor); pinned by test_hidden_compound.py (none sets stay none)
+DISCREPANCY_MIN_BACKLASH_SHARE = 0.04
+#: the orders (per revolution) of the unexplained residual's spectra; numerics; pinned by
+#: test_hidden_compound.py (the ripple's order found)
+RESIDUAL_MAX_ORDER = 12
+#: a free-flight residual order (2 and up) is a torque no candidate models when its amplitude exceeds
+#: this many standard errors; measured (without it the largest of orders 2-12 read 2.1-3.5 on none,
+#: friction + servo and damping + tooth-error sets of the seed and the other rig; a ripple of 0.012 N m
+#: at order 5 read 3100 on the seed rig, 0.016 N m at order 4 read 30 on the other rig); pinned by
+#: test_hidden_compound.py
+RESIDUAL_STRUCTURE_SIGMA = 6.0
+#: where the free flights hold a torque no candidate models (a significant order from 2 up of the driven
+#: angle in their residual), an extension must explain at least this share of the error to name a cause
+#: (the drags measured in those flights are distorted by that torque); measured (a driven-shaft torque
+#: ripple read as damping with gains 0.39 on the seed rig and 0.61 on the other rig); pinned by
+#: test_decision_multi.py and test_hidden_compound.py
+UNEXPLAINED_MAX_GAIN = 0.8

@@ -25,6 +25,7 @@ from ..predict import (
     BOUNDARY_ENSEMBLE_PAIRS,
     BOUNDARY_RELATIVE_UNCERTAINTY,
     RunModelInputs,
+    RunPrediction,
     mean_over_boundary_uncertainty,
     predict_run,
 )
@@ -42,7 +43,7 @@ from .tooth_boundaries import (
     forced_contact_wanted,
 )
 
-__all__ = ["ToothBoundaries", "ToothErrorsCandidate"]
+__all__ = ["ToothBoundaries", "ToothFoldExtension", "ToothErrorsCandidate"]
 
 TWO_PI = 2.0 * math.pi
 STAGE = "candidate tooth errors"
@@ -340,6 +341,37 @@ def _choose_extension(ctx: AnalysisContext, result: CandidateResult, tb: ToothBo
                             "are lower than the profile's by more than two standard errors (" + "; ".join(loo_text) + ")")
 
 
+@dataclass(frozen=True)
+class ToothFoldExtension:
+    """What predicts one fold: ``kind`` ``"compliant"`` (the boundary from ``source`` in the
+    compliant-drive ensemble), ``"profile"`` (the 1-DOF model with the boundary at ``scale``, averaged
+    over its uncertainty), ``EQ67`` (the contact-loss perturbation ``sv``) or ``"none"`` (no
+    extension: the effect is not significant)."""
+
+    kind: str
+    source: str = "baseline"
+    scale: float = 1.0
+    sv: tuple[float, float] | None = None
+
+
+def _fold_extensions(ctx: AnalysisContext, tb: ToothBoundaries, params: dict, scale: ScaleFit | None,
+                     alt: Eq67Alternative | None) -> dict[int, ToothFoldExtension]:
+    """Each fold's extension as the candidate's own predictions used it."""
+    chosen = params.get("extension_per_fold")
+    out = {}
+    for f in FOLDS:
+        if alt is None:
+            out[f] = ToothFoldExtension("none")
+        elif chosen is not None and chosen[f] == EQ67:
+            out[f] = ToothFoldExtension(EQ67, sv=alt.per_fold[f])
+        elif tb.use_compliant:
+            out[f] = ToothFoldExtension("compliant", tb.source_per_fold[f])
+        else:
+            out[f] = ToothFoldExtension("profile", tb.source_per_fold[f],
+                                        scale.per_fold[f] if scale is not None and f in scale.per_fold else 1.0)
+    return out
+
+
 class ToothErrorsCandidate(Candidate):
     """The gears' static transmission error holds tooth errors beyond the eccentricity sinusoid."""
 
@@ -370,8 +402,40 @@ class ToothErrorsCandidate(Candidate):
         return {"tooth_error_rms_rad": float(np.median(rms)),
                 "strongest_harmonic_per_rev": int(np.median(k_peak)) if k_peak else 0, "teeth": ctx.rig.teeth}
 
+    own_predictor = True
+
     def predict(self, ctx: AnalysisContext) -> Predictions:
         return self.evaluate(ctx).predictions
+
+    def fold_parameters(self, ctx: AnalysisContext) -> dict[int, ToothFoldExtension]:
+        """Each fold's extension as :meth:`evaluate` chose it (call that first)."""
+        return self._fold_extensions
+
+    def extend(self, ctx: AnalysisContext, a: RunAnalysis, inputs: RunModelInputs,
+               fitted: ToothFoldExtension) -> RunModelInputs:
+        """The measured boundary (at its scale) as the contact's, or the Eq. 67 perturbation."""
+        if fitted.kind == EQ67:
+            return replace(inputs, contact_law="impact", loss_perturbation=fitted.sv)
+        if fitted.kind == "none":
+            return inputs
+        profile = self._boundaries.by_source[fitted.source][a.run.id]
+        if fitted.kind == "profile":
+            profile = identify.scaled_profile(profile, fitted.scale)
+        return replace(inputs, tooth_profile=profile)
+
+    def predict_extended(self, ctx: AnalysisContext, a: RunAnalysis, inputs: RunModelInputs,
+                         fitted: ToothFoldExtension) -> RunPrediction:
+        """The compliant-drive ensemble or the 1-DOF model averaged over the boundary's uncertainty,
+        on ``inputs`` (a combination's: the other causes' changes included), or the 1-DOF model (Eq. 67)."""
+        if fitted.kind == "compliant":
+            from ..compliant_drive import predict_run_compliant_ensemble
+
+            return predict_run_compliant_ensemble(inputs, self._boundaries.compliance[a.run.id],
+                                                  n_steady_periods=ctx.n_steady_periods)
+        if fitted.kind == "profile":
+            return mean_over_boundary_uncertainty(
+                lambda inp_: predict_run(inp_, n_steady_periods=ctx.n_steady_periods), inputs)
+        return predict_run(inputs, n_steady_periods=ctx.n_steady_periods)
 
     def evaluate(self, ctx: AnalysisContext) -> CandidateResult:
         """The boundaries, their source per fold, the extension (compliant drive or 1-DOF), the Eq. 67
@@ -406,5 +470,7 @@ class ToothErrorsCandidate(Candidate):
         result.predictions = profile_pred
         if alt is not None and alt.per_fold:
             _choose_extension(ctx, result, tb, alt, scale, compliant_by_source, profile_pred)
+        self._boundaries = tb
+        self._fold_extensions = _fold_extensions(ctx, tb, result.parameters, scale, alt)
         finish_score(result, ctx)
         return result

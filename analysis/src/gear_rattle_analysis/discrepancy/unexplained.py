@@ -1,0 +1,219 @@
+"""What is known about a discrepancy no candidate explains: its noise floor and its residual.
+
+* the noise floor (:func:`noise_floor_rad`): the RMS error the measurement noise alone leaves
+  between a run's measured and predicted amplitude, from each run's amplitude standard error (the
+  scatter of its steady periods over the square root of their number) and the prediction's own
+  (the model's periods scatter too, near the onset);
+* the residual's place on the map (eps levels, forcing phase quadrants, the worst run), its place in
+  the forcing period (:func:`period_residual`), and the structure left in the driven gear's free
+  flights (:func:`free_flight_spectrum`): the flights refitted per run with harmonics of the driven
+  angle (and, separately, of the drive angle) up to ``RESIDUAL_MAX_ORDER`` orders of the shaft's
+  rotation, one order at a time added to the drags and gravity (the flights of a set sit at few
+  forcing phases, hence few angles: all orders at once are not separable on a small backlash), all
+  runs' flights in one fit on the angle registered to their common zero; each order's amplitude
+  over its standard error.
+  Order 1 is the driven gear's gravity, which the models carry; a significant order from 2 up is a
+  torque on the driven shaft that no candidate models (``ResidualStructure``).  On a 1:1 pair both
+  shafts turn together, so the two spectra agree within the drive's fluctuation.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from .context import AnalysisContext
+from .scoring import Predictions, signed_error
+from .thresholds import RESIDUAL_MAX_ORDER, RESIDUAL_STRUCTURE_SIGMA
+
+__all__ = ["noise_floor_rad", "ResidualStructure", "free_flight_spectrum", "period_residual", "map_residual",
+           "describe_residual"]
+
+PERIOD_BINS = 8
+
+
+def noise_floor_rad(ctx: AnalysisContext, predictions: Predictions) -> float:
+    """sqrt(mean over runs of (measured standard error^2 + predicted standard error^2)) [rad]."""
+    v = []
+    for a in ctx.analyses:
+        p = predictions[a.run.id]
+        se = [x for x in (a.standard_error_rad, p.standard_error_rad) if math.isfinite(x)]
+        if math.isfinite(a.mean_amplitude_rad) and se:
+            v.append(sum(x * x for x in se))
+    return float(math.sqrt(np.mean(v))) if v else float("nan")
+
+
+@dataclass(frozen=True)
+class ResidualStructure:
+    """The free-flight residual's strongest order (2 and up) of the driven angle: ``statistic`` its
+    amplitude over its standard error."""
+
+    order: int
+    statistic: float
+    threshold: float
+    amplitude_rad_per_s2: float
+
+    @property
+    def significant(self) -> bool:
+        return self.statistic > self.threshold
+
+
+def _cumtrapz(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    out = np.zeros_like(y)
+    out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(x))
+    return out
+
+
+def _flight_columns(segments, orders: tuple[int, ...]):
+    """Per flight ``(time_s, driven_angle_rad, angle_rad)``: the regressors of the drags and of the
+    harmonics ``orders`` of ``angle_rad`` and the angle, start angle and speed projected out (as
+    :func:`gear_rattle_analysis.identify.identify_free_flight` does)."""
+    rows_g, rows_y = [], []
+    for seg in segments:
+        t, th = np.asarray(seg[0], dtype=float), np.asarray(seg[1], dtype=float)
+        if t.size < 8:
+            continue
+        s = t - t[0]
+        ang = np.asarray(seg[2], dtype=float)
+        cols = [-_cumtrapz(th - th[0], s), -0.5 * s * s]
+        for k in orders:
+            cols.append(_cumtrapz(_cumtrapz(np.cos(k * ang), s), s))
+            cols.append(_cumtrapz(_cumtrapz(np.sin(k * ang), s), s))
+        g = np.column_stack(cols)
+        q, _ = np.linalg.qr(np.column_stack([np.ones_like(s), s]))
+        rows_g.append(g - q @ (q.T @ g))
+        rows_y.append(th - q @ (q.T @ th))
+    return rows_g, rows_y
+
+
+def _order_fit(segments, order: int) -> tuple[float, float] | None:
+    """The flights fitted with the drags, gravity (order 1) and ``order``: that order's amplitude over
+    its standard error, and the amplitude [rad/s^2] (None where the flights cannot tell it)."""
+    orders = (1,) if order == 1 else (1, order)
+    rows_g, rows_y = _flight_columns(segments, orders)
+    if not rows_g:
+        return None
+    g, y = np.vstack(rows_g), np.concatenate(rows_y)
+    n_par = g.shape[1]
+    n_dof = y.size - n_par - 2 * len(rows_g)
+    scale = np.linalg.norm(g, axis=0)
+    if n_dof < 4 * n_par or len(rows_g) < n_par or np.any(scale <= 0):
+        return None
+    q, r = np.linalg.qr(g / scale)
+    d = np.abs(np.diag(r))
+    if np.min(d) < 1e-8 * np.max(d):
+        return None  # the flights do not separate the order from the drags
+    sol_n = np.linalg.solve(r, q.T @ y)
+    var = float(np.sum((y - (g / scale) @ sol_n) ** 2)) / n_dof
+    r_inv = np.linalg.inv(r)
+    cov_n = var * (r_inv @ r_inv.T)
+    sl = slice(n_par - 2, n_par)
+    z = float(math.sqrt(max(sol_n[sl] @ np.linalg.solve(cov_n[sl, sl], sol_n[sl]), 0.0)))
+    return z, float(np.hypot(*(sol_n[sl] / scale[sl])))
+
+
+def free_flight_spectrum(ctx: AnalysisContext, shaft: str = "driven", max_order: int = RESIDUAL_MAX_ORDER) -> dict:
+    """Per order 1..max_order of ``shaft``'s angle (``"driven"`` or ``"drive"``, both registered to the
+    zero common to all runs): the amplitude over its standard error of that order fitted with the
+    drags and gravity to all runs' flights, and the amplitude [rad/s^2]."""
+    segs = []
+    for a in ctx.analyses:
+        for seg in a.flights:
+            if shaft == "drive":
+                ang = np.interp(seg[0], a.run.time_s, a.run.drive_angle_rad) + a.fit.phase_rad
+            else:
+                ang = seg[-1]
+            segs.append((seg[0], seg[1], ang))
+    fits = [_order_fit(segs, k) for k in range(1, max_order + 1)]
+    if any(f is None for f in fits):
+        return {"shaft": shaft, "n_segments": len(segs), "orders": [], "amplitude_over_sigma": [],
+                "amplitude_rad_per_s2": []}
+    return {"shaft": shaft, "n_segments": len(segs), "orders": list(range(1, max_order + 1)),
+            "amplitude_over_sigma": [f[0] for f in fits], "amplitude_rad_per_s2": [f[1] for f in fits]}
+
+
+def residual_structure(spectrum: Mapping, threshold: float = RESIDUAL_STRUCTURE_SIGMA) -> ResidualStructure | None:
+    """The strongest order from 2 up of a free-flight spectrum (None without flights)."""
+    z = spectrum["amplitude_over_sigma"][1:]
+    if not z:
+        return None
+    k = int(np.argmax(z))
+    return ResidualStructure(k + 2, float(z[k]), threshold, float(spectrum["amplitude_rad_per_s2"][k + 1]))
+
+
+def _folded(time_s: np.ndarray, dte_rad: np.ndarray, periods, rotation_hz: float) -> np.ndarray | None:
+    """Mean DTE over the steady periods in PERIOD_BINS bins of the period, its mean removed."""
+    if not periods:
+        return None
+    period_s = 1.0 / rotation_hz
+    t0 = periods[0].start_time_s
+    t1 = periods[-1].start_time_s + period_s
+    m = (time_s >= t0) & (time_s < t1)
+    if not np.any(m):
+        return None
+    frac = ((time_s[m] - t0) % period_s) / period_s
+    b = np.minimum((frac * PERIOD_BINS).astype(int), PERIOD_BINS - 1)
+    prof = np.array([np.mean(dte_rad[m][b == i]) if np.any(b == i) else np.nan for i in range(PERIOD_BINS)])
+    return prof - np.nanmean(prof)
+
+
+def period_residual(ctx: AnalysisContext, predictions: Predictions) -> dict:
+    """Where in the forcing period the measured and predicted DTE differ: per eighth of the period
+    (from the period boundary, forcing phase -2.0 rad) the RMS over forced runs of the difference of
+    their period-averaged DTE (each profile's mean removed)."""
+    diffs = []
+    for a in ctx.analyses:
+        if a.run.eps_rad <= 0:
+            continue
+        p = predictions[a.run.id]
+        fm = _folded(a.run.time_s, a.dte_rad, a.periods, a.run.rotation_hz)
+        fp = _folded(p.time_s, p.dte_rad, p.periods, a.run.rotation_hz)
+        if fm is not None and fp is not None:
+            diffs.append(fm - fp)
+    if not diffs:
+        return {"bins": PERIOD_BINS, "rms_rad": [], "worst_bin": None, "worst_share": None}
+    rms = np.sqrt(np.nanmean(np.square(diffs), axis=0))
+    k = int(np.nanargmax(rms))
+    return {"bins": PERIOD_BINS, "rms_rad": [float(x) for x in rms], "worst_bin": k,
+            "worst_share": float(rms[k] ** 2 / np.nansum(rms ** 2))}
+
+
+def map_residual(ctx: AnalysisContext, predictions: Predictions) -> dict:
+    """Measured minus predicted amplitude (clipped as in the scores) by eps level and forcing phase
+    quadrant (relative to the eccentricity sinusoid), and the worst run."""
+    rows = []
+    for a in ctx.analyses:
+        if math.isfinite(a.mean_amplitude_rad) and math.isfinite(predictions[a.run.id].mean_amplitude_rad):
+            r = -signed_error(predictions[a.run.id].mean_amplitude_rad, a, 2.0 * a.run_half_backlash)
+            rows.append((a.run.id, a.run.eps_rad, a.phase_rel_rad % (2 * math.pi), r))
+    if not rows:
+        return {"by_eps": {}, "by_phase_quadrant": {}, "worst_run": None}
+    by_eps = {f"{e:.4f}": float(np.mean([r for _, e_, _, r in rows if round(e_, 4) == round(e, 4)]))
+              for e in sorted({round(e, 4) for _, e, _, _ in rows})}
+    quad = {}
+    for q in range(4):
+        sel = [r for _, _, ph, r in rows if int(ph // (math.pi / 2)) % 4 == q]
+        if sel:
+            quad[f"{q * 90}-{q * 90 + 90} deg"] = float(np.mean(sel))
+    worst = max(rows, key=lambda x: abs(x[3]))
+    return {"by_eps": by_eps, "by_phase_quadrant": quad,
+            "worst_run": {"id": worst[0], "epsilon_rad": worst[1], "phase_rel_rad": worst[2], "residual_rad": worst[3]}}
+
+
+def describe_residual(ctx: AnalysisContext, predictions: Predictions) -> dict:
+    """Everything above for the report's ``unexplained`` section (``predictions``: the baseline's)."""
+    driven = free_flight_spectrum(ctx, "driven")
+    drive = free_flight_spectrum(ctx, "drive")
+    st = residual_structure(driven)
+    return {
+        "map": map_residual(ctx, predictions),
+        "forcing_period": period_residual(ctx, predictions),
+        "free_flight_spectrum_driven_angle": driven,
+        "free_flight_spectrum_drive_angle": drive,
+        "free_flight_peak": None if st is None else {
+            "order": st.order, "amplitude_over_sigma": st.statistic, "threshold_sigma": st.threshold,
+            "amplitude_rad_per_s2": st.amplitude_rad_per_s2, "significant": st.significant},
+    }

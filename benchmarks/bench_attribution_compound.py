@@ -1,0 +1,107 @@
+#!/usr/bin/env python3
+"""Compound, torque-ripple and none sets: the causes and gains of main's analysis and of this tree's.
+
+The run-sets are simulated once with this tree's simulated rig (the torque ripple exists only here);
+each is analysed by this tree's ``rattle analyse`` and by main's (``git archive main`` unpacked into a
+temporary directory and run in a subprocess with its ``analysis/src`` first on the path), so both
+columns come from one run of this script on the same data.
+
+    nice -n 5 ./rattle exec python benchmarks/bench_attribution_compound.py [--sets a,b] [--ref main]
+
+Sizes: 12 runs per set (three eps levels at four phases), 4 s baseline, 10 s forcing, 12 model
+periods (as ``tests/analysis/test_hidden_compound.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tarfile
+import tempfile
+from pathlib import Path
+
+from gear_rattle_analysis.hidden import (
+    OTHER_RIG_EPS_RAD,
+    OTHER_RIG_ROTATION_HZ,
+    draw_compound_scenario,
+    draw_ripple_scenario,
+    draw_scenario,
+    make_scenario_runset,
+    other_rig_config,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+PHASES = (0.3, 1.9, 3.5, 5.1)
+SEED_RIG = {"eps_values": (0.42, 0.45, 0.49), "phase_values": PHASES, "baseline_s": 4.0, "ramp_s": 1.0,
+            "forcing_s": 10.0}
+OTHER_RIG = {"eps_values": OTHER_RIG_EPS_RAD[:3], "phase_values": PHASES, "baseline_s": 4.0, "ramp_s": 1.0,
+             "forcing_s": 10.0, "rotation_hz": OTHER_RIG_ROTATION_HZ, "alignment_in_runset": False}
+
+#: name -> (scenario maker, on the other rig)
+SETS = {
+    "seed damping+tooth_errors s12": (lambda: draw_compound_scenario(("damping", "tooth_errors"), 12), False),
+    "seed friction+servo s12": (lambda: draw_compound_scenario(("coulomb_friction", "servo_tracking"), 12), False),
+    "other friction+servo s21": (lambda: draw_compound_scenario(("coulomb_friction", "servo_tracking"), 21,
+                                                                other_rig_config()), True),
+    "seed ripple s11": (lambda: draw_ripple_scenario(11), False),
+    "other ripple s21": (lambda: draw_ripple_scenario(21, other_rig_config()), True),
+    "seed none s11": (lambda: draw_scenario("none", 11), False),
+    "other none s21": (lambda: draw_scenario("none", 21), True),
+}
+
+ANALYSE = ("import json, sys; from gear_rattle_analysis import cli; "
+           "rc = cli.main(['analyse', sys.argv[1], '--out', sys.argv[2], '--quiet', '--model-periods', '12']); "
+           "sys.exit(rc)")
+
+
+def _analyse(src: Path, runset: Path, out: Path) -> dict:
+    env = {"PYTHONPATH": str(src)}
+    import os
+
+    env = {**os.environ, **env}
+    subprocess.run([sys.executable, "-c", ANALYSE, str(runset), str(out)], check=True, env=env,
+                   stdout=subprocess.DEVNULL)
+    return json.loads((out / "report.json").read_text())
+
+
+def _summary(r: dict) -> str:
+    causes = r.get("causes")
+    names = "+".join(causes) if causes else r["cause"]
+    contrib = r.get("contributions") or {}
+    shares = " (" + ", ".join(f"{k} {v:.2f}" for k, v in contrib.items()) + ")" if len(contrib) > 1 else ""
+    return f"{names}{shares} gain {r['gain']:.3f}"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sets", default=",".join(SETS), help="comma-separated subset of: " + ", ".join(SETS))
+    p.add_argument("--ref", default="main", help="the git revision compared with this tree (default main)")
+    args = p.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="bench_attribution_") as tmp:
+        tmp = Path(tmp)
+        archive = tmp / "ref.tar"
+        subprocess.run(["git", "-C", str(REPO), "archive", "--format=tar", "-o", str(archive), args.ref, "analysis"],
+                       check=True)
+        with tarfile.open(archive) as tar:
+            tar.extractall(tmp / "ref", filter="data")
+        ref_src, here_src = tmp / "ref" / "analysis" / "src", REPO / "analysis" / "src"
+        print(f"{'set':32s} | {args.ref + ' (before)':40s} | this tree (after)")
+        for name in args.sets.split(","):
+            make, other = SETS[name]
+            scenario = make()
+            kw = dict(OTHER_RIG, config=other_rig_config()) if other else SEED_RIG
+            data = make_scenario_runset(scenario, tmp / name.replace(" ", "_") / "runset", **kw)
+            before = _analyse(ref_src, data, data.parent / "before")
+            after = _analyse(here_src, data, data.parent / "after")
+            extra = ""
+            if after.get("unexplained"):
+                pk = after["discrepancy"]["free_flight_residual_peak"]
+                extra = f"; free-flight residual peak order {pk['order']} ({pk['amplitude_over_sigma']:.0f} sigma)"
+            print(f"{name:32s} | {_summary(before):40s} | {_summary(after)}{extra}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,102 @@
+"""Blind tests of several causes at once and of an effect no candidate models.
+
+The test keeps the truth (:class:`gear_rattle_analysis.hidden.Scenario`); the analysis gets only the
+run-set directory through ``rattle analyse``.  Sizes (kept small for CI): 12 runs per set (three eps
+levels at four forcing phases), 4 s baseline, 1 s ramp, 10 s forcing, 12 model periods; the seed rig
+at 1 Hz and the other rig (:func:`gear_rattle_analysis.hidden.other_rig_config`, 1.5 Hz, alignment not
+given) at its three lowest eps levels.  About 5-60 s of analysis per set on a loaded 2-core machine
+(seven sets, about 4 minutes in all).
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from gear_rattle_analysis import cli
+from gear_rattle_analysis.hidden import (
+    OTHER_RIG_EPS_RAD,
+    OTHER_RIG_ROTATION_HZ,
+    draw_compound_scenario,
+    draw_ripple_scenario,
+    draw_scenario,
+    make_scenario_runset,
+    other_rig_config,
+)
+
+PHASES = (0.3, 1.9, 3.5, 5.1)
+SEED_RIG = {"eps_values": (0.42, 0.45, 0.49), "phase_values": PHASES, "baseline_s": 4.0, "ramp_s": 1.0,
+            "forcing_s": 10.0}
+OTHER_RIG = {"eps_values": OTHER_RIG_EPS_RAD[:3], "phase_values": PHASES, "baseline_s": 4.0, "ramp_s": 1.0,
+             "forcing_s": 10.0, "rotation_hz": OTHER_RIG_ROTATION_HZ, "alignment_in_runset": False}
+MIN_COMPOUND_GAIN = 0.3
+
+
+def _analyse(scenario, tmp_path, other_rig: bool = False, eps_values=None) -> dict:
+    kw = dict(OTHER_RIG, config=other_rig_config()) if other_rig else dict(SEED_RIG)
+    if eps_values is not None:
+        kw["eps_values"] = eps_values
+    data = make_scenario_runset(scenario, tmp_path / "runset", **kw)
+    runset_json = (data / "runset.json").read_text()
+    assert "effects" not in runset_json and "ripple" not in runset_json
+    out = tmp_path / "report"
+    assert cli.main(["analyse", str(data), "--out", str(out), "--quiet", "--model-periods", "12"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    report["_markdown"] = (out / "report.md").read_text()
+    return report
+
+
+def _msg(scenario, report) -> str:
+    return (f"hidden {scenario.effect} {scenario.effects}: report {report['cause']} {report['causes']} "
+            f"{report['contributions']} gain {report['gain']}; combinations {report['discrepancy']['combinations']}")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("effects", "seed", "other_rig", "eps_values"), [
+    # damping drawn low (0.87x: the onset moves down, hence the lower eps levels), tooth errors 1.4e-4 rad
+    (("damping", "tooth_errors"), 12, False, (0.37, 0.39, 0.41)),
+    (("coulomb_friction", "servo_tracking"), 12, False, None),
+    (("coulomb_friction", "servo_tracking"), 21, True, None),
+])
+def test_compound_set_names_both_causes(effects, seed, other_rig, eps_values, tmp_path):
+    scenario = draw_compound_scenario(effects, seed, other_rig_config() if other_rig else None)
+    report = _analyse(scenario, tmp_path, other_rig, eps_values)
+    msg = _msg(scenario, report)
+    assert sorted(report["causes"]) == sorted(effects), msg
+    assert report["cause"] == report["causes"][0], msg
+    assert report["gain"] >= MIN_COMPOUND_GAIN, msg
+    assert set(report["contributions"]) == set(effects), msg
+    assert sum(report["contributions"].values()) == pytest.approx(1.0), msg
+    assert report["contributions"][report["causes"][0]] >= report["contributions"][report["causes"][1]], msg
+    # the runs' extended amplitudes are the combination's: their RMS error is the report's extended error
+    assert " + ".join(sorted(effects, key=list(report["candidates"]).index)) in report["discrepancy"]["combinations"]
+    assert "Named causes" in report["_markdown"] and "Several causes at once" in report["_markdown"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("seed", "other_rig"), [(11, False), (21, True)])
+def test_torque_ripple_is_unexplained_with_its_order(seed, other_rig, tmp_path):
+    config = other_rig_config() if other_rig else None
+    scenario = draw_ripple_scenario(seed, config)
+    report = _analyse(scenario, tmp_path, other_rig)
+    msg = _msg(scenario, report)
+    assert report["cause"] == "unexplained" and report["causes"] == [] and report["contributions"] == {}, msg
+    assert report["discrepancy"]["significant"], msg
+    spectrum = report["unexplained"]["free_flight_spectrum_driven_angle"]
+    z = spectrum["amplitude_over_sigma"]
+    peak = spectrum["orders"][max(range(1, len(z)), key=z.__getitem__)]  # order 1 is gravity, in the model
+    assert peak == scenario.effects.driven_torque_ripple_order, msg
+    assert report["discrepancy"]["free_flight_residual_peak"]["order"] == peak
+    assert "Unexplained: what is known" in report["_markdown"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("seed", "other_rig"), [(11, False), (21, True)])
+def test_none_set_stays_none(seed, other_rig, tmp_path):
+    scenario = draw_scenario("none", seed)
+    report = _analyse(scenario, tmp_path, other_rig)
+    msg = _msg(scenario, report)
+    assert report["cause"] == "none" and report["causes"] == [], msg
+    assert not report["discrepancy"]["significant"], msg
+    assert not report["discrepancy"]["free_flight_residual_peak"]["significant"], msg
