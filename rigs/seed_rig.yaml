@@ -50,6 +50,8 @@ effects:                                # hidden truth of a simulated rig: all o
   coulomb_friction_nm: 0.0              # [N m] dry friction on the driven shaft (tanh-regularised, 0.01 rad/s)
   actual_damping_nms_per_rad: null      # [N m s/rad] true viscous damping if it differs from rig.damping_nms_per_rad
   servo_bandwidth_hz: null              # [Hz] true drive loop bandwidth: J1_true = J1 (30 Hz / f)^2, feedforward nominal
+  driven_torque_ripple_nm: 0.0          # [N m] torque ripple R sin(n theta2) on the driven shaft (no candidate models it)
+  driven_torque_ripple_order: 3         # [1] its order n per revolution of the driven shaft
 
 noise:
   seed: 0                               # [1] seed of all simulated noise

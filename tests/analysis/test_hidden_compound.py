@@ -100,3 +100,25 @@ def test_none_set_stays_none(seed, other_rig, tmp_path):
     assert report["cause"] == "none" and report["causes"] == [], msg
     assert not report["discrepancy"]["significant"], msg
     assert not report["discrepancy"]["free_flight_residual_peak"]["significant"], msg
+
+
+def test_the_ripple_is_a_driven_shaft_torque_at_its_order():
+    """The simulated rig's driven acceleration changes by R sin(n theta2) / I with the ripple on (gears apart)."""
+    import dataclasses
+    import math
+
+    from gear_rattle_analysis import rig_sim
+    from gear_rattle_analysis.params import RigConfig, SimulatedEffects
+
+    ripple_nm, order, theta2 = 0.015, 4, 0.37
+    accel = []
+    for eff in (SimulatedEffects(), SimulatedEffects(driven_torque_ripple_nm=ripple_nm, driven_torque_ripple_order=order)):
+        cfg = dataclasses.replace(RigConfig(), effects=eff)
+        p = rig_sim.truth_parameters(cfg).as_array(0.0)
+        th1 = theta2 + 0.5 * cfg.rig.backlash_rad  # mid-backlash: no mesh torque
+        s1, c1 = math.sin(th1 + p[7]), math.cos(th1 + p[7])
+        s2, c2 = math.sin(theta2 + p[10]), math.cos(theta2 + p[10])
+        z = rig_sim.np.zeros((2, 2))
+        accel.append(rig_sim._rhs(th1, 6.0, theta2, 6.0, 0.0, p, z, z, s1, c1, 0.0, s2, c2, 0.0)[3])
+    inertia = RigConfig().rig.driven_inertia_kgm2
+    assert accel[1] - accel[0] == pytest.approx(ripple_nm * math.sin(order * theta2) / inertia, rel=1e-9)
