@@ -8,8 +8,8 @@ columns come from one run of this script on the same data.
 
     nice -n 5 ./rattle exec python benchmarks/bench_attribution_compound.py [--sets a,b] [--ref main]
 
-Sizes: 12 runs per set (three eps levels at four phases), 4 s baseline, 10 s forcing, 12 model
-periods (as ``tests/analysis/test_hidden_compound.py``).
+Sizes: ``hidden.small_sweep`` (12 runs per set, 10 s forcing), 12 model periods (as
+``tests/analysis/test_hidden_compound.py``).
 """
 
 from __future__ import annotations
@@ -23,23 +23,18 @@ import tempfile
 from pathlib import Path
 
 from gear_rattle_analysis.hidden import (
-    OTHER_RIG_EPS_RAD,
-    OTHER_RIG_ROTATION_HZ,
     draw_compound_scenario,
     draw_ripple_scenario,
     draw_scenario,
     make_scenario_runset,
     other_rig_config,
+    small_sweep,
 )
 
 REPO = Path(__file__).resolve().parents[1]
-PHASES = (0.3, 1.9, 3.5, 5.1)
-SEED_RIG = {"eps_values": (0.42, 0.45, 0.49), "phase_values": PHASES, "baseline_s": 4.0, "ramp_s": 1.0,
-            "forcing_s": 10.0}
-OTHER_RIG = {"eps_values": OTHER_RIG_EPS_RAD[:3], "phase_values": PHASES, "baseline_s": 4.0, "ramp_s": 1.0,
-             "forcing_s": 10.0, "rotation_hz": OTHER_RIG_ROTATION_HZ, "alignment_in_runset": False}
 
-#: name -> (scenario maker, on the other rig)
+#: name -> (scenario maker, on the other rig); the damping + tooth-error set at lower eps (damping drawn low)
+LOW_EPS = (0.37, 0.39, 0.41)
 SETS = {
     "seed damping+tooth_errors s12": (lambda: draw_compound_scenario(("damping", "tooth_errors"), 12), False),
     "seed friction+servo s12": (lambda: draw_compound_scenario(("coulomb_friction", "servo_tracking"), 12), False),
@@ -91,7 +86,9 @@ def main(argv=None) -> int:
         for name in args.sets.split(","):
             make, other = SETS[name]
             scenario = make()
-            kw = dict(OTHER_RIG, config=other_rig_config()) if other else SEED_RIG
+            kw = small_sweep(other)
+            if "damping+tooth" in name:
+                kw["eps_values"] = LOW_EPS
             data = make_scenario_runset(scenario, tmp / name.replace(" ", "_") / "runset", **kw)
             before = _analyse(ref_src, data, data.parent / "before")
             after = _analyse(here_src, data, data.parent / "after")

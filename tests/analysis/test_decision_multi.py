@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import pytest
 
 from gear_rattle_analysis.discrepancy import CandidateResult, name_cause
+from gear_rattle_analysis.discrepancy import thresholds as th
 from gear_rattle_analysis.discrepancy.decision import (
     CombinationRecord,
     DiscrepancySignificance,
@@ -14,22 +15,16 @@ from gear_rattle_analysis.discrepancy.decision import (
     decide,
 )
 from gear_rattle_analysis.discrepancy.drag import DragPreference
-from gear_rattle_analysis.discrepancy.thresholds import (
-    CLOSE_SCORE,
-    COMBINED_MAX_CAUSES,
-    COMBINED_MIN_DROP,
-    COMBINED_TOLERANCE,
-    DISCREPANCY_MIN_BACKLASH_SHARE,
-    DISCREPANCY_MIN_NOISE_RATIO,
-    MIN_GAIN,
-    UNEXPLAINED_MAX_GAIN,
-)
+
+CLOSE_SCORE, MIN_GAIN, UNEXPLAINED_MAX_GAIN = th.CLOSE_SCORE, th.MIN_GAIN, th.UNEXPLAINED_MAX_GAIN
+COMBINED_MAX_CAUSES, COMBINED_MIN_DROP, TOLERANCE = th.COMBINED_MAX_CAUSES, th.COMBINED_MIN_DROP, th.COMBINED_TOLERANCE
+MIN_RATIO, MIN_SHARE = th.DISCREPANCY_MIN_NOISE_RATIO, th.DISCREPANCY_MIN_BACKLASH_SHARE
 
 ERROR_BASELINE_RAD = 2.0e-3
 ORDER = ("damping", "coulomb_friction", "servo_tracking", "tooth_errors")
-BACKLASH_RAD = 0.5 * ERROR_BASELINE_RAD / DISCREPANCY_MIN_BACKLASH_SHARE  # the error is 2x the practical floor
-NOISY = DiscrepancySignificance(ERROR_BASELINE_RAD, ERROR_BASELINE_RAD / (2 * DISCREPANCY_MIN_NOISE_RATIO), BACKLASH_RAD)
-QUIET = DiscrepancySignificance(ERROR_BASELINE_RAD, ERROR_BASELINE_RAD / (0.5 * DISCREPANCY_MIN_NOISE_RATIO),
+BACKLASH_RAD = 0.5 * ERROR_BASELINE_RAD / MIN_SHARE  # the error is 2x the practical floor
+NOISY = DiscrepancySignificance(ERROR_BASELINE_RAD, ERROR_BASELINE_RAD / (2 * MIN_RATIO), BACKLASH_RAD)
+QUIET = DiscrepancySignificance(ERROR_BASELINE_RAD, ERROR_BASELINE_RAD / (0.5 * MIN_RATIO),
                                 BACKLASH_RAD)
 
 
@@ -59,12 +54,12 @@ def _combos(**gains) -> dict[frozenset, CombinationRecord]:
 
 
 def test_discrepancy_significance_is_the_ratio_to_the_noise_floor():
-    assert NOISY.significant and NOISY.ratio == pytest.approx(2 * DISCREPANCY_MIN_NOISE_RATIO)
+    assert NOISY.significant and NOISY.ratio == pytest.approx(2 * MIN_RATIO)
     assert not QUIET.significant
     assert DiscrepancySignificance(1e-3, 0.0).significant  # no noise at all: any error is a discrepancy
     # beyond the noise but under the practical floor (the baseline model's own error without any effect)
     small = DiscrepancySignificance(ERROR_BASELINE_RAD, NOISY.noise_floor_rad, 4 * BACKLASH_RAD)
-    assert small.ratio > DISCREPANCY_MIN_NOISE_RATIO and not small.significant
+    assert small.ratio > MIN_RATIO and not small.significant
 
 
 def test_two_causes_named_with_contributions_summing_to_one():
@@ -99,7 +94,7 @@ def test_a_cause_adding_less_than_the_margin_is_left_out():
 def test_a_combination_worse_than_the_best_single_is_not_reported():
     # each member's drop passes the margin only against a weak partner; the combination stays under the best single
     cands = _set(damping=(0.8, True, True), servo_tracking=(0.7, True, True))
-    gain = 0.8 - 2 * COMBINED_TOLERANCE
+    gain = 0.8 - 2 * TOLERANCE
     d = decide(cands, ERROR_BASELINE_RAD, _combos(damping__servo_tracking=gain), NOISY)
     assert d.causes == ("damping",) and d.gain == pytest.approx(0.8)
 

@@ -1,10 +1,10 @@
 """Blind tests of several causes at once and of an effect no candidate models.
 
 The test keeps the truth (:class:`gear_rattle_analysis.hidden.Scenario`); the analysis gets only the
-run-set directory through ``rattle analyse``.  Sizes (kept small for CI): 12 runs per set (three eps
-levels at four forcing phases), 4 s baseline, 1 s ramp, 10 s forcing, 12 model periods; the seed rig
-at 1 Hz and the other rig (:func:`gear_rattle_analysis.hidden.other_rig_config`, 1.5 Hz, alignment not
-given) at its three lowest eps levels.  About 5-60 s of analysis per set on a loaded 2-core machine
+run-set directory through ``rattle analyse``.  Sizes (kept small for CI,
+:func:`gear_rattle_analysis.hidden.small_sweep`): 12 runs per set (three eps levels at four forcing
+phases), 4 s baseline, 1 s ramp, 10 s forcing, 12 model periods; the seed rig at 1 Hz and the other
+rig (1.5 Hz, alignment not given) at its three lowest eps levels.  About 5-60 s of analysis per set on a loaded 2-core machine
 (seven sets, about 4 minutes in all).
 """
 
@@ -14,30 +14,17 @@ import json
 
 import pytest
 
-from gear_rattle_analysis import cli
-from gear_rattle_analysis.hidden import (
-    OTHER_RIG_EPS_RAD,
-    OTHER_RIG_ROTATION_HZ,
-    draw_compound_scenario,
-    draw_ripple_scenario,
-    draw_scenario,
-    make_scenario_runset,
-    other_rig_config,
-)
+from gear_rattle_analysis import cli, hidden
+from gear_rattle_analysis.hidden import other_rig_config
 
-PHASES = (0.3, 1.9, 3.5, 5.1)
-SEED_RIG = {"eps_values": (0.42, 0.45, 0.49), "phase_values": PHASES, "baseline_s": 4.0, "ramp_s": 1.0,
-            "forcing_s": 10.0}
-OTHER_RIG = {"eps_values": OTHER_RIG_EPS_RAD[:3], "phase_values": PHASES, "baseline_s": 4.0, "ramp_s": 1.0,
-             "forcing_s": 10.0, "rotation_hz": OTHER_RIG_ROTATION_HZ, "alignment_in_runset": False}
 MIN_COMPOUND_GAIN = 0.3
 
 
 def _analyse(scenario, tmp_path, other_rig: bool = False, eps_values=None) -> dict:
-    kw = dict(OTHER_RIG, config=other_rig_config()) if other_rig else dict(SEED_RIG)
+    kw = hidden.small_sweep(other_rig)
     if eps_values is not None:
         kw["eps_values"] = eps_values
-    data = make_scenario_runset(scenario, tmp_path / "runset", **kw)
+    data = hidden.make_scenario_runset(scenario, tmp_path / "runset", **kw)
     runset_json = (data / "runset.json").read_text()
     assert "effects" not in runset_json and "ripple" not in runset_json
     out = tmp_path / "report"
@@ -60,7 +47,7 @@ def _msg(scenario, report) -> str:
     (("coulomb_friction", "servo_tracking"), 21, True, None),
 ])
 def test_compound_set_names_both_causes(effects, seed, other_rig, eps_values, tmp_path):
-    scenario = draw_compound_scenario(effects, seed, other_rig_config() if other_rig else None)
+    scenario = hidden.draw_compound_scenario(effects, seed, other_rig_config() if other_rig else None)
     report = _analyse(scenario, tmp_path, other_rig, eps_values)
     msg = _msg(scenario, report)
     assert sorted(report["causes"]) == sorted(effects), msg
@@ -78,7 +65,7 @@ def test_compound_set_names_both_causes(effects, seed, other_rig, eps_values, tm
 @pytest.mark.parametrize(("seed", "other_rig"), [(11, False), (21, True)])
 def test_torque_ripple_is_unexplained_with_its_order(seed, other_rig, tmp_path):
     config = other_rig_config() if other_rig else None
-    scenario = draw_ripple_scenario(seed, config)
+    scenario = hidden.draw_ripple_scenario(seed, config)
     report = _analyse(scenario, tmp_path, other_rig)
     msg = _msg(scenario, report)
     assert report["cause"] == "unexplained" and report["causes"] == [] and report["contributions"] == {}, msg
@@ -94,7 +81,7 @@ def test_torque_ripple_is_unexplained_with_its_order(seed, other_rig, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize(("seed", "other_rig"), [(11, False), (21, True)])
 def test_none_set_stays_none(seed, other_rig, tmp_path):
-    scenario = draw_scenario("none", seed)
+    scenario = hidden.draw_scenario("none", seed)
     report = _analyse(scenario, tmp_path, other_rig)
     msg = _msg(scenario, report)
     assert report["cause"] == "none" and report["causes"] == [], msg

@@ -46,7 +46,7 @@ import numpy as np
 from .params import RigConfig, SimulatedEffects
 
 __all__ = ["EFFECTS", "Scenario", "draw_scenario", "draw_compound_scenario", "draw_ripple_scenario",
-           "RIPPLE_ORDERS", "make_scenario_runset", "SWEEP_EPS_RAD", "SWEEP_PHASE_RAD",
+           "RIPPLE_ORDERS", "small_sweep", "make_scenario_runset", "SWEEP_EPS_RAD", "SWEEP_PHASE_RAD",
            "other_rig_config", "OTHER_RIG_ROTATION_HZ", "OTHER_RIG_EPS_RAD", "third_rig_config",
            "THIRD_RIG_ROTATION_HZ", "THIRD_RIG_EPS_RAD"]
 
@@ -168,6 +168,18 @@ def draw_ripple_scenario(seed: int, config: RigConfig | None = None) -> Scenario
     order = int(rng.choice(RIPPLE_ORDERS))
     return Scenario("driven_torque_ripple", m,
                     SimulatedEffects(driven_torque_ripple_nm=m, driven_torque_ripple_order=order), seed)
+
+
+def small_sweep(other_rig: bool = False) -> dict:
+    """:func:`make_scenario_runset` keywords of the small sets of the compound and ripple tests and
+    benchmark: 12 runs (three eps levels at four phases), 4 s baseline, 1 s ramp, 10 s forcing; the seed
+    rig at 1 Hz, or the other rig at 1.5 Hz, its three lowest eps levels, alignment not given."""
+    kw = {"eps_values": (0.42, 0.45, 0.49), "phase_values": SWEEP_PHASE_RAD, "baseline_s": 4.0, "ramp_s": 1.0,
+          "forcing_s": 10.0}
+    if other_rig:
+        kw.update(eps_values=OTHER_RIG_EPS_RAD[:3], rotation_hz=OTHER_RIG_ROTATION_HZ, alignment_in_runset=False,
+                  config=other_rig_config())
+    return kw
 
 
 def make_scenario_runset(
