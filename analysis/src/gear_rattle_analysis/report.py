@@ -303,9 +303,10 @@ def _unexplained_section(result: DiscrepancyResult, js: dict) -> list[str]:
         lines += ["", "## The discrepancy against the measurement noise", "",
                   f"Measurement noise alone would leave an RMS error of {1e3 * (d['noise_floor_rad'] or float('nan')):.3f} "
                   f"mrad between the measured and predicted amplitudes (from the scatter of each run's periods, measured "
-                  f"and predicted); the baseline model misses by {d['error_over_noise'] or float('nan'):.1f}x that "
-                  f"({'beyond' if d['significant'] else 'within'} the {d['min_error_over_noise']:g}x that counts as a "
-                  "discrepancy)."]
+                  f"and predicted); the baseline model misses by {d['error_over_noise'] or float('nan'):.1f}x that. "
+                  f"It counts as a discrepancy beyond {d['min_error_over_noise']:g}x the noise and beyond "
+                  f"{1e3 * d['practical_floor_rad']:.3f} mrad, {d['practical_floor_source']}: "
+                  + ("it is one." if d["significant"] else "it is not.")]
         pk = d.get("free_flight_residual_peak")
         if pk is not None:
             lines += ["", f"The driven gear's free flights, refitted with harmonics of its angle, leave their strongest "
@@ -355,8 +356,9 @@ def _markdown(result: DiscrepancyResult, js: dict, source: str) -> str:
               "fold's amplitudes (the tooth-error contact-loss velocity V of Eq. 67; damping and friction when "
               "there is no free flight). The extended model then predicted runs it was not fitted to "
               "(2-fold cross-validation). "
-              "A candidate is significant when its statistic (the measured departure, mostly over its own standard "
-              "error) exceeds its threshold; the false-alarm rate is how often a rig without the effect would pass "
+              "A candidate is significant when its statistic (the measured departure, in the units of its evidence "
+              "below) exceeds its threshold (a number of its own standard errors, or the smallest effect worth "
+              "naming where that is larger); the false-alarm rate is how often a rig without the effect would pass "
               "the threshold (not calibrated yet). A candidate is named when it is significant and explains at least "
               f"{100 * MIN_GAIN:.0f}% of the baseline model's error; the one explaining most wins, or several "
               "together when each adds to the others (below).", ""]
