@@ -160,3 +160,14 @@ def test_free_flight_structure_overrules_a_partial_explanation():
     assert decide(cands, ERROR_BASELINE_RAD, {}, QUIET, structure=ripple).cause == "damping"
     good = _set(damping=(min(UNEXPLAINED_MAX_GAIN + 0.1, 0.99), True, True))
     assert decide(good, ERROR_BASELINE_RAD, {}, NOISY, structure=ripple).cause == "damping"
+
+
+def test_residual_structure_needs_both_its_statistic_and_its_amplitude():
+    from gear_rattle_analysis.discrepancy.unexplained import residual_structure
+
+    spectrum = {"amplitude_over_sigma": [400.0, 2.0, 11.0, 1.0], "amplitude_rad_per_s2": [0.1, 0.001, 0.5, 0.002]}
+    st = residual_structure(spectrum, min_amplitude_rad_per_s2=0.3)
+    assert st.order == 3 and st.significant  # order 1 (gravity) is not a candidate for the peak
+    assert not residual_structure(spectrum, min_amplitude_rad_per_s2=0.6).significant
+    assert not residual_structure(spectrum, 0.3, threshold=12.0).significant
+    assert residual_structure({"amplitude_over_sigma": [], "amplitude_rad_per_s2": []}) is None

@@ -311,8 +311,10 @@ def _unexplained_section(result: DiscrepancyResult, js: dict) -> list[str]:
         if pk is not None:
             lines += ["", f"The driven gear's free flights, refitted with harmonics of its angle, leave their strongest "
                       f"structure at order {pk['order']} of its rotation, {pk['amplitude_over_sigma']:.1f} standard "
-                      f"errors (amplitude over its standard error; {'significant' if pk['significant'] else 'not significant'} at "
-                      f"{pk['threshold_sigma']:g}): a significant order is a torque on the driven shaft no candidate "
+                      f"errors, {pk['amplitude_rad_per_s2']:.3g} rad/s^2 "
+                      f"({'significant' if pk['significant'] else 'not significant'}: it counts beyond "
+                      f"{pk['threshold_sigma']:g} standard errors and {pk['min_amplitude_rad_per_s2']:.3g} rad/s^2, 2 % of "
+                      "the viscous deceleration); a significant order is a torque on the driven shaft no candidate "
                       "models."]
     u = js.get("unexplained")
     if u is None:

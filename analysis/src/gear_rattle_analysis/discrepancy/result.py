@@ -157,7 +157,8 @@ class DiscrepancyResult:
             "significant": bool(d.significant),
             "free_flight_residual_peak": None if st is None else {
                 "order": st.order, "amplitude_over_sigma": finite(st.statistic), "threshold_sigma": st.threshold,
-                "significant": bool(st.significant)},
+                "amplitude_rad_per_s2": finite(st.amplitude_rad_per_s2),
+                "min_amplitude_rad_per_s2": finite(st.min_amplitude_rad_per_s2), "significant": bool(st.significant)},
             "combinations": {k: {"score": finite(v[0]), "error_rad": finite(v[1])} for k, v in self.combinations.items()},
             "contribution_drops": {k: finite(v) for k, v in self.drops.items()},
         }

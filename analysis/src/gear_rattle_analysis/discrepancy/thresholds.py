@@ -24,7 +24,8 @@ __all__ = [
     "CONTACT_RUN_MAX_AMPLITUDE", "CONTACT_SEPARATION_MAX_COUNTS", "IMPACT_CONTRADICTS_FACTOR",
     "COMBINED_MIN_DROP", "COMBINED_TOLERANCE", "COMBINED_MAX_CAUSES", "DISCREPANCY_MIN_NOISE_RATIO",
     "DISCREPANCY_MIN_BACKLASH_SHARE",
-    "RESIDUAL_MAX_ORDER", "RESIDUAL_STRUCTURE_SIGMA", "UNEXPLAINED_MAX_GAIN",
+    "RESIDUAL_MAX_ORDER", "RESIDUAL_STRUCTURE_SIGMA",
+    "RESIDUAL_STRUCTURE_MIN_SHARE", "UNEXPLAINED_MAX_GAIN",
 ]
 
 # ---- naming the cause --------------------------------------------------------------------------------
@@ -176,6 +177,12 @@ RESIDUAL_MAX_ORDER = 12
 #: at order 5 read 3100 on the seed rig, 0.016 N m at order 4 read 30 on the other rig); pinned by
 #: test_hidden_compound.py
 RESIDUAL_STRUCTURE_SIGMA = 6.0
+#: ... and its amplitude must be this share of the rig file's viscous deceleration at the rotation rate
+#: (as FREE_FLIGHT_FRICTION_FLOOR for a dry drag): the standard errors assume uncorrelated residuals, and
+#: over 650-780 flights of 20 s runs of the independent simulator orders 3-12 read up to 11 with
+#: amplitudes of 0.01-0.04 rad/s^2 (0.1-0.2 % of that deceleration); the ripples read 27 % (seed rig)
+#: and 9 % (other rig); pinned by test_hidden_compound.py and test_foreign_rig.py
+RESIDUAL_STRUCTURE_MIN_SHARE = 0.02
 #: where the free flights hold a torque no candidate models (a significant order from 2 up of the driven
 #: angle in their residual), an extension must explain at least this share of the error to name a cause
 #: (the drags measured in those flights are distorted by that torque); measured (a driven-shaft torque

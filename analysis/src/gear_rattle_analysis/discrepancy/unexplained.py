@@ -27,10 +27,10 @@ import numpy as np
 
 from .context import AnalysisContext
 from .scoring import Predictions, signed_error
-from .thresholds import RESIDUAL_MAX_ORDER, RESIDUAL_STRUCTURE_SIGMA
+from .thresholds import RESIDUAL_MAX_ORDER, RESIDUAL_STRUCTURE_MIN_SHARE, RESIDUAL_STRUCTURE_SIGMA
 
-__all__ = ["noise_floor_rad", "ResidualStructure", "free_flight_spectrum", "period_residual", "map_residual",
-           "describe_residual"]
+__all__ = ["noise_floor_rad", "ResidualStructure", "free_flight_spectrum", "residual_structure",
+           "structure_floor_rad_per_s2", "period_residual", "map_residual", "describe_residual"]
 
 PERIOD_BINS = 8
 
@@ -49,16 +49,20 @@ def noise_floor_rad(ctx: AnalysisContext, predictions: Predictions) -> float:
 @dataclass(frozen=True)
 class ResidualStructure:
     """The free-flight residual's strongest order (2 and up) of the driven angle: ``statistic`` its
-    amplitude over its standard error."""
+    amplitude over its standard error; significant beyond ``threshold`` and where the amplitude is at
+    least ``min_amplitude_rad_per_s2`` (a share of the viscous deceleration at the gross speed: the
+    standard errors assume uncorrelated residuals, so over many flights a negligible structure can
+    pass the statistic alone)."""
 
     order: int
     statistic: float
     threshold: float
     amplitude_rad_per_s2: float
+    min_amplitude_rad_per_s2: float = 0.0
 
     @property
     def significant(self) -> bool:
-        return self.statistic > self.threshold
+        return self.statistic > self.threshold and self.amplitude_rad_per_s2 > self.min_amplitude_rad_per_s2
 
 
 def _cumtrapz(y: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -135,13 +139,20 @@ def free_flight_spectrum(ctx: AnalysisContext, shaft: str = "driven", max_order:
             "amplitude_over_sigma": [f[0] for f in fits], "amplitude_rad_per_s2": [f[1] for f in fits]}
 
 
-def residual_structure(spectrum: Mapping, threshold: float = RESIDUAL_STRUCTURE_SIGMA) -> ResidualStructure | None:
+def residual_structure(spectrum: Mapping, min_amplitude_rad_per_s2: float = 0.0,
+                       threshold: float = RESIDUAL_STRUCTURE_SIGMA) -> ResidualStructure | None:
     """The strongest order from 2 up of a free-flight spectrum (None without flights)."""
     z = spectrum["amplitude_over_sigma"][1:]
     if not z:
         return None
     k = int(np.argmax(z))
-    return ResidualStructure(k + 2, float(z[k]), threshold, float(spectrum["amplitude_rad_per_s2"][k + 1]))
+    return ResidualStructure(k + 2, float(z[k]), threshold, float(spectrum["amplitude_rad_per_s2"][k + 1]),
+                             min_amplitude_rad_per_s2)
+
+
+def structure_floor_rad_per_s2(ctx: AnalysisContext) -> float:
+    """``RESIDUAL_STRUCTURE_MIN_SHARE`` of the rig file's viscous deceleration at the runs' rotation rate."""
+    return RESIDUAL_STRUCTURE_MIN_SHARE * ctx.rig.damping_nms_per_rad / ctx.inertia_kgm2 * 2.0 * math.pi * ctx.rotation_hz
 
 
 def _folded(time_s: np.ndarray, dte_rad: np.ndarray, periods, rotation_hz: float) -> np.ndarray | None:
@@ -207,7 +218,7 @@ def describe_residual(ctx: AnalysisContext, predictions: Predictions) -> dict:
     """Everything above for the report's ``unexplained`` section (``predictions``: the baseline's)."""
     driven = free_flight_spectrum(ctx, "driven")
     drive = free_flight_spectrum(ctx, "drive")
-    st = residual_structure(driven)
+    st = residual_structure(driven, structure_floor_rad_per_s2(ctx))
     return {
         "map": map_residual(ctx, predictions),
         "forcing_period": period_residual(ctx, predictions),
@@ -215,5 +226,6 @@ def describe_residual(ctx: AnalysisContext, predictions: Predictions) -> dict:
         "free_flight_spectrum_drive_angle": drive,
         "free_flight_peak": None if st is None else {
             "order": st.order, "amplitude_over_sigma": st.statistic, "threshold_sigma": st.threshold,
-            "amplitude_rad_per_s2": st.amplitude_rad_per_s2, "significant": st.significant},
+            "amplitude_rad_per_s2": st.amplitude_rad_per_s2, "min_amplitude_rad_per_s2": st.min_amplitude_rad_per_s2,
+            "significant": st.significant},
     }
