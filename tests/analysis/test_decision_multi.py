@@ -154,7 +154,9 @@ def test_weak_combination_of_significant_candidates_is_unexplained():
 def test_free_flight_structure_overrules_a_partial_explanation():
     cands = _set(damping=(UNEXPLAINED_MAX_GAIN - 0.1, True, True))
     ripple = _Structure(5, 30.0, True)
-    assert decide(cands, ERROR_BASELINE_RAD, {}, NOISY, structure=ripple).cause == "unexplained"
+    d = decide(cands, ERROR_BASELINE_RAD, {}, NOISY, structure=ripple)
+    assert d.cause == "unexplained" and d.causes == ()
+    assert "order 5" in d.notes[-1] and "best extension (damping)" in d.notes[-1]
     # not without the structure, nor with the discrepancy within noise, nor when the extension explains most
     assert decide(cands, ERROR_BASELINE_RAD, {}, NOISY, structure=_Structure(5, 1.0, False)).cause == "damping"
     assert decide(cands, ERROR_BASELINE_RAD, {}, QUIET, structure=ripple).cause == "damping"

@@ -16,10 +16,15 @@ Given measured runs and the rig file only:
    (the run's own eccentricity sinusoid; the tooth-error profile and the drive's response to the
    mesh, from the runs' unforced baselines or the forced runs' contact phases) are boundary data.
    ``score = 1 - RMS error(extended) / RMS error(baseline)`` over all runs;
-5. **name** the cause (:mod:`.decision`, a pure function of the candidates' results): the
+5. **combine** the significant candidates (:mod:`.combined`): every subset of two or more, each
+   member's change to the model together, predicted held out;
+6. **name** the causes (:mod:`.decision`, a pure function of the result records): several at once
+   when each adds to the held-out gain of their combination, with their contributions; else the
    significant candidate with the best score of at least ``MIN_GAIN``; else the only one measured
-   directly in the data, with a note; else ``none``;
-6. **extend** the model with it and give the gain on held-out predictions.
+   directly in the data, with a note; else ``none``, or ``unexplained`` where the baseline's error is
+   a discrepancy beyond the measurement noise that no candidate, alone or combined, explains
+   (:mod:`.unexplained`: what is known about it);
+7. **extend** the model with them and give the gain on held-out predictions.
 
 Detection limits and every other threshold: :mod:`.thresholds`.  Runs whose measured and
 predicted amplitudes are both at the full backlash carry no information on the cause: amplitudes
@@ -29,7 +34,7 @@ are compared up to 95 % of the backlash (the far-flank level).
 from __future__ import annotations
 
 from .candidate import Candidate, CandidateResult, Evidence
-from .decision import Decision, name_cause
+from .decision import Decision, decide, name_cause
 from .loop import CANDIDATES, analyse_runs
 from .result import METRIC, DiscrepancyResult
 from .run_analysis import MeasuredRun, RunAnalysis, analyse_run
@@ -48,6 +53,7 @@ __all__ = [
     "Evidence",
     "Decision",
     "name_cause",
+    "decide",
     "METRIC",
     "MIN_GAIN",
     "clearly_better",

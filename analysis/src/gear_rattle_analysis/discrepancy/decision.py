@@ -242,11 +242,12 @@ def decide(candidates: Mapping[str, CandidateResult], error_baseline_rad: float,
     confirmed = single.cause != "none" and single.gain >= min_gain
     if confirmed and unmodelled and max(single.gain, multi.gain if multi else -math.inf) < max_gain_unexplained:
         best = multi if multi is not None and multi.gain > single.gain else single
+        best_names = " + ".join(best.causes or (best.cause,))
         return Decision("unexplained", 0.0, error_baseline_rad, (*notes, (
             f"unexplained: the baseline's held-out error {1e3 * error_baseline_rad:.3f} mrad is "
             f"{discrepancy.ratio:.1f}x what the measurement noise explains; the free flights hold a torque no "
             f"candidate models (order {structure.order} of the driven shaft's rotation, "
-            f"{structure.statistic:.1f} sigma above noise), and the best extension ({' + '.join(best.causes)}) "
+            f"{structure.statistic:.1f} standard errors), and the best extension ({best_names}) "
             f"explains only {best.gain:.0%} of the error, under the {max_gain_unexplained:.0%} that would let it "
             "stand for the discrepancy"),))
     if confirmed:
