@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tarfile
@@ -52,12 +53,11 @@ ANALYSE = ("import json, sys; from gear_rattle_analysis import cli; "
 
 
 def _analyse(src: Path, runset: Path, out: Path) -> dict:
-    env = {"PYTHONPATH": str(src)}
-    import os
-
-    env = {**os.environ, **env}
-    subprocess.run([sys.executable, "-c", ANALYSE, str(runset), str(out)], check=True, env=env,
-                   stdout=subprocess.DEVNULL)
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    done = subprocess.run([sys.executable, "-c", ANALYSE, str(runset), str(out)], env=env, capture_output=True,
+                          text=True)
+    if done.returncode:
+        raise SystemExit(f"analysis of {runset} by {src} failed:\n{done.stderr[-2000:]}")
     return json.loads((out / "report.json").read_text())
 
 
@@ -95,7 +95,7 @@ def main(argv=None) -> int:
             extra = ""
             if after.get("unexplained"):
                 pk = after["discrepancy"]["free_flight_residual_peak"]
-                extra = f"; free-flight residual peak order {pk['order']} ({pk['amplitude_over_sigma']:.0f} sigma)"
+                extra = f"; free-flight residual peak order {pk['order']} ({pk['amplitude_over_sigma']:.0f} standard errors)"
             print(f"{name:32s} | {_summary(before):40s} | {_summary(after)}{extra}", flush=True)
     return 0
 
