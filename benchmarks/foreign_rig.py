@@ -127,6 +127,8 @@ class Hidden:
     friction_torque_nm: float = 0.0
     damping_factor: float = 1.0             # actual c / nominal c
     tooth_seed: int = 0
+    driven_torque_ripple_nm: float = 0.0    # R of R sin(n theta2) on the driven shaft (any effect name)
+    driven_torque_ripple_order: int = 3     # n, per revolution of the driven shaft
 
 
 @dataclass
@@ -313,7 +315,8 @@ def _rhs(t, y, par, spos, dspos, sneg, dsneg, n):
         f = k * gn + cc * gnd
         if f > 0.0:
             torque -= f
-    acc = (torque - c * w2 - fc * math.tanh(w2 / ws) + mge * math.cos(th2 - th2g0)) / j2
+    ripple = par[18] * math.sin(par[19] * (th2 - th2g0)) if par[18] != 0.0 else 0.0
+    acc = (torque - c * w2 - fc * math.tanh(w2 / ws) + mge * math.cos(th2 - th2g0) + ripple) / j2
     return dp, dpd, w2, acc, th1
 
 
@@ -401,7 +404,8 @@ class ForeignRig:
         th2g0 = th2_0 - (th0 + rig.alignment_rad)
         par = np.array([run.rotation_hz, run.epsilon_rad, run.phase_rad, run.baseline_s, run.ramp_s,
                         ideal, wb, hid.servo_damping_ratio, beta, k, self.contact_damping, c, fc,
-                        ph.friction_velocity_scale, rig.driven_inertia_kgm2, mge, th0, th2g0])
+                        ph.friction_velocity_scale, rig.driven_inertia_kgm2, mge, th0, th2g0,
+                        hid.driven_torque_ripple_nm, float(hid.driven_torque_ripple_order)])
         y0 = np.array([0.0, 0.0, th2_0, w2_0])
         out1 = np.empty(nsamp)
         out2 = np.empty(nsamp)

@@ -161,7 +161,8 @@ def test_free_flight_structure_overrules_a_partial_explanation():
     assert decide(cands, ERROR_BASELINE_RAD, {}, NOISY, structure=_Structure(5, 1.0, False)).cause == "damping"
     assert decide(cands, ERROR_BASELINE_RAD, {}, QUIET, structure=ripple).cause == "damping"
     good = _set(damping=(min(UNEXPLAINED_MAX_GAIN + 0.1, 0.99), True, True))
-    assert decide(good, ERROR_BASELINE_RAD, {}, NOISY, structure=ripple).cause == "damping"
+    d = decide(good, ERROR_BASELINE_RAD, {}, NOISY, structure=ripple)
+    assert d.cause == "damping" and "may stand in for it" in d.notes[-1]
 
 
 def test_residual_structure_needs_both_its_statistic_and_its_amplitude():

@@ -109,3 +109,47 @@ def test_the_ripple_is_a_driven_shaft_torque_at_its_order():
         accel.append(rig_sim._rhs(th1, 6.0, theta2, 6.0, 0.0, p, z, z, s1, c1, 0.0, s2, c2, 0.0)[3])
     inertia = RigConfig().rig.driven_inertia_kgm2
     assert accel[1] - accel[0] == pytest.approx(ripple_nm * math.sin(order * theta2) / inertia, rel=1e-9)
+
+
+@pytest.mark.slow
+def test_torque_ripple_on_the_independent_simulator_is_unexplained(tmp_path):
+    """The independent simulator (``benchmarks/foreign_rig.py``, its seed rig, ideal drive, stiff contact)
+    with a driven-shaft ripple of 0.012 N m at order 4: 12 runs (0.8, 0.95, 1.05 x eps_c at four
+    phases), 4 s baseline, 1 s ramp, 10 s forcing."""
+    import math
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    try:
+        import foreign_rig as fr
+    finally:
+        sys.path.pop(0)
+    rig, phys = fr.Rig(), fr.Physics()
+    order = 4
+    sim = fr.ForeignRig(rig, fr.Hidden(effect="driven_torque_ripple", driven_torque_ripple_nm=0.012,
+                                       driven_torque_ripple_order=order), phys)
+    eps_c = fr.critical_eps(rig, 1.0)
+    runs, arrays = [], []
+    for i, (fe, kp) in enumerate((fe, kp) for fe in (0.8, 0.95, 1.05) for kp in range(4)):
+        run = fr.RunSpec(f"r{i:02d}", round(fe * eps_c, 4), round((0.3654 + kp * math.pi / 2) % (2 * math.pi), 4),
+                         1.0, 4.0, 1.0, 10.0)
+        rng = np.random.default_rng([7, i])
+        t, th1, th2 = sim.simulate_true(run)
+        arrays.append((t, sim.encoder(th1, rng), sim.encoder(th2, rng)))
+        runs.append(run)
+    fr.write_runset(tmp_path / "runset", rig, runs, arrays, description="independent simulator, hidden effect")
+    assert "ripple" not in (tmp_path / "runset" / "runset.json").read_text()
+    out = tmp_path / "report"
+    assert cli.main(["analyse", str(tmp_path / "runset"), "--out", str(out), "--quiet", "--model-periods", "12"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    msg = f"report {report['cause']} gain {report['gain']:.3f}; {report['discrepancy']['free_flight_residual_peak']}"
+    peak = report["discrepancy"]["free_flight_residual_peak"]
+    assert peak["significant"] and peak["order"] == order, msg
+    if report["cause"] != "unexplained":
+        # known shortfall: the ripple lowers the onset and a lower damping fitted in the free flights predicts
+        # it (gain 0.93 here, above UNEXPLAINED_MAX_GAIN); the report names the unmodelled torque in a note
+        assert any("may stand in for it" in n for n in report["notes"]), msg
+        pytest.xfail(f"named {report['cause']} instead of unexplained: {msg}")

@@ -28,7 +28,8 @@ not confirm it; otherwise ``none``.  That is :func:`name_cause`, the single-caus
 * and where the free flights' residual holds a torque no candidate models (``structure``: a
   significant order from 2 up of the driven angle), a significant discrepancy whose best extension
   (single or combined) explains less than ``UNEXPLAINED_MAX_GAIN`` is ``unexplained`` too: the
-  cause named would be the nearest candidate, not the effect.
+  cause named would be the nearest candidate, not the effect; where it explains more, the cause is
+  named with a note that it may stand in for that torque.
 """
 
 from __future__ import annotations
@@ -219,6 +220,14 @@ def _combined(candidates: Mapping[str, CandidateResult], combinations: Mapping[f
                     rec.members), notes
 
 
+def _stand_in_note(structure, unmodelled: bool) -> tuple[str, ...]:
+    """Where a cause is named although the free flights hold a torque no candidate models."""
+    if not unmodelled:
+        return ()
+    return (f"the free flights hold a torque no candidate models (order {structure.order} of the driven shaft's "
+            f"rotation, {structure.statistic:.1f} standard errors): the named cause may stand in for it",)
+
+
 def decide(candidates: Mapping[str, CandidateResult], error_baseline_rad: float,
            combinations: Mapping[frozenset, CombinationRecord] | None = None,
            discrepancy: DiscrepancySignificance | None = None, drag_preference: DragPreference | None = None,
@@ -236,7 +245,7 @@ def decide(candidates: Mapping[str, CandidateResult], error_baseline_rad: float,
     significant = discrepancy is not None and discrepancy.significant
     unmodelled = significant and structure is not None and structure.significant
     if multi is not None and not (unmodelled and multi.gain < max_gain_unexplained):
-        return multi
+        return replace(multi, notes=(*multi.notes, *_stand_in_note(structure, unmodelled)))
     single = name_cause(candidates, error_baseline_rad, drag_preference, min_gain, close_score)
     single = replace(single, notes=(*single.notes, *notes))
     confirmed = single.cause != "none" and single.gain >= min_gain
@@ -252,7 +261,7 @@ def decide(candidates: Mapping[str, CandidateResult], error_baseline_rad: float,
             "stand for the discrepancy"),))
     if confirmed:
         return replace(single, causes=(single.cause,), contributions={single.cause: 1.0},
-                       drops={single.cause: single.gain})
+                       drops={single.cause: single.gain}, notes=(*single.notes, *_stand_in_note(structure, unmodelled)))
     if significant:
         best = max((candidates[m] for m in pool), key=lambda c: c.score, default=None)
         what = (f"the best extension ({best.name}) explains {best.score:.0%} of it" if best is not None
