@@ -54,6 +54,8 @@ effects:                                # hidden truth of a simulated rig: all o
   drive_cogging_order: 2                # [1] N: cogging cycles per drive revolution
   servo_delay_s: 0.0                    # [s] the drive's fluctuation follows its command this late (pure lag)
   actual_backlash_rad: null             # [rad] true full backlash if it differs from rig.backlash_rad
+  driven_torque_ripple_nm: 0.0          # [N m] torque ripple R sin(n theta2) on the driven shaft (no candidate models it)
+  driven_torque_ripple_order: 3         # [1] its order n per revolution of the driven shaft
 
 noise:
   seed: 0                               # [1] seed of all simulated noise

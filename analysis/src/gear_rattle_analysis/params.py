@@ -230,6 +230,13 @@ class SimulatedEffects:
     actual_backlash_rad: float | None = field(
         default=None, metadata=_spec("rad", 1e-4, 0.5, "true full backlash if it differs from the rig file")
     )
+    # an effect no candidate models (the analysis must call it unexplained, not name a cause)
+    driven_torque_ripple_nm: float = field(
+        default=0.0, metadata=_spec("N m", 0.0, 1.0, "torque ripple R sin(n theta2) on the driven shaft")
+    )
+    driven_torque_ripple_order: int = field(
+        default=3, metadata=_spec("1", 2, 60, "order n of the driven shaft's torque ripple (per revolution)", True)
+    )
 
 
 @dataclass(frozen=True)

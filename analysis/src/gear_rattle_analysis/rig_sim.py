@@ -78,6 +78,8 @@ drive_cogging_torque_nm   T_cog sin(N theta1) on the drive shaft, N = drive_cogg
                           distortion of the drive motion at N per revolution (the servo resists it with Kp)
 servo_delay_s             the drive's fluctuation follows its command this late (a pure lag)
 actual_backlash_rad       the true full backlash (the rig file keeps its nominal value)
+driven_torque_ripple_nm   R sin(n theta2) on the driven shaft, n = driven_torque_ripple_order (per revolution
+                          of the driven shaft; a cogging or bearing-race torque no candidate models)
 """
 
 
@@ -233,6 +235,8 @@ class TruthParameters:
     nominal_loop_bandwidth_hz: float  # f_tuned = sqrt(Kp / J_nom) / 2 pi
     cogging_torque_nm: float = 0.0  # T_cog of T_cog sin(N theta1) on the drive shaft
     cogging_order: int = 2  # N
+    driven_torque_ripple_nm: float = 0.0  # R of R sin(n theta2)
+    driven_torque_ripple_order: int = 3  # n
 
     def as_array(self, tooth_bound_rad: float) -> np.ndarray:
         return np.array(
@@ -252,6 +256,8 @@ class TruthParameters:
                 tooth_bound_rad,
                 self.cogging_torque_nm,
                 float(self.cogging_order),
+                self.driven_torque_ripple_nm,
+                float(self.driven_torque_ripple_order),
             ]
         )
 
@@ -286,6 +292,8 @@ def truth_parameters(config: RigConfig) -> TruthParameters:
         nominal_loop_bandwidth_hz=f_tuned,
         cogging_torque_nm=eff.drive_cogging_torque_nm,
         cogging_order=eff.drive_cogging_order,
+        driven_torque_ripple_nm=eff.driven_torque_ripple_nm,
+        driven_torque_ripple_order=eff.driven_torque_ripple_order,
     )
 
 
@@ -391,6 +399,8 @@ def _rhs(th1, w1, th2, w2, tm, p, tab_pos, tab_neg, s1b, c1b, d1, s2b, c2b, d2):
     if mge != 0.0:
         sn2, cs2 = _sincos_shift(s2b, c2b, d2)
         grav = mge * cs2
+    if p[15] != 0.0:
+        grav += p[15] * math.sin(p[16] * th2)
     return w1, (tm - torque) * inv_j1, w2, (torque - c * w2 - fr + grav) * inv_i
 
 
@@ -599,6 +609,7 @@ class _Plant:
                 tp.damping_nms_per_rad * w2
                 + tp.coulomb_friction_nm * math.tanh(w2 / FRICTION_VELOCITY_SCALE_RAD_PER_S)
                 - tp.gravity_torque_nm * math.cos(theta1_rad - tp.half_backlash_rad - s + tp.alignment_rad)
+                - tp.driven_torque_ripple_nm * math.sin(tp.driven_torque_ripple_order * (theta1_rad - tp.half_backlash_rad))
             )
             deflection = max(load, 0.0) / tp.contact_stiffness_nm_per_rad
             th2 = theta1_rad - tp.half_backlash_rad - s - deflection

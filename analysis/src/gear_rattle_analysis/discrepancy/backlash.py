@@ -186,6 +186,3 @@ class BacklashCandidate(FoldFittedCandidate):
         if fitted is None:
             return inputs
         return replace(inputs, backlash_rad=float(fitted))
-
-    def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: float | None) -> RunModelInputs:
-        return self.extend(ctx, a, ctx.inputs(a), fitted)

@@ -153,6 +153,3 @@ class ServoTrackingCandidate(FoldFittedCandidate):
         """The run's own measured drive motion at the harmonics found significant on the training fold."""
         drive = achieved_drive(a, fitted)
         return inputs if drive is None else replace(inputs, drive=drive)
-
-    def inputs_for(self, ctx: AnalysisContext, a: RunAnalysis, fitted: tuple[int, ...]) -> RunModelInputs:
-        return self.extend(ctx, a, ctx.inputs(a), fitted)
