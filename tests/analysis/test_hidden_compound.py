@@ -113,20 +113,14 @@ def test_the_ripple_is_a_driven_shaft_torque_at_its_order():
 
 @pytest.mark.slow
 def test_torque_ripple_on_the_independent_simulator_is_unexplained(tmp_path):
-    """The independent simulator (``benchmarks/foreign_rig.py``, its seed rig, ideal drive, stiff contact)
+    """The independent simulator (``gear_rattle_analysis.simulators.foreign_rig``, its seed rig, ideal drive, stiff contact)
     with a driven-shaft ripple of 0.012 N m at order 4: 12 runs (0.8, 0.95, 1.05 x eps_c at four
     phases), 4 s baseline, 1 s ramp, 10 s forcing."""
     import math
-    import sys
-    from pathlib import Path
 
     import numpy as np
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-    try:
-        import foreign_rig as fr
-    finally:
-        sys.path.pop(0)
+    from gear_rattle_analysis.simulators import foreign_rig as fr
     rig, phys = fr.Rig(), fr.Physics()
     order = 4
     sim = fr.ForeignRig(rig, fr.Hidden(effect="driven_torque_ripple", driven_torque_ripple_nm=0.012,
