@@ -28,6 +28,11 @@ lower end at which this analysis meets the blind tests' gain requirement (>= 0.3
 The sweep covers eps 0.41 .. 0.51 rad in five levels at four phases (so that some runs rattle even with the damping or
 friction raised 30 %: eps_crit goes from 0.395 to about 0.49).
 
+:func:`drive_backlash_scenario` builds the drive and backlash effects at a magnitude the caller states (the
+tests place them on both sides of the detection limits): a cogging torque on the drive motor (harmonic
+distortion of the drive motion, named ``servo_tracking``), a pure lag of the drive (``servo_tracking``)
+and a true backlash other than the rig file's (``backlash``, identified as ``backlash_rad``).
+
 A second rig, :func:`other_rig_config` (24 teeth, module 4 mm, 0.02 rad backlash, twice the
 inertia and three times the damping, 16384 counts per revolution, 1.5 Hz rotation, alignment not
 given in the run-set), checks that nothing in the analysis is tuned to the seed rig: its flights
@@ -38,7 +43,6 @@ after trimming, and the tests guard that they are found.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,7 +50,9 @@ import numpy as np
 
 from .params import RigConfig, SimulatedEffects
 
-__all__ = ["EFFECTS", "Scenario", "draw_scenario", "make_scenario_runset", "SWEEP_EPS_RAD", "SWEEP_PHASE_RAD",
+__all__ = ["EFFECTS", "Scenario", "draw_scenario", "draw_compound_scenario", "draw_ripple_scenario",
+           "RIPPLE_ORDERS", "small_sweep", "make_scenario_runset", "SWEEP_EPS_RAD", "SWEEP_PHASE_RAD",
+           "DRIVE_BACKLASH_KINDS", "drive_backlash_scenario",
            "other_rig_config", "OTHER_RIG_ROTATION_HZ", "OTHER_RIG_EPS_RAD", "third_rig_config",
            "THIRD_RIG_ROTATION_HZ", "THIRD_RIG_EPS_RAD"]
 
@@ -76,6 +82,8 @@ class Scenario:
             return "friction_torque_nm", self.magnitude
         if self.effect == "damping":
             return "damping_nms_per_rad", self.magnitude * config.rig.damping_nms_per_rad
+        if self.effect == "backlash":
+            return "backlash_rad", self.effects.actual_backlash_rad
         if self.effect == "servo_tracking":
             from .rig_sim import closed_loop_response
 
@@ -114,6 +122,30 @@ THIRD_RIG_ROTATION_HZ = 0.8
 THIRD_RIG_EPS_RAD = (0.4307, 0.4516, 0.4767, 0.5018)  # 1.03 .. 1.2 x eps_crit (delta 2.89 at 0.8 Hz)
 
 
+#: the drive and backlash effects of :func:`drive_backlash_scenario` and the cause each should be named
+DRIVE_BACKLASH_KINDS = {"cogging": "servo_tracking", "lag": "servo_tracking", "backlash": "backlash"}
+
+
+def drive_backlash_scenario(kind: str, magnitude: float, seed: int, config: RigConfig | None = None,
+                            cogging_order: int = 2) -> Scenario:
+    """A scenario with one drive or backlash effect of a stated magnitude (the tests choose it).
+
+    ``cogging``: a cogging torque of ``magnitude`` N m at ``cogging_order`` cycles per drive
+    revolution on the drive motor (harmonic distortion of the drive motion); ``lag``: the drive's
+    fluctuation ``magnitude`` s late (a pure lag); ``backlash``: the true backlash ``magnitude`` times
+    the rig file's (``config``'s).  ``Scenario.effect`` is the cause the analysis should name.
+    """
+    if kind not in DRIVE_BACKLASH_KINDS:
+        raise ValueError(f"kind {kind!r} is not one of {tuple(DRIVE_BACKLASH_KINDS)}")
+    if kind == "cogging":
+        eff = SimulatedEffects(drive_cogging_torque_nm=float(magnitude), drive_cogging_order=int(cogging_order))
+    elif kind == "lag":
+        eff = SimulatedEffects(servo_delay_s=float(magnitude))
+    else:
+        eff = SimulatedEffects(actual_backlash_rad=float(magnitude) * (config or RigConfig()).rig.backlash_rad)
+    return Scenario(DRIVE_BACKLASH_KINDS[kind], float(magnitude), eff, seed)
+
+
 def draw_scenario(effect: str, seed: int, config: RigConfig | None = None) -> Scenario:
     """Draw the magnitude of ``effect`` from its documented range with ``seed`` (damping relative to ``config``)."""
     if effect not in EFFECTS:
@@ -135,6 +167,51 @@ def draw_scenario(effect: str, seed: int, config: RigConfig | None = None) -> Sc
     m = float(rng.uniform(0.75, 0.88) if low else rng.uniform(1.12, 1.3))
     c_rig = (config or RigConfig()).rig.damping_nms_per_rad
     return Scenario(effect, m, SimulatedEffects(actual_damping_nms_per_rad=m * c_rig), seed)
+
+
+def draw_compound_scenario(effects: tuple[str, ...], seed: int, config: RigConfig | None = None) -> Scenario:
+    """Several effects at once, each drawn from its documented range (seeds ``seed``, ``seed + 1``, ...);
+    the scenario's ``effect`` is their names joined by ``+`` in the order given, ``magnitude`` the first's."""
+    if len(effects) < 2 or len(set(effects)) != len(effects) or "none" in effects:
+        raise ValueError(f"a compound scenario needs two or more distinct effects other than none, got {effects!r}")
+    default = SimulatedEffects()
+    merged: dict = {}
+    parts = [draw_scenario(e, seed + i, config) for i, e in enumerate(effects)]
+    for part in parts:
+        for f in dataclasses.fields(SimulatedEffects):
+            v = getattr(part.effects, f.name)
+            if v != getattr(default, f.name):
+                merged[f.name] = v
+    return Scenario("+".join(effects), parts[0].magnitude, SimulatedEffects(**merged), seed)
+
+
+#: orders of the driven shaft's torque ripple drawn by :func:`draw_ripple_scenario` (per revolution)
+RIPPLE_ORDERS = (3, 4, 5)
+
+
+def draw_ripple_scenario(seed: int, config: RigConfig | None = None) -> Scenario:
+    """A torque ripple ``R sin(n theta2)`` on the driven shaft (an effect no candidate models):
+    ``R`` 0.011 .. 0.018 N m (0.25 .. 0.4 x the seed rig's viscous drag torque at 1 Hz), ``n`` one of
+    :data:`RIPPLE_ORDERS`.  ``effect`` is ``"driven_torque_ripple"``, ``magnitude`` ``R`` [N m].
+    ``config`` is accepted for symmetry with :func:`draw_scenario` (the range is absolute)."""
+    rng = np.random.default_rng(seed)
+    del config
+    m = float(rng.uniform(0.011, 0.018))
+    order = int(rng.choice(RIPPLE_ORDERS))
+    return Scenario("driven_torque_ripple", m,
+                    SimulatedEffects(driven_torque_ripple_nm=m, driven_torque_ripple_order=order), seed)
+
+
+def small_sweep(other_rig: bool = False) -> dict:
+    """:func:`make_scenario_runset` keywords of the small sets of the compound and ripple tests and
+    benchmark: 12 runs (three eps levels at four phases), 4 s baseline, 1 s ramp, 10 s forcing; the seed
+    rig at 1 Hz, or the other rig at 1.5 Hz, its three lowest eps levels, alignment not given."""
+    kw = {"eps_values": (0.42, 0.45, 0.49), "phase_values": SWEEP_PHASE_RAD, "baseline_s": 4.0, "ramp_s": 1.0,
+          "forcing_s": 10.0}
+    if other_rig:
+        kw.update(eps_values=OTHER_RIG_EPS_RAD[:3], rotation_hz=OTHER_RIG_ROTATION_HZ, alignment_in_runset=False,
+                  config=other_rig_config())
+    return kw
 
 
 def make_scenario_runset(
@@ -169,5 +246,3 @@ def make_scenario_runset(
         path.write_text(json.dumps(doc, indent=1))
     return out
 
-
-del math

@@ -218,6 +218,25 @@ class SimulatedEffects:
         default=None,
         metadata=_spec("Hz", 0.05, 1e4, "second-order bandwidth limiting how the drive gear follows its command"),
     )
+    drive_cogging_torque_nm: float = field(
+        default=0.0, metadata=_spec("N m", 0.0, 5.0, "cogging torque amplitude on the drive motor (harmonic distortion)")
+    )
+    drive_cogging_order: int = field(
+        default=2, metadata=_spec("1", 1, 400, "cycles of the cogging torque per drive revolution", True)
+    )
+    servo_delay_s: float = field(
+        default=0.0, metadata=_spec("s", 0.0, 0.5, "pure delay of the drive's fluctuation behind its command")
+    )
+    actual_backlash_rad: float | None = field(
+        default=None, metadata=_spec("rad", 1e-4, 0.5, "true full backlash if it differs from the rig file")
+    )
+    # an effect no candidate models (the analysis must call it unexplained, not name a cause)
+    driven_torque_ripple_nm: float = field(
+        default=0.0, metadata=_spec("N m", 0.0, 1.0, "torque ripple R sin(n theta2) on the driven shaft")
+    )
+    driven_torque_ripple_order: int = field(
+        default=3, metadata=_spec("1", 2, 60, "order n of the driven shaft's torque ripple (per revolution)", True)
+    )
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ __all__ = [
     "FREE_FLIGHT_FRICTION_FLOOR", "AMPLITUDE_FIT_DAMPING_MIN_CHANGE", "AMPLITUDE_FIT_FRICTION_FLOOR",
     "AMPLITUDE_FIT_TOLERANCE", "AMPLITUDE_FIT_POINTS", "AMPLITUDE_FIT_REFINE_POINTS",
     "DRAG_PREFERENCE_STRONG_CHI2", "DRAG_PREFERENCE_STRONG_SHARE",
-    "SERVO_MIN_RATIO_CHANGE",
+    "SERVO_MIN_FORCING_CHANGE", "BACKLASH_FLOOR_COUNTS", "BACKLASH_MIN_RUNS", "BACKLASH_SPEED_WINDOW_S",
     "TOOTH_FLANK_MIN_SIGMA", "TOOTH_FLOOR_COUNTS", "TOOTH_FLOOR_MIN_RAD", "TOOTH_PROFILE_SCALES",
     "PROFILE_POOL_MIN_CORRELATION", "BOUNDARY_NOISE_MIN_RUNS", "FORCED_CONTACT_BOUNDARY",
     "BOUNDARY_SOURCE_PERIODS", "EQ67_V_GRID_SCALES",
@@ -22,6 +22,10 @@ __all__ = [
     "FREE_FLIGHT_GRAVITY_MAX_CONCENTRATION", "GRAVITY_MIN_SEGMENTS",
     "BACK_FLANK_NEAR_FRACTION", "BACK_FLANK_MIN_RUNS",
     "CONTACT_RUN_MAX_AMPLITUDE", "CONTACT_SEPARATION_MAX_COUNTS", "IMPACT_CONTRADICTS_FACTOR", "MIN_RUNS",
+    "COMBINED_MIN_DROP", "COMBINED_TOLERANCE", "COMBINED_MAX_CAUSES", "DISCREPANCY_MIN_NOISE_RATIO",
+    "DISCREPANCY_MIN_BACKLASH_SHARE",
+    "RESIDUAL_MAX_ORDER", "RESIDUAL_STRUCTURE_SIGMA",
+    "RESIDUAL_STRUCTURE_MIN_SHARE", "UNEXPLAINED_MAX_GAIN",
 ]
 
 # ---- naming the cause --------------------------------------------------------------------------------
@@ -73,9 +77,26 @@ DRAG_PREFERENCE_STRONG_CHI2 = 81.0
 DRAG_PREFERENCE_STRONG_SHARE = 0.95
 
 # ---- servo tracking ----------------------------------------------------------------------------------
-#: the smallest departure of the achieved/commanded ratio from 1 named; measured (without a servo
-#: effect the simulated rig's ratio reads 0.9997); pinned by test_hidden_effects.py (servo_tracking, none)
-SERVO_MIN_RATIO_CHANGE = 0.005
+#: the smallest departure of the drive's forcing from the command named, per harmonic k of the drive
+#: motion (k^2 |achieved - commanded| / eps: share of the commanded forcing acceleration); physics: on the
+#: seed rig's sweep 0.1 % of forcing moves the rattling runs' amplitudes by ~0.26 mrad, at their standard
+#: errors (0.07-0.24 mrad), and the drive's recoil from the impacts reads up to 0.1 % without a drive effect:
+#: five times that (docs/discrepancy.md); pinned by test_hidden_effects.py (servo_tracking, none) and
+#: test_hidden_drive_backlash.py (cogging on both sides of it)
+SERVO_MIN_FORCING_CHANGE = 0.005
+
+# ---- backlash ----------------------------------------------------------------------------------------
+#: the smallest backlash change named, in encoder counts (or the traversing runs' amplitude standard
+#: error, if larger); physics: a traversing run's amplitude moves one for one with the backlash and is
+#: read through two encoders, each to a count; pinned by test_hidden_drive_backlash.py (none, +-3 %)
+BACKLASH_FLOOR_COUNTS = 2.0
+#: runs that strike the back flank needed to measure the backlash (its standard error is their scatter);
+#: statistics; pinned by test_hidden_drive_backlash.py (not measurable without them)
+BACKLASH_MIN_RUNS = 3
+#: the span over which the speeds before and after a back-flank impact's peak are read (ending and starting
+#: the contact's rise time from it); measurement (8 samples at 1 kHz: two counts read as 0.04 rad/s at
+#: 40,000 counts); pinned by test_hidden_drive_backlash.py
+BACKLASH_SPEED_WINDOW_S = 0.008
 
 # ---- tooth errors ------------------------------------------------------------------------------------
 #: a baseline STE profile is significant (and a run's flank) this many standard errors above noise;
@@ -146,3 +167,45 @@ IMPACT_CONTRADICTS_FACTOR = 3.0
 #: fewest runs ``./rattle analyse`` accepts: two folds of two, each predicted from a model identified on the other
 #: (set by the cross-validation; pinned by tests/analysis/test_cli.py, the too-few-runs case)
 MIN_RUNS = 4
+
+# ---- several causes at once, and unexplained -------------------------------------------------------
+#: a significant candidate stays in a combined extension only when leaving it out lowers the held-out
+#: gain by at least this; the held-out score's resolution, as CLOSE_SCORE (scores closer are "almost as
+#: well"); pinned by test_decision_multi.py and test_hidden_compound.py
+COMBINED_MIN_DROP = 0.05
+#: a combination is reported only if its gain is at least the best single candidate's minus this (a
+#: combination that scores lower adds a cause the held-out data do not support); pinned by
+#: test_decision_multi.py
+COMBINED_TOLERANCE = 0.02
+#: at most this many significant candidates are combined (every subset of them is predicted: 4 for 3);
+#: numerics (cost); pinned by test_decision_multi.py
+COMBINED_MAX_CAUSES = 3
+#: the baseline's held-out error must exceed the measurement-noise floor by this factor to be a
+#: discrepancy (``unexplained`` when no candidate explains it); statistics (for 12 runs of pure noise the
+#: ratio exceeds 1.7 in about 1 set in 1000); pinned by test_decision_multi.py
+DISCREPANCY_MIN_NOISE_RATIO = 3.0
+#: ... and this share of the backlash, the practical floor: the baseline model's own error on sets without
+#: any effect; measured (1.1 % of the backlash on the seed rig, 2.0 % on the other rig, where it was 3.2x
+#: the noise floor); pinned by test_hidden_compound.py (none sets stay none)
+DISCREPANCY_MIN_BACKLASH_SHARE = 0.04
+#: the orders (per revolution) of the unexplained residual's spectra; numerics; pinned by
+#: test_hidden_compound.py (the ripple's order found)
+RESIDUAL_MAX_ORDER = 12
+#: a free-flight residual order (2 and up) is a torque no candidate models when its amplitude exceeds
+#: this many standard errors; measured (without it the largest of orders 2-12 read 2.1-3.5 on none,
+#: friction + servo and damping + tooth-error sets of the seed and the other rig; a ripple of 0.012 N m
+#: at order 5 read 3100 on the seed rig, 0.016 N m at order 4 read 30 on the other rig); pinned by
+#: test_hidden_compound.py
+RESIDUAL_STRUCTURE_SIGMA = 6.0
+#: ... and its amplitude must be this share of the rig file's viscous deceleration at the rotation rate
+#: (as FREE_FLIGHT_FRICTION_FLOOR for a dry drag): the standard errors assume uncorrelated residuals, and
+#: over 650-780 flights of 20 s runs of the independent simulator orders 3-12 read up to 11 with
+#: amplitudes of 0.01-0.04 rad/s^2 (0.1-0.2 % of that deceleration); the ripples read 27 % (seed rig)
+#: and 9 % (other rig); pinned by test_hidden_compound.py and test_foreign_rig.py
+RESIDUAL_STRUCTURE_MIN_SHARE = 0.02
+#: where the free flights hold a torque no candidate models (a significant order from 2 up of the driven
+#: angle in their residual), an extension must explain at least this share of the error to name a cause
+#: (the drags measured in those flights are distorted by that torque); measured (a driven-shaft torque
+#: ripple read as damping with gains 0.39 on the seed rig and 0.61 on the other rig); pinned by
+#: test_decision_multi.py and test_hidden_compound.py
+UNEXPLAINED_MAX_GAIN = 0.8
