@@ -1,6 +1,6 @@
 """The numbers behind the live view's derived channels (ROS-free, no Foxglove).
 
-The view node (``gear_rattle_nodes.view``) forwards the suite's topics unchanged and adds what a
+The Foxglove view node forwards the suite's topics unchanged and adds what a
 rig engineer watches while a sweep runs; the values of those added channels are computed here,
 from decoded messages given as plain objects with the fields of the ``gear_rattle_msgs``
 definitions (rclpy messages, rosbags messages and ``types.SimpleNamespace`` alike):
