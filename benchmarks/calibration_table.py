@@ -1,0 +1,157 @@
+#!/usr/bin/env python3
+"""Per-candidate false alarms and statistic distribution of a campaign's ``none`` sets.
+
+Reads a campaign directory written by ``./rattle campaign`` (``summary.json`` and every
+``sets/<id>/report/report.json``) and prints, per candidate, overall and per simulator and rig:
+the sets, how many the report marks the candidate significant in (the false alarms, since a
+``none`` set hides no effect) with the 95 % Wilson interval of that rate, how many exceed the
+statistic's threshold (a candidate can need a further condition to be significant), the median,
+95th percentile and maximum of the statistic against its threshold, and the 95th percentile of
+``statistic / threshold``: the factor by which the threshold would have to change for 5 % of the
+sets to exceed it (below 1: the threshold is stricter than the 95th percentile needs).  With
+``--figures DIR`` it writes one small PNG per candidate: ``statistic / threshold`` of every set,
+by rig and simulator, on a log scale with the threshold at 1 (values below 1e-4, negative ones
+included, drawn at 1e-4: every test is one-sided).
+
+    ./rattle exec python benchmarks/calibration_table.py CAMPAIGN_DIR [--figures docs/figures/calibration]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from gear_rattle_analysis.campaign.summary import wilson_interval
+
+RATIO_FLOOR = 1e-4  # statistic / threshold drawn here when smaller (or negative: every test is one-sided)
+SIMULATOR_SHORT = {"simulated_rig": "sim", "foreign_rig": "foreign"}
+
+
+def load_rows(campaign_dir: Path) -> list[dict]:
+    """One row per (``none`` set, candidate): simulator, rig, statistic, threshold, significant."""
+    summary = json.loads((campaign_dir / "summary.json").read_text())
+    rows = []
+    for entry in summary["sets"]:
+        if entry["truth"]["causes"]:
+            continue
+        report = json.loads((campaign_dir / "sets" / entry["id"] / "report" / "report.json").read_text())
+        for name, cand in report["candidates"].items():
+            if "statistic" not in cand:
+                continue  # the baseline ``none`` entry has no statistic
+            rows.append({"candidate": name, "simulator": SIMULATOR_SHORT.get(entry["simulator"], entry["simulator"]),
+                         "rig": entry["rig"], "statistic": cand["statistic"], "threshold": cand["threshold"],
+                         "significant": bool(cand["significant"])})
+    return rows
+
+
+def _finite(values: list) -> np.ndarray:
+    arr = np.array([np.nan if v is None else float(v) for v in values], dtype=float)
+    return arr[np.isfinite(arr)]
+
+
+def _quantile(values: np.ndarray, percent: float) -> float:
+    return float(np.percentile(values, percent)) if values.size else float("nan")
+
+
+def _fmt(value: float) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.3g}"
+
+
+def cell_figures(rows: list[dict]) -> dict:
+    """The figures of one group of rows: counts, Wilson interval, statistic quantiles, ratio quantile."""
+    n = len(rows)
+    k = sum(r["significant"] for r in rows)
+    lo, hi = wilson_interval(k, n)
+    stat = _finite([r["statistic"] for r in rows])
+    thr = _finite([r["threshold"] for r in rows])
+    ratio = _finite([None if r["statistic"] is None or r["threshold"] in (None, 0) else r["statistic"] / r["threshold"]
+                     for r in rows])
+    above = int(np.sum(ratio > 1.0))
+    return {"sets": n, "measured": int(stat.size), "false_alarms": k, "rate": k / n if n else float("nan"),
+            "ci95": (lo, hi), "above_threshold": above, "median": _quantile(stat, 50), "p95": _quantile(stat, 95),
+            "max": float(stat.max()) if stat.size else float("nan"), "threshold_min": _quantile(thr, 0),
+            "threshold_max": _quantile(thr, 100), "ratio_p95": _quantile(ratio, 95)}
+
+
+def _threshold_text(f: dict) -> str:
+    if not math.isfinite(f["threshold_min"]):
+        return "-"
+    if math.isclose(f["threshold_min"], f["threshold_max"], rel_tol=1e-6):
+        return _fmt(f["threshold_min"])
+    return f"{_fmt(f['threshold_min'])}..{_fmt(f['threshold_max'])}"
+
+
+def table(rows: list[dict], by_cell: bool) -> list[str]:
+    """Markdown table: per candidate (and, with ``by_cell``, per simulator and rig)."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["candidate"], r["simulator"], r["rig"]) if by_cell else (r["candidate"],)].append(r)
+    head = "| candidate | simulator | rig " if by_cell else "| candidate "
+    lines = [head + "| sets (measured) | significant | rate [Wilson 95 %] | stat > thr | median | p95 | max "
+             "| threshold | p95 / threshold |",
+             "|" + " --- |" * (13 if by_cell else 11)]
+    for key in sorted(groups):
+        f = cell_figures(groups[key])
+        lines.append("| " + " | ".join(f"`{k}`" if i == 0 else k for i, k in enumerate(key))
+                     + f" | {f['sets']} ({f['measured']}) | {f['false_alarms']} | {f['rate']:.2f} "
+                     f"[{f['ci95'][0]:.2f}, {f['ci95'][1]:.2f}] | {f['above_threshold']} | {_fmt(f['median'])} "
+                     f"| {_fmt(f['p95'])} | {_fmt(f['max'])} | {_threshold_text(f)} | {_fmt(f['ratio_p95'])} |")
+    return lines
+
+
+def plot(rows: list[dict], out_dir: Path) -> list[Path]:
+    """One PNG per candidate: statistic / threshold per set, by rig and simulator (log scale)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name in sorted({r["candidate"] for r in rows}):
+        mine = [r for r in rows if r["candidate"] == name]
+        cells = sorted({(r["rig"], r["simulator"]) for r in mine})
+        fig, ax = plt.subplots(figsize=(6.4, 3.0), dpi=80)
+        for x, (rig, sim) in enumerate(cells):
+            ratio = _finite([None if r["statistic"] is None or not r["threshold"] else r["statistic"] / r["threshold"]
+                             for r in mine if (r["rig"], r["simulator"]) == (rig, sim)])
+            ratio = np.maximum(ratio, RATIO_FLOOR)
+            ax.plot(np.full(ratio.size, x), ratio, "o", ms=3, alpha=0.6, color="C0" if sim == "sim" else "C1")
+        ax.axhline(1.0, color="k", lw=1)
+        ax.set_yscale("log")
+        ax.set_xticks(range(len(cells)), [f"{rig}\n{sim}" for rig, sim in cells], fontsize=6)
+        ax.set_ylabel("statistic / threshold")
+        ax.set_title(f"{name} on none sets (blue: simulated rig, orange: foreign rig)", fontsize=8)
+        fig.tight_layout()
+        path = out_dir / f"{name}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("campaign_dir", type=Path)
+    parser.add_argument("--figures", type=Path, default=None, help="write one PNG per candidate here")
+    args = parser.parse_args(argv)
+    if not (args.campaign_dir / "summary.json").is_file():
+        print(f"calibration_table: {args.campaign_dir}/summary.json: no such file", file=sys.stderr)
+        return 2
+    rows = load_rows(args.campaign_dir)
+    print("\n".join(table(rows, by_cell=False)))
+    print()
+    print("\n".join(table(rows, by_cell=True)))
+    if args.figures is not None:
+        for path in plot(rows, args.figures):
+            print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
