@@ -5,7 +5,8 @@ Reads a campaign directory written by ``./rattle campaign`` (``summary.json`` an
 ``sets/<id>/report/report.json``) and prints, per candidate, overall and per simulator and rig:
 the sets, how many the report marks the candidate significant in (the false alarms, since a
 ``none`` set hides no effect) with the 95 % Wilson interval of that rate, how many exceed the
-statistic's threshold (a candidate can need a further condition to be significant), the median,
+statistic's threshold (a candidate can need a further condition to be significant: the tooth
+errors' median STE RMS above the rig's quantisation floor, given as a row of its own), the median,
 95th percentile and maximum of the statistic against its threshold, and the 95th percentile of
 ``statistic / threshold``: the factor by which the threshold would have to change for 5 % of the
 sets to exceed it (below 1: the threshold is stricter than the 95th percentile needs).  With
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -28,6 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from gear_rattle_analysis.campaign.summary import wilson_interval
+from gear_rattle_analysis.discrepancy.run_analysis import tooth_error_floor_rad
+from gear_rattle_analysis.params import rig_from_mapping
 
 RATIO_FLOOR = 1e-4  # statistic / threshold drawn here when smaller (or negative: every test is one-sided)
 SIMULATOR_SHORT = {"simulated_rig": "sim", "foreign_rig": "foreign"}
@@ -40,7 +44,9 @@ def load_rows(campaign_dir: Path) -> list[dict]:
     for entry in summary["sets"]:
         if entry["truth"]["causes"]:
             continue
-        report = json.loads((campaign_dir / "sets" / entry["id"] / "report" / "report.json").read_text())
+        set_dir = campaign_dir / "sets" / entry["id"]
+        report = json.loads((set_dir / "report" / "report.json").read_text())
+        rows.append(_tooth_floor_row(entry, report, json.loads((set_dir / "set.json").read_text())["task"]))
         for name, cand in report["candidates"].items():
             if "statistic" not in cand:
                 continue  # the baseline ``none`` entry has no statistic
@@ -48,6 +54,17 @@ def load_rows(campaign_dir: Path) -> list[dict]:
                          "rig": entry["rig"], "statistic": cand["statistic"], "threshold": cand["threshold"],
                          "significant": bool(cand["significant"])})
     return rows
+
+
+def _tooth_floor_row(entry: dict, report: dict, task: dict) -> dict:
+    """The tooth-error candidate's second condition as a row of its own: the median debiased STE RMS
+    against the rig's quantisation floor (``tooth_error_floor_rad``); significant needs both."""
+    floor_rad = tooth_error_floor_rad(rig_from_mapping(task["rig_config"], task["rig_name"]).rig)
+    cand = report["candidates"]["tooth_errors"]
+    return {"candidate": "tooth_errors (RMS vs floor)",
+            "simulator": SIMULATOR_SHORT.get(entry["simulator"], entry["simulator"]), "rig": entry["rig"],
+            "statistic": cand["parameters"]["tooth_error_rms_rad"], "threshold": floor_rad,
+            "significant": bool(cand["significant"])}
 
 
 def _finite(values: list) -> np.ndarray:
@@ -87,21 +104,38 @@ def _threshold_text(f: dict) -> str:
     return f"{_fmt(f['threshold_min'])}..{_fmt(f['threshold_max'])}"
 
 
-def table(rows: list[dict], by_cell: bool) -> list[str]:
-    """Markdown table: per candidate (and, with ``by_cell``, per simulator and rig)."""
+GROUPINGS = {"all": ("candidate",), "simulator": ("candidate", "simulator"),
+             "cell": ("candidate", "simulator", "rig")}
+
+
+def table(rows: list[dict], grouping: str) -> list[str]:
+    """Markdown table per candidate, pooled (``all``), per simulator, or per simulator and rig (``cell``)."""
+    fields = GROUPINGS[grouping]
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
-        groups[(r["candidate"], r["simulator"], r["rig"]) if by_cell else (r["candidate"],)].append(r)
-    head = "| candidate | simulator | rig " if by_cell else "| candidate "
-    lines = [head + "| sets (measured) | significant | rate [Wilson 95 %] | stat > thr | median | p95 | max "
-             "| threshold | p95 / threshold |",
-             "|" + " --- |" * (13 if by_cell else 11)]
+        groups[tuple(r[f] for f in fields)].append(r)
+    lines = ["| " + " | ".join(fields) + " | sets (measured) | significant | rate [Wilson 95 %] | stat > thr | median "
+             "| p95 | max | threshold | p95 / threshold |",
+             "|" + " --- |" * (len(fields) + 10)]
     for key in sorted(groups):
         f = cell_figures(groups[key])
         lines.append("| " + " | ".join(f"`{k}`" if i == 0 else k for i, k in enumerate(key))
                      + f" | {f['sets']} ({f['measured']}) | {f['false_alarms']} | {f['rate']:.2f} "
-                     f"[{f['ci95'][0]:.2f}, {f['ci95'][1]:.2f}] | {f['above_threshold']} | {_fmt(f['median'])} "
+                     f"[{f['ci95'][0]:.3f}, {f['ci95'][1]:.3f}] | {f['above_threshold']} | {_fmt(f['median'])} "
                      f"| {_fmt(f['p95'])} | {_fmt(f['max'])} | {_threshold_text(f)} | {_fmt(f['ratio_p95'])} |")
+    return lines
+
+
+def ratio_matrix(rows: list[dict]) -> list[str]:
+    """Markdown matrix: 95th percentile of statistic / threshold, simulator and rig x candidate."""
+    candidates = sorted({r["candidate"] for r in rows})
+    cells = sorted({(r["simulator"], r["rig"]) for r in rows})
+    lines = ["| simulator | rig | " + " | ".join(f"`{c}`" for c in candidates) + " |",
+             "|" + " --- |" * (len(candidates) + 2)]
+    for sim, rig in cells:
+        values = [cell_figures([r for r in rows if (r["candidate"], r["simulator"], r["rig"]) == (c, sim, rig)])
+                  for c in candidates]
+        lines.append(f"| {sim} | {rig} | " + " | ".join(_fmt(v["ratio_p95"]) for v in values) + " |")
     return lines
 
 
@@ -128,7 +162,7 @@ def plot(rows: list[dict], out_dir: Path) -> list[Path]:
         ax.set_ylabel("statistic / threshold")
         ax.set_title(f"{name} on none sets (blue: simulated rig, orange: foreign rig)", fontsize=8)
         fig.tight_layout()
-        path = out_dir / f"{name}.png"
+        path = out_dir / (re.sub(r"[^A-Za-z0-9_]+", "_", name).strip("_") + ".png")
         fig.savefig(path)
         plt.close(fig)
         written.append(path)
@@ -144,9 +178,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"calibration_table: {args.campaign_dir}/summary.json: no such file", file=sys.stderr)
         return 2
     rows = load_rows(args.campaign_dir)
-    print("\n".join(table(rows, by_cell=False)))
-    print()
-    print("\n".join(table(rows, by_cell=True)))
+    for grouping in GROUPINGS:
+        print("\n".join(table(rows, grouping)), end="\n\n")
+    print("\n".join(ratio_matrix(rows)))
     if args.figures is not None:
         for path in plot(rows, args.figures):
             print(f"wrote {path}")
