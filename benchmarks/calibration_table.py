@@ -120,7 +120,7 @@ def table(rows: list[dict], grouping: str) -> list[str]:
     for key in sorted(groups):
         f = cell_figures(groups[key])
         lines.append("| " + " | ".join(f"`{k}`" if i == 0 else k for i, k in enumerate(key))
-                     + f" | {f['sets']} ({f['measured']}) | {f['false_alarms']} | {f['rate']:.2f} "
+                     + f" | {f['sets']} ({f['measured']}) | {f['false_alarms']} | {f['rate']:.3f} "
                      f"[{f['ci95'][0]:.3f}, {f['ci95'][1]:.3f}] | {f['above_threshold']} | {_fmt(f['median'])} "
                      f"| {_fmt(f['p95'])} | {_fmt(f['max'])} | {_threshold_text(f)} | {_fmt(f['ratio_p95'])} |")
     return lines

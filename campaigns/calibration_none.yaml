@@ -2,7 +2,7 @@
 # schema in docs/campaigns.md): `none` sets only (no hidden effect), so every candidate marked
 # significant is a false alarm.  Seven rigs (the seed rig and six variations, one rig key each:
 # teeth, rotation rate, driven inertia, damping, encoder resolution, sample rate) x two simulators
-# (the simulated rig and the independent foreign rig) x 10 sets = 140 run-sets of 8 runs (4 eps x
+# (the simulated rig and the independent foreign rig) x 30 sets = 420 run-sets of 8 runs (4 eps x
 # 2 phases, 12 s per run), the amplitudes as multiples of each rig's critical amplitude.
 # `./rattle campaign campaigns/calibration_none.yaml --out DIR --workers 2`; the per-candidate
 # table: `./rattle exec python benchmarks/calibration_table.py DIR`.  Figures in docs/campaigns.md.
@@ -30,7 +30,7 @@ simulators:
     ste_model: paper
 effects:
   - cause: none
-    count: 10
+    count: 30
 grid:
   eps_factor: [1.04, 1.14, 1.22, 1.29]   # x eps_crit (seed rig: 0.41 .. 0.51 rad, as quick.yaml)
   phase_rad: [0.3, 3.5]
