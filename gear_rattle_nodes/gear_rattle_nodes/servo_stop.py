@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass
 
 from .hardware.interface import RigDriver
+from .hardware.motor_stop import motor_stopped
 from .protocol import StatusBits
 
 __all__ = ["MotorStopCheck", "describe_state", "stop_and_confirm", "CONFIRM_TIMEOUT_S"]
@@ -53,7 +54,7 @@ def describe_state(status: int, applied_torque_nm: float) -> tuple[bool, str]:
     latched faults, if any (``motor disabled, 0 N m applied, latched WATCHDOG_TRIPPED``).
     """
     bits = StatusBits(int(status))
-    stopped = not bits & StatusBits.MOTOR_ENABLED and applied_torque_nm == 0.0
+    stopped = motor_stopped(int(status), applied_torque_nm)
     text = f"motor {'enabled' if bits & StatusBits.MOTOR_ENABLED else 'disabled'}, {applied_torque_nm:g} N m applied"
     latched = bits & _LATCHES
     if latched:

@@ -16,9 +16,14 @@ from dataclasses import dataclass
 from ..protocol import StatusBits, StatusDatagram
 from .udp_driver import UdpRigDriver
 
-__all__ = ["StopReport", "stop_motor"]
+__all__ = ["StopReport", "motor_stopped", "stop_motor"]
 
 _STOP_COMMANDS = 3
+
+
+def motor_stopped(status: int, applied_torque_nm: float) -> bool:
+    """The controller's report means the motor is stopped: ``MOTOR_ENABLED`` clear and exactly 0 N m applied."""
+    return not int(status) & int(StatusBits.MOTOR_ENABLED) and applied_torque_nm == 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,7 +129,7 @@ def stop_motor(
                 if report is None:
                     continue
                 last = (report.applied_torque_nm, report.status)
-                if not int(report.status) & int(StatusBits.MOTOR_ENABLED) and report.applied_torque_nm == 0.0:
+                if motor_stopped(int(report.status), report.applied_torque_nm):
                     return StopReport(True, sent, True, report.applied_torque_nm, report.status)
             mark = len(reports)
         return StopReport(True, sent, False, last[0] if last else None, last[1] if last else None)
