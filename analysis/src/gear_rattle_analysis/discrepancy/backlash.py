@@ -9,11 +9,12 @@ the drive's yield within an impact included), else the chosen contact's ``e^{-ze
 atan(sqrt(1 - zeta^2) / zeta)} / w``, ``w = sqrt(k / I)``.  Each run's impacts give one value (their
 median); the standard error is the scatter of the values over the runs.
 
-Significant when the measured backlash departs from the rig file's by more than ``SIGNIFICANCE_SIGMA``
-standard errors and the practical floor: a traversing run's amplitude moves one for one with the
-backlash, so a change smaller than the amplitudes' measurement noise (``BACKLASH_FLOOR_COUNTS`` encoder
-counts, or the runs' amplitude standard error) cannot show.  Without runs that strike the back flank the
-backlash is not measurable and the candidate is not significant.
+Significant when the measured backlash's departure from the rig file's has a z (:mod:`.detection`: over
+its standard error and the calibrated systematic error ``SYSTEMATIC_BACKLASH_COUNTS`` encoder counts, in
+quadrature) beyond ``DETECTION_Z``: the systematic error holds what the impacts' reading leaves on a rig
+whose backlash is the rig file's (a contact law other than the model's penetration, the encoders' counts
+at the peak).  Without runs that strike the back flank the backlash is not measurable and the candidate
+is not significant.
 
 The extension replaces the rig's ``backlash_rad`` in the model's inputs (the back flank's variation with
 the centre distance, when used, is kept).  The report's metric keeps clipping amplitudes at 95 % of the
@@ -34,13 +35,14 @@ from .. import dte, identify
 from ..predict import RunModelInputs
 from .candidate import Evidence, FoldFittedCandidate
 from .context import AnalysisContext
+from .detection import Detection
 from .run_analysis import RunAnalysis
 from .thresholds import (
     BACK_FLANK_NEAR_FRACTION,
-    BACKLASH_FLOOR_COUNTS,
     BACKLASH_MIN_RUNS,
     BACKLASH_SPEED_WINDOW_S,
-    SIGNIFICANCE_SIGMA,
+    DETECTION_Z,
+    SYSTEMATIC_BACKLASH_COUNTS,
 )
 
 __all__ = ["BacklashMeasurement", "measure_backlash", "BacklashCandidate"]
@@ -53,7 +55,7 @@ class BacklashMeasurement:
     backlash_rad: float
     sigma_rad: float
     rig_file_rad: float
-    floor_rad: float
+    systematic_rad: float
     n_runs: int
     n_impacts: int
     penetration_s: float  # penetration per arrival speed taken out [rad per rad/s]
@@ -64,16 +66,15 @@ class BacklashMeasurement:
         return math.isfinite(self.backlash_rad) and math.isfinite(self.sigma_rad) and self.sigma_rad > 0.0
 
     @property
-    def statistic(self) -> float:
-        return abs(self.backlash_rad - self.rig_file_rad) / self.sigma_rad if self.measured else float("nan")
-
-    @property
-    def threshold(self) -> float:
-        return max(SIGNIFICANCE_SIGMA, self.floor_rad / self.sigma_rad) if self.measured else float("nan")
+    def detection(self) -> Detection:
+        """The departure from the rig file's backlash, rad, against its errors."""
+        effect = abs(self.backlash_rad - self.rig_file_rad) if self.measured else float("nan")
+        return Detection(effect, self.sigma_rad if self.measured else float("nan"), self.systematic_rad, "rad",
+                         DETECTION_Z)
 
     @property
     def significant(self) -> bool:
-        return bool(self.measured and self.statistic > self.threshold)
+        return bool(self.measured and self.detection.significant)
 
 
 @dataclass(frozen=True)
@@ -136,24 +137,21 @@ def measure_backlash(ctx: AnalysisContext, analyses: Sequence[RunAnalysis]) -> B
     """The backlash from the back-flank impacts of ``analyses`` (see the module docstring)."""
     rig = ctx.rig
     im = _impact_model(ctx, analyses)
-    data, noise, n_imp = [], [], 0
+    data, n_imp = [], 0
     for a in analyses:
         value, n = _run_value(-a.dte_rad, _period_slices(a.run.time_s, a.periods, a.run.rotation_hz), im)
         if n:
             data.append(value)
-            noise.append(a.standard_error_rad)
             n_imp += n
-    # the traversing runs' amplitudes move one for one with the backlash: the floor is their measurement noise
-    floor = max(BACKLASH_FLOOR_COUNTS * rig.encoder_resolution_rad,
-                float(np.median([s for s in noise if math.isfinite(s)] or [0.0])))
+    systematic = SYSTEMATIC_BACKLASH_COUNTS * rig.encoder_resolution_rad
     if len(data) < BACKLASH_MIN_RUNS:
-        return BacklashMeasurement(float("nan"), float("nan"), rig.backlash_rad, floor, len(data), n_imp,
+        return BacklashMeasurement(float("nan"), float("nan"), rig.backlash_rad, systematic, len(data), n_imp,
                                    im.penetration_s, f"{len(data)} runs strike the back flank (at least "
                                    f"{BACKLASH_MIN_RUNS} needed): the backlash is not measurable")
     se = float(np.std(data, ddof=1) / math.sqrt(len(data)))
     reason = (f"{n_imp} back-flank impacts in {len(data)} runs, penetration {im.penetration_s * 1e3:.2f} mrad per "
               f"rad/s of arrival speed")
-    return BacklashMeasurement(float(np.mean(data)), se, rig.backlash_rad, floor, len(data), n_imp, im.penetration_s,
+    return BacklashMeasurement(float(np.mean(data)), se, rig.backlash_rad, systematic, len(data), n_imp, im.penetration_s,
                                reason)
 
 
@@ -167,10 +165,11 @@ class BacklashCandidate(FoldFittedCandidate):
         m = measure_backlash(ctx, ctx.analyses)
         if not m.measured:
             return Evidence(f"backlash: {m.reason}", float("nan"), float("nan"), False, True)
+        det = m.detection
         text = (f"full backlash from the back-flank impacts {m.backlash_rad * 1e3:.3f} +- {m.sigma_rad * 1e3:.3f} mrad "
-                f"against the rig file's {m.rig_file_rad * 1e3:.3f} mrad ({m.reason}; practical floor "
-                f"{m.floor_rad * 1e3:.3f} mrad)")
-        return Evidence(text, m.statistic, m.threshold, m.significant, True)  # the encoders at the far flank
+                f"against the rig file's {m.rig_file_rad * 1e3:.3f} mrad ({m.reason}; z {det.z:.1f} with a systematic "
+                f"{m.systematic_rad * 1e3:.4f} mrad, threshold {DETECTION_Z:g}: limit {det.limit * 1e3:.4f} mrad)")
+        return Evidence.of(text, det, True)  # the encoders at the far flank
 
     def parameters(self, ctx: AnalysisContext) -> dict:
         m = measure_backlash(ctx, ctx.analyses)

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 from ..predict import RunModelInputs, RunPrediction, predict_run
 from .context import AnalysisContext
+from .detection import Detection
 from .run_analysis import RunAnalysis
 from .scoring import FOLDS, Predictions, rms_error, score
 
@@ -36,7 +37,8 @@ __all__ = ["Evidence", "CandidateResult", "Candidate", "FoldFittedCandidate"]
 class Evidence:
     """What the data say about one candidate before any extended prediction.
 
-    ``statistic`` is compared with ``threshold`` (same units; significant when it exceeds it);
+    ``statistic`` is compared with ``threshold`` (significant when it exceeds it): the z of
+    ``detection`` (:mod:`.detection`) where the candidate measures one departure from the rig file;
     ``direct``: measured directly in the data (STE spectrum, drive encoder, free flight), not
     inferred from a fit to the amplitudes; ``text``: the report's evidence sentence; ``notes``:
     what the report's notes say about it."""
@@ -47,6 +49,15 @@ class Evidence:
     significant: bool
     direct: bool
     notes: tuple[str, ...] = ()
+    detection: Detection | None = None
+
+    @classmethod
+    def of(cls, text: str, detection: Detection, direct: bool, notes: tuple[str, ...] = (),
+           significant: bool | None = None) -> Evidence:
+        """The evidence of a measured departure: its z against the threshold (``significant`` where further
+        conditions hold besides the z's)."""
+        return cls(text, detection.z, detection.threshold,
+                   detection.significant if significant is None else bool(significant), direct, notes, detection)
 
 
 @dataclass
@@ -67,6 +78,7 @@ class CandidateResult:
     statistic: float = float("nan")
     threshold: float = float("nan")
     notes: tuple[str, ...] = ()  # what the report's notes say about it (in the loop's order)
+    detection: Detection | None = None  # the measured departure the statistic is the z of
 
 
 class Candidate(ABC):
@@ -112,7 +124,8 @@ class Candidate(ABC):
         """measure, identify, predict held out, score."""
         ev = self.measure(ctx)
         result = CandidateResult(self.name, self.parameters(ctx), ev.significant, ev.text, direct=ev.direct,
-                                 statistic=ev.statistic, threshold=ev.threshold, notes=ev.notes)
+                                 statistic=ev.statistic, threshold=ev.threshold, notes=ev.notes,
+                                 detection=ev.detection)
         result.predictions = self.predict(ctx)
         finish_score(result, ctx)
         return result

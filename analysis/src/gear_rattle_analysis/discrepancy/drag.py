@@ -1,5 +1,9 @@
 """Damping and Coulomb friction on the driven gear: two candidates sharing one measurement.
 
+Detection (:mod:`.detection`): damping as the share by which free flight's ``c/I`` departs from the
+rig file's, Coulomb friction as the dry deceleration's share of the rig file's viscous drag at the
+gross speed (one-sided), each with its fit's standard error and its calibrated systematic error.
+
 Preferred evidence: the driven gear's free flight during disconnections (a physical measurement
 that does not look at the amplitudes; Eq. 43's viscous term ``c`` and a dry deceleration
 ``T_f / I``, :func:`gear_rattle_analysis.identify.identify_free_flight`).  When there is too
@@ -20,6 +24,7 @@ from .. import identify
 from ..predict import RunModelInputs, predict_mean_fast
 from .candidate import Evidence, FoldFittedCandidate
 from .context import AnalysisContext
+from .detection import Detection
 from .run_analysis import RunAnalysis
 from .scoring import FOLDS, clip_amplitude
 from .thresholds import (
@@ -28,16 +33,18 @@ from .thresholds import (
     AMPLITUDE_FIT_POINTS,
     AMPLITUDE_FIT_REFINE_POINTS,
     AMPLITUDE_FIT_TOLERANCE,
+    DETECTION_Z,
     DRAG_PREFERENCE_STRONG_CHI2,
     DRAG_PREFERENCE_STRONG_SHARE,
-    FREE_FLIGHT_DAMPING_MIN_CHANGE,
-    FREE_FLIGHT_FRICTION_FLOOR,
-    SIGNIFICANCE_SIGMA,
+    SYSTEMATIC_DAMPING_SHARE,
+    SYSTEMATIC_FRICTION_SHARE,
 )
 
 __all__ = ["DragMeasurement", "DragPreference", "measure_drags", "DampingCandidate", "CoulombFrictionCandidate"]
 
 TWO_PI = 2.0 * math.pi
+DAMPING_UNIT = "1 (share of the rig file's damping)"
+FRICTION_UNIT = "1 (share of the rig file's viscous drag at the gross speed)"
 DRAG_PAIR = ("damping", "coulomb_friction")
 
 
@@ -69,10 +76,8 @@ class _DragState:
     t_bound: str | None
     sig_d: bool
     sig_f: bool
-    stat_d: float
-    thr_d: float
-    stat_f: float
-    thr_f: float
+    det_d: Detection
+    det_f: Detection
     ev_d: str
     ev_f: str
     notes: list
@@ -147,18 +152,18 @@ def _from_free_flight(ctx: AnalysisContext) -> _DragState:
     inertia, _, a_nom, drag = _drag_scales(ctx)
     ff = ctx.free_flights.fit_all
     ratio = ff.a_per_s / a_nom
-    thr_d = max(SIGNIFICANCE_SIGMA * ff.a_sigma, FREE_FLIGHT_DAMPING_MIN_CHANGE * a_nom)
-    thr_f = max(SIGNIFICANCE_SIGMA * ff.b_sigma, FREE_FLIGHT_FRICTION_FLOOR * drag)
+    det_d = Detection(abs(ratio - 1.0), ff.a_sigma / a_nom, SYSTEMATIC_DAMPING_SHARE, DAMPING_UNIT, DETECTION_Z)
+    det_f = Detection(ff.b_rad_per_s2 / drag, ff.b_sigma / drag, SYSTEMATIC_FRICTION_SHARE, FRICTION_UNIT, DETECTION_Z)
     ev_d = (f"free flight over {ff.n_segments} disconnections ({ff.n_samples} samples, driven speed "
             f"{ff.speed_range_rad_per_s[0]:.2f}-{ff.speed_range_rad_per_s[1]:.2f} rad/s): "
             f"c/I = {ff.a_per_s:.4f} +- {ff.a_sigma:.4f} 1/s against {a_nom:.4f} from the rig file "
-            f"(ratio {ratio:.3f})")
+            f"(ratio {ratio:.4f}; z {det_d.z:.1f} with a systematic {SYSTEMATIC_DAMPING_SHARE:.2%}, threshold "
+            f"{DETECTION_Z:g}: limit {det_d.limit:.2%})")
     ev_f = (f"free flight: dry deceleration T_f/I = {ff.b_rad_per_s2:.3f} +- {ff.b_sigma:.3f} "
-            f"rad/s^2 (viscous drag at the gross speed: {drag:.2f} rad/s^2)")
-    stat_d = abs(ff.a_per_s - a_nom)
+            f"rad/s^2 (viscous drag at the gross speed: {drag:.2f} rad/s^2; z {det_f.z:.1f} with a systematic "
+            f"{SYSTEMATIC_FRICTION_SHARE:.2%} of it, threshold {DETECTION_Z:g}: limit {det_f.limit:.2%})")
     return _DragState(ff.a_per_s * inertia, max(ff.b_rad_per_s2, 0.0) * inertia, ff.a_sigma * inertia,
-                      ff.b_sigma * inertia, None, None, stat_d > thr_d, ff.b_rad_per_s2 > thr_f,
-                      stat_d, thr_d, ff.b_rad_per_s2, thr_f, ev_d, ev_f, [])
+                      ff.b_sigma * inertia, None, None, det_d.significant, det_f.significant, det_d, det_f, ev_d, ev_f, [])
 
 
 def _from_amplitudes(ctx: AnalysisContext) -> _DragState:
@@ -185,10 +190,13 @@ def _from_amplitudes(ctx: AnalysisContext) -> _DragState:
             notes.append(f"the {what} fitted to the amplitudes ({unit_v}) is a {b_} bound: the amplitudes fit "
                          f"equally well {'above' if b_ == 'lower' else 'below'} it (e.g. when the effect suppresses "
                          "the rattle of every run)")
-    stat_d, thr_d = abs(c_all / c_nom - 1.0), AMPLITUDE_FIT_DAMPING_MIN_CHANGE
-    thr_f = AMPLITUDE_FIT_FRICTION_FLOOR * drag * inertia
-    return _DragState(c_all, t_all, float("nan"), float("nan"), c_bound, t_bound, stat_d > thr_d, t_all > thr_f,
-                      stat_d, thr_d, t_all, thr_f, ev_d, ev_f, notes)
+    # no standard error from an amplitude fit: its floor is the systematic error (z > threshold: beyond the floor)
+    det_d = Detection(abs(c_all / c_nom - 1.0), 0.0, AMPLITUDE_FIT_DAMPING_MIN_CHANGE / DETECTION_Z, DAMPING_UNIT,
+                      DETECTION_Z)
+    det_f = Detection(t_all / (drag * inertia), 0.0, AMPLITUDE_FIT_FRICTION_FLOOR / DETECTION_Z, FRICTION_UNIT,
+                      DETECTION_Z)
+    return _DragState(c_all, t_all, float("nan"), float("nan"), c_bound, t_bound, det_d.significant, det_f.significant,
+                      det_d, det_f, ev_d, ev_f, notes)
 
 
 def _apply_preference(ctx: AnalysisContext, s: _DragState, hyp: identify.DragHypotheses | None) -> str | None:
@@ -282,7 +290,7 @@ class DampingCandidate(_DragCandidate):
 
     def measure(self, ctx: AnalysisContext) -> Evidence:
         s = self.drags.state
-        return Evidence(s.ev_d, s.stat_d, s.thr_d, s.sig_d, self.drags.direct(ctx, self.name), tuple(s.notes))
+        return Evidence.of(s.ev_d, s.det_d, self.drags.direct(ctx, self.name), tuple(s.notes), significant=s.sig_d)
 
     def parameters(self, ctx: AnalysisContext) -> dict:
         s, inertia = self.drags.state, ctx.inertia_kgm2
@@ -319,7 +327,7 @@ class CoulombFrictionCandidate(_DragCandidate):
 
     def measure(self, ctx: AnalysisContext) -> Evidence:
         s = self.drags.state
-        return Evidence(s.ev_f, s.stat_f, s.thr_f, s.sig_f, self.drags.direct(ctx, self.name))
+        return Evidence.of(s.ev_f, s.det_f, self.drags.direct(ctx, self.name), significant=s.sig_f)
 
     def parameters(self, ctx: AnalysisContext) -> dict:
         s = self.drags.state

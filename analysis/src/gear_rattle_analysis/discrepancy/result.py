@@ -12,13 +12,25 @@ from ..params import GearRig, ModelChoices
 from .back_flank import BackFlankTest
 from .candidate import CandidateResult
 from .decision import DiscrepancySignificance
+from .detection import wilson_interval
 from .gravity import GravityRegistration
 from .run_analysis import RunAnalysis
 from .scoring import Predictions, finite
-from .thresholds import IMPACT_CONTRADICTS_FACTOR, MIN_GAIN
+from .thresholds import CALIBRATED_FALSE_ALARMS, CALIBRATION_CAMPAIGNS, IMPACT_CONTRADICTS_FACTOR, MIN_GAIN
 from .unexplained import ResidualStructure
 
-__all__ = ["METRIC", "DiscrepancyResult"]
+__all__ = ["METRIC", "DiscrepancyResult", "calibrated_false_alarm"]
+
+
+def calibrated_false_alarm(name: str) -> dict:
+    """A candidate's false-alarm rate as calibrated (``none`` sets marked significant over those measured,
+    with its Wilson 95 % interval), or None where no calibration campaign measured it."""
+    if name not in CALIBRATED_FALSE_ALARMS:
+        return {"false_alarm_rate": None, "false_alarm_ci95": None, "false_alarm_sets": 0,
+                "false_alarm_campaigns": []}
+    k, n = CALIBRATED_FALSE_ALARMS[name]
+    return {"false_alarm_rate": k / n, "false_alarm_ci95": list(wilson_interval(k, n)), "false_alarm_sets": n,
+            "false_alarm_campaigns": list(CALIBRATION_CAMPAIGNS)}
 
 METRIC = (
     "RMS over runs of (predicted - measured) run amplitude, both clipped at 95 % of the backlash (far flank), rad; a run's amplitude is the mean over its "
@@ -83,7 +95,8 @@ class DiscrepancyResult:
                 "error_rad": finite(c.error_rad),
                 "statistic": finite(c.statistic),
                 "threshold": finite(c.threshold),
-                "false_alarm_rate": None,  # not calibrated yet
+                **calibrated_false_alarm(name),
+                "detection": c.detection.to_json() if c.detection is not None else None,
             }
         cand["none"] = {
             "score": 0.0,

@@ -5,10 +5,12 @@ each forced run's drive fluctuation as harmonics 1..5 of the rotation, each with
 from the fit residual.  The departure from the command (harmonic 1 less ``eps e^{i phi}``,
 harmonics 2..5 as they are) is measured as a share of the commanded forcing: the driven gear is
 forced by the drive's acceleration (Eq. 43: ``f = theta1'' + delta theta1'``), so harmonic ``k``
-of amplitude ``|D_k|`` forces it by ``k^2 |D_k| / eps`` of the commanded forcing.  A harmonic is
-significant when that departure, over the runs, exceeds its standard error by
-``SIGNIFICANCE_SIGMA`` and the practical floor ``SERVO_MIN_FORCING_CHANGE`` (the smallest change of
-the forcing that moves a rattling run's amplitude beyond its measurement noise).
+of amplitude ``|D_k|`` forces it by ``k^2 |D_k| / eps`` of the commanded forcing.  Over the runs,
+the departure's mean square less the noise's is the estimate, and a harmonic is significant when
+its z (:mod:`.detection`, ``power`` 2: the mean square over the noise's chi-square standard error
+and the calibrated systematic ``SYSTEMATIC_SERVO_SHARE`` squared, in quadrature) exceeds
+``DETECTION_Z``.  The systematic error holds what the drive encoder reads without a drive effect:
+the drive's own recoil from the impacts.
 
 The extension drives the model with each run's own measured drive motion: its measured phasor of
 every harmonic found significant on the training fold (the commanded one, or none, elsewhere).  No
@@ -32,8 +34,11 @@ import numpy as np
 from ..predict import DriveMotion, RunModelInputs
 from .candidate import Evidence, FoldFittedCandidate
 from .context import AnalysisContext
+from .detection import Detection
 from .run_analysis import RunAnalysis
-from .thresholds import SERVO_MIN_FORCING_CHANGE, SIGNIFICANCE_SIGMA
+from .thresholds import DETECTION_Z, SYSTEMATIC_SERVO_SHARE
+
+SERVO_UNIT = "1 (share of the commanded forcing)"
 
 __all__ = ["HarmonicDeparture", "drive_departures", "mean_tracking_ratio", "significant_harmonics",
            "ServoTrackingCandidate"]
@@ -43,21 +48,33 @@ __all__ = ["HarmonicDeparture", "drive_departures", "mean_tracking_ratio", "sign
 class HarmonicDeparture:
     """How far harmonic ``harmonic`` of the achieved drive motion departs from the command, over the runs.
 
-    ``departure``: the RMS over the forced runs of ``k^2 |D_k| / eps`` (share of the commanded forcing),
-    debiased by the noise; ``statistic``: ``(chi2 - 2 n) / sqrt(4 n)`` with ``chi2 = sum |D_k|^2 / s_k^2``
-    over the ``n`` runs (each run's two components, standard error ``s_k``: a z of the departure, ~N(0, 1)
-    without one); ``threshold``: ``SIGNIFICANCE_SIGMA`` or the statistic a departure of
-    ``SERVO_MIN_FORCING_CHANGE`` gives, whichever is larger."""
+    ``departure``: the RMS over the ``n`` forced runs of ``d = k^2 |D_k| / eps`` (share of the commanded
+    forcing), debiased by the noise: ``sqrt(mean(d^2 - 2 s^2))`` with ``s`` a run's standard error of one
+    component; ``detection``: that departure against its noise, ``sqrt(2 sqrt(mean(s^4) / n))`` (the
+    square root of the chi-square standard error of the mean square: ``|D|^2 / s^2`` is chi-square with 2
+    degrees of freedom without a departure, variance 4), and the systematic error (``power`` 2).  Without
+    a systematic error the z is ``(chi2 - 2 n) / sqrt(4 n)`` for runs of equal noise (~N(0, 1) without a
+    departure)."""
 
     harmonic: int
-    departure: float
-    statistic: float
-    threshold: float
+    detection: Detection
     n_runs: int
 
     @property
+    def departure(self) -> float:
+        return self.detection.effect
+
+    @property
+    def statistic(self) -> float:
+        return self.detection.z
+
+    @property
+    def threshold(self) -> float:
+        return self.detection.threshold
+
+    @property
     def significant(self) -> bool:
-        return bool(self.n_runs > 0 and self.statistic > self.threshold)
+        return bool(self.n_runs > 0 and self.detection.significant)
 
 
 def _forced(analyses: Sequence[RunAnalysis]) -> list[RunAnalysis]:
@@ -81,11 +98,10 @@ def drive_departures(analyses: Sequence[RunAnalysis]) -> list[HarmonicDeparture]
             s.append(max(float(a.tracking.phasor_sigma_rad[k - 1]) * scale, 1e-300))
         d_arr, s_arr = np.array(d), np.array(s)
         n = d_arr.size
-        chi2 = float(np.sum((d_arr / s_arr) ** 2))
-        statistic = (chi2 - 2.0 * n) / math.sqrt(4.0 * n)
-        at_floor = float(np.sum((SERVO_MIN_FORCING_CHANGE / s_arr) ** 2)) / math.sqrt(4.0 * n)
-        departure = math.sqrt(max(float(np.mean(d_arr ** 2 - 2.0 * s_arr ** 2)), 0.0))
-        out.append(HarmonicDeparture(k, departure, statistic, max(SIGNIFICANCE_SIGMA, at_floor), n))
+        mean_square = float(np.mean(d_arr ** 2 - 2.0 * s_arr ** 2))
+        noise = math.sqrt(2.0 * math.sqrt(float(np.mean(s_arr ** 4)) / n))
+        departure = math.copysign(math.sqrt(abs(mean_square)), mean_square)
+        out.append(HarmonicDeparture(k, Detection(departure, noise, SYSTEMATIC_SERVO_SHARE, SERVO_UNIT, DETECTION_Z, 2), n))
     return out
 
 
@@ -127,22 +143,23 @@ class ServoTrackingCandidate(FoldFittedCandidate):
         harmonics = drive_departures(ctx.analyses)
         if not harmonics:
             return Evidence("no forced run's drive motion could be measured", float("nan"), float("nan"), False, True)
-        strongest = max(harmonics, key=lambda h: h.statistic / h.threshold)
+        strongest = max(harmonics, key=lambda h: h.statistic)
         used = [h.harmonic for h in harmonics if h.significant]
         text = (f"achieved/commanded drive fluctuation at the rotation frequency: gain {abs(ratio):.4f}, "
                 f"lag {-np.angle(ratio):.4f} rad (standard error {sd:.1e}) over {len(ctx.analyses)} runs; "
                 "departure of the drive's forcing from the command, harmonics " + ", ".join(
-                    f"{h.harmonic}: {h.departure:.2%} (z {h.statistic:.3g}, threshold {h.threshold:.3g})" for h in harmonics)
+                    f"{h.harmonic}: {max(h.departure, 0.0):.2%} (z {h.statistic:.3g})" for h in harmonics)
+                + f"; threshold z {DETECTION_Z:g} with a systematic {SYSTEMATIC_SERVO_SHARE:.2%} of the forcing"
                 + (f"; significant: {', '.join(str(k) for k in used)}" if used else "; none significant"))
         # the drive encoder against the command: a direct measurement
-        return Evidence(text, strongest.statistic, strongest.threshold, bool(used), True)
+        return Evidence.of(text, strongest.detection, True, significant=bool(used))
 
     def parameters(self, ctx: AnalysisContext) -> dict:
         ratio, sd = mean_tracking_ratio(ctx.analyses)
         harmonics = drive_departures(ctx.analyses)
         return {"drive_tracking_gain": abs(ratio), "drive_tracking_lag_rad": float(-np.angle(ratio)),
                 "drive_tracking_ratio_sigma": sd,
-                "drive_harmonic_departures": [h.departure for h in harmonics],
+                "drive_harmonic_departures": [max(h.departure, 0.0) for h in harmonics],
                 "drive_harmonics_used": [h.harmonic for h in harmonics if h.significant]}
 
     def fit(self, ctx: AnalysisContext, fold: int) -> tuple[int, ...]:

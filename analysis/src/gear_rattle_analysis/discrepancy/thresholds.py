@@ -26,6 +26,9 @@ __all__ = [
     "DISCREPANCY_MIN_BACKLASH_SHARE",
     "RESIDUAL_MAX_ORDER", "RESIDUAL_STRUCTURE_SIGMA",
     "RESIDUAL_STRUCTURE_MIN_SHARE", "UNEXPLAINED_MAX_GAIN",
+    "DETECTION_Z", "SYSTEMATIC_DAMPING_SHARE", "SYSTEMATIC_FRICTION_SHARE", "SYSTEMATIC_SERVO_SHARE",
+    "SYSTEMATIC_BACKLASH_COUNTS", "SYSTEMATIC_TOOTH_COUNTS", "SYSTEMATIC_TOOTH_MIN_RAD", "CALIBRATED_FALSE_ALARMS",
+    "CALIBRATION_CAMPAIGNS",
 ]
 
 # ---- naming the cause --------------------------------------------------------------------------------
@@ -44,6 +47,32 @@ FAR_FLANK_FRACTION = 0.95
 #: a fitted alternative replaces the physical default only when its paired leave-one-out squared errors
 #: are lower by this many standard errors; statistics; pinned by test_model_selection.py
 CLEARLY_BETTER_SIGMA = 2.0
+
+# ---- detection of each candidate's departure (discrepancy/detection.py) -------------------------------
+#: a candidate's departure is significant when its z (departure over its standard error and the
+#: candidate's calibrated systematic error, added in quadrature) exceeds this; statistics (4 sigma, as
+#: SIGNIFICANCE_SIGMA); the systematic errors below are calibrated for it; pinned by test_detection.py
+DETECTION_Z = 4.0
+#: systematic errors, each the smallest keeping z <= DETECTION_Z on 95 % of the calibration campaigns'
+#: ``none`` sets in every rig and simulator (benchmarks/calibration_table.py --systematic; the campaigns
+#: and their figures: docs/campaigns.md); measured; pinned by test_detection.py and the hidden-effect tests
+#: damping: share of the rig file's damping (free flight's c/I against the rig file's)
+SYSTEMATIC_DAMPING_SHARE = 0.0125
+#: Coulomb friction: share of the rig file's viscous drag at the gross speed (free flight's dry deceleration)
+SYSTEMATIC_FRICTION_SHARE = 0.005
+#: servo tracking: share of the commanded forcing (RMS departure of one harmonic of the drive motion)
+SYSTEMATIC_SERVO_SHARE = 0.0025
+#: backlash: encoder counts (the full backlash from the back-flank impacts against the rig file's)
+SYSTEMATIC_BACKLASH_COUNTS = 0.5
+#: tooth errors: encoder counts (the baseline STE's debiased RMS: the quantisation pattern), and its least value
+#: in rad (encoders fine enough that their pattern is under it)
+SYSTEMATIC_TOOTH_COUNTS = 0.075
+SYSTEMATIC_TOOTH_MIN_RAD = 3.75e-6  # a quarter of TOOTH_FLOOR_MIN_RAD: its limit at DETECTION_Z
+#: the calibration campaigns the systematic errors come from (docs/campaigns.md)
+CALIBRATION_CAMPAIGNS = ("calibration_none", "calibration_long")
+#: per candidate: (none sets marked significant, none sets measured) with the systematic errors above, over
+#: the calibration campaigns; the report's calibrated false-alarm rate (with its Wilson 95 % interval)
+CALIBRATED_FALSE_ALARMS: dict[str, tuple[int, int]] = {}
 
 # ---- damping and Coulomb friction --------------------------------------------------------------------
 #: disconnections needed for a joint free-flight fit; measured (4 segments gave 86-160 % standard errors

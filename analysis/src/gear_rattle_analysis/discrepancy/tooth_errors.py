@@ -31,9 +31,18 @@ from ..predict import (
 )
 from .candidate import Candidate, CandidateResult, Evidence, finish_score
 from .context import AnalysisContext
-from .run_analysis import RunAnalysis, tooth_error_floor_rad
+from .detection import Detection
+from .run_analysis import RunAnalysis
 from .scoring import FOLDS, GridFits, Predictions, loo_fit_error, rms_error, score, signed_error
-from .thresholds import BOUNDARY_SOURCE_PERIODS, EQ67_V_GRID_SCALES, TOOTH_FLANK_MIN_SIGMA, TOOTH_PROFILE_SCALES
+from .thresholds import (
+    BOUNDARY_SOURCE_PERIODS,
+    DETECTION_Z,
+    EQ67_V_GRID_SCALES,
+    SYSTEMATIC_TOOTH_COUNTS,
+    SYSTEMATIC_TOOTH_MIN_RAD,
+    TOOTH_FLANK_MIN_SIGMA,
+    TOOTH_PROFILE_SCALES,
+)
 from .tooth_boundaries import (
     BaselineProfiles,
     baseline_profiles,
@@ -43,7 +52,7 @@ from .tooth_boundaries import (
     forced_contact_wanted,
 )
 
-__all__ = ["ToothBoundaries", "ToothFoldExtension", "ToothErrorsCandidate"]
+__all__ = ["ToothBoundaries", "ToothFoldExtension", "ToothErrorsCandidate", "tooth_error_detection"]
 
 TWO_PI = 2.0 * math.pi
 STAGE = "candidate tooth errors"
@@ -372,6 +381,17 @@ def _fold_extensions(ctx: AnalysisContext, tb: ToothBoundaries, params: dict, sc
     return out
 
 
+def tooth_error_detection(rig, rms_rad: np.ndarray) -> Detection:
+    """The runs' median debiased STE RMS [rad] as a detection: the median's standard error (1.2533 times
+    the mean's, from the runs' scatter; NaN for one run) and the quantisation pattern's systematic error."""
+    rms_rad = np.asarray(rms_rad, dtype=float)
+    sigma = (1.2533 * float(np.std(rms_rad, ddof=1)) / math.sqrt(rms_rad.size) if rms_rad.size > 1
+             else float("nan"))
+    systematic = max(SYSTEMATIC_TOOTH_COUNTS * rig.encoder_resolution_rad, SYSTEMATIC_TOOTH_MIN_RAD)
+    return Detection(float(np.median(rms_rad)) if rms_rad.size else float("nan"), sigma, systematic, "rad",
+                     DETECTION_Z)
+
+
 class ToothErrorsCandidate(Candidate):
     """The gears' static transmission error holds tooth errors beyond the eccentricity sinusoid."""
 
@@ -388,14 +408,19 @@ class ToothErrorsCandidate(Candidate):
         return sigmas, rms, k_peak
 
     def measure(self, ctx: AnalysisContext) -> Evidence:
+        """The runs' median debiased STE RMS beyond the eccentricity sinusoid as a detection (its standard
+        error that of a median over the runs, its systematic error the encoders' quantisation pattern,
+        ``SYSTEMATIC_TOOTH_COUNTS`` counts), significant where its z is beyond ``DETECTION_Z`` and the median
+        profile is beyond white noise (chi-square ``TOOTH_FLANK_MIN_SIGMA`` sigma)."""
         sigmas, rms, k_peak = self._medians(ctx)
-        floor = tooth_error_floor_rad(ctx.rig)  # the quantisation pattern's floor
-        significant = bool(np.median(sigmas) > TOOTH_FLANK_MIN_SIGMA and np.median(rms) > floor)
-        text = (f"baseline STE beyond the eccentricity sinusoid: median RMS {np.median(rms):.2e} rad (noise "
-                f"{np.median([a.tooth.noise_rms_rad for a in ctx.analyses]):.1e} rad per sample), chi-square "
-                f"{np.median(sigmas):.1f} sigma above noise, strongest at harmonic "
+        det = tooth_error_detection(ctx.rig, rms)
+        significant = bool(np.median(sigmas) > TOOTH_FLANK_MIN_SIGMA and det.significant)
+        text = (f"baseline STE beyond the eccentricity sinusoid: median RMS {np.median(rms):.2e} +- {det.sigma:.1e} rad "
+                f"(noise {np.median([a.tooth.noise_rms_rad for a in ctx.analyses]):.1e} rad per sample; z "
+                f"{det.z:.1f} with a systematic {det.systematic:.1e} rad, threshold {DETECTION_Z:g}: limit "
+                f"{det.limit:.1e} rad), chi-square {np.median(sigmas):.1f} sigma above noise, strongest at harmonic "
                 f"{int(np.median(k_peak)) if k_peak else 0} per revolution ({ctx.rig.teeth} teeth)")
-        return Evidence(text, float(np.median(sigmas)), TOOTH_FLANK_MIN_SIGMA, significant, True)  # the STE spectrum
+        return Evidence.of(text, det, True, significant=significant)  # the STE spectrum
 
     def parameters(self, ctx: AnalysisContext) -> dict:
         _, rms, k_peak = self._medians(ctx)
@@ -442,7 +467,7 @@ class ToothErrorsCandidate(Candidate):
         alternative and the extension per fold; then the score."""
         ev = self.measure(ctx)
         result = CandidateResult(self.name, self.parameters(ctx), ev.significant, ev.text, direct=ev.direct,
-                                 statistic=ev.statistic, threshold=ev.threshold)
+                                 statistic=ev.statistic, threshold=ev.threshold, detection=ev.detection)
         tb = _boundaries(ctx, ev.significant)
         if ev.significant and len(tb.by_source) > 1:
             _choose_sources(ctx, tb)
