@@ -1,20 +1,26 @@
 #!/usr/bin/env python3
-"""Per-candidate false alarms and statistic distribution of a campaign's ``none`` sets.
+"""Calibration of the candidates' systematic errors, and their false alarms, from ``none`` campaigns.
 
-Reads a campaign directory written by ``./rattle campaign`` (``summary.json`` and every
-``sets/<id>/report/report.json``) and prints, per candidate, overall and per simulator and rig:
-the sets, how many the report marks the candidate significant in (the false alarms, since a
-``none`` set hides no effect) with the 95 % Wilson interval of that rate, how many exceed the
-statistic's threshold (a candidate can need a further condition to be significant: the tooth
-errors' median STE RMS above the rig's quantisation floor, given as a row of its own), the median,
-95th percentile and maximum of the statistic against its threshold, and the 95th percentile of
-``statistic / threshold``: the factor by which the threshold would have to change for 5 % of the
-sets to exceed it (below 1: the threshold is stricter than the 95th percentile needs).  With
-``--figures DIR`` it writes one small PNG per candidate: ``statistic / threshold`` of every set,
-by rig and simulator, on a log scale with the threshold at 1 (values below 1e-4, negative ones
-included, drawn at 1e-4: every test is one-sided).
+Reads one or more campaign directories written by ``./rattle campaign`` (``summary.json`` and every
+``sets/<id>/report/report.json``) and uses their ``none`` sets only: a set that hides no effect, so
+that every candidate marked significant is a false alarm.  Each report gives, per candidate, its
+detection (:mod:`gear_rattle_analysis.discrepancy.detection`): the measured departure from the rig
+file, its own standard error, and the systematic error it was tested with.  For each set the script
+computes the *needed* systematic error: the smallest with which the set's z stays at or under the
+threshold (``systematic_reaching``), in the candidate's calibration unit (a share for damping,
+friction and the drive; encoder counts for backlash and tooth errors).
 
-    ./rattle exec python benchmarks/calibration_table.py CAMPAIGN_DIR [--figures docs/figures/calibration]
+Per candidate it prints, pooled, per campaign and simulator, and per campaign, simulator and rig:
+the sets (measured), the false alarms with the systematic errors the reports used (Wilson 95 %
+interval), the median / 95th percentile / maximum of z, and the 95th percentile of the needed
+systematic error.  ``--systematic`` prints the calibration: per candidate the largest over the
+cells (campaign x simulator x rig) of the cell's 95th percentile of the needed systematic error,
+and the false alarms with it (z recomputed per set), pooled and per campaign: the values and the
+``CALIBRATED_FALSE_ALARMS`` of ``discrepancy/thresholds.py``.  ``--figures DIR`` writes one PNG per
+candidate: each set's z with the calibrated systematic error, by cell, the threshold drawn.
+
+    ./rattle exec python benchmarks/calibration_table.py CAMPAIGN_DIR [CAMPAIGN_DIR ...] [--systematic]
+        [--figures docs/figures/calibration]
 """
 
 from __future__ import annotations
@@ -29,50 +35,69 @@ from pathlib import Path
 
 import numpy as np
 
-from gear_rattle_analysis.campaign.summary import wilson_interval
-from gear_rattle_analysis.discrepancy.run_analysis import tooth_error_floor_rad
+from gear_rattle_analysis.discrepancy.detection import Detection, systematic_reaching, wilson_interval
+from gear_rattle_analysis.discrepancy.thresholds import DETECTION_Z
 from gear_rattle_analysis.params import rig_from_mapping
 
-RATIO_FLOOR = 1e-4  # statistic / threshold drawn here when smaller (or negative: every test is one-sided)
 SIMULATOR_SHORT = {"simulated_rig": "sim", "foreign_rig": "foreign"}
+#: candidates whose systematic error is calibrated in encoder counts (the rest: in the detection's own unit)
+IN_COUNTS = ("backlash", "tooth_errors")
+Z_FLOOR = 1e-2  # z drawn here when smaller (or negative: every test is one-sided)
+
+
+def _detections(name: str, cand: dict) -> list[dict]:
+    """The detections a candidate's significance rests on (the drive: every harmonic's)."""
+    if name == "servo_tracking" and cand["parameters"].get("drive_harmonic_detections"):
+        return list(cand["parameters"]["drive_harmonic_detections"])
+    return [cand["detection"]] if cand.get("detection") else []
 
 
 def load_rows(campaign_dir: Path) -> list[dict]:
-    """One row per (``none`` set, candidate): simulator, rig, statistic, threshold, significant."""
+    """One row per (``none`` set, candidate): campaign, simulator, rig, the detections (calibration unit)."""
     summary = json.loads((campaign_dir / "summary.json").read_text())
+    campaign = summary.get("name", campaign_dir.name)
     rows = []
     for entry in summary["sets"]:
-        if entry["truth"]["causes"]:
+        if entry["truth"]["causes"] or entry.get("status", "done") != "done":
             continue
         set_dir = campaign_dir / "sets" / entry["id"]
-        report = json.loads((set_dir / "report" / "report.json").read_text())
-        rows.append(_tooth_floor_row(entry, report, json.loads((set_dir / "set.json").read_text())["task"]))
+        report_path = set_dir / "report" / "report.json"
+        if not report_path.is_file():
+            continue
+        report = json.loads(report_path.read_text())
+        task = json.loads((set_dir / "set.json").read_text())["task"]
+        count_rad = rig_from_mapping(task["rig_config"], task["rig_name"]).rig.encoder_resolution_rad
         for name, cand in report["candidates"].items():
-            if "statistic" not in cand:
-                continue  # the baseline ``none`` entry has no statistic
-            rows.append({"candidate": name, "simulator": SIMULATOR_SHORT.get(entry["simulator"], entry["simulator"]),
-                         "rig": entry["rig"], "statistic": cand["statistic"], "threshold": cand["threshold"],
-                         "significant": bool(cand["significant"])})
+            dets = _detections(name, cand)
+            if not dets:
+                continue
+            unit = count_rad if name in IN_COUNTS else 1.0
+            rows.append({"candidate": name, "campaign": campaign,
+                         "simulator": SIMULATOR_SHORT.get(entry["simulator"], entry["simulator"]), "rig": entry["rig"],
+                         "z": cand["statistic"], "significant": bool(cand["significant"]), "unit": unit,
+                         "detections": [d for d in dets if d.get("effect") is not None and d.get("sigma") is not None]})
     return rows
 
 
-def _tooth_floor_row(entry: dict, report: dict, task: dict) -> dict:
-    """The tooth-error candidate's second condition as a row of its own: the median debiased STE RMS
-    against the rig's quantisation floor (``tooth_error_floor_rad``); significant needs both."""
-    floor_rad = tooth_error_floor_rad(rig_from_mapping(task["rig_config"], task["rig_name"]).rig)
-    cand = report["candidates"]["tooth_errors"]
-    return {"candidate": "tooth_errors (RMS vs floor)",
-            "simulator": SIMULATOR_SHORT.get(entry["simulator"], entry["simulator"]), "rig": entry["rig"],
-            "statistic": cand["parameters"]["tooth_error_rms_rad"], "threshold": floor_rad,
-            "significant": bool(cand["significant"])}
+def needed_systematic(row: dict, z: float = DETECTION_Z) -> float:
+    """The smallest systematic error (calibration unit) keeping every detection of the row at or under ``z``."""
+    values = [systematic_reaching(d["effect"], d["sigma"], z, d["power"]) for d in row["detections"]]
+    return max(values) / row["unit"] if values else float("nan")
 
 
-def _finite(values: list) -> np.ndarray:
+def z_with(row: dict, systematic: float) -> float:
+    """The row's z (its largest detection's) with ``systematic`` (calibration unit)."""
+    zs = [Detection(d["effect"], d["sigma"], systematic * row["unit"], d["unit"], DETECTION_Z, d["power"]).z
+          for d in row["detections"]]
+    return max(zs) if zs else float("nan")
+
+
+def _finite(values) -> np.ndarray:
     arr = np.array([np.nan if v is None else float(v) for v in values], dtype=float)
     return arr[np.isfinite(arr)]
 
 
-def _quantile(values: np.ndarray, percent: float) -> float:
+def _q(values: np.ndarray, percent: float) -> float:
     return float(np.percentile(values, percent)) if values.size else float("nan")
 
 
@@ -80,87 +105,77 @@ def _fmt(value: float) -> str:
     return "-" if value is None or not math.isfinite(value) else f"{value:.3g}"
 
 
-def cell_figures(rows: list[dict]) -> dict:
-    """The figures of one group of rows: counts, Wilson interval, statistic quantiles, ratio quantile."""
-    n = len(rows)
-    k = sum(r["significant"] for r in rows)
-    lo, hi = wilson_interval(k, n)
-    stat = _finite([r["statistic"] for r in rows])
-    thr = _finite([r["threshold"] for r in rows])
-    ratio = _finite([None if r["statistic"] is None or r["threshold"] in (None, 0) else r["statistic"] / r["threshold"]
-                     for r in rows])
-    above = int(np.sum(ratio > 1.0))
-    return {"sets": n, "measured": int(stat.size), "false_alarms": k, "rate": k / n if n else float("nan"),
-            "ci95": (lo, hi), "above_threshold": above, "median": _quantile(stat, 50), "p95": _quantile(stat, 95),
-            "max": float(stat.max()) if stat.size else float("nan"), "threshold_min": _quantile(thr, 0),
-            "threshold_max": _quantile(thr, 100), "ratio_p95": _quantile(ratio, 95)}
+GROUPINGS = {"all": ("candidate",), "simulator": ("candidate", "campaign", "simulator"),
+             "cell": ("candidate", "campaign", "simulator", "rig")}
 
 
-def _threshold_text(f: dict) -> str:
-    if not math.isfinite(f["threshold_min"]):
-        return "-"
-    if math.isclose(f["threshold_min"], f["threshold_max"], rel_tol=1e-6):
-        return _fmt(f["threshold_min"])
-    return f"{_fmt(f['threshold_min'])}..{_fmt(f['threshold_max'])}"
-
-
-GROUPINGS = {"all": ("candidate",), "simulator": ("candidate", "simulator"),
-             "cell": ("candidate", "simulator", "rig")}
-
-
-def table(rows: list[dict], grouping: str) -> list[str]:
-    """Markdown table per candidate, pooled (``all``), per simulator, or per simulator and rig (``cell``)."""
-    fields = GROUPINGS[grouping]
+def _groups(rows: list[dict], fields: tuple[str, ...]) -> dict[tuple, list[dict]]:
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
         groups[tuple(r[f] for f in fields)].append(r)
-    lines = ["| " + " | ".join(fields) + " | sets (measured) | significant | rate [Wilson 95 %] | stat > thr | median "
-             "| p95 | max | threshold | p95 / threshold |",
-             "|" + " --- |" * (len(fields) + 10)]
-    for key in sorted(groups):
-        f = cell_figures(groups[key])
-        lines.append("| " + " | ".join(f"`{k}`" if i == 0 else k for i, k in enumerate(key))
-                     + f" | {f['sets']} ({f['measured']}) | {f['false_alarms']} | {f['rate']:.3f} "
-                     f"[{f['ci95'][0]:.3f}, {f['ci95'][1]:.3f}] | {f['above_threshold']} | {_fmt(f['median'])} "
-                     f"| {_fmt(f['p95'])} | {_fmt(f['max'])} | {_threshold_text(f)} | {_fmt(f['ratio_p95'])} |")
+    return groups
+
+
+def table(rows: list[dict], grouping: str) -> list[str]:
+    """Markdown table of the reports' own figures, pooled, per campaign and simulator, or per cell."""
+    fields = GROUPINGS[grouping]
+    lines = ["| " + " | ".join(fields) + " | sets (measured) | significant | rate [Wilson 95 %] | z median | z p95 "
+             "| z max | needed systematic p95 |", "|" + " --- |" * (len(fields) + 7)]
+    for key, group in sorted(_groups(rows, fields).items()):
+        k = sum(r["significant"] for r in group)
+        lo, hi = wilson_interval(k, len(group))
+        z = _finite([r["z"] for r in group])
+        need = _finite([needed_systematic(r) for r in group])
+        lines.append("| " + " | ".join(f"`{v}`" if i == 0 else v for i, v in enumerate(key))
+                     + f" | {len(group)} ({z.size}) | {k} | {k / len(group):.3f} [{lo:.3f}, {hi:.3f}] | {_fmt(_q(z, 50))} "
+                     f"| {_fmt(_q(z, 95))} | {_fmt(float(z.max()) if z.size else float('nan'))} | {_fmt(_q(need, 95))} |")
     return lines
 
 
-def ratio_matrix(rows: list[dict]) -> list[str]:
-    """Markdown matrix: 95th percentile of statistic / threshold, simulator and rig x candidate."""
-    candidates = sorted({r["candidate"] for r in rows})
-    cells = sorted({(r["simulator"], r["rig"]) for r in rows})
-    lines = ["| simulator | rig | " + " | ".join(f"`{c}`" for c in candidates) + " |",
-             "|" + " --- |" * (len(candidates) + 2)]
-    for sim, rig in cells:
-        values = [cell_figures([r for r in rows if (r["candidate"], r["simulator"], r["rig"]) == (c, sim, rig)])
-                  for c in candidates]
-        lines.append(f"| {sim} | {rig} | " + " | ".join(_fmt(v["ratio_p95"]) for v in values) + " |")
-    return lines
+def calibrate(rows: list[dict]) -> dict[str, dict]:
+    """Per candidate: the largest cell 95th percentile of the needed systematic error, and the false alarms
+    with it (pooled and per campaign)."""
+    out = {}
+    for name in sorted({r["candidate"] for r in rows}):
+        mine = [r for r in rows if r["candidate"] == name]
+        cells = _groups(mine, ("campaign", "simulator", "rig"))
+        p95 = {key: _q(_finite([needed_systematic(r) for r in g]), 95) for key, g in cells.items()}
+        worst = max(p95, key=lambda key: p95[key] if math.isfinite(p95[key]) else -1.0)
+        systematic = p95[worst]
+        measured = [r for r in mine if r["detections"]]
+        alarms = [r for r in measured if z_with(r, systematic) > DETECTION_Z]
+        per_campaign = {}
+        for campaign in sorted({r["campaign"] for r in measured}):
+            m = [r for r in measured if r["campaign"] == campaign]
+            per_campaign[campaign] = (sum(r in alarms for r in m), len(m))
+        out[name] = {"systematic": systematic, "worst_cell": worst, "false_alarms": (len(alarms), len(measured)),
+                     "per_campaign": per_campaign, "unit": "counts" if name in IN_COUNTS else "share"}
+    return out
 
 
-def plot(rows: list[dict], out_dir: Path) -> list[Path]:
-    """One PNG per candidate: statistic / threshold per set, by rig and simulator (log scale)."""
+def plot(rows: list[dict], calibration: dict[str, dict], out_dir: Path) -> list[Path]:
+    """One PNG per candidate: z per set with the calibrated systematic error, by cell (log scale)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    for name in sorted({r["candidate"] for r in rows}):
-        mine = [r for r in rows if r["candidate"] == name]
-        cells = sorted({(r["rig"], r["simulator"]) for r in mine})
-        fig, ax = plt.subplots(figsize=(6.4, 3.0), dpi=80)
-        for x, (rig, sim) in enumerate(cells):
-            ratio = _finite([None if r["statistic"] is None or not r["threshold"] else r["statistic"] / r["threshold"]
-                             for r in mine if (r["rig"], r["simulator"]) == (rig, sim)])
-            ratio = np.maximum(ratio, RATIO_FLOOR)
-            ax.plot(np.full(ratio.size, x), ratio, "o", ms=3, alpha=0.6, color="C0" if sim == "sim" else "C1")
-        ax.axhline(1.0, color="k", lw=1)
+    for name, cal in calibration.items():
+        mine = [r for r in rows if r["candidate"] == name and r["detections"]]
+        cells = sorted({(r["campaign"], r["simulator"], r["rig"]) for r in mine})
+        fig, ax = plt.subplots(figsize=(7.2, 3.0), dpi=80)
+        for x, cell in enumerate(cells):
+            z = np.array([z_with(r, cal["systematic"]) for r in mine if (r["campaign"], r["simulator"], r["rig"]) == cell])
+            ax.plot(np.full(z.size, x), np.maximum(z, Z_FLOOR), "o", ms=3, alpha=0.6,
+                    color="C0" if cell[1] == "sim" else "C1")
+        ax.axhline(DETECTION_Z, color="k", lw=1)
         ax.set_yscale("log")
-        ax.set_xticks(range(len(cells)), [f"{rig}\n{sim}" for rig, sim in cells], fontsize=6)
-        ax.set_ylabel("statistic / threshold")
-        ax.set_title(f"{name} on none sets (blue: simulated rig, orange: foreign rig)", fontsize=8)
+        ax.set_xticks(range(len(cells)), [f"{rig}\n{sim}\n{camp.replace('calibration_', '')}" for camp, sim, rig in cells],
+                      fontsize=5)
+        ax.set_ylabel("z")
+        ax.set_title(f"{name} on none sets, systematic {cal['systematic']:.3g} {cal['unit']} "
+                     "(blue: simulated rig, orange: foreign rig)", fontsize=8)
         fig.tight_layout()
         path = out_dir / (re.sub(r"[^A-Za-z0-9_]+", "_", name).strip("_") + ".png")
         fig.savefig(path)
@@ -171,18 +186,32 @@ def plot(rows: list[dict], out_dir: Path) -> list[Path]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("campaign_dir", type=Path)
+    parser.add_argument("campaign_dirs", type=Path, nargs="+")
+    parser.add_argument("--systematic", action="store_true", help="print the calibrated systematic errors")
     parser.add_argument("--figures", type=Path, default=None, help="write one PNG per candidate here")
     args = parser.parse_args(argv)
-    if not (args.campaign_dir / "summary.json").is_file():
-        print(f"calibration_table: {args.campaign_dir}/summary.json: no such file", file=sys.stderr)
-        return 2
-    rows = load_rows(args.campaign_dir)
+    rows = []
+    for d in args.campaign_dirs:
+        if not (d / "summary.json").is_file():
+            print(f"calibration_table: {d}/summary.json: no such file", file=sys.stderr)
+            return 2
+        rows += load_rows(d)
     for grouping in GROUPINGS:
         print("\n".join(table(rows, grouping)), end="\n\n")
-    print("\n".join(ratio_matrix(rows)))
+    calibration = calibrate(rows)
+    if args.systematic:
+        print("| candidate | systematic | unit | worst cell | false alarms with it | rate [Wilson 95 %] | per campaign |")
+        print("| --- | --- | --- | --- | --- | --- | --- |")
+        for name, cal in calibration.items():
+            k, n = cal["false_alarms"]
+            lo, hi = wilson_interval(k, n)
+            per = ", ".join(f"{c}: {a} of {b}" for c, (a, b) in cal["per_campaign"].items())
+            print(f"| `{name}` | {cal['systematic']:.4g} | {cal['unit']} | {' / '.join(cal['worst_cell'])} | {k} of {n} "
+                  f"| {k / n:.3f} [{lo:.3f}, {hi:.3f}] | {per} |")
+        print("\nCALIBRATED_FALSE_ALARMS = {" + ", ".join(
+            f'"{name}": ({cal["false_alarms"][0]}, {cal["false_alarms"][1]})' for name, cal in calibration.items()) + "}")
     if args.figures is not None:
-        for path in plot(rows, args.figures):
+        for path in plot(rows, calibration, args.figures):
             print(f"wrote {path}")
     return 0
 

@@ -23,7 +23,7 @@ rigs:
       - {rotation_hz: 1.5, driven_inertia_kgm2: 4.0e-3}
       - {damping_nms_per_rad: 0.0105, sample_rate_hz: 500.0}
       - {rotation_hz: 0.75, encoder_counts_per_rev: 16384}
-      - {driven_inertia_kgm2: 1.8e-3, damping_nms_per_rad: 0.005, sample_rate_hz: 2000.0}
+      - {driven_inertia_kgm2: 1.8e-3, damping_nms_per_rad: 0.005, encoder_counts_per_rev: 65536}
       - {teeth: 40, module_m: 0.003, centre_distance_m: 0.1215, rotation_hz: 1.25, encoder_counts_per_rev: 20000}
 simulators:
   - simulated_rig

@@ -160,6 +160,7 @@ class ServoTrackingCandidate(FoldFittedCandidate):
         return {"drive_tracking_gain": abs(ratio), "drive_tracking_lag_rad": float(-np.angle(ratio)),
                 "drive_tracking_ratio_sigma": sd,
                 "drive_harmonic_departures": [max(h.departure, 0.0) for h in harmonics],
+                "drive_harmonic_detections": [h.detection.to_json() for h in harmonics],
                 "drive_harmonics_used": [h.harmonic for h in harmonics if h.significant]}
 
     def fit(self, ctx: AnalysisContext, fold: int) -> tuple[int, ...]:
