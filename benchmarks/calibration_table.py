@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Calibration of the candidates' systematic errors, and their false alarms, from ``none`` campaigns.
 
-Reads one or more campaign directories written by ``./rattle campaign`` (``summary.json`` and every
-``sets/<id>/report/report.json``) and uses their ``none`` sets only: a set that hides no effect, so
+Reads one or more campaign directories written by ``./rattle campaign`` (every ``sets/<id>/set.json``
+and ``sets/<id>/report/report.json``; a campaign still running is read as far as it is) and uses their ``none`` sets only: a set that hides no effect, so
 that every candidate marked significant is a false alarm.  Each report gives, per candidate, its
 detection (:mod:`gear_rattle_analysis.discrepancy.detection`): the measured departure from the rig
 file, its own standard error, and the systematic error it was tested with.  For each set the script
@@ -14,8 +14,9 @@ Per candidate it prints, pooled, per campaign and simulator, and per campaign, s
 the sets (measured), the false alarms with the systematic errors the reports used (Wilson 95 %
 interval), the median / 95th percentile / maximum of z, and the 95th percentile of the needed
 systematic error.  ``--systematic`` prints the calibration: per candidate the largest over the
-cells (campaign x simulator x rig) of the cell's 95th percentile of the needed systematic error,
-and the false alarms with it (z recomputed per set), pooled and per campaign: the values and the
+cells (campaign x simulator x rig) of the systematic error that lets at most 5 % of the cell's sets
+exceed the threshold (``floor(0.05 n)`` of ``n``: none in a cell of under 20), and the false alarms
+with it (z recomputed per set), pooled and per campaign: the values and the
 ``CALIBRATED_FALSE_ALARMS`` of ``discrepancy/thresholds.py``.  ``--figures DIR`` writes one PNG per
 candidate: each set's z with the calibrated systematic error, by cell, the threshold drawn.
 
@@ -52,20 +53,29 @@ def _detections(name: str, cand: dict) -> list[dict]:
     return [cand["detection"]] if cand.get("detection") else []
 
 
+def _campaign_name(campaign_dir: Path) -> str:
+    spec = campaign_dir / "spec.yaml"
+    if spec.is_file():
+        for line in spec.read_text().splitlines():
+            m = re.match(r"^name:\s*([A-Za-z0-9_.]+)", line)
+            if m:
+                return m.group(1)
+    return campaign_dir.name
+
+
 def load_rows(campaign_dir: Path) -> list[dict]:
-    """One row per (``none`` set, candidate): campaign, simulator, rig, the detections (calibration unit)."""
-    summary = json.loads((campaign_dir / "summary.json").read_text())
-    campaign = summary.get("name", campaign_dir.name)
+    """One row per (finished ``none`` set, candidate): campaign, simulator, rig, the detections (each set's
+    ``set.json`` and ``report/report.json``: a campaign still running or interrupted is read as far as it is)."""
+    campaign = _campaign_name(campaign_dir)
     rows = []
-    for entry in summary["sets"]:
-        if entry["truth"]["causes"] or entry.get("status", "done") != "done":
-            continue
-        set_dir = campaign_dir / "sets" / entry["id"]
-        report_path = set_dir / "report" / "report.json"
-        if not report_path.is_file():
+    for set_json in sorted((campaign_dir / "sets").glob("*/set.json")):
+        entry = json.loads(set_json.read_text())
+        report_path = set_json.parent / "report" / "report.json"
+        truth = entry.get("truth", {})
+        if truth.get("causes") or not report_path.is_file():
             continue
         report = json.loads(report_path.read_text())
-        task = json.loads((set_dir / "set.json").read_text())["task"]
+        task = entry["task"]
         count_rad = rig_from_mapping(task["rig_config"], task["rig_name"]).rig.encoder_resolution_rad
         for name, cand in report["candidates"].items():
             dets = _detections(name, cand)
@@ -73,8 +83,9 @@ def load_rows(campaign_dir: Path) -> list[dict]:
                 continue
             unit = count_rad if name in IN_COUNTS else 1.0
             rows.append({"candidate": name, "campaign": campaign,
-                         "simulator": SIMULATOR_SHORT.get(entry["simulator"], entry["simulator"]), "rig": entry["rig"],
+                         "simulator": SIMULATOR_SHORT.get(truth["simulator"], truth["simulator"]), "rig": truth["rig"],
                          "z": cand["statistic"], "significant": bool(cand["significant"]), "unit": unit,
+                         "score": cand.get("score"), "named": name in entry.get("named", []),
                          "detections": [d for d in dets if d.get("effect") is not None and d.get("sigma") is not None]})
     return rows
 
@@ -132,16 +143,29 @@ def table(rows: list[dict], grouping: str) -> list[str]:
     return lines
 
 
+#: the largest share of a cell's ``none`` sets a calibrated systematic error lets exceed the threshold
+MAX_FALSE_ALARM_RATE = 0.05
+
+
+def cell_systematic(needed: np.ndarray, rate: float = MAX_FALSE_ALARM_RATE) -> float:
+    """The smallest systematic error with which at most ``floor(rate n)`` of a cell's ``n`` sets exceed the
+    threshold: the ``floor(rate n) + 1``-th largest needed value (the largest, in a cell of under 20 sets)."""
+    if needed.size == 0:
+        return float("nan")
+    allowed = int(math.floor(rate * needed.size))
+    return float(np.sort(needed)[::-1][allowed])
+
+
 def calibrate(rows: list[dict]) -> dict[str, dict]:
-    """Per candidate: the largest cell 95th percentile of the needed systematic error, and the false alarms
-    with it (pooled and per campaign)."""
+    """Per candidate: the largest over the cells of :func:`cell_systematic`, and the false alarms with it
+    (pooled and per campaign)."""
     out = {}
     for name in sorted({r["candidate"] for r in rows}):
         mine = [r for r in rows if r["candidate"] == name]
         cells = _groups(mine, ("campaign", "simulator", "rig"))
-        p95 = {key: _q(_finite([needed_systematic(r) for r in g]), 95) for key, g in cells.items()}
-        worst = max(p95, key=lambda key: p95[key] if math.isfinite(p95[key]) else -1.0)
-        systematic = p95[worst]
+        at_rate = {key: cell_systematic(_finite([needed_systematic(r) for r in g])) for key, g in cells.items()}
+        worst = max(at_rate, key=lambda key: at_rate[key] if math.isfinite(at_rate[key]) else -1.0)
+        systematic = at_rate[worst]
         measured = [r for r in mine if r["detections"]]
         alarms = [r for r in measured if z_with(r, systematic) > DETECTION_Z]
         per_campaign = {}
@@ -192,8 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     rows = []
     for d in args.campaign_dirs:
-        if not (d / "summary.json").is_file():
-            print(f"calibration_table: {d}/summary.json: no such file", file=sys.stderr)
+        if not (d / "sets").is_dir():
+            print(f"calibration_table: {d}/sets: no such directory (not a campaign directory)", file=sys.stderr)
             return 2
         rows += load_rows(d)
     for grouping in GROUPINGS:

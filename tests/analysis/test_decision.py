@@ -6,14 +6,16 @@ import pytest
 
 from gear_rattle_analysis.discrepancy import CandidateResult, name_cause
 from gear_rattle_analysis.discrepancy.drag import DragPreference
-from gear_rattle_analysis.discrepancy.thresholds import CLOSE_SCORE, MIN_GAIN
+from gear_rattle_analysis.discrepancy.thresholds import CLOSE_SCORE, DETECTION_Z, DIRECT_NAMING_Z_FACTOR, MIN_GAIN
 
 ERROR_BASELINE_RAD = 2.0e-3
 
 
-def _result(name: str, score: float, significant: bool = True, direct: bool = False) -> CandidateResult:
+def _result(name: str, score: float, significant: bool = True, direct: bool = False,
+            z: float = 5 * DETECTION_Z) -> CandidateResult:
     return CandidateResult(name, {}, significant, f"evidence for {name}", score=score,
-                           error_rad=(1.0 - score) * ERROR_BASELINE_RAD, direct=direct)
+                           error_rad=(1.0 - score) * ERROR_BASELINE_RAD, direct=direct, statistic=z,
+                           threshold=DETECTION_Z)
 
 
 def _set(**scores_and_flags) -> dict[str, CandidateResult]:
@@ -79,6 +81,14 @@ def test_direct_evidence_alone_names_the_only_direct_candidate_with_a_note():
     assert d.notes == ("tooth_errors is named on its direct evidence alone (the only effect measured beyond its "
                        "detection limit); its extension explains only 5% of the held-out error, under the 20% that "
                        "would confirm it",)
+
+
+@pytest.mark.parametrize("factor, named", [(DIRECT_NAMING_Z_FACTOR, True), (0.99 * DIRECT_NAMING_Z_FACTOR, False),
+                                            (1.1, False)])
+def test_direct_evidence_alone_needs_a_z_well_beyond_its_threshold(factor, named):
+    cands = _set(tooth_errors=(0.05, True, True))
+    cands["tooth_errors"] = _result("tooth_errors", 0.05, True, True, z=factor * DETECTION_Z)
+    assert name_cause(cands, ERROR_BASELINE_RAD).cause == ("tooth_errors" if named else "none")
 
 
 def test_two_direct_candidates_below_min_gain_name_none():

@@ -40,7 +40,8 @@ def _set(**scores_and_flags) -> dict[str, CandidateResult]:
     defaults = {n: (0.0, False, False) for n in ORDER}
     defaults.update(scores_and_flags)
     return {n: CandidateResult(n, {}, defaults[n][1], f"evidence for {n}", score=defaults[n][0],
-                               error_rad=(1.0 - defaults[n][0]) * ERROR_BASELINE_RAD, direct=defaults[n][2])
+                               error_rad=(1.0 - defaults[n][0]) * ERROR_BASELINE_RAD, direct=defaults[n][2],
+                               statistic=5 * th.DETECTION_Z, threshold=th.DETECTION_Z)  # strong alone
             for n in ORDER}
 
 

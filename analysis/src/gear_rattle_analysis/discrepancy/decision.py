@@ -6,9 +6,11 @@ Where damping and Coulomb friction are both eligible and the better scores less 
 ``CLOSE_SCORE`` above the other, the free flights fitted with one drag at a time decide when they
 prefer one (``DragPreference``).  Failing any eligible one, a candidate measured *directly* in the
 data (the STE spectrum, the drive encoder against the command, or the free flight; not a fit to
-the amplitudes) beyond its detection limit is named if it is the only one and its extension does
-not make the held-out error worse by more than ``MIN_GAIN``, with a note that its extension does
-not confirm it; otherwise ``none``.  That is :func:`name_cause`, the single-cause rule.
+the amplitudes) beyond its detection limit is named if it is the only one, its z is at least
+``DIRECT_NAMING_Z_FACTOR`` times its threshold (a detection's false alarm, calibrated at up to 5 %
+per candidate, is not named on evidence alone) and its extension does not make the held-out error
+worse by more than ``MIN_GAIN``, with a note that its extension does not confirm it; otherwise
+``none``.  That is :func:`name_cause`, the single-cause rule.
 
 :func:`decide` adds several causes at once and ``unexplained`` on top of it:
 
@@ -45,13 +47,14 @@ from .thresholds import (
     COMBINED_MAX_CAUSES,
     COMBINED_MIN_DROP,
     COMBINED_TOLERANCE,
+    DIRECT_NAMING_Z_FACTOR,
     DISCREPANCY_MIN_BACKLASH_SHARE,
     DISCREPANCY_MIN_NOISE_RATIO,
     MIN_GAIN,
     UNEXPLAINED_MAX_GAIN,
 )
 
-__all__ = ["Decision", "name_cause", "CombinationRecord", "DiscrepancySignificance", "combination_pool", "decide"]
+__all__ = ["Decision", "name_cause", "strong_direct_evidence", "CombinationRecord", "DiscrepancySignificance", "combination_pool", "decide"]
 
 
 @dataclass(frozen=True)
@@ -111,6 +114,12 @@ class DiscrepancySignificance:
                 and self.error_baseline_rad > self.practical_floor_rad)
 
 
+def strong_direct_evidence(result: CandidateResult) -> bool:
+    """A z far enough beyond its threshold to name a cause on direct evidence alone."""
+    return bool(math.isfinite(result.statistic) and math.isfinite(result.threshold)
+                and result.statistic >= DIRECT_NAMING_Z_FACTOR * result.threshold)
+
+
 def name_cause(candidates: Mapping[str, CandidateResult], error_baseline_rad: float,
                drag_preference: DragPreference | None = None, min_gain: float = MIN_GAIN,
                close_score: float = CLOSE_SCORE) -> Decision:
@@ -123,7 +132,7 @@ def name_cause(candidates: Mapping[str, CandidateResult], error_baseline_rad: fl
     direct = [c for c in candidates.values() if c.significant and c.direct]
     if eligible:
         return _best_eligible(candidates, eligible, drag_preference, close_score)
-    if len(direct) == 1 and direct[0].score > -min_gain:
+    if len(direct) == 1 and direct[0].score > -min_gain and strong_direct_evidence(direct[0]):
         # one effect measured directly in the data (not inferred from the amplitudes) and nothing else:
         # it is the cause even though its extension explains little of the error; say so
         best = direct[0]

@@ -100,9 +100,10 @@ class DiscrepancyResult:
             }
         cand["none"] = {
             "score": 0.0,
-            "evidence": "the baseline model itself; named when no candidate is both significant in the data and "
-            f"explains at least {MIN_GAIN:.0%} of the held-out error, and no single candidate is measured directly "
-            "(STE spectrum, drive encoder, free flight) beyond its detection limit",
+            "evidence": "the baseline model itself; named when no candidate is both significant in the data (its "
+            f"z beyond its threshold) and explains at least {MIN_GAIN:.0%} of the held-out error, no significant "
+            "discrepancy is left unexplained, and no single candidate is measured directly (STE spectrum, drive "
+            "encoder, free flight) beyond its detection limit",
             "significant": self.cause == "none",
             "parameters": {},
             "error_rad": finite(self.error_baseline_rad),

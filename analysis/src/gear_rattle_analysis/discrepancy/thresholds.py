@@ -28,7 +28,7 @@ __all__ = [
     "RESIDUAL_STRUCTURE_MIN_SHARE", "UNEXPLAINED_MAX_GAIN",
     "DETECTION_Z", "SYSTEMATIC_DAMPING_SHARE", "SYSTEMATIC_FRICTION_SHARE", "SYSTEMATIC_SERVO_SHARE",
     "SYSTEMATIC_BACKLASH_COUNTS", "SYSTEMATIC_TOOTH_COUNTS", "SYSTEMATIC_TOOTH_MIN_RAD", "CALIBRATED_FALSE_ALARMS",
-    "CALIBRATION_CAMPAIGNS",
+    "CALIBRATION_CAMPAIGNS", "DIRECT_NAMING_Z_FACTOR",
 ]
 
 # ---- naming the cause --------------------------------------------------------------------------------
@@ -68,6 +68,10 @@ SYSTEMATIC_BACKLASH_COUNTS = 0.5
 #: in rad (encoders fine enough that their pattern is under it)
 SYSTEMATIC_TOOTH_COUNTS = 0.075
 SYSTEMATIC_TOOTH_MIN_RAD = 3.75e-6  # a quarter of TOOTH_FLOOR_MIN_RAD: its limit at DETECTION_Z
+#: a candidate is named on its direct evidence alone (its extension not confirming it) only with a z at least
+#: this many times its threshold: the detection's false alarms, calibrated at up to 5 % per candidate and set,
+#: must not become named causes; statistics; pinned by test_decision.py
+DIRECT_NAMING_Z_FACTOR = 2.0
 #: the calibration campaigns the systematic errors come from (docs/campaigns.md)
 CALIBRATION_CAMPAIGNS = ("calibration_none", "calibration_long")
 #: per candidate: (none sets marked significant, none sets measured) with the systematic errors above, over
