@@ -5,17 +5,20 @@ from __future__ import annotations
 import pytest
 
 from gear_rattle_analysis.discrepancy import CandidateResult, name_cause
+from gear_rattle_analysis.discrepancy.detection import Detection
 from gear_rattle_analysis.discrepancy.drag import DragPreference
-from gear_rattle_analysis.discrepancy.thresholds import CLOSE_SCORE, DETECTION_Z, DIRECT_NAMING_Z_FACTOR, MIN_GAIN
+from gear_rattle_analysis.discrepancy.thresholds import CLOSE_SCORE, DETECTION_Z, DIRECT_NAMING_FACTOR, MIN_GAIN
 
 ERROR_BASELINE_RAD = 2.0e-3
 
 
 def _result(name: str, score: float, significant: bool = True, direct: bool = False,
-            z: float = 5 * DETECTION_Z) -> CandidateResult:
+            over_limit: float = 5.0) -> CandidateResult:
+    """A result whose measured departure is ``over_limit`` times its detection limit."""
+    detection = Detection(over_limit * DETECTION_Z * 0.01, 0.01, 0.0, "1", DETECTION_Z)
     return CandidateResult(name, {}, significant, f"evidence for {name}", score=score,
-                           error_rad=(1.0 - score) * ERROR_BASELINE_RAD, direct=direct, statistic=z,
-                           threshold=DETECTION_Z)
+                           error_rad=(1.0 - score) * ERROR_BASELINE_RAD, direct=direct, statistic=detection.z,
+                           threshold=DETECTION_Z, detection=detection)
 
 
 def _set(**scores_and_flags) -> dict[str, CandidateResult]:
@@ -83,11 +86,11 @@ def test_direct_evidence_alone_names_the_only_direct_candidate_with_a_note():
                        "would confirm it",)
 
 
-@pytest.mark.parametrize("factor, named", [(DIRECT_NAMING_Z_FACTOR, True), (0.99 * DIRECT_NAMING_Z_FACTOR, False),
+@pytest.mark.parametrize("factor, named", [(DIRECT_NAMING_FACTOR, True), (0.99 * DIRECT_NAMING_FACTOR, False),
                                             (1.1, False)])
-def test_direct_evidence_alone_needs_a_z_well_beyond_its_threshold(factor, named):
+def test_direct_evidence_alone_needs_a_departure_well_beyond_its_limit(factor, named):
     cands = _set(tooth_errors=(0.05, True, True))
-    cands["tooth_errors"] = _result("tooth_errors", 0.05, True, True, z=factor * DETECTION_Z)
+    cands["tooth_errors"] = _result("tooth_errors", 0.05, True, True, over_limit=factor)
     assert name_cause(cands, ERROR_BASELINE_RAD).cause == ("tooth_errors" if named else "none")
 
 

@@ -14,6 +14,7 @@ from gear_rattle_analysis.discrepancy.decision import (
     combination_pool,
     decide,
 )
+from gear_rattle_analysis.discrepancy.detection import Detection
 from gear_rattle_analysis.discrepancy.drag import DragPreference
 
 CLOSE_SCORE, MIN_GAIN, UNEXPLAINED_MAX_GAIN = th.CLOSE_SCORE, th.MIN_GAIN, th.UNEXPLAINED_MAX_GAIN
@@ -35,13 +36,17 @@ class _Structure:
     significant: bool
 
 
+#: a departure ten times its detection limit: strong enough to name a cause on direct evidence alone
+STRONG = Detection(0.4, 0.01, 0.0, "1", th.DETECTION_Z)
+
+
 def _set(**scores_and_flags) -> dict[str, CandidateResult]:
     """name=(score, significant, direct), in the loop's order."""
     defaults = {n: (0.0, False, False) for n in ORDER}
     defaults.update(scores_and_flags)
     return {n: CandidateResult(n, {}, defaults[n][1], f"evidence for {n}", score=defaults[n][0],
                                error_rad=(1.0 - defaults[n][0]) * ERROR_BASELINE_RAD, direct=defaults[n][2],
-                               statistic=5 * th.DETECTION_Z, threshold=th.DETECTION_Z)  # strong alone
+                               detection=STRONG)
             for n in ORDER}
 
 

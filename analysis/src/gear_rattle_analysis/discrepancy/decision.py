@@ -6,9 +6,9 @@ Where damping and Coulomb friction are both eligible and the better scores less 
 ``CLOSE_SCORE`` above the other, the free flights fitted with one drag at a time decide when they
 prefer one (``DragPreference``).  Failing any eligible one, a candidate measured *directly* in the
 data (the STE spectrum, the drive encoder against the command, or the free flight; not a fit to
-the amplitudes) beyond its detection limit is named if it is the only one, its z is at least
-``DIRECT_NAMING_Z_FACTOR`` times its threshold (a detection's false alarm, calibrated at up to 5 %
-per candidate, is not named on evidence alone) and its extension does not make the held-out error
+the amplitudes) beyond its detection limit is named if it is the only one, its departure is at
+least ``DIRECT_NAMING_FACTOR`` times its detection limit (a detection's false alarm, calibrated at up
+to 5 % per candidate, is not named on evidence alone) and its extension does not make the held-out error
 worse by more than ``MIN_GAIN``, with a note that its extension does not confirm it; otherwise
 ``none``.  That is :func:`name_cause`, the single-cause rule.
 
@@ -47,7 +47,7 @@ from .thresholds import (
     COMBINED_MAX_CAUSES,
     COMBINED_MIN_DROP,
     COMBINED_TOLERANCE,
-    DIRECT_NAMING_Z_FACTOR,
+    DIRECT_NAMING_FACTOR,
     DISCREPANCY_MIN_BACKLASH_SHARE,
     DISCREPANCY_MIN_NOISE_RATIO,
     MIN_GAIN,
@@ -115,9 +115,10 @@ class DiscrepancySignificance:
 
 
 def strong_direct_evidence(result: CandidateResult) -> bool:
-    """A z far enough beyond its threshold to name a cause on direct evidence alone."""
-    return bool(math.isfinite(result.statistic) and math.isfinite(result.threshold)
-                and result.statistic >= DIRECT_NAMING_Z_FACTOR * result.threshold)
+    """A measured departure at least ``DIRECT_NAMING_FACTOR`` times its detection limit (the smallest
+    significant one with its standard error): enough to name a cause on direct evidence alone."""
+    det = result.detection
+    return bool(det is not None and det.measured and det.effect >= DIRECT_NAMING_FACTOR * det.limit)
 
 
 def name_cause(candidates: Mapping[str, CandidateResult], error_baseline_rad: float,

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 __all__ = [
     "MIN_GAIN", "CLOSE_SCORE", "SIGNIFICANCE_SIGMA", "FAR_FLANK_FRACTION", "CLEARLY_BETTER_SIGMA",
-    "FREE_FLIGHT_MIN_SEGMENTS", "FREE_FLIGHT_MAX_RELATIVE_SIGMA", "FREE_FLIGHT_DAMPING_MIN_CHANGE",
-    "FREE_FLIGHT_FRICTION_FLOOR", "AMPLITUDE_FIT_DAMPING_MIN_CHANGE", "AMPLITUDE_FIT_FRICTION_FLOOR",
+    "FREE_FLIGHT_MIN_SEGMENTS", "FREE_FLIGHT_MAX_RELATIVE_SIGMA",
+    "AMPLITUDE_FIT_DAMPING_MIN_CHANGE", "AMPLITUDE_FIT_FRICTION_FLOOR",
     "AMPLITUDE_FIT_TOLERANCE", "AMPLITUDE_FIT_POINTS", "AMPLITUDE_FIT_REFINE_POINTS",
     "DRAG_PREFERENCE_STRONG_CHI2", "DRAG_PREFERENCE_STRONG_SHARE",
-    "SERVO_MIN_FORCING_CHANGE", "BACKLASH_FLOOR_COUNTS", "BACKLASH_MIN_RUNS", "BACKLASH_SPEED_WINDOW_S",
+    "BACKLASH_MIN_RUNS", "BACKLASH_SPEED_WINDOW_S",
     "TOOTH_FLANK_MIN_SIGMA", "TOOTH_FLOOR_COUNTS", "TOOTH_FLOOR_MIN_RAD", "TOOTH_PROFILE_SCALES",
     "PROFILE_POOL_MIN_CORRELATION", "BOUNDARY_NOISE_MIN_RUNS", "FORCED_CONTACT_BOUNDARY",
     "BOUNDARY_SOURCE_PERIODS", "EQ67_V_GRID_SCALES",
@@ -28,7 +28,7 @@ __all__ = [
     "RESIDUAL_STRUCTURE_MIN_SHARE", "UNEXPLAINED_MAX_GAIN",
     "DETECTION_Z", "SYSTEMATIC_DAMPING_SHARE", "SYSTEMATIC_FRICTION_SHARE", "SYSTEMATIC_SERVO_SHARE",
     "SYSTEMATIC_BACKLASH_COUNTS", "SYSTEMATIC_TOOTH_COUNTS", "SYSTEMATIC_TOOTH_MIN_RAD", "CALIBRATED_FALSE_ALARMS",
-    "CALIBRATION_CAMPAIGNS", "DIRECT_NAMING_Z_FACTOR",
+    "CALIBRATION_CAMPAIGNS", "DIRECT_NAMING_FACTOR",
 ]
 
 # ---- naming the cause --------------------------------------------------------------------------------
@@ -68,10 +68,11 @@ SYSTEMATIC_BACKLASH_COUNTS = 0.5
 #: in rad (encoders fine enough that their pattern is under it)
 SYSTEMATIC_TOOTH_COUNTS = 0.075
 SYSTEMATIC_TOOTH_MIN_RAD = 3.75e-6  # a quarter of TOOTH_FLOOR_MIN_RAD: its limit at DETECTION_Z
-#: a candidate is named on its direct evidence alone (its extension not confirming it) only with a z at least
-#: this many times its threshold: the detection's false alarms, calibrated at up to 5 % per candidate and set,
-#: must not become named causes; statistics; pinned by test_decision.py
-DIRECT_NAMING_Z_FACTOR = 2.0
+#: a candidate is named on its direct evidence alone (its extension not confirming it) only where its departure
+#: is at least this many times its detection limit (``Detection.limit``): the detection's false alarms,
+#: calibrated at up to 5 % per candidate and set, must not become named causes; statistics; pinned by
+#: test_decision.py
+DIRECT_NAMING_FACTOR = 2.0
 #: the calibration campaigns the systematic errors come from (docs/campaigns.md)
 CALIBRATION_CAMPAIGNS = ("calibration_none", "calibration_long")
 #: per candidate: (none sets marked significant, none sets measured) with the systematic errors above, over
@@ -85,13 +86,6 @@ FREE_FLIGHT_MIN_SEGMENTS = 8
 #: free flight is usable when c/I is known to this share of the rig file's; measured; pinned by
 #: test_hidden_effects.py (damping and friction from free flight)
 FREE_FLIGHT_MAX_RELATIVE_SIGMA = 0.02
-#: the smallest damping change named (share of the rig file's); the detection limit stated in the report;
-#: pinned by test_hidden_effects.py (damping drawn 12-25 % off)
-FREE_FLIGHT_DAMPING_MIN_CHANGE = 0.05
-#: the smallest free-flight dry deceleration named (share of the viscous drag at the gross speed);
-#: measured (without friction it stayed within 0.64 % on 16 sets, four rigs, two simulators); pinned by
-#: test_hidden_effects.py and test_foreign_rig.py
-FREE_FLIGHT_FRICTION_FLOOR = 0.02
 #: the same limits where damping is fitted to the amplitudes; measured; pinned by test_golden_report.py
 AMPLITUDE_FIT_DAMPING_MIN_CHANGE = 0.05
 #: friction fitted to the amplitudes (share of the viscous drag at the gross speed); measured; pinned by
@@ -110,19 +104,8 @@ DRAG_PREFERENCE_STRONG_CHI2 = 81.0
 DRAG_PREFERENCE_STRONG_SHARE = 0.95
 
 # ---- servo tracking ----------------------------------------------------------------------------------
-#: the smallest departure of the drive's forcing from the command named, per harmonic k of the drive
-#: motion (k^2 |achieved - commanded| / eps: share of the commanded forcing acceleration); physics: on the
-#: seed rig's sweep 0.1 % of forcing moves the rattling runs' amplitudes by ~0.26 mrad, at their standard
-#: errors (0.07-0.24 mrad), and the drive's recoil from the impacts reads up to 0.1 % without a drive effect:
-#: five times that (docs/discrepancy.md); pinned by test_hidden_effects.py (servo_tracking, none) and
-#: test_hidden_drive_backlash.py (cogging on both sides of it)
-SERVO_MIN_FORCING_CHANGE = 0.005
 
 # ---- backlash ----------------------------------------------------------------------------------------
-#: the smallest backlash change named, in encoder counts (or the traversing runs' amplitude standard
-#: error, if larger); physics: a traversing run's amplitude moves one for one with the backlash and is
-#: read through two encoders, each to a count; pinned by test_hidden_drive_backlash.py (none, +-3 %)
-BACKLASH_FLOOR_COUNTS = 2.0
 #: runs that strike the back flank needed to measure the backlash (its standard error is their scatter);
 #: statistics; pinned by test_hidden_drive_backlash.py (not measurable without them)
 BACKLASH_MIN_RUNS = 3
@@ -231,7 +214,7 @@ RESIDUAL_MAX_ORDER = 12
 #: test_hidden_compound.py
 RESIDUAL_STRUCTURE_SIGMA = 6.0
 #: ... and its amplitude must be this share of the rig file's viscous deceleration at the rotation rate
-#: (as FREE_FLIGHT_FRICTION_FLOOR for a dry drag): the standard errors assume uncorrelated residuals, and
+#: (as a dry drag's share): the standard errors assume uncorrelated residuals, and
 #: over 650-780 flights of 20 s runs of the independent simulator orders 3-12 read up to 11 with
 #: amplitudes of 0.01-0.04 rad/s^2 (0.1-0.2 % of that deceleration); the ripples read 27 % (seed rig)
 #: and 9 % (other rig); pinned by test_hidden_compound.py and test_foreign_rig.py
