@@ -24,20 +24,39 @@ import numpy as np
 
 from ..params import RigFileError
 
-__all__ = ["CampaignSpecError", "CampaignSpec", "SetTask", "CAUSES", "SIMULATORS", "load_spec", "parse_spec",
-           "expand_tasks", "draw_magnitude"]
+__all__ = ["CampaignSpecError", "CampaignSpec", "SetTask", "CAUSES", "SIMULATORS", "REPORT_CAUSE", "CANDIDATES",
+           "SUPPORTED_BY", "EFFECT_OPTIONS", "load_spec", "parse_spec", "expand_tasks", "draw_magnitude",
+           "expected_causes"]
 
-#: causes an effect entry may hide (``none``: no effect)
-CAUSES = ("none", "tooth_errors", "servo_tracking", "coulomb_friction", "damping")
+#: effects an effect entry may hide (``none``: no effect)
+CAUSES = ("none", "tooth_errors", "servo_tracking", "coulomb_friction", "damping", "backlash", "servo_delay",
+          "drive_harmonic", "drive_cogging", "driven_torque_ripple")
 #: the simulators a spec may name
 SIMULATORS = ("simulated_rig", "foreign_rig")
-#: per cause: (unit and meaning of the magnitude, lowest, highest, default distribution)
+#: per effect: (unit and meaning of the magnitude, lowest, highest, default distribution)
 MAGNITUDES: dict[str, tuple[str, float, float, dict]] = {
     "tooth_errors": ("rad, RMS of the tooth-error STE", 1e-6, 5e-3, {"uniform": [1.0e-4, 1.5e-4]}),
     "servo_tracking": ("Hz, drive servo bandwidth", 0.05, 1e4, {"uniform": [4.0, 8.0]}),
     "coulomb_friction": ("N m, dry friction torque", 1e-6, 1.0, {"uniform": [3e-3, 8e-3]}),
     "damping": ("1, true damping / the rig's damping", 0.1, 10.0, {"bands": [[0.75, 0.88], [1.12, 1.3]]}),
+    "backlash": ("1, true full backlash / the rig's backlash", 0.5, 2.0, {"bands": [[0.85, 0.95], [1.05, 1.15]]}),
+    "servo_delay": ("s, pure delay of the drive's fluctuation", 1e-5, 0.5, {"uniform": [0.02, 0.05]}),
+    "drive_harmonic": ("1, second harmonic of the drive's fluctuation, share of eps", 1e-4, 0.5,
+                       {"uniform": [0.02, 0.05]}),
+    "drive_cogging": ("N m, cogging torque on the drive motor", 1e-4, 5.0, {"uniform": [0.15, 0.5]}),
+    "driven_torque_ripple": ("N m, torque ripple on the driven shaft", 1e-6, 1.0, {"uniform": [0.011, 0.018]}),
 }
+#: the report cause that names each effect (``unexplained``: an effect no candidate models)
+REPORT_CAUSE = {"tooth_errors": "tooth_errors", "servo_tracking": "servo_tracking",
+                "coulomb_friction": "coulomb_friction", "damping": "damping", "backlash": "backlash",
+                "servo_delay": "servo_tracking", "drive_harmonic": "servo_tracking", "drive_cogging": "servo_tracking",
+                "driven_torque_ripple": "unexplained"}
+#: the report's candidate causes
+CANDIDATES = ("tooth_errors", "servo_tracking", "coulomb_friction", "damping", "backlash")
+#: effects only one simulator can make (the others: both)
+SUPPORTED_BY = {"drive_harmonic": ("foreign_rig",), "drive_cogging": ("simulated_rig",)}
+#: optional keys of an effect entry: key -> (the effect it needs, lowest, highest, default)
+EFFECT_OPTIONS = {"ripple_order": ("driven_torque_ripple", 2, 60, 3), "cogging_order": ("drive_cogging", 1, 400, 2)}
 BUILTIN_RIGS = ("seed", "other", "third")
 #: keys a rig entry may vary besides the rig block's own keys
 RIG_RUN_KEYS = ("rotation_hz",)
@@ -70,11 +89,15 @@ class SetTask:
     tooth_error_seed: int
     grid: dict
     analysis: dict
+    #: the effects' further settings (``ripple_order``, ``cogging_order``), only those of its effects
+    options: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
-        """The task as a JSON mapping (stored with the set, compared on resume)."""
+        """The task as a JSON mapping (stored with the set, compared on resume; ``options`` only when set)."""
         out = dataclasses.asdict(self)
         out["causes"] = list(self.causes)
+        if not self.options:
+            del out["options"]
         return out
 
     @property
@@ -131,7 +154,7 @@ def parse_spec(data: Any, source: str = "<spec>", base_dir: Path | None = None) 
     retries = _integer(data.get("retries", 2), source, "retries", 0, 20)
     rigs = _rigs(data["rigs"], source, base_dir or Path.cwd())
     simulators = _simulators(data["simulators"], source)
-    effects = _effects(data["effects"], source)
+    effects = _effects(data["effects"], source, [s["name"] for s in simulators])
     grid = _grid(data["grid"], source)
     analysis = _analysis(data.get("analysis") or {}, source)
     spec = CampaignSpec(source, name, seed, retries, rigs, simulators, effects, grid, analysis)
@@ -286,12 +309,13 @@ def _simulators(value: Any, source: str) -> list[dict]:
     return out
 
 
-def _effects(value: Any, source: str) -> list[dict]:
+def _effects(value: Any, source: str, simulator_names: list[str]) -> list[dict]:
     out = []
     for i, entry in enumerate(_list(value, source, "effects")):
         where = f"effects[{i}]"
         entry = _mapping(entry, source, where)
-        _check_keys(entry, {"cause": True, "count": True, "magnitude": False}, source, where + ".")
+        _check_keys(entry, {"cause": True, "count": True, "magnitude": False, "simulators": False,
+                            **{k: False for k in EFFECT_OPTIONS}}, source, where + ".")
         causes = entry["cause"] if isinstance(entry["cause"], list) else [entry["cause"]]
         for cause in causes:
             if cause not in CAUSES:
@@ -301,8 +325,50 @@ def _effects(value: Any, source: str) -> list[dict]:
         causes = [c for c in causes if c != "none"]
         count = _integer(entry["count"], source, where + ".count", 1, 100000)
         out.append({"causes": causes, "count": count,
+                    "simulators": _entry_simulators(entry, causes, simulator_names, source, where),
+                    "options": _effect_options(entry, causes, source, where),
                     "distributions": _distributions(entry.get("magnitude"), causes, source, where + ".magnitude")})
     return out
+
+
+def _entry_simulators(entry: Mapping, causes: list[str], simulator_names: list[str], source: str,
+                      where: str) -> list[str]:
+    """The simulators an effect entry runs on (its ``simulators`` key, default all); each must make its effects."""
+    names = list(dict.fromkeys(simulator_names))
+    if "simulators" in entry:
+        chosen = _list(entry["simulators"], source, where + ".simulators")
+        for k, name in enumerate(chosen):
+            if name not in names:
+                raise CampaignSpecError(source, f"{where}.simulators[{k}]", name,
+                                        f"not a simulator of this spec (its simulators: {', '.join(names)})")
+        names = [n for n in names if n in chosen]
+    for cause in causes:
+        for name in names:
+            if name not in SUPPORTED_BY.get(cause, SIMULATORS):
+                field_name = where + (".simulators" if "simulators" in entry else ".cause")
+                other = {"drive_harmonic": "drive_cogging", "drive_cogging": "drive_harmonic"}.get(cause)
+                hint = f"; on the {name} use {other}" if other else ""
+                raise CampaignSpecError(source, field_name, entry.get("simulators", cause),
+                                        f"the {name} cannot make {cause} (only {', '.join(SUPPORTED_BY[cause])}; "
+                                        f"restrict the entry with simulators: [...]{hint})")
+    return names
+
+
+def _effect_options(entry: Mapping, causes: list[str], source: str, where: str) -> dict:
+    """The entry's effect settings: each given key (its effect must be drawn), the defaults of the others."""
+    options = {}
+    for key, (cause, low, high, default) in EFFECT_OPTIONS.items():
+        if key in entry and cause not in causes:
+            raise CampaignSpecError(source, f"{where}.{key}", entry[key], f"applies to the effect {cause} only")
+        if cause in causes:
+            options[key] = _integer(entry.get(key, default), source, f"{where}.{key}", low, high)
+    return options
+
+
+def expected_causes(causes: list[str] | tuple[str, ...]) -> list[str]:
+    """The report causes that name a truth's effects, sorted (``[]`` for none; ``unexplained`` for an
+    effect no candidate models)."""
+    return sorted({REPORT_CAUSE[c] for c in causes})
 
 
 def _distributions(value: Any, causes: list[str], source: str, where: str) -> dict:
@@ -419,10 +485,35 @@ def _check_runs_fit(spec: CampaignSpec) -> None:
                 name = "grid.eps_rad" if "eps_rad" in spec.grid else "grid.eps_factor"
                 raise CampaignSpecError(spec.source, name, round(eps, 6),
                                         f"above rig {rig['name']}'s drive.max_eps_rad = {config.drive.max_eps_rad:g} rad")
+        _check_backlash_fits(spec, config.rig.backlash_rad, rig["name"])
         if config.rig.alignment_rad is None and any(s["name"] == "foreign_rig" for s in spec.simulators):
             raise CampaignSpecError(spec.source, rig["where"] + ".rig.alignment_rad", None,
                                     "the foreign_rig simulator needs the true alignment (alignment_known: false "
                                     "withholds it from the run-set)")
+
+
+def _distribution_range(distribution: Mapping) -> tuple[float, float]:
+    (kind, arg), = distribution.items()
+    values = [arg] if kind == "value" else arg if kind == "values" else [x for b in arg for x in b] \
+        if kind == "bands" else list(arg)
+    return min(values), max(values)
+
+
+def _check_backlash_fits(spec: CampaignSpec, backlash_rad: float, rig_name: str) -> None:
+    """A backlash factor times the rig's backlash is a true backlash both simulators accept."""
+    from ..params import SimulatedEffects
+
+    bounds = {f.name: f.metadata["spec"] for f in dataclasses.fields(SimulatedEffects)}["actual_backlash_rad"]
+    low, high = bounds.low, bounds.high
+    for i, effect in enumerate(spec.effects):
+        if "backlash" not in effect["distributions"]:
+            continue
+        lo, hi = _distribution_range(effect["distributions"]["backlash"])
+        for factor in (lo, hi):
+            if not low <= factor * backlash_rad <= high:
+                raise CampaignSpecError(spec.source, f"effects[{i}].magnitude", factor,
+                                        f"gives a backlash of {factor * backlash_rad:g} rad on rig {rig_name} "
+                                        f"(backlash {backlash_rad:g} rad), outside [{low:g}, {high:g}] rad")
 
 
 def _eps_values(grid: Mapping, config, rotation_hz: float) -> list[float]:
@@ -436,7 +527,7 @@ def _eps_values(grid: Mapping, config, rotation_hz: float) -> list[float]:
 
 # ----------------------------------------------------------------------------- expansion
 def expand_tasks(spec: CampaignSpec) -> list[SetTask]:
-    """One task per run-set, in the order rigs x simulators x effect entries x count."""
+    """One task per run-set, in the order rigs x simulators x effect entries (those the simulator runs) x count."""
     from ..params import rig_from_mapping
 
     tasks: list[SetTask] = []
@@ -448,6 +539,8 @@ def expand_tasks(spec: CampaignSpec) -> list[SetTask]:
             short = "sim" if sim["name"] == "simulated_rig" else "foreign"
             per_label: dict[str, int] = {}
             for effect in spec.effects:
+                if sim["name"] not in effect["simulators"]:
+                    continue
                 label = "+".join(effect["causes"]) or "none"
                 for _ in range(effect["count"]):
                     k = per_label[label] = per_label.get(label, -1) + 1
@@ -459,5 +552,5 @@ def expand_tasks(spec: CampaignSpec) -> list[SetTask]:
                         rig_config=rig["config"], rotation_hz=rig["rotation_hz"],
                         alignment_known=rig["alignment_known"], simulator=dict(sim), causes=tuple(effect["causes"]),
                         magnitudes=magnitudes, tooth_error_seed=int(rng.integers(1, 2**30)), grid=grid,
-                        analysis=dict(spec.analysis)))
+                        analysis=dict(spec.analysis), options=dict(effect["options"])))
     return tasks

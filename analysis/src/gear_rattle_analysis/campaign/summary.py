@@ -2,8 +2,14 @@
 
 Everything is computed from the stored sets (``sets/<id>/set.json``) and the recorded failures,
 so a summary after an interruption describes exactly what exists.  Named causes are read from a
-report's ``causes`` list when it has one, else from its ``cause`` (``none`` -> no cause).
-Compound labels join the causes in alphabetical order with ``+``.
+report's ``causes`` list when it has one, else from its ``cause`` (``none`` -> no cause;
+``unexplained`` -> ``unexplained``).  Compound labels join the causes in alphabetical order with ``+``.
+
+Each set is scored against the answer its truth expects (:func:`gear_rattle_analysis.campaign.spec.
+expected_causes`): every hidden effect's report cause (``servo_delay``, ``drive_harmonic`` and
+``drive_cogging`` -> ``servo_tracking``; ``driven_torque_ripple`` -> ``unexplained``; a compound draw
+-> the set of its effects' causes).  An effect is detected when its report cause is named; a
+candidate is a false alarm when it is named on a set that does not expect it.
 
 Rates carry 95 % Wilson score intervals (:func:`wilson_interval`): for ``k`` of ``n``,
 ``(p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)`` with ``z = 1.96``; unlike the normal
@@ -19,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .spec import CAUSES
+from .spec import CANDIDATES, CAUSES, REPORT_CAUSE, expected_causes
 
-__all__ = ["wilson_interval", "named_causes", "label", "effect_size", "build_summary", "write_tables", "write_plots"]
+__all__ = ["wilson_interval", "named_causes", "label", "effect_size", "build_summary", "write_tables", "write_plots",
+           "SIZE_UNITS"]
 
 Z_95 = 1.959963984540054
 NO_CAUSE = ("none",)
@@ -41,9 +48,9 @@ def wilson_interval(k: int, n: int, z: float = Z_95) -> tuple[float, float]:
 
 def named_causes(report: dict) -> list[str]:
     """The causes a report names, strongest first (``[]`` for none; ``unexplained`` is kept)."""
-    if isinstance(report.get("causes"), list):
-        return [str(c) for c in report["causes"]]
     cause = report.get("cause")
+    if isinstance(report.get("causes"), list) and (report["causes"] or cause != "unexplained"):
+        return [str(c) for c in report["causes"]]
     return [] if cause in (None, *NO_CAUSE) else [str(cause)]
 
 
@@ -52,14 +59,21 @@ def label(causes: Sequence[str]) -> str:
     return "+".join(sorted(causes)) or "none"
 
 
+#: effects whose magnitude is a factor on the rig file's value (size ``|factor - 1|``)
+RELATIVE_EFFECTS = ("damping", "backlash")
+
+
 def effect_size(cause: str, magnitude: float) -> float:
-    """The size of an effect on one axis per cause: the magnitude, for damping ``|factor - 1|``."""
-    return abs(magnitude - 1.0) if cause == "damping" else float(magnitude)
+    """The size of an effect on one axis per effect: the magnitude, for damping and backlash ``|factor - 1|``."""
+    return abs(magnitude - 1.0) if cause in RELATIVE_EFFECTS else float(magnitude)
 
 
-#: unit of :func:`effect_size` per cause (for tables and plots)
+#: unit of :func:`effect_size` per effect (for tables and plots)
 SIZE_UNITS = {"tooth_errors": "tooth-error RMS, rad", "servo_tracking": "servo bandwidth, Hz (lower: larger effect)",
-              "coulomb_friction": "friction torque, N m", "damping": "|damping factor - 1|"}
+              "coulomb_friction": "friction torque, N m", "damping": "|damping factor - 1|",
+              "backlash": "|backlash factor - 1|", "servo_delay": "drive delay, s",
+              "drive_harmonic": "2nd harmonic, share of eps", "drive_cogging": "cogging torque, N m",
+              "driven_torque_ripple": "driven torque ripple, N m"}
 
 
 def _rate(k: int, n: int) -> dict:
@@ -70,10 +84,11 @@ def _rate(k: int, n: int) -> dict:
 def _false_alarms(sets: list[dict], candidates: list[str]) -> dict:
     out = {}
     for cand in candidates:
-        absent = [s for s in sets if cand not in s["truth"]["causes"]]
+        absent = [s for s in sets if cand not in expected_causes(s["truth"]["causes"])]
         on_none = [s for s in absent if not s["truth"]["causes"]]
         entry = _rate(sum(cand in s["named"] for s in absent), len(absent))
-        entry["flagged_significant"] = sum(bool(s["candidates"].get(cand, {}).get("significant")) for s in absent)
+        entry["flagged_significant"] = (None if cand == "unexplained" else
+                                        sum(bool(s["candidates"].get(cand, {}).get("significant")) for s in absent))
         entry["on_none_sets"] = _rate(sum(cand in s["named"] for s in on_none), len(on_none))
         out[cand] = entry
     return out
@@ -85,6 +100,7 @@ def _power(sets: list[dict]) -> dict:
         with_it = [s for s in sets if cause in s["truth"]["causes"]]
         if not with_it:
             continue
+        named_as = REPORT_CAUSE[cause]
         sizes = np.array([effect_size(cause, s["truth"]["magnitudes"][cause]) for s in with_it])
         nbins = max(1, min(4, len(with_it) // 3))
         edges = np.quantile(sizes, np.linspace(0, 1, nbins + 1))
@@ -92,10 +108,10 @@ def _power(sets: list[dict]) -> dict:
         for b in range(nbins):
             lo, hi = edges[b], edges[b + 1]
             members = [s for s, x in zip(with_it, sizes) if lo <= x <= hi and (b == nbins - 1 or x < hi)]
-            entry = _rate(sum(cause in s["named"] for s in members), len(members))
+            entry = _rate(sum(named_as in s["named"] for s in members), len(members))
             bins.append({"size_low": float(lo), "size_high": float(hi), **entry})
-        out[cause] = {"size": SIZE_UNITS[cause], "overall": _rate(sum(cause in s["named"] for s in with_it), len(with_it)),
-                      "bins": bins}
+        out[cause] = {"size": SIZE_UNITS[cause], "detected_as": named_as,
+                      "overall": _rate(sum(named_as in s["named"] for s in with_it), len(with_it)), "bins": bins}
     return out
 
 
@@ -122,7 +138,9 @@ def _times(sets: list[dict]) -> dict:
 
 def build_summary(meta: dict, sets: list[dict], failed: list[dict], expected: list[str]) -> dict:
     """summary.json from the finished sets, the failures and the ids the spec expands to."""
-    sets = sorted(sets, key=lambda s: s["id"])
+    # a set stored with an empty ``named`` and the cause ``unexplained`` names ``unexplained``
+    sets = sorted(({**s, "named": named_causes({"causes": s["named"], "cause": s.get("cause")})} for s in sets),
+                  key=lambda s: s["id"])
     rows = sorted({s["truth"]["label"] for s in sets} | {f["truth"]["label"] for f in failed})
     cols = sorted({label(s["named"]) for s in sets}) + (["failed"] if failed else [])
     matrix = {r: {c: 0 for c in cols} for r in rows}
@@ -130,21 +148,27 @@ def build_summary(meta: dict, sets: list[dict], failed: list[dict], expected: li
         matrix[s["truth"]["label"]][label(s["named"])] += 1
     for f in failed:
         matrix[f["truth"]["label"]]["failed"] += 1
-    candidates = list(CAUSES[1:]) + sorted({c for s in sets for c in s["named"]} - set(CAUSES) - {"unexplained"})
+    answers = {s["truth"]["label"]: label(expected_causes(s["truth"]["causes"])) for s in [*sets, *failed]}
+    right = sum(label(s["named"]) == answers[s["truth"]["label"]] for s in sets)
+    candidates = [*CANDIDATES, "unexplained",
+                  *sorted({c for s in sets for c in s["named"]} - set(CANDIDATES) - {"unexplained"})]
     done = {s["id"] for s in sets} | {f["id"] for f in failed}
     return {
         **meta,
         "counts": {"expected": len(expected), "finished": len(sets), "failed": len(failed),
                    "missing": len([i for i in expected if i not in done])},
-        "confusion_matrix": {"rows": "hidden (truth)", "columns": "named by the analysis", "matrix": matrix},
+        "confusion_matrix": {"rows": "hidden (truth)", "columns": "named by the analysis", "matrix": matrix,
+                             "expected": dict(sorted(answers.items())), "named_as_expected": _rate(right, len(sets))},
         "false_alarm_rate": {"interval": "Wilson score, 95 %", "definition": "sets naming the candidate among the "
-                             "sets whose truth lacks it", "candidates": _false_alarms(sets, candidates)},
-        "detection_power": {"interval": "Wilson score, 95 %", "causes": _power(sets)},
+                             "sets whose truth does not expect it", "candidates": _false_alarms(sets, candidates)},
+        "detection_power": {"interval": "Wilson score, 95 %", "definition": "sets naming the effect's report cause "
+                            "(detected_as) among the sets that hide it", "causes": _power(sets)},
         "gain": _gains(sets),
         "time_per_set_s": _times(sets),
         "sets": [{"id": s["id"], "seed": s["seed"], "simulator": s["truth"]["simulator"], "rig": s["truth"]["rig"],
                   "truth": {"causes": s["truth"]["causes"], "magnitudes": s["truth"]["magnitudes"]},
-                  "named_causes": s["named"], "cause": s["cause"], "gain": s["gain"], "seconds": s["seconds"]["total_s"],
+                  "expected_causes": expected_causes(s["truth"]["causes"]), "named_causes": s["named"],
+                  "cause": s["cause"], "gain": s["gain"], "seconds": s["seconds"]["total_s"],
                   "worker": s.get("worker")} for s in sets],
         "failed": [{"id": f["id"], "seed": f["seed"], "truth": {"causes": f["truth"]["causes"]}, "error": f["error"]}
                    for f in failed],
@@ -162,10 +186,11 @@ def _write_csv(path: Path, header: list[str], rows: list[list]) -> Path:
 def write_tables(out: Path, summary: dict) -> list[Path]:
     """sets.csv, confusion_matrix.csv, false_alarm_rate.csv, detection_power.csv, gain.csv."""
     written = [_write_csv(out / "sets.csv", ["id", "seed", "simulator", "rig", "truth", "magnitudes", "named", "cause",
-                                             "gain", "seconds"],
+                                             "gain", "seconds", "expected"],
                           [[s["id"], s["seed"], s["simulator"], s["rig"], label(s["truth"]["causes"]),
                             ";".join(f"{k}={v:.6g}" for k, v in s["truth"]["magnitudes"].items()),
-                            label(s["named_causes"]), s["cause"], s["gain"], round(s["seconds"], 3)]
+                            label(s["named_causes"]), s["cause"], s["gain"], round(s["seconds"], 3),
+                            label(s["expected_causes"])]
                            for s in summary["sets"]])]
     matrix = summary["confusion_matrix"]["matrix"]
     cols = list(next(iter(matrix.values()), {}))
@@ -179,9 +204,10 @@ def write_tables(out: Path, summary: dict) -> list[Path]:
                                 e["on_none_sets"]["count"], e["on_none_sets"]["sets"]] for c, e in fa.items()]))
     power = summary["detection_power"]["causes"]
     written.append(_write_csv(out / "detection_power.csv",
-                              ["cause", "size", "size_low", "size_high", "detected", "sets", "power", "ci95_low", "ci95_high"],
-                              [[c, p["size"], b["size_low"], b["size_high"], b["count"], b["sets"], b["rate"], *b["ci95"]]
-                               for c, p in power.items() for b in p["bins"]]))
+                              ["cause", "size", "size_low", "size_high", "detected", "sets", "power", "ci95_low", "ci95_high",
+                               "detected_as"],
+                              [[c, p["size"], b["size_low"], b["size_high"], b["count"], b["sets"], b["rate"], *b["ci95"],
+                                p["detected_as"]] for c, p in power.items() for b in p["bins"]]))
     written.append(_write_csv(out / "gain.csv", ["hidden", "sets", "median", "q25", "q75", "min", "max"],
                               [[k, g["sets"], g["median"], g["q25"], g["q75"], g["min"], g["max"]]
                                for k, g in summary["gain"].items()]))

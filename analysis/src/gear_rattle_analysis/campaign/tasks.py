@@ -24,10 +24,14 @@ __all__ = ["generate_runset", "run_set", "truth_of"]
 
 
 def truth_of(task: dict) -> dict:
-    """The hidden truth of a task: simulator, rig, causes and their magnitudes (units in docs/campaigns.md)."""
-    return {"simulator": task["simulator"]["name"], "rig": task["rig_name"], "causes": list(task["causes"]),
-            "label": "+".join(task["causes"]) or "none", "magnitudes": dict(task["magnitudes"]),
-            "rotation_hz": task["rotation_hz"], "alignment_known": task["alignment_known"]}
+    """The hidden truth of a task: simulator, rig, causes and their magnitudes (units in docs/campaigns.md),
+    and the effects' settings (``options``) when it has any."""
+    truth = {"simulator": task["simulator"]["name"], "rig": task["rig_name"], "causes": list(task["causes"]),
+             "label": "+".join(task["causes"]) or "none", "magnitudes": dict(task["magnitudes"]),
+             "rotation_hz": task["rotation_hz"], "alignment_known": task["alignment_known"]}
+    if task.get("options"):
+        truth["options"] = dict(task["options"])
+    return truth
 
 
 def generate_runset(task: dict, out_dir: str | Path) -> Path:
@@ -42,12 +46,19 @@ def _simulated_rig_runset(task: dict, out_dir: Path) -> Path:
     from ..params import SimulatedEffects, rig_from_mapping
 
     config = rig_from_mapping(task["rig_config"], task["rig_name"])
-    m = task["magnitudes"]
+    m, options = task["magnitudes"], task.get("options", {})
+    if "drive_harmonic" in m:
+        raise ValueError("the simulated rig cannot make drive_harmonic (its drive distortion is drive_cogging)")
     effects = SimulatedEffects(
         tooth_error_rms_rad=m.get("tooth_errors", 0.0), tooth_error_seed=task["tooth_error_seed"],
         coulomb_friction_nm=m.get("coulomb_friction", 0.0),
         actual_damping_nms_per_rad=m["damping"] * config.rig.damping_nms_per_rad if "damping" in m else None,
-        servo_bandwidth_hz=m.get("servo_tracking"))
+        servo_bandwidth_hz=m.get("servo_tracking"),
+        actual_backlash_rad=m["backlash"] * config.rig.backlash_rad if "backlash" in m else None,
+        servo_delay_s=m.get("servo_delay", 0.0),
+        drive_cogging_torque_nm=m.get("drive_cogging", 0.0), drive_cogging_order=options.get("cogging_order", 2),
+        driven_torque_ripple_nm=m.get("driven_torque_ripple", 0.0),
+        driven_torque_ripple_order=options.get("ripple_order", 3))
     label = "+".join(task["causes"]) or "none"
     scenario = Scenario(label, float(next(iter(m.values()), 0.0)), effects, task["seed"])
     grid = task["grid"]
@@ -66,10 +77,17 @@ def _foreign_runset(task: dict, out_dir: Path) -> Path:
     options = task["simulator"]
     phys = fr.Physics(ste_model=options.get("ste_model", "paper"),
                       random_start_angle=options.get("random_start_angle", False))
-    m = task["magnitudes"]
+    m, options = task["magnitudes"], task.get("options", {})
+    if "drive_cogging" in m:
+        raise ValueError("the foreign rig cannot make drive_cogging (a displacement drive: its distortion is "
+                         "drive_harmonic)")
     hidden = fr.Hidden(effect="+".join(task["causes"]) or "none", tooth_error_rms_rad=m.get("tooth_errors", 0.0),
                        servo_bandwidth_hz=m.get("servo_tracking", 0.0), friction_torque_nm=m.get("coulomb_friction", 0.0),
-                       damping_factor=m.get("damping", 1.0), tooth_seed=task["tooth_error_seed"])
+                       damping_factor=m.get("damping", 1.0), tooth_seed=task["tooth_error_seed"],
+                       backlash_rad=m["backlash"] * rig.backlash_rad if "backlash" in m else 0.0,
+                       drive_delay_s=m.get("servo_delay", 0.0), drive_harmonic2_fraction=m.get("drive_harmonic", 0.0),
+                       driven_torque_ripple_nm=m.get("driven_torque_ripple", 0.0),
+                       driven_torque_ripple_order=options.get("ripple_order", 3))
     sim = fr.ForeignRig(rig, hidden, phys)
     grid = task["grid"]
     runs, arrays = [], []
