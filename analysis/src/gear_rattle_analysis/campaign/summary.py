@@ -271,17 +271,22 @@ def _plot_power(plt, summary):
     power = summary["detection_power"]["causes"]
     if not power:
         return None
-    fig, axes = plt.subplots(1, len(power), figsize=(3.2 * len(power), 3), squeeze=False)
-    for ax, (cause, p) in zip(axes[0], power.items()):
+    ncols = min(5, len(power))
+    nrows = -(-len(power) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.2 * ncols, 3 * nrows), squeeze=False)
+    for ax in axes.flat[len(power):]:
+        ax.set_visible(False)
+    for ax, (cause, p) in zip(axes.flat, power.items()):
         x = [0.5 * (b["size_low"] + b["size_high"]) for b in p["bins"]]
         y = np.array([b["rate"] for b in p["bins"]], float)
         lo = np.maximum(0.0, y - np.array([b["ci95"][0] for b in p["bins"]]))
         hi = np.maximum(0.0, np.array([b["ci95"][1] for b in p["bins"]]) - y)
         ax.errorbar(x, y, yerr=[lo, hi], fmt="o-", capsize=3)
-        ax.set_title(cause, fontsize=9)
+        ax.set_title(cause if p["detected_as"] == cause else f"{cause} (as {p['detected_as']})", fontsize=9)
         ax.set_xlabel(p["size"], fontsize=8)
         ax.set_ylim(0, 1.05)
-    axes[0][0].set_ylabel("detection power")
+    for row in axes:
+        row[0].set_ylabel("detection power")
     return fig
 
 
