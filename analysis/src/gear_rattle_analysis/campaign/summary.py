@@ -19,31 +19,18 @@ approximation it stays inside [0, 1] and is informative at ``k = 0`` (0 of 20 gi
 from __future__ import annotations
 
 import csv
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from ..discrepancy.detection import wilson_interval
 from .spec import CANDIDATES, CAUSES, REPORT_CAUSE, expected_causes
 
 __all__ = ["wilson_interval", "named_causes", "label", "effect_size", "build_summary", "write_tables", "write_plots",
            "SIZE_UNITS"]
 
-Z_95 = 1.959963984540054
 NO_CAUSE = ("none",)
-
-
-def wilson_interval(k: int, n: int, z: float = Z_95) -> tuple[float, float]:
-    """Wilson score interval of a proportion ``k / n`` (``(0, 1)`` when ``n == 0``)."""
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    centre = p + z * z / (2 * n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    low = 0.0 if k == 0 else max(0.0, (centre - half) / (1 + z * z / n))
-    high = 1.0 if k == n else min(1.0, (centre + half) / (1 + z * z / n))
-    return low, high
 
 
 def named_causes(report: dict) -> list[str]:

@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["Detection", "systematic_reaching", "wilson_interval"]
+__all__ = ["Detection", "systematic_reaching", "wilson_interval", "Z_95"]
 
 #: the normal quantile of a two-sided 95 % interval
 Z_95 = 1.959963984540054
