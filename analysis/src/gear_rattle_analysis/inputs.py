@@ -33,6 +33,7 @@ TWO_PI = 2.0 * math.pi
 ENCODER_TOPIC = suite_topics.ENCODER_SAMPLE.name
 SETPOINT_TOPICS = (suite_topics.SERVO_SETPOINT.name, suite_topics.FORCING_SETPOINT.name)
 PLAN_TOPIC = suite_topics.FORCING_PLAN.name
+SETPOINT_TYPE = suite_topics.SERVO_SETPOINT.msgtype
 # the fields read (the rest are stepped over by the decoder: memory and time on long bags)
 ENCODER_FIELDS = ("drive_angle_rad", "driven_angle_rad")
 SETPOINT_FIELDS = ("header.stamp.sec", "header.stamp.nanosec", "segment", "run_id", "eps_rad", "phase_rad",
@@ -201,6 +202,7 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
     rig = rig if rig is not None else GearRig()
     try:
         reader = BagReader(path)
+        _preload_streams(reader)
         # /encoder/sample and/or the batched /encoder/samples, per sample; only the fields used here
         t_enc, th1, th2 = _time_sorted_samples(reader.encoder_samples(fields=ENCODER_FIELDS))
         plan_runs = []
@@ -214,7 +216,7 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
         errors = []
         for topic in SETPOINT_TOPICS:
             try:
-                sp = reader.topic_arrays(topic, "gear_rattle_msgs/msg/ForcingSetpoint", fields=SETPOINT_FIELDS)
+                sp = reader.topic_arrays(topic, SETPOINT_TYPE, fields=SETPOINT_FIELDS)
                 break
             except BagError as exc:
                 errors.append(str(exc))
@@ -244,6 +246,30 @@ def runs_from_bag(path: Path, rig: GearRig | None = None) -> Measurements:
     if not runs:
         raise InputError(str(path), "topic", ENCODER_TOPIC, "no complete run (baseline and forcing) in the bag")
     return _without_gaps(Measurements(rig, runs, str(path)), rig.sample_rate_hz)
+
+
+def _preload_streams(reader) -> None:
+    """Decode the per-sample encoder topic and the first setpoint topic of the bag in one pass over its
+    chunks (the calls of :func:`runs_from_bag` then take them as they are); nothing when the bag has a
+    plan topic (the setpoints may not be needed), lacks one of the two, or holds something the one-pass
+    decoder leaves to the general one (which then names any fault)."""
+    from .bag import BagError
+    from .bag.streams import ENCODER_TYPE, per_sample_request
+
+    if PLAN_TOPIC in reader.topics:
+        return
+    requests = {}
+    if ENCODER_TOPIC in reader.topics and reader.topics[ENCODER_TOPIC].msgtype == ENCODER_TYPE:
+        requests[ENCODER_TOPIC] = (ENCODER_TYPE, per_sample_request(ENCODER_FIELDS))
+    for topic in SETPOINT_TOPICS:
+        if topic in reader.topics and reader.topics[topic].msgtype == SETPOINT_TYPE:
+            requests[topic] = (SETPOINT_TYPE, SETPOINT_FIELDS)
+            break
+    if len(requests) == 2:
+        try:
+            reader.preload_topics(requests)
+        except BagError:
+            pass
 
 
 def _time_sorted(arrays: dict[str, np.ndarray], names: tuple[str, ...]) -> list[np.ndarray]:

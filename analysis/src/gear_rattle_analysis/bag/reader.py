@@ -44,6 +44,7 @@ import numpy as np
 import yaml
 
 from . import BagCorruptError, BagError, BagNotFoundError, BagTopicError, BagTypeError
+from .flat import FlatUnsupported, compile_flat, decode_flat_topics
 from .index import (
     MCAP_MAGIC,
     OP_CHUNK,
@@ -308,6 +309,8 @@ class BagReader:
         self._registry = registry
         self._types: TypeRegistry | None = None
         self._decodable: set[str] = set()
+        # topic -> (keep, times, arrays) decoded ahead by preload_topics, handed out once
+        self._preloaded: dict[str, tuple[frozenset[str] | None, frozenset[str], dict[str, np.ndarray]]] = {}
         self.metadata: dict[str, Any] = {}
         self.files: list[Path] = []
         self._resolve()
@@ -832,6 +835,64 @@ class BagReader:
             out = {key: values[order] for key, values in out.items()}
         return out
 
+    def _request(self, topic: str, msgtype: str | None, fields: Iterable[str] | None
+                 ) -> tuple[str, frozenset[str] | None, frozenset[str]]:
+        """(type, fields kept or None for all, times returned) of a :meth:`topic_arrays` request, checked."""
+        info = self.topic(topic, msgtype)
+        msgtype = info.msgtype
+        self._ensure_type(topic, msgtype)
+        keep = None
+        times = {"log_time_ns", "publish_time_ns"}
+        if fields is not None:
+            times &= set(fields)
+            keep = frozenset(fields) - {"log_time_ns", "publish_time_ns"}
+            have: dict[str, list] = {}
+            _flatten_empty(self.types.typestore.fielddefs, msgtype, "", have)
+            unknown = sorted(keep - set(have))
+            if unknown:
+                raise BagTypeError(self.path, f"{msgtype} has no field {', '.join(unknown)} "
+                                   f"(fields: {', '.join(have)}, log_time_ns, publish_time_ns)", topic)
+        return msgtype, keep, frozenset(times)
+
+    def preload_topics(self, requests: dict[str, tuple[str | None, Iterable[str] | None]]) -> list[str]:
+        """Decode several topics in one pass over the chunks (each chunk decompressed once) for the
+        next :meth:`topic_arrays` call of each with the same type and ``fields``, which returns the
+        result without decoding (once; a call with other fields drops it).
+
+        Only flat types (no sequences) are read ahead; the others, and every topic when the bag holds
+        something the one-pass decoder does not read, are left to :meth:`topic_arrays`.
+
+        Parameters
+        ----------
+        requests : dict
+            Topic -> ``(msgtype, fields)`` as :meth:`topic_arrays` takes them.
+
+        Returns
+        -------
+        list of str
+            The topics read ahead.
+
+        Raises
+        ------
+        BagTopicError, BagTypeError
+            As :meth:`topic_arrays`.
+        """
+        programs, times, keeps = {}, {}, {}
+        for topic, (msgtype, fields) in requests.items():
+            msgtype, keep, wanted_times = self._request(topic, msgtype, fields)
+            program = compile_flat(self.types.typestore.fielddefs, msgtype, keep, _PRIM) if FLAT_DECODING else None
+            if program is not None:
+                programs[topic], times[topic], keeps[topic] = program, wanted_times, keep
+        if not programs:
+            return []
+        try:
+            decoded = decode_flat_topics(self, programs, times, _Column)
+        except FlatUnsupported:
+            return []
+        for topic, arrays in decoded.items():
+            self._preloaded[topic] = (keeps[topic], times[topic], arrays)
+        return list(decoded)
+
     def topic_arrays(
         self,
         topic: str,
@@ -873,24 +934,20 @@ class BagReader:
         BagTopicError, BagTypeError, BagCorruptError
             Missing topic, wrong type, unknown field, undecodable data.
         """
-        info = self.topic(topic, msgtype)
-        msgtype = info.msgtype
-        self._ensure_type(topic, msgtype)
+        msgtype, keep, times = self._request(topic, msgtype, fields)
         fielddefs = self.types.typestore.fielddefs
-        keep = None
-        times = {"log_time_ns", "publish_time_ns"}
-        if fields is not None:
-            times &= set(fields)
-            keep = frozenset(fields) - {"log_time_ns", "publish_time_ns"}
-            have: dict[str, list] = {}
-            _flatten_empty(fielddefs, msgtype, "", have)
-            unknown = sorted(keep - set(have))
-            if unknown:
-                raise BagTypeError(self.path, f"{msgtype} has no field {', '.join(unknown)} "
-                                   f"(fields: {', '.join(have)}, log_time_ns, publish_time_ns)", topic)
         if vectorized:
+            ahead = self._preloaded.pop(topic, None)
+            if ahead is not None and ahead[0] == keep and ahead[1] == times:
+                return ahead[2]
+            program = compile_flat(fielddefs, msgtype, keep, _PRIM) if FLAT_DECODING else None
+            if program is not None:
+                try:
+                    return decode_flat_topics(self, {topic: program}, {topic: times}, _Column)[topic]
+                except FlatUnsupported:
+                    pass
             try:
-                return self._decode_stream(topic, msgtype, keep, times)
+                return self._decode_stream(topic, msgtype, keep, set(times))
             except _Unsupported:
                 pass
         buf, starts, ends, log, pub = self._topic_buffer(topic)
@@ -939,6 +996,10 @@ class BagReader:
 
         return servo_commands(self)
 
+
+# Decode flat types (no sequences) in one compiled walk per message (:mod:`.flat`); False: field by
+# field with numpy (the general vectorised decoder), for comparison.
+FLAT_DECODING = True
 
 # A chunk whose records of the topic read make up at least this share of its bytes is kept whole
 # (zero-copy) rather than compacted to those records: compacting a chunk of one topic only cost 30 %

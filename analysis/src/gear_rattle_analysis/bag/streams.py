@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 __all__ = [
     "ENCODER_TOPIC", "ENCODER_BATCH_TOPIC", "COMMAND_TOPIC", "COMMAND_BATCH_TOPIC",
     "ENCODER_TYPE", "ENCODER_BATCH_TYPE", "COMMAND_TYPE", "COMMAND_BATCH_TYPE",
-    "encoder_samples", "servo_commands", "flatten_batches", "stream_topics",
+    "encoder_samples", "servo_commands", "flatten_batches", "stream_topics", "per_sample_request",
 ]
 
 ENCODER_TOPIC, ENCODER_TYPE = suite_topics.ENCODER_SAMPLE
@@ -107,16 +107,25 @@ def stream_topics(reader: BagReader, kind: str) -> list[str]:
     return [t for t in names if t in reader.topics]
 
 
+_STAMPS = frozenset({"header.stamp.sec", "header.stamp.nanosec"})
+
+
+def per_sample_request(keep: Iterable[str] | None) -> set[str] | None:
+    """The ``fields`` that :func:`encoder_samples` (and :func:`servo_commands`) pass to
+    ``BagReader.topic_arrays`` for the per-sample topic when asked for ``keep`` (for
+    ``BagReader.preload_topics``)."""
+    return None if keep is None else set(keep) | _STAMPS
+
+
 def _stream(reader: BagReader, single: tuple[str, str], batch: tuple[str, str], fields: tuple[str, ...],
             fix=None, per_batch: tuple[str, ...] = (), keep: Iterable[str] | None = None) -> dict[str, np.ndarray]:
     """One stream per sample. ``keep`` (per-sample field names, ``log_time_ns`` and ``publish_time_ns``
     among them if wanted) limits the fields decoded; the header stamps and ``stamp_ns`` always come;
     ``per_batch`` names the batch type's fields that are one per message (repeated for its samples)."""
-    stamps = {"header.stamp.sec", "header.stamp.nanosec"}
     wanted = None if keep is None else set(keep)
     parts = []
     if single[0] in reader.topics:
-        parts.append(_per_sample_form(reader.topic_arrays(*single, fields=None if wanted is None else wanted | stamps)))
+        parts.append(_per_sample_form(reader.topic_arrays(*single, fields=per_sample_request(keep))))
     if batch[0] in reader.topics:
         if wanted is None:
             arrays, per_sample = reader.topic_arrays(*batch), fields

@@ -1,0 +1,386 @@
+"""One-pass decoding of flat CDR topics: several topics per pass over the chunks, compiled per message.
+
+A *flat* message type holds primitives, fixed arrays of primitives, strings and nested messages
+of these, but no sequence: ``EncoderSample``, ``ForcingSetpoint``, ``std_msgs/String``. Its
+fields follow each other at offsets that only the lengths of its strings move, so the walk of
+one message is a short program (align, copy so many bytes, read a string length) that a compiled
+loop (numba) runs for every message of a chunk, straight out of the decompressed chunk: no byte
+buffer gathered per topic, no index matrix per field, no Python object per message.
+
+:func:`decode_flat_topics` reads each chunk once (one decompression and CRC check whatever the
+number of topics asked for), walks its records once for all of them, and fills each topic's
+columns (preallocated from the summary's message count). The result is, key for key and dtype
+for dtype, what the field-by-field vectorised decoder of :mod:`.reader` gives: messages log-time
+sorted within a chunk (stable), chunks in the reader's order, all sorted (stable) by log time
+when chunks overlap in time; strings decoded as UTF-8 (errors replaced) up to their terminating
+NUL. Anything irregular (a record cut off, a message shorter than its type, not plain
+little-endian CDR, no messages) raises :class:`FlatUnsupported` and the caller decodes that
+topic on the general path, which names the fault.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numba
+import numpy as np
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator, Mapping
+
+    from .reader import BagReader
+
+__all__ = ["FlatProgram", "FlatUnsupported", "compile_flat", "decode_flat_topics"]
+
+# op codes of a flat program's rows (kind, byte size of one element, element count, destination)
+_OP_PRIM, _OP_STRING = 0, 1
+# the smallest Message record: opcode + length (9), channel, sequence, log and publish time (22)
+_MIN_MESSAGE_RECORD_BYTES = 9 + 22
+# body bytes before a message's payload (channel u16, sequence u32, log time u64, publish time u64)
+_MESSAGE_HEAD_BYTES = 22
+
+
+class FlatUnsupported(Exception):
+    """This topic (or this stretch of bag) is not decoded here; the general decoder takes it."""
+
+
+@dataclass(frozen=True)
+class _FlatField:
+    """One field returned: flattened key, numpy dtype, element count (0: a scalar, 1-D column)
+    and where the program leaves it (byte offset in the row, or string slot)."""
+
+    key: str
+    dtype: str
+    count: int
+    row_offset: int
+    string_slot: int
+
+
+@dataclass(frozen=True)
+class FlatProgram:
+    """The walk of one flat message type, for the fields wanted.
+
+    Attributes
+    ----------
+    ops : numpy.ndarray
+        ``(n_ops, 4)`` int64 rows ``(kind, element bytes, element count, destination)``; the
+        destination is a byte offset in the row (primitives), a string slot (strings) or -1 (stepped over).
+    row_bytes : int
+        Bytes of the wanted primitives of one message.
+    string_slots : int
+        Number of wanted strings.
+    fields : tuple
+        The wanted fields in the type's order (the order of the returned keys).
+    """
+
+    ops: np.ndarray
+    row_bytes: int
+    string_slots: int
+    fields: tuple[_FlatField, ...]
+
+
+def compile_flat(fielddefs: dict[str, Any], msgtype: str, keep: frozenset[str] | None,
+                 prim_types: Mapping[str, tuple[str, int]]) -> FlatProgram | None:
+    """The flat program of ``msgtype`` (fields in ``keep`` gathered, the rest stepped over), or None
+    when the type holds a sequence or a type the decoder does not know.
+
+    Parameters
+    ----------
+    fielddefs : dict
+        The rosbags typestore's field definitions.
+    msgtype : str
+        ``pkg/msg/Type``.
+    keep : frozenset of str, optional
+        Flattened field names to gather (None: all).
+    prim_types : mapping
+        Primitive type name -> (numpy dtype, byte size).
+    """
+    ops: list[tuple[int, int, int, int]] = []
+    fields: list[_FlatField] = []
+    state = {"row": 0, "strings": 0}
+    if not _compile_fields(fielddefs, msgtype, "", keep, prim_types, ops, fields, state):
+        return None
+    table = np.array(ops, dtype=np.int64).reshape(-1, 4)
+    return FlatProgram(table, state["row"], state["strings"], tuple(fields))
+
+
+def _compile_fields(fielddefs, msgtype, prefix, keep, prim_types, ops, fields, state) -> bool:
+    from rosbags.interfaces import Nodetype
+
+    for name, (kind, detail) in fielddefs[msgtype][1]:
+        key = prefix + name
+        wanted = keep is None or key in keep
+        if kind == Nodetype.NAME:
+            if not _compile_fields(fielddefs, detail, key + ".", keep, prim_types, ops, fields, state):
+                return False
+            continue
+        if kind == Nodetype.BASE:
+            typ, count = detail[0], 0
+        elif kind == Nodetype.ARRAY and detail[0][0] == Nodetype.BASE and int(detail[1]) > 0:
+            typ, count = detail[0][1][0], int(detail[1])
+        else:
+            return False  # a sequence (or an array of messages): the general decoder
+        if typ == "string" and count == 0:
+            slot = state["strings"] if wanted else -1
+            ops.append((_OP_STRING, 4, 1, slot))
+            if wanted:
+                fields.append(_FlatField(key, "O", 0, -1, slot))
+                state["strings"] += 1
+            continue
+        if typ not in prim_types:
+            return False
+        dtype, size = prim_types[typ]
+        offset = state["row"] if wanted else -1
+        ops.append((_OP_PRIM, size, max(count, 1), offset))
+        if wanted:
+            # a fixed array of one element comes 1-D, as the field-by-field decoder gives it
+            fields.append(_FlatField(key, dtype, count if count > 1 else 0, offset, -1))
+            state["row"] += size * max(count, 1)
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _walk_records(data, slot_of_channel, positions, lengths, slots, log, pub):  # pragma: no cover - compiled
+    """Message records of the channels with a slot (``slot_of_channel[cid] >= 0``) in a chunk's
+    records: body offset, body length, slot, log and publish time of each; their count, -1 at a
+    record that runs past the end (or whose channel id is cut off), -2 at a wanted one too short
+    for its head and CDR header."""
+    n = data.size
+    pos = 0
+    count = 0
+    while pos < n:
+        if n - pos < 9:
+            return -1
+        rlen = np.uint64(0)
+        for b in range(8):
+            rlen |= np.uint64(data[pos + 1 + b]) << np.uint64(8 * b)
+        if rlen > np.uint64(n - pos - 9):
+            return -1
+        length = np.int64(rlen)
+        if data[pos] == 0x05:
+            if n - pos < 11:
+                return -1
+            cid = np.int64(data[pos + 9]) | (np.int64(data[pos + 10]) << 8)
+            slot = slot_of_channel[cid]
+            if slot >= 0:
+                if length < 22 + 4:
+                    return -2
+                body = pos + 9
+                t_log = np.uint64(0)
+                t_pub = np.uint64(0)
+                for b in range(8):
+                    t_log |= np.uint64(data[body + 6 + b]) << np.uint64(8 * b)
+                    t_pub |= np.uint64(data[body + 14 + b]) << np.uint64(8 * b)
+                positions[count] = body
+                lengths[count] = length
+                slots[count] = slot
+                log[count] = np.int64(t_log)
+                pub[count] = np.int64(t_pub)
+                count += 1
+        pos += 9 + length
+    return count
+
+
+@numba.njit(cache=True, nogil=True)
+def _run_program(data, starts, ends, ops, fields, string_pos, string_len):  # pragma: no cover - compiled
+    """Run a flat program over the messages ``data[starts[i]:ends[i]]`` (CDR with its 4-byte
+    header): each wanted primitive into its block of ``fields`` (the block of the field at row
+    offset ``d`` begins at byte ``d * starts.size``, one element after the other), wanted strings'
+    byte offsets and lengths (terminating NUL included) into ``string_pos[i]``, ``string_len[i]``.
+    Returns -1, or the index of the first message that is not plain little-endian CDR or is
+    shorter than its type."""
+    n_messages = starts.size
+    for i in range(n_messages):
+        start = starts[i]
+        end = ends[i]
+        if end - start < 4 or data[start] != 0 or data[start + 1] != 1:
+            return i
+        origin = start + 4
+        rel = np.int64(0)
+        for k in range(ops.shape[0]):
+            size = ops[k, 1]
+            dest = ops[k, 3]
+            if size > 1:
+                rel = (rel + (size - 1)) & ~(size - 1)
+            if ops[k, 0] == 0:
+                nbytes = size * ops[k, 2]
+                if origin + rel + nbytes > end:
+                    return i
+                if dest >= 0:
+                    base = dest * n_messages + i * nbytes
+                    for b in range(nbytes):
+                        fields[base + b] = data[origin + rel + b]
+                rel += nbytes
+            else:
+                if origin + rel + 4 > end:
+                    return i
+                a = origin + rel
+                n = (np.int64(data[a]) | (np.int64(data[a + 1]) << 8) | (np.int64(data[a + 2]) << 16)
+                     | (np.int64(data[a + 3]) << 24))
+                rel += 4
+                if origin + rel + n > end:
+                    return i
+                if dest >= 0:
+                    string_pos[i, dest] = origin + rel
+                    string_len[i, dest] = n
+                rel += n
+    return -1
+
+
+def _strings(data: np.ndarray, pos: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """The strings at byte offsets ``pos`` of ``data`` (``length`` with the terminating NUL) as an
+    object array, each distinct value decoded once (as the field-by-field decoder does)."""
+    out = np.empty(pos.size, dtype=object)
+    out[:] = ""
+    shortest, longest = int(length.min()), int(length.max())
+    for k in (shortest,) if shortest == longest else np.unique(length):
+        if k <= 1:
+            continue
+        sel = np.nonzero(length == k)[0]
+        raw = data[pos[sel][:, None] + np.arange(k - 1)]
+        if np.all(raw == raw[0]):
+            out[sel] = raw[0].view(f"S{k - 1}")[0].decode("utf-8", "replace")
+            continue
+        values, inverse = np.unique(raw.view(f"S{k - 1}").reshape(-1), return_inverse=True)
+        texts = np.array([v.decode("utf-8", "replace") for v in values], dtype=object)
+        out[sel] = texts[inverse.reshape(-1)]
+    return out
+
+
+class _TopicColumns:
+    """The decoded columns of one topic, filled chunk by chunk."""
+
+    def __init__(self, program: FlatProgram, capacity: int, times: set[str], column_type) -> None:
+        self.program = program
+        self.times = times
+        self.columns = {f.key: column_type(capacity) for f in program.fields}
+        self.log = column_type(capacity)
+        self.pub = column_type(capacity)
+        self.count = 0
+        self.latest: int | None = None
+        self.ordered = True
+
+    def add_chunk(self, data: np.ndarray, positions: np.ndarray, lengths: np.ndarray, log: np.ndarray,
+                  pub: np.ndarray) -> None:
+        order = np.argsort(log, kind="stable")
+        if np.any(order[1:] < order[:-1]):
+            positions, lengths, log, pub = positions[order], lengths[order], log[order], pub[order]
+        prog = self.program
+        starts = positions + _MESSAGE_HEAD_BYTES
+        n = starts.size
+        blocks = np.empty(n * prog.row_bytes, dtype=np.uint8)
+        string_pos = np.empty((n, prog.string_slots), dtype=np.int64)
+        string_len = np.empty((n, prog.string_slots), dtype=np.int64)
+        if _run_program(data, starts, positions + lengths, prog.ops, blocks, string_pos, string_len) >= 0:
+            raise FlatUnsupported("a message the flat walk cannot read")
+        for f in prog.fields:
+            if f.string_slot >= 0:
+                values = _strings(data, string_pos[:, f.string_slot], string_len[:, f.string_slot])
+            else:
+                width = np.dtype(f.dtype).itemsize * max(f.count, 1)
+                block = blocks[f.row_offset * n : (f.row_offset + width) * n]
+                values = block.view(f.dtype).reshape((n, f.count) if f.count else (n,))
+            self.columns[f.key].add(values)
+        if "log_time_ns" in self.times:
+            self.log.add(log)
+        if "publish_time_ns" in self.times:
+            self.pub.add(pub)
+        if (self.latest is not None and log[0] < self.latest) or np.any(log[1:] < log[:-1]):
+            self.ordered = False
+        self.latest = int(log.max()) if self.latest is None else max(self.latest, int(log.max()))
+        if not self.ordered and "log_time_ns" not in self.times:  # needed to sort at the end
+            raise _NeedLogTimes
+        self.count += starts.size
+
+    def result(self) -> dict[str, np.ndarray]:
+        if not self.count:
+            raise FlatUnsupported("no messages")  # the general path gives the empty fields
+        out = {"log_time_ns": self.log.result()} if "log_time_ns" in self.times else {}
+        if "publish_time_ns" in self.times:
+            out["publish_time_ns"] = self.pub.result()
+        out.update({key: col.result() for key, col in self.columns.items()})
+        if not self.ordered:
+            order = np.argsort(out["log_time_ns"], kind="stable")
+            out = {key: values[order] for key, values in out.items()}
+        return out
+
+
+class _NeedLogTimes(Exception):
+    """Chunks overlap in time and the log times were not kept: decode again keeping them."""
+
+
+def _chunk_records(reader: BagReader, slot_by_channel: dict[tuple[int, int], int]
+                   ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per span of the reader holding a wanted channel: (records, body offsets, body lengths, slots,
+    log times, publish times) of the wanted Message records, in record order."""
+    tables: dict[int, np.ndarray] = {}
+    for (fi, cid), slot in slot_by_channel.items():
+        tables.setdefault(fi, np.full(65536, -1, dtype=np.int64))[cid] = slot
+    handles: dict[int, Any] = {}
+    try:
+        for fi, span in reader.chunks:
+            table = tables.get(fi)
+            if table is None:
+                continue
+            data = np.frombuffer(reader._span_records(handles, fi, span), dtype=np.uint8)
+            most = data.size // _MIN_MESSAGE_RECORD_BYTES + 1
+            positions, lengths, slots, log, pub = (np.empty(most, dtype=np.int64) for _ in range(5))
+            count = _walk_records(data, table, positions, lengths, slots, log, pub)
+            if count < 0:
+                raise FlatUnsupported("a record the flat walk cannot read")
+            yield data, positions[:count], lengths[:count], slots[:count], log[:count], pub[:count]
+    finally:
+        for fh in handles.values():
+            fh.close()
+
+
+def decode_flat_topics(reader: BagReader, programs: Mapping[str, FlatProgram], times: Mapping[str, set[str]],
+                       column_type) -> dict[str, dict[str, np.ndarray]]:
+    """Decode the topics of ``programs`` in one pass over the reader's chunks.
+
+    Parameters
+    ----------
+    reader : BagReader
+        The bag (its chunks, channels and summary counts).
+    programs : mapping
+        Topic -> its :class:`FlatProgram`.
+    times : mapping
+        Topic -> which of ``log_time_ns`` and ``publish_time_ns`` to return.
+    column_type : type
+        The preallocated column class of :mod:`.reader`.
+
+    Returns
+    -------
+    dict
+        Topic -> its columns, as :meth:`BagReader.topic_arrays` returns them.
+
+    Raises
+    ------
+    FlatUnsupported
+        Something in the bag this decoder does not read (the general path names it).
+    """
+    topics = list(programs)
+    keep_log = {t: set(times[t]) for t in topics}
+    while True:
+        slot_by_channel = {key: k for k, t in enumerate(topics) for key in reader._topic_channels.get(t, [])}
+        sinks = [_TopicColumns(programs[t], reader.topics[t].message_count, keep_log[t], column_type) for t in topics]
+        try:
+            for data, positions, lengths, slots, log, pub in _chunk_records(reader, slot_by_channel):
+                for k, sink in enumerate(sinks):
+                    if len(sinks) == 1:
+                        if positions.size:
+                            sink.add_chunk(data, positions, lengths, log, pub)
+                        continue
+                    sel = np.nonzero(slots == k)[0]
+                    if sel.size:
+                        sink.add_chunk(data, positions[sel], lengths[sel], log[sel], pub[sel])
+        except _NeedLogTimes:  # rare (chunks overlapping in time): again, with the times to sort by
+            keep_log = {t: keep_log[t] | {"log_time_ns"} for t in topics}
+            continue
+        out = {}
+        for t, sink in zip(topics, sinks, strict=True):
+            out[t] = sink.result()
+            if "log_time_ns" not in times[t]:
+                out[t].pop("log_time_ns", None)
+        return out
