@@ -361,7 +361,10 @@ def decode_flat_topics(reader: BagReader, programs: Mapping[str, FlatProgram], t
         Something in the bag this decoder does not read (the general path names it).
     """
     topics = list(programs)
-    keep_log = {t: set(times[t]) for t in topics}
+    spans = [span for _, span in reader.chunks]
+    # chunks overlapping in time: the log times are needed to sort at the end (else the pass restarts)
+    overlapping = any(b.start_ns < a.end_ns for a, b in zip(spans, spans[1:]))
+    keep_log = {t: set(times[t]) | ({"log_time_ns"} if overlapping else set()) for t in topics}
     while True:
         slot_by_channel = {key: k for k, t in enumerate(topics) for key in reader._topic_channels.get(t, [])}
         sinks = [_TopicColumns(programs[t], reader.topics[t].message_count, keep_log[t], column_type) for t in topics]
