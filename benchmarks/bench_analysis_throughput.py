@@ -5,10 +5,13 @@ Simulates a sweep on the simulated rig (default 36 runs of 100 s: 20 s baseline,
 forcing = 1 hour), writes it as a bag of the suite's own topics (``/encoder/sample``
 EncoderSample and ``/servo/setpoint`` ForcingSetpoint, both at 1 kHz, as the node suite records
 them), then times ``rattle analyse`` on the bag end to end, and separately the bag decoding
-(``inputs.runs_from_bag``), and prints samples per second, the share spent decoding, and the peak
-resident memory during the analysis (Linux ``VmHWM`` after resetting it).
+(``inputs.runs_from_bag``) with the reader's one-pass flat decoder and, side by side, with the
+field-by-field decoder (``bag.reader.FLAT_DECODING = False``: each topic read on its own), and
+prints samples per second, the share spent decoding, what is left for the analysis proper, and
+the peak resident memory during the analysis (Linux ``VmHWM`` after resetting it).
 
     .venv/bin/python benchmarks/bench_analysis_throughput.py [--runs 36] [--run-s 100] [--keep DIR]
+    .venv/bin/python benchmarks/bench_analysis_throughput.py --bag DIR/hour   # a bag --keep left
 
 Needs no ROS (the bag is written with the suite's own writer and rosbags' CDR serialiser).
 """
@@ -117,23 +120,36 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=36)
     ap.add_argument("--run-s", type=float, default=100.0)
     ap.add_argument("--keep", default=None, help="keep the bag and report in this directory")
+    ap.add_argument("--bag", default=None, help="time this bag (one --keep left) instead of writing one")
     args = ap.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
     from gear_rattle_analysis import cli, inputs
+    from gear_rattle_analysis.bag import reader as bag_reader
 
     tmp = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_throughput_"))
     tmp.mkdir(parents=True, exist_ok=True)
     try:
-        bag = tmp / "hour"
-        t0 = time.perf_counter()
-        n = write_bag(bag, args.runs, args.run_s, tmp)
-        print(f"simulated and wrote {n} samples ({n / 1000 / 3600:.2f} h at 1 kHz) in {time.perf_counter() - t0:.1f} s")
-        with threadpool_limits(limits=1, user_api="blas"):
+        if args.bag:
+            bag = Path(args.bag)
+            n = bag_reader.BagReader(bag).topics["/encoder/sample"].message_count
+            print(f"bag {bag}: {n} encoder samples ({n / 1000 / 3600:.2f} h at 1 kHz)")
+        else:
+            bag = tmp / "hour"
             t0 = time.perf_counter()
-            data = inputs.runs_from_bag(bag)
-            t_decode = time.perf_counter() - t0
-        del data
+            n = write_bag(bag, args.runs, args.run_s, tmp)
+            print(f"simulated and wrote {n} samples ({n / 1000 / 3600:.2f} h at 1 kHz) in "
+                  f"{time.perf_counter() - t0:.1f} s")
+        inputs.runs_from_bag(bag)  # the compiled walks are cached on disk: load them before timing
+        decode_s = {}
+        with threadpool_limits(limits=1, user_api="blas"):
+            for flat in (False, True):
+                bag_reader.FLAT_DECODING = flat
+                t0 = time.perf_counter()
+                data = inputs.runs_from_bag(bag)
+                decode_s[flat] = time.perf_counter() - t0
+                del data
+        t_decode = decode_s[True]
         peak_reset = _reset_peak_rss()
         t0 = time.perf_counter()
         rc = cli.main(["analyse", str(bag), "--out", str(tmp / "report"), "--quiet"])
@@ -141,9 +157,14 @@ def main(argv: list[str] | None = None) -> int:
         if rc:
             return rc
         peak_kb = _peak_rss_kb()
-        print(f"\nbag decoding (runs_from_bag): {t_decode:7.2f} s  {n / t_decode:12.0f} samples/s")
-        print(f"analyse end to end:           {t_total:7.2f} s  {n / t_total:12.0f} samples/s")
-        print(f"share spent decoding the bag: {t_decode / t_total:.1%}")
+        print(f"\nbag decoding (runs_from_bag), field by field: {decode_s[False]:7.2f} s  "
+              f"{n / decode_s[False]:12.0f} samples/s")
+        print(f"bag decoding (runs_from_bag), one-pass flat: {t_decode:7.2f} s  {n / t_decode:12.0f} samples/s  "
+              f"({decode_s[False] / t_decode:.1f} x)")
+        print(f"analyse end to end (flat decoder):           {t_total:7.2f} s  {n / t_total:12.0f} samples/s")
+        print(f"share spent decoding the bag:                {t_decode / t_total:.1%}")
+        print(f"left for the analysis proper:                {t_total - t_decode:7.2f} s  "
+              f"{n / max(t_total - t_decode, 1e-9):12.0f} samples/s")
         if peak_kb is not None:
             what = "during the analysis" if peak_reset else "of the whole process (peak reset unavailable)"
             print(f"peak resident memory {what}: {peak_kb / 1024:.0f} MiB")

@@ -7,7 +7,8 @@ seed protocol) with a short String topic beside it, then times
 
 - ``BagWriter.write`` (CDR bytes in, MCAP chunks out, 0.5 s chunks, zstd),
 - opening the bag with ``BagReader`` (the indexed fast path),
-- ``BagReader.topic_arrays`` vectorised (all fields as numpy arrays),
+- ``BagReader.topic_arrays`` vectorised (all fields as numpy arrays), with the one-pass flat
+  decoder and with the field-by-field one (``bag.reader.FLAT_DECODING = False``),
 - the same message by message with rosbags' typestore (``vectorized=False``),
 - rosbags' own ``AnyReader`` + ``deserialize`` loop reading one field,
 - ``bag recover`` of the file cut in the middle of its last chunk.
@@ -125,7 +126,17 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         fast = r.topic_arrays("/encoder/sample", ENCODER)
         dt_fast = time.perf_counter() - t0
-        print(f"arrays (vector)  {dt_fast:7.3f} s  {n / dt_fast:10.0f} msg/s  ({len(fast)} fields)")
+        print(f"arrays (flat)    {dt_fast:7.3f} s  {n / dt_fast:10.0f} msg/s  ({len(fast)} fields, one-pass flat decoder)")
+        from gear_rattle_analysis.bag import reader as reader_module
+
+        reader_module.FLAT_DECODING = False
+        t0 = time.perf_counter()
+        by_field = r.topic_arrays("/encoder/sample", ENCODER)
+        dt_field = time.perf_counter() - t0
+        reader_module.FLAT_DECODING = True
+        print(f"arrays (fields)  {dt_field:7.3f} s  {n / dt_field:10.0f} msg/s  (field by field, "
+              f"x{dt_field / dt_fast:.1f} slower)")
+        assert all(by_field[k].dtype == fast[k].dtype and (by_field[k] == fast[k]).all() for k in fast)
         t0 = time.perf_counter()
         slow = r.topic_arrays("/encoder/sample", ENCODER, vectorized=False)
         dt_slow = time.perf_counter() - t0
