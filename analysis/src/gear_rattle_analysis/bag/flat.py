@@ -183,48 +183,81 @@ def _walk_records(data, slot_of_channel, positions, lengths, slots, log, pub):  
 
 
 @numba.njit(cache=True, nogil=True)
+def _u32_at(data, a):  # pragma: no cover - compiled
+    return (np.int64(data[a]) | (np.int64(data[a + 1]) << 8) | (np.int64(data[a + 2]) << 16)
+            | (np.int64(data[a + 3]) << 24))
+
+
+@numba.njit(cache=True, nogil=True)
+def _walk_layout(data, origin, end, ops, at, lens):  # pragma: no cover - compiled
+    """Walk one message: each op's offset from ``origin`` into ``at``, each string's length into
+    ``lens``; the offset of the message's end, or -1 when the message is shorter than its type."""
+    rel = np.int64(0)
+    for k in range(ops.shape[0]):
+        size = ops[k, 1]
+        if size > 1:
+            rel = (rel + (size - 1)) & ~(size - 1)
+        at[k] = rel
+        if ops[k, 0] == 0:
+            rel += size * ops[k, 2]
+            if origin + rel > end:
+                return -1
+        else:
+            if origin + rel + 4 > end:
+                return -1
+            n = _u32_at(data, origin + rel)
+            rel += 4 + n
+            if origin + rel > end:
+                return -1
+            lens[k] = n
+    return rel
+
+
+@numba.njit(cache=True, nogil=True)
 def _run_program(data, starts, ends, ops, fields, string_pos, string_len):  # pragma: no cover - compiled
     """Run a flat program over the messages ``data[starts[i]:ends[i]]`` (CDR with its 4-byte
     header): each wanted primitive into its block of ``fields`` (the block of the field at row
     offset ``d`` begins at byte ``d * starts.size``, one element after the other), wanted strings'
     byte offsets and lengths (terminating NUL included) into ``string_pos[i]``, ``string_len[i]``.
     Returns -1, or the index of the first message that is not plain little-endian CDR or is
-    shorter than its type."""
+    shorter than its type.
+
+    A message whose strings have the lengths of the last one walked has its layout (every field at
+    the same offset, by induction over the strings): only those lengths are read before copying."""
     n_messages = starts.size
+    n_ops = ops.shape[0]
+    at = np.zeros(n_ops, dtype=np.int64)
+    lens = np.zeros(n_ops, dtype=np.int64)
+    extent = np.int64(-1)  # the end offset of the layout walked last (-1: none yet)
     for i in range(n_messages):
         start = starts[i]
         end = ends[i]
         if end - start < 4 or data[start] != 0 or data[start + 1] != 1:
             return i
         origin = start + 4
-        rel = np.int64(0)
-        for k in range(ops.shape[0]):
-            size = ops[k, 1]
+        same = extent >= 0 and origin + extent <= end
+        if same:
+            for k in range(n_ops):
+                if ops[k, 0] == 1 and _u32_at(data, origin + at[k]) != lens[k]:
+                    same = False
+                    break
+        if not same:
+            extent = _walk_layout(data, origin, end, ops, at, lens)
+            if extent < 0:
+                return i
+        for k in range(n_ops):
             dest = ops[k, 3]
-            if size > 1:
-                rel = (rel + (size - 1)) & ~(size - 1)
+            if dest < 0:
+                continue
+            a = origin + at[k]
             if ops[k, 0] == 0:
-                nbytes = size * ops[k, 2]
-                if origin + rel + nbytes > end:
-                    return i
-                if dest >= 0:
-                    base = dest * n_messages + i * nbytes
-                    for b in range(nbytes):
-                        fields[base + b] = data[origin + rel + b]
-                rel += nbytes
+                nbytes = ops[k, 1] * ops[k, 2]
+                base = dest * n_messages + i * nbytes
+                for b in range(nbytes):
+                    fields[base + b] = data[a + b]
             else:
-                if origin + rel + 4 > end:
-                    return i
-                a = origin + rel
-                n = (np.int64(data[a]) | (np.int64(data[a + 1]) << 8) | (np.int64(data[a + 2]) << 16)
-                     | (np.int64(data[a + 3]) << 24))
-                rel += 4
-                if origin + rel + n > end:
-                    return i
-                if dest >= 0:
-                    string_pos[i, dest] = origin + rel
-                    string_len[i, dest] = n
-                rel += n
+                string_pos[i, dest] = a + 4
+                string_len[i, dest] = lens[k]
     return -1
 
 
