@@ -14,6 +14,9 @@ writer
 reader
     :class:`~gear_rattle_analysis.bag.reader.BagReader`: iterate messages or load whole topics
     as numpy arrays (vectorised CDR decoding).
+flat
+    :func:`~gear_rattle_analysis.bag.flat.decode_flat_topics`: one-pass decoding of types
+    without sequences (a compiled walk per message), used by the reader.
 index
     :func:`~gear_rattle_analysis.bag.index.index_mcap`: where an MCAP file's records are (the
     summary's chunk indexes when complete, else a scan of the data section).

@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 
     from .reader import BagReader
 
-__all__ = ["FlatProgram", "FlatUnsupported", "compile_flat", "decode_flat_topics"]
+__all__ = ["FlatProgram", "FlatUnsupported", "compile_flat", "decode_flat_topics", "walk_message_records"]
 
 # op codes of a flat program's rows (kind, byte size of one element, element count, destination)
 _OP_PRIM, _OP_STRING = 0, 1
@@ -141,11 +141,11 @@ def _compile_fields(fielddefs, msgtype, prefix, keep, prim_types, ops, fields, s
 
 
 @numba.njit(cache=True, nogil=True)
-def _walk_records(data, slot_of_channel, positions, lengths, slots, log, pub):  # pragma: no cover - compiled
-    """Message records of the channels with a slot (``slot_of_channel[cid] >= 0``) in a chunk's
-    records: body offset, body length, slot, log and publish time of each; their count, -1 at a
-    record that runs past the end (or whose channel id is cut off), -2 at a wanted one too short
-    for its head and CDR header."""
+def walk_message_records(data, slot_of_channel, positions, lengths, slots, log, pub):  # pragma: no cover - compiled
+    """The Message records of the channels with a slot (``slot_of_channel[cid] >= 0``) in a chunk's
+    records: body offset, body length, slot, log and publish time (0 for a body too short to hold
+    them) of each, as many as the arrays hold. Returns their count (also those that did not fit),
+    or -1 at a record that runs past the end (or whose channel id is cut off)."""
     n = data.size
     pos = 0
     count = 0
@@ -164,19 +164,19 @@ def _walk_records(data, slot_of_channel, positions, lengths, slots, log, pub):  
             cid = np.int64(data[pos + 9]) | (np.int64(data[pos + 10]) << 8)
             slot = slot_of_channel[cid]
             if slot >= 0:
-                if length < 22 + 4:
-                    return -2
-                body = pos + 9
-                t_log = np.uint64(0)
-                t_pub = np.uint64(0)
-                for b in range(8):
-                    t_log |= np.uint64(data[body + 6 + b]) << np.uint64(8 * b)
-                    t_pub |= np.uint64(data[body + 14 + b]) << np.uint64(8 * b)
-                positions[count] = body
-                lengths[count] = length
-                slots[count] = slot
-                log[count] = np.int64(t_log)
-                pub[count] = np.int64(t_pub)
+                if count < positions.size:
+                    body = pos + 9
+                    t_log = np.uint64(0)
+                    t_pub = np.uint64(0)
+                    if length >= 22:
+                        for b in range(8):
+                            t_log |= np.uint64(data[body + 6 + b]) << np.uint64(8 * b)
+                            t_pub |= np.uint64(data[body + 14 + b]) << np.uint64(8 * b)
+                    positions[count] = body
+                    lengths[count] = length
+                    slots[count] = slot
+                    log[count] = np.int64(t_log)
+                    pub[count] = np.int64(t_pub)
                 count += 1
         pos += 9 + length
     return count
@@ -359,9 +359,9 @@ def _chunk_records(reader: BagReader, slot_by_channel: dict[tuple[int, int], int
             data = np.frombuffer(reader._span_records(handles, fi, span), dtype=np.uint8)
             most = data.size // _MIN_MESSAGE_RECORD_BYTES + 1
             positions, lengths, slots, log, pub = (np.empty(most, dtype=np.int64) for _ in range(5))
-            count = _walk_records(data, table, positions, lengths, slots, log, pub)
-            if count < 0:
-                raise FlatUnsupported("a record the flat walk cannot read")
+            count = walk_message_records(data, table, positions, lengths, slots, log, pub)
+            if count < 0 or count > most or np.any(lengths[:count] < _MESSAGE_HEAD_BYTES + 4):
+                raise FlatUnsupported("a record the flat walk cannot read, or a message without its CDR header")
             yield data, positions[:count], lengths[:count], slots[:count], log[:count], pub[:count]
     finally:
         for fh in handles.values():

@@ -11,13 +11,17 @@ file, checks that it is complete, and offers
 - :meth:`BagReader.encoder_samples` / :meth:`BagReader.servo_commands`: the 1 kHz streams per
   sample, whether recorded one message per sample or batched (:mod:`.streams`).
 
-Decoding ``topic_arrays`` is vectorised and streaming: chunk by chunk, the topic's records are
+Types without sequences (flat types: EncoderSample, ForcingSetpoint, String...) are decoded by
+:mod:`.flat`: a compiled walk per message straight out of each decompressed chunk, and
+:meth:`BagReader.preload_topics` decodes several of them in one pass over the chunks for the
+next ``topic_arrays`` call of each. Other types (and flat ones the walk cannot read) are decoded
+field by field, vectorised and streaming: chunk by chunk, the topic's records are
 joined into groups of some 65,536 messages and each field is gathered for all messages of a group
 at once, following the CDR alignment rules per message (so variable-length strings such as
 ``header.frame_id`` are handled), into columns preallocated from the summary's message count; the
 peak is about the decoded fields plus some 40 MB, whatever the bag's length. ``fields`` names the
 fields wanted (the others are stepped over). Types with sequences of strings or of nested messages
-fall back to decoding message by message with rosbags. Both paths are tested against each other.
+fall back to decoding message by message with rosbags. The paths are tested against each other.
 
 Any valid MCAP file is read, whoever wrote it: :mod:`.index` takes the summary's chunk indexes
 where the summary is complete and scans the data section where it is not (no summary, messages
@@ -39,12 +43,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
-import numba
 import numpy as np
 import yaml
 
 from . import BagCorruptError, BagError, BagNotFoundError, BagTopicError, BagTypeError
-from .flat import FlatUnsupported, compile_flat, decode_flat_topics
+from .flat import FlatUnsupported, compile_flat, decode_flat_topics, walk_message_records
 from .index import (
     MCAP_MAGIC,
     OP_CHUNK,
@@ -1015,47 +1018,17 @@ def _unlink_quietly(name: str) -> None:
         pass
 
 
-@numba.njit(cache=True, nogil=True)
-def _walk_message_records(data, cids, positions, lengths):  # pragma: no cover - compiled
-    """Body offsets and lengths of the Message records on ``cids`` in a chunk's records (as many
-    as ``positions`` holds); their count, or -1 at a record that runs past the end (or whose
-    channel id is cut off)."""
-    n = data.size
-    pos = 0
-    count = 0
-    while pos < n:
-        if n - pos < 9:
-            return -1
-        rlen = np.uint64(0)
-        for b in range(8):
-            rlen |= np.uint64(data[pos + 1 + b]) << np.uint64(8 * b)
-        if rlen > np.uint64(n - pos - 9):
-            return -1
-        if data[pos] == OP_MESSAGE:
-            if n - pos < 11:
-                return -1
-            cid = np.int64(data[pos + 9]) | (np.int64(data[pos + 10]) << 8)
-            for c in cids:
-                if c == cid:
-                    if count < positions.size:
-                        positions[count] = pos + 9
-                        lengths[count] = np.int64(rlen)
-                    count += 1
-                    break
-        pos += 9 + np.int64(rlen)
-    return count
-
-
 def _message_records(data: np.ndarray, cids: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """(body offsets, lengths) of a chunk's Message records on ``cids`` (counted, then read); None
     when a record is cut off: the caller's walk then names it."""
+    table = np.full(65536, -1, dtype=np.int64)
+    table[cids] = 0
     none = np.zeros(0, dtype=np.int64)
-    count = _walk_message_records(data, cids, none, none)
+    count = walk_message_records(data, table, none, none, none, none, none)
     if count < 0:
         return None
-    positions = np.empty(count, dtype=np.int64)
-    lengths = np.empty(count, dtype=np.int64)
-    _walk_message_records(data, cids, positions, lengths)
+    positions, lengths, slots, log, pub = (np.empty(count, dtype=np.int64) for _ in range(5))
+    walk_message_records(data, table, positions, lengths, slots, log, pub)
     return positions, lengths
 
 
