@@ -234,9 +234,14 @@ def test_runs_from_bag_are_the_same_with_the_flat_decoder(tmp_path, monkeypatch)
             assert x.dtype == y.dtype and np.array_equal(x, y), name
 
 
-def test_truncated_message_gives_the_general_decoders_error(tmp_path, monkeypatch):
-    """A message shorter than its type: the flat walk leaves it to the general decoder, whose error
-    (naming the message) the caller gets, whether read alone or ahead with another topic."""
+@pytest.mark.parametrize(("damage", "error"), [
+    (lambda data: data[:-3], "message #120 is shorter than its type needs"),
+    (lambda data: data[:2], "message shorter than the CDR header"),
+])
+def test_damaged_message_gives_the_general_decoders_error(tmp_path, monkeypatch, damage, error):
+    """A message shorter than its type or than the CDR header: the flat walk leaves it to the general
+    decoder, whose error (naming the message) the caller gets, whether read alone or ahead with
+    another topic."""
     reg = _registry()
     path = tmp_path / "cut"
     with BagWriter(path, registry=reg, chunk_size=3000, max_chunk_interval_s=None, fsync=False) as w:
@@ -244,7 +249,7 @@ def test_truncated_message_gives_the_general_decoders_error(tmp_path, monkeypatc
         sp = w.add_topic(topics.SERVO_SETPOINT.name, SETPOINT)
         for i in range(200):
             data = _encoder(reg, i, 10**9 + i * 10**6, "sim")
-            w.write(enc, 10**9 + i * 10**6, data[:-3] if i == 120 else data)
+            w.write(enc, 10**9 + i * 10**6, damage(data) if i == 120 else data)
             w.write(sp, 10**9 + i * 10**6, _setpoint(reg, i, 10**9 + i * 10**6, "r", ""))
     messages = {}
     for flat in (False, True):
@@ -253,12 +258,27 @@ def test_truncated_message_gives_the_general_decoders_error(tmp_path, monkeypatc
         with pytest.raises(BagCorruptError) as err:
             reader.topic_arrays(topics.ENCODER_SAMPLE.name, ENCODER)
         messages[flat] = str(err.value)
-    assert messages[True] == messages[False] and "message #120 is shorter than its type needs" in messages[True]
+    assert messages[True] == messages[False] and error in messages[True]
     reader = BagReader(path)
     assert reader.preload_topics({topics.ENCODER_SAMPLE.name: (ENCODER, None),
                                   topics.SERVO_SETPOINT.name: (SETPOINT, None)}) == []
-    with pytest.raises(BagCorruptError, match="message #120 is shorter"):
+    with pytest.raises(BagCorruptError, match=error):
         reader.topic_arrays(topics.ENCODER_SAMPLE.name, ENCODER)
+
+
+def test_big_endian_cdr_is_left_to_rosbags(tmp_path, monkeypatch):
+    """A big-endian CDR message (neither flat walk nor field-by-field decoder reads it): the topic is
+    decoded by rosbags, which reads the values written."""
+    reg = _registry()
+    reg.ensure("std_msgs/msg/UInt32")
+    values = [3, 70000, 2**32 - 1]
+    with BagWriter(tmp_path / "be", registry=reg, fsync=False) as w:
+        cid = w.add_topic("/n", "std_msgs/msg/UInt32")
+        for i, v in enumerate(values):
+            w.write(cid, 100 + i, b"\x00\x00\x00\x00" + v.to_bytes(4, "big"))
+    for flat in (True, False):
+        monkeypatch.setattr(reader_module, "FLAT_DECODING", flat)
+        assert BagReader(tmp_path / "be").topic_arrays("/n")["data"].tolist() == values
 
 
 def test_fixed_arrays_and_bools_flat_sequences_not(tmp_path, monkeypatch):
