@@ -95,6 +95,11 @@ def compile_flat(fielddefs: dict[str, Any], msgtype: str, keep: frozenset[str] |
         Flattened field names to gather (None: all).
     prim_types : mapping
         Primitive type name -> (numpy dtype, byte size).
+
+    Returns
+    -------
+    FlatProgram or None
+        The program, or None for a type the general decoder takes.
     """
     ops: list[tuple[int, int, int, int]] = []
     fields: list[_FlatField] = []
@@ -105,7 +110,11 @@ def compile_flat(fielddefs: dict[str, Any], msgtype: str, keep: frozenset[str] |
     return FlatProgram(table, state["row"], state["strings"], tuple(fields))
 
 
-def _compile_fields(fielddefs, msgtype, prefix, keep, prim_types, ops, fields, state) -> bool:
+def _compile_fields(fielddefs: dict[str, Any], msgtype: str, prefix: str, keep: frozenset[str] | None,
+                    prim_types: Mapping[str, tuple[str, int]], ops: list[tuple[int, int, int, int]],
+                    fields: list[_FlatField], state: dict[str, int]) -> bool:
+    """Append the ops and wanted fields of ``msgtype`` (keys under ``prefix``); ``state`` counts the
+    row bytes and string slots used. False when the type is not flat."""
     from rosbags.interfaces import Nodetype
 
     for name, (kind, detail) in fielddefs[msgtype][1]:
