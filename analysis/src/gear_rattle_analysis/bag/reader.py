@@ -11,13 +11,17 @@ file, checks that it is complete, and offers
 - :meth:`BagReader.encoder_samples` / :meth:`BagReader.servo_commands`: the 1 kHz streams per
   sample, whether recorded one message per sample or batched (:mod:`.streams`).
 
-Decoding ``topic_arrays`` is vectorised and streaming: chunk by chunk, the topic's records are
+Types without sequences (flat types: EncoderSample, ForcingSetpoint, String...) are decoded by
+:mod:`.flat`: a compiled walk per message straight out of each decompressed chunk, and
+:meth:`BagReader.preload_topics` decodes several of them in one pass over the chunks for the
+next ``topic_arrays`` call of each. Other types (and flat ones the walk cannot read) are decoded
+field by field, vectorised and streaming: chunk by chunk, the topic's records are
 joined into groups of some 65,536 messages and each field is gathered for all messages of a group
 at once, following the CDR alignment rules per message (so variable-length strings such as
 ``header.frame_id`` are handled), into columns preallocated from the summary's message count; the
 peak is about the decoded fields plus some 40 MB, whatever the bag's length. ``fields`` names the
 fields wanted (the others are stepped over). Types with sequences of strings or of nested messages
-fall back to decoding message by message with rosbags. Both paths are tested against each other.
+fall back to decoding message by message with rosbags. The paths are tested against each other.
 
 Any valid MCAP file is read, whoever wrote it: :mod:`.index` takes the summary's chunk indexes
 where the summary is complete and scans the data section where it is not (no summary, messages
@@ -39,11 +43,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
-import numba
 import numpy as np
 import yaml
 
 from . import BagCorruptError, BagError, BagNotFoundError, BagTopicError, BagTypeError
+from .flat import FlatUnsupported, compile_flat, decode_flat_topics, walk_message_records
 from .index import (
     MCAP_MAGIC,
     OP_CHUNK,
@@ -308,6 +312,8 @@ class BagReader:
         self._registry = registry
         self._types: TypeRegistry | None = None
         self._decodable: set[str] = set()
+        # topic -> (keep, times, arrays) decoded ahead by preload_topics, handed out once
+        self._preloaded: dict[str, tuple[frozenset[str] | None, frozenset[str], dict[str, np.ndarray]]] = {}
         self.metadata: dict[str, Any] = {}
         self.files: list[Path] = []
         self._resolve()
@@ -832,6 +838,64 @@ class BagReader:
             out = {key: values[order] for key, values in out.items()}
         return out
 
+    def _request(self, topic: str, msgtype: str | None, fields: Iterable[str] | None
+                 ) -> tuple[str, frozenset[str] | None, frozenset[str]]:
+        """(type, fields kept or None for all, times returned) of a :meth:`topic_arrays` request, checked."""
+        info = self.topic(topic, msgtype)
+        msgtype = info.msgtype
+        self._ensure_type(topic, msgtype)
+        keep = None
+        times = {"log_time_ns", "publish_time_ns"}
+        if fields is not None:
+            times &= set(fields)
+            keep = frozenset(fields) - {"log_time_ns", "publish_time_ns"}
+            have: dict[str, list] = {}
+            _flatten_empty(self.types.typestore.fielddefs, msgtype, "", have)
+            unknown = sorted(keep - set(have))
+            if unknown:
+                raise BagTypeError(self.path, f"{msgtype} has no field {', '.join(unknown)} "
+                                   f"(fields: {', '.join(have)}, log_time_ns, publish_time_ns)", topic)
+        return msgtype, keep, frozenset(times)
+
+    def preload_topics(self, requests: dict[str, tuple[str | None, Iterable[str] | None]]) -> list[str]:
+        """Decode several topics in one pass over the chunks (each chunk decompressed once) for the
+        next :meth:`topic_arrays` call of each with the same type and ``fields``, which returns the
+        result without decoding (once; a call with other fields drops it).
+
+        Only flat types (no sequences) are read ahead; the others, and every topic when the bag holds
+        something the one-pass decoder does not read, are left to :meth:`topic_arrays`.
+
+        Parameters
+        ----------
+        requests : dict
+            Topic -> ``(msgtype, fields)`` as :meth:`topic_arrays` takes them.
+
+        Returns
+        -------
+        list of str
+            The topics read ahead.
+
+        Raises
+        ------
+        BagTopicError, BagTypeError
+            As :meth:`topic_arrays`.
+        """
+        programs, times, keeps = {}, {}, {}
+        for topic, (msgtype, fields) in requests.items():
+            msgtype, keep, wanted_times = self._request(topic, msgtype, fields)
+            program = compile_flat(self.types.typestore.fielddefs, msgtype, keep, _PRIM) if FLAT_DECODING else None
+            if program is not None:
+                programs[topic], times[topic], keeps[topic] = program, wanted_times, keep
+        if not programs:
+            return []
+        try:
+            decoded = decode_flat_topics(self, programs, times, _Column)
+        except FlatUnsupported:
+            return []
+        for topic, arrays in decoded.items():
+            self._preloaded[topic] = (keeps[topic], times[topic], arrays)
+        return list(decoded)
+
     def topic_arrays(
         self,
         topic: str,
@@ -873,24 +937,20 @@ class BagReader:
         BagTopicError, BagTypeError, BagCorruptError
             Missing topic, wrong type, unknown field, undecodable data.
         """
-        info = self.topic(topic, msgtype)
-        msgtype = info.msgtype
-        self._ensure_type(topic, msgtype)
+        msgtype, keep, times = self._request(topic, msgtype, fields)
         fielddefs = self.types.typestore.fielddefs
-        keep = None
-        times = {"log_time_ns", "publish_time_ns"}
-        if fields is not None:
-            times &= set(fields)
-            keep = frozenset(fields) - {"log_time_ns", "publish_time_ns"}
-            have: dict[str, list] = {}
-            _flatten_empty(fielddefs, msgtype, "", have)
-            unknown = sorted(keep - set(have))
-            if unknown:
-                raise BagTypeError(self.path, f"{msgtype} has no field {', '.join(unknown)} "
-                                   f"(fields: {', '.join(have)}, log_time_ns, publish_time_ns)", topic)
         if vectorized:
+            ahead = self._preloaded.pop(topic, None)
+            if ahead is not None and ahead[0] == keep and ahead[1] == times:
+                return ahead[2]
+            program = compile_flat(fielddefs, msgtype, keep, _PRIM) if FLAT_DECODING else None
+            if program is not None:
+                try:
+                    return decode_flat_topics(self, {topic: program}, {topic: times}, _Column)[topic]
+                except FlatUnsupported:
+                    pass
             try:
-                return self._decode_stream(topic, msgtype, keep, times)
+                return self._decode_stream(topic, msgtype, keep, set(times))
             except _Unsupported:
                 pass
         buf, starts, ends, log, pub = self._topic_buffer(topic)
@@ -940,6 +1000,10 @@ class BagReader:
         return servo_commands(self)
 
 
+# Decode flat types (no sequences) in one compiled walk per message (:mod:`.flat`); False: field by
+# field with numpy (the general vectorised decoder), for comparison.
+FLAT_DECODING = True
+
 # A chunk whose records of the topic read make up at least this share of its bytes is kept whole
 # (zero-copy) rather than compacted to those records: compacting a chunk of one topic only cost 30 %
 # of the decoding time (bench_bag_decode.py) and saves at most the other third.
@@ -954,47 +1018,17 @@ def _unlink_quietly(name: str) -> None:
         pass
 
 
-@numba.njit(cache=True, nogil=True)
-def _walk_message_records(data, cids, positions, lengths):  # pragma: no cover - compiled
-    """Body offsets and lengths of the Message records on ``cids`` in a chunk's records (as many
-    as ``positions`` holds); their count, or -1 at a record that runs past the end (or whose
-    channel id is cut off)."""
-    n = data.size
-    pos = 0
-    count = 0
-    while pos < n:
-        if n - pos < 9:
-            return -1
-        rlen = np.uint64(0)
-        for b in range(8):
-            rlen |= np.uint64(data[pos + 1 + b]) << np.uint64(8 * b)
-        if rlen > np.uint64(n - pos - 9):
-            return -1
-        if data[pos] == OP_MESSAGE:
-            if n - pos < 11:
-                return -1
-            cid = np.int64(data[pos + 9]) | (np.int64(data[pos + 10]) << 8)
-            for c in cids:
-                if c == cid:
-                    if count < positions.size:
-                        positions[count] = pos + 9
-                        lengths[count] = np.int64(rlen)
-                    count += 1
-                    break
-        pos += 9 + np.int64(rlen)
-    return count
-
-
 def _message_records(data: np.ndarray, cids: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """(body offsets, lengths) of a chunk's Message records on ``cids`` (counted, then read); None
     when a record is cut off: the caller's walk then names it."""
+    table = np.full(65536, -1, dtype=np.int64)
+    table[cids] = 0
     none = np.zeros(0, dtype=np.int64)
-    count = _walk_message_records(data, cids, none, none)
+    count = walk_message_records(data, table, none, none, none, none, none)
     if count < 0:
         return None
-    positions = np.empty(count, dtype=np.int64)
-    lengths = np.empty(count, dtype=np.int64)
-    _walk_message_records(data, cids, positions, lengths)
+    positions, lengths, slots, log, pub = (np.empty(count, dtype=np.int64) for _ in range(5))
+    walk_message_records(data, table, positions, lengths, slots, log, pub)
     return positions, lengths
 
 
