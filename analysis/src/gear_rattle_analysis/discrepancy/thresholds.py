@@ -53,31 +53,44 @@ CLEARLY_BETTER_SIGMA = 2.0
 #: candidate's calibrated systematic error, added in quadrature) exceeds this; statistics (4 sigma, as
 #: SIGNIFICANCE_SIGMA); the systematic errors below are calibrated for it; pinned by test_detection.py
 DETECTION_Z = 4.0
-#: systematic errors, each the smallest keeping z <= DETECTION_Z on 95 % of the calibration campaigns'
-#: ``none`` sets in every rig and simulator (benchmarks/calibration_table.py --systematic; the campaigns
-#: and their figures: docs/campaigns.md); measured; pinned by test_detection.py and the hidden-effect tests
-#: damping: share of the rig file's damping (free flight's c/I against the rig file's)
-SYSTEMATIC_DAMPING_SHARE = 0.0125
-#: Coulomb friction: share of the rig file's viscous drag at the gross speed (free flight's dry deceleration)
-SYSTEMATIC_FRICTION_SHARE = 0.005
-#: servo tracking: share of the commanded forcing (RMS departure of one harmonic of the drive motion)
-SYSTEMATIC_SERVO_SHARE = 0.0025
-#: backlash: encoder counts (the full backlash from the back-flank impacts against the rig file's)
-SYSTEMATIC_BACKLASH_COUNTS = 0.5
-#: tooth errors: encoder counts (the baseline STE's debiased RMS: the quantisation pattern), and its least value
-#: in rad (encoders fine enough that their pattern is under it)
-SYSTEMATIC_TOOTH_COUNTS = 0.075
+#: systematic errors, each the smallest with which at most 5 % of the calibration campaigns' ``none`` sets of
+#: every rig and simulator exceed DETECTION_Z (none in a cell of under 20 sets), rounded up; measured on
+#: campaigns/calibration_none.yaml (420 sets: 7 rigs with one key changed x 2 simulators x 30, 8 runs of 12 s)
+#: and campaigns/calibration_long.yaml (56 sets: 7 rigs with two or three keys changed x 2 simulators x 4,
+#: 40 runs of 30 s) by benchmarks/calibration_table.py --systematic (docs/campaigns.md); pinned by
+#: test_detection.py and test_hidden_detection_limits.py
+#: damping: share of the rig file's damping (free flight's c/I against the rig file's); set by the foreign
+#: rig with a 10,000-count encoder (0.71 %; the seed rig's cells need under 0.07 %)
+SYSTEMATIC_DAMPING_SHARE = 0.0072
+#: Coulomb friction: share of the rig file's viscous drag at the gross speed (free flight's dry deceleration);
+#: set by the same cell (0.40 %; the simulated rig's cells need none)
+SYSTEMATIC_FRICTION_SHARE = 0.0040
+#: servo tracking: share of the commanded forcing (RMS departure of one harmonic of the drive motion: the
+#: drive's recoil from the impacts); set by the simulated rig at 1.5 Hz with 4e-3 kg m^2 (0.33 %; the seed
+#: rig's cells need under 0.06 %)
+SYSTEMATIC_SERVO_SHARE = 0.0034
+#: backlash: encoder counts (the full backlash from the back-flank impacts against the rig file's); set by the
+#: simulated rig sampled at 500 Hz (0.28 counts)
+SYSTEMATIC_BACKLASH_COUNTS = 0.28
+#: tooth errors: encoder counts (the baseline STE's debiased RMS: the quantisation pattern; 0.072 counts, set by
+#: the foreign rig with 24 teeth and 10,000 counts), and its least value in rad (encoders fine enough that
+#: their pattern is under it)
+SYSTEMATIC_TOOTH_COUNTS = 0.072
 SYSTEMATIC_TOOTH_MIN_RAD = 3.75e-6  # a quarter of TOOTH_FLOOR_MIN_RAD: its limit at DETECTION_Z
+#: the calibration campaigns the systematic errors come from (docs/campaigns.md)
+CALIBRATION_CAMPAIGNS = ("calibration_none", "calibration_long")
+#: per candidate: (none sets marked significant, none sets measured) with the systematic errors above, over
+#: the calibration campaigns (z recomputed per set); the report's calibrated false-alarm rate (with its Wilson
+#: 95 % interval).  The detection alone (tooth errors: without its chi-square condition)
+CALIBRATED_FALSE_ALARMS: dict[str, tuple[int, int]] = {
+    "damping": (0, 476), "coulomb_friction": (1, 476), "servo_tracking": (0, 476), "backlash": (1, 360),
+    "tooth_errors": (0, 476)}
+
 #: a candidate is named on its direct evidence alone (its extension not confirming it) only where its departure
 #: is at least this many times its detection limit (``Detection.limit``): the detection's false alarms,
 #: calibrated at up to 5 % per candidate and set, must not become named causes; statistics; pinned by
 #: test_decision.py
 DIRECT_NAMING_FACTOR = 2.0
-#: the calibration campaigns the systematic errors come from (docs/campaigns.md)
-CALIBRATION_CAMPAIGNS = ("calibration_none", "calibration_long")
-#: per candidate: (none sets marked significant, none sets measured) with the systematic errors above, over
-#: the calibration campaigns; the report's calibrated false-alarm rate (with its Wilson 95 % interval)
-CALIBRATED_FALSE_ALARMS: dict[str, tuple[int, int]] = {}
 
 # ---- damping and Coulomb friction --------------------------------------------------------------------
 #: disconnections needed for a joint free-flight fit; measured (4 segments gave 86-160 % standard errors

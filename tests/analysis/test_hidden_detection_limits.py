@@ -1,0 +1,91 @@
+"""Blind tests of the calibrated detection limits: small drag effects on both sides of them.
+
+Each test builds a run-set of the project's simulated rig with one hidden drag effect (the seed rig's
+20-run sweep, 14 s of forcing), keeps the truth, and gives the analysis the run-set directory only.
+The sizes are chosen against the calibrated systematic errors (``thresholds.SYSTEMATIC_*``): a
+precise free-flight measurement is limited by ``DETECTION_Z`` times its systematic error, so an
+effect three times that is found and one a third of it is not; the report states the limit it used.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from gear_rattle_analysis import cli
+from gear_rattle_analysis.discrepancy import thresholds as th
+from gear_rattle_analysis.hidden import Scenario, make_scenario_runset
+from gear_rattle_analysis.params import RigConfig, SimulatedEffects
+
+RIG = RigConfig().rig
+#: the seed rig's viscous drag at its 1 Hz gross speed [N m]: the unit of the friction's share
+DRAG_NM = RIG.damping_nms_per_rad * 2 * 3.141592653589793 * 1.0
+
+
+def _analyse(effects: SimulatedEffects, seed: int, tmp_path: Path) -> dict:
+    runset = make_scenario_runset(Scenario("hidden", 0.0, effects, seed), tmp_path / "runset")
+    text = (runset / "runset.json").read_text()
+    assert "effects" not in text and "actual_damping" not in text and "friction" not in text
+    out = tmp_path / "report"
+    assert cli.main(["analyse", str(runset), "--out", str(out), "--quiet"]) == 0
+    return json.loads((out / "report.json").read_text())
+
+
+def _msg(report: dict, name: str) -> str:
+    c = report["candidates"][name]
+    return f"cause {report['cause']} gain {report['gain']:.3f}; {name}: z {c['statistic']}, {c['evidence']}"
+
+
+@pytest.mark.slow
+def test_a_damping_three_limits_off_is_named(tmp_path):
+    """Damping off by three times its systematic-limited detection limit (with the calibrated systematic
+    error, under the flat 5 % a fixed limit would need): measured in free flight and named."""
+    share = 3 * th.DETECTION_Z * th.SYSTEMATIC_DAMPING_SHARE
+    report = _analyse(SimulatedEffects(actual_damping_nms_per_rad=(1 - share) * RIG.damping_nms_per_rad), 41, tmp_path)
+    msg = _msg(report, "damping")
+    cand = report["candidates"]["damping"]
+    assert cand["significant"] and cand["detection"]["limit"] < share, msg
+    assert report["cause"] == "damping", msg
+    measured = cand["parameters"]["damping_nms_per_rad"] / RIG.damping_nms_per_rad
+    assert measured == pytest.approx(1 - share, abs=th.SYSTEMATIC_DAMPING_SHARE), msg
+
+
+@pytest.mark.slow
+def test_a_damping_a_third_of_the_limit_off_is_not_named(tmp_path):
+    share = th.DETECTION_Z * th.SYSTEMATIC_DAMPING_SHARE / 3
+    report = _analyse(SimulatedEffects(actual_damping_nms_per_rad=(1 + share) * RIG.damping_nms_per_rad), 42, tmp_path)
+    msg = _msg(report, "damping")
+    assert not report["candidates"]["damping"]["significant"], msg
+    assert report["cause"] == "none", msg
+
+
+@pytest.mark.slow
+def test_a_friction_three_limits_strong_is_named(tmp_path):
+    share = 3 * th.DETECTION_Z * th.SYSTEMATIC_FRICTION_SHARE
+    report = _analyse(SimulatedEffects(coulomb_friction_nm=share * DRAG_NM), 43, tmp_path)
+    msg = _msg(report, "coulomb_friction")
+    assert report["candidates"]["coulomb_friction"]["significant"], msg
+    assert report["cause"] == "coulomb_friction", msg
+
+
+@pytest.mark.slow
+def test_a_friction_a_third_of_the_limit_is_not_named(tmp_path):
+    share = th.DETECTION_Z * th.SYSTEMATIC_FRICTION_SHARE / 3
+    report = _analyse(SimulatedEffects(coulomb_friction_nm=share * DRAG_NM), 44, tmp_path)
+    msg = _msg(report, "coulomb_friction")
+    assert not report["candidates"]["coulomb_friction"]["significant"], msg
+    assert report["cause"] == "none", msg
+
+
+@pytest.mark.slow
+def test_every_candidate_reports_its_calibrated_false_alarm_rate(tmp_path):
+    report = _analyse(SimulatedEffects(), 45, tmp_path)
+    assert report["cause"] == "none"
+    for name in ("damping", "coulomb_friction", "servo_tracking", "tooth_errors", "backlash"):
+        c = report["candidates"][name]
+        k, n = th.CALIBRATED_FALSE_ALARMS[name]
+        assert c["false_alarm_rate"] == pytest.approx(k / n) and c["false_alarm_sets"] == n
+        assert c["false_alarm_ci95"][0] <= c["false_alarm_rate"] <= c["false_alarm_ci95"][1] <= 0.05
+        assert c["threshold"] == th.DETECTION_Z and c["detection"]["systematic"] > 0
