@@ -11,9 +11,9 @@ threshold (``systematic_reaching``), in the candidate's calibration unit (a shar
 friction and the drive; encoder counts for backlash and tooth errors).
 
 Per candidate it prints, pooled, per campaign and simulator, and per campaign, simulator and rig:
-the sets (measured), the false alarms with the systematic errors the reports used (Wilson 95 %
-interval), the median / 95th percentile / maximum of z, and the 95th percentile of the needed
-systematic error.  ``--systematic`` prints the calibration: per candidate the largest over the
+the sets (measured), those whose z exceeds the threshold with the calibrated systematic errors (the
+false alarms of the detection; Wilson 95 % interval), the median / 95th percentile / maximum of that
+z, and the 95th percentile of the needed systematic error.  ``--systematic`` prints the calibration: per candidate the largest over the
 cells (campaign x simulator x rig) of the systematic error that lets at most 5 % of the cell's sets
 exceed the threshold (``floor(0.05 n)`` of ``n``: none in a cell of under 20), and the false alarms
 with it (z recomputed per set), pooled and per campaign: the values and the
@@ -21,7 +21,11 @@ with it (z recomputed per set), pooled and per campaign: the values and the
 candidate: each set's z with the calibrated systematic error, by cell, the threshold drawn.
 
     ./rattle exec python benchmarks/calibration_table.py CAMPAIGN_DIR [CAMPAIGN_DIR ...] [--systematic]
-        [--figures docs/figures/calibration]
+        [--use thresholds | --use NAME=S,...] [--figures docs/figures/calibration]
+
+``--use thresholds`` takes the systematic errors of ``discrepancy/thresholds.py`` (the calibration rounded
+up) instead of calibrating: the false alarms the analysis as it is has on these campaigns (a validation
+campaign's figures).
 """
 
 from __future__ import annotations
@@ -90,17 +94,30 @@ def load_rows(campaign_dir: Path) -> list[dict]:
     return rows
 
 
-def needed_systematic(row: dict, z: float = DETECTION_Z) -> float:
-    """The smallest systematic error (calibration unit) keeping every detection of the row at or under ``z``."""
-    values = [systematic_reaching(d["effect"], d["sigma"], z, d["power"]) for d in row["detections"]]
+#: the factors on the candidates' standard errors tried (their standard errors assume uncorrelated residuals)
+SIGMA_FACTORS = (1.0, 1.5, 2.0, 3.0)
+
+
+def needed_systematic(row: dict, z: float = DETECTION_Z, factor: float = 1.0) -> float:
+    """The smallest systematic error (calibration unit) keeping every detection of the row at or under ``z``
+    with its standard errors ``factor`` times as large."""
+    values = [systematic_reaching(d["effect"], factor * d["sigma"], z, d["power"]) for d in row["detections"]]
     return max(values) / row["unit"] if values else float("nan")
 
 
-def z_with(row: dict, systematic: float) -> float:
-    """The row's z (its largest detection's) with ``systematic`` (calibration unit)."""
-    zs = [Detection(d["effect"], d["sigma"], systematic * row["unit"], d["unit"], DETECTION_Z, d["power"]).z
-          for d in row["detections"]]
+def _detection(row: dict, d: dict, systematic: float, factor: float) -> Detection:
+    return Detection(d["effect"], d["sigma"], systematic * row["unit"], d["unit"], DETECTION_Z, d["power"], factor)
+
+
+def z_with(row: dict, systematic: float, factor: float = 1.0) -> float:
+    """The row's z (its largest detection's) with ``systematic`` (calibration unit) and ``factor``."""
+    zs = [_detection(row, d, systematic, factor).z for d in row["detections"]]
     return max(zs) if zs else float("nan")
+
+
+def limit_with(row: dict, systematic: float, factor: float = 1.0) -> float:
+    """The row's detection limit (its first detection's; calibration unit) with ``systematic`` and ``factor``."""
+    return _detection(row, row["detections"][0], systematic, factor).limit / row["unit"]
 
 
 def _finite(values) -> np.ndarray:
@@ -127,16 +144,18 @@ def _groups(rows: list[dict], fields: tuple[str, ...]) -> dict[tuple, list[dict]
     return groups
 
 
-def table(rows: list[dict], grouping: str) -> list[str]:
-    """Markdown table of the reports' own figures, pooled, per campaign and simulator, or per cell."""
+def table(rows: list[dict], grouping: str, calibration: dict[str, dict]) -> list[str]:
+    """Markdown table, pooled, per campaign and simulator, or per cell: z with the calibrated systematic
+    errors (``calibration``), the sets beyond the threshold with them, and the needed systematic error."""
     fields = GROUPINGS[grouping]
-    lines = ["| " + " | ".join(fields) + " | sets (measured) | significant | rate [Wilson 95 %] | z median | z p95 "
+    lines = ["| " + " | ".join(fields) + " | sets (measured) | z > threshold | rate [Wilson 95 %] | z median | z p95 "
              "| z max | needed systematic p95 |", "|" + " --- |" * (len(fields) + 7)]
     for key, group in sorted(_groups(rows, fields).items()):
-        k = sum(r["significant"] for r in group)
+        systematic, factor = calibration[key[0]]["systematic"], calibration[key[0]]["factor"]
+        z = _finite([z_with(r, systematic, factor) for r in group])
+        k = int(np.sum(z > DETECTION_Z))
         lo, hi = wilson_interval(k, len(group))
-        z = _finite([r["z"] for r in group])
-        need = _finite([needed_systematic(r) for r in group])
+        need = _finite([needed_systematic(r, factor=factor) for r in group])
         lines.append("| " + " | ".join(f"`{v}`" if i == 0 else v for i, v in enumerate(key))
                      + f" | {len(group)} ({z.size}) | {k} | {k / len(group):.3f} [{lo:.3f}, {hi:.3f}] | {_fmt(_q(z, 50))} "
                      f"| {_fmt(_q(z, 95))} | {_fmt(float(z.max()) if z.size else float('nan'))} | {_fmt(_q(need, 95))} |")
@@ -157,24 +176,54 @@ def cell_systematic(needed: np.ndarray, rate: float = MAX_FALSE_ALARM_RATE) -> f
 
 
 def calibrate(rows: list[dict]) -> dict[str, dict]:
-    """Per candidate: the largest over the cells of :func:`cell_systematic`, and the false alarms with it
+    """Per candidate and factor of ``SIGMA_FACTORS``: the largest over the cells of :func:`cell_systematic`;
+    of these pairs the one with the smallest median detection limit over the sets; its false alarms
     (pooled and per campaign)."""
     out = {}
     for name in sorted({r["candidate"] for r in rows}):
-        mine = [r for r in rows if r["candidate"] == name]
+        mine = [r for r in rows if r["candidate"] == name and r["detections"]]
         cells = _groups(mine, ("campaign", "simulator", "rig"))
-        at_rate = {key: cell_systematic(_finite([needed_systematic(r) for r in g])) for key, g in cells.items()}
-        worst = max(at_rate, key=lambda key: at_rate[key] if math.isfinite(at_rate[key]) else -1.0)
-        systematic = at_rate[worst]
-        measured = [r for r in mine if r["detections"]]
-        alarms = [r for r in measured if z_with(r, systematic) > DETECTION_Z]
-        per_campaign = {}
-        for campaign in sorted({r["campaign"] for r in measured}):
-            m = [r for r in measured if r["campaign"] == campaign]
-            per_campaign[campaign] = (sum(r in alarms for r in m), len(m))
-        out[name] = {"systematic": systematic, "worst_cell": worst, "false_alarms": (len(alarms), len(measured)),
-                     "per_campaign": per_campaign, "unit": "counts" if name in IN_COUNTS else "share"}
+        pairs = []
+        for factor in SIGMA_FACTORS:
+            at_rate = {key: cell_systematic(_finite([needed_systematic(r, factor=factor) for r in g]))
+                       for key, g in cells.items()}
+            worst = max(at_rate, key=lambda key: at_rate[key] if math.isfinite(at_rate[key]) else -1.0)
+            median_limit = float(np.median([limit_with(r, at_rate[worst], factor) for r in mine]))
+            pairs.append((median_limit, factor, at_rate[worst], worst))
+        median_limit, factor, systematic, worst = min(pairs)
+        out[name] = recount(rows, name, systematic, {"unit": "counts" if name in IN_COUNTS else "share"}, factor)
+        out[name].update(worst_cell=worst, median_limit=median_limit,
+                         tried={f"{f:g}": (lim, sys_) for lim, f, sys_, _ in pairs})
     return out
+
+
+def _chosen_systematic(text: str) -> dict[str, tuple[float, float]]:
+    """name -> (systematic, factor): ``thresholds``, those of discrepancy/thresholds.py; else
+    ``name=systematic:factor,...``."""
+    if text == "thresholds":
+        from gear_rattle_analysis.discrepancy import thresholds as th
+        return {"damping": (th.SYSTEMATIC_DAMPING_SHARE, th.SIGMA_FACTOR_DAMPING),
+                "coulomb_friction": (th.SYSTEMATIC_FRICTION_SHARE, th.SIGMA_FACTOR_FRICTION),
+                "servo_tracking": (th.SYSTEMATIC_SERVO_SHARE, th.SIGMA_FACTOR_SERVO),
+                "backlash": (th.SYSTEMATIC_BACKLASH_COUNTS, th.SIGMA_FACTOR_BACKLASH),
+                "tooth_errors": (th.SYSTEMATIC_TOOTH_COUNTS, th.SIGMA_FACTOR_TOOTH)}
+    out = {}
+    for item in text.split(","):
+        name, value = item.split("=", 1)
+        systematic, _, factor = value.partition(":")
+        out[name] = (float(systematic), float(factor or 1.0))
+    return out
+
+
+def recount(rows: list[dict], name: str, systematic: float, cal: dict, factor: float) -> dict:
+    """A calibration entry with the systematic error and factor given: the false alarms counted with them."""
+    measured = [r for r in rows if r["candidate"] == name and r["detections"]]
+    alarms = [r for r in measured if z_with(r, systematic, factor) > DETECTION_Z]
+    per_campaign = {c: (sum(r in alarms for r in measured if r["campaign"] == c),
+                        sum(r["campaign"] == c for r in measured)) for c in sorted({r["campaign"] for r in measured})}
+    limits = [limit_with(r, systematic, factor) for r in measured]
+    return dict(cal, systematic=systematic, factor=factor, worst_cell=("chosen",), false_alarms=(len(alarms), len(measured)),
+                per_campaign=per_campaign, median_limit=float(np.median(limits)) if limits else float("nan"))
 
 
 def plot(rows: list[dict], calibration: dict[str, dict], out_dir: Path) -> list[Path]:
@@ -188,17 +237,19 @@ def plot(rows: list[dict], calibration: dict[str, dict], out_dir: Path) -> list[
     for name, cal in calibration.items():
         mine = [r for r in rows if r["candidate"] == name and r["detections"]]
         cells = sorted({(r["campaign"], r["simulator"], r["rig"]) for r in mine})
-        fig, ax = plt.subplots(figsize=(7.2, 3.0), dpi=80)
+        fig, ax = plt.subplots(figsize=(10.0, 3.6), dpi=80)
         for x, cell in enumerate(cells):
-            z = np.array([z_with(r, cal["systematic"]) for r in mine if (r["campaign"], r["simulator"], r["rig"]) == cell])
+            z = np.array([z_with(r, cal["systematic"], cal["factor"]) for r in mine
+                          if (r["campaign"], r["simulator"], r["rig"]) == cell])
             ax.plot(np.full(z.size, x), np.maximum(z, Z_FLOOR), "o", ms=3, alpha=0.6,
                     color="C0" if cell[1] == "sim" else "C1")
         ax.axhline(DETECTION_Z, color="k", lw=1)
         ax.set_yscale("log")
-        ax.set_xticks(range(len(cells)), [f"{rig}\n{sim}\n{camp.replace('calibration_', '')}" for camp, sim, rig in cells],
-                      fontsize=5)
+        ax.set_xticks(range(len(cells)), [f"{camp.replace('calibration_', '')} {sim} {rig}" for camp, sim, rig in cells],
+                      fontsize=6, rotation=90)
+        ax.set_ylim(Z_FLOOR / 2, max(2 * DETECTION_Z, ax.get_ylim()[1]))
         ax.set_ylabel("z")
-        ax.set_title(f"{name} on none sets, systematic {cal['systematic']:.3g} {cal['unit']} "
+        ax.set_title(f"{name} on none sets, systematic {cal['systematic']:.3g} {cal['unit']}, sigma x {cal['factor']:g} "
                      "(blue: simulated rig, orange: foreign rig)", fontsize=8)
         fig.tight_layout()
         path = out_dir / (re.sub(r"[^A-Za-z0-9_]+", "_", name).strip("_") + ".png")
@@ -212,6 +263,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("campaign_dirs", type=Path, nargs="+")
     parser.add_argument("--systematic", action="store_true", help="print the calibrated systematic errors")
+    parser.add_argument("--use", type=str, default=None,
+                        help="NAME=S,... systematic errors to use instead of calibrating (e.g. the rounded values of "
+                        "thresholds.py: --use thresholds)")
     parser.add_argument("--figures", type=Path, default=None, help="write one PNG per candidate here")
     args = parser.parse_args(argv)
     rows = []
@@ -220,18 +274,26 @@ def main(argv: list[str] | None = None) -> int:
             print(f"calibration_table: {d}/sets: no such directory (not a campaign directory)", file=sys.stderr)
             return 2
         rows += load_rows(d)
-    for grouping in GROUPINGS:
-        print("\n".join(table(rows, grouping)), end="\n\n")
     calibration = calibrate(rows)
+    if args.use is not None:
+        for name, (value, factor) in _chosen_systematic(args.use).items():
+            if name in calibration:
+                calibration[name] = recount(rows, name, value, calibration[name], factor)
+    for grouping in GROUPINGS:
+        print("\n".join(table(rows, grouping, calibration)), end="\n\n")
     if args.systematic:
-        print("| candidate | systematic | unit | worst cell | false alarms with it | rate [Wilson 95 %] | per campaign |")
-        print("| --- | --- | --- | --- | --- | --- | --- |")
+        print("| candidate | sigma factor | systematic | unit | worst cell | median limit | false alarms with it "
+              "| rate [Wilson 95 %] | per campaign |")
+        print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         for name, cal in calibration.items():
             k, n = cal["false_alarms"]
             lo, hi = wilson_interval(k, n)
             per = ", ".join(f"{c}: {a} of {b}" for c, (a, b) in cal["per_campaign"].items())
-            print(f"| `{name}` | {cal['systematic']:.4g} | {cal['unit']} | {' / '.join(cal['worst_cell'])} | {k} of {n} "
-                  f"| {k / n:.3f} [{lo:.3f}, {hi:.3f}] | {per} |")
+            print(f"| `{name}` | {cal['factor']:g} | {cal['systematic']:.4g} | {cal['unit']} | {' / '.join(cal['worst_cell'])} "
+                  f"| {cal['median_limit']:.4g} | {k} of {n} | {k / n:.3f} [{lo:.3f}, {hi:.3f}] | {per} |")
+        print("\nmedian limit (systematic) per sigma factor tried: " + "; ".join(
+            f"{name}: " + ", ".join(f"x{f} {lim:.3g} ({sys_:.3g})" for f, (lim, sys_) in cal.get("tried", {}).items())
+            for name, cal in calibration.items()))
         print("\nCALIBRATED_FALSE_ALARMS = {" + ", ".join(
             f'"{name}": ({cal["false_alarms"][0]}, {cal["false_alarms"][1]})' for name, cal in calibration.items()) + "}")
     if args.figures is not None:

@@ -86,7 +86,7 @@ def test_a_cogging_drive_is_named_servo_tracking_with_its_harmonics(torque_nm, s
     """Cogging at twice the drive angle.  0.5 N m: harmonics 2 and 3 of the forcing 2.5-2.9 % off the
     command, the fundamental 0.3 %; the extension with the runs' own drive motion explains most of the
     error (the fundamental's ratio alone made it worse: score -0.19, cause none).  0.15 N m: 0.76-0.86 %,
-    just over the 0.5 % floor."""
+    over the calibrated limit of 0.68 % (twice the systematic error ``SYSTEMATIC_SERVO_SHARE``)."""
     _, _, report = _own("cogging", torque_nm, seed, tmp_path)
     msg = _msg(report)
     assert report["cause"] == "servo_tracking", msg
@@ -95,8 +95,8 @@ def test_a_cogging_drive_is_named_servo_tracking_with_its_harmonics(torque_nm, s
 
 
 @pytest.mark.slow
-def test_a_cogging_drive_under_the_floor_is_not_named(tmp_path):
-    """0.03 N m of cogging moves the drive's forcing by ~0.15 %, under the 0.5 % floor: none."""
+def test_a_cogging_drive_under_the_limit_is_not_named(tmp_path):
+    """0.03 N m of cogging moves the drive's forcing by ~0.15 %, under the calibrated limit (0.68 %): none."""
     _, _, report = _own("cogging", 0.03, 15, tmp_path)
     msg = _msg(report)
     assert report["candidates"]["servo_tracking"]["significant"] is False, msg
@@ -116,8 +116,8 @@ def test_a_pure_lag_of_the_drive_is_measured_and_named(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("factor,seed", [(0.9, 11), (1.1, 12), (0.97, 16), (1.03, 17)])
 def test_a_backlash_other_than_the_rig_files_is_measured_and_named(factor, seed, tmp_path):
-    """The true backlash 10 % and 3 % under and over the rig file's.  Measured within 1 % (the floor is two
-    encoder counts, 1 % of the seed rig's backlash).  A smaller backlash lowers the traversing runs'
+    """The true backlash 10 % and 3 % under and over the rig file's.  Measured within 1 % (the calibrated
+    limit is 1.1 encoder counts, 0.6 % of the seed rig's backlash).  A smaller backlash lowers the traversing runs'
     amplitudes, which the extension predicts; a larger one stays under the metric's clip at 95 % of the
     rig file's backlash, so the name rests on the direct evidence there."""
     scenario, config, report = _own("backlash", factor, seed, tmp_path)
@@ -143,7 +143,7 @@ def test_without_a_back_flank_impact_the_backlash_is_not_measurable(tmp_path):
 @pytest.mark.slow
 def test_the_backlash_is_measured_on_another_rig(tmp_path):
     """The other rig (0.02 rad backlash, 16,384 counts, 1.5 Hz, Psi not given) with a 10 % smaller one.
-    Measured within its floor (two counts: 3.8 % of its backlash; measured +2.6 %).  Its traversing runs
+    Measured within two encoder counts (3.8 % of its backlash; measured +2.6 %).  Its traversing runs
     read the backlash plus 1-2 mrad of static deflection and penetration, over the metric's clip: named on
     the direct evidence."""
     scenario, _, report = _own("backlash", 0.9, 21, tmp_path, rig="other")

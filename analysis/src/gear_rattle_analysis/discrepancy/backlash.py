@@ -42,6 +42,7 @@ from .thresholds import (
     BACKLASH_MIN_RUNS,
     BACKLASH_SPEED_WINDOW_S,
     DETECTION_Z,
+    SIGMA_FACTOR_BACKLASH,
     SYSTEMATIC_BACKLASH_COUNTS,
 )
 
@@ -70,7 +71,7 @@ class BacklashMeasurement:
         """The departure from the rig file's backlash, rad, against its errors."""
         effect = abs(self.backlash_rad - self.rig_file_rad) if self.measured else float("nan")
         return Detection(effect, self.sigma_rad if self.measured else float("nan"), self.systematic_rad, "rad",
-                         DETECTION_Z)
+                         DETECTION_Z, sigma_factor=SIGMA_FACTOR_BACKLASH)
 
     @property
     def significant(self) -> bool:

@@ -10,21 +10,26 @@ pattern).  The systematic error is a constant per candidate, in the departure's 
 on simulated run-sets without any effect (``campaigns/calibration_none.yaml`` and
 ``campaigns/calibration_long.yaml``, two simulators and several rigs; ``docs/campaigns.md``).
 
-The statistic is
+The standard error itself may be too small: it assumes uncorrelated residuals, and quantised
+encoders and unmodelled dynamics correlate them.  Each candidate's standard error is therefore taken
+``sigma_factor`` times as large, a factor calibrated with the systematic error.  The statistic is
 
-    z = effect / sqrt(sigma^2 + systematic^2)                     (``power`` 1)
+    z = effect / sqrt((k sigma)^2 + systematic^2)                 (``power`` 1)
 
 or, where the effect is estimated as a debiased square (the drive's departure: its mean square
 less the noise's, whose noise is ``sigma^2``, a chi-square's),
 
-    z = effect^2 / sqrt(sigma^4 + systematic^4)                   (``power`` 2)
+    z = effect^2 / sqrt((k sigma)^4 + systematic^4)               (``power`` 2)
 
+with ``k`` the ``sigma_factor``.
 and a candidate is significant when ``z`` exceeds ``DETECTION_Z``.  A precise measurement is thus
 limited by the systematic error alone (``DETECTION_Z * systematic``), a poor one by its own noise
-(``DETECTION_Z * sigma``): no flat limit.  The systematic error of each candidate is the smallest
-that keeps ``z`` at or under ``DETECTION_Z`` on 95 % of the calibration's ``none`` sets of every
-rig and simulator (``systematic_reaching``); the report gives each candidate's ``z``, the threshold
-and the false-alarm rate measured with it (``CALIBRATED_FALSE_ALARMS``).
+(``DETECTION_Z * k * sigma``): no flat limit.  The pair is calibrated per candidate: for each factor
+of a short grid, the smallest systematic error with which at most 5 % of the calibration's ``none``
+sets of every rig and simulator exceed ``DETECTION_Z`` (``systematic_reaching``); of these pairs the
+one with the smallest median detection limit over the calibration sets.  The report gives each
+candidate's ``z``, the threshold and the false-alarm rate measured with it
+(``CALIBRATED_FALSE_ALARMS``).
 """
 
 from __future__ import annotations
@@ -41,7 +46,8 @@ Z_95 = 1.959963984540054
 @dataclass(frozen=True)
 class Detection:
     """A measured departure ``effect`` with its standard error ``sigma`` and the candidate's calibrated
-    ``systematic`` error (all in ``unit``), tested against ``threshold`` (a z).
+    ``systematic`` error (all in ``unit``), tested against ``threshold`` (a z); ``sigma_factor``: the
+    calibrated factor on ``sigma``.
 
     ``effect`` may be negative where the test is one-sided (a dry deceleration below zero is no friction).
     NaN ``effect`` or ``sigma``: not measured (``z`` NaN, not significant)."""
@@ -52,6 +58,7 @@ class Detection:
     unit: str
     threshold: float
     power: int = 1
+    sigma_factor: float = 1.0
 
     @property
     def measured(self) -> bool:
@@ -63,7 +70,7 @@ class Detection:
         if not self.measured:
             return float("nan")
         p = self.power
-        scale = math.sqrt(self.sigma ** (2 * p) + self.systematic ** (2 * p))
+        scale = math.sqrt((self.sigma_factor * self.sigma) ** (2 * p) + self.systematic ** (2 * p))
         value = math.copysign(abs(self.effect) ** p, self.effect)
         if scale <= 0.0:
             return math.copysign(math.inf, value) if value else 0.0
@@ -77,19 +84,21 @@ class Detection:
     def limit(self) -> float:
         """The smallest ``effect`` that is significant with this ``sigma`` (in ``unit``)."""
         p = self.power
-        return (self.threshold * math.sqrt(self.sigma ** (2 * p) + self.systematic ** (2 * p))) ** (1.0 / p)
+        return (self.threshold * math.sqrt((self.sigma_factor * self.sigma) ** (2 * p)
+                                           + self.systematic ** (2 * p))) ** (1.0 / p)
 
     def to_json(self) -> dict:
         """The report's ``detection`` entry of a candidate."""
         def num(v: float) -> float | None:
             return float(v) if math.isfinite(v) else None
         return {"effect": num(self.effect), "sigma": num(self.sigma), "systematic": num(self.systematic),
-                "unit": self.unit, "power": self.power, "limit": num(self.limit) if self.measured else None}
+                "unit": self.unit, "power": self.power, "sigma_factor": self.sigma_factor, "limit": num(self.limit) if self.measured else None}
 
 
 def systematic_reaching(effect: float, sigma: float, z: float, power: int = 1) -> float:
     """The smallest systematic error with which a measurement ``effect`` +- ``sigma`` has a statistic
-    of at most ``z`` (0 when its own ``sigma`` already does; NaN when not measured).
+    of at most ``z`` (0 when its own ``sigma`` already does; NaN when not measured).  ``sigma`` here is
+    the one the statistic uses (the measured one times the ``sigma_factor``).
 
     The inverse of :attr:`Detection.z` in its systematic error: ``(|effect|^p / z)^2 = sigma^2p + S^2p``.
     A negative effect of a one-sided test needs none."""

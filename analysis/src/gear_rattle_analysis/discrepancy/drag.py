@@ -36,6 +36,8 @@ from .thresholds import (
     DETECTION_Z,
     DRAG_PREFERENCE_STRONG_CHI2,
     DRAG_PREFERENCE_STRONG_SHARE,
+    SIGMA_FACTOR_DAMPING,
+    SIGMA_FACTOR_FRICTION,
     SYSTEMATIC_DAMPING_SHARE,
     SYSTEMATIC_FRICTION_SHARE,
 )
@@ -152,15 +154,19 @@ def _from_free_flight(ctx: AnalysisContext) -> _DragState:
     inertia, _, a_nom, drag = _drag_scales(ctx)
     ff = ctx.free_flights.fit_all
     ratio = ff.a_per_s / a_nom
-    det_d = Detection(abs(ratio - 1.0), ff.a_sigma / a_nom, SYSTEMATIC_DAMPING_SHARE, DAMPING_UNIT, DETECTION_Z)
-    det_f = Detection(ff.b_rad_per_s2 / drag, ff.b_sigma / drag, SYSTEMATIC_FRICTION_SHARE, FRICTION_UNIT, DETECTION_Z)
+    det_d = Detection(abs(ratio - 1.0), ff.a_sigma / a_nom, SYSTEMATIC_DAMPING_SHARE, DAMPING_UNIT, DETECTION_Z,
+                      sigma_factor=SIGMA_FACTOR_DAMPING)
+    det_f = Detection(ff.b_rad_per_s2 / drag, ff.b_sigma / drag, SYSTEMATIC_FRICTION_SHARE, FRICTION_UNIT, DETECTION_Z,
+                      sigma_factor=SIGMA_FACTOR_FRICTION)
     ev_d = (f"free flight over {ff.n_segments} disconnections ({ff.n_samples} samples, driven speed "
             f"{ff.speed_range_rad_per_s[0]:.2f}-{ff.speed_range_rad_per_s[1]:.2f} rad/s): "
             f"c/I = {ff.a_per_s:.4f} +- {ff.a_sigma:.4f} 1/s against {a_nom:.4f} from the rig file "
-            f"(ratio {ratio:.4f}; z {det_d.z:.1f} with a systematic {SYSTEMATIC_DAMPING_SHARE:.2%}, threshold "
+            f"(ratio {ratio:.4f}; z {det_d.z:.1f} with the standard error x {SIGMA_FACTOR_DAMPING:g} and a systematic "
+            f"{SYSTEMATIC_DAMPING_SHARE:.2%}, threshold "
             f"{DETECTION_Z:g}: limit {det_d.limit:.2%})")
     ev_f = (f"free flight: dry deceleration T_f/I = {ff.b_rad_per_s2:.3f} +- {ff.b_sigma:.3f} "
-            f"rad/s^2 (viscous drag at the gross speed: {drag:.2f} rad/s^2; z {det_f.z:.1f} with a systematic "
+            f"rad/s^2 (viscous drag at the gross speed: {drag:.2f} rad/s^2; z {det_f.z:.1f} with the standard error x "
+            f"{SIGMA_FACTOR_FRICTION:g} and a systematic "
             f"{SYSTEMATIC_FRICTION_SHARE:.2%} of it, threshold {DETECTION_Z:g}: limit {det_f.limit:.2%})")
     return _DragState(ff.a_per_s * inertia, max(ff.b_rad_per_s2, 0.0) * inertia, ff.a_sigma * inertia,
                       ff.b_sigma * inertia, None, None, det_d.significant, det_f.significant, det_d, det_f, ev_d, ev_f, [])

@@ -8,7 +8,8 @@ forced by the drive's acceleration (Eq. 43: ``f = theta1'' + delta theta1'``), s
 of amplitude ``|D_k|`` forces it by ``k^2 |D_k| / eps`` of the commanded forcing.  Over the runs,
 the departure's mean square less the noise's is the estimate, and a harmonic is significant when
 its z (:mod:`.detection`, ``power`` 2: the mean square over the noise's chi-square standard error
-and the calibrated systematic ``SYSTEMATIC_SERVO_SHARE`` squared, in quadrature) exceeds
+times ``SIGMA_FACTOR_SERVO`` and the calibrated systematic ``SYSTEMATIC_SERVO_SHARE``, each squared, in
+quadrature) exceeds
 ``DETECTION_Z``.  The systematic error holds what the drive encoder reads without a drive effect:
 the drive's own recoil from the impacts.
 
@@ -36,7 +37,7 @@ from .candidate import Evidence, FoldFittedCandidate
 from .context import AnalysisContext
 from .detection import Detection
 from .run_analysis import RunAnalysis
-from .thresholds import DETECTION_Z, SYSTEMATIC_SERVO_SHARE
+from .thresholds import DETECTION_Z, SIGMA_FACTOR_SERVO, SYSTEMATIC_SERVO_SHARE
 
 SERVO_UNIT = "1 (share of the commanded forcing)"
 
@@ -101,7 +102,8 @@ def drive_departures(analyses: Sequence[RunAnalysis]) -> list[HarmonicDeparture]
         mean_square = float(np.mean(d_arr ** 2 - 2.0 * s_arr ** 2))
         noise = math.sqrt(2.0 * math.sqrt(float(np.mean(s_arr ** 4)) / n))
         departure = math.copysign(math.sqrt(abs(mean_square)), mean_square)
-        out.append(HarmonicDeparture(k, Detection(departure, noise, SYSTEMATIC_SERVO_SHARE, SERVO_UNIT, DETECTION_Z, 2), n))
+        out.append(HarmonicDeparture(k, Detection(departure, noise, SYSTEMATIC_SERVO_SHARE, SERVO_UNIT, DETECTION_Z, 2,
+                                                  SIGMA_FACTOR_SERVO), n))
     return out
 
 
@@ -149,7 +151,8 @@ class ServoTrackingCandidate(FoldFittedCandidate):
                 f"lag {-np.angle(ratio):.4f} rad (standard error {sd:.1e}) over {len(ctx.analyses)} runs; "
                 "departure of the drive's forcing from the command, harmonics " + ", ".join(
                     f"{h.harmonic}: {max(h.departure, 0.0):.2%} (z {h.statistic:.3g})" for h in harmonics)
-                + f"; threshold z {DETECTION_Z:g} with a systematic {SYSTEMATIC_SERVO_SHARE:.2%} of the forcing"
+                + f"; threshold z {DETECTION_Z:g} with the noise x {SIGMA_FACTOR_SERVO:g} and a systematic "
+                f"{SYSTEMATIC_SERVO_SHARE:.2%} of the forcing"
                 + (f"; significant: {', '.join(str(k) for k in used)}" if used else "; none significant"))
         # the drive encoder against the command: a direct measurement
         return Evidence.of(text, strongest.detection, True, significant=bool(used))

@@ -26,7 +26,8 @@ __all__ = [
     "DISCREPANCY_MIN_BACKLASH_SHARE",
     "RESIDUAL_MAX_ORDER", "RESIDUAL_STRUCTURE_SIGMA",
     "RESIDUAL_STRUCTURE_MIN_SHARE", "UNEXPLAINED_MAX_GAIN",
-    "DETECTION_Z", "SYSTEMATIC_DAMPING_SHARE", "SYSTEMATIC_FRICTION_SHARE", "SYSTEMATIC_SERVO_SHARE",
+    "DETECTION_Z", "SIGMA_FACTOR_DAMPING", "SIGMA_FACTOR_FRICTION", "SIGMA_FACTOR_SERVO", "SIGMA_FACTOR_BACKLASH",
+    "SIGMA_FACTOR_TOOTH", "SYSTEMATIC_DAMPING_SHARE", "SYSTEMATIC_FRICTION_SHARE", "SYSTEMATIC_SERVO_SHARE",
     "SYSTEMATIC_BACKLASH_COUNTS", "SYSTEMATIC_TOOTH_COUNTS", "SYSTEMATIC_TOOTH_MIN_RAD", "CALIBRATED_FALSE_ALARMS",
     "CALIBRATION_CAMPAIGNS", "DIRECT_NAMING_FACTOR",
 ]
@@ -53,28 +54,36 @@ CLEARLY_BETTER_SIGMA = 2.0
 #: candidate's calibrated systematic error, added in quadrature) exceeds this; statistics (4 sigma, as
 #: SIGNIFICANCE_SIGMA); the systematic errors below are calibrated for it; pinned by test_detection.py
 DETECTION_Z = 4.0
-#: systematic errors, each the smallest with which at most 5 % of the calibration campaigns' ``none`` sets of
-#: every rig and simulator exceed DETECTION_Z (none in a cell of under 20 sets), rounded up; measured on
-#: campaigns/calibration_none.yaml (420 sets: 7 rigs with one key changed x 2 simulators x 30, 8 runs of 12 s)
-#: and campaigns/calibration_long.yaml (56 sets: 7 rigs with two or three keys changed x 2 simulators x 4,
-#: 40 runs of 30 s) by benchmarks/calibration_table.py --systematic (docs/campaigns.md); pinned by
-#: test_detection.py and test_hidden_detection_limits.py
-#: damping: share of the rig file's damping (free flight's c/I against the rig file's); set by the foreign
-#: rig with a 10,000-count encoder (0.71 %; the seed rig's cells need under 0.07 %)
-SYSTEMATIC_DAMPING_SHARE = 0.0072
+#: each candidate's factor on its standard error and its systematic error, calibrated together on the ``none``
+#: sets of campaigns/calibration_none.yaml (420 sets: 7 rigs with one key changed x 2 simulators x 30, 8 runs
+#: of 12 s) and campaigns/calibration_long.yaml (56 sets: 7 rigs with two or three keys changed x 2 simulators
+#: x 4, 40 runs of 30 s) by benchmarks/calibration_table.py --systematic (docs/campaigns.md): for each factor
+#: of 1, 1.5, 2, 3 the smallest systematic error with which at most 5 % of the sets of every rig and simulator
+#: exceed DETECTION_Z (none in a cell of under 20 sets), and of these the pair with the smallest median
+#: detection limit over the sets; the systematic errors rounded up; measured; pinned by test_detection.py and
+#: test_hidden_detection_limits.py
+#: damping: share of the rig file's damping (free flight's c/I against the rig file's); the fit's standard
+#: error twice (median limit 0.58 %; with the standard error as it is the systematic error would be 0.71 %,
+#: set by the foreign rig's 10,000-count encoder, and the median limit 2.9 %)
+SIGMA_FACTOR_DAMPING = 2.0
+SYSTEMATIC_DAMPING_SHARE = 0.0008
 #: Coulomb friction: share of the rig file's viscous drag at the gross speed (free flight's dry deceleration);
-#: set by the same cell (0.40 %; the simulated rig's cells need none)
-SYSTEMATIC_FRICTION_SHARE = 0.0040
-#: servo tracking: share of the commanded forcing (RMS departure of one harmonic of the drive motion: the
-#: drive's recoil from the impacts); set by the simulated rig at 1.5 Hz with 4e-3 kg m^2 (0.33 %; the seed
-#: rig's cells need under 0.06 %)
-SYSTEMATIC_SERVO_SHARE = 0.0034
-#: backlash: encoder counts (the full backlash from the back-flank impacts against the rig file's); set by the
-#: simulated rig sampled at 500 Hz (0.28 counts)
+#: the fit's standard error twice (median limit 0.33 %; 1.6 % with the standard error as it is)
+SIGMA_FACTOR_FRICTION = 2.0
+SYSTEMATIC_FRICTION_SHARE = 0.0002
+#: servo tracking: share of the commanded forcing (RMS departure of one harmonic of the drive motion); the
+#: systematic error is the drive's recoil from the impacts, set by the simulated rig at 1.5 Hz with 4e-3 kg m^2
+#: (the seed rig's cells need under 0.06 %); the noise three times (median limit 0.52 %)
+SIGMA_FACTOR_SERVO = 3.0
+SYSTEMATIC_SERVO_SHARE = 0.0026
+#: backlash: encoder counts (the full backlash from the back-flank impacts against the rig file's; its standard
+#: error is the runs' scatter); set by the simulated rig sampled at 500 Hz (median limit 1.3 counts)
+SIGMA_FACTOR_BACKLASH = 1.0
 SYSTEMATIC_BACKLASH_COUNTS = 0.28
-#: tooth errors: encoder counts (the baseline STE's debiased RMS: the quantisation pattern; 0.072 counts, set by
-#: the foreign rig with 24 teeth and 10,000 counts), and its least value in rad (encoders fine enough that
-#: their pattern is under it)
+#: tooth errors: encoder counts (the baseline STE's debiased RMS: the quantisation pattern; set by the foreign
+#: rig with 24 teeth and 10,000 counts), and its least value in rad (encoders fine enough that their pattern
+#: is under it); median limit 0.29 counts
+SIGMA_FACTOR_TOOTH = 1.0
 SYSTEMATIC_TOOTH_COUNTS = 0.072
 SYSTEMATIC_TOOTH_MIN_RAD = 3.75e-6  # a quarter of TOOTH_FLOOR_MIN_RAD: its limit at DETECTION_Z
 #: the calibration campaigns the systematic errors come from (docs/campaigns.md)
@@ -83,7 +92,7 @@ CALIBRATION_CAMPAIGNS = ("calibration_none", "calibration_long")
 #: the calibration campaigns (z recomputed per set); the report's calibrated false-alarm rate (with its Wilson
 #: 95 % interval).  The detection alone (tooth errors: without its chi-square condition)
 CALIBRATED_FALSE_ALARMS: dict[str, tuple[int, int]] = {
-    "damping": (0, 476), "coulomb_friction": (1, 476), "servo_tracking": (0, 476), "backlash": (1, 360),
+    "damping": (2, 476), "coulomb_friction": (4, 476), "servo_tracking": (0, 476), "backlash": (1, 360),
     "tooth_errors": (0, 476)}
 
 #: a candidate is named on its direct evidence alone (its extension not confirming it) only where its departure

@@ -38,6 +38,7 @@ from .thresholds import (
     BOUNDARY_SOURCE_PERIODS,
     DETECTION_Z,
     EQ67_V_GRID_SCALES,
+    SIGMA_FACTOR_TOOTH,
     SYSTEMATIC_TOOTH_COUNTS,
     SYSTEMATIC_TOOTH_MIN_RAD,
     TOOTH_FLANK_MIN_SIGMA,
@@ -389,7 +390,7 @@ def tooth_error_detection(rig, rms_rad: np.ndarray) -> Detection:
              else float("nan"))
     systematic = max(SYSTEMATIC_TOOTH_COUNTS * rig.encoder_resolution_rad, SYSTEMATIC_TOOTH_MIN_RAD)
     return Detection(float(np.median(rms_rad)) if rms_rad.size else float("nan"), sigma, systematic, "rad",
-                     DETECTION_Z)
+                     DETECTION_Z, sigma_factor=SIGMA_FACTOR_TOOTH)
 
 
 class ToothErrorsCandidate(Candidate):
