@@ -86,7 +86,7 @@ def test_a_cogging_drive_is_named_servo_tracking_with_its_harmonics(torque_nm, s
     """Cogging at twice the drive angle.  0.5 N m: harmonics 2 and 3 of the forcing 2.5-2.9 % off the
     command, the fundamental 0.3 %; the extension with the runs' own drive motion explains most of the
     error (the fundamental's ratio alone made it worse: score -0.19, cause none).  0.15 N m: 0.76-0.86 %,
-    over the calibrated limit of 0.68 % (twice the systematic error ``SYSTEMATIC_SERVO_SHARE``)."""
+    over the calibrated limit of 0.52 % (twice the systematic error ``SYSTEMATIC_SERVO_SHARE``)."""
     _, _, report = _own("cogging", torque_nm, seed, tmp_path)
     msg = _msg(report)
     assert report["cause"] == "servo_tracking", msg
@@ -96,7 +96,7 @@ def test_a_cogging_drive_is_named_servo_tracking_with_its_harmonics(torque_nm, s
 
 @pytest.mark.slow
 def test_a_cogging_drive_under_the_limit_is_not_named(tmp_path):
-    """0.03 N m of cogging moves the drive's forcing by ~0.15 %, under the calibrated limit (0.68 %): none."""
+    """0.03 N m of cogging moves the drive's forcing by ~0.15 %, under the calibrated limit (0.52 %): none."""
     _, _, report = _own("cogging", 0.03, 15, tmp_path)
     msg = _msg(report)
     assert report["candidates"]["servo_tracking"]["significant"] is False, msg
