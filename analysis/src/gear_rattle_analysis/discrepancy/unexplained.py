@@ -65,39 +65,65 @@ class ResidualStructure:
         return self.statistic > self.threshold and self.amplitude_rad_per_s2 > self.min_amplitude_rad_per_s2
 
 
-def _cumtrapz(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+def _cumtrapz(y: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """The cumulative trapezoid integral of ``y`` over steps ``dx`` (``np.diff`` of the abscissa)."""
     out = np.zeros_like(y)
-    out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(x))
+    out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1]) * dx)
     return out
 
 
-def _flight_columns(segments, orders: tuple[int, ...]):
-    """Per flight ``(time_s, driven_angle_rad, angle_rad)``: the regressors of the drags and of the
-    harmonics ``orders`` of ``angle_rad`` and the angle, start angle and speed projected out (as
-    :func:`gear_rattle_analysis.identify.identify_free_flight` does)."""
-    rows_g, rows_y = [], []
+@dataclass(frozen=True)
+class _Flight:
+    """One flight's part of the fits that every order shares: time steps ``ds``, the registered angle,
+    the regressors of the drags and of gravity (order 1), the basis of the angle, start angle and
+    speed (projected out) and the driven angle with it projected out."""
+
+    ds: np.ndarray
+    angle_rad: np.ndarray
+    shared_columns: tuple[np.ndarray, ...]
+    q: np.ndarray
+    y: np.ndarray
+
+
+def _flights(segments) -> list[_Flight]:
+    """Per flight ``(time_s, driven_angle_rad, angle_rad)`` of at least 8 samples: its :class:`_Flight`
+    (as :func:`gear_rattle_analysis.identify.identify_free_flight` forms the regressors)."""
+    out = []
     for seg in segments:
         t, th = np.asarray(seg[0], dtype=float), np.asarray(seg[1], dtype=float)
         if t.size < 8:
             continue
         s = t - t[0]
+        ds = np.diff(s)
         ang = np.asarray(seg[2], dtype=float)
-        cols = [-_cumtrapz(th - th[0], s), -0.5 * s * s]
-        for k in orders:
-            cols.append(_cumtrapz(_cumtrapz(np.cos(k * ang), s), s))
-            cols.append(_cumtrapz(_cumtrapz(np.sin(k * ang), s), s))
-        g = np.column_stack(cols)
+        cols = (-_cumtrapz(th - th[0], ds), -0.5 * s * s, *_order_columns(ang, 1, ds))
         q, _ = np.linalg.qr(np.column_stack([np.ones_like(s), s]))
-        rows_g.append(g - q @ (q.T @ g))
-        rows_y.append(th - q @ (q.T @ th))
+        out.append(_Flight(ds, ang, cols, q, th - q @ (q.T @ th)))
+    return out
+
+
+def _order_columns(angle_rad: np.ndarray, order: int, ds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The regressors of harmonic ``order`` of the angle: its cosine and sine integrated twice."""
+    return (_cumtrapz(_cumtrapz(np.cos(order * angle_rad), ds), ds),
+            _cumtrapz(_cumtrapz(np.sin(order * angle_rad), ds), ds))
+
+
+def _flight_columns(flights: list[_Flight], order: int):
+    """Per flight: the regressors of the drags, of gravity and (from 2 up) of harmonic ``order`` of the
+    registered angle, and the driven angle, the angle, start angle and speed projected out."""
+    rows_g, rows_y = [], []
+    for f in flights:
+        cols = f.shared_columns if order == 1 else (*f.shared_columns, *_order_columns(f.angle_rad, order, f.ds))
+        g = np.column_stack(cols)
+        rows_g.append(g - f.q @ (f.q.T @ g))
+        rows_y.append(f.y)
     return rows_g, rows_y
 
 
-def _order_fit(segments, order: int) -> tuple[float, float] | None:
+def _order_fit(flights: list[_Flight], order: int) -> tuple[float, float] | None:
     """The flights fitted with the drags, gravity (order 1) and ``order``: that order's amplitude over
     its standard error, and the amplitude [rad/s^2] (None where the flights cannot tell it)."""
-    orders = (1,) if order == 1 else (1, order)
-    rows_g, rows_y = _flight_columns(segments, orders)
+    rows_g, rows_y = _flight_columns(flights, order)
     if not rows_g:
         return None
     g, y = np.vstack(rows_g), np.concatenate(rows_y)
@@ -131,7 +157,8 @@ def free_flight_spectrum(ctx: AnalysisContext, shaft: str = "driven", max_order:
             else:
                 ang = seg[-1]
             segs.append((seg[0], seg[1], ang))
-    fits = [_order_fit(segs, k) for k in range(1, max_order + 1)]
+    flights = _flights(segs)
+    fits = [_order_fit(flights, k) for k in range(1, max_order + 1)]
     if any(f is None for f in fits):
         return {"shaft": shaft, "n_segments": len(segs), "orders": [], "amplitude_over_sigma": [],
                 "amplitude_rad_per_s2": []}
