@@ -37,8 +37,7 @@ def steady_forced_residuals(analyses: Sequence[RunAnalysis]) -> dict:
     for a in analyses:
         t = a.run.time_s
         sel = (t >= a.run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / a.run.rotation_hz) & (t <= a.run.end_s)
-        th1 = a.run.drive_angle_rad[sel]
-        out[a.run.id] = (t[sel], th1, a.dte_rad[sel] - a.tooth(th1))
+        out[a.run.id] = (t[sel], a.run.drive_angle_rad[sel], a.dte_rad[sel] - a.tooth_along_run_rad()[sel])
     return out
 
 
@@ -68,8 +67,8 @@ def contact_stiffness(analyses: Sequence[RunAnalysis], rig: GearRig, steady: dic
             continue
         t_s, th1_s, x_s = steady[a.run.id]
         base = a.run.time_s < a.run.baseline_s
-        th1_b = a.run.drive_angle_rad[base]
-        excess = identify.separation_excess_rad(-(a.dte_rad[base] - a.tooth(th1_b)), t_s, -x_s, a.run.rotation_hz)
+        excess = identify.separation_excess_rad(-(a.dte_rad[base] - a.tooth_along_run_rad()[base]), t_s, -x_s,
+                                                a.run.rotation_hz)
         if excess > CONTACT_SEPARATION_MAX_COUNTS * rig.encoder_resolution_rad:
             continue
         windows.append((t_s, th1_s, x_s))

@@ -80,10 +80,19 @@ class RunAnalysis:
     # the centre distance's change of the backlash, (amplitude, time phase), when the far-flank runs
     # show it (back_flank.back_flank_test); None: the seed's band of constant width
     backlash_variation: tuple[float, float] | None = None
+    # the baseline STE profile along the run's drive angle, once evaluated (tooth_along_run_rad)
+    tooth_run_rad: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def amplitudes_rad(self) -> np.ndarray:
         return np.array([p.amplitude_rad for p in self.periods if p.period_index >= dte.DEFAULT_TRANSIENT_PERIODS])
+
+    def tooth_along_run_rad(self) -> np.ndarray:
+        """``tooth(drive angle)`` at every sample of the run [rad], evaluated once (some 80 harmonics per
+        sample); a part of the run is a slice of it (the same values as evaluated on that part alone)."""
+        if self.tooth_run_rad is None:
+            self.tooth_run_rad = self.tooth(self.run.drive_angle_rad)
+        return self.tooth_run_rad
 
 
 def tooth_error_floor_rad(rig: GearRig) -> float:
@@ -110,8 +119,9 @@ def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
     # shows tooth errors that flank is the baseline's own relative angle, not the eccentricity sinusoid
     # (models with the profile are measured from their own flank likewise, predict.model_flank_rad)
     flank_profile = tooth_errors_on_flank(tooth, rig)
-    exc_flank = (dte.moving_average(-(x - tooth(th1)), dte.smoothing_samples(rig.sample_rate_hz))
-                 if flank_profile else exc)
+    tooth_rad = tooth(th1) if flank_profile else None
+    exc_flank = (dte.moving_average(-(x - tooth_rad), dte.smoothing_samples(rig.sample_rate_hz))
+                 if tooth_rad is not None else exc)
     periods = dte.per_period_amplitudes(t, exc_flank, run.forcing_start_s, run.rotation_hz, run.phase_rad,
                                         rig.backlash_rad, end_s=run.end_s)
     mean, se, n = dte.steady_state_mean(periods)
@@ -129,7 +139,8 @@ def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
     if _on_counts(th1, rig.encoder_resolution_rad) and _on_counts(th2, rig.encoder_resolution_rad):
         grid = EncoderGrid(rig.encoder_resolution_rad, fit.offset_rad, fit.amplitude_rad, fit.phase_rad)
     return RunAnalysis(run, fit, dte.relative_phase(run.phase_rad, fit), periods, mean, se, n, tracking, tooth,
-                       flights, drive_zero, x, min_speed, rig.half_backlash_rad, encoder_grid=grid)
+                       flights, drive_zero, x, min_speed, rig.half_backlash_rad, encoder_grid=grid,
+                       tooth_run_rad=tooth_rad)
 
 
 def _free_flights(run: MeasuredRun, rig: GearRig, fit: dte.EccentricityFit, x: np.ndarray,
