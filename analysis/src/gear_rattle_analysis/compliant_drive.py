@@ -670,7 +670,9 @@ _PERIOD_TRIG_LOCK = threading.Lock()
 
 def _period_trig(n_half: int, n_harmonics: int) -> tuple[np.ndarray, np.ndarray]:
     """``cos(th), sin(th)`` with ``th = 2 pi outer(tau, k)`` as :meth:`FourierSeries.__call__` forms
-    them on ``tau = j / n_half`` for ``k = 1..n_harmonics`` (the same elements, the same layout)."""
+    them on ``tau = j / n_half`` for ``k = 1..n_harmonics`` (the same elements; views of the first
+    ``n_harmonics`` columns of the kept matrices, which BLAS reads in place with their row stride:
+    the products are those of a contiguous copy, without the copy)."""
     cached = _PERIOD_TRIG.get(n_half)
     if cached is None or cached[0].shape[1] < n_harmonics:
         tau = np.arange(n_half + 1) / n_half
@@ -683,7 +685,7 @@ def _period_trig(n_half: int, n_harmonics: int) -> tuple[np.ndarray, np.ndarray]
             if held is None or held[0].shape[1] < n_harmonics:
                 _PERIOD_TRIG[n_half] = cached
     cos_m, sin_m = cached
-    return np.ascontiguousarray(cos_m[:, :n_harmonics]), np.ascontiguousarray(sin_m[:, :n_harmonics])
+    return cos_m[:, :n_harmonics], sin_m[:, :n_harmonics]
 
 
 def _series_on_grid(series: FourierSeries, n_half: int, derivative: bool) -> tuple[np.ndarray, np.ndarray | None]:

@@ -227,7 +227,7 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
     tau = np.arange(_N_FFT) / _N_FFT
     t = t_b + tau / omega
     drive = inp.drive if inp.drive is not None else DriveMotion.commanded(inp.eps_rad, inp.phase_rad)
-    fluct = drive(t, omega)
+    fluct = drive(t, omega)  # the drive fluctuation on the period's samples, for every term below
     ste_arg = TWO_PI * omega * t + inp.ste_time_phase_rad + (0.0 if inp.ste_linearised else fluct)
     z = fluct - inp.ste_amplitude_rad * np.sin(ste_arg)
     zf = fourier_from_samples(z, max_harmonics=64)
@@ -238,11 +238,11 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
         # Eq. 37's eta cos(theta2) term moved to the right-hand side: f -= eta cos(theta2(t)), with
         # theta2 following the drive (theta2 ~ theta1 - beta + const); sampled with the drive fluctuation
         eta = rig.driven_mass_kg * ch.gravity_m_per_s2 * rig.eccentricity_driven_m / (inertia * omega**2)
-        grav = -eta * np.cos(TWO_PI * omega * t + drive(t, omega) + inp.gravity_angle_offset_rad)
+        grav = -eta * np.cos(TWO_PI * omega * t + fluct + inp.gravity_angle_offset_rad)
         forcing = forcing + fourier_from_samples(grav, max_harmonics=16)
     boundary = None
     if inp.tooth_profile is not None:
-        theta1 = TWO_PI * omega * t + inp.drive_zero_rad + drive(t, omega)
+        theta1 = TWO_PI * omega * t + inp.drive_zero_rad + fluct
         g = np.asarray(inp.tooth_profile(theta1), dtype=float)
         gf = fourier_from_samples(g - g.mean(), max_harmonics=400, rel_tol=1e-4)
         boundary = FourierSeries(0.0, gf.cos, gf.sin)
@@ -250,7 +250,7 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
     if inp.backlash_variation is not None:
         # the back flank at x = -beta - w(t): the band is wider by w where the centre distance is larger
         amp, time_phase = inp.backlash_variation
-        w = amp * np.sin(TWO_PI * omega * t + drive(t, omega) + time_phase)
+        w = amp * np.sin(TWO_PI * omega * t + fluct + time_phase)
         wf = fourier_from_samples(-(w - w.mean()), max_harmonics=64)
         back = FourierSeries(0.0, wf.cos, wf.sin)
     kappa = ch.contact_stiffness_nm_per_rad / (inertia * omega**2)
@@ -277,9 +277,79 @@ def _run_time_and_fluctuation(inp: RunModelInputs, sample_tau: np.ndarray,
                               boundary_phase_rad: float) -> tuple[np.ndarray, np.ndarray]:
     """The run time [s] of a prediction's samples (tau = 0 on the period boundary, as
     :func:`build_model_spec` places it) and the drive fluctuation there [rad]."""
+    frame = _sample_frame(inp, sample_tau, boundary_phase_rad)
+    return frame.time_s, frame.fluctuation_rad
+
+
+@dataclass(frozen=True)
+class _SampleFrame:
+    """A prediction's samples in its run's frame, whatever the trajectory: the run time [s] and the drive
+    fluctuation [rad] there and, for a run with an :class:`EncoderGrid`, the drive's part of every
+    reading of :func:`encoder_readings`: ``theta1 - offset - a sin(theta1 + d)`` (the driven angle in
+    contact) and per reading its grid phase ``c2``, ``theta1`` quantised and ``a sin`` of it + ``d``."""
+
+    sample_tau: np.ndarray
+    time_s: np.ndarray
+    fluctuation_rad: np.ndarray
+    driven_in_contact_rad: np.ndarray | None
+    drive_readings: tuple[tuple[float, np.ndarray, np.ndarray], ...]
+
+
+# The members of a boundary ensemble, a run's predictions under other boundaries and the flank of each
+# share the run's samples: their frame is computed once while among the last SAMPLE_FRAME_ENTRIES
+# (~5 MB each at 34 periods of 1000 samples).
+SAMPLE_FRAME_ENTRIES = 8
+_SAMPLE_FRAMES: dict[tuple, _SampleFrame] = {}
+_SAMPLE_FRAMES_LOCK = threading.Lock()  # ensemble members are predicted in threads
+
+
+def _sample_frame(inp: RunModelInputs, sample_tau: np.ndarray, boundary_phase_rad: float) -> _SampleFrame:
+    """The :class:`_SampleFrame` of ``inp``'s run at ``sample_tau``, kept for the last few."""
+    tau = np.asarray(sample_tau, dtype=float)
+    key = (inp.rotation_hz, inp.eps_rad, inp.phase_rad, inp.drive, inp.drive_zero_rad, inp.encoder_grid,
+           float(boundary_phase_rad), tau.size)
+    with _SAMPLE_FRAMES_LOCK:
+        hit = _SAMPLE_FRAMES.pop(key, None)
+    if hit is not None and np.array_equal(hit.sample_tau, tau):
+        with _SAMPLE_FRAMES_LOCK:
+            _SAMPLE_FRAMES[key] = hit  # most recent last
+        return hit
+    frame = _computed_frame(inp, tau, boundary_phase_rad)
+    with _SAMPLE_FRAMES_LOCK:
+        while len(_SAMPLE_FRAMES) >= SAMPLE_FRAME_ENTRIES:
+            _SAMPLE_FRAMES.pop(next(iter(_SAMPLE_FRAMES)))
+        _SAMPLE_FRAMES[key] = frame
+    return frame
+
+
+def _computed_frame(inp: RunModelInputs, sample_tau: np.ndarray, boundary_phase_rad: float) -> _SampleFrame:
+    """:func:`_sample_frame` computed."""
     drive = inp.drive if inp.drive is not None else DriveMotion.commanded(inp.eps_rad, inp.phase_rad)
-    t = inp.boundary_time_s(boundary_phase_rad) + np.asarray(sample_tau, dtype=float) / inp.rotation_hz
-    return t, drive(t, inp.rotation_hz)
+    t = inp.boundary_time_s(boundary_phase_rad) + sample_tau / inp.rotation_hz
+    fluct = drive(t, inp.rotation_hz)
+    g = inp.encoder_grid
+    if g is None:
+        return _read_only(_SampleFrame(sample_tau.copy(), t, fluct, None, ()))
+    q = g.resolution_rad
+    th1 = TWO_PI * inp.rotation_hz * t + inp.drive_zero_rad + fluct
+    in_contact = th1 - g.flank_offset_rad - g.ste_amplitude_rad * np.sin(th1 + g.ste_angle_phase_rad)
+    readings = []
+    for k in range(ENCODER_READINGS):
+        c1 = ((0.5 + k) * 0.6180339887498949 % 1.0) * q
+        c2 = c1 + (k + 0.5) / ENCODER_READINGS * q
+        th1q = np.floor((th1 + c1) / q) * q - c1
+        readings.append((c2, th1q, g.ste_amplitude_rad * np.sin(th1q + g.ste_angle_phase_rad)))
+    return _read_only(_SampleFrame(sample_tau.copy(), t, fluct, in_contact, tuple(readings)))
+
+
+def _read_only(frame: _SampleFrame) -> _SampleFrame:
+    """``frame`` with its arrays read-only (it is shared by every prediction of its run)."""
+    arrays = [frame.sample_tau, frame.time_s, frame.fluctuation_rad, frame.driven_in_contact_rad,
+              *(a for _, th1q, ste_q in frame.drive_readings for a in (th1q, ste_q))]
+    for a in arrays:
+        if a is not None:
+            a.flags.writeable = False
+    return frame
 
 
 def encoder_readings(inp: RunModelInputs, sample_tau: np.ndarray, dte_rad: np.ndarray,
@@ -291,23 +361,20 @@ def encoder_readings(inp: RunModelInputs, sample_tau: np.ndarray, dte_rad: np.nd
     quantised with grid phases ``c1, c2`` (``floor((theta + c) / q) q``), and ``x`` formed from them
     as the analysis forms it from data (the mean quantisation error, the same for both shafts,
     cancels as the baseline's flank level absorbs it).  ``[dte_rad]`` when the run has no
-    :class:`EncoderGrid`.  Checked in ``tests/analysis/test_compliant_drive.py``: over encoder
+    :class:`EncoderGrid`.  The drive's part, the same for every trajectory of the run, is its
+    :class:`_SampleFrame`'s.  Checked in ``tests/analysis/test_compliant_drive.py``: over encoder
     offsets, a trajectory in contact reads the mean amplitude quantised data of it read.
     """
     g = inp.encoder_grid
     if g is None:
         return [np.asarray(dte_rad, dtype=float)]
     q = g.resolution_rad
-    t, fluct = _run_time_and_fluctuation(inp, sample_tau, boundary_phase_rad)
-    th1 = TWO_PI * inp.rotation_hz * t + inp.drive_zero_rad + fluct
-    th2 = th1 - g.flank_offset_rad - g.ste_amplitude_rad * np.sin(th1 + g.ste_angle_phase_rad) - dte_rad
+    frame = _sample_frame(inp, sample_tau, boundary_phase_rad)
+    th2 = frame.driven_in_contact_rad - dte_rad
     out = []
-    for k in range(ENCODER_READINGS):
-        c1 = ((0.5 + k) * 0.6180339887498949 % 1.0) * q
-        c2 = c1 + (k + 0.5) / ENCODER_READINGS * q
-        th1q = np.floor((th1 + c1) / q) * q - c1
+    for c2, th1q, ste_q in frame.drive_readings:
         th2q = np.floor((th2 + c2) / q) * q - c2
-        out.append(th1q - th2q - g.flank_offset_rad - g.ste_amplitude_rad * np.sin(th1q + g.ste_angle_phase_rad))
+        out.append(th1q - th2q - g.flank_offset_rad - ste_q)
     return out
 
 
