@@ -219,6 +219,49 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
     motion and ``s = a sin(2 pi Omega t + d_t)`` the eccentricity sinusoid (the paper's
     linearisation, kept in every variant so that only the named effect differs).
     """
+    parts = _spec_parts(inp, boundary_phase_rad)
+    if inp.tooth_profile is None:
+        return parts.spec
+    g = np.asarray(inp.tooth_profile(parts.drive_angle_rad), dtype=float)
+    gf = fourier_from_samples(g - g.mean(), max_harmonics=400, rel_tol=1e-4)
+    return replace(parts.spec, boundary_pos=FourierSeries(0.0, gf.cos, gf.sin))
+
+
+@dataclass(frozen=True)
+class _SpecParts:
+    """What :func:`build_model_spec` makes of a run's inputs besides the tooth-error boundary: the spec
+    without it and the drive angle on the period's samples (the boundary profile's argument)."""
+
+    spec: ModelSpec
+    drive_angle_rad: np.ndarray
+
+
+# The members of a boundary ensemble, a run's predictions under other boundaries or scales and their
+# flanks differ in the tooth-error boundary alone: the rest of their spec is made once while among
+# the last SPEC_PARTS_ENTRIES inputs (keyed by the inputs, which compare without their profile).
+SPEC_PARTS_ENTRIES = 128  # ~40 kB each
+_SPEC_PARTS: dict[tuple, _SpecParts] = {}
+_SPEC_PARTS_LOCK = threading.Lock()  # ensemble members are predicted in threads
+
+
+def _spec_parts(inp: RunModelInputs, boundary_phase_rad: float) -> _SpecParts:
+    """The :class:`_SpecParts` of ``inp``, kept for the last few."""
+    key = (inp, float(boundary_phase_rad))
+    with _SPEC_PARTS_LOCK:
+        hit = _SPEC_PARTS.pop(key, None)
+        if hit is not None:
+            _SPEC_PARTS[key] = hit  # most recent last
+            return hit
+    parts = _computed_spec_parts(inp, boundary_phase_rad)
+    with _SPEC_PARTS_LOCK:
+        while len(_SPEC_PARTS) >= SPEC_PARTS_ENTRIES:
+            _SPEC_PARTS.pop(next(iter(_SPEC_PARTS)))
+        _SPEC_PARTS[key] = parts
+    return parts
+
+
+def _computed_spec_parts(inp: RunModelInputs, boundary_phase_rad: float) -> _SpecParts:
+    """:func:`_spec_parts` computed."""
     rig, ch = inp.rig, inp.choices
     omega = inp.rotation_hz
     inertia = rig.driven_inertia_kgm2
@@ -240,12 +283,6 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
         eta = rig.driven_mass_kg * ch.gravity_m_per_s2 * rig.eccentricity_driven_m / (inertia * omega**2)
         grav = -eta * np.cos(TWO_PI * omega * t + fluct + inp.gravity_angle_offset_rad)
         forcing = forcing + fourier_from_samples(grav, max_harmonics=16)
-    boundary = None
-    if inp.tooth_profile is not None:
-        theta1 = TWO_PI * omega * t + inp.drive_zero_rad + fluct
-        g = np.asarray(inp.tooth_profile(theta1), dtype=float)
-        gf = fourier_from_samples(g - g.mean(), max_harmonics=400, rel_tol=1e-4)
-        boundary = FourierSeries(0.0, gf.cos, gf.sin)
     back = None
     if inp.backlash_variation is not None:
         # the back flank at x = -beta - w(t): the band is wider by w where the centre distance is larger
@@ -259,7 +296,7 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
     if inp.loss_perturbation is not None:
         s_rad, v_rad_per_s = inp.loss_perturbation
         lp = (s_rad, v_rad_per_s / omega)
-    return ModelSpec(
+    spec = ModelSpec(
         delta=delta,
         half_backlash_rad=rig.half_backlash_rad if inp.backlash_rad is None else 0.5 * inp.backlash_rad,
         forcing=forcing,
@@ -267,10 +304,13 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
         kappa=kappa,
         contact_damping=contact_damping,
         restitution=ch.restitution,
-        boundary_pos=boundary,
         boundary_neg=back,
         loss_perturbation=lp,
     )
+    theta1 = TWO_PI * omega * t + inp.drive_zero_rad + fluct
+    for a in (spec.forcing.cos, spec.forcing.sin, theta1, *(() if back is None else (back.cos, back.sin))):
+        a.flags.writeable = False  # shared by every spec of the run
+    return _SpecParts(spec, theta1)
 
 
 def _run_time_and_fluctuation(inp: RunModelInputs, sample_tau: np.ndarray,
