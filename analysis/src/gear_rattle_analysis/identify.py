@@ -27,10 +27,11 @@ and the rig file); nothing reads a simulated rig's hidden settings.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TypeVar
@@ -40,6 +41,7 @@ import numpy as np
 __all__ = [
     "ToothErrorProfile",
     "tooth_error_profile",
+    "tooth_error_profiles",
     "contact_boundary_profile",
     "scaled_profile",
     "boundary_noise_power",
@@ -200,14 +202,56 @@ def tooth_error_profile(
     teeth : int
         Teeth per gear; harmonics up to ``4 teeth + teeth // 2`` by default (profile errors at
         the mesh frequency and two of its harmonics with their sidebands, pitch errors below it).
+
+    A fit of the same samples made recently (:func:`tooth_error_profiles`) is reused.
     """
+    return tooth_error_profiles(drive_angle_rad, [residual_rad], teeth, max_harmonic)[0]
+
+
+# The profiles of recent fits, by a digest of their samples and harmonics (equal bytes, the same
+# deterministic fit): a run's baseline is fitted for its STE and its drive motion in one design
+# (tooth_error_profiles), and the tooth-error candidate's stages ask for those fits again.
+PROFILE_FIT_ENTRIES = 256  # ~4 kB each
+_PROFILE_FITS: dict[bytes, ToothErrorProfile] = {}
+_PROFILE_FITS_LOCK = threading.Lock()
+
+
+def _fit_key(th: np.ndarray, r: np.ndarray, ks: np.ndarray) -> bytes:
+    h = hashlib.blake2b(digest_size=20)
+    for a in (np.array([th.size, r.size, ks.size]), ks, th, r):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.digest()
+
+
+def tooth_error_profiles(drive_angle_rad: np.ndarray, residuals_rad: Sequence[np.ndarray], teeth: int,
+                         max_harmonic: int | None = None) -> list[ToothErrorProfile]:
+    """:func:`tooth_error_profile` of each of several residuals on the same drive angles, from one
+    design (the harmonics' cosines and sines at every angle) and its normal matrix; each fit is
+    kept while among the last :data:`PROFILE_FIT_ENTRIES` (the same values as fitted alone)."""
     th = np.asarray(drive_angle_rad, dtype=float)
-    r = np.asarray(residual_rad, dtype=float)
+    rs = [np.asarray(r, dtype=float) for r in residuals_rad]
     kmax = max_harmonic if max_harmonic is not None else 4 * teeth + teeth // 2
-    revolutions = (th.max() - th.min()) / TWO_PI if th.size else 0.0
     # need several samples per period of the highest harmonic and more samples than unknowns
     kmax = int(max(2, min(kmax, th.size // 8)))
     ks = np.arange(2, kmax + 1)
+    keys = [_fit_key(th, r, ks) for r in rs]
+    with _PROFILE_FITS_LOCK:
+        out = [_PROFILE_FITS.get(k) for k in keys]
+    todo = [i for i, prof in enumerate(out) if prof is None]
+    if todo:
+        fitted = _fitted_profiles(th, [rs[i] for i in todo], ks)
+        with _PROFILE_FITS_LOCK:
+            for i, prof in zip(todo, fitted, strict=True):
+                out[i] = prof
+                _PROFILE_FITS.pop(keys[i], None)
+                while len(_PROFILE_FITS) >= PROFILE_FIT_ENTRIES:
+                    _PROFILE_FITS.pop(next(iter(_PROFILE_FITS)))
+                _PROFILE_FITS[keys[i]] = prof
+    return out
+
+
+def _fitted_profiles(th: np.ndarray, rs: list[np.ndarray], ks: np.ndarray) -> list[ToothErrorProfile]:
+    """The least-squares fits of :func:`tooth_error_profiles` computed (one design for all residuals)."""
     kf = ks.astype(float)
 
     def design(sl: slice) -> np.ndarray:
@@ -215,42 +259,52 @@ def tooth_error_profile(
         return np.hstack([np.ones((arg.shape[0], 1)), np.cos(arg), np.sin(arg)])
 
     n_cols = 1 + 2 * ks.size
+    fits = []
     if th.size <= FOURIER_CHUNK_SAMPLES:
+        # _least_squares with the design and its normal matrix shared
         d = design(slice(None))
-        coef = _least_squares(d, r)
-        resid_ss = float(np.sum((r - d @ coef) ** 2))
+        ata = d.T @ d
+        well_conditioned = np.linalg.cond(ata) < 1e10
+        for r in rs:
+            coef = np.linalg.solve(ata, d.T @ r) if well_conditioned else np.linalg.lstsq(d, r, rcond=None)[0]
+            fits.append((coef, float(np.sum((r - d @ coef) ** 2))))
     else:
         # the same normal equations accumulated block by block (_least_squares' well-conditioned path;
         # an ill-conditioned one falls back to a least-squares solution of the normal equations)
         # and the residual's sum of squares from them, r.r - 2 c.A'r + c.A'A.c (one pass; the
         # cancellation costs ~1e-14 relative at the residual-to-signal ratios of 1e-2 met here)
-        def normal_block(sl: slice) -> tuple[np.ndarray, np.ndarray]:
+        def normal_block(sl: slice) -> tuple[np.ndarray, list[np.ndarray]]:
             d = design(sl)
-            return d.T @ d, d.T @ r[sl]
+            return d.T @ d, [d.T @ r[sl] for r in rs]
 
         ata = np.zeros((n_cols, n_cols))
-        atb = np.zeros(n_cols)
-        for ata_block, atb_block in _over_blocks(normal_block, th.size):  # summed in block order
+        atbs = [np.zeros(n_cols) for _ in rs]
+        for ata_block, atb_blocks in _over_blocks(normal_block, th.size):  # summed in block order
             ata += ata_block
-            atb += atb_block
-        if np.linalg.cond(ata) < 1e10:
-            coef = np.linalg.solve(ata, atb)
-        else:
-            coef = np.linalg.lstsq(ata, atb, rcond=None)[0]
-        resid_ss = max(float(r @ r - 2.0 * coef @ atb + coef @ ata @ coef), 0.0)
-    dof_noise = max(th.size - n_cols, 1)
+            for atb, atb_block in zip(atbs, atb_blocks, strict=True):
+                atb += atb_block
+        well_conditioned = np.linalg.cond(ata) < 1e10
+        for r, atb in zip(rs, atbs, strict=True):
+            coef = np.linalg.solve(ata, atb) if well_conditioned else np.linalg.lstsq(ata, atb, rcond=None)[0]
+            fits.append((coef, max(float(r @ r - 2.0 * coef @ atb + coef @ ata @ coef), 0.0)))
+    return [_profile_from_fit(coef, resid_ss, ks, th.size, n_cols) for coef, resid_ss in fits]
+
+
+def _profile_from_fit(coef: np.ndarray, resid_ss: float, ks: np.ndarray, n_samples: int,
+                      n_cols: int) -> ToothErrorProfile:
+    """A fit's coefficients and residual sum of squares as a :class:`ToothErrorProfile`."""
+    dof_noise = max(n_samples - n_cols, 1)
     sigma = float(math.sqrt(resid_ss / dof_noise))
     c = coef[1 : 1 + ks.size]
     s = coef[1 + ks.size :]
     # coefficient standard error for (nearly) uniformly covered angles: sigma sqrt(2/N)
-    coef_sigma = sigma * math.sqrt(2.0 / max(th.size, 1))
+    coef_sigma = sigma * math.sqrt(2.0 / max(n_samples, 1))
     chi2 = float(np.sum(c * c + s * s) / coef_sigma**2) if coef_sigma > 0 else float("inf")
     dof = 2 * ks.size
     power = 0.5 * float(np.sum(c * c + s * s))
     noise_power = 0.5 * dof * coef_sigma**2
-    del revolutions
     return ToothErrorProfile(ks, c, s, sigma, coef_sigma, chi2, dof, math.sqrt(power),
-                             math.sqrt(max(power - noise_power, 0.0)), int(th.size))
+                             math.sqrt(max(power - noise_power, 0.0)), int(n_samples))
 
 
 def rotated_profile(profile: ToothErrorProfile, shift_rad: float) -> ToothErrorProfile:

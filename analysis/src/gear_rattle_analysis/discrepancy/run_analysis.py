@@ -82,6 +82,9 @@ class RunAnalysis:
     backlash_variation: tuple[float, float] | None = None
     # the baseline STE profile along the run's drive angle, once evaluated (tooth_along_run_rad)
     tooth_run_rad: np.ndarray | None = field(default=None, repr=False)
+    # the drive's deviation from uniform rotation over the baseline (its mean removed) in the tooth
+    # harmonics of ``tooth``, fitted with it in one design (the drive's yield to the mesh)
+    drive_tooth: identify.ToothErrorProfile | None = None
 
     @property
     def amplitudes_rad(self) -> np.ndarray:
@@ -114,7 +117,9 @@ def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
     x = dte.dynamic_transmission_error(fit, th1, th2)
     exc = dte.moving_average(-x, dte.smoothing_samples(rig.sample_rate_hz))
     residual = x[base]
-    tooth = identify.tooth_error_profile(th1[base], residual - residual.mean(), rig.teeth)
+    drive_deviation = th1[base] - TWO_PI * run.rotation_hz * t[base]  # theta1's deviation from uniform rotation
+    tooth, drive_tooth = identify.tooth_error_profiles(
+        th1[base], [residual - residual.mean(), drive_deviation - drive_deviation.mean()], rig.teeth)
     # the amplitude is the excursion from the positive flank (0 in permanent contact): where the baseline
     # shows tooth errors that flank is the baseline's own relative angle, not the eccentricity sinusoid
     # (models with the profile are measured from their own flank likewise, predict.model_flank_rad)
@@ -140,7 +145,7 @@ def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
         grid = EncoderGrid(rig.encoder_resolution_rad, fit.offset_rad, fit.amplitude_rad, fit.phase_rad)
     return RunAnalysis(run, fit, dte.relative_phase(run.phase_rad, fit), periods, mean, se, n, tracking, tooth,
                        flights, drive_zero, x, min_speed, rig.half_backlash_rad, encoder_grid=grid,
-                       tooth_run_rad=tooth_rad)
+                       tooth_run_rad=tooth_rad, drive_tooth=drive_tooth)
 
 
 def _free_flights(run: MeasuredRun, rig: GearRig, fit: dte.EccentricityFit, x: np.ndarray,
