@@ -29,14 +29,14 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
+
+from .threads import map_in_threads
 
 __all__ = [
     "ToothErrorProfile",
@@ -134,24 +134,11 @@ class ToothErrorProfile:
 FOURIER_CHUNK_SAMPLES = 32768
 
 
-def _block_workers() -> int:
-    """Threads that work on the blocks of one Fourier evaluation or fit: the cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - platforms without affinity
-        return max(1, os.cpu_count() or 1)
-
-
 def _over_blocks(work: Callable[[slice], T], n_samples: int) -> list[T]:
     """``work(block)`` for the blocks of :data:`FOURIER_CHUNK_SAMPLES` samples of ``n_samples``, in
     order; the blocks (independent: numpy's trigonometry and BLAS release the GIL) in threads
-    over :func:`_block_workers` cores, one block's matrices per thread in memory."""
-    blocks = [slice(i0, i0 + FOURIER_CHUNK_SAMPLES) for i0 in range(0, n_samples, FOURIER_CHUNK_SAMPLES)]
-    workers = min(_block_workers(), len(blocks))
-    if workers <= 1:
-        return [work(b) for b in blocks]
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(work, blocks))
+    (:func:`gear_rattle_analysis.threads.map_in_threads`), one block's matrices per thread in memory."""
+    return map_in_threads(work, [slice(i0, i0 + FOURIER_CHUNK_SAMPLES) for i0 in range(0, n_samples, FOURIER_CHUNK_SAMPLES)])
 
 
 # A model's boundary is its profile evaluated on one period's drive angles (predict.build_model_spec):

@@ -20,11 +20,9 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 import pickle
 import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -32,6 +30,7 @@ import numpy as np
 from . import dte
 from .params import GearRig, ModelChoices
 from .solver import FourierSeries, ModelSpec, simulate
+from .threads import map_in_threads
 
 __all__ = [
     "DriveMotion",
@@ -686,24 +685,6 @@ def perturbed_profile(profile, factor: np.ndarray):
                    rms_rad=math.sqrt(0.5 * float(np.sum(np.abs(z) ** 2))))
 
 
-def _ensemble_workers() -> int:
-    """Threads that predict the members of a boundary ensemble: the cores this process may use
-    (the members are independent; the compiled integrators release the GIL)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - platforms without affinity
-        return max(1, os.cpu_count() or 1)
-
-
-def _predicted_means(predict: Callable[[RunModelInputs], RunPrediction], members: list[RunModelInputs]) -> list[float]:
-    """``predict(m).mean_amplitude_rad`` for each member, in order, over :func:`_ensemble_workers` threads."""
-    workers = min(_ensemble_workers(), len(members))
-    if workers <= 1:
-        return [predict(m).mean_amplitude_rad for m in members]
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        return [p.mean_amplitude_rad for p in pool.map(predict, members)]
-
-
 def mean_over_boundary_uncertainty(predict: Callable[[RunModelInputs], RunPrediction], inp: RunModelInputs,
                                    n_pairs: int | None = None, relative_sigma: float | None = None,
                                    seed: int = 0) -> RunPrediction:
@@ -733,14 +714,16 @@ def mean_over_boundary_uncertainty(predict: Callable[[RunModelInputs], RunPredic
     """
     n_pairs = BOUNDARY_ENSEMBLE_PAIRS if n_pairs is None else int(n_pairs)
     relative_sigma = BOUNDARY_RELATIVE_UNCERTAINTY if relative_sigma is None else float(relative_sigma)
-    nominal = predict(inp)
     profile = inp.tooth_profile
     if profile is None or n_pairs == 0 or relative_sigma == 0.0:
-        return nominal
+        return predict(inp)
     factors = boundary_ensemble_factors(len(profile.cos), n_pairs, relative_sigma, seed)
     members = [replace(inp, tooth_profile=perturbed_profile(profile, f)) for f in factors]
-    means = [nominal.mean_amplitude_rad] + _predicted_means(predict, members)
-    m = np.asarray(means, dtype=float)
+    # the identified boundary and the members are independent: predicted side by side in threads
+    # (the compiled integrators release the GIL)
+    predictions = map_in_threads(predict, [inp, *members])
+    nominal = predictions[0]
+    m = np.asarray([p.mean_amplitude_rad for p in predictions], dtype=float)
     spread = float(np.std(m, ddof=1) / math.sqrt(m.size)) if m.size > 1 else 0.0
     return replace(nominal, mean_amplitude_rad=float(np.mean(m)),
                    standard_error_rad=math.hypot(nominal.standard_error_rad, spread))

@@ -830,7 +830,7 @@ def _impact(which, t, vrel, coef, mp, st):
             st[3] = EV_IMPACT_NEG
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
 def simulate_kernel(
     mp,
     coef,

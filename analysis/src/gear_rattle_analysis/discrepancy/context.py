@@ -18,6 +18,7 @@ import numpy as np
 from .. import identify
 from ..params import GearRig, ModelChoices
 from ..predict import RunModelInputs, predict_run
+from ..threads import map_in_threads
 from .back_flank import BackFlankTest, back_flank_test, backlash_time_phase
 from .contact import ContactChoice, choose_contact
 from .gravity import GravityRegistration, gravity_hold, gravity_registration
@@ -96,11 +97,11 @@ class AnalysisContext:
 
 
 def _predict_all(analyses, folds: Folds, n_steady_periods: int, tick, stage: str, make) -> Predictions:
-    out = {}
-    for i, a in enumerate(analyses):
-        out[a.run.id] = predict_run(make(a, folds.fold_of[a.run.id]), n_steady_periods=n_steady_periods)
-        tick(stage, i + 1, len(analyses))
-    return out
+    """Every run predicted (independent: side by side in threads), in the runs' order."""
+    inputs = [make(a, folds.fold_of[a.run.id]) for a in analyses]
+    preds = map_in_threads(lambda inp: predict_run(inp, n_steady_periods=n_steady_periods), inputs,
+                           lambda done: tick(stage, done, len(analyses)))
+    return {a.run.id: p for a, p in zip(analyses, preds, strict=True)}
 
 
 def _free_flights(analyses: Sequence[RunAnalysis], folds: Folds, rig: GearRig, choices: ModelChoices) -> FreeFlights:
@@ -139,10 +140,8 @@ def build_context(runs: Sequence[MeasuredRun], rig: GearRig, choices: ModelChoic
         if progress is not None:
             progress(stage, done, total)
 
-    analyses = []
-    for i, r in enumerate(runs):
-        analyses.append(analyse_run(r, rig))
-        tick("identify", i + 1, len(runs))
+    # the runs' own analyses are independent: side by side in threads
+    analyses = map_in_threads(lambda r: analyse_run(r, rig), runs, lambda done: tick("identify", done, len(runs)))
     contact = choose_contact(analyses, rig, choices or ModelChoices(), identify_contact)
     choices = contact.choices
     folds = make_folds(analyses)
