@@ -43,6 +43,7 @@ __all__ = [
     "dynamic_transmission_error",
     "moving_average",
     "per_period_amplitudes",
+    "per_period_peaks",
     "steady_state_mean",
     "relative_phase",
     "wrap_angle",
@@ -140,16 +141,18 @@ def moving_average(x: np.ndarray, n: int = SMOOTHING_SAMPLES) -> np.ndarray:
     """Trailing moving average over ``n`` samples (the paper's 12-point, 0.012 s window).
 
     The first ``n - 1`` outputs average over the samples available so far, so the output has
-    the input's length and equals what a streaming filter produces.
+    the input's length and equals what a streaming filter produces.  A 2-D ``x`` is averaged
+    along its last axis, each row as alone (running sums are sequential).
     """
     x = np.asarray(x, dtype=float)
     if n <= 1 or x.size == 0:
         return x.copy()
-    c = np.cumsum(np.concatenate([[0.0], x]))
+    m = x.shape[-1]
+    c = np.cumsum(np.concatenate([np.zeros(x.shape[:-1] + (1,)), x], axis=-1), axis=-1)
     out = np.empty_like(x)
-    head = min(n - 1, x.size)  # outputs over the samples available so far
-    out[:head] = c[1:head + 1] / np.arange(1, head + 1)
-    out[head:] = (c[n:] - c[:x.size - n + 1]) / n
+    head = min(n - 1, m)  # outputs over the samples available so far
+    out[..., :head] = c[..., 1:head + 1] / np.arange(1, head + 1)
+    out[..., head:] = (c[..., n:] - c[..., :m - n + 1]) / n
     return out
 
 
@@ -187,28 +190,46 @@ def per_period_amplitudes(
     Only complete periods inside ``[forcing_start_s, end_s]`` are returned; period 0 is the
     first complete one after ``forcing_start_s`` (for a run-set, the end of the ramp).
     """
+    index, starts, amps = per_period_peaks(time_s, excursion_rad, forcing_start_s, rotation_hz, phase_rad,
+                                           backlash_rad, end_s, boundary_phase_rad)
+    margin = far_flank_margin_rad if far_flank_margin_rad is not None else 0.05 * backlash_rad
+    return [PeriodMeasurement(int(k), starts[k], float(a), bool(a >= backlash_rad - margin))
+            for k, a in zip(index, amps)]
+
+
+def per_period_peaks(
+    time_s: np.ndarray,
+    excursion_rad: np.ndarray,
+    forcing_start_s: float,
+    rotation_hz: float,
+    phase_rad: float,
+    backlash_rad: float,
+    end_s: float | None = None,
+    boundary_phase_rad: float = DEFAULT_BOUNDARY_PHASE_RAD,
+) -> tuple[np.ndarray, list[float], np.ndarray]:
+    """The numbers behind :func:`per_period_amplitudes`: the indices of the periods with samples, the
+    start time of every period and the periods' amplitudes (peaks clipped to ``[0, backlash]``).
+    A 2-D ``excursion_rad`` (rows over ``time_s``) gives one row of amplitudes per row."""
     t = np.asarray(time_s, dtype=float)
     e = np.asarray(excursion_rad, dtype=float)
     if end_s is None:
         end_s = float(t[-1]) if t.size else forcing_start_s
-    margin = far_flank_margin_rad if far_flank_margin_rad is not None else 0.05 * backlash_rad
     period = 1.0 / rotation_hz
     start = _first_boundary_time(forcing_start_s, rotation_hz, phase_rad, boundary_phase_rad)
     starts = []
     while start + period <= end_s + 1e-9:
         starts.append(start)
         start += period
+    none = (np.zeros(0, dtype=np.int64), starts, np.zeros(e.shape[:-1] + (0,)))
     if not starts:
-        return []
+        return none
     bounds = np.searchsorted(t, np.append(starts, start), side="left")  # period k: [bounds[k], bounds[k + 1])
     full = np.flatnonzero(bounds[1:] > bounds[:-1])
     if full.size == 0:
-        return []
+        return none
     # the periods tile the samples, so the non-empty ones are consecutive slices of e[:last end]
-    peaks = np.maximum.reduceat(e[: bounds[full[-1] + 1]], bounds[full])
-    amps = np.clip(peaks, 0.0, backlash_rad)
-    return [PeriodMeasurement(int(k), starts[k], float(a), bool(a >= backlash_rad - margin))
-            for k, a in zip(full, amps)]
+    peaks = np.maximum.reduceat(e[..., : bounds[full[-1] + 1]], bounds[full], axis=-1)
+    return full, starts, np.clip(peaks, 0.0, backlash_rad)
 
 
 def steady_state_mean(

@@ -325,13 +325,16 @@ class _SampleFrame:
     """A prediction's samples in its run's frame, whatever the trajectory: the run time [s] and the drive
     fluctuation [rad] there and, for a run with an :class:`EncoderGrid`, the drive's part of every
     reading of :func:`encoder_readings`: ``theta1 - offset - a sin(theta1 + d)`` (the driven angle in
-    contact) and per reading its grid phase ``c2``, ``theta1`` quantised and ``a sin`` of it + ``d``."""
+    contact) and per reading (rows) the driven encoder's grid phase ``c2``, ``theta1`` quantised by
+    the drive encoder and ``a sin`` of that + ``d``."""
 
     sample_tau: np.ndarray
     time_s: np.ndarray
     fluctuation_rad: np.ndarray
-    driven_in_contact_rad: np.ndarray | None
-    drive_readings: tuple[tuple[float, np.ndarray, np.ndarray], ...]
+    driven_in_contact_rad: np.ndarray | None = None
+    driven_grid_phase_rad: np.ndarray | None = None
+    drive_quantised_rad: np.ndarray | None = None
+    drive_quantised_ste_rad: np.ndarray | None = None
 
 
 # The members of a boundary ensemble, a run's predictions under other boundaries and the flank of each
@@ -368,24 +371,24 @@ def _computed_frame(inp: RunModelInputs, sample_tau: np.ndarray, boundary_phase_
     fluct = drive(t, inp.rotation_hz)
     g = inp.encoder_grid
     if g is None:
-        return _read_only(_SampleFrame(sample_tau.copy(), t, fluct, None, ()))
+        return _read_only(_SampleFrame(sample_tau.copy(), t, fluct))
     q = g.resolution_rad
     th1 = TWO_PI * inp.rotation_hz * t + inp.drive_zero_rad + fluct
     in_contact = th1 - g.flank_offset_rad - g.ste_amplitude_rad * np.sin(th1 + g.ste_angle_phase_rad)
-    readings = []
+    c2 = np.empty((ENCODER_READINGS, 1))
+    th1q = np.empty((ENCODER_READINGS, th1.size))
     for k in range(ENCODER_READINGS):
         c1 = ((0.5 + k) * 0.6180339887498949 % 1.0) * q
-        c2 = c1 + (k + 0.5) / ENCODER_READINGS * q
-        th1q = np.floor((th1 + c1) / q) * q - c1
-        readings.append((c2, th1q, g.ste_amplitude_rad * np.sin(th1q + g.ste_angle_phase_rad)))
-    return _read_only(_SampleFrame(sample_tau.copy(), t, fluct, in_contact, tuple(readings)))
+        c2[k] = c1 + (k + 0.5) / ENCODER_READINGS * q
+        th1q[k] = np.floor((th1 + c1) / q) * q - c1
+    ste_q = g.ste_amplitude_rad * np.sin(th1q + g.ste_angle_phase_rad)
+    return _read_only(_SampleFrame(sample_tau.copy(), t, fluct, in_contact, c2, th1q, ste_q))
 
 
 def _read_only(frame: _SampleFrame) -> _SampleFrame:
     """``frame`` with its arrays read-only (it is shared by every prediction of its run)."""
-    arrays = [frame.sample_tau, frame.time_s, frame.fluctuation_rad, frame.driven_in_contact_rad,
-              *(a for _, th1q, ste_q in frame.drive_readings for a in (th1q, ste_q))]
-    for a in arrays:
+    for a in (frame.sample_tau, frame.time_s, frame.fluctuation_rad, frame.driven_in_contact_rad,
+              frame.driven_grid_phase_rad, frame.drive_quantised_rad, frame.drive_quantised_ste_rad):
         if a is not None:
             a.flags.writeable = False
     return frame
@@ -404,32 +407,38 @@ def encoder_readings(inp: RunModelInputs, sample_tau: np.ndarray, dte_rad: np.nd
     :class:`_SampleFrame`'s.  Checked in ``tests/analysis/test_compliant_drive.py``: over encoder
     offsets, a trajectory in contact reads the mean amplitude quantised data of it read.
     """
+    return list(_reading_rows(inp, sample_tau, dte_rad, boundary_phase_rad))
+
+
+def _reading_rows(inp: RunModelInputs, sample_tau: np.ndarray, dte_rad: np.ndarray,
+                  boundary_phase_rad: float) -> np.ndarray:
+    """:func:`encoder_readings` as the rows of one array (each element computed as there)."""
     g = inp.encoder_grid
     if g is None:
-        return [np.asarray(dte_rad, dtype=float)]
+        return np.asarray(dte_rad, dtype=float)[None, :]
     q = g.resolution_rad
     frame = _sample_frame(inp, sample_tau, boundary_phase_rad)
     th2 = frame.driven_in_contact_rad - dte_rad
-    out = []
-    for c2, th1q, ste_q in frame.drive_readings:
-        th2q = np.floor((th2 + c2) / q) * q - c2
-        out.append(th1q - th2q - g.flank_offset_rad - ste_q)
-    return out
+    c2 = frame.driven_grid_phase_rad
+    th2q = np.floor((th2 + c2) / q) * q - c2
+    return frame.drive_quantised_rad - th2q - g.flank_offset_rad - frame.drive_quantised_ste_rad
 
 
 def periods_through_encoders(inp: RunModelInputs, t_s: np.ndarray, sample_tau: np.ndarray, dte_rad: np.ndarray,
                              n_smooth: int, n_periods: int, boundary_phase_rad: float) -> list[dte.PeriodMeasurement]:
     """Per-period amplitudes of a prediction measured like data: smoothed, cut into the periods, and
     averaged over the encoder readings (:func:`encoder_readings`; one when the run has no grid)."""
-    members = [dte.per_period_amplitudes(t_s, dte.moving_average(-r, n_smooth), 0.0, inp.rotation_hz,
-                                         boundary_phase_rad, inp.rig.backlash_rad,
-                                         end_s=n_periods / inp.rotation_hz, boundary_phase_rad=boundary_phase_rad)
-               for r in encoder_readings(inp, sample_tau, dte_rad, boundary_phase_rad)]
-    if len(members) == 1:
-        return members[0]
-    return [replace(p0, amplitude_rad=float(np.mean([m[i].amplitude_rad for m in members])),
-                    far_flank_hit=bool(np.mean([m[i].far_flank_hit for m in members]) >= 0.5))
-            for i, p0 in enumerate(members[0])]
+    rows = _reading_rows(inp, sample_tau, dte_rad, boundary_phase_rad)
+    backlash = inp.rig.backlash_rad
+    # every reading smoothed and cut as dte.per_period_amplitudes does, all at once
+    index, starts, amps = dte.per_period_peaks(t_s, dte.moving_average(-rows, n_smooth), 0.0, inp.rotation_hz,
+                                               boundary_phase_rad, backlash, end_s=n_periods / inp.rotation_hz,
+                                               boundary_phase_rad=boundary_phase_rad)
+    hits = amps >= backlash - 0.05 * backlash  # per_period_amplitudes' far-flank margin
+    if rows.shape[0] > 1:  # per period the mean over the readings, each period's as np.mean of its readings
+        amps = np.mean(np.ascontiguousarray(amps.T), axis=1)[None, :]
+        hits = (np.mean(np.ascontiguousarray(hits.T), axis=1) >= 0.5)[None, :]
+    return [dte.PeriodMeasurement(int(k), starts[k], float(a), bool(h)) for k, a, h in zip(index, amps[0], hits[0])]
 
 
 # zero-forcing periods simulated for the flank of a model with a tooth-error boundary (model_flank_rad):
