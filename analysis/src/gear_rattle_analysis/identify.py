@@ -36,7 +36,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from .threads import map_in_threads
+from .threads import RecentResults, map_in_threads
 
 __all__ = [
     "ToothErrorProfile",
@@ -148,25 +148,17 @@ def _over_blocks(work: Callable[[slice], T], n_samples: int) -> list[T]:
 # afresh, so the values are the same to the bit.
 PROFILE_TRIG_MAX_SAMPLES = 8192
 PROFILE_TRIG_ENTRIES = 4
-_PROFILE_TRIG: dict[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray]] = {}
-_PROFILE_TRIG_LOCK = threading.Lock()  # ensemble members are predicted in threads
+_PROFILE_TRIG: RecentResults[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray]] = RecentResults(PROFILE_TRIG_ENTRIES)
 
 
 def _profile_trig(angle_rad: np.ndarray, harmonics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``cos, sin`` of ``outer(angle_rad, harmonics)``, kept for the last few sets of both."""
-    key = (angle_rad.tobytes(), harmonics.tobytes())
-    with _PROFILE_TRIG_LOCK:
-        hit = _PROFILE_TRIG.pop(key, None)
-        if hit is not None:
-            _PROFILE_TRIG[key] = hit  # most recent last
-            return hit
-    arg = np.multiply.outer(angle_rad, harmonics)
-    hit = (np.cos(arg), np.sin(arg))
-    with _PROFILE_TRIG_LOCK:
-        while len(_PROFILE_TRIG) >= PROFILE_TRIG_ENTRIES:
-            _PROFILE_TRIG.pop(next(iter(_PROFILE_TRIG)))
-        _PROFILE_TRIG[key] = hit
-    return hit
+    """``cos, sin`` of ``outer(angle_rad, harmonics)``, kept for the last few sets of both (the
+    ensemble members predicted side by side in threads share them)."""
+    def trig() -> tuple[np.ndarray, np.ndarray]:
+        arg = np.multiply.outer(angle_rad, harmonics)
+        return np.cos(arg), np.sin(arg)
+
+    return _PROFILE_TRIG.get((angle_rad.tobytes(), harmonics.tobytes()), trig)
 
 
 def _least_squares(design: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -21,7 +21,6 @@ from __future__ import annotations
 import hashlib
 import math
 import pickle
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -30,7 +29,7 @@ import numpy as np
 from . import dte
 from .params import GearRig, ModelChoices
 from .solver import FourierSeries, ModelSpec, simulate
-from .threads import map_in_threads
+from .threads import RecentResults, map_in_threads
 
 __all__ = [
     "DriveMotion",
@@ -239,24 +238,12 @@ class _SpecParts:
 # flanks differ in the tooth-error boundary alone: the rest of their spec is made once while among
 # the last SPEC_PARTS_ENTRIES inputs (keyed by the inputs, which compare without their profile).
 SPEC_PARTS_ENTRIES = 128  # ~40 kB each
-_SPEC_PARTS: dict[tuple, _SpecParts] = {}
-_SPEC_PARTS_LOCK = threading.Lock()  # ensemble members are predicted in threads
+_SPEC_PARTS: RecentResults[tuple, _SpecParts] = RecentResults(SPEC_PARTS_ENTRIES)
 
 
 def _spec_parts(inp: RunModelInputs, boundary_phase_rad: float) -> _SpecParts:
     """The :class:`_SpecParts` of ``inp``, kept for the last few."""
-    key = (inp, float(boundary_phase_rad))
-    with _SPEC_PARTS_LOCK:
-        hit = _SPEC_PARTS.pop(key, None)
-        if hit is not None:
-            _SPEC_PARTS[key] = hit  # most recent last
-            return hit
-    parts = _computed_spec_parts(inp, boundary_phase_rad)
-    with _SPEC_PARTS_LOCK:
-        while len(_SPEC_PARTS) >= SPEC_PARTS_ENTRIES:
-            _SPEC_PARTS.pop(next(iter(_SPEC_PARTS)))
-        _SPEC_PARTS[key] = parts
-    return parts
+    return _SPEC_PARTS.get((inp, float(boundary_phase_rad)), lambda: _computed_spec_parts(inp, boundary_phase_rad))
 
 
 def _computed_spec_parts(inp: RunModelInputs, boundary_phase_rad: float) -> _SpecParts:
@@ -341,27 +328,17 @@ class _SampleFrame:
 # share the run's samples: their frame is computed once while among the last SAMPLE_FRAME_ENTRIES
 # (~5 MB each at 34 periods of 1000 samples).
 SAMPLE_FRAME_ENTRIES = 8
-_SAMPLE_FRAMES: dict[tuple, _SampleFrame] = {}
-_SAMPLE_FRAMES_LOCK = threading.Lock()  # ensemble members are predicted in threads
+_SAMPLE_FRAMES: RecentResults[tuple, _SampleFrame] = RecentResults(SAMPLE_FRAME_ENTRIES)
 
 
 def _sample_frame(inp: RunModelInputs, sample_tau: np.ndarray, boundary_phase_rad: float) -> _SampleFrame:
-    """The :class:`_SampleFrame` of ``inp``'s run at ``sample_tau``, kept for the last few."""
+    """The :class:`_SampleFrame` of ``inp``'s run at ``sample_tau``, kept for the last few (keyed by
+    what sets it and the number of samples; other samples of that number are computed afresh)."""
     tau = np.asarray(sample_tau, dtype=float)
     key = (inp.rotation_hz, inp.eps_rad, inp.phase_rad, inp.drive, inp.drive_zero_rad, inp.encoder_grid,
            float(boundary_phase_rad), tau.size)
-    with _SAMPLE_FRAMES_LOCK:
-        hit = _SAMPLE_FRAMES.pop(key, None)
-    if hit is not None and np.array_equal(hit.sample_tau, tau):
-        with _SAMPLE_FRAMES_LOCK:
-            _SAMPLE_FRAMES[key] = hit  # most recent last
-        return hit
-    frame = _computed_frame(inp, tau, boundary_phase_rad)
-    with _SAMPLE_FRAMES_LOCK:
-        while len(_SAMPLE_FRAMES) >= SAMPLE_FRAME_ENTRIES:
-            _SAMPLE_FRAMES.pop(next(iter(_SAMPLE_FRAMES)))
-        _SAMPLE_FRAMES[key] = frame
-    return frame
+    frame = _SAMPLE_FRAMES.get(key, lambda: _computed_frame(inp, tau, boundary_phase_rad))
+    return frame if np.array_equal(frame.sample_tau, tau) else _computed_frame(inp, tau, boundary_phase_rad)
 
 
 def _computed_frame(inp: RunModelInputs, sample_tau: np.ndarray, boundary_phase_rad: float) -> _SampleFrame:
@@ -498,8 +475,7 @@ class RunPrediction:
 # and options is simulated once while it is among the last PREDICTION_MEMO_ENTRIES (keyed by a
 # digest of their pickle: equal bytes, equal inputs, the same deterministic computation).
 PREDICTION_MEMO_ENTRIES = 160  # ~0.5 MB each (two 1 kHz traces of 34 periods): ~80 MB at most
-_PREDICTION_MEMO: dict[bytes, RunPrediction] = {}
-_PREDICTION_MEMO_LOCK = threading.Lock()  # ensemble members are predicted in threads
+_PREDICTION_MEMO: RecentResults[bytes, RunPrediction] = RecentResults(PREDICTION_MEMO_ENTRIES)
 
 
 def _memo_key(*parts: object) -> bytes | None:
@@ -532,20 +508,12 @@ def predict_run(
     is reused (:data:`PREDICTION_MEMO_ENTRIES`).
     """
     key = _memo_key(inp, n_steady_periods, transient_periods, sample_rate_hz, boundary_phase_rad, smoothing_samples)
-    if key is not None:
-        with _PREDICTION_MEMO_LOCK:
-            hit = _PREDICTION_MEMO.pop(key, None)
-            if hit is not None:
-                _PREDICTION_MEMO[key] = hit  # most recent last
-                return _fresh(hit)
-    pred = _simulated_prediction(inp, n_steady_periods, transient_periods, sample_rate_hz, boundary_phase_rad,
-                                 smoothing_samples)
-    if key is not None:
-        with _PREDICTION_MEMO_LOCK:
-            while len(_PREDICTION_MEMO) >= PREDICTION_MEMO_ENTRIES:
-                _PREDICTION_MEMO.pop(next(iter(_PREDICTION_MEMO)))
-            _PREDICTION_MEMO[key] = _fresh(pred)
-    return pred
+
+    def computed() -> RunPrediction:
+        return _simulated_prediction(inp, n_steady_periods, transient_periods, sample_rate_hz, boundary_phase_rad,
+                                     smoothing_samples)
+
+    return computed() if key is None else _fresh(_PREDICTION_MEMO.get(key, computed))
 
 
 def _simulated_prediction(inp: RunModelInputs, n_steady_periods: int, transient_periods: int,

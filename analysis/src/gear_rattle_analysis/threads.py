@@ -1,4 +1,5 @@
-"""Independent pieces of work of one analysis over the cores this process may use, in threads.
+"""Independent pieces of work of one analysis over the cores this process may use, in threads, and
+the results they share (:class:`RecentResults`).
 
 The analysis' array work (numpy's element-wise functions and BLAS, the compiled integrators)
 releases the GIL, so independent pieces (the runs of a set, the members of a boundary ensemble,
@@ -9,14 +10,17 @@ be alone and the results are returned in order: the same values whatever the num
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable
+import threading
+from collections.abc import Callable, Hashable, Iterable
 from concurrent.futures import ThreadPoolExecutor
-from typing import TypeVar
+from typing import Generic, TypeVar
 
-__all__ = ["worker_threads", "map_in_threads"]
+__all__ = ["worker_threads", "map_in_threads", "RecentResults"]
 
 T = TypeVar("T")
 R = TypeVar("R")
+K = TypeVar("K", bound=Hashable)
+V = TypeVar("V")
 
 
 def worker_threads() -> int:
@@ -50,3 +54,56 @@ def map_in_threads(work: Callable[[T], R], items: Iterable[T], on_each: Callable
             if on_each is not None:
                 on_each(len(results))
         return results
+
+
+_MISSING = object()
+
+
+class RecentResults(Generic[K, V]):
+    """The results of the last ``entries`` distinct keys, each computed once while kept.
+
+    :meth:`get` returns the kept result of a key or computes it; a key asked for while another
+    thread computes it waits for that result instead of computing it again (the members of an
+    ensemble, predicted side by side, ask for the same run's parts at the same time).
+    """
+
+    def __init__(self, entries: int) -> None:
+        if entries < 1:
+            raise ValueError(f"RecentResults needs at least 1 entry, got {entries!r}")
+        self.entries = int(entries)
+        self._items: dict[K, V] = {}
+        self._pending: dict[K, threading.Event] = {}
+        self._lock = threading.Lock()
+
+    def get(self, key: K, compute: Callable[[], V]) -> V:
+        """The result kept for ``key``, else ``compute()`` (kept, the oldest dropped beyond ``entries``)."""
+        while True:
+            with self._lock:
+                hit = self._items.pop(key, _MISSING)
+                if hit is not _MISSING:
+                    self._items[key] = hit  # most recent last
+                    return hit  # type: ignore[return-value]
+                pending = self._pending.get(key)
+                if pending is None:
+                    pending = self._pending[key] = threading.Event()
+                    break
+            pending.wait()  # another thread computes it: its result, or ours if it failed or was dropped
+        try:
+            value = compute()
+        except BaseException:
+            with self._lock:
+                del self._pending[key]
+            pending.set()
+            raise
+        with self._lock:
+            while len(self._items) >= self.entries:
+                self._items.pop(next(iter(self._items)))
+            self._items[key] = value
+            del self._pending[key]
+        pending.set()
+        return value
+
+    def clear(self) -> None:
+        """Drop every kept result."""
+        with self._lock:
+            self._items.clear()
