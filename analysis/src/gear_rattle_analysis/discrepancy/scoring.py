@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..predict import RunModelInputs, RunPrediction, predict_mean_fast
+from ..threads import map_in_threads
 from .run_analysis import RunAnalysis
 from .thresholds import CLEARLY_BETTER_SIGMA, FAR_FLANK_FRACTION
 
@@ -129,12 +130,14 @@ class GridFits:
 
     def error_matrix(self, make: Callable[[RunAnalysis, object], RunModelInputs], grid: Sequence,
                      stage: str) -> np.ndarray:
-        """Signed errors (runs x grid) of the fast prediction (NaN: unusable run)."""
+        """Signed errors (runs x grid) of the fast prediction (NaN: unusable run); a grid value's runs
+        are predicted side by side in threads (independent)."""
         out = np.full((len(self.analyses), len(grid)), np.nan)
+        usable = [i for i, a in enumerate(self.analyses) if math.isfinite(a.mean_amplitude_rad)]
         for k, v in enumerate(grid):
-            for i, a in enumerate(self.analyses):
-                if math.isfinite(a.mean_amplitude_rad):
-                    out[i, k] = signed_error(predict_mean_fast(make(a, v)), a, self.backlash_rad)
+            amps = map_in_threads(lambda i, v=v: predict_mean_fast(make(self.analyses[i], v)), usable)
+            for i, amp in zip(usable, amps, strict=True):
+                out[i, k] = signed_error(amp, self.analyses[i], self.backlash_rad)
             self.tick(stage, k + 1, len(grid))
         return out
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..threads import map_in_threads
 from .context import AnalysisContext
 from .scoring import Predictions, signed_error
 from .thresholds import RESIDUAL_MAX_ORDER, RESIDUAL_STRUCTURE_MIN_SHARE, RESIDUAL_STRUCTURE_SIGMA
@@ -158,7 +159,7 @@ def free_flight_spectrum(ctx: AnalysisContext, shaft: str = "driven", max_order:
                 ang = seg[-1]
             segs.append((seg[0], seg[1], ang))
     flights = _flights(segs)
-    fits = [_order_fit(flights, k) for k in range(1, max_order + 1)]
+    fits = map_in_threads(lambda k: _order_fit(flights, k), range(1, max_order + 1))  # independent fits
     if any(f is None for f in fits):
         return {"shaft": shaft, "n_segments": len(segs), "orders": [], "amplitude_over_sigma": [],
                 "amplitude_rad_per_s2": []}
