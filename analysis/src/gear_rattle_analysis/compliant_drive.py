@@ -54,6 +54,7 @@ import numba
 import numpy as np
 
 from .solver import FourierSeries, ModelSpec
+from .threads import map_in_threads
 
 __all__ = [
     "DriveCompliance",
@@ -418,22 +419,29 @@ def _contact_runs(runs, hs: np.ndarray, transfer, driven_inertia_kgm2: float, k:
                   resolution_rad: float, entry_guard_s: float) -> _ContactRuns:
     """The runs' samples, their first contact masks (the flank threshold) and transfer tables."""
     rigid = k is None or not math.isfinite(k)
-    cr = _ContactRuns([], [], [], [], [], [], [], 0)
-    for r in runs:
+
+    def one_run(r) -> tuple:  # the runs are independent: side by side in threads
         t = np.asarray(r.time_s, dtype=float)
         fs = (t.size - 1) / max(float(t[-1] - t[0]), 1e-12)
         x = np.asarray(r.relative_rad, dtype=float)
         deflection = 0.0 if rigid else driven_inertia_kgm2 * abs(r.eps_rad) * (TWO_PI * r.rotation_hz) ** 2 / k
         thr = FORCED_CONTACT_MARGIN_COUNTS * resolution_rad + 2.0 * deflection
         w_rot = TWO_PI * r.rotation_hz
-        cr.speeds.append(_drive_speed(t, r.drive_angle_rad, r.rotation_hz))
-        cr.tables.append(_transfer_table(cr.speeds[-1], hs, transfer))
-        cr.psis.append(np.asarray(r.drive_angle_rad, dtype=float) + r.registration_rad)
+        speed = _drive_speed(t, r.drive_angle_rad, r.rotation_hz)
+        return (speed, np.asarray(r.drive_angle_rad, dtype=float) + r.registration_rad, x,
+                np.column_stack([np.ones_like(t), np.cos(w_rot * t), np.sin(w_rot * t)]), fs,
+                _contact_mask(x > -thr, fs, entry_guard_s), _transfer_table(speed, hs, transfer), t.size)
+
+    cr = _ContactRuns([], [], [], [], [], [], [], 0)
+    for speed, psi, x, nuis, fs, mask, table, n in map_in_threads(one_run, runs):
+        cr.speeds.append(speed)
+        cr.psis.append(psi)
         cr.xs.append(x)
-        cr.nuis.append(np.column_stack([np.ones_like(t), np.cos(w_rot * t), np.sin(w_rot * t)]))
+        cr.nuis.append(nuis)
         cr.rates.append(fs)
-        cr.masks.append(_contact_mask(x > -thr, fs, entry_guard_s))
-        cr.n_total += t.size
+        cr.masks.append(mask)
+        cr.tables.append(table)
+        cr.n_total += n
     return cr
 
 
@@ -457,10 +465,10 @@ def _accumulate(cr: _ContactRuns, hs: np.ndarray, coef: np.ndarray, step: int) -
     ne = _NormalEquations(np.zeros((n_cols, n_cols)), np.zeros(n_cols),
                           [np.zeros((n_cols, n_cols)), np.zeros((n_cols, n_cols))], [np.zeros(n_cols), np.zeros(n_cols)],
                           0.0, 0, 0)
-    for i in range(len(cr.xs)):
+    def one_run(i: int) -> tuple | None:  # the runs' parts are independent: side by side in threads
         idx = np.nonzero(cr.masks[i])[0][::step]
         if idx.size < 8:
-            continue
+            return None
         # the normal equations with the run's nuisance projected out, in blocks of bounded memory (an
         # hour-long run would be 1e6 rows x 2 harmonics): with Q the nuisance's orthonormal basis,
         # A'(1 - QQ')A = A'A - (A'Q)(Q'A) and likewise for A'y and y'y
@@ -478,13 +486,18 @@ def _accumulate(cr: _ContactRuns, hs: np.ndarray, coef: np.ndarray, step: int) -
         qy = q.T @ y_run
         ata_i -= aq @ aq.T
         atb_i -= aq @ qy
-        y_sq = float(y_run @ y_run) - float(qy @ qy)
+        return ata_i, atb_i, float(y_run @ y_run) - float(qy @ qy), idx.size
+
+    for part in map_in_threads(one_run, range(len(cr.xs))):  # summed in the runs' order
+        if part is None:
+            continue
+        ata_i, atb_i, y_sq, n_used = part
         ne.ata += ata_i
         ne.atb += atb_i
         ne.half_ata[ne.n_runs % 2] += ata_i
         ne.half_atb[ne.n_runs % 2] += atb_i
         ne.yy += y_sq
-        ne.n_used += idx.size
+        ne.n_used += n_used
         ne.n_runs += 1
     return ne
 
@@ -492,10 +505,10 @@ def _accumulate(cr: _ContactRuns, hs: np.ndarray, coef: np.ndarray, step: int) -
 def _refine_masks(cr: _ContactRuns, hs: np.ndarray, coef: np.ndarray, sigma: float, entry_guard_s: float) -> None:
     """The next pass's contact: where the fitted contact trajectory explains the sample (a 5 ms mean of
     the residual above -4 of its standard errors), whatever the flank threshold said."""
-    for i in range(len(cr.xs)):
+    def refined(i: int) -> np.ndarray:  # the runs are independent: side by side in threads
         m = cr.masks[i]
         if int(m.sum()) < 8:
-            continue
+            return m
         pred = np.empty(cr.xs[i].size)
         tab, s0, ds = cr.tables[i]
         _forced_contact_design(cr.speeds[i], cr.psis[i], hs, tab, s0, ds, coef, _EMPTY_2D, pred)
@@ -504,7 +517,9 @@ def _refine_masks(cr: _ContactRuns, hs: np.ndarray, coef: np.ndarray, sigma: flo
         res = raw - cr.nuis[i] @ b
         nwin = max(int(round(0.005 * cr.rates[i])), 1)
         smooth = np.convolve(res, np.ones(nwin) / nwin, mode="same")
-        cr.masks[i] = _contact_mask(smooth > -4.0 * sigma / math.sqrt(nwin), cr.rates[i], entry_guard_s)
+        return _contact_mask(smooth > -4.0 * sigma / math.sqrt(nwin), cr.rates[i], entry_guard_s)
+
+    cr.masks[:] = map_in_threads(refined, range(len(cr.xs)))
 
 
 def _halves_noise_power(noise_power: np.ndarray, ne: _NormalEquations) -> np.ndarray:

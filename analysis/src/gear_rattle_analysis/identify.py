@@ -49,6 +49,7 @@ __all__ = [
     "pooled_noise_power",
     "rotated_profile",
     "pooled_tooth_error_profile",
+    "pooled_tooth_error_profiles",
     "profile_consistency_sigma",
     "profile_correlation",
     "DriveTracking",
@@ -325,11 +326,22 @@ def pooled_tooth_error_profile(
     teeth, max_harmonic : int
         As :func:`tooth_error_profile`.
     """
-    if not (len(drive_angles_rad) == len(residuals_rad) == len(registration_rad)) or not drive_angles_rad:
-        raise ValueError("pooled_tooth_error_profile needs equal, non-empty lists of runs")
+    return pooled_tooth_error_profiles(drive_angles_rad, [residuals_rad], registration_rad, teeth, max_harmonic)[0]
+
+
+def pooled_tooth_error_profiles(
+    drive_angles_rad: list[np.ndarray], residual_sets_rad: Sequence[list[np.ndarray]], registration_rad: list[float],
+    teeth: int, max_harmonic: int | None = None,
+) -> list[ToothErrorProfile]:
+    """:func:`pooled_tooth_error_profile` of each of several sets of per-run residuals on the same runs'
+    drive angles, from one design (:func:`tooth_error_profiles`: the same values as fitted alone)."""
+    for residuals_rad in residual_sets_rad:
+        if not (len(drive_angles_rad) == len(residuals_rad) == len(registration_rad)) or not drive_angles_rad:
+            raise ValueError("pooled_tooth_error_profile needs equal, non-empty lists of runs")
     th = np.concatenate([np.asarray(t, dtype=float) + float(d) for t, d in zip(drive_angles_rad, registration_rad)])
-    r = np.concatenate([np.asarray(x, dtype=float) - float(np.mean(x)) for x in residuals_rad])
-    return tooth_error_profile(th, r, teeth, max_harmonic)
+    rs = [np.concatenate([np.asarray(x, dtype=float) - float(np.mean(x)) for x in residuals_rad])
+          for residuals_rad in residual_sets_rad]
+    return tooth_error_profiles(th, rs, teeth, max_harmonic)
 
 
 def profile_consistency_sigma(own: ToothErrorProfile, pooled_in_own_frame: ToothErrorProfile) -> float:

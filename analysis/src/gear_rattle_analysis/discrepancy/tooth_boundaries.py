@@ -71,8 +71,7 @@ def baseline_profiles(analyses: Sequence[RunAnalysis], rig: GearRig) -> Baseline
             dev.append(u1 - u1.mean())
             reg.append(a.fit.phase_rad)
         kmax = max((int(x.tooth.harmonics.max()) for x in group if x.tooth.harmonics.size), default=None)
-        pooled_y = identify.pooled_tooth_error_profile(th, res, reg, rig.teeth, kmax)  # the runs' own harmonics
-        pooled_d = identify.pooled_tooth_error_profile(th, dev, reg, rig.teeth, kmax)
+        pooled_y, pooled_d = identify.pooled_tooth_error_profiles(th, [res, dev], reg, rig.teeth, kmax)  # own harmonics
         for a, t_, d_ in zip(group, th, dev, strict=True):
             rel[a.run.id] = identify.rotated_profile(pooled_y, a.fit.phase_rad)
             drv[a.run.id] = identify.rotated_profile(pooled_d, a.fit.phase_rad)
