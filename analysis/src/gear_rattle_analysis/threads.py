@@ -23,6 +23,9 @@ K = TypeVar("K", bound=Hashable)
 V = TypeVar("V")
 
 
+_in_piece = threading.local()  # set in the threads of map_in_threads
+
+
 def worker_threads() -> int:
     """Threads for independent pieces of work: the cores this process may use."""
     try:
@@ -36,20 +39,25 @@ def map_in_threads(work: Callable[[T], R], items: Iterable[T], on_each: Callable
     """``[work(x) for x in items]`` over :func:`worker_threads` threads (or ``max_workers``), in order.
 
     ``on_each(done)`` is called in the calling thread as each result arrives, in order (``done``
-    results so far).  An exception of a piece propagates.
+    results so far).  An exception of a piece propagates.  Called from a piece of an outer call, it
+    works in the calling thread (the outer level keeps the cores busy already).
     """
     items = list(items)
     workers = min(max_workers if max_workers is not None else worker_threads(), len(items))
-    if workers <= 1:
+    if workers <= 1 or getattr(_in_piece, "active", False):
         results = []
         for x in items:
             results.append(work(x))
             if on_each is not None:
                 on_each(len(results))
         return results
+    def piece(x: T) -> R:
+        _in_piece.active = True
+        return work(x)
+
     with ThreadPoolExecutor(max_workers=workers) as pool:
         results = []
-        for r in pool.map(work, items):
+        for r in pool.map(piece, items):
             results.append(r)
             if on_each is not None:
                 on_each(len(results))
