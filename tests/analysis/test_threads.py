@@ -88,3 +88,11 @@ def test_recent_results_a_failed_computation_is_not_kept():
     with pytest.raises(RuntimeError):
         kept.get("k", fail)
     assert kept.get("k", lambda: 7) == 7
+
+
+def test_map_in_threads_inside_a_piece_works_in_that_piece_s_thread():
+    def inner_threads(_: int) -> set[int]:
+        return set(map_in_threads(lambda _x: threading.get_ident(), range(4), max_workers=4))
+
+    for idents in map_in_threads(inner_threads, range(3), max_workers=3):
+        assert len(idents) == 1

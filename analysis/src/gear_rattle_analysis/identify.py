@@ -32,6 +32,7 @@ import math
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import TypeVar
 
 import numpy as np
@@ -750,21 +751,49 @@ def _free_flight_normal_equations(segments, fit_gravity: bool = True):
         th_g = np.asarray(seg[2], dtype=float) if len(seg) > 2 else th
         if t.size < 8:
             continue
-        s = t - t[0]
-        cols = [-_cumtrapz(th - th[0], s), -0.5 * s * s]
-        if fit_gravity:
-            cols.append(_cumtrapz(_cumtrapz(np.cos(th_g), s), s))
-            cols.append(_cumtrapz(_cumtrapz(np.sin(th_g), s), s))
-        g = np.column_stack(cols)
-        nuis = np.column_stack([np.ones_like(s), s])
-        q, _ = np.linalg.qr(nuis)
-        g_p = g - q @ (q.T @ g)
-        y_p = th - q @ (q.T @ th)
-        mats.append((g_p.T @ g_p, g_p.T @ y_p, float(y_p @ y_p)))
+        key = _segment_key(t, th, th_g, fit_gravity)
+        mat, seg_speeds = _SEGMENT_EQUATIONS.get(key, partial(_segment_normal_equations, t, th, th_g, fit_gravity))
+        mats.append(mat)
         samples += t.size
-        v = np.polyfit(s, th, 2)
-        speeds.extend([v[1], 2 * v[0] * s[-1] + v[1]])
+        speeds.extend(seg_speeds)
     return mats, samples, speeds
+
+
+# A flight is fitted on all runs and again in its fold's training runs (and the drag hypotheses): its
+# part of the normal equations is computed once while among the last SEGMENT_EQUATIONS_ENTRIES
+# (keyed by a digest of its samples).
+SEGMENT_EQUATIONS_ENTRIES = 32768  # ~0.4 kB each
+_SEGMENT_EQUATIONS: RecentResults[bytes, tuple] = RecentResults(SEGMENT_EQUATIONS_ENTRIES)
+
+
+def _segment_key(t: np.ndarray, th: np.ndarray, th_g: np.ndarray, fit_gravity: bool) -> bytes:
+    h = hashlib.blake2b(digest_size=20)
+    h.update(np.array([t.size, th.size, th_g.size, int(fit_gravity)]).tobytes())
+    for a in (t, th, th_g):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.digest()
+
+
+def _segment_normal_equations(t: np.ndarray, th: np.ndarray, th_g: np.ndarray, fit_gravity: bool) -> tuple:
+    """One segment's ``((G^T G, G^T y, y^T y), (start speed, end speed))`` of
+    :func:`_free_flight_normal_equations`."""
+    s = t - t[0]
+    cols = [-_cumtrapz(th - th[0], s), -0.5 * s * s]
+    if fit_gravity:
+        cols.append(_cumtrapz(_cumtrapz(np.cos(th_g), s), s))
+        cols.append(_cumtrapz(_cumtrapz(np.sin(th_g), s), s))
+    g = np.column_stack(cols)
+    nuis = np.column_stack([np.ones_like(s), s])
+    q, _ = np.linalg.qr(nuis)
+    g_p = g - q @ (q.T @ g)
+    y_p = th - q @ (q.T @ th)
+    v = np.polyfit(s, th, 2)
+    for a in (g_p, y_p):
+        a.flags.writeable = False
+    gtg, gty = g_p.T @ g_p, g_p.T @ y_p
+    gtg.flags.writeable = False
+    gty.flags.writeable = False
+    return (gtg, gty, float(y_p @ y_p)), (v[1], 2 * v[0] * s[-1] + v[1])
 
 
 def identify_free_flight(
