@@ -37,7 +37,7 @@ def steady_forced_residuals(analyses: Sequence[RunAnalysis]) -> dict:
     for a in analyses:
         t = a.run.time_s
         sel = (t >= a.run.forcing_start_s + dte.DEFAULT_TRANSIENT_PERIODS / a.run.rotation_hz) & (t <= a.run.end_s)
-        out[a.run.id] = (t[sel], a.run.drive_angle_rad[sel], a.dte_rad[sel] - a.tooth_along_run_rad()[sel])
+        out[a.run.id] = (t[sel], a.run.drive_angle_rad[sel], a.dte_rad[sel] - a.tooth_rad_at(sel))
     return out
 
 
@@ -67,7 +67,7 @@ def contact_stiffness(analyses: Sequence[RunAnalysis], rig: GearRig, steady: dic
             continue
         t_s, th1_s, x_s = steady[a.run.id]
         base = a.run.time_s < a.run.baseline_s
-        excess = identify.separation_excess_rad(-(a.dte_rad[base] - a.tooth_along_run_rad()[base]), t_s, -x_s,
+        excess = identify.separation_excess_rad(-(a.dte_rad[base] - a.tooth_rad_at(base)), t_s, -x_s,
                                                 a.run.rotation_hz)
         if excess > CONTACT_SEPARATION_MAX_COUNTS * rig.encoder_resolution_rad:
             continue

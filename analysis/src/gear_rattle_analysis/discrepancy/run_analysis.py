@@ -80,7 +80,7 @@ class RunAnalysis:
     # the centre distance's change of the backlash, (amplitude, time phase), when the far-flank runs
     # show it (back_flank.back_flank_test); None: the seed's band of constant width
     backlash_variation: tuple[float, float] | None = None
-    # the baseline STE profile along the run's drive angle, once evaluated (tooth_along_run_rad)
+    # the baseline STE profile at every sample, where analyse_run evaluated it (tooth_rad_at)
     tooth_run_rad: np.ndarray | None = field(default=None, repr=False)
     # the drive's deviation from uniform rotation over the baseline (its mean removed) in the tooth
     # harmonics of ``tooth``, fitted with it in one design (the drive's yield to the mesh)
@@ -90,12 +90,13 @@ class RunAnalysis:
     def amplitudes_rad(self) -> np.ndarray:
         return np.array([p.amplitude_rad for p in self.periods if p.period_index >= dte.DEFAULT_TRANSIENT_PERIODS])
 
-    def tooth_along_run_rad(self) -> np.ndarray:
-        """``tooth(drive angle)`` at every sample of the run [rad], evaluated once (some 80 harmonics per
-        sample); a part of the run is a slice of it (the same values as evaluated on that part alone)."""
-        if self.tooth_run_rad is None:
-            self.tooth_run_rad = self.tooth(self.run.drive_angle_rad)
-        return self.tooth_run_rad
+    def tooth_rad_at(self, samples: np.ndarray) -> np.ndarray:
+        """``tooth(drive angle)`` at the run's ``samples`` (a mask or indices) [rad]: a slice of the whole
+        run's values where they were evaluated (``tooth_run_rad``; the same values as evaluated on the
+        part alone), else evaluated there (some 80 harmonics per sample)."""
+        if self.tooth_run_rad is not None:
+            return self.tooth_run_rad[samples]
+        return self.tooth(self.run.drive_angle_rad[samples])
 
 
 def tooth_error_floor_rad(rig: GearRig) -> float:
