@@ -38,6 +38,7 @@ from typing import TypeVar
 import numpy as np
 
 from .threads import RecentResults, map_in_threads
+from .trig_tables import cos_sin_outer, fourier_design
 
 __all__ = [
     "ToothErrorProfile",
@@ -119,8 +120,8 @@ class ToothErrorProfile:
         out = np.empty(flat.size)
 
         def block(sl: slice) -> None:  # samples x harmonics in bounded memory
-            arg = np.multiply.outer(flat[sl], k)
-            out[sl] = np.cos(arg) @ self.cos + np.sin(arg) @ self.sin
+            cos_m, sin_m = cos_sin_outer(flat[sl], k)
+            out[sl] = cos_m @ self.cos + sin_m @ self.sin
 
         _over_blocks(block, flat.size)
         return out.reshape(th.shape)
@@ -157,8 +158,7 @@ def _profile_trig(angle_rad: np.ndarray, harmonics: np.ndarray) -> tuple[np.ndar
     """``cos, sin`` of ``outer(angle_rad, harmonics)``, kept for the last few sets of both (the
     ensemble members predicted side by side in threads share them)."""
     def trig() -> tuple[np.ndarray, np.ndarray]:
-        arg = np.multiply.outer(angle_rad, harmonics)
-        return np.cos(arg), np.sin(arg)
+        return cos_sin_outer(angle_rad, harmonics)
 
     return _PROFILE_TRIG.get((angle_rad.tobytes(), harmonics.tobytes()), trig)
 
@@ -236,8 +236,7 @@ def _fitted_profiles(th: np.ndarray, rs: list[np.ndarray], ks: np.ndarray) -> li
     kf = ks.astype(float)
 
     def design(sl: slice) -> np.ndarray:
-        arg = np.multiply.outer(th[sl], kf)
-        return np.hstack([np.ones((arg.shape[0], 1)), np.cos(arg), np.sin(arg)])
+        return fourier_design(th[sl], kf)
 
     n_cols = 1 + 2 * ks.size
     fits = []
@@ -574,8 +573,8 @@ def _fourier_phasors(t: np.ndarray, y: np.ndarray, rotation_hz: float, n_harmoni
     Returns ``(Y, coef, residual)``; ``coef`` starts with ``c0`` (and ``c1`` with ``trend``).
     """
     ks = np.arange(1, n_harmonics + 1)
-    arg = TWO_PI * rotation_hz * np.multiply.outer(t, ks.astype(float))
-    cols = [np.ones((t.size, 1))] + ([(t - t.mean())[:, None]] if trend else []) + [np.cos(arg), np.sin(arg)]
+    cos_m, sin_m = cos_sin_outer(t, ks.astype(float), TWO_PI * rotation_hz)
+    cols = [np.ones((t.size, 1))] + ([(t - t.mean())[:, None]] if trend else []) + [cos_m, sin_m]
     design = np.hstack(cols)
     coef = _least_squares(design, y)
     resid = y - design @ coef
