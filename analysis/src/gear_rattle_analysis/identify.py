@@ -123,7 +123,7 @@ class ToothErrorProfile:
             cos_m, sin_m = cos_sin_outer(flat[sl], k)
             out[sl] = cos_m @ self.cos + sin_m @ self.sin
 
-        _over_blocks(block, flat.size)
+        _over_blocks(block, flat.size, PROFILE_EVAL_BLOCK_SAMPLES)
         return out.reshape(th.shape)
 
     def amplitude_spectrum(self) -> np.ndarray:
@@ -137,11 +137,18 @@ class ToothErrorProfile:
 FOURIER_CHUNK_SAMPLES = 32768
 
 
-def _over_blocks(work: Callable[[slice], T], n_samples: int) -> list[T]:
-    """``work(block)`` for the blocks of :data:`FOURIER_CHUNK_SAMPLES` samples of ``n_samples``, in
-    order; the blocks (independent: numpy's trigonometry and BLAS release the GIL) in threads
-    (:func:`gear_rattle_analysis.threads.map_in_threads`), one block's matrices per thread in memory."""
-    return map_in_threads(work, [slice(i0, i0 + FOURIER_CHUNK_SAMPLES) for i0 in range(0, n_samples, FOURIER_CHUNK_SAMPLES)])
+# Samples per block of a profile's evaluation: each sample's value is its own row's product, whatever
+# the block; blocks whose tables stay in the cache evaluate ~20 % faster than FOURIER_CHUNK_SAMPLES.
+PROFILE_EVAL_BLOCK_SAMPLES = 4096
+
+
+def _over_blocks(work: Callable[[slice], T], n_samples: int, block_samples: int | None = None) -> list[T]:
+    """``work(block)`` for the blocks of ``block_samples`` (default :data:`FOURIER_CHUNK_SAMPLES`)
+    samples of ``n_samples``, in order; the blocks (independent: the trigonometry and BLAS release
+    the GIL) in threads (:func:`gear_rattle_analysis.threads.map_in_threads`), one block's matrices
+    per thread in memory."""
+    n = FOURIER_CHUNK_SAMPLES if block_samples is None else int(block_samples)
+    return map_in_threads(work, [slice(i0, i0 + n) for i0 in range(0, n_samples, n)])
 
 
 # A model's boundary is its profile evaluated on one period's drive angles (predict.build_model_spec):
