@@ -43,7 +43,8 @@ __all__ = [
     "dynamic_transmission_error",
     "moving_average",
     "per_period_amplitudes",
-    "per_period_peaks",
+    "period_grid",
+    "period_peaks",
     "steady_state_mean",
     "relative_phase",
     "wrap_angle",
@@ -190,28 +191,20 @@ def per_period_amplitudes(
     Only complete periods inside ``[forcing_start_s, end_s]`` are returned; period 0 is the
     first complete one after ``forcing_start_s`` (for a run-set, the end of the ramp).
     """
-    index, starts, amps = per_period_peaks(time_s, excursion_rad, forcing_start_s, rotation_hz, phase_rad,
-                                           backlash_rad, end_s, boundary_phase_rad)
+    grid = period_grid(time_s, forcing_start_s, rotation_hz, phase_rad, end_s, boundary_phase_rad)
+    amps = period_peaks(excursion_rad, grid, backlash_rad)
     margin = far_flank_margin_rad if far_flank_margin_rad is not None else 0.05 * backlash_rad
-    return [PeriodMeasurement(int(k), starts[k], float(a), bool(a >= backlash_rad - margin))
-            for k, a in zip(index, amps)]
+    return [PeriodMeasurement(int(k), grid[1][k], float(a), bool(a >= backlash_rad - margin))
+            for k, a in zip(grid[0], amps)]
 
 
-def per_period_peaks(
-    time_s: np.ndarray,
-    excursion_rad: np.ndarray,
-    forcing_start_s: float,
-    rotation_hz: float,
-    phase_rad: float,
-    backlash_rad: float,
-    end_s: float | None = None,
-    boundary_phase_rad: float = DEFAULT_BOUNDARY_PHASE_RAD,
-) -> tuple[np.ndarray, list[float], np.ndarray]:
-    """The numbers behind :func:`per_period_amplitudes`: the indices of the periods with samples, the
-    start time of every period and the periods' amplitudes (peaks clipped to ``[0, backlash]``).
-    A 2-D ``excursion_rad`` (rows over ``time_s``) gives one row of amplitudes per row."""
+def period_grid(time_s: np.ndarray, forcing_start_s: float, rotation_hz: float, phase_rad: float,
+                end_s: float | None = None,
+                boundary_phase_rad: float = DEFAULT_BOUNDARY_PHASE_RAD) -> tuple[np.ndarray, list[float], np.ndarray]:
+    """The complete periods of :func:`per_period_amplitudes` on ``time_s``: the indices of those with
+    samples, every period's start time, and the samples where each of those starts followed by
+    where the last ends."""
     t = np.asarray(time_s, dtype=float)
-    e = np.asarray(excursion_rad, dtype=float)
     if end_s is None:
         end_s = float(t[-1]) if t.size else forcing_start_s
     period = 1.0 / rotation_hz
@@ -220,16 +213,23 @@ def per_period_peaks(
     while start + period <= end_s + 1e-9:
         starts.append(start)
         start += period
-    none = (np.zeros(0, dtype=np.int64), starts, np.zeros(e.shape[:-1] + (0,)))
     if not starts:
-        return none
+        return np.zeros(0, dtype=np.int64), starts, np.zeros(0, dtype=np.int64)
     bounds = np.searchsorted(t, np.append(starts, start), side="left")  # period k: [bounds[k], bounds[k + 1])
     full = np.flatnonzero(bounds[1:] > bounds[:-1])
+    return full, starts, (np.append(bounds[full], bounds[full[-1] + 1]) if full.size else full)
+
+
+def period_peaks(excursion_rad: np.ndarray, grid: tuple[np.ndarray, list[float], np.ndarray],
+                 backlash_rad: float) -> np.ndarray:
+    """The amplitude (peak clipped to ``[0, backlash]``) of each period of ``grid`` (:func:`period_grid`)
+    with samples; a 2-D ``excursion_rad`` (rows over the grid's samples) gives a row per row."""
+    e = np.asarray(excursion_rad, dtype=float)
+    full, _, edges = grid
     if full.size == 0:
-        return none
+        return np.zeros(e.shape[:-1] + (0,))
     # the periods tile the samples, so the non-empty ones are consecutive slices of e[:last end]
-    peaks = np.maximum.reduceat(e[..., : bounds[full[-1] + 1]], bounds[full], axis=-1)
-    return full, starts, np.clip(peaks, 0.0, backlash_rad)
+    return np.clip(np.maximum.reduceat(e[..., : edges[-1]], edges[:-1], axis=-1), 0.0, backlash_rad)
 
 
 def steady_state_mean(

@@ -408,9 +408,10 @@ def periods_through_encoders(inp: RunModelInputs, t_s: np.ndarray, sample_tau: n
     rows = _reading_rows(inp, sample_tau, dte_rad, boundary_phase_rad)
     backlash = inp.rig.backlash_rad
     # every reading smoothed and cut as dte.per_period_amplitudes does, all at once
-    index, starts, amps = dte.per_period_peaks(t_s, dte.moving_average(-rows, n_smooth), 0.0, inp.rotation_hz,
-                                               boundary_phase_rad, backlash, end_s=n_periods / inp.rotation_hz,
-                                               boundary_phase_rad=boundary_phase_rad)
+    grid = dte.period_grid(t_s, 0.0, inp.rotation_hz, boundary_phase_rad, n_periods / inp.rotation_hz,
+                           boundary_phase_rad)
+    amps = dte.period_peaks(dte.moving_average(-rows, n_smooth), grid, backlash)
+    index, starts = grid[0], grid[1]
     hits = amps >= backlash - 0.05 * backlash  # per_period_amplitudes' far-flank margin
     if rows.shape[0] > 1:  # per period the mean over the readings, each period's as np.mean of its readings
         amps = np.mean(np.ascontiguousarray(amps.T), axis=1)[None, :]
