@@ -15,7 +15,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["cos_sin_outer", "fourier_design"]
+__all__ = ["cos_sin_outer", "fourier_design", "twice_integrated_harmonic"]
 
 _COMPILED = not numba.config.USING_SVML
 
@@ -55,3 +55,43 @@ def fourier_design(angle_rad: np.ndarray, harmonics: np.ndarray) -> np.ndarray:
     d[:, 0] = 1.0
     _fill(th, k, 1.0, d, 1, d, 1 + k.size)
     return d
+
+
+@numba.njit(cache=True, nogil=True)
+def _twice_integrated(angle, ds, order, out_c, out_s):
+    # the trapezoid running sums of _cumtrapz(_cumtrapz(cos(order angle))), term by term as numpy forms them
+    c1 = s1 = c2 = s2 = 0.0
+    out_c[0] = 0.0
+    out_s[0] = 0.0
+    a = order * angle[0]
+    c_prev, s_prev = math.cos(a), math.sin(a)
+    for i in range(1, angle.size):
+        a = order * angle[i]
+        c, s = math.cos(a), math.sin(a)
+        c1_prev, s1_prev = c1, s1
+        c1 = c1 + 0.5 * (c + c_prev) * ds[i - 1]
+        s1 = s1 + 0.5 * (s + s_prev) * ds[i - 1]
+        c2 = c2 + 0.5 * (c1 + c1_prev) * ds[i - 1]
+        s2 = s2 + 0.5 * (s1 + s1_prev) * ds[i - 1]
+        out_c[i] = c2
+        out_s[i] = s2
+        c_prev, s_prev = c, s
+
+
+def _cumtrapz(y: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    out = np.zeros_like(y)
+    out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1]) * dx)
+    return out
+
+
+def twice_integrated_harmonic(angle_rad: np.ndarray, order: int, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``cos(order angle)`` and ``sin(order angle)`` integrated twice by the cumulative trapezoid rule over
+    the abscissa steps ``steps`` (``np.diff`` of it; 0 at the first sample), as
+    ``c = zeros; c[1:] = np.cumsum(0.5 * (y[1:] + y[:-1]) * steps)`` applied twice forms them."""
+    ang = np.ascontiguousarray(angle_rad, dtype=float)
+    ds = np.ascontiguousarray(steps, dtype=float)
+    if not _COMPILED or ang.size == 0:
+        return (_cumtrapz(_cumtrapz(np.cos(order * ang), ds), ds), _cumtrapz(_cumtrapz(np.sin(order * ang), ds), ds))
+    out_c, out_s = np.empty(ang.size), np.empty(ang.size)
+    _twice_integrated(ang, ds, float(order), out_c, out_s)
+    return out_c, out_s

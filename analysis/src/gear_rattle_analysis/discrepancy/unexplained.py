@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..threads import map_in_threads
-from ..trig_tables import cos_sin_outer
+from ..trig_tables import twice_integrated_harmonic
 from .context import AnalysisContext
 from .scoring import Predictions, signed_error
 from .thresholds import RESIDUAL_MAX_ORDER, RESIDUAL_STRUCTURE_MIN_SHARE, RESIDUAL_STRUCTURE_SIGMA
@@ -106,8 +106,7 @@ def _flights(segments) -> list[_Flight]:
 
 def _order_columns(angle_rad: np.ndarray, order: int, ds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The regressors of harmonic ``order`` of the angle: its cosine and sine integrated twice."""
-    cos_m, sin_m = cos_sin_outer(angle_rad, np.array([float(order)]))  # np.cos(order * angle), np.sin(...)
-    return _cumtrapz(_cumtrapz(cos_m[:, 0], ds), ds), _cumtrapz(_cumtrapz(sin_m[:, 0], ds), ds)
+    return twice_integrated_harmonic(angle_rad, order, ds)
 
 
 def _flight_columns(flights: list[_Flight], order: int):
