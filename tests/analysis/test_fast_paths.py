@@ -133,3 +133,20 @@ def test_bag_record_walk_finds_the_wanted_messages_and_defers_a_cut_record():
     assert list(pos) == [offsets[0], offsets[3], offsets[4]]
     assert list(lengths) == [len(records[i]) - 9 for i in (0, 3, 4)]
     assert reader._message_records(np.frombuffer(data[:-3], dtype=np.uint8), np.array([1], dtype=np.int64)) is None
+
+
+def test_smoothed_encoder_readings_in_one_pass_are_the_numpy_steps():
+    from gear_rattle_analysis import predict
+    from gear_rattle_analysis.params import GearRig, ModelChoices
+
+    rng = np.random.default_rng(9)
+    grid = predict.EncoderGrid(2 * math.pi / 40960, 0.013, 3.2e-4, 0.7)
+    inp = predict.RunModelInputs(GearRig(), ModelChoices(), 1.0, 0.45, 1.1, 3.2e-4, 0.4, drive_zero_rad=0.2,
+                                 encoder_grid=grid)
+    tau = np.arange(6 * 1000) / 1000
+    x = -np.abs(rng.normal(0.0, 2e-3, tau.size)) * (rng.uniform(size=tau.size) < 0.3)
+    rows = np.array(predict.encoder_readings(inp, tau, x))
+    for n in (1, 12, 25):
+        got = predict._smoothed_excursions(inp, tau, x, -2.0, n)
+        assert np.array_equal(got, dte.moving_average(-np.array(predict.encoder_readings(inp, tau, x, -2.0)), n))
+    assert rows.shape == (predict.ENCODER_READINGS, tau.size)

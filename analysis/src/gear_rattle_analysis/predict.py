@@ -24,6 +24,7 @@ import pickle
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+import numba
 import numpy as np
 
 from . import dte
@@ -405,18 +406,55 @@ def periods_through_encoders(inp: RunModelInputs, t_s: np.ndarray, sample_tau: n
                              n_smooth: int, n_periods: int, boundary_phase_rad: float) -> list[dte.PeriodMeasurement]:
     """Per-period amplitudes of a prediction measured like data: smoothed, cut into the periods, and
     averaged over the encoder readings (:func:`encoder_readings`; one when the run has no grid)."""
-    rows = _reading_rows(inp, sample_tau, dte_rad, boundary_phase_rad)
     backlash = inp.rig.backlash_rad
     # every reading smoothed and cut as dte.per_period_amplitudes does, all at once
     grid = dte.period_grid(t_s, 0.0, inp.rotation_hz, boundary_phase_rad, n_periods / inp.rotation_hz,
                            boundary_phase_rad)
-    amps = dte.period_peaks(dte.moving_average(-rows, n_smooth), grid, backlash)
+    amps = dte.period_peaks(_smoothed_excursions(inp, sample_tau, dte_rad, boundary_phase_rad, n_smooth), grid,
+                            backlash)
     index, starts = grid[0], grid[1]
     hits = amps >= backlash - 0.05 * backlash  # per_period_amplitudes' far-flank margin
-    if rows.shape[0] > 1:  # per period the mean over the readings, each period's as np.mean of its readings
+    if amps.shape[0] > 1:  # per period the mean over the readings, each period's as np.mean of its readings
         amps = np.mean(np.ascontiguousarray(amps.T), axis=1)[None, :]
         hits = (np.mean(np.ascontiguousarray(hits.T), axis=1) >= 0.5)[None, :]
     return [dte.PeriodMeasurement(int(k), starts[k], float(a), bool(h)) for k, a, h in zip(index, amps[0], hits[0])]
+
+
+def _smoothed_excursions(inp: RunModelInputs, sample_tau: np.ndarray, dte_rad: np.ndarray, boundary_phase_rad: float,
+                         n_smooth: int) -> np.ndarray:
+    """``dte.moving_average(-readings, n_smooth)`` of the encoder readings (rows, :func:`_reading_rows`),
+    with a run's encoder grid in one compiled pass (the same operations in the same order)."""
+    g = inp.encoder_grid
+    x = np.ascontiguousarray(dte_rad, dtype=float)
+    if g is None or n_smooth <= 1 or x.size == 0 or numba.config.USING_SVML:
+        return dte.moving_average(-_reading_rows(inp, sample_tau, x, boundary_phase_rad), n_smooth)
+    frame = _sample_frame(inp, sample_tau, boundary_phase_rad)
+    out = np.empty(frame.drive_quantised_rad.shape)
+    _smooth_readings(frame.driven_in_contact_rad, x, np.ascontiguousarray(frame.driven_grid_phase_rad[:, 0]),
+                     g.resolution_rad, frame.drive_quantised_rad, g.flank_offset_rad, frame.drive_quantised_ste_rad,
+                     int(n_smooth), out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _smooth_readings(in_contact, x, c2, q, th1q, flank, ste_q, n, out):
+    # per reading: e = -(th1q - floor((in_contact - x + c2) / q) q + c2 - flank - ste_q), then
+    # dte.moving_average's running sums and divisions, term by term as numpy forms them
+    n_rows, m = th1q.shape
+    csum = np.empty(m + 1)
+    head = min(n - 1, m)
+    for r in range(n_rows):
+        csum[0] = 0.0
+        acc = 0.0
+        for i in range(m):
+            th2 = in_contact[i] - x[i]
+            th2q = np.floor((th2 + c2[r]) / q) * q - c2[r]
+            acc = acc + -(th1q[r, i] - th2q - flank - ste_q[r, i])
+            csum[i + 1] = acc
+        for i in range(head):
+            out[r, i] = csum[i + 1] / (i + 1)
+        for i in range(head, m):
+            out[r, i] = (csum[i + 1] - csum[i + 1 - n]) / n
 
 
 # zero-forcing periods simulated for the flank of a model with a tooth-error boundary (model_flank_rad):
