@@ -96,3 +96,17 @@ def test_map_in_threads_inside_a_piece_works_in_that_piece_s_thread():
 
     for idents in map_in_threads(inner_threads, range(3), max_workers=3):
         assert len(idents) == 1
+
+
+def test_worker_threads_take_a_campaign_worker_s_share(monkeypatch):
+    from gear_rattle_analysis import threads
+
+    monkeypatch.delenv("NUMBA_NUM_THREADS", raising=False)
+    cores = threads.worker_threads()
+    assert cores >= 1
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "1")
+    assert threads.worker_threads() == 1
+    monkeypatch.setenv("NUMBA_NUM_THREADS", str(cores + 5))
+    assert threads.worker_threads() == cores
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "many")
+    assert threads.worker_threads() == cores

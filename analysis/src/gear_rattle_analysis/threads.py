@@ -27,11 +27,15 @@ _in_piece = threading.local()  # set in the threads of map_in_threads
 
 
 def worker_threads() -> int:
-    """Threads for independent pieces of work: the cores this process may use."""
+    """Threads for independent pieces of work: the cores this process may use, at most
+    ``NUMBA_NUM_THREADS`` where that is set (a campaign's worker processes share the cores:
+    ``gear_rattle_analysis.campaign.engine`` gives each its part)."""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - platforms without affinity
-        return max(1, os.cpu_count() or 1)
+        cores = max(1, os.cpu_count() or 1)
+    share = os.environ.get("NUMBA_NUM_THREADS", "")
+    return max(1, min(cores, int(share))) if share.strip().isdigit() else cores
 
 
 def map_in_threads(work: Callable[[T], R], items: Iterable[T], on_each: Callable[[int], None] | None = None,
