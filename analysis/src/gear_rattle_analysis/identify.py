@@ -27,19 +27,23 @@ and the rig file); nothing reads a simulated rig's hidden settings.
 
 from __future__ import annotations
 
+import hashlib
 import math
-import os
 import threading
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import TypeVar
 
 import numpy as np
 
+from .threads import RecentResults, map_in_threads
+from .trig_tables import cos_sin_outer, fourier_design
+
 __all__ = [
     "ToothErrorProfile",
     "tooth_error_profile",
+    "tooth_error_profiles",
     "contact_boundary_profile",
     "scaled_profile",
     "boundary_noise_power",
@@ -47,6 +51,7 @@ __all__ = [
     "pooled_noise_power",
     "rotated_profile",
     "pooled_tooth_error_profile",
+    "pooled_tooth_error_profiles",
     "profile_consistency_sigma",
     "profile_correlation",
     "DriveTracking",
@@ -115,10 +120,10 @@ class ToothErrorProfile:
         out = np.empty(flat.size)
 
         def block(sl: slice) -> None:  # samples x harmonics in bounded memory
-            arg = np.multiply.outer(flat[sl], k)
-            out[sl] = np.cos(arg) @ self.cos + np.sin(arg) @ self.sin
+            cos_m, sin_m = cos_sin_outer(flat[sl], k)
+            out[sl] = cos_m @ self.cos + sin_m @ self.sin
 
-        _over_blocks(block, flat.size)
+        _over_blocks(block, flat.size, PROFILE_EVAL_BLOCK_SAMPLES)
         return out.reshape(th.shape)
 
     def amplitude_spectrum(self) -> np.ndarray:
@@ -132,24 +137,18 @@ class ToothErrorProfile:
 FOURIER_CHUNK_SAMPLES = 32768
 
 
-def _block_workers() -> int:
-    """Threads that work on the blocks of one Fourier evaluation or fit: the cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - platforms without affinity
-        return max(1, os.cpu_count() or 1)
+# Samples per block of a profile's evaluation: each sample's value is its own row's product, whatever
+# the block; blocks whose tables stay in the cache evaluate ~20 % faster than FOURIER_CHUNK_SAMPLES.
+PROFILE_EVAL_BLOCK_SAMPLES = 4096
 
 
-def _over_blocks(work: Callable[[slice], T], n_samples: int) -> list[T]:
-    """``work(block)`` for the blocks of :data:`FOURIER_CHUNK_SAMPLES` samples of ``n_samples``, in
-    order; the blocks (independent: numpy's trigonometry and BLAS release the GIL) in threads
-    over :func:`_block_workers` cores, one block's matrices per thread in memory."""
-    blocks = [slice(i0, i0 + FOURIER_CHUNK_SAMPLES) for i0 in range(0, n_samples, FOURIER_CHUNK_SAMPLES)]
-    workers = min(_block_workers(), len(blocks))
-    if workers <= 1:
-        return [work(b) for b in blocks]
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(work, blocks))
+def _over_blocks(work: Callable[[slice], T], n_samples: int, block_samples: int | None = None) -> list[T]:
+    """``work(block)`` for the blocks of ``block_samples`` (default :data:`FOURIER_CHUNK_SAMPLES`)
+    samples of ``n_samples``, in order; the blocks (independent: the trigonometry and BLAS release
+    the GIL) in threads (:func:`gear_rattle_analysis.threads.map_in_threads`), one block's matrices
+    per thread in memory."""
+    n = FOURIER_CHUNK_SAMPLES if block_samples is None else int(block_samples)
+    return map_in_threads(work, [slice(i0, i0 + n) for i0 in range(0, n_samples, n)])
 
 
 # A model's boundary is its profile evaluated on one period's drive angles (predict.build_model_spec):
@@ -159,25 +158,16 @@ def _over_blocks(work: Callable[[slice], T], n_samples: int) -> list[T]:
 # afresh, so the values are the same to the bit.
 PROFILE_TRIG_MAX_SAMPLES = 8192
 PROFILE_TRIG_ENTRIES = 4
-_PROFILE_TRIG: dict[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray]] = {}
-_PROFILE_TRIG_LOCK = threading.Lock()  # ensemble members are predicted in threads
+_PROFILE_TRIG: RecentResults[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray]] = RecentResults(PROFILE_TRIG_ENTRIES)
 
 
 def _profile_trig(angle_rad: np.ndarray, harmonics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``cos, sin`` of ``outer(angle_rad, harmonics)``, kept for the last few sets of both."""
-    key = (angle_rad.tobytes(), harmonics.tobytes())
-    with _PROFILE_TRIG_LOCK:
-        hit = _PROFILE_TRIG.pop(key, None)
-        if hit is not None:
-            _PROFILE_TRIG[key] = hit  # most recent last
-            return hit
-    arg = np.multiply.outer(angle_rad, harmonics)
-    hit = (np.cos(arg), np.sin(arg))
-    with _PROFILE_TRIG_LOCK:
-        while len(_PROFILE_TRIG) >= PROFILE_TRIG_ENTRIES:
-            _PROFILE_TRIG.pop(next(iter(_PROFILE_TRIG)))
-        _PROFILE_TRIG[key] = hit
-    return hit
+    """``cos, sin`` of ``outer(angle_rad, harmonics)``, kept for the last few sets of both (the
+    ensemble members predicted side by side in threads share them)."""
+    def trig() -> tuple[np.ndarray, np.ndarray]:
+        return cos_sin_outer(angle_rad, harmonics)
+
+    return _PROFILE_TRIG.get((angle_rad.tobytes(), harmonics.tobytes()), trig)
 
 
 def _least_squares(design: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -200,57 +190,108 @@ def tooth_error_profile(
     teeth : int
         Teeth per gear; harmonics up to ``4 teeth + teeth // 2`` by default (profile errors at
         the mesh frequency and two of its harmonics with their sidebands, pitch errors below it).
+
+    A fit of the same samples made recently (:func:`tooth_error_profiles`) is reused.
     """
+    return tooth_error_profiles(drive_angle_rad, [residual_rad], teeth, max_harmonic)[0]
+
+
+# The profiles of recent fits, by a digest of their samples and harmonics (equal bytes, the same
+# deterministic fit): a run's baseline is fitted for its STE and its drive motion in one design
+# (tooth_error_profiles), and the tooth-error candidate's stages ask for those fits again.
+PROFILE_FIT_ENTRIES = 256  # ~4 kB each
+_PROFILE_FITS: dict[bytes, ToothErrorProfile] = {}
+_PROFILE_FITS_LOCK = threading.Lock()
+
+
+def _fit_key(th: np.ndarray, r: np.ndarray, ks: np.ndarray) -> bytes:
+    h = hashlib.blake2b(digest_size=20)
+    for a in (np.array([th.size, r.size, ks.size]), ks, th, r):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.digest()
+
+
+def tooth_error_profiles(drive_angle_rad: np.ndarray, residuals_rad: Sequence[np.ndarray], teeth: int,
+                         max_harmonic: int | None = None) -> list[ToothErrorProfile]:
+    """:func:`tooth_error_profile` of each of several residuals on the same drive angles, from one
+    design (the harmonics' cosines and sines at every angle) and its normal matrix; each fit is
+    kept while among the last :data:`PROFILE_FIT_ENTRIES` (the same values as fitted alone)."""
     th = np.asarray(drive_angle_rad, dtype=float)
-    r = np.asarray(residual_rad, dtype=float)
+    rs = [np.asarray(r, dtype=float) for r in residuals_rad]
     kmax = max_harmonic if max_harmonic is not None else 4 * teeth + teeth // 2
-    revolutions = (th.max() - th.min()) / TWO_PI if th.size else 0.0
     # need several samples per period of the highest harmonic and more samples than unknowns
     kmax = int(max(2, min(kmax, th.size // 8)))
     ks = np.arange(2, kmax + 1)
+    keys = [_fit_key(th, r, ks) for r in rs]
+    with _PROFILE_FITS_LOCK:
+        out = [_PROFILE_FITS.get(k) for k in keys]
+    todo = [i for i, prof in enumerate(out) if prof is None]
+    if todo:
+        fitted = _fitted_profiles(th, [rs[i] for i in todo], ks)
+        with _PROFILE_FITS_LOCK:
+            for i, prof in zip(todo, fitted, strict=True):
+                out[i] = prof
+                _PROFILE_FITS.pop(keys[i], None)
+                while len(_PROFILE_FITS) >= PROFILE_FIT_ENTRIES:
+                    _PROFILE_FITS.pop(next(iter(_PROFILE_FITS)))
+                _PROFILE_FITS[keys[i]] = prof
+    return out
+
+
+def _fitted_profiles(th: np.ndarray, rs: list[np.ndarray], ks: np.ndarray) -> list[ToothErrorProfile]:
+    """The least-squares fits of :func:`tooth_error_profiles` computed (one design for all residuals)."""
     kf = ks.astype(float)
 
     def design(sl: slice) -> np.ndarray:
-        arg = np.multiply.outer(th[sl], kf)
-        return np.hstack([np.ones((arg.shape[0], 1)), np.cos(arg), np.sin(arg)])
+        return fourier_design(th[sl], kf)
 
     n_cols = 1 + 2 * ks.size
+    fits = []
     if th.size <= FOURIER_CHUNK_SAMPLES:
+        # _least_squares with the design and its normal matrix shared
         d = design(slice(None))
-        coef = _least_squares(d, r)
-        resid_ss = float(np.sum((r - d @ coef) ** 2))
+        ata = d.T @ d
+        well_conditioned = np.linalg.cond(ata) < 1e10
+        for r in rs:
+            coef = np.linalg.solve(ata, d.T @ r) if well_conditioned else np.linalg.lstsq(d, r, rcond=None)[0]
+            fits.append((coef, float(np.sum((r - d @ coef) ** 2))))
     else:
         # the same normal equations accumulated block by block (_least_squares' well-conditioned path;
         # an ill-conditioned one falls back to a least-squares solution of the normal equations)
         # and the residual's sum of squares from them, r.r - 2 c.A'r + c.A'A.c (one pass; the
         # cancellation costs ~1e-14 relative at the residual-to-signal ratios of 1e-2 met here)
-        def normal_block(sl: slice) -> tuple[np.ndarray, np.ndarray]:
+        def normal_block(sl: slice) -> tuple[np.ndarray, list[np.ndarray]]:
             d = design(sl)
-            return d.T @ d, d.T @ r[sl]
+            return d.T @ d, [d.T @ r[sl] for r in rs]
 
         ata = np.zeros((n_cols, n_cols))
-        atb = np.zeros(n_cols)
-        for ata_block, atb_block in _over_blocks(normal_block, th.size):  # summed in block order
+        atbs = [np.zeros(n_cols) for _ in rs]
+        for ata_block, atb_blocks in _over_blocks(normal_block, th.size):  # summed in block order
             ata += ata_block
-            atb += atb_block
-        if np.linalg.cond(ata) < 1e10:
-            coef = np.linalg.solve(ata, atb)
-        else:
-            coef = np.linalg.lstsq(ata, atb, rcond=None)[0]
-        resid_ss = max(float(r @ r - 2.0 * coef @ atb + coef @ ata @ coef), 0.0)
-    dof_noise = max(th.size - n_cols, 1)
+            for atb, atb_block in zip(atbs, atb_blocks, strict=True):
+                atb += atb_block
+        well_conditioned = np.linalg.cond(ata) < 1e10
+        for r, atb in zip(rs, atbs, strict=True):
+            coef = np.linalg.solve(ata, atb) if well_conditioned else np.linalg.lstsq(ata, atb, rcond=None)[0]
+            fits.append((coef, max(float(r @ r - 2.0 * coef @ atb + coef @ ata @ coef), 0.0)))
+    return [_profile_from_fit(coef, resid_ss, ks, th.size, n_cols) for coef, resid_ss in fits]
+
+
+def _profile_from_fit(coef: np.ndarray, resid_ss: float, ks: np.ndarray, n_samples: int,
+                      n_cols: int) -> ToothErrorProfile:
+    """A fit's coefficients and residual sum of squares as a :class:`ToothErrorProfile`."""
+    dof_noise = max(n_samples - n_cols, 1)
     sigma = float(math.sqrt(resid_ss / dof_noise))
     c = coef[1 : 1 + ks.size]
     s = coef[1 + ks.size :]
     # coefficient standard error for (nearly) uniformly covered angles: sigma sqrt(2/N)
-    coef_sigma = sigma * math.sqrt(2.0 / max(th.size, 1))
+    coef_sigma = sigma * math.sqrt(2.0 / max(n_samples, 1))
     chi2 = float(np.sum(c * c + s * s) / coef_sigma**2) if coef_sigma > 0 else float("inf")
     dof = 2 * ks.size
     power = 0.5 * float(np.sum(c * c + s * s))
     noise_power = 0.5 * dof * coef_sigma**2
-    del revolutions
     return ToothErrorProfile(ks, c, s, sigma, coef_sigma, chi2, dof, math.sqrt(power),
-                             math.sqrt(max(power - noise_power, 0.0)), int(th.size))
+                             math.sqrt(max(power - noise_power, 0.0)), int(n_samples))
 
 
 def rotated_profile(profile: ToothErrorProfile, shift_rad: float) -> ToothErrorProfile:
@@ -292,11 +333,22 @@ def pooled_tooth_error_profile(
     teeth, max_harmonic : int
         As :func:`tooth_error_profile`.
     """
-    if not (len(drive_angles_rad) == len(residuals_rad) == len(registration_rad)) or not drive_angles_rad:
-        raise ValueError("pooled_tooth_error_profile needs equal, non-empty lists of runs")
+    return pooled_tooth_error_profiles(drive_angles_rad, [residuals_rad], registration_rad, teeth, max_harmonic)[0]
+
+
+def pooled_tooth_error_profiles(
+    drive_angles_rad: list[np.ndarray], residual_sets_rad: Sequence[list[np.ndarray]], registration_rad: list[float],
+    teeth: int, max_harmonic: int | None = None,
+) -> list[ToothErrorProfile]:
+    """:func:`pooled_tooth_error_profile` of each of several sets of per-run residuals on the same runs'
+    drive angles, from one design (:func:`tooth_error_profiles`: the same values as fitted alone)."""
+    for residuals_rad in residual_sets_rad:
+        if not (len(drive_angles_rad) == len(residuals_rad) == len(registration_rad)) or not drive_angles_rad:
+            raise ValueError("pooled_tooth_error_profile needs equal, non-empty lists of runs")
     th = np.concatenate([np.asarray(t, dtype=float) + float(d) for t, d in zip(drive_angles_rad, registration_rad)])
-    r = np.concatenate([np.asarray(x, dtype=float) - float(np.mean(x)) for x in residuals_rad])
-    return tooth_error_profile(th, r, teeth, max_harmonic)
+    rs = [np.concatenate([np.asarray(x, dtype=float) - float(np.mean(x)) for x in residuals_rad])
+          for residuals_rad in residual_sets_rad]
+    return tooth_error_profiles(th, rs, teeth, max_harmonic)
 
 
 def profile_consistency_sigma(own: ToothErrorProfile, pooled_in_own_frame: ToothErrorProfile) -> float:
@@ -528,8 +580,8 @@ def _fourier_phasors(t: np.ndarray, y: np.ndarray, rotation_hz: float, n_harmoni
     Returns ``(Y, coef, residual)``; ``coef`` starts with ``c0`` (and ``c1`` with ``trend``).
     """
     ks = np.arange(1, n_harmonics + 1)
-    arg = TWO_PI * rotation_hz * np.multiply.outer(t, ks.astype(float))
-    cols = [np.ones((t.size, 1))] + ([(t - t.mean())[:, None]] if trend else []) + [np.cos(arg), np.sin(arg)]
+    cos_m, sin_m = cos_sin_outer(t, ks.astype(float), TWO_PI * rotation_hz)
+    cols = [np.ones((t.size, 1))] + ([(t - t.mean())[:, None]] if trend else []) + [cos_m, sin_m]
     design = np.hstack(cols)
     coef = _least_squares(design, y)
     resid = y - design @ coef
@@ -705,21 +757,49 @@ def _free_flight_normal_equations(segments, fit_gravity: bool = True):
         th_g = np.asarray(seg[2], dtype=float) if len(seg) > 2 else th
         if t.size < 8:
             continue
-        s = t - t[0]
-        cols = [-_cumtrapz(th - th[0], s), -0.5 * s * s]
-        if fit_gravity:
-            cols.append(_cumtrapz(_cumtrapz(np.cos(th_g), s), s))
-            cols.append(_cumtrapz(_cumtrapz(np.sin(th_g), s), s))
-        g = np.column_stack(cols)
-        nuis = np.column_stack([np.ones_like(s), s])
-        q, _ = np.linalg.qr(nuis)
-        g_p = g - q @ (q.T @ g)
-        y_p = th - q @ (q.T @ th)
-        mats.append((g_p.T @ g_p, g_p.T @ y_p, float(y_p @ y_p)))
+        key = _segment_key(t, th, th_g, fit_gravity)
+        mat, seg_speeds = _SEGMENT_EQUATIONS.get(key, partial(_segment_normal_equations, t, th, th_g, fit_gravity))
+        mats.append(mat)
         samples += t.size
-        v = np.polyfit(s, th, 2)
-        speeds.extend([v[1], 2 * v[0] * s[-1] + v[1]])
+        speeds.extend(seg_speeds)
     return mats, samples, speeds
+
+
+# A flight is fitted on all runs and again in its fold's training runs (and the drag hypotheses): its
+# part of the normal equations is computed once while among the last SEGMENT_EQUATIONS_ENTRIES
+# (keyed by a digest of its samples).
+SEGMENT_EQUATIONS_ENTRIES = 32768  # ~0.4 kB each
+_SEGMENT_EQUATIONS: RecentResults[bytes, tuple] = RecentResults(SEGMENT_EQUATIONS_ENTRIES)
+
+
+def _segment_key(t: np.ndarray, th: np.ndarray, th_g: np.ndarray, fit_gravity: bool) -> bytes:
+    h = hashlib.blake2b(digest_size=20)
+    h.update(np.array([t.size, th.size, th_g.size, int(fit_gravity)]).tobytes())
+    for a in (t, th, th_g):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.digest()
+
+
+def _segment_normal_equations(t: np.ndarray, th: np.ndarray, th_g: np.ndarray, fit_gravity: bool) -> tuple:
+    """One segment's ``((G^T G, G^T y, y^T y), (start speed, end speed))`` of
+    :func:`_free_flight_normal_equations`."""
+    s = t - t[0]
+    cols = [-_cumtrapz(th - th[0], s), -0.5 * s * s]
+    if fit_gravity:
+        cols.append(_cumtrapz(_cumtrapz(np.cos(th_g), s), s))
+        cols.append(_cumtrapz(_cumtrapz(np.sin(th_g), s), s))
+    g = np.column_stack(cols)
+    nuis = np.column_stack([np.ones_like(s), s])
+    q, _ = np.linalg.qr(nuis)
+    g_p = g - q @ (q.T @ g)
+    y_p = th - q @ (q.T @ th)
+    v = np.polyfit(s, th, 2)
+    for a in (g_p, y_p):
+        a.flags.writeable = False
+    gtg, gty = g_p.T @ g_p, g_p.T @ y_p
+    gtg.flags.writeable = False
+    gty.flags.writeable = False
+    return (gtg, gty, float(y_p @ y_p)), (v[1], 2 * v[0] * s[-1] + v[1])
 
 
 def identify_free_flight(

@@ -20,18 +20,17 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 import pickle
-import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
+import numba
 import numpy as np
 
 from . import dte
 from .params import GearRig, ModelChoices
 from .solver import FourierSeries, ModelSpec, simulate
+from .threads import RecentResults, map_in_threads
 
 __all__ = [
     "DriveMotion",
@@ -219,6 +218,37 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
     motion and ``s = a sin(2 pi Omega t + d_t)`` the eccentricity sinusoid (the paper's
     linearisation, kept in every variant so that only the named effect differs).
     """
+    parts = _spec_parts(inp, boundary_phase_rad)
+    if inp.tooth_profile is None:
+        return parts.spec
+    g = np.asarray(inp.tooth_profile(parts.drive_angle_rad), dtype=float)
+    gf = fourier_from_samples(g - g.mean(), max_harmonics=400, rel_tol=1e-4)
+    return replace(parts.spec, boundary_pos=FourierSeries(0.0, gf.cos, gf.sin))
+
+
+@dataclass(frozen=True)
+class _SpecParts:
+    """What :func:`build_model_spec` makes of a run's inputs besides the tooth-error boundary: the spec
+    without it and the drive angle on the period's samples (the boundary profile's argument)."""
+
+    spec: ModelSpec
+    drive_angle_rad: np.ndarray
+
+
+# The members of a boundary ensemble, a run's predictions under other boundaries or scales and their
+# flanks differ in the tooth-error boundary alone: the rest of their spec is made once while among
+# the last SPEC_PARTS_ENTRIES inputs (keyed by the inputs, which compare without their profile).
+SPEC_PARTS_ENTRIES = 128  # ~40 kB each
+_SPEC_PARTS: RecentResults[tuple, _SpecParts] = RecentResults(SPEC_PARTS_ENTRIES)
+
+
+def _spec_parts(inp: RunModelInputs, boundary_phase_rad: float) -> _SpecParts:
+    """The :class:`_SpecParts` of ``inp``, kept for the last few."""
+    return _SPEC_PARTS.get((inp, float(boundary_phase_rad)), lambda: _computed_spec_parts(inp, boundary_phase_rad))
+
+
+def _computed_spec_parts(inp: RunModelInputs, boundary_phase_rad: float) -> _SpecParts:
+    """:func:`_spec_parts` computed."""
     rig, ch = inp.rig, inp.choices
     omega = inp.rotation_hz
     inertia = rig.driven_inertia_kgm2
@@ -227,7 +257,7 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
     tau = np.arange(_N_FFT) / _N_FFT
     t = t_b + tau / omega
     drive = inp.drive if inp.drive is not None else DriveMotion.commanded(inp.eps_rad, inp.phase_rad)
-    fluct = drive(t, omega)
+    fluct = drive(t, omega)  # the drive fluctuation on the period's samples, for every term below
     ste_arg = TWO_PI * omega * t + inp.ste_time_phase_rad + (0.0 if inp.ste_linearised else fluct)
     z = fluct - inp.ste_amplitude_rad * np.sin(ste_arg)
     zf = fourier_from_samples(z, max_harmonics=64)
@@ -238,19 +268,13 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
         # Eq. 37's eta cos(theta2) term moved to the right-hand side: f -= eta cos(theta2(t)), with
         # theta2 following the drive (theta2 ~ theta1 - beta + const); sampled with the drive fluctuation
         eta = rig.driven_mass_kg * ch.gravity_m_per_s2 * rig.eccentricity_driven_m / (inertia * omega**2)
-        grav = -eta * np.cos(TWO_PI * omega * t + drive(t, omega) + inp.gravity_angle_offset_rad)
+        grav = -eta * np.cos(TWO_PI * omega * t + fluct + inp.gravity_angle_offset_rad)
         forcing = forcing + fourier_from_samples(grav, max_harmonics=16)
-    boundary = None
-    if inp.tooth_profile is not None:
-        theta1 = TWO_PI * omega * t + inp.drive_zero_rad + drive(t, omega)
-        g = np.asarray(inp.tooth_profile(theta1), dtype=float)
-        gf = fourier_from_samples(g - g.mean(), max_harmonics=400, rel_tol=1e-4)
-        boundary = FourierSeries(0.0, gf.cos, gf.sin)
     back = None
     if inp.backlash_variation is not None:
         # the back flank at x = -beta - w(t): the band is wider by w where the centre distance is larger
         amp, time_phase = inp.backlash_variation
-        w = amp * np.sin(TWO_PI * omega * t + drive(t, omega) + time_phase)
+        w = amp * np.sin(TWO_PI * omega * t + fluct + time_phase)
         wf = fourier_from_samples(-(w - w.mean()), max_harmonics=64)
         back = FourierSeries(0.0, wf.cos, wf.sin)
     kappa = ch.contact_stiffness_nm_per_rad / (inertia * omega**2)
@@ -259,7 +283,7 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
     if inp.loss_perturbation is not None:
         s_rad, v_rad_per_s = inp.loss_perturbation
         lp = (s_rad, v_rad_per_s / omega)
-    return ModelSpec(
+    spec = ModelSpec(
         delta=delta,
         half_backlash_rad=rig.half_backlash_rad if inp.backlash_rad is None else 0.5 * inp.backlash_rad,
         forcing=forcing,
@@ -267,19 +291,85 @@ def build_model_spec(inp: RunModelInputs, boundary_phase_rad: float = dte.DEFAUL
         kappa=kappa,
         contact_damping=contact_damping,
         restitution=ch.restitution,
-        boundary_pos=boundary,
         boundary_neg=back,
         loss_perturbation=lp,
     )
+    theta1 = TWO_PI * omega * t + inp.drive_zero_rad + fluct
+    for a in (spec.forcing.cos, spec.forcing.sin, theta1, *(() if back is None else (back.cos, back.sin))):
+        a.flags.writeable = False  # shared by every spec of the run
+    return _SpecParts(spec, theta1)
 
 
 def _run_time_and_fluctuation(inp: RunModelInputs, sample_tau: np.ndarray,
                               boundary_phase_rad: float) -> tuple[np.ndarray, np.ndarray]:
     """The run time [s] of a prediction's samples (tau = 0 on the period boundary, as
     :func:`build_model_spec` places it) and the drive fluctuation there [rad]."""
+    frame = _sample_frame(inp, sample_tau, boundary_phase_rad)
+    return frame.time_s, frame.fluctuation_rad
+
+
+@dataclass(frozen=True)
+class _SampleFrame:
+    """A prediction's samples in its run's frame, whatever the trajectory: the run time [s] and the drive
+    fluctuation [rad] there and, for a run with an :class:`EncoderGrid`, the drive's part of every
+    reading of :func:`encoder_readings`: ``theta1 - offset - a sin(theta1 + d)`` (the driven angle in
+    contact) and per reading (rows) the driven encoder's grid phase ``c2``, ``theta1`` quantised by
+    the drive encoder and ``a sin`` of that + ``d``."""
+
+    sample_tau: np.ndarray
+    time_s: np.ndarray
+    fluctuation_rad: np.ndarray
+    driven_in_contact_rad: np.ndarray | None = None
+    driven_grid_phase_rad: np.ndarray | None = None
+    drive_quantised_rad: np.ndarray | None = None
+    drive_quantised_ste_rad: np.ndarray | None = None
+
+
+# The members of a boundary ensemble, a run's predictions under other boundaries and the flank of each
+# share the run's samples: their frame is computed once while among the last SAMPLE_FRAME_ENTRIES
+# (~5 MB each at 34 periods of 1000 samples).
+SAMPLE_FRAME_ENTRIES = 8
+_SAMPLE_FRAMES: RecentResults[tuple, _SampleFrame] = RecentResults(SAMPLE_FRAME_ENTRIES)
+
+
+def _sample_frame(inp: RunModelInputs, sample_tau: np.ndarray, boundary_phase_rad: float) -> _SampleFrame:
+    """The :class:`_SampleFrame` of ``inp``'s run at ``sample_tau``, kept for the last few (keyed by
+    what sets it and the number of samples; other samples of that number are computed afresh)."""
+    tau = np.asarray(sample_tau, dtype=float)
+    key = (inp.rotation_hz, inp.eps_rad, inp.phase_rad, inp.drive, inp.drive_zero_rad, inp.encoder_grid,
+           float(boundary_phase_rad), tau.size)
+    frame = _SAMPLE_FRAMES.get(key, lambda: _computed_frame(inp, tau, boundary_phase_rad))
+    return frame if np.array_equal(frame.sample_tau, tau) else _computed_frame(inp, tau, boundary_phase_rad)
+
+
+def _computed_frame(inp: RunModelInputs, sample_tau: np.ndarray, boundary_phase_rad: float) -> _SampleFrame:
+    """:func:`_sample_frame` computed."""
     drive = inp.drive if inp.drive is not None else DriveMotion.commanded(inp.eps_rad, inp.phase_rad)
-    t = inp.boundary_time_s(boundary_phase_rad) + np.asarray(sample_tau, dtype=float) / inp.rotation_hz
-    return t, drive(t, inp.rotation_hz)
+    t = inp.boundary_time_s(boundary_phase_rad) + sample_tau / inp.rotation_hz
+    fluct = drive(t, inp.rotation_hz)
+    g = inp.encoder_grid
+    if g is None:
+        return _read_only(_SampleFrame(sample_tau.copy(), t, fluct))
+    q = g.resolution_rad
+    th1 = TWO_PI * inp.rotation_hz * t + inp.drive_zero_rad + fluct
+    in_contact = th1 - g.flank_offset_rad - g.ste_amplitude_rad * np.sin(th1 + g.ste_angle_phase_rad)
+    c2 = np.empty((ENCODER_READINGS, 1))
+    th1q = np.empty((ENCODER_READINGS, th1.size))
+    for k in range(ENCODER_READINGS):
+        c1 = ((0.5 + k) * 0.6180339887498949 % 1.0) * q
+        c2[k] = c1 + (k + 0.5) / ENCODER_READINGS * q
+        th1q[k] = np.floor((th1 + c1) / q) * q - c1
+    ste_q = g.ste_amplitude_rad * np.sin(th1q + g.ste_angle_phase_rad)
+    return _read_only(_SampleFrame(sample_tau.copy(), t, fluct, in_contact, c2, th1q, ste_q))
+
+
+def _read_only(frame: _SampleFrame) -> _SampleFrame:
+    """``frame`` with its arrays read-only (it is shared by every prediction of its run)."""
+    for a in (frame.sample_tau, frame.time_s, frame.fluctuation_rad, frame.driven_in_contact_rad,
+              frame.driven_grid_phase_rad, frame.drive_quantised_rad, frame.drive_quantised_ste_rad):
+        if a is not None:
+            a.flags.writeable = False
+    return frame
 
 
 def encoder_readings(inp: RunModelInputs, sample_tau: np.ndarray, dte_rad: np.ndarray,
@@ -291,39 +381,80 @@ def encoder_readings(inp: RunModelInputs, sample_tau: np.ndarray, dte_rad: np.nd
     quantised with grid phases ``c1, c2`` (``floor((theta + c) / q) q``), and ``x`` formed from them
     as the analysis forms it from data (the mean quantisation error, the same for both shafts,
     cancels as the baseline's flank level absorbs it).  ``[dte_rad]`` when the run has no
-    :class:`EncoderGrid`.  Checked in ``tests/analysis/test_compliant_drive.py``: over encoder
+    :class:`EncoderGrid`.  The drive's part, the same for every trajectory of the run, is its
+    :class:`_SampleFrame`'s.  Checked in ``tests/analysis/test_compliant_drive.py``: over encoder
     offsets, a trajectory in contact reads the mean amplitude quantised data of it read.
     """
+    return list(_reading_rows(inp, sample_tau, dte_rad, boundary_phase_rad))
+
+
+def _reading_rows(inp: RunModelInputs, sample_tau: np.ndarray, dte_rad: np.ndarray,
+                  boundary_phase_rad: float) -> np.ndarray:
+    """:func:`encoder_readings` as the rows of one array (each element computed as there)."""
     g = inp.encoder_grid
     if g is None:
-        return [np.asarray(dte_rad, dtype=float)]
+        return np.asarray(dte_rad, dtype=float)[None, :]
     q = g.resolution_rad
-    t, fluct = _run_time_and_fluctuation(inp, sample_tau, boundary_phase_rad)
-    th1 = TWO_PI * inp.rotation_hz * t + inp.drive_zero_rad + fluct
-    th2 = th1 - g.flank_offset_rad - g.ste_amplitude_rad * np.sin(th1 + g.ste_angle_phase_rad) - dte_rad
-    out = []
-    for k in range(ENCODER_READINGS):
-        c1 = ((0.5 + k) * 0.6180339887498949 % 1.0) * q
-        c2 = c1 + (k + 0.5) / ENCODER_READINGS * q
-        th1q = np.floor((th1 + c1) / q) * q - c1
-        th2q = np.floor((th2 + c2) / q) * q - c2
-        out.append(th1q - th2q - g.flank_offset_rad - g.ste_amplitude_rad * np.sin(th1q + g.ste_angle_phase_rad))
-    return out
+    frame = _sample_frame(inp, sample_tau, boundary_phase_rad)
+    th2 = frame.driven_in_contact_rad - dte_rad
+    c2 = frame.driven_grid_phase_rad
+    th2q = np.floor((th2 + c2) / q) * q - c2
+    return frame.drive_quantised_rad - th2q - g.flank_offset_rad - frame.drive_quantised_ste_rad
 
 
 def periods_through_encoders(inp: RunModelInputs, t_s: np.ndarray, sample_tau: np.ndarray, dte_rad: np.ndarray,
                              n_smooth: int, n_periods: int, boundary_phase_rad: float) -> list[dte.PeriodMeasurement]:
     """Per-period amplitudes of a prediction measured like data: smoothed, cut into the periods, and
     averaged over the encoder readings (:func:`encoder_readings`; one when the run has no grid)."""
-    members = [dte.per_period_amplitudes(t_s, dte.moving_average(-r, n_smooth), 0.0, inp.rotation_hz,
-                                         boundary_phase_rad, inp.rig.backlash_rad,
-                                         end_s=n_periods / inp.rotation_hz, boundary_phase_rad=boundary_phase_rad)
-               for r in encoder_readings(inp, sample_tau, dte_rad, boundary_phase_rad)]
-    if len(members) == 1:
-        return members[0]
-    return [replace(p0, amplitude_rad=float(np.mean([m[i].amplitude_rad for m in members])),
-                    far_flank_hit=bool(np.mean([m[i].far_flank_hit for m in members]) >= 0.5))
-            for i, p0 in enumerate(members[0])]
+    backlash = inp.rig.backlash_rad
+    # every reading smoothed and cut as dte.per_period_amplitudes does, all at once
+    grid = dte.period_grid(t_s, 0.0, inp.rotation_hz, boundary_phase_rad, n_periods / inp.rotation_hz,
+                           boundary_phase_rad)
+    amps = dte.period_peaks(_smoothed_excursions(inp, sample_tau, dte_rad, boundary_phase_rad, n_smooth), grid,
+                            backlash)
+    index, starts = grid[0], grid[1]
+    hits = amps >= backlash - 0.05 * backlash  # per_period_amplitudes' far-flank margin
+    if amps.shape[0] > 1:  # per period the mean over the readings, each period's as np.mean of its readings
+        amps = np.mean(np.ascontiguousarray(amps.T), axis=1)[None, :]
+        hits = (np.mean(np.ascontiguousarray(hits.T), axis=1) >= 0.5)[None, :]
+    return [dte.PeriodMeasurement(int(k), starts[k], float(a), bool(h)) for k, a, h in zip(index, amps[0], hits[0])]
+
+
+def _smoothed_excursions(inp: RunModelInputs, sample_tau: np.ndarray, dte_rad: np.ndarray, boundary_phase_rad: float,
+                         n_smooth: int) -> np.ndarray:
+    """``dte.moving_average(-readings, n_smooth)`` of the encoder readings (rows, :func:`_reading_rows`),
+    with a run's encoder grid in one compiled pass (the same operations in the same order)."""
+    g = inp.encoder_grid
+    x = np.ascontiguousarray(dte_rad, dtype=float)
+    if g is None or n_smooth <= 1 or x.size == 0 or numba.config.USING_SVML:
+        return dte.moving_average(-_reading_rows(inp, sample_tau, x, boundary_phase_rad), n_smooth)
+    frame = _sample_frame(inp, sample_tau, boundary_phase_rad)
+    out = np.empty(frame.drive_quantised_rad.shape)
+    _smooth_readings(frame.driven_in_contact_rad, x, np.ascontiguousarray(frame.driven_grid_phase_rad[:, 0]),
+                     g.resolution_rad, frame.drive_quantised_rad, g.flank_offset_rad, frame.drive_quantised_ste_rad,
+                     int(n_smooth), out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _smooth_readings(in_contact, x, c2, q, th1q, flank, ste_q, n, out):
+    # per reading: e = -(th1q - floor((in_contact - x + c2) / q) q + c2 - flank - ste_q), then
+    # dte.moving_average's running sums and divisions, term by term as numpy forms them
+    n_rows, m = th1q.shape
+    csum = np.empty(m + 1)
+    head = min(n - 1, m)
+    for r in range(n_rows):
+        csum[0] = 0.0
+        acc = 0.0
+        for i in range(m):
+            th2 = in_contact[i] - x[i]
+            th2q = np.floor((th2 + c2[r]) / q) * q - c2[r]
+            acc = acc + -(th1q[r, i] - th2q - flank - ste_q[r, i])
+            csum[i + 1] = acc
+        for i in range(head):
+            out[r, i] = csum[i + 1] / (i + 1)
+        for i in range(head, m):
+            out[r, i] = (csum[i + 1] - csum[i + 1 - n]) / n
 
 
 # zero-forcing periods simulated for the flank of a model with a tooth-error boundary (model_flank_rad):
@@ -383,8 +514,7 @@ class RunPrediction:
 # and options is simulated once while it is among the last PREDICTION_MEMO_ENTRIES (keyed by a
 # digest of their pickle: equal bytes, equal inputs, the same deterministic computation).
 PREDICTION_MEMO_ENTRIES = 160  # ~0.5 MB each (two 1 kHz traces of 34 periods): ~80 MB at most
-_PREDICTION_MEMO: dict[bytes, RunPrediction] = {}
-_PREDICTION_MEMO_LOCK = threading.Lock()  # ensemble members are predicted in threads
+_PREDICTION_MEMO: RecentResults[bytes, RunPrediction] = RecentResults(PREDICTION_MEMO_ENTRIES)
 
 
 def _memo_key(*parts: object) -> bytes | None:
@@ -417,20 +547,12 @@ def predict_run(
     is reused (:data:`PREDICTION_MEMO_ENTRIES`).
     """
     key = _memo_key(inp, n_steady_periods, transient_periods, sample_rate_hz, boundary_phase_rad, smoothing_samples)
-    if key is not None:
-        with _PREDICTION_MEMO_LOCK:
-            hit = _PREDICTION_MEMO.pop(key, None)
-            if hit is not None:
-                _PREDICTION_MEMO[key] = hit  # most recent last
-                return _fresh(hit)
-    pred = _simulated_prediction(inp, n_steady_periods, transient_periods, sample_rate_hz, boundary_phase_rad,
-                                 smoothing_samples)
-    if key is not None:
-        with _PREDICTION_MEMO_LOCK:
-            while len(_PREDICTION_MEMO) >= PREDICTION_MEMO_ENTRIES:
-                _PREDICTION_MEMO.pop(next(iter(_PREDICTION_MEMO)))
-            _PREDICTION_MEMO[key] = _fresh(pred)
-    return pred
+
+    def computed() -> RunPrediction:
+        return _simulated_prediction(inp, n_steady_periods, transient_periods, sample_rate_hz, boundary_phase_rad,
+                                     smoothing_samples)
+
+    return computed() if key is None else _fresh(_PREDICTION_MEMO.get(key, computed))
 
 
 def _simulated_prediction(inp: RunModelInputs, n_steady_periods: int, transient_periods: int,
@@ -579,24 +701,6 @@ def perturbed_profile(profile, factor: np.ndarray):
                    rms_rad=math.sqrt(0.5 * float(np.sum(np.abs(z) ** 2))))
 
 
-def _ensemble_workers() -> int:
-    """Threads that predict the members of a boundary ensemble: the cores this process may use
-    (the members are independent; the compiled integrators release the GIL)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - platforms without affinity
-        return max(1, os.cpu_count() or 1)
-
-
-def _predicted_means(predict: Callable[[RunModelInputs], RunPrediction], members: list[RunModelInputs]) -> list[float]:
-    """``predict(m).mean_amplitude_rad`` for each member, in order, over :func:`_ensemble_workers` threads."""
-    workers = min(_ensemble_workers(), len(members))
-    if workers <= 1:
-        return [predict(m).mean_amplitude_rad for m in members]
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        return [p.mean_amplitude_rad for p in pool.map(predict, members)]
-
-
 def mean_over_boundary_uncertainty(predict: Callable[[RunModelInputs], RunPrediction], inp: RunModelInputs,
                                    n_pairs: int | None = None, relative_sigma: float | None = None,
                                    seed: int = 0) -> RunPrediction:
@@ -626,14 +730,16 @@ def mean_over_boundary_uncertainty(predict: Callable[[RunModelInputs], RunPredic
     """
     n_pairs = BOUNDARY_ENSEMBLE_PAIRS if n_pairs is None else int(n_pairs)
     relative_sigma = BOUNDARY_RELATIVE_UNCERTAINTY if relative_sigma is None else float(relative_sigma)
-    nominal = predict(inp)
     profile = inp.tooth_profile
     if profile is None or n_pairs == 0 or relative_sigma == 0.0:
-        return nominal
+        return predict(inp)
     factors = boundary_ensemble_factors(len(profile.cos), n_pairs, relative_sigma, seed)
     members = [replace(inp, tooth_profile=perturbed_profile(profile, f)) for f in factors]
-    means = [nominal.mean_amplitude_rad] + _predicted_means(predict, members)
-    m = np.asarray(means, dtype=float)
+    # the identified boundary and the members are independent: predicted side by side in threads
+    # (the compiled integrators release the GIL)
+    predictions = map_in_threads(predict, [inp, *members])
+    nominal = predictions[0]
+    m = np.asarray([p.mean_amplitude_rad for p in predictions], dtype=float)
     spread = float(np.std(m, ddof=1) / math.sqrt(m.size)) if m.size > 1 else 0.0
     return replace(nominal, mean_amplitude_rad=float(np.mean(m)),
                    standard_error_rad=math.hypot(nominal.standard_error_rad, spread))

@@ -80,10 +80,23 @@ class RunAnalysis:
     # the centre distance's change of the backlash, (amplitude, time phase), when the far-flank runs
     # show it (back_flank.back_flank_test); None: the seed's band of constant width
     backlash_variation: tuple[float, float] | None = None
+    # the baseline STE profile at every sample, where analyse_run evaluated it (tooth_rad_at)
+    tooth_run_rad: np.ndarray | None = field(default=None, repr=False)
+    # the drive's deviation from uniform rotation over the baseline (its mean removed) in the tooth
+    # harmonics of ``tooth``, fitted with it in one design (the drive's yield to the mesh)
+    drive_tooth: identify.ToothErrorProfile | None = None
 
     @property
     def amplitudes_rad(self) -> np.ndarray:
         return np.array([p.amplitude_rad for p in self.periods if p.period_index >= dte.DEFAULT_TRANSIENT_PERIODS])
+
+    def tooth_rad_at(self, samples: np.ndarray) -> np.ndarray:
+        """``tooth(drive angle)`` at the run's ``samples`` (a mask or indices) [rad]: a slice of the whole
+        run's values where they were evaluated (``tooth_run_rad``; the same values as evaluated on the
+        part alone), else evaluated there (some 80 harmonics per sample)."""
+        if self.tooth_run_rad is not None:
+            return self.tooth_run_rad[samples]
+        return self.tooth(self.run.drive_angle_rad[samples])
 
 
 def tooth_error_floor_rad(rig: GearRig) -> float:
@@ -105,13 +118,16 @@ def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
     x = dte.dynamic_transmission_error(fit, th1, th2)
     exc = dte.moving_average(-x, dte.smoothing_samples(rig.sample_rate_hz))
     residual = x[base]
-    tooth = identify.tooth_error_profile(th1[base], residual - residual.mean(), rig.teeth)
+    drive_deviation = th1[base] - TWO_PI * run.rotation_hz * t[base]  # theta1's deviation from uniform rotation
+    tooth, drive_tooth = identify.tooth_error_profiles(
+        th1[base], [residual - residual.mean(), drive_deviation - drive_deviation.mean()], rig.teeth)
     # the amplitude is the excursion from the positive flank (0 in permanent contact): where the baseline
     # shows tooth errors that flank is the baseline's own relative angle, not the eccentricity sinusoid
     # (models with the profile are measured from their own flank likewise, predict.model_flank_rad)
     flank_profile = tooth_errors_on_flank(tooth, rig)
-    exc_flank = (dte.moving_average(-(x - tooth(th1)), dte.smoothing_samples(rig.sample_rate_hz))
-                 if flank_profile else exc)
+    tooth_rad = tooth(th1) if flank_profile else None
+    exc_flank = (dte.moving_average(-(x - tooth_rad), dte.smoothing_samples(rig.sample_rate_hz))
+                 if tooth_rad is not None else exc)
     periods = dte.per_period_amplitudes(t, exc_flank, run.forcing_start_s, run.rotation_hz, run.phase_rad,
                                         rig.backlash_rad, end_s=run.end_s)
     mean, se, n = dte.steady_state_mean(periods)
@@ -129,7 +145,8 @@ def analyse_run(run: MeasuredRun, rig: GearRig) -> RunAnalysis:
     if _on_counts(th1, rig.encoder_resolution_rad) and _on_counts(th2, rig.encoder_resolution_rad):
         grid = EncoderGrid(rig.encoder_resolution_rad, fit.offset_rad, fit.amplitude_rad, fit.phase_rad)
     return RunAnalysis(run, fit, dte.relative_phase(run.phase_rad, fit), periods, mean, se, n, tracking, tooth,
-                       flights, drive_zero, x, min_speed, rig.half_backlash_rad, encoder_grid=grid)
+                       flights, drive_zero, x, min_speed, rig.half_backlash_rad, encoder_grid=grid,
+                       tooth_run_rad=tooth_rad, drive_tooth=drive_tooth)
 
 
 def _free_flights(run: MeasuredRun, rig: GearRig, fit: dte.EccentricityFit, x: np.ndarray,
