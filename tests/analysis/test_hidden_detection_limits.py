@@ -2,9 +2,10 @@
 
 Each test builds a run-set of the project's simulated rig with one hidden drag effect (the seed rig's
 20-run sweep, 14 s of forcing), keeps the truth, and gives the analysis the run-set directory only.
-The sizes are chosen against the calibrated systematic errors (``thresholds.SYSTEMATIC_*``): a
-precise free-flight measurement is limited by ``DETECTION_Z`` times its systematic error, so an
-effect three times that is found and one a third of it is not; the report states the limit it used.
+The sizes sit on both sides of the calibrated limits (``thresholds.SIGMA_FACTOR_*`` and
+``SYSTEMATIC_*``; on this rig about 0.4 % for the damping and 0.3 % of the viscous drag for friction):
+under the fixed limits there were (5 %, 2 %) and well over the new ones, and a tenth of them; the
+report states the limit it used.
 """
 
 from __future__ import annotations
@@ -39,43 +40,43 @@ def _msg(report: dict, name: str) -> str:
 
 
 @pytest.mark.slow
-def test_a_damping_three_limits_off_is_named(tmp_path):
-    """Damping off by three times its systematic-limited detection limit (with the calibrated systematic
-    error, under the flat 5 % a fixed limit would need): measured in free flight and named."""
-    share = 3 * th.DETECTION_Z * th.SYSTEMATIC_DAMPING_SHARE
-    report = _analyse(SimulatedEffects(actual_damping_nms_per_rad=(1 - share) * RIG.damping_nms_per_rad), 41, tmp_path)
+def test_a_damping_two_percent_off_is_named(tmp_path):
+    """Damping 2 % low: under the flat 5 % a fixed limit needed, over this rig's calibrated limit (the
+    free flight's standard error times SIGMA_FACTOR_DAMPING and the systematic error: about 0.4 %)."""
+    report = _analyse(SimulatedEffects(actual_damping_nms_per_rad=0.98 * RIG.damping_nms_per_rad), 41, tmp_path)
     msg = _msg(report, "damping")
     cand = report["candidates"]["damping"]
-    assert cand["significant"] and cand["detection"]["limit"] < share, msg
+    assert cand["significant"] and cand["detection"]["limit"] < 0.02 / 2, msg
     assert report["cause"] == "damping", msg
     measured = cand["parameters"]["damping_nms_per_rad"] / RIG.damping_nms_per_rad
-    assert measured == pytest.approx(1 - share, abs=th.SYSTEMATIC_DAMPING_SHARE), msg
+    assert measured == pytest.approx(0.98, abs=0.003), msg
 
 
 @pytest.mark.slow
-def test_a_damping_a_third_of_the_limit_off_is_not_named(tmp_path):
-    share = th.DETECTION_Z * th.SYSTEMATIC_DAMPING_SHARE / 3
-    report = _analyse(SimulatedEffects(actual_damping_nms_per_rad=(1 + share) * RIG.damping_nms_per_rad), 42, tmp_path)
+def test_a_damping_a_tenth_of_a_percent_off_is_not_named(tmp_path):
+    report = _analyse(SimulatedEffects(actual_damping_nms_per_rad=1.001 * RIG.damping_nms_per_rad), 42, tmp_path)
     msg = _msg(report, "damping")
-    assert not report["candidates"]["damping"]["significant"], msg
+    cand = report["candidates"]["damping"]
+    assert not cand["significant"] and cand["detection"]["limit"] > 0.001, msg
     assert report["cause"] == "none", msg
 
 
 @pytest.mark.slow
-def test_a_friction_three_limits_strong_is_named(tmp_path):
-    share = 3 * th.DETECTION_Z * th.SYSTEMATIC_FRICTION_SHARE
-    report = _analyse(SimulatedEffects(coulomb_friction_nm=share * DRAG_NM), 43, tmp_path)
+def test_a_friction_of_one_and_a_half_percent_of_the_drag_is_named(tmp_path):
+    """1.5 % of the viscous drag at the gross speed: under the fixed 2 % floor, over the calibrated limit."""
+    report = _analyse(SimulatedEffects(coulomb_friction_nm=0.015 * DRAG_NM), 43, tmp_path)
     msg = _msg(report, "coulomb_friction")
-    assert report["candidates"]["coulomb_friction"]["significant"], msg
+    cand = report["candidates"]["coulomb_friction"]
+    assert cand["significant"] and cand["detection"]["limit"] < 0.015, msg
     assert report["cause"] == "coulomb_friction", msg
 
 
 @pytest.mark.slow
-def test_a_friction_a_third_of_the_limit_is_not_named(tmp_path):
-    share = th.DETECTION_Z * th.SYSTEMATIC_FRICTION_SHARE / 3
-    report = _analyse(SimulatedEffects(coulomb_friction_nm=share * DRAG_NM), 44, tmp_path)
+def test_a_friction_of_a_twentieth_of_a_percent_is_not_named(tmp_path):
+    report = _analyse(SimulatedEffects(coulomb_friction_nm=0.0005 * DRAG_NM), 44, tmp_path)
     msg = _msg(report, "coulomb_friction")
-    assert not report["candidates"]["coulomb_friction"]["significant"], msg
+    cand = report["candidates"]["coulomb_friction"]
+    assert not cand["significant"] and cand["detection"]["limit"] > 0.0005, msg
     assert report["cause"] == "none", msg
 
 
