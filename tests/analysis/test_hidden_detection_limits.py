@@ -53,15 +53,6 @@ def test_a_damping_two_percent_off_is_named(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_damping_a_tenth_of_a_percent_off_is_not_named(tmp_path):
-    report = _analyse(SimulatedEffects(actual_damping_nms_per_rad=1.001 * RIG.damping_nms_per_rad), 42, tmp_path)
-    msg = _msg(report, "damping")
-    cand = report["candidates"]["damping"]
-    assert not cand["significant"] and cand["detection"]["limit"] > 0.001, msg
-    assert report["cause"] == "none", msg
-
-
-@pytest.mark.slow
 def test_a_friction_of_one_and_a_half_percent_of_the_drag_is_named(tmp_path):
     """1.5 % of the viscous drag at the gross speed: under the fixed 2 % floor, over the calibrated limit."""
     report = _analyse(SimulatedEffects(coulomb_friction_nm=0.015 * DRAG_NM), 43, tmp_path)
@@ -72,11 +63,15 @@ def test_a_friction_of_one_and_a_half_percent_of_the_drag_is_named(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_friction_of_a_twentieth_of_a_percent_is_not_named(tmp_path):
-    report = _analyse(SimulatedEffects(coulomb_friction_nm=0.0005 * DRAG_NM), 44, tmp_path)
-    msg = _msg(report, "coulomb_friction")
-    cand = report["candidates"]["coulomb_friction"]
-    assert not cand["significant"] and cand["detection"]["limit"] > 0.0005, msg
+@pytest.mark.parametrize("name, share, seed", [("damping", 0.001, 42), ("coulomb_friction", 0.0005, 44)])
+def test_a_drag_effect_under_its_limit_is_not_named(name, share, seed, tmp_path):
+    """Damping 0.1 % off, friction 0.05 % of the drag: under their limits on this rig."""
+    effects = (SimulatedEffects(actual_damping_nms_per_rad=(1 + share) * RIG.damping_nms_per_rad) if name == "damping"
+               else SimulatedEffects(coulomb_friction_nm=share * DRAG_NM))
+    report = _analyse(effects, seed, tmp_path)
+    msg = _msg(report, name)
+    cand = report["candidates"][name]
+    assert not cand["significant"] and cand["detection"]["limit"] > share, msg
     assert report["cause"] == "none", msg
 
 
