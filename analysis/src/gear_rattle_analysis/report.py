@@ -257,16 +257,25 @@ def _headline(result: DiscrepancyResult, js: dict) -> list[str]:
 
 
 def _candidate_table(js: dict) -> list[str]:
-    lines = ["| candidate | significant in data | statistic | threshold | false-alarm rate | score (held-out gain) "
-             "| error (mrad) | evidence |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| candidate | significant in data | statistic | threshold | limit | false-alarm rate | score (held-out gain) "
+             "| error (mrad) | evidence |", "|---|---|---|---|---|---|---|---|---|"]
 
     def num(v, fmt):
         return "n/a" if v is None else format(v, fmt)
 
     for name, c in js["candidates"].items():
         far = c.get("false_alarm_rate")
+        far_text = ("n/a" if "statistic" not in c else "not calibrated" if far is None else
+                    f"{far:.1%} (up to {c['false_alarm_ci95'][1]:.1%}, {c['false_alarm_sets']} sets)")
+        det = c.get("detection") or {}
+        if det.get("limit") is None:
+            limit = "n/a"
+        elif det["unit"].startswith("1 ("):  # a share: as a percentage, with what it is a share of
+            limit = f"{100 * det['limit']:.3g} % {det['unit'][2:]}"
+        else:
+            limit = f"{det['limit']:.3g} {det['unit']}"
         lines.append(f"| `{name}` | {'yes' if c['significant'] else 'no'} | {num(c.get('statistic'), '.4g')} | "
-                     f"{num(c.get('threshold'), '.4g')} | {'not calibrated' if far is None else f'{far:.1%}'} | "
+                     f"{num(c.get('threshold'), '.4g')} | {limit} | {far_text} | "
                      f"{num(c['score'], '.3f')} | {num(None if c['error_rad'] is None else 1e3 * c['error_rad'], '.3f')} | "
                      f"{c['evidence']} |")
     return lines
@@ -358,10 +367,11 @@ def _markdown(result: DiscrepancyResult, js: dict, source: str) -> str:
               "fold's amplitudes (the tooth-error contact-loss velocity V of Eq. 67; damping and friction when "
               "there is no free flight). The extended model then predicted runs it was not fitted to "
               "(2-fold cross-validation). "
-              "A candidate is significant when its statistic (the measured departure, in the units of its evidence "
-              "below) exceeds its threshold (a number of its own standard errors, or the smallest effect worth "
-              "naming where that is larger); the false-alarm rate is how often a rig without the effect would pass "
-              "the threshold (not calibrated yet). A candidate is named when it is significant and explains at least "
+              "A candidate is significant when its statistic, a z (its measured departure from the rig file over its "
+              "own standard error and a systematic error, both calibrated on simulated rigs without the effect), "
+              "exceeds its threshold; its limit is the smallest departure that would; the false-alarm rate is how "
+              "often the calibration's rigs without the effect passed the threshold (with its Wilson 95 % upper limit "
+              "and the number of calibration sets). A candidate is named when it is significant and explains at least "
               f"{100 * MIN_GAIN:.0f}% of the baseline model's error; the one explaining most wins, or several "
               "together when each adds to the others (below).", ""]
     lines += _candidate_table(js)
