@@ -276,7 +276,13 @@ def main(argv: list[str] | None = None) -> int:
         rows += load_rows(d)
     calibration = calibrate(rows)
     if args.use is not None:
-        for name, (value, factor) in _chosen_systematic(args.use).items():
+        try:
+            chosen = _chosen_systematic(args.use)
+        except ValueError:
+            print(f"calibration_table: option --use = {args.use!r}: expected 'thresholds' or NAME=S[:FACTOR],...",
+                  file=sys.stderr)
+            return 2
+        for name, (value, factor) in chosen.items():
             if name in calibration:
                 calibration[name] = recount(rows, name, value, calibration[name], factor)
     for grouping in GROUPINGS:

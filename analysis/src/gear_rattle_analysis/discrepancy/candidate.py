@@ -16,7 +16,8 @@ errors' compliant-drive ensemble, run on the combined inputs).
 decision (:mod:`.decision`) reads only the resulting :class:`CandidateResult` records.
 
 A new cause is a new module with a :class:`Candidate` subclass, listed in the loop's
-``candidate_set``; a calibrated threshold is a candidate's ``Evidence.threshold``.
+``candidate_set``; its significance is an ``Evidence.detection`` (:mod:`.detection`), whose standard-error
+factor and systematic error are calibrated in ``thresholds.py``.
 """
 
 from __future__ import annotations

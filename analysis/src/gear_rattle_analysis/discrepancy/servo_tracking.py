@@ -9,8 +9,7 @@ of amplitude ``|D_k|`` forces it by ``k^2 |D_k| / eps`` of the commanded forcing
 the departure's mean square less the noise's is the estimate, and a harmonic is significant when
 its z (:mod:`.detection`, ``power`` 2: the mean square over the noise's chi-square standard error
 times ``SIGMA_FACTOR_SERVO`` and the calibrated systematic ``SYSTEMATIC_SERVO_SHARE``, each squared, in
-quadrature) exceeds
-``DETECTION_Z``.  The systematic error holds what the drive encoder reads without a drive effect:
+quadrature) exceeds ``DETECTION_Z``.  The systematic error holds what the drive encoder reads without a drive effect:
 the drive's own recoil from the impacts.
 
 The extension drives the model with each run's own measured drive motion: its measured phasor of
@@ -68,10 +67,6 @@ class HarmonicDeparture:
     @property
     def statistic(self) -> float:
         return self.detection.z
-
-    @property
-    def threshold(self) -> float:
-        return self.detection.threshold
 
     @property
     def significant(self) -> bool:

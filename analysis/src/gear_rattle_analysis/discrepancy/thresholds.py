@@ -9,7 +9,7 @@ Tests named pin the behaviour the value produces (``tests/analysis/...``); the g
 from __future__ import annotations
 
 __all__ = [
-    "MIN_GAIN", "CLOSE_SCORE", "SIGNIFICANCE_SIGMA", "FAR_FLANK_FRACTION", "CLEARLY_BETTER_SIGMA",
+    "MIN_GAIN", "CLOSE_SCORE", "FAR_FLANK_FRACTION", "CLEARLY_BETTER_SIGMA",
     "FREE_FLIGHT_MIN_SEGMENTS", "FREE_FLIGHT_MAX_RELATIVE_SIGMA",
     "AMPLITUDE_FIT_DAMPING_MIN_CHANGE", "AMPLITUDE_FIT_FRICTION_FLOOR",
     "AMPLITUDE_FIT_TOLERANCE", "AMPLITUDE_FIT_POINTS", "AMPLITUDE_FIT_REFINE_POINTS",
@@ -39,9 +39,6 @@ MIN_GAIN = 0.2
 #: scores closer than this are "almost as well" (a note; the drag-pair tie rule); measured (a joint fit
 #: splitting a damping change into two drags scored within 0.01); pinned by test_decision.py
 CLOSE_SCORE = 0.05
-#: standard errors a statistic must exceed to be significant; statistics (4 sigma: one false alarm in
-#: ~16,000 per candidate for Gaussian errors); pinned by test_hidden_effects.py (none named none)
-SIGNIFICANCE_SIGMA = 4.0
 #: amplitudes are compared up to this share of the backlash (beyond it a run measures the backlash);
 #: physics (the far flank); pinned by test_golden_report.py
 FAR_FLANK_FRACTION = 0.95
@@ -51,8 +48,9 @@ CLEARLY_BETTER_SIGMA = 2.0
 
 # ---- detection of each candidate's departure (discrepancy/detection.py) -------------------------------
 #: a candidate's departure is significant when its z (departure over its standard error and the
-#: candidate's calibrated systematic error, added in quadrature) exceeds this; statistics (4 sigma, as
-#: SIGNIFICANCE_SIGMA); the systematic errors below are calibrated for it; pinned by test_detection.py
+#: candidate's calibrated systematic error, added in quadrature) exceeds this; statistics (4 sigma: one
+#: false alarm in ~16,000 per candidate for Gaussian errors); the systematic errors below are calibrated for
+#: it; pinned by test_detection.py
 DETECTION_Z = 4.0
 #: each candidate's factor on its standard error and its systematic error, calibrated together on the ``none``
 #: sets of campaigns/calibration_none.yaml (420 sets: 7 rigs with one key changed x 2 simulators x 30, 8 runs
