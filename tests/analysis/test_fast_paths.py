@@ -1,8 +1,9 @@
-"""The analysis's fast paths give the values of their plain definitions, to the bit.
+"""The analysis's fast paths give the values of their plain definitions.
 
-Reused trigonometric matrices (the compliant drive's tables, a tooth profile on one period's
-angles), threaded sample blocks, the vectorised per-period amplitudes and moving average, and the
-bag reader's compiled record walk are each compared with the computation they replace.
+The vectorised per-period amplitudes and moving average and the bag reader's compiled record walk
+are compared with the computation they replace, to the bit; the compliant drive's FFT tables and a
+tooth profile's harmonic recurrence with the plain sums, to round-off
+(``tests/analysis/test_fourier_sums.py`` has the recurrence against extended precision).
 """
 
 from __future__ import annotations
@@ -19,13 +20,9 @@ from gear_rattle_analysis.solver import FourierSeries
 
 
 def _plain_profile(profile: identify.ToothErrorProfile, angle_rad: np.ndarray) -> np.ndarray:
-    """The profile's sum in blocks of FOURIER_CHUNK_SAMPLES, one after the other."""
-    k = profile.harmonics.astype(float)
-    out = np.empty(angle_rad.size)
-    for i0 in range(0, angle_rad.size, identify.FOURIER_CHUNK_SAMPLES):
-        arg = np.multiply.outer(angle_rad[i0:i0 + identify.FOURIER_CHUNK_SAMPLES], k)
-        out[i0:i0 + identify.FOURIER_CHUNK_SAMPLES] = np.cos(arg) @ profile.cos + np.sin(arg) @ profile.sin
-    return out
+    """The profile's sum from numpy's tables."""
+    arg = np.multiply.outer(angle_rad, profile.harmonics.astype(float))
+    return np.cos(arg) @ profile.cos + np.sin(arg) @ profile.sin
 
 
 def _profile(rng: np.random.Generator, kmax: int) -> identify.ToothErrorProfile:
@@ -34,50 +31,30 @@ def _profile(rng: np.random.Generator, kmax: int) -> identify.ToothErrorProfile:
                                       1e-6, 1e-7, 0.0, 2 * ks.size, 1e-5, 1e-5, 1000)
 
 
-def test_compliant_tables_match_the_series_whatever_the_order_of_sizes():
+def test_compliant_tables_are_the_series_to_round_off():
+    """The integrator's tables (an inverse FFT on the half-step grid) are the series summed at each
+    point, to 1e-13 of the coefficients' size (values) and of the derivative's (derivatives)."""
     rng = np.random.default_rng(3)
     n_half = 2000
     tau = np.arange(n_half + 1) / n_half
-    for k in (5, 120, 3, 0, 64, 121, 1):  # the shared matrices grow, then are sliced
+    for k in (5, 120, 3, 0, 64, 121, 1, 999, 1000):  # 1000 = n_half / 2: summed directly
         series = FourierSeries(rng.normal(), rng.normal(size=k), rng.normal(size=k))
         values, deriv = compliant_drive._table(series, n_half, 0.25)
-        assert np.array_equal(values, 0.25 + np.asarray(series(tau)))
-        assert np.array_equal(deriv, np.asarray(series.derivative(1)(tau)))
+        scale = 1.0 + float(np.sum(np.abs(series.cos)) + np.sum(np.abs(series.sin)))
+        assert values.shape == deriv.shape == tau.shape
+        assert float(np.max(np.abs(values - (0.25 + np.asarray(series(tau)))))) < 1e-13 * scale
+        d = series.derivative(1)
+        d_scale = 1.0 + float(np.sum(np.abs(d.cos)) + np.sum(np.abs(d.sin)))
+        assert float(np.max(np.abs(deriv - np.asarray(d(tau))))) < 1e-13 * d_scale
 
 
-def test_profile_on_a_period_reuses_its_matrices_with_the_same_values():
+def test_profile_is_the_plain_sum_on_a_period_and_on_a_long_record():
     rng = np.random.default_rng(4)
-    angle = 0.3 + 2 * math.pi * np.arange(4096) / 4096
-    for _ in range(3):  # the second and third evaluations hit the kept matrices
+    for angle in (0.3 + 2 * math.pi * np.arange(4096) / 4096, np.cumsum(rng.uniform(0.0, 0.01, size=100077))):
         for kmax in (40, 90):
             p = _profile(rng, kmax)
-            assert np.array_equal(p(angle), _plain_profile(p, angle))
-
-
-def test_profile_on_a_long_record_in_threaded_blocks_is_the_plain_sum():
-    rng = np.random.default_rng(5)
-    angle = np.cumsum(rng.uniform(0.0, 0.01, size=3 * identify.FOURIER_CHUNK_SAMPLES + 77))
-    p = _profile(rng, 60)
-    assert np.array_equal(p(angle), _plain_profile(p, angle))
-
-
-def test_pooled_fit_sums_its_blocks_in_order():
-    rng = np.random.default_rng(6)
-    n = 2 * identify.FOURIER_CHUNK_SAMPLES + 1000
-    th = np.cumsum(rng.uniform(0.0, 0.01, size=n))
-    truth = _profile(rng, 30)
-    r = truth(th) + rng.normal(size=n) * 1e-6
-    fit = identify.tooth_error_profile(th, r, 6, 30)
-    ks = np.arange(2, 31).astype(float)
-    ata = np.zeros((1 + 2 * ks.size,) * 2)
-    atb = np.zeros(1 + 2 * ks.size)
-    for i0 in range(0, n, identify.FOURIER_CHUNK_SAMPLES):
-        arg = np.multiply.outer(th[i0:i0 + identify.FOURIER_CHUNK_SAMPLES], ks)
-        d = np.hstack([np.ones((arg.shape[0], 1)), np.cos(arg), np.sin(arg)])
-        ata += d.T @ d
-        atb += d.T @ r[i0:i0 + identify.FOURIER_CHUNK_SAMPLES]
-    coef = np.linalg.solve(ata, atb)
-    assert np.array_equal(fit.cos, coef[1:1 + ks.size]) and np.array_equal(fit.sin, coef[1 + ks.size:])
+            scale = float(np.sum(np.abs(p.cos)) + np.sum(np.abs(p.sin)))
+            assert float(np.max(np.abs(p(angle) - _plain_profile(p, angle)))) < 1e-11 * scale
 
 
 def _plain_periods(t, e, start_s, hz, phase, backlash, end_s):

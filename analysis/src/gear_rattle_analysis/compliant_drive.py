@@ -47,7 +47,6 @@ the 1-DOF limit is the stated check.
 from __future__ import annotations
 
 import math
-import threading
 from dataclasses import dataclass
 
 import numba
@@ -675,43 +674,34 @@ class CompliantResult:
     drive_deviation_rad: np.ndarray
 
 
-# cos and sin of 2 pi k tau on the integrator's half-step grid tau = j / n_half (j = 0..n_half),
-# k = 1..K, per grid for the largest K asked so far: every table of every simulation on that grid
-# (forcing, boundaries and their derivatives, over runs, ensemble members and folds) reuses them
-_PERIOD_TRIG: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-_PERIOD_TRIG_GRIDS = 2  # grids kept (one per rotation speed and sampling in use)
-_PERIOD_TRIG_LOCK = threading.Lock()
+def _synthesised_on_grid(series: FourierSeries, n_half: int) -> np.ndarray:
+    """``series(tau)`` on ``tau = j / n_half``, j = 0..n_half (one period, both ends), by an inverse
+    real FFT of length ``n_half``: ``y_j = mean + sum_k Re((c_k - i s_k) exp(2 pi i k j / n_half))``.
 
-
-def _period_trig(n_half: int, n_harmonics: int) -> tuple[np.ndarray, np.ndarray]:
-    """``cos(th), sin(th)`` with ``th = 2 pi outer(tau, k)`` as :meth:`FourierSeries.__call__` forms
-    them on ``tau = j / n_half`` for ``k = 1..n_harmonics`` (the same elements; views of the first
-    ``n_harmonics`` columns of the kept matrices, which BLAS reads in place with their row stride:
-    the products are those of a contiguous copy, without the copy)."""
-    cached = _PERIOD_TRIG.get(n_half)
-    if cached is None or cached[0].shape[1] < n_harmonics:
-        tau = np.arange(n_half + 1) / n_half
-        th = 2.0 * np.pi * np.multiply.outer(tau, np.arange(1, n_harmonics + 1))
-        cached = (np.cos(th), np.sin(th))
-        with _PERIOD_TRIG_LOCK:  # ensemble members are predicted in threads
-            if n_half not in _PERIOD_TRIG and len(_PERIOD_TRIG) >= _PERIOD_TRIG_GRIDS:
-                _PERIOD_TRIG.clear()
-            held = _PERIOD_TRIG.get(n_half)
-            if held is None or held[0].shape[1] < n_harmonics:
-                _PERIOD_TRIG[n_half] = cached
-    cos_m, sin_m = cached
-    return cos_m[:, :n_harmonics], sin_m[:, :n_harmonics]
+    The same values as the series summed at each point (:meth:`FourierSeries.__call__`) to
+    round-off, ~1e-15 of the coefficients' sum (checked in ``tests/analysis/test_fast_paths.py``),
+    for O(n log n) instead of O(n K) work: a tooth-error boundary carries up to 400 harmonics and
+    every simulation of a boundary ensemble tabulates its own.  Series with harmonics at or above
+    ``n_half / 2`` (not met: the grid has 8 points per integrator step) are summed directly.
+    """
+    k_count = series.n_harmonics
+    if k_count >= n_half // 2:
+        return np.asarray(series(np.arange(n_half + 1) / n_half), dtype=float)
+    spectrum = np.zeros(n_half // 2 + 1, dtype=complex)
+    spectrum[1 : k_count + 1] = (0.5 * n_half) * (np.asarray(series.cos) - 1j * np.asarray(series.sin))
+    values = np.empty(n_half + 1)
+    values[:n_half] = series.mean + np.fft.irfft(spectrum, n_half)
+    values[n_half] = values[0]
+    return values
 
 
 def _series_on_grid(series: FourierSeries, n_half: int, derivative: bool) -> tuple[np.ndarray, np.ndarray | None]:
-    """``series(tau)`` (and ``series.derivative(1)(tau)``) on ``tau = j / n_half``, computed as
-    :meth:`FourierSeries.__call__` computes them, from the shared :func:`_period_trig` matrices."""
-    cos_m, sin_m = _period_trig(n_half, series.n_harmonics)
-    values = series.mean + cos_m @ series.cos + sin_m @ series.sin
+    """``series(tau)`` (and ``series.derivative(1)(tau)``) on ``tau = j / n_half``
+    (:func:`_synthesised_on_grid`)."""
+    values = _synthesised_on_grid(series, n_half)
     if not derivative:
         return values, None
-    d = series.derivative(1)
-    return values, d.mean + cos_m @ d.cos + sin_m @ d.sin
+    return values, _synthesised_on_grid(series.derivative(1), n_half)
 
 
 def _table(series: FourierSeries | None, n_half: int, constant: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

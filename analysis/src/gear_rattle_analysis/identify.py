@@ -30,14 +30,14 @@ from __future__ import annotations
 import hashlib
 import math
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
-from typing import TypeVar
 
 import numpy as np
 
-from .threads import RecentResults, map_in_threads
+from .fourier_sums import fourier_normal_equations, harmonic_series
+from .threads import RecentResults
 from .trig_tables import cos_sin_outer, fourier_design
 
 __all__ = [
@@ -68,7 +68,6 @@ __all__ = [
 ]
 
 TWO_PI = 2.0 * math.pi
-T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -111,63 +110,17 @@ class ToothErrorProfile:
         return (self.chi2 - self.dof) / math.sqrt(2.0 * self.dof)
 
     def __call__(self, drive_angle_rad) -> np.ndarray:
-        th = np.asarray(drive_angle_rad, dtype=float)
-        k = self.harmonics.astype(float)
-        flat = th.reshape(-1)
-        if flat.size <= PROFILE_TRIG_MAX_SAMPLES:
-            cos_m, sin_m = _profile_trig(flat, k)
-            return (cos_m @ self.cos + sin_m @ self.sin).reshape(th.shape)
-        out = np.empty(flat.size)
-
-        def block(sl: slice) -> None:  # samples x harmonics in bounded memory
-            cos_m, sin_m = cos_sin_outer(flat[sl], k)
-            out[sl] = cos_m @ self.cos + sin_m @ self.sin
-
-        _over_blocks(block, flat.size, PROFILE_EVAL_BLOCK_SAMPLES)
-        return out.reshape(th.shape)
+        """The profile at ``drive_angle_rad`` (any shape), rad
+        (:func:`gear_rattle_analysis.fourier_sums.harmonic_series`)."""
+        return harmonic_series(drive_angle_rad, self.harmonics, self.cos, self.sin)
 
     def amplitude_spectrum(self) -> np.ndarray:
         return np.hypot(self.cos, self.sin)
 
 
-# Samples per block when a Fourier design (samples x 2 K + 1 columns) is built: the profile fit of
-# a run-set pools every run's baseline (the seed case: 1.28 million samples x 161 columns, 1.65 GB
-# as one matrix and 4.6 GB peak with its temporaries); in blocks the memory is bounded whatever the
-# run-set's length.
+# Samples up to which a profile fit whose normal matrix is ill-conditioned (too little of a revolution
+# covered) is solved from its design by lstsq; beyond, from the normal equations by lstsq.
 FOURIER_CHUNK_SAMPLES = 32768
-
-
-# Samples per block of a profile's evaluation: each sample's value is its own row's product, whatever
-# the block; blocks whose tables stay in the cache evaluate ~20 % faster than FOURIER_CHUNK_SAMPLES.
-PROFILE_EVAL_BLOCK_SAMPLES = 4096
-
-
-def _over_blocks(work: Callable[[slice], T], n_samples: int, block_samples: int | None = None) -> list[T]:
-    """``work(block)`` for the blocks of ``block_samples`` (default :data:`FOURIER_CHUNK_SAMPLES`)
-    samples of ``n_samples``, in order; the blocks (independent: the trigonometry and BLAS release
-    the GIL) in threads (:func:`gear_rattle_analysis.threads.map_in_threads`), one block's matrices
-    per thread in memory."""
-    n = FOURIER_CHUNK_SAMPLES if block_samples is None else int(block_samples)
-    return map_in_threads(work, [slice(i0, i0 + n) for i0 in range(0, n_samples, n)])
-
-
-# A model's boundary is its profile evaluated on one period's drive angles (predict.build_model_spec):
-# the same angles for every member of a boundary ensemble and every fold, with other coefficients.
-# Evaluations of at most this many samples keep their cos/sin matrices (the last
-# PROFILE_TRIG_ENTRIES angle-and-harmonics sets): the same elements in the same layout as computed
-# afresh, so the values are the same to the bit.
-PROFILE_TRIG_MAX_SAMPLES = 8192
-PROFILE_TRIG_ENTRIES = 4
-_PROFILE_TRIG: RecentResults[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray]] = RecentResults(PROFILE_TRIG_ENTRIES)
-
-
-def _profile_trig(angle_rad: np.ndarray, harmonics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``cos, sin`` of ``outer(angle_rad, harmonics)``, kept for the last few sets of both (the
-    ensemble members predicted side by side in threads share them)."""
-    def trig() -> tuple[np.ndarray, np.ndarray]:
-        return cos_sin_outer(angle_rad, harmonics)
-
-    return _PROFILE_TRIG.get((angle_rad.tobytes(), harmonics.tobytes()), trig)
 
 
 def _least_squares(design: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -239,41 +192,27 @@ def tooth_error_profiles(drive_angle_rad: np.ndarray, residuals_rad: Sequence[np
 
 
 def _fitted_profiles(th: np.ndarray, rs: list[np.ndarray], ks: np.ndarray) -> list[ToothErrorProfile]:
-    """The least-squares fits of :func:`tooth_error_profiles` computed (one design for all residuals)."""
-    kf = ks.astype(float)
-
-    def design(sl: slice) -> np.ndarray:
-        return fourier_design(th[sl], kf)
-
+    """The least-squares fits of :func:`tooth_error_profiles` computed: the normal equations of the
+    design ``[1, cos(k theta)..., sin(k theta)...]`` formed without the design
+    (:func:`gear_rattle_analysis.fourier_sums.fourier_normal_equations`, O(samples x K)), one for
+    all residuals; each residual's sum of squares from its fitted profile evaluated at every sample.
+    An ill-conditioned normal matrix (a fraction of a revolution) falls back to a least-squares
+    solution: of the design itself up to :data:`FOURIER_CHUNK_SAMPLES` samples, else of the normal
+    equations."""
     n_cols = 1 + 2 * ks.size
+    ata, atbs = fourier_normal_equations(th, rs, ks)
+    well_conditioned = np.linalg.cond(ata) < 1e10
+    design = None if well_conditioned or th.size > FOURIER_CHUNK_SAMPLES else fourier_design(th, ks.astype(float))
     fits = []
-    if th.size <= FOURIER_CHUNK_SAMPLES:
-        # _least_squares with the design and its normal matrix shared
-        d = design(slice(None))
-        ata = d.T @ d
-        well_conditioned = np.linalg.cond(ata) < 1e10
-        for r in rs:
-            coef = np.linalg.solve(ata, d.T @ r) if well_conditioned else np.linalg.lstsq(d, r, rcond=None)[0]
-            fits.append((coef, float(np.sum((r - d @ coef) ** 2))))
-    else:
-        # the same normal equations accumulated block by block (_least_squares' well-conditioned path;
-        # an ill-conditioned one falls back to a least-squares solution of the normal equations)
-        # and the residual's sum of squares from them, r.r - 2 c.A'r + c.A'A.c (one pass; the
-        # cancellation costs ~1e-14 relative at the residual-to-signal ratios of 1e-2 met here)
-        def normal_block(sl: slice) -> tuple[np.ndarray, list[np.ndarray]]:
-            d = design(sl)
-            return d.T @ d, [d.T @ r[sl] for r in rs]
-
-        ata = np.zeros((n_cols, n_cols))
-        atbs = [np.zeros(n_cols) for _ in rs]
-        for ata_block, atb_blocks in _over_blocks(normal_block, th.size):  # summed in block order
-            ata += ata_block
-            for atb, atb_block in zip(atbs, atb_blocks, strict=True):
-                atb += atb_block
-        well_conditioned = np.linalg.cond(ata) < 1e10
-        for r, atb in zip(rs, atbs, strict=True):
-            coef = np.linalg.solve(ata, atb) if well_conditioned else np.linalg.lstsq(ata, atb, rcond=None)[0]
-            fits.append((coef, max(float(r @ r - 2.0 * coef @ atb + coef @ ata @ coef), 0.0)))
+    for r, atb in zip(rs, atbs, strict=True):
+        if well_conditioned:
+            coef = np.linalg.solve(ata, atb)
+        elif design is not None:
+            coef = np.linalg.lstsq(design, r, rcond=None)[0]
+        else:
+            coef = np.linalg.lstsq(ata, atb, rcond=None)[0]
+        left = r - coef[0] - harmonic_series(th, ks, coef[1 : 1 + ks.size], coef[1 + ks.size :])
+        fits.append((coef, float(left @ left)))
     return [_profile_from_fit(coef, resid_ss, ks, th.size, n_cols) for coef, resid_ss in fits]
 
 
