@@ -327,8 +327,11 @@ class _SampleFrame:
 
 # The members of a boundary ensemble, a run's predictions under other boundaries and the flank of each
 # share the run's samples: their frame is computed once while among the last SAMPLE_FRAME_ENTRIES
-# (~5 MB each at 34 periods of 1000 samples).
-SAMPLE_FRAME_ENTRIES = 8
+# (~5 MB each at 33 periods of 1000 samples: at most ~500 MB). The stages predict every run in turn
+# and a run has two sample counts (the steady periods and the tooth-error source selection's
+# shorter ones): 96 keep a 48-run set's frames from one stage to the next (a 40-run tooth-error set
+# computes 80 frames instead of 344, 3.6 -> 0.4 s summed over its threads; peak memory 0.97 -> 1.04 GB).
+SAMPLE_FRAME_ENTRIES = 96
 _SAMPLE_FRAMES: RecentResults[tuple, _SampleFrame] = RecentResults(SAMPLE_FRAME_ENTRIES)
 
 

@@ -133,12 +133,14 @@ def _order_fit(flights: list[_Flight], order: int) -> tuple[float, float] | None
     scale = np.linalg.norm(g, axis=0)
     if n_dof < 4 * n_par or len(rows_g) < n_par or np.any(scale <= 0):
         return None
-    q, r = np.linalg.qr(g / scale)
+    # one QR of [g y] (scaled columns): its R holds g's R, Q'y and the residual's norm, without Q
+    r_aug = np.linalg.qr(np.column_stack([g / scale, y]), mode="r")
+    r, qty = r_aug[:n_par, :n_par], r_aug[:n_par, n_par]
     d = np.abs(np.diag(r))
     if np.min(d) < 1e-8 * np.max(d):
         return None  # the flights do not separate the order from the drags
-    sol_n = np.linalg.solve(r, q.T @ y)
-    var = float(np.sum((y - (g / scale) @ sol_n) ** 2)) / n_dof
+    sol_n = np.linalg.solve(r, qty)
+    var = float(r_aug[n_par, n_par] ** 2) / n_dof
     r_inv = np.linalg.inv(r)
     cov_n = var * (r_inv @ r_inv.T)
     sl = slice(n_par - 2, n_par)
