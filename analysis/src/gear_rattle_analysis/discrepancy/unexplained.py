@@ -25,9 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..threads import map_in_threads
-from ..trig_tables import twice_integrated_harmonic
 from .context import AnalysisContext
+from .flight_orders import order_fits
 from .scoring import Predictions, signed_error
 from .thresholds import RESIDUAL_MAX_ORDER, RESIDUAL_STRUCTURE_MIN_SHARE, RESIDUAL_STRUCTURE_SIGMA
 
@@ -67,87 +66,6 @@ class ResidualStructure:
         return self.statistic > self.threshold and self.amplitude_rad_per_s2 > self.min_amplitude_rad_per_s2
 
 
-def _cumtrapz(y: np.ndarray, dx: np.ndarray) -> np.ndarray:
-    """The cumulative trapezoid integral of ``y`` over steps ``dx`` (``np.diff`` of the abscissa)."""
-    out = np.zeros_like(y)
-    out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1]) * dx)
-    return out
-
-
-@dataclass(frozen=True)
-class _Flight:
-    """One flight's part of the fits that every order shares: time steps ``ds``, the registered angle,
-    the regressors of the drags and of gravity (order 1), the basis of the angle, start angle and
-    speed (projected out) and the driven angle with it projected out."""
-
-    ds: np.ndarray
-    angle_rad: np.ndarray
-    shared_columns: tuple[np.ndarray, ...]
-    q: np.ndarray
-    y: np.ndarray
-
-
-def _flights(segments) -> list[_Flight]:
-    """Per flight ``(time_s, driven_angle_rad, angle_rad)`` of at least 8 samples: its :class:`_Flight`
-    (as :func:`gear_rattle_analysis.identify.identify_free_flight` forms the regressors)."""
-    out = []
-    for seg in segments:
-        t, th = np.asarray(seg[0], dtype=float), np.asarray(seg[1], dtype=float)
-        if t.size < 8:
-            continue
-        s = t - t[0]
-        ds = np.diff(s)
-        ang = np.asarray(seg[2], dtype=float)
-        cols = (-_cumtrapz(th - th[0], ds), -0.5 * s * s, *_order_columns(ang, 1, ds))
-        q, _ = np.linalg.qr(np.column_stack([np.ones_like(s), s]))
-        out.append(_Flight(ds, ang, cols, q, th - q @ (q.T @ th)))
-    return out
-
-
-def _order_columns(angle_rad: np.ndarray, order: int, ds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The regressors of harmonic ``order`` of the angle: its cosine and sine integrated twice."""
-    return twice_integrated_harmonic(angle_rad, order, ds)
-
-
-def _flight_columns(flights: list[_Flight], order: int):
-    """Per flight: the regressors of the drags, of gravity and (from 2 up) of harmonic ``order`` of the
-    registered angle, and the driven angle, the angle, start angle and speed projected out."""
-    rows_g, rows_y = [], []
-    for f in flights:
-        cols = f.shared_columns if order == 1 else (*f.shared_columns, *_order_columns(f.angle_rad, order, f.ds))
-        g = np.column_stack(cols)
-        rows_g.append(g - f.q @ (f.q.T @ g))
-        rows_y.append(f.y)
-    return rows_g, rows_y
-
-
-def _order_fit(flights: list[_Flight], order: int) -> tuple[float, float] | None:
-    """The flights fitted with the drags, gravity (order 1) and ``order``: that order's amplitude over
-    its standard error, and the amplitude [rad/s^2] (None where the flights cannot tell it)."""
-    rows_g, rows_y = _flight_columns(flights, order)
-    if not rows_g:
-        return None
-    g, y = np.vstack(rows_g), np.concatenate(rows_y)
-    n_par = g.shape[1]
-    n_dof = y.size - n_par - 2 * len(rows_g)
-    scale = np.linalg.norm(g, axis=0)
-    if n_dof < 4 * n_par or len(rows_g) < n_par or np.any(scale <= 0):
-        return None
-    # one QR of [g y] (scaled columns): its R holds g's R, Q'y and the residual's norm, without Q
-    r_aug = np.linalg.qr(np.column_stack([g / scale, y]), mode="r")
-    r, qty = r_aug[:n_par, :n_par], r_aug[:n_par, n_par]
-    d = np.abs(np.diag(r))
-    if np.min(d) < 1e-8 * np.max(d):
-        return None  # the flights do not separate the order from the drags
-    sol_n = np.linalg.solve(r, qty)
-    var = float(r_aug[n_par, n_par] ** 2) / n_dof
-    r_inv = np.linalg.inv(r)
-    cov_n = var * (r_inv @ r_inv.T)
-    sl = slice(n_par - 2, n_par)
-    z = float(math.sqrt(max(sol_n[sl] @ np.linalg.solve(cov_n[sl, sl], sol_n[sl]), 0.0)))
-    return z, float(np.hypot(*(sol_n[sl] / scale[sl])))
-
-
 def free_flight_spectrum(ctx: AnalysisContext, shaft: str = "driven", max_order: int = RESIDUAL_MAX_ORDER) -> dict:
     """Per order 1..max_order of ``shaft``'s angle (``"driven"`` or ``"drive"``, both registered to the
     zero common to all runs): the amplitude over its standard error of that order fitted with the
@@ -160,9 +78,8 @@ def free_flight_spectrum(ctx: AnalysisContext, shaft: str = "driven", max_order:
             else:
                 ang = seg[-1]
             segs.append((seg[0], seg[1], ang))
-    flights = _flights(segs)
-    fits = map_in_threads(lambda k: _order_fit(flights, k), range(1, max_order + 1))  # independent fits
-    if any(f is None for f in fits):
+    fits = order_fits(segs, max_order)
+    if fits is None or any(f is None for f in fits):
         return {"shaft": shaft, "n_segments": len(segs), "orders": [], "amplitude_over_sigma": [],
                 "amplitude_rad_per_s2": []}
     return {"shaft": shaft, "n_segments": len(segs), "orders": list(range(1, max_order + 1)),

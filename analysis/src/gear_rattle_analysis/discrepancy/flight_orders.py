@@ -1,0 +1,199 @@
+"""The free flights fitted with the drags, gravity and one harmonic order of an angle at a time: the
+least-squares fits behind :func:`gear_rattle_analysis.discrepancy.unexplained.free_flight_spectrum`.
+
+Per flight (``t``, driven angle ``theta2``, registered angle ``psi``), with ``s = t - t0``, the model
+is ``theta2 = A + B s - a J[theta2 - theta2_0] - b s^2 / 2 + sum_k (C_k J[cos k psi] + S_k J[sin k psi])``
+(``J`` the cumulative trapezoid integral taken twice; :func:`gear_rattle_analysis.identify.identify_free_flight`
+forms the same regressors): the start angle and speed ``A, B`` per flight, projected out; the drags
+``a = c/I`` and ``b = T_f/I``, gravity (order 1: ``C_1, S_1``) and one order ``k >= 2`` over all flights.
+Each order's amplitude over its standard error is ``sqrt(x' V^-1 x)`` of its ``(C_k, S_k)``.
+
+All orders' fits share one design: every flight's regressors of all orders, its start angle and speed
+projected out, are formed once in one compiled pass (:func:`flight_design`), and each order's fit is
+solved from the Cholesky factor R of its part of the design's Gram matrix (scaled to unit columns):
+the R of the QR factorisation of the same columns (rows signed).  The solution is that of the
+semi-normal equations ``R'R x = G'y`` refined once on the explicit residual, which restores the QR
+solution's accuracy (the plain solve loses ~1e-8 of a small order's coefficients at the conditions
+of 25-225 met on the seed rig's flights); an order whose scaled Gram matrix is conditioned worse
+than :data:`GRAM_MAX_CONDITION` is solved by QR of its columns (:func:`order_fit_qr`).  Checked in
+``tests/analysis/test_flight_orders.py`` against an independent least-squares fit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numba
+import numpy as np
+
+from ..trig_tables import _twice_integrated
+
+__all__ = ["GRAM_MAX_CONDITION", "FlightDesign", "flight_design", "order_fits", "order_fit_qr"]
+
+# the largest condition number of an order's scaled Gram matrix solved by its Cholesky factor
+# (1e6: the fit's columns conditioned to 1e3, the factor's relative error ~1e-10)
+GRAM_MAX_CONDITION = 1e6
+MIN_FLIGHT_SAMPLES = 8
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_design(time_s, driven_rad, angle_rad, starts, ends, max_order, out):  # pragma: no cover - compiled
+    # columns: 0 drag -J[theta2 - theta2_0], 1 Coulomb -s^2/2, 2 + 2 (k - 1) / 3 + 2 (k - 1) the order k
+    # regressors (k = 1..max_order), last the driven angle; each flight's start angle and speed projected out
+    n_cols = out.shape[1]
+    for f in range(starts.size):
+        a, b = starts[f], ends[f]
+        n = b - a
+        s = np.empty(n)
+        ds = np.empty(n - 1)
+        t0 = time_s[a]
+        for i in range(n):
+            s[i] = time_s[a + i] - t0
+        for i in range(n - 1):
+            ds[i] = s[i + 1] - s[i]
+        th0 = driven_rad[a]
+        acc = 0.0
+        out[a, 0] = -0.0
+        for i in range(1, n):
+            acc += 0.5 * ((driven_rad[a + i] - th0) + (driven_rad[a + i - 1] - th0)) * ds[i - 1]
+            out[a + i, 0] = -acc
+        for i in range(n):
+            out[a + i, 1] = -0.5 * s[i] * s[i]
+            out[a + i, n_cols - 1] = driven_rad[a + i]
+        col_c = np.empty(n)
+        col_s = np.empty(n)
+        for k in range(1, max_order + 1):
+            _twice_integrated(angle_rad[a:b], ds, float(k), col_c, col_s)
+            for i in range(n):
+                out[a + i, 2 * k] = col_c[i]
+                out[a + i, 2 * k + 1] = col_s[i]
+        # project out span{1, s}: subtract each column's mean and its slope on the centred s
+        s_mean = 0.0
+        for i in range(n):
+            s_mean += s[i]
+        s_mean /= n
+        ss = 0.0
+        for i in range(n):
+            ss += (s[i] - s_mean) * (s[i] - s_mean)
+        for c in range(n_cols):
+            mean = 0.0
+            slope = 0.0
+            for i in range(n):
+                mean += out[a + i, c]
+                slope += (s[i] - s_mean) * out[a + i, c]
+            mean /= n
+            slope /= ss
+            for i in range(n):
+                out[a + i, c] -= mean + slope * (s[i] - s_mean)
+
+
+class FlightDesign:
+    """Every flight's regressors of all orders with its start angle and speed projected out (rows:
+    the flights' samples in order; columns: drag, Coulomb, then cos and sin of orders 1..max_order
+    integrated twice, then the driven angle), the number of flights, and its Gram matrix."""
+
+    def __init__(self, columns: np.ndarray, n_flights: int, max_order: int) -> None:
+        self.columns = columns
+        self.n_flights = int(n_flights)
+        self.max_order = int(max_order)
+        self.gram = columns.T @ columns
+
+    def order_columns(self, order: int) -> list[int]:
+        """The design's columns of ``order``'s fit (drags, gravity and, from 2 up, the order) and the
+        driven angle last."""
+        own = [] if order == 1 else [2 * order, 2 * order + 1]
+        return [0, 1, 2, 3, *own, self.columns.shape[1] - 1]
+
+
+def flight_design(segments: Sequence[tuple], max_order: int) -> FlightDesign | None:
+    """The :class:`FlightDesign` of flights ``(time_s, driven_angle_rad, angle_rad)``; flights of
+    fewer than :data:`MIN_FLIGHT_SAMPLES` samples are left out (None when none is left)."""
+    kept = [seg for seg in segments if np.asarray(seg[0]).size >= MIN_FLIGHT_SAMPLES]
+    if not kept:
+        return None
+    sizes = np.array([np.asarray(seg[0]).size for seg in kept], dtype=np.int64)
+    ends = np.cumsum(sizes)
+    starts = ends - sizes
+    cat = [np.ascontiguousarray(np.concatenate([np.asarray(seg[j], dtype=float) for seg in kept])) for j in range(3)]
+    out = np.empty((int(ends[-1]), 2 + 2 * int(max_order) + 1))
+    _fill_design(cat[0], cat[1], cat[2], starts, ends, int(max_order), out)
+    return FlightDesign(out, len(kept), max_order)
+
+
+def _statistic(r: np.ndarray, qty: np.ndarray, residual_ss: float, n_dof: int,
+               scale: np.ndarray) -> tuple[float, float] | None:
+    """The order's amplitude over its standard error and the amplitude, from the triangular factor of
+    the scaled columns, ``Q'y`` and the residual sum of squares (None where the flights cannot tell
+    the order from the drags)."""
+    d = np.abs(np.diag(r))
+    if np.min(d) < 1e-8 * np.max(d):
+        return None
+    n_par = r.shape[0]
+    sol_n = np.linalg.solve(r, qty)
+    var = residual_ss / n_dof
+    r_inv = np.linalg.inv(r)
+    cov_n = var * (r_inv @ r_inv.T)
+    sl = slice(n_par - 2, n_par)
+    z = float(math.sqrt(max(sol_n[sl] @ np.linalg.solve(cov_n[sl, sl], sol_n[sl]), 0.0)))
+    return z, float(np.hypot(*(sol_n[sl] / scale[sl])))
+
+
+def _dof(design: FlightDesign, n_par: int) -> int | None:
+    n_dof = design.columns.shape[0] - n_par - 2 * design.n_flights
+    return None if n_dof < 4 * n_par or design.n_flights < n_par else n_dof
+
+
+def order_fit_qr(design: FlightDesign, order: int) -> tuple[float, float] | None:
+    """``order``'s fit by one QR of its scaled columns and the driven angle (no Gram matrix)."""
+    cols = design.order_columns(order)
+    g, y = design.columns[:, cols[:-1]], design.columns[:, cols[-1]]
+    n_par = g.shape[1]
+    n_dof = _dof(design, n_par)
+    scale = np.linalg.norm(g, axis=0)
+    if n_dof is None or np.any(scale <= 0):
+        return None
+    r_aug = np.linalg.qr(np.column_stack([g / scale, y]), mode="r")
+    return _statistic(r_aug[:n_par, :n_par], r_aug[:n_par, n_par], float(r_aug[n_par, n_par] ** 2), n_dof, scale)
+
+
+def order_fit(design: FlightDesign, order: int) -> tuple[float, float] | None:
+    """``order``'s fit from the Cholesky factor of its part of the Gram matrix (its columns scaled to
+    unit norm), or by :func:`order_fit_qr` where that part is not well conditioned."""
+    cols = design.order_columns(order)
+    n_par = len(cols) - 1
+    sub = design.gram[np.ix_(cols, cols)]
+    scale = np.sqrt(np.maximum(np.diag(sub)[:n_par], 0.0))
+    n_dof = _dof(design, n_par)
+    if n_dof is None or np.any(scale <= 0):
+        return None
+    unit = np.concatenate([1.0 / scale, [1.0]])
+    scaled = sub * np.multiply.outer(unit, unit)
+    if not np.linalg.cond(scaled[:n_par, :n_par]) < GRAM_MAX_CONDITION:
+        return order_fit_qr(design, order)
+    try:
+        r = np.linalg.cholesky(scaled[:n_par, :n_par]).T  # upper: G'G = R'R for the scaled columns G
+    except np.linalg.LinAlgError:
+        return order_fit_qr(design, order)
+    g = design.columns[:, cols[:-1]] / scale
+    y = design.columns[:, cols[-1]]
+
+    def normal_solve(rhs: np.ndarray) -> np.ndarray:
+        return np.linalg.solve(r, np.linalg.solve(r.T, rhs))
+
+    # the semi-normal equations and one step of refinement on the explicit residual: the accuracy of
+    # the QR solution (the plain Cholesky solve alone loses ~1e-8 of a small order's coefficients at
+    # condition 200); the residual's sum of squares from the residual itself
+    sol = normal_solve(scaled[:n_par, n_par])
+    sol = sol + normal_solve(g.T @ (y - g @ sol))
+    left = y - g @ sol
+    return _statistic(r, r @ sol, float(left @ left), n_dof, scale)
+
+
+def order_fits(segments: Sequence[tuple], max_order: int) -> list[tuple[float, float] | None] | None:
+    """:func:`order_fit` of orders 1..max_order of flights ``(time_s, driven_angle_rad, angle_rad)``
+    (None without a flight of :data:`MIN_FLIGHT_SAMPLES`)."""
+    design = flight_design(segments, max_order)
+    if design is None:
+        return None
+    return [order_fit(design, k) for k in range(1, max_order + 1)]
