@@ -195,8 +195,6 @@ def scattered_map_grid(eps: np.ndarray, phase_rel: np.ndarray, values: np.ndarra
 
 def plot_map(ax, m: AmplitudeMap, vmax: float | None = None, show_hcrit: bool = True):
     """Filled contours (mrad) with a colour bar and the dashed H = H_crit line (Fig. 10 style)."""
-    import matplotlib.pyplot as plt
-
     vmax = vmax if vmax is not None else max(float(np.nanmax(m.amplitude_rad)), 1e-6)
     levels = np.linspace(0.0, vmax * 1e3, 21)
     if m.eps_rad.size >= 2 and m.phase_rel_rad.size >= 2:
@@ -205,7 +203,7 @@ def plot_map(ax, m: AmplitudeMap, vmax: float | None = None, show_hcrit: bool = 
         if show_hcrit and np.nanmin(m.h_ratio) < 1.0 < np.nanmax(m.h_ratio):
             ax.contour(m.phase_rel_rad, m.eps_rad, m.h_ratio, levels=[1.0], colors="w", linestyles="--",
                        linewidths=1.2)
-        plt.colorbar(cs, ax=ax, label="disconnection amplitude (mrad)")
+        ax.get_figure(root=False).colorbar(cs, ax=ax, label="disconnection amplitude (mrad)")
     ax.set_xlabel("forcing phase relative to eccentricity sinusoid (rad)")
     ax.set_ylabel("forcing amplitude eps (rad)")
     ax.set_title(m.title, fontsize=9)

@@ -19,7 +19,9 @@ never leaves output that looks complete.
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import gc
 import json
 import math
 import os
@@ -37,6 +39,61 @@ from .maps import AmplitudeMap, plot_map, scattered_map_grid
 __all__ = ["write_report"]
 
 TWO_PI = 2.0 * math.pi
+FIGURE_DPI = 100
+PNG_COMPRESS_LEVEL = 3  # zlib level of the PNGs: the same pixels as the default 6, ~30 % less time, ~3 % larger
+
+
+def _new_figure(figsize_in: tuple[float, float], nrows: int = 1, ncols: int = 1, **subplots_kw):
+    """A figure of ``figsize_in`` inches drawn by its own Agg canvas, and its grid of axes.
+
+    No pyplot: the figure is not registered in pyplot's list of open figures (nothing to close) and
+    the process' pyplot backend is left as it is.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize_in)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, **subplots_kw)
+
+
+def _tight_layout(fig) -> None:
+    """Move the axes of ``fig`` where ``Figure.tight_layout()`` puts them, measuring each axes once.
+
+    Matplotlib's tight layout measures the extent of every axes (ticks, labels, title) twice, the
+    second time to fit them into the whole figure, with nothing moved in between: each axes'
+    extent is kept from the first measurement for the second.  The engine is not attached to the
+    figure, so ``savefig`` does not lay it out again (``tight_layout`` leaves a placeholder engine
+    behind, for which ``savefig`` draws the whole figure once more, invisibly).
+    """
+    from matplotlib.layout_engine import TightLayoutEngine
+
+    def measured_once(axes):
+        extents = {}
+        measure = axes.get_tightbbox
+
+        def get_tightbbox(*args, **kwargs):
+            key = (args, tuple(sorted(kwargs.items())))
+            if key not in extents:
+                extents[key] = measure(*args, **kwargs)
+            return extents[key]
+
+        return get_tightbbox
+
+    for axes in fig.axes:
+        axes.get_tightbbox = measured_once(axes)
+    try:
+        TightLayoutEngine().execute(fig)
+    finally:
+        for axes in fig.axes:
+            del axes.get_tightbbox
+
+
+def _save(fig, path: Path) -> None:
+    """Lay ``fig`` out (:func:`_tight_layout`) and write it to the PNG ``path`` at :data:`FIGURE_DPI`
+    (compressed at :data:`PNG_COMPRESS_LEVEL`)."""
+    _tight_layout(fig)
+    fig.savefig(path, dpi=FIGURE_DPI, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
 
 
 def _per_run(result: DiscrepancyResult):
@@ -50,13 +107,11 @@ def _per_run(result: DiscrepancyResult):
 
 
 def _fig_maps(result: DiscrepancyResult, path: Path, data_dir: Path) -> None:
-    import matplotlib.pyplot as plt
-
     ids, eps, ph, meas, base, ext = _per_run(result)
     vmax = float(np.nanmax(np.concatenate([meas, base, ext]))) if len(ids) else 1e-3
     fields = {"measured": meas, "baseline model": base, f"extended model ({result.cause})": ext,
               "residual: measured - baseline": meas - base}
-    fig, axes = plt.subplots(2, 2, figsize=(12, 9))
+    fig, axes = _new_figure((12, 9), 2, 2)
     grids = {}
     for ax, (name, vals) in zip(axes.ravel(), fields.items(), strict=True):
         levels, grid_phase, grid = scattered_map_grid(eps, ph, vals)
@@ -65,7 +120,7 @@ def _fig_maps(result: DiscrepancyResult, path: Path, data_dir: Path) -> None:
             if name.startswith("residual"):
                 lim = max(float(np.nanmax(np.abs(grid))), 1e-6) * 1e3
                 cs = ax.contourf(grid_phase, levels, grid * 1e3, levels=np.linspace(-lim, lim, 21), cmap="RdBu_r")
-                plt.colorbar(cs, ax=ax, label="measured - baseline (mrad)")
+                fig.colorbar(cs, ax=ax, label="measured - baseline (mrad)")
                 ax.set_xlabel("forcing phase relative to eccentricity sinusoid (rad)")
                 ax.set_ylabel("forcing amplitude eps (rad)")
                 ax.set_title(name, fontsize=9)
@@ -74,15 +129,13 @@ def _fig_maps(result: DiscrepancyResult, path: Path, data_dir: Path) -> None:
                                           result.rig.backlash_rad), vmax=vmax, show_hcrit=False)
         else:
             sc = ax.scatter(ph, eps, c=vals * 1e3, cmap="viridis")
-            plt.colorbar(sc, ax=ax, label="amplitude (mrad)")
+            fig.colorbar(sc, ax=ax, label="amplitude (mrad)")
             ax.set_title(name, fontsize=9)
             ax.set_xlabel("forcing phase relative to eccentricity sinusoid (rad)")
             ax.set_ylabel("forcing amplitude eps (rad)")
         ax.plot(ph, eps, "k.", ms=3)
     fig.suptitle("Disconnection amplitude: data vs models (dots: runs)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
     levels, grid_phase, _ = scattered_map_grid(eps, ph, meas)
     np.savez(data_dir / "maps.npz", run_id=np.array(ids), eps_rad=eps, phase_rel_rad=ph, measured_rad=meas,
              baseline_rad=base, extended_rad=ext, grid_eps_rad=levels, grid_phase_rel_rad=grid_phase,
@@ -101,10 +154,8 @@ def _worst(result: DiscrepancyResult, n: int = 3) -> list[int]:
 
 
 def _fig_periods(result: DiscrepancyResult, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
     worst = _worst(result, 4)
-    fig, axes = plt.subplots(1, max(len(worst), 1), figsize=(4 * max(len(worst), 1), 4), squeeze=False)
+    fig, axes = _new_figure((4 * max(len(worst), 1), 4), 1, max(len(worst), 1), squeeze=False)
     for ax, i in zip(axes[0], worst, strict=False):
         a = result.analyses[i]
         data = [a.amplitudes_rad * 1e3, result.baseline[a.run.id].amplitudes_rad[dte.DEFAULT_TRANSIENT_PERIODS:] * 1e3,
@@ -114,16 +165,12 @@ def _fig_periods(result: DiscrepancyResult, path: Path) -> None:
             ax.plot(np.full(d.size, k) + np.random.default_rng(k).uniform(-0.1, 0.1, d.size), d, ".", ms=3, alpha=0.6)
         ax.set_ylabel("per-period amplitude (mrad)")
         ax.set_title(f"{a.run.id}: eps {a.run.eps_rad:.3f}, phase_rel {a.phase_rel_rad:.2f}", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _fig_trajectories(result: DiscrepancyResult, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
     worst = _worst(result, 3)
-    fig, axes = plt.subplots(len(worst) or 1, 2, figsize=(12, 3.2 * max(len(worst), 1)), squeeze=False)
+    fig, axes = _new_figure((12, 3.2 * max(len(worst), 1)), len(worst) or 1, 2, squeeze=False)
     for row, i in enumerate(worst):
         a = result.analyses[i]
         r = a.run
@@ -153,9 +200,7 @@ def _fig_trajectories(result: DiscrepancyResult, path: Path) -> None:
         ax2.set_xlabel("x (mrad)")
         ax2.set_ylabel("x' (rad/s)")
         ax2.set_title("state space (eccentricity sinusoid removed)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def r_backlash(result: DiscrepancyResult) -> float:
@@ -163,9 +208,7 @@ def r_backlash(result: DiscrepancyResult) -> float:
 
 
 def _fig_ste(result: DiscrepancyResult, path: Path, data_dir: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4))
+    fig, (ax, ax2) = _new_figure((12, 4), 1, 2)
     specs = np.array([a.tooth.amplitude_spectrum() for a in result.analyses if a.tooth.cos.size])
     if specs.size:
         k = result.analyses[0].tooth.harmonics
@@ -194,22 +237,49 @@ def _fig_ste(result: DiscrepancyResult, path: Path, data_dir: Path) -> None:
             for an in result.analyses:
                 for kk, c, s in zip(an.tooth.harmonics, an.tooth.cos, an.tooth.sin, strict=True):
                     w.writerow([an.run.id, int(kk), f"{c:.6e}", f"{s:.6e}", f"{an.tooth.coefficient_sigma_rad:.3e}"])
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
+
+
+def _flight_quadratic_fits(flights) -> tuple[np.ndarray, np.ndarray]:
+    """Speed [rad/s] at mid-flight and deceleration [rad/s^2] of each free flight ``(t_s, angle_rad, ...)``.
+
+    Both from the least-squares quadratic in time of the flight's angle, the same fit as
+    ``np.polyfit(t - t[0], angle, 2)``, solved for all flights at once: per flight, the normal
+    equations in the time scaled to [-1, 1] over the flight (well conditioned), with the angle's
+    mean removed.  A flight with fewer than 3 samples or no duration is left to ``np.polyfit``.
+    """
+    segments = [(np.asarray(f[0], dtype=float), np.asarray(f[1], dtype=float)) for f in flights]
+    speed, decel = np.empty(len(segments)), np.empty(len(segments))
+    joint = np.array([t.size >= 3 and t[-1] > t[0] for t, _ in segments], dtype=bool)
+    for i in np.flatnonzero(~joint):
+        t, th = segments[i]
+        c = np.polyfit(t - t[0], th, 2)
+        speed[i], decel[i] = c[1] + c[0] * (t[-1] - t[0]), -2.0 * c[0]
+    index = np.flatnonzero(joint)
+    if index.size:
+        counts = np.array([segments[i][0].size for i in index])
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        t = np.concatenate([segments[i][0] for i in index])
+        th = np.concatenate([segments[i][1] for i in index])
+        t_start = np.array([segments[i][0][0] for i in index])
+        half_s = np.array([(segments[i][0][-1] - segments[i][0][0]) / 2.0 for i in index])
+        u = (t - np.repeat(t_start, counts)) / np.repeat(half_s, counts) - 1.0
+        y = th - np.repeat(np.add.reduceat(th, starts) / counts, counts)
+        u2 = u * u
+        s1, s2, s3, s4, y0, y1, y2 = np.add.reduceat(np.stack([u, u2, u2 * u, u2 * u2, y, y * u, y * u2]),
+                                                     starts, axis=1)  # per flight: sums of u^k, y u^k
+        s0 = counts.astype(float)
+        normal = np.stack([np.stack([s4, s3, s2]), np.stack([s3, s2, s1]), np.stack([s2, s1, s0])]).transpose(2, 0, 1)
+        quad, lin, _ = np.linalg.solve(normal, np.stack([y2, y1, y0]).T[..., None])[..., 0].T
+        speed[index] = lin / half_s  # the slope at mid-flight
+        decel[index] = -2.0 * quad / half_s**2
+    return speed, decel
 
 
 def _fig_free_flight(result: DiscrepancyResult, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    v_all, d_all = [], []
-    for a in result.analyses:
-        for t, th, *_ in a.flights:
-            s = t - t[0]
-            c = np.polyfit(s, th, 2)
-            v_all.append(c[1] + c[0] * s[-1])
-            d_all.append(-2 * c[0])
+    fig, ax = _new_figure((6, 4))
+    speed, decel = _flight_quadratic_fits([f for a in result.analyses for f in a.flights])
+    v_all, d_all = speed.tolist(), decel.tolist()
     if v_all:
         ax.plot(v_all, d_all, ".", ms=4, label="free-flight segments (quadratic fit)")
         v = np.linspace(min(v_all), max(v_all), 10)
@@ -222,9 +292,7 @@ def _fig_free_flight(result: DiscrepancyResult, path: Path) -> None:
     ax.set_xlabel("driven shaft speed (rad/s)")
     ax.set_ylabel("deceleration (rad/s^2)")
     ax.set_title("driven gear free flight during disconnections", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _periods_csv(result: DiscrepancyResult, path: Path) -> None:
@@ -406,22 +474,39 @@ def _markdown(result: DiscrepancyResult, js: dict, source: str) -> str:
     return "\n".join(lines)
 
 
+@contextlib.contextmanager
+def _existing_objects_left_alone_by_the_collector():
+    """Within: Python's cyclic garbage collector scans only the objects made inside (``gc.freeze``).
+
+    Drawing a figure makes hundreds of thousands of short-lived objects, and each of the full
+    collections that this triggers would also walk every object of the analysis (~10^5).  The
+    figures' own cyclic garbage is still collected.  Where the process has frozen objects itself,
+    its choice is left as it is.
+    """
+    if gc.get_freeze_count():
+        yield
+        return
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def write_report(result: DiscrepancyResult, out_dir: str | Path, source: str) -> dict:
     """Write all outputs into ``out_dir`` (atomically per file set) and return the report dict."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
     try:
         js = result.to_json()
         js["input"] = source
-        _fig_maps(result, tmp / "maps.png", tmp)
-        _fig_periods(result, tmp / "period_distributions.png")
-        _fig_trajectories(result, tmp / "trajectories.png")
-        _fig_ste(result, tmp / "ste_spectrum.png", tmp)
-        _fig_free_flight(result, tmp / "free_flight.png")
+        with _existing_objects_left_alone_by_the_collector():
+            _fig_maps(result, tmp / "maps.png", tmp)
+            _fig_periods(result, tmp / "period_distributions.png")
+            _fig_trajectories(result, tmp / "trajectories.png")
+            _fig_ste(result, tmp / "ste_spectrum.png", tmp)
+            _fig_free_flight(result, tmp / "free_flight.png")
         _periods_csv(result, tmp / "periods.csv")
         (tmp / "report.md").write_text(_markdown(result, js, source))
         (tmp / "report.json.tmp").write_text(json.dumps(js, indent=2))
