@@ -11,16 +11,19 @@ function of ``write_report`` timed.  Prints the median wall and CPU seconds per 
 whole ``write_report`` of both, the CPU ratio, and how the two PNGs differ (size in pixels, count
 of differing pixels); every other file of the two reports (report.json, report.md, the CSV and NPZ
 data) is compared byte for byte.  The reports of the last round stay under
-``--work``/reports/{reference,this_tree}.
+``--work``/reports/{reference,this_tree}.  ``--cold N`` adds N fresh processes per code, each
+analysing the set and writing its report once: the first report of a process, which also pays for
+importing matplotlib, loading the fonts and building the mathtext parser, as ``rattle analyse`` does.
 
     .venv/bin/python benchmarks/bench_report_figures.py [--set DIR] [--reference main]
-        [--work DIR] [--rounds 5]
+        [--work DIR] [--rounds 5] [--cold 0]
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
 import os
 import statistics
 import subprocess
@@ -34,6 +37,7 @@ REPO = Path(__file__).resolve().parents[1]
 MODEL_PERIODS = 30  # the default of ``rattle analyse --model-periods``
 FIGURES = (("maps", "maps.png"), ("periods", "period_distributions.png"), ("trajectories", "trajectories.png"),
            ("ste", "ste_spectrum.png"), ("free_flight", "free_flight.png"))
+CODES = ("reference", "this_tree")
 
 
 def reference_modules(rev: str, into: Path) -> ModuleType:
@@ -114,12 +118,56 @@ def pixel_difference(a: Path, b: Path) -> str:
     return f"{differ} of {pa.shape[0] * pa.shape[1]} pixels differ (max {int(np.abs(pa.astype(int) - pb).max())}/255)"
 
 
+def _print_table(title: str, codes: list[str], seconds: dict, work: Path | None) -> None:
+    """Median (wall, CPU) per figure and for ``write_report`` of both codes; with ``work``, the pixels."""
+    print(title)
+    print(f"{'figure':<26}{'ref wall':>9}{'ref CPU':>9}{'tree wall':>10}{'tree CPU':>9}{'CPU ratio':>10}  pixels")
+    rows = [(figure, file_name) for figure, file_name in FIGURES] + [("write_report", "write_report (all)")]
+    for key, label in rows:
+        (rw, rc), (tw, tc) = ([statistics.median(s[k] for s in seconds[(name, key)]) for k in (0, 1)] for name in codes)
+        diff = ""
+        if work is not None and key != "write_report":
+            diff = pixel_difference(work / "reports" / "reference" / label, work / "reports" / "this_tree" / label)
+        print(f"{label:<26}{rw:9.3f}{rc:9.3f}{tw:10.3f}{tc:9.3f}{rc / tc:9.1f}x  {diff}")
+
+
+def _code(name: str, reference: str, work: Path) -> ModuleType:
+    if name == "reference":
+        return reference_modules(reference, work / "reference")
+    import gear_rattle_analysis.report as this_report
+
+    return this_report
+
+
+def _cold_child(name: str, reference: str, work: Path, run_set: Path) -> None:
+    """In a fresh process: analyse ``run_set``, write its report once with code ``name`` (the first
+    figure pays for importing matplotlib and loading fonts, as in ``rattle analyse``); JSON out."""
+    report = _code(name, reference, work)
+    result, _, _ = analysed(run_set)
+    print(json.dumps(timed_report(report, result, work / "cold" / name, str(run_set))))
+
+
+def _cold_rounds(rounds: int, reference: str, work: Path, run_set: Path) -> dict:
+    """``rounds`` fresh processes per code, alternating: their (wall, CPU) per figure."""
+    seconds: dict[tuple[str, str], list] = {}
+    for rnd in range(rounds):
+        for name in (CODES if rnd % 2 == 0 else CODES[::-1]):
+            out = subprocess.run([sys.executable, __file__, "--cold-child", name, "--reference", reference,
+                                  "--work", str(work), "--set", str(run_set)], check=True, capture_output=True,
+                                 text=True).stdout
+            for key, value in json.loads(out.splitlines()[-1]).items():
+                seconds.setdefault((name, key), []).append(value)
+    return seconds
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--set", default=None, help="run-set directory (default: the tooth-error set, made in --work)")
     ap.add_argument("--reference", default="main", help="git revision of the reference code (default: main)")
-    ap.add_argument("--work", default=None, help="keep the set, the reference code and the PNGs here")
-    ap.add_argument("--rounds", type=int, default=5, help="figure-writing rounds per code (median counts)")
+    ap.add_argument("--work", default=None, help="keep the set, the reference code and the reports here")
+    ap.add_argument("--rounds", type=int, default=5, help="report-writing rounds per code in this process")
+    ap.add_argument("--cold", type=int, default=0, help="also this many fresh processes per code (each analyses)")
+    ap.add_argument("--cold-child", choices=CODES, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="bench_figures_"))
     if args.set:
@@ -129,34 +177,28 @@ def main(argv: list[str] | None = None) -> int:
         from bench_analysis_cost import make_set
 
         run_set = make_set("tooth_errors", work / "sets" / "tooth_errors")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import gear_rattle_analysis.report as this_report
-
-    codes = {"reference": reference_modules(args.reference, work / "reference"), "this_tree": this_report}
+    if args.cold_child:
+        _cold_child(args.cold_child, args.reference, work, run_set)
+        return 0
+    codes = {name: _code(name, args.reference, work) for name in CODES}
     result, analyse_s, n_runs = analysed(run_set)
     seconds: dict[tuple[str, str], list[tuple[float, float]]] = {}
     for rnd in range(args.rounds + 1):  # round 0 warms fonts, the mathtext parser and caches, untimed
-        for name in (list(codes) if rnd % 2 == 0 else list(codes)[::-1]):
+        for name in (CODES if rnd % 2 == 0 else CODES[::-1]):
             for key, value in timed_report(codes[name], result, work / "reports" / name, str(run_set)).items():
                 if rnd:
                     seconds.setdefault((name, key), []).append(value)
     print(f"set: {run_set} ({n_runs} runs, analysed in {analyse_s:.1f} s); reference: {args.reference}; "
-          f"rounds: {args.rounds}; cores usable: {len(os.sched_getaffinity(0))}; load average {os.getloadavg()[0]:.1f}")
-    print("median seconds, wall and CPU (CPU: this process alone, less disturbed by other load)")
-    print(f"{'figure':<26}{'ref wall':>9}{'ref CPU':>9}{'tree wall':>10}{'tree CPU':>9}{'CPU ratio':>10}  pixels")
-    rows = [(figure, file_name) for figure, file_name in FIGURES] + [("write_report", "write_report (all)")]
-    for key, label in rows:
-        (rw, rc), (tw, tc) = ([statistics.median(s[k] for s in seconds[(name, key)]) for k in (0, 1)] for name in codes)
-        diff = ""
-        if key != "write_report":
-            diff = pixel_difference(work / "reports" / "reference" / label, work / "reports" / "this_tree" / label)
-        print(f"{label:<26}{rw:9.3f}{rc:9.3f}{tw:10.3f}{tc:9.3f}{rc / tc:9.1f}x  {diff}")
+          f"cores usable: {len(os.sched_getaffinity(0))}; load average {os.getloadavg()[0]:.1f}")
+    _print_table(f"warm, {args.rounds} rounds in this process: median seconds, wall and CPU (CPU: this process "
+                 "alone, less disturbed by other load)", CODES, seconds, work)
     for path in sorted((work / "reports" / "reference").iterdir()):
         if path.suffix != ".png":
             same = path.read_bytes() == (work / "reports" / "this_tree" / path.name).read_bytes()
             print(f"{path.name}: {'identical bytes' if same else 'DIFFERENT'}")
+    if args.cold:
+        _print_table(f"cold, {args.cold} fresh processes per code (first report of the process): median seconds",
+                     CODES, _cold_rounds(args.cold, args.reference, work, run_set), None)
     print(f"reports: {work / 'reports' / 'reference'} and {work / 'reports' / 'this_tree'}; "
           f"load average at end {os.getloadavg()[0]:.1f} (2 shared cores: times include waiting)")
     return 0
