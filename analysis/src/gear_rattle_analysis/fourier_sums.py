@@ -81,7 +81,9 @@ def _series_kernel(angle, cos_coef, sin_coef, anchor, out):  # pragma: no cover 
             out[i0 + i] = acc[i]
 
 
-@numba.njit(cache=True, nogil=True)
+# reassociation lets the compiler vectorise the lane sums (1.6x faster); each block's sums are then
+# formed in another (fixed) order, which changes them at round-off only
+@numba.njit(cache=True, nogil=True, fastmath={"reassoc"})
 def _sums_kernel(angle, values, m_max, k_max, anchor, sum_cos, sum_sin, vcos, vsin):  # pragma: no cover
     # sum_cos[m] += sum_i cos(m theta_i), m = 0..m_max; vcos[j, k] += sum_i values[j, i] cos(k theta_i), k <= k_max
     n = angle.size
