@@ -14,13 +14,24 @@ seed protocol) with a short String topic beside it, then times
 - ``bag recover`` of the file cut in the middle of its last chunk.
 
 Needs no ROS. Prints one line per step (seconds and messages per second).
+
+``--compare REV --bag BAG`` instead times the loading of a bag recorded by the suite (e.g. the hour
+of ``bench_analysis_throughput.py --keep DIR``: ``DIR/hour``) by the code of git revision ``REV``
+(extracted with ``git archive``, as ``bench_analysis_cost.py`` does) and by this tree side by side,
+each round in a process of its own, the two alternating: ``inputs.load_measurements`` (decoding and
+splitting into runs) and the decoding alone (``BagReader`` + the one-pass read-ahead of the encoder
+and setpoint topics), wall and CPU seconds, samples per second and the ratio::
+
+    ./rattle exec python benchmarks/bench_bag_decode.py --compare main --bag /tmp/tp/hour [--rounds 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -40,6 +51,39 @@ from gear_rattle_analysis.bag.writer import BagWriter, TypeRegistry  # noqa: E40
 
 ENCODER = "gear_rattle_msgs/msg/EncoderSample"
 
+# run in a child process with the tree under test first on sys.path: one warm-up load (numba's cache,
+# the type registration), then the timed load and the timed decoding; prints one JSON line
+_TIMED_LOAD = """
+import json, resource, sys, time
+from pathlib import Path
+import gear_rattle_analysis as package
+from gear_rattle_analysis import inputs
+from gear_rattle_analysis.bag.reader import BagReader
+assert package.__file__.startswith(sys.argv[1]), package.__file__
+bag = Path(sys.argv[2])
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+inputs.load_measurements(bag)
+c0, t0 = cpu(), time.perf_counter()
+data = inputs.load_measurements(bag)
+load_s, load_cpu_s = time.perf_counter() - t0, cpu() - c0
+samples = sum(run.time_s.size for run in data.runs)
+import hashlib
+digest = hashlib.sha256(repr([(r.id, r.eps_rad, r.phase_rad, r.rotation_hz, r.baseline_s, r.ramp_s, r.forcing_s)
+                              for r in data.runs]).encode())
+for r in data.runs:
+    for a in (r.time_s, r.drive_angle_rad, r.driven_angle_rad):
+        digest.update(a.dtype.str.encode() + a.tobytes())
+del data
+c0, t0 = cpu(), time.perf_counter()
+reader = BagReader(bag)
+inputs._preload_streams(reader)
+decode_s, decode_cpu_s = time.perf_counter() - t0, cpu() - c0
+print(json.dumps({"load_s": load_s, "load_cpu_s": load_cpu_s, "decode_s": decode_s, "decode_cpu_s": decode_cpu_s,
+                  "samples": samples, "digest": digest.hexdigest(), "messages": reader.topics["/encoder/sample"].message_count}))
+"""
+
 
 def _registry(tmp: Path) -> TypeRegistry:
     prefix = tmp / "prefix"
@@ -51,13 +95,69 @@ def _registry(tmp: Path) -> TypeRegistry:
     return TypeRegistry(prefixes=[prefix, *env])
 
 
+def _timed_load(src: Path, bag: Path) -> dict[str, float]:
+    """One child process loading ``bag`` with the package of ``src``: its timings (:data:`_TIMED_LOAD`)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", _TIMED_LOAD, str(src), str(bag)], env=env, check=True,
+                         capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def compare(reference: str, bag: Path, rounds: int) -> int:
+    """Time the loading of ``bag`` by the code of git revision ``reference`` and by this tree.
+
+    Parameters
+    ----------
+    reference : str
+        Git revision of the reference code.
+    bag : pathlib.Path
+        A bag of the suite's encoder and setpoint topics.
+    rounds : int
+        Loads per code (alternating which goes first); the median and the fastest are printed.
+
+    Returns
+    -------
+    int
+        0.
+    """
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_analysis_cost import reference_tree
+
+    work = Path(tempfile.mkdtemp(prefix="bench_bag_compare_"))
+    try:
+        codes = {reference: reference_tree(reference, work / "reference"), "this tree": REPO / "analysis" / "src"}
+        names = list(codes)
+        runs: dict[str, list[dict[str, float]]] = {name: [] for name in names}
+        for r in range(rounds):
+            for name in names if r % 2 == 0 else names[::-1]:
+                runs[name].append(_timed_load(codes[name], bag))
+        n = runs[names[1]][0]["messages"]
+        print(f"bag {bag}: {n} encoder samples; {rounds} rounds; cores usable: {len(os.sched_getaffinity(0))}; "
+              f"load average {os.getloadavg()[0]:.1f} (wall times include waiting for a core)")
+        print(f"{'':<34}{'median s':>10}{'best s':>9}{'CPU s':>8}{'samples/s':>13}")
+        medians = {}
+        for what, key in (("load_measurements", "load_s"), ("decode (read-ahead)", "decode_s")):
+            for name in names:
+                values = sorted(run[key] for run in runs[name])
+                cpu = sorted(run[key.replace("_s", "_cpu_s")] for run in runs[name])
+                medians[what, name] = med = values[len(values) // 2]
+                print(f"{what + ', ' + name:<34}{med:10.3f}{values[0]:9.3f}{cpu[len(cpu) // 2]:8.2f}{n / med:13,.0f}")
+            print(f"{what + ': reference / this tree':<34}{medians[what, names[0]] / medians[what, names[1]]:10.2f} x")
+        same = len({run["digest"] for name in names for run in runs[name]}) == 1
+        print(f"runs loaded: {runs[names[1]][0]['samples']} samples, arrays {'identical' if same else 'DIFFERENT'} "
+              f"(sha256 of ids, parameters and arrays)")
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark.
 
     Parameters
     ----------
     argv : list of str, optional
-        ``--samples N``.
+        ``--samples N``, or ``--compare REV --bag BAG [--rounds N]``.
 
     Returns
     -------
@@ -66,7 +166,16 @@ def main(argv: list[str] | None = None) -> int:
     """
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=60_000)
-    n = ap.parse_args(argv).samples
+    ap.add_argument("--compare", metavar="REV", default=None,
+                    help="time loading --bag by the code of git revision REV and by this tree, side by side")
+    ap.add_argument("--bag", type=Path, default=None, help="the bag of --compare")
+    ap.add_argument("--rounds", type=int, default=3, help="loads per code with --compare (default: %(default)s)")
+    args = ap.parse_args(argv)
+    if args.compare is not None:
+        if args.bag is None:
+            ap.error("--compare needs --bag")
+        return compare(args.compare, args.bag, args.rounds)
+    n = args.samples
     tmp = Path(tempfile.mkdtemp(prefix="bench_bag_"))
     try:
         reg = _registry(tmp)

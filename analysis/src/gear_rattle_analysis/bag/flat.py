@@ -20,6 +20,7 @@ topic on the general path, which names the fault.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -27,8 +28,9 @@ import numba
 import numpy as np
 
 if TYPE_CHECKING:
-    from collections.abc import Iterator, Mapping
+    from collections.abc import Mapping
 
+    from .index import Span
     from .reader import BagReader
 
 __all__ = ["FlatProgram", "FlatUnsupported", "compile_flat", "decode_flat_topics", "walk_message_records"]
@@ -39,6 +41,10 @@ _OP_PRIM, _OP_STRING = 0, 1
 _MIN_MESSAGE_RECORD_BYTES = 9 + 22
 # body bytes before a message's payload (channel u16, sequence u32, log time u64, publish time u64)
 _MESSAGE_HEAD_BYTES = 22
+
+#: Threads decoding chunks side by side (None: ``threads.worker_threads()``, the cores this process may
+#: use; 1: one chunk after the other in the calling thread). The arrays are the same whatever the number.
+DECODE_THREADS: int | None = None
 
 
 class FlatUnsupported(Exception):
@@ -303,8 +309,10 @@ class _TopicColumns:
         self.latest: int | None = None
         self.ordered = True
 
-    def add_chunk(self, data: np.ndarray, positions: np.ndarray, lengths: np.ndarray, log: np.ndarray,
-                  pub: np.ndarray) -> None:
+    def decode_part(self, data: np.ndarray, positions: np.ndarray, lengths: np.ndarray, log: np.ndarray,
+                    pub: np.ndarray) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+        """The columns of this topic's messages in one chunk (log-time sorted, stable) and their log and
+        publish times; the sink is left as it is (chunks are decoded side by side, added in order)."""
         order = np.argsort(log, kind="stable")
         if np.any(order[1:] < order[:-1]):
             positions, lengths, log, pub = positions[order], lengths[order], log[order], pub[order]
@@ -316,14 +324,21 @@ class _TopicColumns:
         string_len = np.empty((n, prog.string_slots), dtype=np.int64)
         if _run_program(data, starts, positions + lengths, prog.ops, blocks, string_pos, string_len) >= 0:
             raise FlatUnsupported("a message the flat walk cannot read")
+        values = []
         for f in prog.fields:
             if f.string_slot >= 0:
-                values = _strings(data, string_pos[:, f.string_slot], string_len[:, f.string_slot])
+                values.append(_strings(data, string_pos[:, f.string_slot], string_len[:, f.string_slot]))
             else:
                 width = np.dtype(f.dtype).itemsize * max(f.count, 1)
                 block = blocks[f.row_offset * n : (f.row_offset + width) * n]
-                values = block.view(f.dtype).reshape((n, f.count) if f.count else (n,))
-            self.columns[f.key].add(values)
+                values.append(block.view(f.dtype).reshape((n, f.count) if f.count else (n,)))
+        return values, log, pub
+
+    def add_part(self, part: tuple[list[np.ndarray], np.ndarray, np.ndarray]) -> None:
+        """Append a chunk's :meth:`decode_part` (chunks in the reader's order)."""
+        values, log, pub = part
+        for f, column in zip(self.program.fields, values, strict=True):
+            self.columns[f.key].add(column)
         if "log_time_ns" in self.times:
             self.log.add(log)
         if "publish_time_ns" in self.times:
@@ -333,7 +348,7 @@ class _TopicColumns:
         self.latest = int(log.max()) if self.latest is None else max(self.latest, int(log.max()))
         if not self.ordered and "log_time_ns" not in self.times:  # needed to sort at the end
             raise _NeedLogTimes
-        self.count += starts.size
+        self.count += log.size
 
     def result(self) -> dict[str, np.ndarray]:
         if not self.count:
@@ -352,29 +367,79 @@ class _NeedLogTimes(Exception):
     """Chunks overlap in time and the log times were not kept: decode again keeping them."""
 
 
-def _chunk_records(reader: BagReader, slot_by_channel: dict[tuple[int, int], int]
-                   ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """Per span of the reader holding a wanted channel: (records, body offsets, body lengths, slots,
-    log times, publish times) of the wanted Message records, in record order."""
+def _span_messages(reader: BagReader, handles: dict[int, Any], fi: int, span: Span, table: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(records, body offsets, body lengths, slots, log times, publish times) of the wanted Message
+    records of one span of the reader (``table``: slot per channel id of its file), in record order."""
+    data = np.frombuffer(reader._span_records(handles, fi, span), dtype=np.uint8)
+    most = data.size // _MIN_MESSAGE_RECORD_BYTES + 1
+    positions, lengths, slots, log, pub = (np.empty(most, dtype=np.int64) for _ in range(5))
+    count = walk_message_records(data, table, positions, lengths, slots, log, pub)
+    if count < 0 or count > most or np.any(lengths[:count] < _MESSAGE_HEAD_BYTES + 4):
+        raise FlatUnsupported("a record the flat walk cannot read, or a message without its CDR header")
+    return data, positions[:count], lengths[:count], slots[:count], log[:count], pub[:count]
+
+
+def _decode_span(reader: BagReader, handles: dict[int, Any], fi: int, span: Span, table: np.ndarray,
+                 sinks: list[_TopicColumns]) -> list[tuple[list[np.ndarray], np.ndarray, np.ndarray] | None]:
+    """Per sink: its :meth:`_TopicColumns.decode_part` of one span (None where the span holds none of
+    its messages)."""
+    data, positions, lengths, slots, log, pub = _span_messages(reader, handles, fi, span, table)
+    if len(sinks) == 1:
+        return [sinks[0].decode_part(data, positions, lengths, log, pub) if positions.size else None]
+    parts: list[tuple[list[np.ndarray], np.ndarray, np.ndarray] | None] = []
+    for k, sink in enumerate(sinks):
+        sel = np.nonzero(slots == k)[0]
+        parts.append(sink.decode_part(data, positions[sel], lengths[sel], log[sel], pub[sel]) if sel.size else None)
+    return parts
+
+
+def _decode_spans(reader: BagReader, slot_by_channel: dict[tuple[int, int], int], sinks: list[_TopicColumns],
+                  threads: int | None) -> None:
+    """Decode every span of the reader holding a wanted channel into ``sinks``, spans side by side in
+    ``threads`` threads (None: :func:`~gear_rattle_analysis.threads.worker_threads`), each span's
+    columns added in the reader's order as it comes. A failure is that of the first span, in the
+    reader's order, that fails (the spans after it are not decoded), as one span after the other."""
+    from ..threads import map_in_threads
+
     tables: dict[int, np.ndarray] = {}
     for (fi, cid), slot in slot_by_channel.items():
         tables.setdefault(fi, np.full(65536, -1, dtype=np.int64))[cid] = slot
-    handles: dict[int, Any] = {}
+    spans = [(fi, span) for fi, span in reader.chunks if fi in tables]
+    local = threading.local()  # each thread's open files (seek and read are not shared)
+    opened: list[dict[int, Any]] = []
+    decoded: dict[int, list] = {}
+    first_failed = [len(spans)]
+
+    def decode(k: int) -> None:
+        if k > first_failed[0]:
+            return  # a span before it failed: its failure is the result
+        handles = getattr(local, "handles", None)
+        if handles is None:
+            handles = local.handles = {}
+            opened.append(handles)
+        fi, span = spans[k]
+        try:
+            decoded[k] = _decode_span(reader, handles, fi, span, tables[fi], sinks)
+        except BaseException:
+            first_failed[0] = min(first_failed[0], k)
+            raise
+
+    def add(done: int) -> None:
+        try:
+            for sink, part in zip(sinks, decoded.pop(done - 1), strict=True):
+                if part is not None:
+                    sink.add_part(part)
+        except BaseException:
+            first_failed[0] = min(first_failed[0], done - 1)
+            raise
+
     try:
-        for fi, span in reader.chunks:
-            table = tables.get(fi)
-            if table is None:
-                continue
-            data = np.frombuffer(reader._span_records(handles, fi, span), dtype=np.uint8)
-            most = data.size // _MIN_MESSAGE_RECORD_BYTES + 1
-            positions, lengths, slots, log, pub = (np.empty(most, dtype=np.int64) for _ in range(5))
-            count = walk_message_records(data, table, positions, lengths, slots, log, pub)
-            if count < 0 or count > most or np.any(lengths[:count] < _MESSAGE_HEAD_BYTES + 4):
-                raise FlatUnsupported("a record the flat walk cannot read, or a message without its CDR header")
-            yield data, positions[:count], lengths[:count], slots[:count], log[:count], pub[:count]
+        map_in_threads(decode, range(len(spans)), on_each=add, max_workers=threads)
     finally:
-        for fh in handles.values():
-            fh.close()
+        for handles in opened:
+            for fh in handles.values():
+                fh.close()
 
 
 def decode_flat_topics(reader: BagReader, programs: Mapping[str, FlatProgram], times: Mapping[str, set[str]],
@@ -411,15 +476,7 @@ def decode_flat_topics(reader: BagReader, programs: Mapping[str, FlatProgram], t
         slot_by_channel = {key: k for k, t in enumerate(topics) for key in reader._topic_channels.get(t, [])}
         sinks = [_TopicColumns(programs[t], reader.topics[t].message_count, keep_log[t], column_type) for t in topics]
         try:
-            for data, positions, lengths, slots, log, pub in _chunk_records(reader, slot_by_channel):
-                for k, sink in enumerate(sinks):
-                    if len(sinks) == 1:
-                        if positions.size:
-                            sink.add_chunk(data, positions, lengths, log, pub)
-                        continue
-                    sel = np.nonzero(slots == k)[0]
-                    if sel.size:
-                        sink.add_chunk(data, positions[sel], lengths[sel], log[sel], pub[sel])
+            _decode_spans(reader, slot_by_channel, sinks, DECODE_THREADS)
         except _NeedLogTimes:  # rare (chunks overlapping in time): again, with the times to sort by
             keep_log = {t: keep_log[t] | {"log_time_ns"} for t in topics}
             continue
