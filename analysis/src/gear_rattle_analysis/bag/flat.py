@@ -228,6 +228,26 @@ def _walk_layout(data, origin, end, ops, at, lens):  # pragma: no cover - compil
     return rel
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _copy8(data, a, fields, base):  # pragma: no cover - compiled
+    fields[base] = data[a]
+    fields[base + 1] = data[a + 1]
+    fields[base + 2] = data[a + 2]
+    fields[base + 3] = data[a + 3]
+    fields[base + 4] = data[a + 4]
+    fields[base + 5] = data[a + 5]
+    fields[base + 6] = data[a + 6]
+    fields[base + 7] = data[a + 7]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _copy4(data, a, fields, base):  # pragma: no cover - compiled
+    fields[base] = data[a]
+    fields[base + 1] = data[a + 1]
+    fields[base + 2] = data[a + 2]
+    fields[base + 3] = data[a + 3]
+
+
 @numba.njit(cache=True, nogil=True)
 def _run_program(data, starts, ends, ops, fields, string_pos, string_len):  # pragma: no cover - compiled
     """Run a flat program over the messages ``data[starts[i]:ends[i]]`` (CDR with its 4-byte
@@ -243,6 +263,8 @@ def _run_program(data, starts, ends, ops, fields, string_pos, string_len):  # pr
     n_ops = ops.shape[0]
     at = np.zeros(n_ops, dtype=np.int64)
     lens = np.zeros(n_ops, dtype=np.int64)
+    string_ops = np.nonzero(ops[:, 0] == 1)[0]
+    wanted = np.nonzero(ops[:, 3] >= 0)[0]
     extent = np.int64(-1)  # the end offset of the layout walked last (-1: none yet)
     for i in range(n_messages):
         start = starts[i]
@@ -252,48 +274,64 @@ def _run_program(data, starts, ends, ops, fields, string_pos, string_len):  # pr
         origin = start + 4
         same = extent >= 0 and origin + extent <= end
         if same:
-            for k in range(n_ops):
-                if ops[k, 0] == 1 and _u32_at(data, origin + at[k]) != lens[k]:
+            for k in string_ops:
+                if _u32_at(data, origin + at[k]) != lens[k]:
                     same = False
                     break
         if not same:
             extent = _walk_layout(data, origin, end, ops, at, lens)
             if extent < 0:
                 return i
-        for k in range(n_ops):
+        for k in wanted:
             dest = ops[k, 3]
-            if dest < 0:
-                continue
             a = origin + at[k]
             if ops[k, 0] == 0:
                 nbytes = ops[k, 1] * ops[k, 2]
                 base = dest * n_messages + i * nbytes
-                for b in range(nbytes):
-                    fields[base + b] = data[a + b]
+                if nbytes == 8:
+                    _copy8(data, a, fields, base)
+                elif nbytes == 4:
+                    _copy4(data, a, fields, base)
+                else:
+                    for b in range(nbytes):
+                        fields[base + b] = data[a + b]
             else:
                 string_pos[i, dest] = a + 4
                 string_len[i, dest] = lens[k]
     return -1
 
 
+@numba.njit(cache=True, nogil=True)
+def _string_runs(data, pos, length):  # pragma: no cover - compiled
+    """Indices of the strings (bytes at ``pos`` of ``data``, ``length`` with the terminating NUL) that
+    differ from the one before them, the first included: the starts of runs of equal strings."""
+    n = pos.size
+    starts = np.empty(n, dtype=np.int64)
+    runs = 0
+    for i in range(n):
+        same = i > 0 and length[i] == length[i - 1]
+        if same:
+            a, b = pos[i], pos[i - 1]
+            for j in range(length[i] - 1):
+                if data[a + j] != data[b + j]:
+                    same = False
+                    break
+        if not same:
+            starts[runs] = i
+            runs += 1
+    return starts[:runs]
+
+
 def _strings(data: np.ndarray, pos: np.ndarray, length: np.ndarray) -> np.ndarray:
     """The strings at byte offsets ``pos`` of ``data`` (``length`` with the terminating NUL) as an
-    object array, each distinct value decoded once (as the field-by-field decoder does)."""
-    out = np.empty(pos.size, dtype=object)
-    out[:] = ""
-    shortest, longest = int(length.min()), int(length.max())
-    for k in (shortest,) if shortest == longest else np.unique(length):
-        if k <= 1:
-            continue
-        sel = np.nonzero(length == k)[0]
-        raw = data[pos[sel][:, None] + np.arange(k - 1)]
-        if np.all(raw == raw[0]):
-            out[sel] = raw[0].view(f"S{k - 1}")[0].decode("utf-8", "replace")
-            continue
-        values, inverse = np.unique(raw.view(f"S{k - 1}").reshape(-1), return_inverse=True)
-        texts = np.array([v.decode("utf-8", "replace") for v in values], dtype=object)
-        out[sel] = texts[inverse.reshape(-1)]
-    return out
+    object array: UTF-8 (errors replaced) without trailing NULs, as the field-by-field decoder gives
+    them, each run of equal strings decoded once (a chunk of setpoints holds one or two run ids)."""
+    starts = _string_runs(data, pos, length)
+    texts = np.empty(starts.size, dtype=object)
+    for r, i in enumerate(starts.tolist()):
+        a, k = int(pos[i]), int(length[i])
+        texts[r] = data[a : a + k - 1].tobytes().rstrip(b"\x00").decode("utf-8", "replace") if k > 1 else ""
+    return np.repeat(texts, np.diff(np.append(starts, pos.size)))
 
 
 class _TopicColumns:
