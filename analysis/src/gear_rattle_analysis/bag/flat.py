@@ -16,6 +16,12 @@ when chunks overlap in time; strings decoded as UTF-8 (errors replaced) up to th
 NUL. Anything irregular (a record cut off, a message shorter than its type, not plain
 little-endian CDR, no messages) raises :class:`FlatUnsupported` and the caller decodes that
 topic on the general path, which names the fault.
+
+The chunks are decoded side by side in :data:`DECODE_THREADS` threads
+(:func:`~gear_rattle_analysis.threads.map_in_threads`: decompression, CRC and the compiled walks
+release the GIL) and added to the columns one after the other in the reader's order, so the
+arrays are those of one thread whatever the number; a failure is that of the first chunk, in
+that order, that fails, as when the chunks are decoded one after the other.
 """
 
 from __future__ import annotations
