@@ -235,23 +235,18 @@ def _walk_layout(data, origin, end, ops, at, lens):  # pragma: no cover - compil
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _copy8(data, a, fields, base):  # pragma: no cover - compiled
-    fields[base] = data[a]
-    fields[base + 1] = data[a + 1]
-    fields[base + 2] = data[a + 2]
-    fields[base + 3] = data[a + 3]
-    fields[base + 4] = data[a + 4]
-    fields[base + 5] = data[a + 5]
-    fields[base + 6] = data[a + 6]
-    fields[base + 7] = data[a + 7]
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _copy4(data, a, fields, base):  # pragma: no cover - compiled
-    fields[base] = data[a]
-    fields[base + 1] = data[a + 1]
-    fields[base + 2] = data[a + 2]
-    fields[base + 3] = data[a + 3]
+def _copy_bytes(data, a, fields, base, nbytes):  # pragma: no cover - compiled
+    """``nbytes`` bytes of ``data`` from ``a`` into ``fields`` from ``base``; 4 and 8 (the common sizes)
+    with a fixed count, which the compiler unrolls."""
+    if nbytes == 8:
+        for b in range(8):
+            fields[base + b] = data[a + b]
+    elif nbytes == 4:
+        for b in range(4):
+            fields[base + b] = data[a + b]
+    else:
+        for b in range(nbytes):
+            fields[base + b] = data[a + b]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -293,14 +288,7 @@ def _run_program(data, starts, ends, ops, fields, string_pos, string_len):  # pr
             a = origin + at[k]
             if ops[k, 0] == 0:
                 nbytes = ops[k, 1] * ops[k, 2]
-                base = dest * n_messages + i * nbytes
-                if nbytes == 8:
-                    _copy8(data, a, fields, base)
-                elif nbytes == 4:
-                    _copy4(data, a, fields, base)
-                else:
-                    for b in range(nbytes):
-                        fields[base + b] = data[a + b]
+                _copy_bytes(data, a, fields, dest * n_messages + i * nbytes, nbytes)
             else:
                 string_pos[i, dest] = a + 4
                 string_len[i, dest] = lens[k]
