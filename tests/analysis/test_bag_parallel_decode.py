@@ -219,3 +219,20 @@ def test_a_message_the_walk_cannot_read_is_left_to_the_general_decoder(tmp_path,
             reader.topic_arrays(topics.SERVO_SETPOINT.name, SETPOINT)
         messages[threads] = str(err.value)
     assert messages[1] == messages[2] and "message #250" in messages[1]
+
+
+@pytest.mark.parametrize("miscount", [-700, 25])
+def test_a_summary_count_off_the_mark_gives_the_same_arrays(sweep_bag, miscount, monkeypatch):
+    """Columns preallocated from a message count that is short (grown) or long (cut to the messages
+    read): in threads as in one, the arrays of the true count."""
+    expected = _preloaded(sweep_bag, 1, monkeypatch)[:2]
+    for threads in (1, 2):
+        monkeypatch.setattr(flat_module, "DECODE_THREADS", threads)
+        reader = BagReader(sweep_bag)
+        for name in (topics.ENCODER_SAMPLE.name, topics.SERVO_SETPOINT.name):
+            reader.topics[name].message_count += miscount
+        reader.preload_topics({topics.ENCODER_SAMPLE.name: (ENCODER, ENCODER_FIELDS),
+                               topics.SERVO_SETPOINT.name: (SETPOINT, SETPOINT_FIELDS)})
+        _assert_identical(reader.topic_arrays(topics.ENCODER_SAMPLE.name, ENCODER, fields=ENCODER_FIELDS), expected[0])
+        _assert_identical(reader.topic_arrays(topics.SERVO_SETPOINT.name, SETPOINT, fields=SETPOINT_FIELDS),
+                          expected[1])
