@@ -19,7 +19,8 @@ Needs no ROS. Prints one line per step (seconds and messages per second).
 of ``bench_analysis_throughput.py --keep DIR``: ``DIR/hour``) by the code of git revision ``REV``
 (extracted with ``git archive``, as ``bench_analysis_cost.py`` does) and by this tree side by side,
 each round in a process of its own, the two alternating: ``inputs.load_measurements`` (decoding and
-splitting into runs) and the decoding alone (``BagReader`` + the one-pass read-ahead of the encoder
+splitting into runs; the first of the process, with numba's start, as one ``rattle analyse`` pays it,
+and a second one) and the decoding alone (``BagReader`` + the one-pass read-ahead of the encoder
 and setpoint topics), wall and CPU seconds, samples per second and the ratio::
 
     ./rattle exec python benchmarks/bench_bag_decode.py --compare main --bag /tmp/tp/hour [--rounds 3]
@@ -51,8 +52,9 @@ from gear_rattle_analysis.bag.writer import BagWriter, TypeRegistry  # noqa: E40
 
 ENCODER = "gear_rattle_msgs/msg/EncoderSample"
 
-# run in a child process with the tree under test first on sys.path: one warm-up load (numba's cache,
-# the type registration), then the timed load and the timed decoding; prints one JSON line
+# run in a child process with the tree under test first on sys.path: the first load (numba's start and
+# cache, the type registration: what one `rattle analyse` pays), then a second load and the decoding
+# alone; prints one JSON line
 _TIMED_LOAD = """
 import json, resource, sys, time
 from pathlib import Path
@@ -64,7 +66,9 @@ bag = Path(sys.argv[2])
 def cpu():
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
+c0, t0 = cpu(), time.perf_counter()
 inputs.load_measurements(bag)
+first_s, first_cpu_s = time.perf_counter() - t0, cpu() - c0
 c0, t0 = cpu(), time.perf_counter()
 data = inputs.load_measurements(bag)
 load_s, load_cpu_s = time.perf_counter() - t0, cpu() - c0
@@ -80,7 +84,7 @@ c0, t0 = cpu(), time.perf_counter()
 reader = BagReader(bag)
 inputs._preload_streams(reader)
 decode_s, decode_cpu_s = time.perf_counter() - t0, cpu() - c0
-print(json.dumps({"load_s": load_s, "load_cpu_s": load_cpu_s, "decode_s": decode_s, "decode_cpu_s": decode_cpu_s,
+print(json.dumps({"first_s": first_s, "first_cpu_s": first_cpu_s, "load_s": load_s, "load_cpu_s": load_cpu_s, "decode_s": decode_s, "decode_cpu_s": decode_cpu_s,
                   "samples": samples, "digest": digest.hexdigest(), "messages": reader.topics["/encoder/sample"].message_count}))
 """
 
@@ -128,6 +132,8 @@ def compare(reference: str, bag: Path, rounds: int) -> int:
         codes = {reference: reference_tree(reference, work / "reference"), "this tree": REPO / "analysis" / "src"}
         names = list(codes)
         runs: dict[str, list[dict[str, float]]] = {name: [] for name in names}
+        for name in names:  # untimed: fills each tree's numba cache (the reference's is new)
+            _timed_load(codes[name], bag)
         for r in range(rounds):
             for name in names if r % 2 == 0 else names[::-1]:
                 runs[name].append(_timed_load(codes[name], bag))
@@ -136,7 +142,8 @@ def compare(reference: str, bag: Path, rounds: int) -> int:
               f"load average {os.getloadavg()[0]:.1f} (wall times include waiting for a core)")
         print(f"{'':<34}{'median s':>10}{'best s':>9}{'CPU s':>8}{'samples/s':>13}")
         medians = {}
-        for what, key in (("load_measurements", "load_s"), ("decode (read-ahead)", "decode_s")):
+        for what, key in (("first load of the process", "first_s"), ("load_measurements", "load_s"),
+                          ("decode (read-ahead)", "decode_s")):
             for name in names:
                 values = sorted(run[key] for run in runs[name])
                 cpu = sorted(run[key.replace("_s", "_cpu_s")] for run in runs[name])
