@@ -140,7 +140,7 @@ def compare(reference: str, bag: Path, rounds: int) -> int:
         n = runs[names[1]][0]["messages"]
         print(f"bag {bag}: {n} encoder samples; {rounds} rounds; cores usable: {len(os.sched_getaffinity(0))}; "
               f"load average {os.getloadavg()[0]:.1f} (wall times include waiting for a core)")
-        print(f"{'':<34}{'median s':>10}{'best s':>9}{'CPU s':>8}{'samples/s':>13}")
+        print(f"{'':<42}{'median s':>10}{'best s':>9}{'CPU s':>8}{'samples/s':>13}")
         medians = {}
         for what, key in (("first load of the process", "first_s"), ("load_measurements", "load_s"),
                           ("decode (read-ahead)", "decode_s")):
@@ -148,8 +148,8 @@ def compare(reference: str, bag: Path, rounds: int) -> int:
                 values = sorted(run[key] for run in runs[name])
                 cpu = sorted(run[key.replace("_s", "_cpu_s")] for run in runs[name])
                 medians[what, name] = med = values[len(values) // 2]
-                print(f"{what + ', ' + name:<34}{med:10.3f}{values[0]:9.3f}{cpu[len(cpu) // 2]:8.2f}{n / med:13,.0f}")
-            print(f"{what + ': reference / this tree':<34}{medians[what, names[0]] / medians[what, names[1]]:10.2f} x")
+                print(f"{what + ', ' + name:<42}{med:10.3f}{values[0]:9.3f}{cpu[len(cpu) // 2]:8.2f}{n / med:13,.0f}")
+            print(f"  {what}: reference / this tree {medians[what, names[0]] / medians[what, names[1]]:.2f} x (medians)")
         same = len({run["digest"] for name in names for run in runs[name]}) == 1
         print(f"runs loaded: {runs[names[1]][0]['samples']} samples, arrays {'identical' if same else 'DIFFERENT'} "
               f"(sha256 of ids, parameters and arrays)")
