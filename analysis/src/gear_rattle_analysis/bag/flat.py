@@ -16,10 +16,17 @@ when chunks overlap in time; strings decoded as UTF-8 (errors replaced) up to th
 NUL. Anything irregular (a record cut off, a message shorter than its type, not plain
 little-endian CDR, no messages) raises :class:`FlatUnsupported` and the caller decodes that
 topic on the general path, which names the fault.
+
+The chunks are decoded side by side in :data:`DECODE_THREADS` threads
+(:func:`~gear_rattle_analysis.threads.map_in_threads`: decompression, CRC and the compiled walks
+release the GIL) and added to the columns one after the other in the reader's order, so the
+arrays are those of one thread whatever the number; a failure is that of the first chunk, in
+that order, that fails, as when the chunks are decoded one after the other.
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -27,8 +34,9 @@ import numba
 import numpy as np
 
 if TYPE_CHECKING:
-    from collections.abc import Iterator, Mapping
+    from collections.abc import Mapping
 
+    from .index import Span
     from .reader import BagReader
 
 __all__ = ["FlatProgram", "FlatUnsupported", "compile_flat", "decode_flat_topics", "walk_message_records"]
@@ -39,6 +47,10 @@ _OP_PRIM, _OP_STRING = 0, 1
 _MIN_MESSAGE_RECORD_BYTES = 9 + 22
 # body bytes before a message's payload (channel u16, sequence u32, log time u64, publish time u64)
 _MESSAGE_HEAD_BYTES = 22
+
+#: Threads decoding chunks side by side (None: ``threads.worker_threads()``, the cores this process may
+#: use; 1: one chunk after the other in the calling thread). The arrays are the same whatever the number.
+DECODE_THREADS: int | None = None
 
 
 class FlatUnsupported(Exception):
@@ -222,6 +234,21 @@ def _walk_layout(data, origin, end, ops, at, lens):  # pragma: no cover - compil
     return rel
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _copy_bytes(data, a, fields, base, nbytes):  # pragma: no cover - compiled
+    """``nbytes`` bytes of ``data`` from ``a`` into ``fields`` from ``base``; 4 and 8 (the common sizes)
+    with a fixed count, which the compiler unrolls."""
+    if nbytes == 8:
+        for b in range(8):
+            fields[base + b] = data[a + b]
+    elif nbytes == 4:
+        for b in range(4):
+            fields[base + b] = data[a + b]
+    else:
+        for b in range(nbytes):
+            fields[base + b] = data[a + b]
+
+
 @numba.njit(cache=True, nogil=True)
 def _run_program(data, starts, ends, ops, fields, string_pos, string_len):  # pragma: no cover - compiled
     """Run a flat program over the messages ``data[starts[i]:ends[i]]`` (CDR with its 4-byte
@@ -237,6 +264,8 @@ def _run_program(data, starts, ends, ops, fields, string_pos, string_len):  # pr
     n_ops = ops.shape[0]
     at = np.zeros(n_ops, dtype=np.int64)
     lens = np.zeros(n_ops, dtype=np.int64)
+    string_ops = np.nonzero(ops[:, 0] == 1)[0]
+    wanted = np.nonzero(ops[:, 3] >= 0)[0]
     extent = np.int64(-1)  # the end offset of the layout walked last (-1: none yet)
     for i in range(n_messages):
         start = starts[i]
@@ -246,48 +275,57 @@ def _run_program(data, starts, ends, ops, fields, string_pos, string_len):  # pr
         origin = start + 4
         same = extent >= 0 and origin + extent <= end
         if same:
-            for k in range(n_ops):
-                if ops[k, 0] == 1 and _u32_at(data, origin + at[k]) != lens[k]:
+            for k in string_ops:
+                if _u32_at(data, origin + at[k]) != lens[k]:
                     same = False
                     break
         if not same:
             extent = _walk_layout(data, origin, end, ops, at, lens)
             if extent < 0:
                 return i
-        for k in range(n_ops):
+        for k in wanted:
             dest = ops[k, 3]
-            if dest < 0:
-                continue
             a = origin + at[k]
             if ops[k, 0] == 0:
                 nbytes = ops[k, 1] * ops[k, 2]
-                base = dest * n_messages + i * nbytes
-                for b in range(nbytes):
-                    fields[base + b] = data[a + b]
+                _copy_bytes(data, a, fields, dest * n_messages + i * nbytes, nbytes)
             else:
                 string_pos[i, dest] = a + 4
                 string_len[i, dest] = lens[k]
     return -1
 
 
+@numba.njit(cache=True, nogil=True)
+def _string_runs(data, pos, length):  # pragma: no cover - compiled
+    """Indices of the strings (bytes at ``pos`` of ``data``, ``length`` with the terminating NUL) that
+    differ from the one before them, the first included: the starts of runs of equal strings."""
+    n = pos.size
+    starts = np.empty(n, dtype=np.int64)
+    runs = 0
+    for i in range(n):
+        same = i > 0 and length[i] == length[i - 1]
+        if same:
+            a, b = pos[i], pos[i - 1]
+            for j in range(length[i] - 1):
+                if data[a + j] != data[b + j]:
+                    same = False
+                    break
+        if not same:
+            starts[runs] = i
+            runs += 1
+    return starts[:runs]
+
+
 def _strings(data: np.ndarray, pos: np.ndarray, length: np.ndarray) -> np.ndarray:
     """The strings at byte offsets ``pos`` of ``data`` (``length`` with the terminating NUL) as an
-    object array, each distinct value decoded once (as the field-by-field decoder does)."""
-    out = np.empty(pos.size, dtype=object)
-    out[:] = ""
-    shortest, longest = int(length.min()), int(length.max())
-    for k in (shortest,) if shortest == longest else np.unique(length):
-        if k <= 1:
-            continue
-        sel = np.nonzero(length == k)[0]
-        raw = data[pos[sel][:, None] + np.arange(k - 1)]
-        if np.all(raw == raw[0]):
-            out[sel] = raw[0].view(f"S{k - 1}")[0].decode("utf-8", "replace")
-            continue
-        values, inverse = np.unique(raw.view(f"S{k - 1}").reshape(-1), return_inverse=True)
-        texts = np.array([v.decode("utf-8", "replace") for v in values], dtype=object)
-        out[sel] = texts[inverse.reshape(-1)]
-    return out
+    object array: UTF-8 (errors replaced) without trailing NULs, as the field-by-field decoder gives
+    them, each run of equal strings decoded once (a chunk of setpoints holds one or two run ids)."""
+    starts = _string_runs(data, pos, length)
+    texts = np.empty(starts.size, dtype=object)
+    for r, i in enumerate(starts.tolist()):
+        a, k = int(pos[i]), int(length[i])
+        texts[r] = data[a : a + k - 1].tobytes().rstrip(b"\x00").decode("utf-8", "replace") if k > 1 else ""
+    return np.repeat(texts, np.diff(np.append(starts, pos.size)))
 
 
 class _TopicColumns:
@@ -303,8 +341,10 @@ class _TopicColumns:
         self.latest: int | None = None
         self.ordered = True
 
-    def add_chunk(self, data: np.ndarray, positions: np.ndarray, lengths: np.ndarray, log: np.ndarray,
-                  pub: np.ndarray) -> None:
+    def decode_part(self, data: np.ndarray, positions: np.ndarray, lengths: np.ndarray, log: np.ndarray,
+                    pub: np.ndarray) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+        """The columns of this topic's messages in one chunk (log-time sorted, stable) and their log and
+        publish times; the sink is left as it is (chunks are decoded side by side, added in order)."""
         order = np.argsort(log, kind="stable")
         if np.any(order[1:] < order[:-1]):
             positions, lengths, log, pub = positions[order], lengths[order], log[order], pub[order]
@@ -316,14 +356,21 @@ class _TopicColumns:
         string_len = np.empty((n, prog.string_slots), dtype=np.int64)
         if _run_program(data, starts, positions + lengths, prog.ops, blocks, string_pos, string_len) >= 0:
             raise FlatUnsupported("a message the flat walk cannot read")
+        values = []
         for f in prog.fields:
             if f.string_slot >= 0:
-                values = _strings(data, string_pos[:, f.string_slot], string_len[:, f.string_slot])
+                values.append(_strings(data, string_pos[:, f.string_slot], string_len[:, f.string_slot]))
             else:
                 width = np.dtype(f.dtype).itemsize * max(f.count, 1)
                 block = blocks[f.row_offset * n : (f.row_offset + width) * n]
-                values = block.view(f.dtype).reshape((n, f.count) if f.count else (n,))
-            self.columns[f.key].add(values)
+                values.append(block.view(f.dtype).reshape((n, f.count) if f.count else (n,)))
+        return values, log, pub
+
+    def add_part(self, part: tuple[list[np.ndarray], np.ndarray, np.ndarray]) -> None:
+        """Append a chunk's :meth:`decode_part` (chunks in the reader's order)."""
+        values, log, pub = part
+        for f, column in zip(self.program.fields, values, strict=True):
+            self.columns[f.key].add(column)
         if "log_time_ns" in self.times:
             self.log.add(log)
         if "publish_time_ns" in self.times:
@@ -333,7 +380,7 @@ class _TopicColumns:
         self.latest = int(log.max()) if self.latest is None else max(self.latest, int(log.max()))
         if not self.ordered and "log_time_ns" not in self.times:  # needed to sort at the end
             raise _NeedLogTimes
-        self.count += starts.size
+        self.count += log.size
 
     def result(self) -> dict[str, np.ndarray]:
         if not self.count:
@@ -352,29 +399,79 @@ class _NeedLogTimes(Exception):
     """Chunks overlap in time and the log times were not kept: decode again keeping them."""
 
 
-def _chunk_records(reader: BagReader, slot_by_channel: dict[tuple[int, int], int]
-                   ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """Per span of the reader holding a wanted channel: (records, body offsets, body lengths, slots,
-    log times, publish times) of the wanted Message records, in record order."""
+def _span_messages(reader: BagReader, handles: dict[int, Any], fi: int, span: Span, table: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(records, body offsets, body lengths, slots, log times, publish times) of the wanted Message
+    records of one span of the reader (``table``: slot per channel id of its file), in record order."""
+    data = np.frombuffer(reader._span_records(handles, fi, span), dtype=np.uint8)
+    most = data.size // _MIN_MESSAGE_RECORD_BYTES + 1
+    positions, lengths, slots, log, pub = (np.empty(most, dtype=np.int64) for _ in range(5))
+    count = walk_message_records(data, table, positions, lengths, slots, log, pub)
+    if count < 0 or count > most or np.any(lengths[:count] < _MESSAGE_HEAD_BYTES + 4):
+        raise FlatUnsupported("a record the flat walk cannot read, or a message without its CDR header")
+    return data, positions[:count], lengths[:count], slots[:count], log[:count], pub[:count]
+
+
+def _decode_span(reader: BagReader, handles: dict[int, Any], fi: int, span: Span, table: np.ndarray,
+                 sinks: list[_TopicColumns]) -> list[tuple[list[np.ndarray], np.ndarray, np.ndarray] | None]:
+    """Per sink: its :meth:`_TopicColumns.decode_part` of one span (None where the span holds none of
+    its messages)."""
+    data, positions, lengths, slots, log, pub = _span_messages(reader, handles, fi, span, table)
+    if len(sinks) == 1:
+        return [sinks[0].decode_part(data, positions, lengths, log, pub) if positions.size else None]
+    parts: list[tuple[list[np.ndarray], np.ndarray, np.ndarray] | None] = []
+    for k, sink in enumerate(sinks):
+        sel = np.nonzero(slots == k)[0]
+        parts.append(sink.decode_part(data, positions[sel], lengths[sel], log[sel], pub[sel]) if sel.size else None)
+    return parts
+
+
+def _decode_spans(reader: BagReader, slot_by_channel: dict[tuple[int, int], int], sinks: list[_TopicColumns],
+                  threads: int | None) -> None:
+    """Decode every span of the reader holding a wanted channel into ``sinks``, spans side by side in
+    ``threads`` threads (None: :func:`~gear_rattle_analysis.threads.worker_threads`), each span's
+    columns added in the reader's order as it comes. A failure is that of the first span, in the
+    reader's order, that fails (the spans after it are not decoded), as one span after the other."""
+    from ..threads import map_in_threads
+
     tables: dict[int, np.ndarray] = {}
     for (fi, cid), slot in slot_by_channel.items():
         tables.setdefault(fi, np.full(65536, -1, dtype=np.int64))[cid] = slot
-    handles: dict[int, Any] = {}
+    spans = [(fi, span) for fi, span in reader.chunks if fi in tables]
+    local = threading.local()  # each thread's open files (seek and read are not shared)
+    opened: list[dict[int, Any]] = []
+    decoded: dict[int, list] = {}
+    first_failed = [len(spans)]
+
+    def decode(k: int) -> None:
+        if k > first_failed[0]:
+            return  # a span before it failed: its failure is the result
+        handles = getattr(local, "handles", None)
+        if handles is None:
+            handles = local.handles = {}
+            opened.append(handles)
+        fi, span = spans[k]
+        try:
+            decoded[k] = _decode_span(reader, handles, fi, span, tables[fi], sinks)
+        except BaseException:
+            first_failed[0] = min(first_failed[0], k)
+            raise
+
+    def add(done: int) -> None:
+        try:
+            for sink, part in zip(sinks, decoded.pop(done - 1), strict=True):
+                if part is not None:
+                    sink.add_part(part)
+        except BaseException:
+            first_failed[0] = min(first_failed[0], done - 1)
+            raise
+
     try:
-        for fi, span in reader.chunks:
-            table = tables.get(fi)
-            if table is None:
-                continue
-            data = np.frombuffer(reader._span_records(handles, fi, span), dtype=np.uint8)
-            most = data.size // _MIN_MESSAGE_RECORD_BYTES + 1
-            positions, lengths, slots, log, pub = (np.empty(most, dtype=np.int64) for _ in range(5))
-            count = walk_message_records(data, table, positions, lengths, slots, log, pub)
-            if count < 0 or count > most or np.any(lengths[:count] < _MESSAGE_HEAD_BYTES + 4):
-                raise FlatUnsupported("a record the flat walk cannot read, or a message without its CDR header")
-            yield data, positions[:count], lengths[:count], slots[:count], log[:count], pub[:count]
+        map_in_threads(decode, range(len(spans)), on_each=add, max_workers=threads)
     finally:
-        for fh in handles.values():
-            fh.close()
+        for handles in opened:
+            for fh in handles.values():
+                fh.close()
 
 
 def decode_flat_topics(reader: BagReader, programs: Mapping[str, FlatProgram], times: Mapping[str, set[str]],
@@ -411,15 +508,7 @@ def decode_flat_topics(reader: BagReader, programs: Mapping[str, FlatProgram], t
         slot_by_channel = {key: k for k, t in enumerate(topics) for key in reader._topic_channels.get(t, [])}
         sinks = [_TopicColumns(programs[t], reader.topics[t].message_count, keep_log[t], column_type) for t in topics]
         try:
-            for data, positions, lengths, slots, log, pub in _chunk_records(reader, slot_by_channel):
-                for k, sink in enumerate(sinks):
-                    if len(sinks) == 1:
-                        if positions.size:
-                            sink.add_chunk(data, positions, lengths, log, pub)
-                        continue
-                    sel = np.nonzero(slots == k)[0]
-                    if sel.size:
-                        sink.add_chunk(data, positions[sel], lengths[sel], log[sel], pub[sel])
+            _decode_spans(reader, slot_by_channel, sinks, DECODE_THREADS)
         except _NeedLogTimes:  # rare (chunks overlapping in time): again, with the times to sort by
             keep_log = {t: keep_log[t] | {"log_time_ns"} for t in topics}
             continue
