@@ -6,8 +6,8 @@ scenarios of :mod:`gear_rattle_analysis.hidden`, 5 eps levels x 8 phases = 40 ru
 2.5 M samples) a run-set is simulated once, then analysed by the reference code (a git revision,
 default ``main``, extracted with ``git archive``) and by this tree, alternately, each in its own
 process (``python -m gear_rattle_analysis.cli analyse``, as a campaign task runs it).  Prints the
-wall and CPU seconds per set of both and whether the two ``report.json`` are identical (the
-``input`` path aside).  ``--throughput`` adds the bag of ``bench_analysis_throughput.py`` (36 runs
+wall and CPU seconds per set of both and whether the two ``report.json`` are identical, or agree within
+the golden reports' tolerances (the ``input`` path aside).  ``--throughput`` adds the bag of ``bench_analysis_throughput.py`` (36 runs
 of 100 s, 3.6 M samples, written once) analysed by both: samples per second end to end.
 
     .venv/bin/python benchmarks/bench_analysis_cost.py [--kinds none,tooth_errors,coulomb_friction]
@@ -76,12 +76,21 @@ def analyse(src: Path, data: Path, out: Path) -> tuple[float, float]:
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
-def same_report(a: Path, b: Path) -> bool:
-    """Whether two report.json agree exactly, the ``input`` path aside."""
+def same_report(a: Path, b: Path) -> str:
+    """How two report.json agree, the ``input`` path aside: ``identical``, ``within tolerances`` (the
+    golden reports' comparison, ``tests/golden/make_golden.compare_reports``: the same causes, texts
+    and flags, identified figures to 1e-9 and predicted ones to 1e-6 relative) or the number of
+    figures that differ beyond them."""
     ra, rb = (json.loads((p / "report.json").read_text()) for p in (a, b))
     ra.pop("input", None)
     rb.pop("input", None)
-    return ra == rb
+    if ra == rb:
+        return "identical"
+    sys.path.insert(0, str(REPO / "tests" / "golden"))
+    from make_golden import compare_reports
+
+    problems = compare_reports(ra, rb)
+    return "within tolerances" if not problems else f"{len(problems)} differences: {problems[0]}"
 
 
 def _timed_pair(codes: dict[str, Path], data: Path, out: Path, repeat: int, order: list[str]) -> dict[str, tuple]:
