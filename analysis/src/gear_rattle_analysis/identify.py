@@ -38,7 +38,7 @@ import numpy as np
 
 from .fourier_sums import fourier_normal_equations, harmonic_series
 from .threads import RecentResults
-from .trig_tables import cos_sin_outer, fourier_design
+from .trig_tables import cos_sin_outer, fourier_design, twice_integrated_harmonic
 
 __all__ = [
     "ToothErrorProfile",
@@ -724,9 +724,8 @@ def _segment_normal_equations(t: np.ndarray, th: np.ndarray, th_g: np.ndarray, f
     :func:`_free_flight_normal_equations`."""
     s = t - t[0]
     cols = [-_cumtrapz(th - th[0], s), -0.5 * s * s]
-    if fit_gravity:
-        cols.append(_cumtrapz(_cumtrapz(np.cos(th_g), s), s))
-        cols.append(_cumtrapz(_cumtrapz(np.sin(th_g), s), s))
+    if fit_gravity:  # cos and sin of the angle integrated twice, as _cumtrapz(_cumtrapz(.)) forms them
+        cols.extend(twice_integrated_harmonic(th_g, 1, np.diff(s)))
     g = np.column_stack(cols)
     nuis = np.column_stack([np.ones_like(s), s])
     q, _ = np.linalg.qr(nuis)
