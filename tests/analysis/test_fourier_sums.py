@@ -99,3 +99,14 @@ def test_profile_fit_is_the_least_squares_fit_of_the_design():
         assert np.allclose(fit.sin, coef[kmax:], rtol=0, atol=1e-11 * float(np.max(np.abs(coef))))
         left = r - design @ coef
         assert fit.noise_rms_rad == pytest.approx(np.sqrt(left @ left / (th.size - design.shape[1])), rel=1e-9)
+
+
+def test_harmonic_columns_are_the_extended_precision_table():
+    rng = np.random.default_rng(16)
+    th = np.concatenate([2 * np.pi * 0.93 * np.arange(0, 3600, 0.05), rng.uniform(-1.0, 1.0, 50)])
+    for n in (1, 5, 130):  # 130: across an anchor
+        cos_m, sin_m = fourier_sums.harmonic_columns(th, n)
+        arg = np.multiply.outer(th.astype(np.longdouble), np.arange(1, n + 1, dtype=np.longdouble))
+        assert cos_m.shape == sin_m.shape == (th.size, n)
+        assert float(np.max(np.abs(cos_m - np.cos(arg)))) < 1e-13 and float(np.max(np.abs(sin_m - np.sin(arg)))) < 1e-13
+    assert fourier_sums.harmonic_columns(th[:0], 3)[0].shape == (0, 3)

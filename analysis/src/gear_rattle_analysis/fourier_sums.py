@@ -12,6 +12,7 @@ the cumulative angles of a run: the product ``k theta`` is rounded before the co
 1000 rad (checked in ``tests/analysis/test_fourier_sums.py``).
 
 * :func:`harmonic_series` - ``sum_k c_k cos(k theta) + s_k sin(k theta)`` at every sample.
+* :func:`harmonic_columns` - the table ``cos(k theta), sin(k theta)`` itself, k = 1..K.
 * :func:`fourier_normal_equations` - ``D'D`` and ``D'y`` of the design ``D = [1, cos(k theta)...,
   sin(k theta)...]`` without the design: ``D'D`` is a Toeplitz-plus-Hankel matrix of the sums
   ``sum cos(m theta)`` and ``sum sin(m theta)``, m = 0..2 K (product-to-sum identities,
@@ -34,7 +35,7 @@ import numpy as np
 
 from .threads import map_in_threads
 
-__all__ = ["ANCHOR_HARMONICS", "BLOCK_SAMPLES", "harmonic_series", "fourier_normal_equations"]
+__all__ = ["ANCHOR_HARMONICS", "BLOCK_SAMPLES", "harmonic_series", "harmonic_columns", "fourier_normal_equations"]
 
 # harmonics between directly computed exp(i k theta) (the error grows by ~1 ulp per harmonic between
 # anchors; an anchor costs a cosine and a sine per sample, as much as ~30 products)
@@ -129,6 +130,38 @@ def _sums_kernel(angle, values, m_max, k_max, anchor, sum_cos, sum_sin, vcos, vs
                         vs += v * wi[i]
                     vcos[j, k] += vc
                     vsin[j, k] += vs
+
+
+@numba.njit(cache=True, nogil=True)
+def _columns_kernel(angle, n_harmonics, anchor, cos_out, sin_out):  # pragma: no cover - compiled
+    for i in range(angle.size):
+        a = angle[i]
+        zr = math.cos(a)
+        zi = math.sin(a)
+        wr = zr
+        wi = zi
+        for k in range(1, n_harmonics + 1):
+            if k > 1:
+                if k % anchor == 0:
+                    wr = math.cos(k * a)
+                    wi = math.sin(k * a)
+                else:
+                    r = wr * zr - wi * zi
+                    wi = wr * zi + wi * zr
+                    wr = r
+            cos_out[i, k - 1] = wr
+            sin_out[i, k - 1] = wi
+
+
+def harmonic_columns(angle_rad, n_harmonics: int) -> tuple[np.ndarray, np.ndarray]:
+    """``cos(k theta)`` and ``sin(k theta)`` for k = 1..n_harmonics at each angle (samples x harmonics),
+    by the recurrence (the design of a fit in a few harmonics of one angle)."""
+    th = np.ascontiguousarray(angle_rad, dtype=float).reshape(-1)
+    n = int(n_harmonics)
+    cos_out, sin_out = np.empty((th.size, n)), np.empty((th.size, n))
+    if n > 0 and th.size:
+        _columns_kernel(th, n, ANCHOR_HARMONICS, cos_out, sin_out)
+    return cos_out, sin_out
 
 
 def _blocks(n_samples: int) -> list[slice]:

@@ -36,9 +36,9 @@ from functools import partial
 
 import numpy as np
 
-from .fourier_sums import fourier_normal_equations, harmonic_series
+from .fourier_sums import fourier_normal_equations, harmonic_columns, harmonic_series
 from .threads import RecentResults
-from .trig_tables import cos_sin_outer, fourier_design, twice_integrated_harmonic
+from .trig_tables import fourier_design, twice_integrated_harmonic
 
 __all__ = [
     "ToothErrorProfile",
@@ -519,7 +519,7 @@ def _fourier_phasors(t: np.ndarray, y: np.ndarray, rotation_hz: float, n_harmoni
     Returns ``(Y, coef, residual)``; ``coef`` starts with ``c0`` (and ``c1`` with ``trend``).
     """
     ks = np.arange(1, n_harmonics + 1)
-    cos_m, sin_m = cos_sin_outer(t, ks.astype(float), TWO_PI * rotation_hz)
+    cos_m, sin_m = harmonic_columns(TWO_PI * rotation_hz * t, n_harmonics)
     cols = [np.ones((t.size, 1))] + ([(t - t.mean())[:, None]] if trend else []) + [cos_m, sin_m]
     design = np.hstack(cols)
     coef = _least_squares(design, y)
