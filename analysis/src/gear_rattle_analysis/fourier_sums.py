@@ -45,6 +45,32 @@ BLOCK_SAMPLES = 65536
 _LANE = 256
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _lane_start(angle, i0, m, zr, zi, wr, wi):  # pragma: no cover - compiled
+    """z = exp(i theta) and w = z^0 = 1 for the lane's samples ``angle[i0:i0 + m]``."""
+    for i in range(m):
+        a = angle[i0 + i]
+        zr[i] = math.cos(a)
+        zi[i] = math.sin(a)
+        wr[i] = 1.0
+        wi[i] = 0.0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _lane_step(angle, i0, m, k, anchor, zr, zi, wr, wi):  # pragma: no cover - compiled
+    """w = exp(i k theta) from w = exp(i (k - 1) theta) for the lane: w z, or directly at an anchor."""
+    if k % anchor == 0:
+        for i in range(m):
+            a = k * angle[i0 + i]
+            wr[i] = math.cos(a)
+            wi[i] = math.sin(a)
+    else:
+        for i in range(m):
+            r = wr[i] * zr[i] - wi[i] * zi[i]
+            wi[i] = wr[i] * zi[i] + wi[i] * zr[i]
+            wr[i] = r
+
+
 @numba.njit(cache=True, nogil=True)
 def _series_kernel(angle, cos_coef, sin_coef, anchor, out):  # pragma: no cover - compiled
     n = angle.size
@@ -56,26 +82,13 @@ def _series_kernel(angle, cos_coef, sin_coef, anchor, out):  # pragma: no cover 
     acc = np.empty(_LANE)
     for i0 in range(0, n, _LANE):
         m = min(_LANE, n - i0)
+        _lane_start(angle, i0, m, zr, zi, wr, wi)
         for i in range(m):
-            a = angle[i0 + i]
-            zr[i] = math.cos(a)
-            zi[i] = math.sin(a)
-            wr[i] = 1.0
-            wi[i] = 0.0
             acc[i] = cos_coef[0]
         for k in range(1, kmax + 1):
             ck = cos_coef[k]
             sk = sin_coef[k]
-            if k % anchor == 0:
-                for i in range(m):
-                    a = k * angle[i0 + i]
-                    wr[i] = math.cos(a)
-                    wi[i] = math.sin(a)
-            else:
-                for i in range(m):
-                    r = wr[i] * zr[i] - wi[i] * zi[i]
-                    wi[i] = wr[i] * zi[i] + wi[i] * zr[i]
-                    wr[i] = r
+            _lane_step(angle, i0, m, k, anchor, zr, zi, wr, wi)
             for i in range(m):
                 acc[i] += ck * wr[i] + sk * wi[i]
         for i in range(m):
@@ -95,24 +108,10 @@ def _sums_kernel(angle, values, m_max, k_max, anchor, sum_cos, sum_sin, vcos, vs
     zi = np.empty(_LANE)
     for i0 in range(0, n, _LANE):
         m = min(_LANE, n - i0)
-        for i in range(m):
-            a = angle[i0 + i]
-            zr[i] = math.cos(a)
-            zi[i] = math.sin(a)
-            wr[i] = 1.0
-            wi[i] = 0.0
+        _lane_start(angle, i0, m, zr, zi, wr, wi)
         for k in range(m_max + 1):
             if k > 0:
-                if k % anchor == 0:
-                    for i in range(m):
-                        a = k * angle[i0 + i]
-                        wr[i] = math.cos(a)
-                        wi[i] = math.sin(a)
-                else:
-                    for i in range(m):
-                        r = wr[i] * zr[i] - wi[i] * zi[i]
-                        wi[i] = wr[i] * zi[i] + wi[i] * zr[i]
-                        wr[i] = r
+                _lane_step(angle, i0, m, k, anchor, zr, zi, wr, wi)
             sc = 0.0
             ss = 0.0
             for i in range(m):
