@@ -1,4 +1,6 @@
-"""Cosines and sines of harmonics of angles, the tables of every Fourier profile fit and evaluation.
+"""Cosines and sines of harmonics of angles as explicit tables, numpy's to the bit (the least-squares
+design of a profile fit that its normal equations cannot solve; the regressors of free flights).
+Profiles are evaluated and fitted by the harmonic recurrence instead (:mod:`gear_rattle_analysis.fourier_sums`).
 
 ``cos(k theta)`` and ``sin(k theta)`` of each angle and harmonic, computed in one compiled pass:
 the same products ``theta * k`` and the same C library ``cos`` and ``sin`` as numpy's
@@ -15,7 +17,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["cos_sin_outer", "fourier_design", "twice_integrated_harmonic"]
+__all__ = ["cos_sin_outer", "fourier_design", "twice_integrated_harmonic", "twice_integrated_into"]
 
 _COMPILED = not numba.config.USING_SVML
 
@@ -76,6 +78,11 @@ def _twice_integrated(angle, ds, order, out_c, out_s):
         out_c[i] = c2
         out_s[i] = s2
         c_prev, s_prev = c, s
+
+
+#: the compiled kernel of :func:`twice_integrated_harmonic`, for other compiled code:
+#: ``twice_integrated_into(angle, steps, order, out_cos, out_sin)`` (``steps`` one shorter than ``angle``)
+twice_integrated_into = _twice_integrated
 
 
 def _cumtrapz(y: np.ndarray, dx: np.ndarray) -> np.ndarray:

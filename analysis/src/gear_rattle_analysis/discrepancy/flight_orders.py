@@ -27,7 +27,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from ..trig_tables import _twice_integrated
+from ..trig_tables import twice_integrated_into
 
 __all__ = ["GRAM_MAX_CONDITION", "FlightDesign", "flight_design", "order_fits", "order_fit_qr"]
 
@@ -64,7 +64,7 @@ def _fill_design(time_s, driven_rad, angle_rad, starts, ends, max_order, out):  
         col_c = np.empty(n)
         col_s = np.empty(n)
         for k in range(1, max_order + 1):
-            _twice_integrated(angle_rad[a:b], ds, float(k), col_c, col_s)
+            twice_integrated_into(angle_rad[a:b], ds, float(k), col_c, col_s)
             for i in range(n):
                 out[a + i, 2 * k] = col_c[i]
                 out[a + i, 2 * k + 1] = col_s[i]
