@@ -326,9 +326,10 @@ def test_a_drive_that_yields_within_the_impact_is_measured_and_corrected():
     assert fit.stiffness_nm_per_rad == pytest.approx(k, rel=0.25)
 
 
-def test_the_profile_fit_in_blocks_is_the_fit_in_one_piece(monkeypatch):
-    """Bounded-memory blocks (identify.FOURIER_CHUNK_SAMPLES) give the one-matrix fit's coefficients
-    and noise to round-off, and the profile evaluates the same in blocks."""
+def test_the_profile_fit_does_not_depend_on_the_fallback_threshold(monkeypatch):
+    """A well-conditioned fit is solved from its normal equations whatever the sample count up to
+    which an ill-conditioned one would use its design (identify.FOURIER_CHUNK_SAMPLES): the same
+    coefficients and noise; the profile evaluates the same whatever the angles' shape."""
     rng = np.random.default_rng(5)
     th = np.linspace(0.3, 0.3 + 2 * np.pi * 12.5, 9000)
     r = 1e-4 * np.sin(18 * th + 0.2) + 3e-5 * np.cos(5 * th) + 2e-5 * rng.standard_normal(th.size)
