@@ -31,8 +31,8 @@ def test_series_is_the_extended_precision_sum_and_no_worse_than_the_tables():
     want = _extended(th, ks, c, s)
     scale = float(np.sum(np.abs(c)) + np.sum(np.abs(s)))
     got = fourier_sums.harmonic_series(th, ks, c, s)
-    cos_m, sin_m = trig_tables.cos_sin_outer(th, ks.astype(float))
-    tables = cos_m @ c + sin_m @ s
+    arg = np.multiply.outer(th, ks.astype(float))
+    tables = np.cos(arg) @ c + np.sin(arg) @ s  # numpy's tables
     err_recurrence = float(np.max(np.abs(got - want))) / scale
     err_tables = float(np.max(np.abs(tables - want))) / scale
     assert err_recurrence < 1e-13

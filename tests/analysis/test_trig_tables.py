@@ -12,18 +12,6 @@ def _angles() -> np.ndarray:
     return np.concatenate([np.cumsum(rng.uniform(0.0, 0.01, 3000)) + 400.0, rng.uniform(-3e4, 3e4, 500), [0.0, -0.0]])
 
 
-def test_cos_sin_outer_is_numpy_bit_for_bit():
-    th, k = _angles(), np.arange(2.0, 82.0)
-    c, s = trig_tables.cos_sin_outer(th, k)
-    arg = np.multiply.outer(th, k)
-    assert np.array_equal(c, np.cos(arg)) and np.array_equal(s, np.sin(arg))
-    c, s = trig_tables.cos_sin_outer(th, k[:5], 2.0 * np.pi * 0.93)
-    arg = 2.0 * np.pi * 0.93 * np.multiply.outer(th, k[:5])
-    assert np.array_equal(c, np.cos(arg)) and np.array_equal(s, np.sin(arg))
-    c, s = trig_tables.cos_sin_outer(th[:0], k)
-    assert c.shape == s.shape == (0, k.size)
-
-
 def test_fourier_design_is_numpys_hstack_bit_for_bit():
     th, k = _angles()[::3], np.arange(2.0, 41.0)
     arg = np.multiply.outer(th, k)

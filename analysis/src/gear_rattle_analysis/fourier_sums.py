@@ -6,7 +6,7 @@ Both walk the harmonics of each sample's angle ``theta`` as powers of ``z = exp(
 directly computed ``exp(i k theta)`` every :data:`ANCHOR_HARMONICS` harmonics.  Each product adds
 about one unit in the last place, so harmonic k carries ~k ulp of relative error: 3e-15 of the
 series' size at harmonic 90 (against an extended-precision sum).  The explicit tables
-(:mod:`gear_rattle_analysis.trig_tables`, numpy's ``cos(outer(theta, k))``) are less accurate at
+(numpy's ``cos(outer(theta, k))``) are less accurate at
 the cumulative angles of a run: the product ``k theta`` is rounded before the cosine, 7e-12 rad at
 ``k theta`` = 5e4 rad; they differ from the recurrence by 3e-12 of the series' size at angles of
 1000 rad (checked in ``tests/analysis/test_fourier_sums.py``).

@@ -64,6 +64,7 @@ __all__ = [
     "compare_drag_hypotheses",
     "friction_at_fixed_damping",
     "free_flight_segments",
+    "flight_end_speeds",
     "identify_free_flight",
 ]
 
@@ -736,14 +737,16 @@ def _segment_normal_equations(t: np.ndarray, th: np.ndarray, th_g: np.ndarray, f
     gtg, gty = g_p.T @ g_p, g_p.T @ y_p
     gtg.flags.writeable = False
     gty.flags.writeable = False
-    return (gtg, gty, float(y_p @ y_p)), _flight_speeds(s, th)
+    return (gtg, gty, float(y_p @ y_p)), flight_end_speeds(t, th)
 
 
-def _flight_speeds(s: np.ndarray, th: np.ndarray) -> tuple[float, float]:
-    """The speeds at the start and the end of a flight (``s`` from 0) from its least-squares quadratic
-    in time, as ``np.polyfit(s, th, 2)`` fits it: here with the time scaled to [-1, 1] over the flight
-    and the angle's mean removed, so the 3 x 3 normal equations are well conditioned (the same speeds
-    to ~1e-12 relative, 1.6x faster)."""
+def flight_end_speeds(time_s: np.ndarray, angle_rad: np.ndarray) -> tuple[float, float]:
+    """The speeds [rad/s] at the start and the end of a flight from its least-squares quadratic in
+    time, as ``np.polyfit(t - t[0], angle, 2)`` fits it: here with the time scaled to [-1, 1] over
+    the flight and the angle's mean removed, so the 3 x 3 normal equations are well conditioned (the
+    same speeds to ~1e-12 relative, 1.6x faster).  Needs 3 samples and a duration."""
+    s = np.asarray(time_s, dtype=float) - float(time_s[0])
+    th = np.asarray(angle_rad, dtype=float)
     half = 0.5 * float(s[-1])
     u = s / half - 1.0
     design = np.column_stack([np.ones_like(u), u, u * u])

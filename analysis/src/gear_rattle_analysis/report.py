@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import dte
+from . import dte, identify
 from .discrepancy import DiscrepancyResult
 from .discrepancy.thresholds import COMBINED_MIN_DROP, COMBINED_TOLERANCE, MIN_GAIN
 from .maps import AmplitudeMap, plot_map, scattered_map_grid
@@ -243,36 +243,20 @@ def _fig_ste(result: DiscrepancyResult, path: Path, data_dir: Path) -> None:
 def _flight_quadratic_fits(flights) -> tuple[np.ndarray, np.ndarray]:
     """Speed [rad/s] at mid-flight and deceleration [rad/s^2] of each free flight ``(t_s, angle_rad, ...)``.
 
-    Both from the least-squares quadratic in time of the flight's angle, the same fit as
-    ``np.polyfit(t - t[0], angle, 2)``, solved for all flights at once: per flight, the normal
-    equations in the time scaled to [-1, 1] over the flight (well conditioned), with the angle's
-    mean removed.  A flight with fewer than 3 samples or no duration is left to ``np.polyfit``.
+    Both from the least-squares quadratic in time of the flight's angle
+    (:func:`gear_rattle_analysis.identify.flight_end_speeds`: the speed is linear in time, so at
+    mid-flight it is the mean of the ends' and the deceleration their difference over the
+    duration).  A flight with fewer than 3 samples or no duration is left to ``np.polyfit``.
     """
-    segments = [(np.asarray(f[0], dtype=float), np.asarray(f[1], dtype=float)) for f in flights]
-    speed, decel = np.empty(len(segments)), np.empty(len(segments))
-    joint = np.array([t.size >= 3 and t[-1] > t[0] for t, _ in segments], dtype=bool)
-    for i in np.flatnonzero(~joint):
-        t, th = segments[i]
-        c = np.polyfit(t - t[0], th, 2)
-        speed[i], decel[i] = c[1] + c[0] * (t[-1] - t[0]), -2.0 * c[0]
-    index = np.flatnonzero(joint)
-    if index.size:
-        counts = np.array([segments[i][0].size for i in index])
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        t = np.concatenate([segments[i][0] for i in index])
-        th = np.concatenate([segments[i][1] for i in index])
-        t_start = np.array([segments[i][0][0] for i in index])
-        half_s = np.array([(segments[i][0][-1] - segments[i][0][0]) / 2.0 for i in index])
-        u = (t - np.repeat(t_start, counts)) / np.repeat(half_s, counts) - 1.0
-        y = th - np.repeat(np.add.reduceat(th, starts) / counts, counts)
-        u2 = u * u
-        s1, s2, s3, s4, y0, y1, y2 = np.add.reduceat(np.stack([u, u2, u2 * u, u2 * u2, y, y * u, y * u2]),
-                                                     starts, axis=1)  # per flight: sums of u^k, y u^k
-        s0 = counts.astype(float)
-        normal = np.stack([np.stack([s4, s3, s2]), np.stack([s3, s2, s1]), np.stack([s2, s1, s0])]).transpose(2, 0, 1)
-        quad, lin, _ = np.linalg.solve(normal, np.stack([y2, y1, y0]).T[..., None])[..., 0].T
-        speed[index] = lin / half_s  # the slope at mid-flight
-        decel[index] = -2.0 * quad / half_s**2
+    speed, decel = np.empty(len(flights)), np.empty(len(flights))
+    for i, f in enumerate(flights):
+        t, th = np.asarray(f[0], dtype=float), np.asarray(f[1], dtype=float)
+        if t.size >= 3 and t[-1] > t[0]:
+            v_start, v_end = identify.flight_end_speeds(t, th)
+            speed[i], decel[i] = 0.5 * (v_start + v_end), (v_start - v_end) / (t[-1] - t[0])
+        else:
+            c = np.polyfit(t - t[0], th, 2)
+            speed[i], decel[i] = c[1] + c[0] * (t[-1] - t[0]), -2.0 * c[0]
     return speed, decel
 
 
