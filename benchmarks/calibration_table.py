@@ -201,12 +201,8 @@ def _chosen_systematic(text: str) -> dict[str, tuple[float, float]]:
     """name -> (systematic, factor): ``thresholds``, those of discrepancy/thresholds.py; else
     ``name=systematic:factor,...``."""
     if text == "thresholds":
-        from gear_rattle_analysis.discrepancy import thresholds as th
-        return {"damping": (th.SYSTEMATIC_DAMPING_SHARE, th.SIGMA_FACTOR_DAMPING),
-                "coulomb_friction": (th.SYSTEMATIC_FRICTION_SHARE, th.SIGMA_FACTOR_FRICTION),
-                "servo_tracking": (th.SYSTEMATIC_SERVO_SHARE, th.SIGMA_FACTOR_SERVO),
-                "backlash": (th.SYSTEMATIC_BACKLASH_COUNTS, th.SIGMA_FACTOR_BACKLASH),
-                "tooth_errors": (th.SYSTEMATIC_TOOTH_COUNTS, th.SIGMA_FACTOR_TOOTH)}
+        from gear_rattle_analysis.discrepancy.thresholds import CALIBRATED_DETECTION
+        return dict(CALIBRATED_DETECTION)
     out = {}
     for item in text.split(","):
         name, value = item.split("=", 1)
