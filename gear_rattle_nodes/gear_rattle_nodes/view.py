@@ -13,6 +13,9 @@ for a ``view:`` section or ``--view``); ``./rattle play BAG --view`` serves a ba
   measured vs predicted, per-run means, the sweep map as a ``foxglove.RawImage``, status) are
   computed there; this node decodes the few topics they need and publishes what comes out.
   Node faults also go out as Foxglove status messages.
+* Every channel is created on the view's own ``foxglove.Context`` before its server listens: the
+  SDK (0.30.3) can advertise a channel created while a client connects and then answer that
+  client's subscription with "Unknown channel ID", so the client never gets its messages.
 * Safety: the server binds 127.0.0.1 unless told otherwise (another address prints a warning)
   and advertises only the ``time`` capability (``playbackControl`` when serving a bag): no client
   publishing, services or parameters, so nothing that moves the rig can be done through it.
@@ -27,6 +30,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +40,7 @@ from gear_rattle_analysis.bag import BagError
 from gear_rattle_analysis.bag.writer import TypeRegistry
 
 __all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "FORWARDED_TOPICS", "ViewError", "DerivedChannels", "is_loopback",
-           "start_view_server", "ViewNode", "BagView", "serve_bag", "main"]
+           "start_view_server", "forwarded_channels", "LiveView", "open_live_view", "ViewNode", "BagView", "serve_bag", "main"]
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
@@ -109,22 +113,95 @@ def _ros2msg_channel(topic: str, msgtype: str, definition: str, context: Any) ->
     return foxglove.Channel(topic, schema=schema, message_encoding="cdr", context=context)
 
 
+def forwarded_channels(registry: TypeRegistry, context: Any) -> dict[str, Any]:
+    """One ``ros2msg`` / ``cdr`` channel per topic of :data:`FORWARDED_TOPICS`, on ``context``.
+
+    Parameters
+    ----------
+    registry : TypeRegistry
+        Message definitions (with dependencies, as rosbag2 writes them).
+    context : foxglove.Context
+        The view's context; create the channels before its server starts.
+
+    Returns
+    -------
+    dict
+        Channel by topic name.
+
+    Raises
+    ------
+    ViewError
+        A message definition is missing.
+    """
+    channels = {}
+    for topic in FORWARDED_TOPICS:
+        try:
+            definition = registry.definition(topic.msgtype)
+        except BagError as exc:
+            raise ViewError(f"topic {topic.name}: {exc}") from None
+        channels[topic.name] = _ros2msg_channel(topic.name, topic.msgtype, definition, context)
+    return channels
+
+
+@dataclass
+class LiveView:
+    """The live view's server and channels, and the context that keeps them open.
+
+    A ``foxglove.Context`` that is collected closes its channels and its server advertises nothing,
+    so whoever serves keeps this object.
+    """
+
+    context: Any
+    server: Any
+    channels: dict[str, Any]
+    """Forwarded channels by topic (:func:`forwarded_channels`)."""
+    derived: DerivedChannels
+
+
+def open_live_view(host: str, port: int, name: str, registry: TypeRegistry | None = None) -> LiveView:
+    """The live view's channels on a fresh context, then its server (in that order).
+
+    Parameters
+    ----------
+    host, port, name : str, int, str
+        As :func:`start_view_server`.
+    registry : TypeRegistry, optional
+        Message definitions (default: the installed ones).
+
+    Returns
+    -------
+    LiveView
+
+    Raises
+    ------
+    ViewError
+        A missing message definition, or the address cannot be served.
+    """
+    import foxglove
+
+    context = foxglove.Context()
+    channels = forwarded_channels(registry or TypeRegistry(), context)
+    derived = DerivedChannels(context)
+    derived.server = start_view_server(host, port, name, context=context)
+    return LiveView(context, derived.server, channels, derived)
+
+
 class DerivedChannels:
     """The Foxglove channels of the derived view data, and their publishing.
 
     Parameters
     ----------
-    server : foxglove.websocket.WebSocketServer
-        For status messages.
-    context : foxglove.Context, optional
-        Channels' context.
+    context : foxglove.Context
+        Channels' context (the caller keeps it); create them before its server starts, then set
+        :attr:`server`.
     """
 
-    def __init__(self, server: Any, context: Any = None) -> None:
+    def __init__(self, context: Any) -> None:
         import foxglove
         from foxglove.channels import RawImageChannel
 
-        self.server = server
+        self.server: Any = None
+        """The running server (status messages go out through it)."""
         self.json = {topic: foxglove.Channel(topic, schema=schema, context=context)
                      for topic, schema in view_data.JSON_SCHEMAS.items()}
         self.map = RawImageChannel(view_data.MAP_TOPIC, context=context)
@@ -175,23 +252,21 @@ class ViewNode(_node_base()):  # type: ignore[misc]
 
     Parameters
     ----------
-    server : foxglove.websocket.WebSocketServer
-        The running server.
+    live : LiveView
+        The running server and its channels (:func:`open_live_view`).
     rig_file : str
         Rig file (the backlash sets the map's colour scale); "" = the default rig.
-    registry : TypeRegistry, optional
-        Message definitions (default: the installed ones).
     """
 
-    def __init__(self, server: Any, rig_file: str = "", registry: TypeRegistry | None = None, **kwargs: Any) -> None:
+    def __init__(self, live: LiveView, rig_file: str = "", **kwargs: Any) -> None:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         from .recorder import RecorderError, import_message_class
 
         super().__init__("view", **kwargs)
-        registry = registry or TypeRegistry()
-        self.server = server
-        self.derived = DerivedChannels(server)
+        self.live = live
+        self.server = live.server
+        self.derived = live.derived
         self.view = view_data.SweepView(_backlash_rad(rig_file))
         self.forwarded = {t.name: 0 for t in FORWARDED_TOPICS}
         self._lock = threading.Lock()
@@ -204,13 +279,12 @@ class ViewNode(_node_base()):  # type: ignore[misc]
         for topic in FORWARDED_TOPICS:
             try:
                 cls = import_message_class(topic.msgtype)
-                definition = registry.definition(topic.msgtype)
-            except (RecorderError, BagError) as exc:
+            except RecorderError as exc:
                 raise ViewError(f"topic {topic.name}: {exc}") from None
-            channel = _ros2msg_channel(topic.name, topic.msgtype, definition, None)
+            channel = live.channels[topic.name]
             kind = "stream" if topic.name in _STREAMS else "latched" if topic.name in _LATCHED else "other"
             self.create_subscription(cls, topic.name, self._forwarder(topic.name, cls, channel), qos[kind], raw=True)
-        self.get_logger().info(f"view: {len(FORWARDED_TOPICS)} topics forwarded on ws://:{server.port}")
+        self.get_logger().info(f"view: {len(FORWARDED_TOPICS)} topics forwarded on ws://:{live.server.port}")
 
     def _forwarder(self, topic: str, cls: type, channel: Any):
         from rclpy.serialization import deserialize_message
@@ -285,16 +359,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     _lower_priority(args.nice, args.sched_idle)
     enable_stack_dumps()
     try:
-        server = start_view_server(args.host, args.port, args.name)
+        live = open_live_view(args.host, args.port, args.name)
     except ViewError as exc:
         print(f"view: error: {exc}", file=sys.stderr)
         return 2
-    print(f"[view] serving on ws://{args.host}:{server.port}", flush=True)
+    print(f"[view] serving on ws://{args.host}:{live.server.port}", flush=True)
     rclpy.init(args=argv)
     executor = SingleThreadedExecutor()
     node = None
     try:
-        node = ViewNode(server, args.rig_file)
+        node = ViewNode(live, args.rig_file)
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -307,7 +381,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if node is not None:
             print(f"[view] forwarded {sum(node.forwarded.values())} messages", flush=True)
             node.destroy_node()
-        server.stop()
+        live.server.stop()
         rclpy.try_shutdown()
     return 0
 
@@ -339,6 +413,8 @@ class BagView:
     """
 
     def __init__(self, bag: os.PathLike | str, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT) -> None:
+        import foxglove
+
         from gear_rattle_analysis.bag.reader import BagReader
         from gear_rattle_analysis.params import GearRig
 
@@ -350,12 +426,15 @@ class BagView:
         self.playing, self.speed, self.position_ns = False, 1.0, self.start_ns
         self._generation = 0
         self.stop_event = threading.Event()
+        self.context = foxglove.Context()  # every channel before the server listens (see the module notes);
+        context = self.context             # held: a collected context closes its channels
+        self.channels = {t: _ros2msg_channel(t, self.msgtypes[t], self.reader.types.definition(self.msgtypes[t]),
+                                             context) for t in self.topics}
+        self.derived = DerivedChannels(context)
         self.server = start_view_server(host, port, f"gear rattle bag {Path(bag).name}",
                                         playback_time_range=(self.start_ns, self.end_ns),
-                                        listener=_playback_listener(self.on_playback_control_request))
-        self.channels = {t: _ros2msg_channel(t, self.msgtypes[t], self.reader.types.definition(self.msgtypes[t]), None)
-                         for t in self.topics}
-        self.derived = DerivedChannels(self.server)
+                                        listener=_playback_listener(self.on_playback_control_request), context=context)
+        self.derived.server = self.server
         self.backlash_rad = GearRig().backlash_rad
         self.view = view_data.SweepView(self.backlash_rad)
         self.published = 0

@@ -154,7 +154,7 @@ def _decode(session: vc.Session, topic: str) -> list:
 
 def test_the_forwarded_streams_decode_to_the_sweeps_samples(live):
     batches = _decode(live["session"], "/encoder/samples")
-    assert len(batches) > 50
+    assert len(batches) > 50, live["session"].status  # the server's status messages say why a channel is silent
     seq = np.concatenate([b.sequence for b in batches]).astype(np.int64)
     assert np.all(np.diff(seq) > 0)  # in order (best effort: a batch may be missing, none repeated)
     commands = _decode(live["session"], "/servo/commands")

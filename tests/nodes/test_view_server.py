@@ -137,3 +137,90 @@ def test_the_real_rig_runs_the_view_under_sched_idle_and_the_simulated_one_does_
     assert "--sched-idle" in spec.args
     spec = next(p for p in launcher.load_config(SIM_CONFIG, view=True).processes if p.name == "view")
     assert "--sched-idle" not in spec.args and spec.args[spec.args.index("--nice") + 1] == "5"
+
+
+def test_every_view_channel_is_created_before_its_server_starts(monkeypatch, tmp_path):
+    """The SDK can advertise a channel created while a client connects and then refuse that client's
+    subscription ("Unknown channel ID"): the live and the bag view create all channels first."""
+    import foxglove
+    import foxglove.channels
+
+    from gear_rattle_analysis.bag.writer import BagWriter
+    from gear_rattle_nodes import view
+
+    events: list[str] = []
+
+    real_channel, real_image = foxglove.Channel, foxglove.channels.RawImageChannel
+
+    def recording(real):
+        def make(topic, *args, **kwargs):
+            events.append(f"channel {topic}")
+            return real(topic, *args, **kwargs)
+        return make
+
+    real_start = foxglove.start_server
+    monkeypatch.setattr(foxglove, "Channel", recording(real_channel))
+    monkeypatch.setattr(foxglove.channels, "RawImageChannel", recording(real_image))
+    monkeypatch.setattr(foxglove, "start_server", lambda **kw: events.append("server") or real_start(**kw))
+
+    live = view.open_live_view("127.0.0.1", 0, "t")
+    live.server.stop()
+    assert set(live.channels) == {t.name for t in view.FORWARDED_TOPICS} and live.derived.server is live.server
+    assert events[-1] == "server" and len(events) == len(live.channels) + len(live.derived.json) + 2, events
+
+    events.clear()
+    bag = tmp_path / "b"
+    with BagWriter(bag, fsync=False) as w:
+        for name in ("/a", "/b"):
+            w.write(w.add_topic(name, "std_msgs/msg/String"), 1_000, b"\x00\x01\x00\x00\x01\x00\x00\x00\x00")
+    played = view.BagView(bag, "127.0.0.1", 0)
+    played.stop()
+    assert events[-1] == "server" and len(events) == 2 + len(played.derived.json) + 2, events
+
+
+def test_a_client_connecting_as_the_view_starts_receives_every_forwarded_channel():
+    """A client that connects the moment the port opens is subscribed to every forwarded channel and
+    gets its messages (no "Unknown channel ID" status)."""
+    import socket
+    import threading
+    import time
+
+    from gear_rattle_nodes import view
+
+    for _ in range(3):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        seen: dict[str, vc.Session] = {}
+
+        def client(port=port, seen=seen):
+            async def go():
+                for _ in range(2000):
+                    try:
+                        c = await vc.Client(port).__aenter__()
+                        break
+                    except OSError:
+                        await asyncio.sleep(0.001)
+                try:
+                    seen["s"] = await c.run_for(4.0, until=lambda s: len(s.messages) >= len(view.FORWARDED_TOPICS))
+                finally:
+                    await c.__aexit__()
+
+            asyncio.run(go())
+
+        thread = threading.Thread(target=client, daemon=True)
+        thread.start()
+        time.sleep(0.02)
+        live = view.open_live_view("127.0.0.1", port, "t")
+        channels = live.channels
+        try:
+            for _ in range(40):  # until the client has subscribed
+                for ch in channels.values():
+                    ch.log(b"\x00\x01\x00\x00", log_time=1)
+                time.sleep(0.05)
+            thread.join(timeout=10)
+        finally:
+            live.server.stop()
+        session = seen["s"]
+        assert not [m for m in session.status if "nknown channel" in m.get("message", "")], session.status
+        assert set(session.messages) == set(channels), set(channels) - set(session.messages)
