@@ -290,11 +290,18 @@ def test_lockstep_publishes_clock(sim, ros_domain_id):
         while node.count_publishers("/clock") == 0 and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.05)
         assert node.count_publishers("/clock") == 1
-        for _ in range(300):
+        for step in range(1, 301):
             p.driver.write(0.0, False, r.sequence)
             r = p.driver.read(5.0)
             assert r is not None
             ex.spin_once(timeout_sec=0.0)
+            # the subscription sees the publisher before the publisher has matched the subscription (a
+            # volatile writer drops what it publishes before): until a first stamp arrives, wait for it
+            # after each publishing step (every 10th), then step at full speed
+            deadline = time.monotonic() + 0.5
+            while step % 10 == 0 and not stamps and time.monotonic() < deadline:
+                ex.spin_once(timeout_sec=0.05)
+        assert stamps, "no /clock message within 0.5 s of any of the 30 publishing steps"
         deadline = time.monotonic() + 3
         while (not stamps or stamps[-1] < r.hardware_stamp_ns) and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.05)
