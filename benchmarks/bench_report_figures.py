@@ -7,7 +7,8 @@ One 40-run set (default: the tooth-error set of ``bench_analysis_cost.py``, simu
 that one result is written by the reference code (``report.py`` and ``maps.py`` of a git revision,
 default ``main``, extracted with ``git archive`` and loaded beside this tree's modules; the rest of
 the package is this tree's) and by this tree, alternately, for several rounds, each figure
-function of ``write_report`` timed.  Prints the median wall and CPU seconds per figure and for the
+function of ``write_report`` timed (all drawn in this process; where the code can draw in two
+processes, its whole ``write_report`` so is timed as well and printed below the table).  Prints the median wall and CPU seconds per figure and for the
 whole ``write_report`` of both, the CPU ratio, and how the two PNGs differ (size in pixels, count
 of differing pixels); every other file of the two reports (report.json, report.md, the CSV and NPZ
 data) is compared byte for byte.  The reports of the last round stay under
@@ -79,9 +80,18 @@ def analysed(run_set: Path):
     return result, time.perf_counter() - t0, len(data.runs)
 
 
+def _two_processes(report: ModuleType) -> bool:
+    """Whether this code's ``write_report`` can draw in two processes (``figure_processes``)."""
+    import inspect
+
+    return "figure_processes" in inspect.signature(report.write_report).parameters
+
+
 def timed_report(report: ModuleType, result, out: Path, source: str) -> dict[str, tuple[float, float]]:
     """``report.write_report(result, out, source)`` with each figure function timed: (wall s, CPU s of
-    this process) per figure and for the whole ``write_report`` (key ``"write_report"``)."""
+    this process) per figure and for the whole ``write_report`` (key ``"write_report"``), all drawn in
+    this process.  Where the code can draw in two processes, the whole ``write_report`` so is timed
+    too (key ``"write_report_2p"``; CPU of this process only)."""
     seconds: dict[str, tuple[float, float]] = {}
     originals = {figure: getattr(report, f"_fig_{figure}") for figure, _ in FIGURES}
 
@@ -95,12 +105,17 @@ def timed_report(report: ModuleType, result, out: Path, source: str) -> dict[str
     for figure, func in originals.items():
         setattr(report, f"_fig_{figure}", timed(figure, func))
     try:
+        one = {"figure_processes": 1} if _two_processes(report) else {}
         t0, c0 = time.perf_counter(), time.process_time()
-        report.write_report(result, out, source)
+        report.write_report(result, out, source, **one)
         seconds["write_report"] = (time.perf_counter() - t0, time.process_time() - c0)
     finally:
         for figure, func in originals.items():
             setattr(report, f"_fig_{figure}", func)
+    if _two_processes(report):
+        t0, c0 = time.perf_counter(), time.process_time()
+        report.write_report(result, out, source, figure_processes=2)
+        seconds["write_report_2p"] = (time.perf_counter() - t0, time.process_time() - c0)
     return seconds
 
 
@@ -129,6 +144,12 @@ def _print_table(title: str, codes: list[str], seconds: dict, work: Path | None)
         if work is not None and key != "write_report":
             diff = pixel_difference(work / "reports" / "reference" / label, work / "reports" / "this_tree" / label)
         print(f"{label:<26}{rw:9.3f}{rc:9.3f}{tw:10.3f}{tc:9.3f}{rc / tc:9.1f}x  {diff}")
+    for name in codes:
+        if (name, "write_report_2p") in seconds:
+            wall = statistics.median(s[0] for s in seconds[(name, "write_report_2p")])
+            one = statistics.median(s[0] for s in seconds[(name, "write_report")])
+            print(f"{name}: write_report with the figures drawn in two processes: {wall:.3f} s wall "
+                  f"(one process: {one:.3f} s, {one / wall:.2f}x)")
 
 
 def _code(name: str, reference: str, work: Path) -> ModuleType:

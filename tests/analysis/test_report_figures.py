@@ -3,7 +3,9 @@ fits those of ``np.polyfit``, and nothing of the process' matplotlib or collecto
 
 from __future__ import annotations
 
+import contextlib
 import gc
+import os
 import warnings
 
 import numpy as np
@@ -129,3 +131,95 @@ def test_flight_fits_too_short_or_empty():
     np.testing.assert_allclose(decel, want_decel, rtol=1e-6, atol=1e-6)
     speed, decel = report._flight_quadratic_fits([])
     assert speed.shape == decel.shape == (0,)
+
+
+def _files(directory):
+    return {p.name: p.read_bytes() for p in sorted(directory.iterdir())}
+
+
+def _children() -> set[int]:
+    """PIDs of this process' live children (Linux ``/proc/self/task/*/children``)."""
+    from pathlib import Path
+
+    pids: set[int] = set()
+    for task in Path("/proc/self/task").iterdir():
+        with contextlib.suppress(OSError):
+            pids |= {int(p) for p in (task / "children").read_text().split()}
+    return pids
+
+
+def test_two_processes_write_the_same_files_as_one(small_result, tmp_path):
+    before = _children()
+    report.write_report(small_result, tmp_path / "one", "small set", figure_processes=1)
+    report.write_report(small_result, tmp_path / "two", "small set", figure_processes=2)
+    one, two = _files(tmp_path / "one"), _files(tmp_path / "two")
+    assert set(one) == set(two) and set(report.FIGURES_IN_CHILD) < set(two)
+    assert [name for name in one if one[name] != two[name]] == []
+    assert _children() == before  # the child was reaped
+
+
+def test_a_figure_failing_in_the_child_raises_its_error_here_and_leaves_no_report(small_result, tmp_path,
+                                                                                   monkeypatch):
+    assert "maps.png" in report.FIGURES_IN_CHILD
+    drawn_in = []
+
+    def broken(*args, **kwargs):
+        drawn_in.append(os.getpid())
+        raise ValueError("no map today")
+
+    monkeypatch.setattr(report, "_fig_maps", broken)
+    before = _children()
+    with pytest.raises(ValueError, match="no map today"):
+        report.write_report(small_result, tmp_path / "rep", "small set", figure_processes=2)
+    assert drawn_in == [os.getpid()]  # the child's attempt is in the child's memory; this one is ours
+    assert not list(tmp_path.iterdir())  # neither the report nor its partial directory
+    assert _children() == before
+
+
+def test_a_child_that_hangs_is_killed_and_its_figures_drawn_here(small_result, tmp_path, monkeypatch):
+    import time
+
+    parent = os.getpid()
+    real_maps = report._fig_maps
+
+    def maps_hanging_in_the_child(*args, **kwargs):
+        if os.getpid() != parent:
+            (tmp_path / f"child {os.getpid()}").write_text("drawing maps")
+            time.sleep(600)
+        real_maps(*args, **kwargs)
+
+    monkeypatch.setattr(report, "_fig_maps", maps_hanging_in_the_child)
+    monkeypatch.setattr(report, "CHILD_TIMEOUT_MIN_S", 2.0)
+    monkeypatch.setattr(report, "CHILD_TIMEOUT_FACTOR", 1.0)
+    before = _children()
+    t0 = time.monotonic()
+    report.write_report(small_result, tmp_path / "hung", "small set", figure_processes=2)
+    assert time.monotonic() - t0 < 60 and _children() == before
+    assert len(list(tmp_path.glob("child *"))) == 1  # the maps were begun in a child
+    report.write_report(small_result, tmp_path / "one", "small set", figure_processes=1)
+    one, hung = _files(tmp_path / "one"), _files(tmp_path / "hung")
+    assert set(one) == set(hung) and [name for name in one if one[name] != hung[name]] == []
+
+
+def test_a_figure_failing_in_this_process_stops_the_child_and_raises_its_own_error(small_result, tmp_path,
+                                                                                   monkeypatch):
+    import time
+
+    assert "period_distributions.png" not in report.FIGURES_IN_CHILD
+    real_maps = report._fig_maps
+
+    def slow_maps(*args, **kwargs):
+        time.sleep(30)  # still drawing when the parent fails: it is killed, not waited for
+        real_maps(*args, **kwargs)
+
+    def broken(*args, **kwargs):
+        raise ValueError("no boxes today")
+
+    monkeypatch.setattr(report, "_fig_maps", slow_maps)
+    monkeypatch.setattr(report, "_fig_periods", broken)
+    before = _children()
+    t0 = time.monotonic()
+    with pytest.raises(ValueError, match="no boxes today"):
+        report.write_report(small_result, tmp_path / "rep", "small set", figure_processes=2)
+    assert time.monotonic() - t0 < 20 and _children() == before
+    assert not list(tmp_path.iterdir())

@@ -11,6 +11,13 @@ Figures (the seed's figure numbers in brackets):
   eccentricity sinusoid (Figs. 2, 12);
 * ``free_flight.png`` - driven-shaft deceleration against speed during disconnections.
 
+Where this process may use two cores or more (:func:`gear_rattle_analysis.threads.worker_threads`),
+the figures are drawn by two processes side by side: a forked child draws
+:data:`FIGURES_IN_CHILD` while this process draws the others (drawing is Python under the GIL, so
+threads would not share it).  The files are the same as when one process draws them all; what the
+child cannot draw (an error, a crash, a hang) this process draws afterwards, so an error is raised
+here as it would be with one process.
+
 Data: ``maps.npz`` / ``maps.csv`` (per-run values and the gridded maps), ``periods.csv``
 (every period of every run), ``ste_profiles.csv``.  Everything is written to a temporary
 directory first and moved into place at the end, ``report.json`` last, so an interrupted run
@@ -25,22 +32,33 @@ import gc
 import json
 import math
 import os
+import select
 import shutil
+import signal
+import sys
 import tempfile
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from . import dte, identify
+from . import dte, identify, threads
 from .discrepancy import DiscrepancyResult
 from .discrepancy.thresholds import COMBINED_MIN_DROP, COMBINED_TOLERANCE, MIN_GAIN
 from .maps import AmplitudeMap, plot_map, scattered_map_grid
 
-__all__ = ["write_report"]
+__all__ = ["write_report", "FIGURES_IN_CHILD"]
 
 TWO_PI = 2.0 * math.pi
 FIGURE_DPI = 100
 PNG_COMPRESS_LEVEL = 3  # zlib level of the PNGs: the same pixels as the default 6, ~30 % less time, ~3 % larger
+FIGURES_IN_CHILD = ("maps.png", "ste_spectrum.png")
+"""The figures a forked child draws when two processes draw them (about half of the drawing time)."""
+CHILD_TIMEOUT_FACTOR = 10.0
+CHILD_TIMEOUT_MIN_S = 60.0
+"""A child not done this long after this process' share of the figures (that share's time x the
+factor, at least the minimum) is killed and its figures are drawn here."""
 
 
 def _new_figure(figsize_in: tuple[float, float], nrows: int = 1, ncols: int = 1, **subplots_kw):
@@ -477,22 +495,106 @@ def _existing_objects_left_alone_by_the_collector():
         gc.unfreeze()
 
 
-def write_report(result: DiscrepancyResult, out_dir: str | Path, source: str) -> dict:
-    """Write all outputs into ``out_dir`` (atomically per file set) and return the report dict."""
+def _in_forked_child(jobs: list[Callable[[], None]]) -> Callable[[bool, float], bool]:
+    """Start ``jobs`` in a forked child process; returns ``finish(ok, timeout_s)``.
+
+    ``finish(True, timeout_s)`` waits up to ``timeout_s`` for the child and returns whether every
+    job succeeded there; a child that fails, dies or is not done in time is killed and reaped, and
+    ``False`` is returned.  ``finish(False, ...)`` (this process failed meanwhile) kills and reaps
+    the child.  The child ends with ``os._exit``: nothing of this process' buffers, ``atexit``
+    handlers or temporary files is run or flushed twice.
+    """
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: draw, say "ok" through the pipe, never return
+        code = 1
+        try:
+            os.close(read_fd)
+            with contextlib.suppress(ValueError):  # Ctrl-C: the parent cleans up, the child just ends
+                signal.signal(signal.SIGINT, signal.SIG_DFL)
+            for job in jobs:
+                job()
+            os.write(write_fd, b"ok")
+            code = 0
+        except BaseException:  # noqa: BLE001 - the parent draws these figures itself
+            pass
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+
+    def finish(ok: bool, timeout_s: float) -> bool:
+        done = b""
+        if ok and select.select([read_fd], [], [], timeout_s)[0]:
+            done = os.read(read_fd, 2)
+        os.close(read_fd)
+        if done != b"ok":
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        return done == b"ok"
+
+    return finish
+
+
+def _draw_figures(result: DiscrepancyResult, tmp: Path, processes: int,
+                  also: tuple[Callable[[], None], ...] = ()) -> None:
+    """Draw the five figures (and their data files) into ``tmp``, in one process or two, and run
+    ``also`` in this process meanwhile.
+
+    With two processes, what the child could not draw (an error, a crash, not done
+    :data:`CHILD_TIMEOUT_FACTOR` times as long after this process' share as that share took, at
+    least :data:`CHILD_TIMEOUT_MIN_S`) is drawn here afterwards: an error of a figure is raised
+    from this process, with its traceback, as with one process.
+    """
+    jobs = {
+        "maps.png": lambda: _fig_maps(result, tmp / "maps.png", tmp),
+        "period_distributions.png": lambda: _fig_periods(result, tmp / "period_distributions.png"),
+        "trajectories.png": lambda: _fig_trajectories(result, tmp / "trajectories.png"),
+        "ste_spectrum.png": lambda: _fig_ste(result, tmp / "ste_spectrum.png", tmp),
+        "free_flight.png": lambda: _fig_free_flight(result, tmp / "free_flight.png"),
+    }
+    with _existing_objects_left_alone_by_the_collector():
+        if processes < 2:
+            for job in (*jobs.values(), *also):
+                job()
+            return
+        sys.stdout.flush()
+        sys.stderr.flush()
+        in_child = [jobs[name] for name in FIGURES_IN_CHILD]
+        finish = _in_forked_child(in_child)
+        ok = False
+        t0 = time.monotonic()
+        try:
+            for job in (*(job for name, job in jobs.items() if name not in FIGURES_IN_CHILD), *also):
+                job()
+            ok = True
+        finally:
+            timeout_s = max(CHILD_TIMEOUT_MIN_S, CHILD_TIMEOUT_FACTOR * (time.monotonic() - t0))
+            drawn = finish(ok, timeout_s)
+        if not drawn:
+            for job in in_child:
+                job()
+
+
+def write_report(result: DiscrepancyResult, out_dir: str | Path, source: str,
+                 figure_processes: int | None = None) -> dict:
+    """Write all outputs into ``out_dir`` (atomically per file set) and return the report dict.
+
+    ``figure_processes``: 1 draws the figures in this process, 2 in this one and a forked child
+    side by side (default: 2 where :func:`gear_rattle_analysis.threads.worker_threads` gives 2 or
+    more and the platform can fork).
+    """
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
     try:
         js = result.to_json()
         js["input"] = source
-        with _existing_objects_left_alone_by_the_collector():
-            _fig_maps(result, tmp / "maps.png", tmp)
-            _fig_periods(result, tmp / "period_distributions.png")
-            _fig_trajectories(result, tmp / "trajectories.png")
-            _fig_ste(result, tmp / "ste_spectrum.png", tmp)
-            _fig_free_flight(result, tmp / "free_flight.png")
-        _periods_csv(result, tmp / "periods.csv")
-        (tmp / "report.md").write_text(_markdown(result, js, source))
+        if figure_processes is None:
+            figure_processes = 2 if threads.worker_threads() >= 2 and hasattr(os, "fork") else 1
+        _draw_figures(result, tmp, figure_processes,
+                      also=(lambda: _periods_csv(result, tmp / "periods.csv"),
+                            lambda: (tmp / "report.md").write_text(_markdown(result, js, source))))
         (tmp / "report.json.tmp").write_text(json.dumps(js, indent=2))
         out_dir.mkdir(parents=True, exist_ok=True)
         stale = out_dir / "report.json"
