@@ -116,4 +116,5 @@ view:
   host: ${view_host}            # loopback only; any other address prints a warning (anyone who reaches it sees the rig)
   port: ${view_port}            # TCP port
   allow_control: false          # read-only: no client publishing, services or parameters (true is refused)
+  message_backlog: 1024         # messages buffered per client; a client that falls behind loses its oldest beyond
   sched_idle: true              # SCHED_IDLE: the view runs only on CPU time no normal task wants (real time: the loop first)

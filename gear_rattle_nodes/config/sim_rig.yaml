@@ -149,4 +149,5 @@ view:
   host: ${view_host}            # loopback only; any other address prints a warning (anyone who reaches it sees the rig)
   port: ${view_port}            # TCP port
   allow_control: false          # read-only: no client publishing, services or parameters (true is refused)
+  message_backlog: 1024         # messages buffered per client; a client that falls behind loses its oldest beyond
   sched_idle: false             # SCHED_IDLE: lockstep keeps both CPUs busy: an idle-class view would hardly run

@@ -8,7 +8,8 @@ A launch config (``gear_rattle_nodes/config/*.yaml``) has three blocks::
                  #   no default: --set NAME=VALUE must give it)
     processes:   # one entry per OS process: module, args, nodes, critical, motor
     parameters:  # a ROS parameter file: node_name: {ros__parameters: {...}}
-    view:        # optional: the Foxglove view process (enabled, host, port, allow_control: false, sched_idle); --view adds it
+    view:        # optional: the Foxglove view process (enabled, host, port, allow_control: false, sched_idle,
+                 #   message_backlog); --view adds it
 
 For every process the launcher writes a ROS parameter file holding only that process's nodes
 (plus ``use_sim_time``) and starts ``python -m MODULE ARGS --ros-args --params-file FILE``.
@@ -427,7 +428,8 @@ def _launch_settings(data: dict, path: Path, variables: dict[str, str], source: 
     return settings
 
 
-_VIEW_KEYS = {"enabled": bool, "host": str, "port": int, "allow_control": bool, "sched_idle": bool}
+_VIEW_KEYS = {"enabled": bool, "host": str, "port": int, "allow_control": bool, "sched_idle": bool,
+              "message_backlog": int}
 
 
 def _view_process(data: dict, variables: dict[str, str], source: str, force: bool) -> ProcessSpec | None:
@@ -453,6 +455,9 @@ def _view_process(data: dict, variables: dict[str, str], source: str, force: boo
     port = view.get("port", 8765)
     if not 0 <= port <= 65535:
         raise LaunchError(source, "view.port", port, "expected a TCP port in [0, 65535] (0 = any free port)")
+    backlog = view.get("message_backlog")
+    if backlog is not None and backlog < 1:
+        raise LaunchError(source, "view.message_backlog", backlog, "expected at least 1 message per client")
     if not (force or view.get("enabled", False)):
         return None
     args = ["--host", str(view.get("host", "127.0.0.1")), "--port", str(port)]
@@ -462,6 +467,8 @@ def _view_process(data: dict, variables: dict[str, str], source: str, force: boo
         args += ["--nice", variables["observer_nice"]]
     if view.get("sched_idle", False):
         args.append("--sched-idle")
+    if backlog is not None:
+        args += ["--message-backlog", str(backlog)]
     return ProcessSpec(name="view", module="gear_rattle_nodes.view", args=args, nodes=["view"], critical=False)
 
 

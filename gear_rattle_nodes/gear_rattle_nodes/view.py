@@ -69,7 +69,7 @@ def is_loopback(host: str) -> bool:
 
 
 def start_view_server(host: str, port: int, name: str, playback_time_range: tuple[int, int] | None = None,
-                      listener: Any = None, context: Any = None) -> Any:
+                      listener: Any = None, context: Any = None, message_backlog: int | None = None) -> Any:
     """Start the Foxglove WebSocket server, read-only (no client publish, services, parameters).
 
     Parameters
@@ -86,6 +86,9 @@ def start_view_server(host: str, port: int, name: str, playback_time_range: tupl
         Receives the playback control requests.
     context : foxglove.Context, optional
         Channels' context (default: the global one).
+    message_backlog : int, optional
+        Messages buffered per client (default: the SDK's, 1024).  When a slow client's buffer is
+        full, its oldest message is dropped.
 
     Returns
     -------
@@ -101,7 +104,7 @@ def start_view_server(host: str, port: int, name: str, playback_time_range: tupl
     try:
         return foxglove.start_server(name=name, host=host, port=port, capabilities=[Capability.Time],
                                      playback_time_range=playback_time_range, server_listener=listener,
-                                     context=context)
+                                     context=context, message_backlog_size=message_backlog)
     except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types for bind failures
         raise ViewError(f"cannot serve on {host}:{port}: {exc}") from None
 
@@ -158,7 +161,8 @@ class LiveView:
     derived: DerivedChannels
 
 
-def open_live_view(host: str, port: int, name: str, registry: TypeRegistry | None = None) -> LiveView:
+def open_live_view(host: str, port: int, name: str, registry: TypeRegistry | None = None,
+                   message_backlog: int | None = None) -> LiveView:
     """The live view's channels on a fresh context, then its server (in that order).
 
     Parameters
@@ -167,6 +171,8 @@ def open_live_view(host: str, port: int, name: str, registry: TypeRegistry | Non
         As :func:`start_view_server`.
     registry : TypeRegistry, optional
         Message definitions (default: the installed ones).
+    message_backlog : int, optional
+        As :func:`start_view_server`.
 
     Returns
     -------
@@ -182,7 +188,7 @@ def open_live_view(host: str, port: int, name: str, registry: TypeRegistry | Non
     context = foxglove.Context()
     channels = forwarded_channels(registry or TypeRegistry(), context)
     derived = DerivedChannels(context)
-    derived.server = start_view_server(host, port, name, context=context)
+    derived.server = start_view_server(host, port, name, context=context, message_backlog=message_backlog)
     return LiveView(context, derived.server, channels, derived)
 
 
@@ -327,6 +333,8 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--rig-file", default="", help="rig file (the backlash scales the map)")
     p.add_argument("--name", default="gear rattle rig", help="server name shown by Foxglove")
     p.add_argument("--nice", type=int, default=0, help="lower this process's CPU priority by N (an observer)")
+    p.add_argument("--message-backlog", type=int, default=None,
+                   help="messages buffered per client; a slow client loses its oldest beyond (default: the SDK's, 1024)")
     p.add_argument("--sched-idle", action="store_true",
                    help="run under SCHED_IDLE: only on CPU time no normal task wants (never preempts the servo loop)")
     return p.parse_known_args(argv)[0]
@@ -356,10 +364,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not 0 <= args.port <= 65535:
         print(f"view: error: option --port = {args.port}: expected a TCP port in [0, 65535]", file=sys.stderr)
         return 2
+    if args.message_backlog is not None and args.message_backlog < 1:
+        print(f"view: error: option --message-backlog = {args.message_backlog}: expected at least 1", file=sys.stderr)
+        return 2
     _lower_priority(args.nice, args.sched_idle)
     enable_stack_dumps()
     try:
-        live = open_live_view(args.host, args.port, args.name)
+        live = open_live_view(args.host, args.port, args.name, message_backlog=args.message_backlog)
     except ViewError as exc:
         print(f"view: error: {exc}", file=sys.stderr)
         return 2

@@ -39,6 +39,9 @@ def _view_graph(directory: Path) -> Path:
     data = yaml.safe_load(support.SIM_CONFIG.read_text(encoding="utf-8"))
     data["processes"] = [p for p in data["processes"] if p["name"] not in ("recorder", "predictor")]
     data["view"]["enabled"] = True
+    # the view forwards best effort and the server drops a slow client's oldest messages: in lockstep
+    # the graph outruns both, so here every message of the sweep is buffered for the client
+    data["view"]["message_backlog"] = 100_000
     path = directory / "view_graph.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return path
@@ -92,7 +95,9 @@ def live(tmp_path_factory, it_domains):
     out = tmp_path_factory.mktemp("view_live")
     domain = it_domains()
     port = _free_tcp_port()
-    run = support.GraphRun(_view_graph(out), {"view_port": str(port), "flow_control_topic": "",
+    # observer_nice 0: at the shipped 5, a view starved by a loaded machine during the fast lockstep sweep
+    # can be left with only the last 200 batches of each stream (its best-effort depth), all from after it
+    run = support.GraphRun(_view_graph(out), {"view_port": str(port), "flow_control_topic": "", "observer_nice": "0",
                                               "baseline_s": str(BASELINE_S), "ramp_s": str(RAMP_S),
                                               "forcing_s": str(FORCING_S)}, domain, out / "launch.log").start()
     watcher = _ClientThread(port)
@@ -158,7 +163,8 @@ def test_the_forwarded_streams_decode_to_the_sweeps_samples(live):
     seq = np.concatenate([b.sequence for b in batches]).astype(np.int64)
     assert np.all(np.diff(seq) > 0)  # in order (best effort: a batch may be missing, none repeated)
     commands = _decode(live["session"], "/servo/commands")
-    assert commands and max(int(np.max(c.state)) for c in commands) >= 1  # the servo ran
+    states = sorted({int(s) for c in commands for s in c.state})
+    assert commands and max(states) >= 1, (len(commands), states, len(batches))  # the servo ran
 
 
 def test_the_derived_periods_equal_the_analysers_measurements(live):

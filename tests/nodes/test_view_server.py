@@ -39,6 +39,30 @@ def test_the_shipped_configs_have_the_view_off_and_launch_view_adds_it_on_loopba
 def test_an_enabled_view_section_adds_the_process(tmp_path):
     config = launcher.load_config(_config(tmp_path, "view: {enabled: true, port: 0}\n"))
     assert [p.name for p in config.processes] == ["a", "view"]
+    assert "--message-backlog" not in config.processes[1].args  # the SDK's default
+
+
+def test_the_message_backlog_reaches_the_server(tmp_path, monkeypatch):
+    import foxglove
+
+    from gear_rattle_nodes import view
+
+    config = launcher.load_config(_config(tmp_path, "view: {enabled: true, message_backlog: 5000}\n"))
+    args = config.processes[1].args
+    assert args[args.index("--message-backlog") + 1] == "5000"
+    calls = []
+    monkeypatch.setattr(foxglove, "start_server", lambda **kw: calls.append(kw) or "server")
+    view.open_live_view("127.0.0.1", 0, "t", message_backlog=5000)
+    view.start_view_server("127.0.0.1", 0, "t")
+    assert [kw["message_backlog_size"] for kw in calls] == [5000, None]
+
+
+def test_the_view_refuses_a_backlog_below_one_with_exit_2(capsys):
+    from gear_rattle_nodes import view
+
+    assert view.main(["view", "--message-backlog", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--message-backlog = 0" in err and err.count("\n") == 1
 
 
 @pytest.mark.parametrize("block, field, reason", [
@@ -46,6 +70,8 @@ def test_an_enabled_view_section_adds_the_process(tmp_path):
     ("view: {port: 70000}\n", "view.port", "TCP port"),
     ("view: {port: eighty}\n", "view.port", "expected a int"),
     ("view: {colour: red}\n", "view.colour", "unknown key"),
+    ("view: {message_backlog: 0}\n", "view.message_backlog", "at least 1"),
+    ("view: {message_backlog: many}\n", "view.message_backlog", "expected a int"),
     ("view: [1]\n", "view", "expected a mapping"),
 ])
 def test_a_bad_view_section_is_one_line_naming_the_field(tmp_path, block, field, reason):
