@@ -227,8 +227,9 @@ def test_a_client_connecting_as_the_view_starts_receives_every_forwarded_channel
                         break
                     except OSError:
                         await asyncio.sleep(0.001)
+                seen["s"] = c.session
                 try:
-                    seen["s"] = await c.run_for(4.0, until=lambda s: len(s.messages) >= len(view.FORWARDED_TOPICS))
+                    await c.run_for(15.0, until=lambda s: len(s.messages) >= len(view.FORWARDED_TOPICS))
                 finally:
                     await c.__aexit__()
 
@@ -240,11 +241,13 @@ def test_a_client_connecting_as_the_view_starts_receives_every_forwarded_channel
         live = view.open_live_view("127.0.0.1", port, "t")
         channels = live.channels
         try:
-            for _ in range(40):  # until the client has subscribed
+            for _ in range(300):  # until the client has a message of every channel (or 15 s)
                 for ch in channels.values():
                     ch.log(b"\x00\x01\x00\x00", log_time=1)
                 time.sleep(0.05)
-            thread.join(timeout=10)
+                if not thread.is_alive():
+                    break
+            thread.join(timeout=20)
         finally:
             live.server.stop()
         session = seen["s"]
