@@ -63,6 +63,8 @@ class PlayerOptions:
     rate: float = 1.0
     topics: tuple[str, ...] = ()
     start_offset_s: float = 0.0
+    duration_s: float | None = None
+    """Play at most this much bag time from the start offset (None: to the end)."""
     loop: bool = False
     clock: bool = True
     clock_hz: float = 100.0
@@ -231,6 +233,8 @@ class Player:
         o = self.options
         r = self.reader
         b0 = r.start_ns + int(round(o.start_offset_s * 1e9))
+        end_ns = r.end_ns if o.duration_s is None else min(r.end_ns, b0 + int(round(o.duration_s * 1e9)))
+        stop_ns = None if o.duration_s is None else end_ns + 1  # the window's last instant included
         clock_step = int(1e9 / o.clock_hz) if o.clock_hz > 0 else 2**62
         pubs = self.publishers
         rate = o.rate
@@ -239,7 +243,7 @@ class Player:
         n = 0
         self._publish_clock(b0)
         last_clock = b0
-        for m in r.raw_messages(self.topics, start_ns=b0):
+        for m in r.raw_messages(self.topics, start_ns=b0, end_ns=stop_ns):
             if self.stop.is_set():
                 break
             t = m.log_time_ns
@@ -265,9 +269,9 @@ class Player:
             pubs[m.topic].publish(m.data)
             n += 1
         if last_clock is not None and not self.stop.is_set():
-            self._publish_clock(max(last_clock, r.end_ns))
+            self._publish_clock(max(last_clock, end_ns))
         self.published += n
-        self.last_pass = ((max(last_clock, r.end_ns) - b0) / 1e9, time.monotonic() - w0)
+        self.last_pass = ((max(last_clock, end_ns) - b0) / 1e9, time.monotonic() - w0)
         return n
 
     def run(self) -> int:
@@ -307,6 +311,8 @@ def _parse(argv: Sequence[str] | None) -> PlayerOptions | _ViewRequest:
     p.add_argument("-r", "--rate", type=float, default=1.0, help="playback rate factor (2 = twice as fast)")
     p.add_argument("--topics", nargs="+", default=[], metavar="TOPIC", help="play these topics only")
     p.add_argument("--start-offset-s", type=float, default=0.0, help="skip this much of the bag")
+    p.add_argument("--duration-s", type=float, default=None,
+                   help="play at most this much of the bag after the start offset (default: to the end)")
     p.add_argument("-l", "--loop", action="store_true", help="play again and again")
     p.add_argument("--no-clock", action="store_true", help="do not publish /clock")
     p.add_argument("--clock-hz", type=float, default=100.0, help="/clock rate in bag time [Hz]")
@@ -331,11 +337,14 @@ def _parse(argv: Sequence[str] | None) -> PlayerOptions | _ViewRequest:
                           ("--delay-s", a.delay_s), ("--wait-for-subscribers-s", a.wait_for_subscribers_s)):
         if not math.isfinite(value):
             raise PlayerError(f"option {option} = {value!r}: must be finite")
+    if a.duration_s is not None and not (math.isfinite(a.duration_s) and a.duration_s > 0):
+        raise PlayerError(f"option --duration-s = {a.duration_s!r}: must be a positive number of seconds")
     return PlayerOptions(
         bag=Path(a.bag),
         rate=a.rate,
         topics=tuple(a.topics),
         start_offset_s=a.start_offset_s,
+        duration_s=a.duration_s,
         loop=a.loop,
         clock=not a.no_clock,
         clock_hz=a.clock_hz,

@@ -294,10 +294,16 @@ def test_replay_through_player_into_fresh_analyser(sweep, per_sample_bag, form, 
             try:
                 import time
 
+                from gear_rattle_analysis.bag.reader import BagReader
+
                 time.sleep(3.0)  # the fresh analyser starts and discovers
+                # the plan's span (and 3 s): the graph runs on, idle, until the predictor is done, which on a
+                # loaded machine left 370 s of bag, longer to replay at 1.5x than the timeout
+                plan_end_s = (sweep["analysis"]["plan"].end_time_ns - BagReader(bag).start_ns) * 1e-9
                 player = support.start_module(
                     "gear_rattle_nodes.player",
-                    [str(bag), "--rate", "1.5", "--no-clock", "--topics", "/forcing/plan", stream, "--delay-s", "1.5"],
+                    [str(bag), "--rate", "1.5", "--no-clock", "--topics", "/forcing/plan", stream, "--delay-s", "1.5",
+                     "--duration-s", f"{plan_end_s + 3.0:.3f}"],
                     domain, tmp_path / "player.log",
                 )
                 n_expected = sum(len(v) for v in sweep["measurements"].values())

@@ -168,6 +168,32 @@ def test_play_start_offset_and_topic_selection(tmp_path, ros_domain_id):
     assert sub.clock[0] == BagReader(bag).start_ns + 500_000_000
 
 
+def test_play_duration_plays_only_the_window_after_the_offset(tmp_path, ros_domain_id):
+    """--duration-s: the bag time [offset, offset + duration], then the clock at the window's end."""
+    pytest.importorskip("rclpy")
+    from std_msgs.msg import UInt32
+
+    from gear_rattle_nodes.player import Player, PlayerOptions
+
+    bag = _synthetic_bag(tmp_path / "window", n=200)
+    sub = _Sub(ros_domain_id, {"/count": UInt32})
+    try:
+        opts = PlayerOptions(bag=bag, rate=10, topics=("/count",), start_offset_s=0.5, duration_s=0.25, delay_s=0.2,
+                             wait_for_subscribers_s=10)
+        player = Player(opts, context=sub.ctx)
+        assert player.run() == 50
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and (len(sub.got["/count"]) < 50 or not sub.clock):
+            time.sleep(0.05)
+        player.node.destroy_node()
+    finally:
+        sub.close()
+    values = [int.from_bytes(d[4:8], "little") for _, d in sub.got["/count"]]
+    assert values == list(range(100, 150))  # /count i at i * 5 ms + 1 us: 0.5 s .. 0.75 s holds 100..149
+    assert player.last_pass[0] == pytest.approx(0.25)
+    assert max(sub.clock) == BagReader(bag).start_ns + 750_000_000
+
+
 def test_play_errors_one_line_exit_2(tmp_path, capsys):
     pytest.importorskip("rclpy")
     from gear_rattle_nodes import player
@@ -177,6 +203,7 @@ def test_play_errors_one_line_exit_2(tmp_path, capsys):
         ([str(tmp_path / "missing")], "no such file or directory"),
         ([str(bag), "--topics", "/nope"], "topic /nope: not in bag"),
         ([str(bag), "--rate", "0"], "--rate must be positive"),
+        ([str(bag), "--duration-s", "0"], "--duration-s = 0.0: must be a positive number"),
     ]
     torn = tmp_path / "torn"
     torn.mkdir()
