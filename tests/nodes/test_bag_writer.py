@@ -342,9 +342,13 @@ def test_topic_arrays_streams_chunk_by_chunk_within_the_decoded_size(tmp_path, r
     when the summary's count is short (columns grown) and with chunks overlapping in time."""
     import tracemalloc
 
+    from gear_rattle_analysis.bag import flat
     from gear_rattle_analysis.bag import reader as reader_module
 
     monkeypatch.setattr(reader_module, "DECODE_BLOCK_MESSAGES", 2048)
+    # at most 4 decoded chunks per thread held (the default of 16 is sized for real chunks of MBs; without
+    # a window, one slow chunk let the others pile up: 5.6 MB over the decoded size here, once in 8)
+    monkeypatch.setattr(flat, "DECODE_WINDOW_PER_THREAD", 4)
     n = 60_000
     payloads = [encoder_bytes(reg, i, "rig-frame") for i in range(64)]
     clock = FakeClock()

@@ -51,6 +51,8 @@ _MESSAGE_HEAD_BYTES = 22
 #: Threads decoding chunks side by side (None: ``threads.worker_threads()``, the cores this process may
 #: use; 1: one chunk after the other in the calling thread). The arrays are the same whatever the number.
 DECODE_THREADS: int | None = None
+#: Spans decoded per thread in one window (see ``_decode_spans``): bounds the decoded spans held.
+DECODE_WINDOW_PER_THREAD = 16
 
 
 class FlatUnsupported(Exception):
@@ -431,8 +433,12 @@ def _decode_spans(reader: BagReader, slot_by_channel: dict[tuple[int, int], int]
     """Decode every span of the reader holding a wanted channel into ``sinks``, spans side by side in
     ``threads`` threads (None: :func:`~gear_rattle_analysis.threads.worker_threads`), each span's
     columns added in the reader's order as it comes. A failure is that of the first span, in the
-    reader's order, that fails (the spans after it are not decoded), as one span after the other."""
-    from ..threads import map_in_threads
+    reader's order, that fails (the spans after it are not decoded), as one span after the other.
+
+    The spans go in windows of :data:`DECODE_WINDOW_PER_THREAD` per thread: a thread never runs
+    more than a window ahead of the span being added, so at most a window of decoded spans is held
+    (one slow span would otherwise let the others pile up behind it)."""
+    from ..threads import map_in_threads, worker_threads
 
     tables: dict[int, np.ndarray] = {}
     for (fi, cid), slot in slot_by_channel.items():
@@ -466,8 +472,12 @@ def _decode_spans(reader: BagReader, slot_by_channel: dict[tuple[int, int], int]
             first_failed[0] = min(first_failed[0], done - 1)
             raise
 
+    workers = threads if threads is not None else worker_threads()
+    window = max(1, DECODE_WINDOW_PER_THREAD * workers)
     try:
-        map_in_threads(decode, range(len(spans)), on_each=add, max_workers=threads)
+        for w0 in range(0, len(spans), window):
+            map_in_threads(decode, range(w0, min(w0 + window, len(spans))),
+                           on_each=lambda done, w0=w0: add(w0 + done), max_workers=threads)
     finally:
         for handles in opened:
             for fh in handles.values():
