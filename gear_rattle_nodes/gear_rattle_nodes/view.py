@@ -271,8 +271,6 @@ class ViewNode(_node_base()):  # type: ignore[misc]
 
         super().__init__("view", **kwargs)
         self.live = live
-        self.server = live.server
-        self.derived = live.derived
         self.view = view_data.SweepView(_backlash_rad(rig_file))
         self.forwarded = {t.name: 0 for t in FORWARDED_TOPICS}
         self._lock = threading.Lock()
@@ -304,12 +302,12 @@ class ViewNode(_node_base()):  # type: ignore[misc]
             channel.log(data, log_time=now_ns)
             self.forwarded[topic] += 1
             if is_clock:
-                self.server.broadcast_time(now_ns)
+                self.live.server.broadcast_time(now_ns)
             if decoded:
                 outputs = self.view.on_message(topic, deserialize_message(data, cls), now_ns)
-                self.derived.publish(outputs)
+                self.live.derived.publish(outputs)
                 if self.view.status_changes:
-                    self.derived.publish_status_changes(self.view.status_changes)
+                    self.live.derived.publish_status_changes(self.view.status_changes)
 
         return on_message
 
@@ -437,8 +435,9 @@ class BagView:
         self.playing, self.speed, self.position_ns = False, 1.0, self.start_ns
         self._generation = 0
         self.stop_event = threading.Event()
-        self.context = foxglove.Context()  # every channel before the server listens (see the module notes);
-        context = self.context             # held: a collected context closes its channels
+        # every channel before the server listens (see the module notes); the context is held, as a
+        # collected context closes its channels
+        context = self.context = foxglove.Context()
         self.channels = {t: _ros2msg_channel(t, self.msgtypes[t], self.reader.types.definition(self.msgtypes[t]),
                                              context) for t in self.topics}
         self.derived = DerivedChannels(context)

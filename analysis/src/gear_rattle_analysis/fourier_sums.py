@@ -46,6 +46,12 @@ _LANE = 256
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _lane_buffers():  # pragma: no cover - compiled
+    """One lane's scratch: z = exp(i theta) and w = exp(i k theta), real and imaginary parts."""
+    return np.empty(_LANE), np.empty(_LANE), np.empty(_LANE), np.empty(_LANE)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _lane_start(angle, i0, m, zr, zi, wr, wi):  # pragma: no cover - compiled
     """z = exp(i theta) and w = z^0 = 1 for the lane's samples ``angle[i0:i0 + m]``."""
     for i in range(m):
@@ -75,10 +81,7 @@ def _lane_step(angle, i0, m, k, anchor, zr, zi, wr, wi):  # pragma: no cover - c
 def _series_kernel(angle, cos_coef, sin_coef, anchor, out):  # pragma: no cover - compiled
     n = angle.size
     kmax = cos_coef.size - 1
-    wr = np.empty(_LANE)
-    wi = np.empty(_LANE)
-    zr = np.empty(_LANE)
-    zi = np.empty(_LANE)
+    wr, wi, zr, zi = _lane_buffers()
     acc = np.empty(_LANE)
     for i0 in range(0, n, _LANE):
         m = min(_LANE, n - i0)
@@ -102,10 +105,7 @@ def _sums_kernel(angle, values, m_max, k_max, anchor, sum_cos, sum_sin, vcos, vs
     # sum_cos[m] += sum_i cos(m theta_i), m = 0..m_max; vcos[j, k] += sum_i values[j, i] cos(k theta_i), k <= k_max
     n = angle.size
     n_values = values.shape[0]
-    wr = np.empty(_LANE)
-    wi = np.empty(_LANE)
-    zr = np.empty(_LANE)
-    zi = np.empty(_LANE)
+    wr, wi, zr, zi = _lane_buffers()
     for i0 in range(0, n, _LANE):
         m = min(_LANE, n - i0)
         _lane_start(angle, i0, m, zr, zi, wr, wi)
