@@ -254,6 +254,65 @@ def _impact_train(k, inertia, zeta, speeds, rng, fs=1000.0, depth=6e-3):
     return ts, -_quantised_contact(rng, ts, 6.0 * ts, x)  # the relative angle
 
 
+def _impact_peaks_one_by_one(t, x, depth, th1=None, nf=6, nd=20, window_s=0.025):
+    """The impacts as np.polyfit and np.roots find them, one impact at a time (the reference of the
+    batched :func:`identify.impact_peaks`)."""
+    nw = max(int(round(window_s / float(np.median(np.diff(t))))), 2)
+    rows, next_free = [], 0
+    for i in range(max(nf, nd), x.size - 1):
+        if i < next_free or not (x[i] >= 0 and x[i - nf] < -depth and np.all(x[i - nf:i] < 0)):
+            continue
+        c = np.polyfit(t[i - nf:i] - t[i], x[i - nf:i], 2)
+        roots = np.roots(c)
+        roots = roots[np.abs(roots.imag) < 1e-12].real
+        tc = float(roots[np.argmin(np.abs(roots))]) if roots.size else 0.0
+        v = 2.0 * c[0] * tc + c[1]
+        w = x[i:i + nw]
+        leave = np.nonzero(w < -depth)[0]
+        w = w[:leave[0]] if leave.size else w
+        j = i + int(np.argmax(w))
+        if v > 0.0:
+            drv = np.nan
+            if th1 is not None:
+                drv = np.polyval(np.polyfit(t[i - nd:i] - t[i], th1[i - nd:i], 2), t[j] - t[i]) - th1[j]
+            rows.append((v, w.max(), v * (t[j] - t[i] - tc) - x[j], drv))
+        next_free = i + w.size
+    return np.array(rows).reshape(-1, 4).T
+
+
+def test_the_batched_impact_peaks_are_the_one_by_one_fits():
+    """Every impact the per-impact polyfit finds, in order, with the same speed, peak and yields (to
+    round-off: QR against polyfit's SVD); each window is cut where the gear leaves the flank, the
+    last by the end of the record.  A drive angle of hundreds of radians (an hour's rotation) costs
+    the reference ~1e-13 rad, far below a count."""
+    rng = np.random.default_rng(11)
+    t, x = _impact_train(259.3, 2.593e-3, 0.113, rng.uniform(0.2, 0.6, 80), rng)
+    th1 = 500.0 + 6.0 * t + 2e-4 * np.sin(40 * t) + 1e-5 * rng.standard_normal(t.size)
+    found = identify.impact_peaks(t, x, 9e-4, drive_angle_rad=th1)
+    want = _impact_peaks_one_by_one(t, x, 9e-4, th1)
+    assert found.speeds_rad_per_s.size == want.shape[1] >= 60
+    np.testing.assert_allclose(found.speeds_rad_per_s, want[0], rtol=1e-11)
+    np.testing.assert_array_equal(found.peaks_rad, want[1])
+    np.testing.assert_allclose(found.relative_yield_rad, want[2], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(found.drive_yield_rad, want[3], rtol=0, atol=1e-11)
+    none = identify.impact_peaks(t[:5], x[:5], 9e-4)
+    assert none.speeds_rad_per_s.size == 0 and np.isnan(identify.impact_peaks(t, x, 9e-4).drive_yield_rad).all()
+
+
+def test_the_nearest_real_root_is_np_roots():
+    """Random quadratics, double roots, complex pairs (none real: 0), a vanishing leading or
+    trailing coefficient: the real root nearest to 0 as np.roots gives it."""
+    rng = np.random.default_rng(3)
+    coeffs = [*rng.standard_normal((200, 3)), (1.0, -2.0, 1.0), (2.0, 0.0, 0.0), (1.0, 0.0, 1.0),
+              (0.0, 2.0, -1.0), (3.0, -1.5, 0.0), (0.0, 0.0, 1.0), (1.0, 1e-3, 2.5e-7)]
+    got = identify._nearest_real_root(np.array(coeffs, dtype=float))
+    for c, g in zip(coeffs, got):
+        roots = np.roots(c)
+        roots = roots[np.abs(roots.imag) < 1e-12].real
+        want = roots[np.argmin(np.abs(roots))] if roots.size else 0.0
+        assert g == pytest.approx(want, rel=1e-9, abs=1e-15), c
+
+
 def test_the_impact_peak_formula_matches_integration():
     k, inertia, zeta, v = 259.3, 2.593e-3, 0.113, 0.4
     w = math.sqrt(k / inertia)

@@ -1117,6 +1117,40 @@ class ImpactPeaks:
         return ImpactPeaks(*cat)
 
 
+def _quadratic_fits(u: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Least-squares quadratics ``c0 u^2 + c1 u + c2`` of each row of ``y`` over the same row of
+    ``u`` (rows x 3, highest power first), as ``np.polyfit(u_row, y_row, 2)`` forms them: the
+    Vandermonde columns scaled to unit norm, then solved by QR where polyfit uses the SVD (the same
+    coefficients to round-off at the conditions met here; ``tests/analysis/test_identify.py``
+    checks them against polyfit)."""
+    van = np.stack([u * u, u, np.ones_like(u)], axis=-1)
+    scale = np.sqrt(np.einsum("mnk,mnk->mk", van, van))
+    q, r = np.linalg.qr(van / scale[:, None, :])
+    qty = np.einsum("mnk,mn->mk", q, y)
+    return np.linalg.solve(r, qty[..., None])[..., 0] / scale
+
+
+def _nearest_real_root(c: np.ndarray) -> np.ndarray:
+    """Per row of quadratic coefficients ``c`` (highest power first): the real root nearest to 0, or 0
+    where there is none, as from ``np.roots`` (a complex pair whose imaginary part is under 1e-12
+    counts as a double real root; a zero leading coefficient leaves the linear root).  The roots of
+    a real pair come from the cancellation-free ``q = -(c1 + sign(c1) sqrt(c1^2 - 4 c0 c2)) / 2``:
+    ``q / c0`` and ``c2 / q``."""
+    c0, c1, c2 = c[:, 0], c[:, 1], c[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = c1 * c1 - 4.0 * c0 * c2
+        sq = np.sqrt(np.abs(disc))
+        q = -0.5 * (c1 + np.copysign(sq, c1))
+        r1, r2 = q / c0, c2 / q
+        pair = np.where(q == 0.0, r1, np.where(np.abs(r1) <= np.abs(r2), r1, r2))
+        root = np.where(disc >= 0.0, pair, -0.5 * c1 / c0)
+        real = (disc >= 0.0) | (sq / (2.0 * np.abs(c0)) < 1e-12)
+        linear = c0 == 0.0
+        root = np.where(linear, -c2 / c1, root)
+        real = np.where(linear, c1 != 0.0, real) & np.isfinite(root)
+    return np.where(real, root, 0.0)
+
+
 def impact_peaks(
     time_s: np.ndarray,
     x_rad: np.ndarray,
@@ -1141,41 +1175,52 @@ def impact_peaks(
     t = np.asarray(time_s, dtype=float)
     x = np.asarray(x_rad, dtype=float)
     th1 = None if drive_angle_rad is None else np.asarray(drive_angle_rad, dtype=float)
-    rows: list[tuple[float, float, float, float]] = []
-    if t.size >= 2:
-        dt = float(np.median(np.diff(t)))
-        nw = max(int(round(window_s / dt)), 2)
-        nf = int(flight_samples)
-        nd = max(int(drive_fit_samples), 3)
-        deep = x < -flight_depth_rad
-        # candidates (vectorised): x[i] >= 0 after nf samples all below 0, the first below -depth
-        landed = np.concatenate([[0], np.cumsum(~(x < 0.0))])  # landed[j] = samples >= 0 before j
-        idx = np.arange(max(nf, nd), x.size - 1)
-        ok = (x[idx] >= 0.0) & deep[idx - nf] & (landed[idx] - landed[idx - nf] == 0)
-        next_free = 0
-        for i in idx[ok]:
-            if i < next_free:  # inside the previous impact's window
-                continue
-            c = np.polyfit(t[i - nf:i] - t[i], x[i - nf:i], 2)
-            roots = np.roots(c)
-            roots = roots[np.abs(roots.imag) < 1e-12].real
-            tc = float(roots[np.argmin(np.abs(roots))]) if roots.size else 0.0
-            v = 2.0 * c[0] * tc + c[1]
-            w = x[i:i + nw]
-            leave = np.nonzero(w < -flight_depth_rad)[0]
-            if leave.size:
-                w = w[:leave[0]]
-            j = i + int(np.argmax(w))
-            if v > 0.0:
-                rel = v * (t[j] - t[i] - tc) - x[j]
-                drv = float("nan")
-                if th1 is not None:
-                    cd = np.polyfit(t[i - nd:i] - t[i], th1[i - nd:i], 2)
-                    drv = float(np.polyval(cd, t[j] - t[i]) - th1[j])
-                rows.append((v, float(w.max()), rel, drv))
-            next_free = i + max(w.size, 1)
-    arr = np.array(rows, dtype=float).reshape(-1, 4)
-    return ImpactPeaks(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3])
+    empty = np.zeros(0)
+    if t.size < 2:
+        return ImpactPeaks(empty, empty, empty, empty)
+    dt = float(np.median(np.diff(t)))
+    nw = max(int(round(window_s / dt)), 2)
+    nf = int(flight_samples)
+    nd = max(int(drive_fit_samples), 3)
+    deep = x < -flight_depth_rad
+    # candidates: x[i] >= 0 after nf samples all below 0, the first below -depth
+    landed = np.concatenate([[0], np.cumsum(~(x < 0.0))])  # landed[j] = samples >= 0 before j
+    idx = np.arange(max(nf, nd), x.size - 1)
+    cand = idx[(x[idx] >= 0.0) & deep[idx - nf] & (landed[idx] - landed[idx - nf] == 0)]
+    # each candidate's window: up to nw samples from it, cut before the first deep one (never the
+    # candidate itself, which is >= 0); its peak is the window's first largest sample
+    pos = cand[:, None] + np.arange(nw)
+    inside = pos < x.size
+    win = np.where(inside, x[np.minimum(pos, x.size - 1)], -np.inf)
+    leaving = win < -flight_depth_rad
+    size = np.where(leaving.any(axis=1), np.argmax(leaving, axis=1), inside.sum(axis=1))
+    win[np.arange(nw) >= size[:, None]] = -np.inf
+    peak_at = np.argmax(win, axis=1)
+    # an impact starts after the previous one's window
+    kept, next_free = [], 0
+    for k, (i, n_win) in enumerate(zip(cand.tolist(), size.tolist())):
+        if i >= next_free:
+            kept.append(k)
+            next_free = i + n_win
+    i, j = cand[kept], cand[kept] + peak_at[kept]
+    peak = win[kept, peak_at[kept]]
+    # approach speed: the slope at the zero crossing of the quadratic through the flight samples
+    back = i[:, None] + np.arange(-nf, 0)
+    c = _quadratic_fits(t[back] - t[i, None], x[back])
+    tc = _nearest_real_root(c)
+    v = 2.0 * c[:, 0] * tc + c[:, 1]
+    hit = v > 0.0
+    i, j, v, tc, peak = i[hit], j[hit], v[hit], tc[hit], peak[hit]
+    rel = v * (t[j] - t[i] - tc) - x[j]
+    drv = np.full(i.size, np.nan)
+    if th1 is not None and i.size:
+        # the drive's yield at the peak against its quadratic path through the nd samples before
+        back = i[:, None] + np.arange(-nd, 0)
+        # (angles taken from the impact's own, so the fit does not lose digits to a large angle)
+        cd = _quadratic_fits(t[back] - t[i, None], th1[back] - th1[i, None])
+        u = t[j] - t[i]
+        drv = (cd[:, 0] * u + cd[:, 1]) * u + cd[:, 2] - (th1[j] - th1[i])
+    return ImpactPeaks(v, peak, rel, drv)
 
 
 @dataclass(frozen=True)

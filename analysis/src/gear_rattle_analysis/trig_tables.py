@@ -15,7 +15,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["fourier_design", "twice_integrated_harmonic", "twice_integrated_into"]
+__all__ = ["fourier_design", "twice_integrated_harmonic"]
 
 _COMPILED = not numba.config.USING_SVML
 
@@ -46,11 +46,6 @@ def _twice_integrated(angle, ds, order, out_c, out_s):
         out_c[i] = c2
         out_s[i] = s2
         c_prev, s_prev = c, s
-
-
-#: the compiled kernel of :func:`twice_integrated_harmonic`, for other compiled code:
-#: ``twice_integrated_into(angle, steps, order, out_cos, out_sin)`` (``steps`` one shorter than ``angle``)
-twice_integrated_into = _twice_integrated
 
 
 def _cumtrapz(y: np.ndarray, dx: np.ndarray) -> np.ndarray:

@@ -12,7 +12,8 @@ All orders' fits share one design: every flight's regressors of all orders, its 
 projected out, are formed once in one compiled pass (:func:`flight_design`), and each order's fit is
 solved from the Cholesky factor R of its part of the design's Gram matrix (scaled to unit columns):
 the R of the QR factorisation of the same columns (rows signed).  The solution is that of the
-semi-normal equations ``R'R x = G'y`` refined once on the explicit residual, which restores the QR
+semi-normal equations ``R'R x = G'y`` refined once on the explicit residual (every order's residual
+formed in one product of the design with a weight column per order), which restores the QR
 solution's accuracy (the plain solve loses ~1e-8 of a small order's coefficients at the conditions
 of 25-225 met on the seed rig's flights); an order whose scaled Gram matrix is conditioned worse
 than :data:`GRAM_MAX_CONDITION` is solved by QR of its columns (:func:`order_fit_qr`).  Checked in
@@ -23,11 +24,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
-
-from ..trig_tables import twice_integrated_into
 
 __all__ = ["GRAM_MAX_CONDITION", "FlightDesign", "flight_design", "order_fits", "order_fit_qr"]
 
@@ -40,8 +40,16 @@ MIN_FLIGHT_SAMPLES = 8
 @numba.njit(cache=True, nogil=True)
 def _fill_design(time_s, driven_rad, angle_rad, starts, ends, max_order, out):  # pragma: no cover - compiled
     # columns: 0 drag -J[theta2 - theta2_0], 1 Coulomb -s^2/2, 2 + 2 (k - 1) / 3 + 2 (k - 1) the order k
-    # regressors (k = 1..max_order), last the driven angle; each flight's start angle and speed projected out
+    # regressors (k = 1..max_order), last the driven angle; each flight's start angle and speed projected out.
+    # cos and sin of k psi by the angle-addition recurrence from cos psi and sin psi (one cos and sin per
+    # sample; ~k ulp from the direct values), each order's two trapezoid running sums as numpy forms them
     n_cols = out.shape[1]
+    c_prev = np.empty(max_order)
+    s_prev = np.empty(max_order)
+    c_once = np.empty(max_order)
+    s_once = np.empty(max_order)
+    c_twice = np.empty(max_order)
+    s_twice = np.empty(max_order)
     for f in range(starts.size):
         a, b = starts[f], ends[f]
         n = b - a
@@ -61,13 +69,28 @@ def _fill_design(time_s, driven_rad, angle_rad, starts, ends, max_order, out):  
         for i in range(n):
             out[a + i, 1] = -0.5 * s[i] * s[i]
             out[a + i, n_cols - 1] = driven_rad[a + i]
-        col_c = np.empty(n)
-        col_s = np.empty(n)
-        for k in range(1, max_order + 1):
-            twice_integrated_into(angle_rad[a:b], ds, float(k), col_c, col_s)
-            for i in range(n):
-                out[a + i, 2 * k] = col_c[i]
-                out[a + i, 2 * k + 1] = col_s[i]
+        cb, sb = math.cos(angle_rad[a]), math.sin(angle_rad[a])
+        ck, sk = cb, sb
+        for k in range(max_order):
+            c_prev[k], s_prev[k] = ck, sk
+            c_once[k] = s_once[k] = c_twice[k] = s_twice[k] = 0.0
+            out[a, 2 + 2 * k] = 0.0
+            out[a, 3 + 2 * k] = 0.0
+            ck, sk = ck * cb - sk * sb, sk * cb + ck * sb
+        for i in range(1, n):
+            step = ds[i - 1]
+            cb, sb = math.cos(angle_rad[a + i]), math.sin(angle_rad[a + i])
+            ck, sk = cb, sb
+            for k in range(max_order):
+                c_was, s_was = c_once[k], s_once[k]
+                c_once[k] = c_was + 0.5 * (ck + c_prev[k]) * step
+                s_once[k] = s_was + 0.5 * (sk + s_prev[k]) * step
+                c_twice[k] = c_twice[k] + 0.5 * (c_once[k] + c_was) * step
+                s_twice[k] = s_twice[k] + 0.5 * (s_once[k] + s_was) * step
+                out[a + i, 2 + 2 * k] = c_twice[k]
+                out[a + i, 3 + 2 * k] = s_twice[k]
+                c_prev[k], s_prev[k] = ck, sk
+                ck, sk = ck * cb - sk * sb, sk * cb + ck * sb
         # project out span{1, s}: subtract each column's mean and its slope on the centred s
         s_mean = 0.0
         for i in range(n):
@@ -157,9 +180,32 @@ def order_fit_qr(design: FlightDesign, order: int) -> tuple[float, float] | None
     return _statistic(r_aug[:n_par, :n_par], r_aug[:n_par, n_par], float(r_aug[n_par, n_par] ** 2), n_dof, scale)
 
 
-def order_fit(design: FlightDesign, order: int) -> tuple[float, float] | None:
-    """``order``'s fit from the Cholesky factor of its part of the Gram matrix (its columns scaled to
-    unit norm), or by :func:`order_fit_qr` where that part is not well conditioned."""
+@dataclass(frozen=True)
+class _CholeskyFit:
+    """One order's fit on the way: its columns, their unit scales, the Cholesky factor of their
+    scaled Gram matrix, the degrees of freedom and the semi-normal solution."""
+
+    cols: list[int]
+    scale: np.ndarray
+    r: np.ndarray
+    n_dof: int
+    sol: np.ndarray
+
+    def normal_solve(self, rhs: np.ndarray) -> np.ndarray:
+        return np.linalg.solve(self.r, np.linalg.solve(self.r.T, rhs))
+
+    def residual_weights(self, n_cols: int) -> np.ndarray:
+        """``w`` with ``columns @ w`` the residual ``y - G sol`` of the scaled columns ``G``."""
+        w = np.zeros(n_cols)
+        w[self.cols[:-1]] = -self.sol / self.scale
+        w[self.cols[-1]] = 1.0
+        return w
+
+
+def _cholesky_fit(design: FlightDesign, order: int) -> _CholeskyFit | str | None:
+    """``order``'s semi-normal solution from the Cholesky factor of its part of the Gram matrix (its
+    columns scaled to unit norm); ``"qr"`` where that part is not well conditioned, None where the
+    flights cannot fit it."""
     cols = design.order_columns(order)
     n_par = len(cols) - 1
     sub = design.gram[np.ix_(cols, cols)]
@@ -170,30 +216,53 @@ def order_fit(design: FlightDesign, order: int) -> tuple[float, float] | None:
     unit = np.concatenate([1.0 / scale, [1.0]])
     scaled = sub * np.multiply.outer(unit, unit)
     if not np.linalg.cond(scaled[:n_par, :n_par]) < GRAM_MAX_CONDITION:
-        return order_fit_qr(design, order)
+        return "qr"
     try:
         r = np.linalg.cholesky(scaled[:n_par, :n_par]).T  # upper: G'G = R'R for the scaled columns G
     except np.linalg.LinAlgError:
-        return order_fit_qr(design, order)
-    g = design.columns[:, cols[:-1]] / scale
-    y = design.columns[:, cols[-1]]
+        return "qr"
+    fit = _CholeskyFit(cols, scale, r, n_dof, np.zeros(n_par))
+    return replace(fit, sol=fit.normal_solve(scaled[:n_par, n_par]))
 
-    def normal_solve(rhs: np.ndarray) -> np.ndarray:
-        return np.linalg.solve(r, np.linalg.solve(r.T, rhs))
 
-    # the semi-normal equations and one step of refinement on the explicit residual: the accuracy of
-    # the QR solution (the plain Cholesky solve alone loses ~1e-8 of a small order's coefficients at
-    # condition 200); the residual's sum of squares from the residual itself
-    sol = normal_solve(scaled[:n_par, n_par])
-    sol = sol + normal_solve(g.T @ (y - g @ sol))
-    left = y - g @ sol
-    return _statistic(r, r @ sol, float(left @ left), n_dof, scale)
+def _residuals(design: FlightDesign, fits: list[_CholeskyFit]) -> np.ndarray:
+    """Every fit's residual ``y - G sol`` (a column each), as one product of the design."""
+    n_cols = design.columns.shape[1]
+    return design.columns @ np.column_stack([f.residual_weights(n_cols) for f in fits])
+
+
+def _refined_statistics(design: FlightDesign, fits: list[_CholeskyFit]) -> list[tuple[float, float] | None]:
+    """The fits' statistics after one step of refinement of their semi-normal solutions on the explicit
+    residuals (the accuracy of the QR solution: the plain Cholesky solve alone loses ~1e-8 of a small
+    order's coefficients at condition 200), each residual's sum of squares from the residual itself.
+    All orders' residuals and their products with the design are formed together."""
+    if not fits:
+        return []
+    corrections = design.columns.T @ _residuals(design, fits)
+    fits = [replace(f, sol=f.sol + f.normal_solve(corrections[f.cols[:-1], i] / f.scale)) for i, f in enumerate(fits)]
+    left = _residuals(design, fits)
+    left_ss = np.einsum("ij,ij->j", left, left)
+    return [_statistic(f.r, f.r @ f.sol, float(ss), f.n_dof, f.scale) for f, ss in zip(fits, left_ss)]
+
+
+def order_fit(design: FlightDesign, order: int) -> tuple[float, float] | None:
+    """``order``'s fit from the Cholesky factor of its part of the Gram matrix (its columns scaled to
+    unit norm), or by :func:`order_fit_qr` where that part is not well conditioned."""
+    return _order_fits(design, [order])[0]
+
+
+def _order_fits(design: FlightDesign, orders: Sequence[int]) -> list[tuple[float, float] | None]:
+    starts = {k: _cholesky_fit(design, k) for k in orders}
+    by_cholesky = [k for k in orders if isinstance(starts[k], _CholeskyFit)]
+    refined = dict(zip(by_cholesky, _refined_statistics(design, [starts[k] for k in by_cholesky])))
+    return [refined[k] if k in refined else order_fit_qr(design, k) if starts[k] == "qr" else None for k in orders]
 
 
 def order_fits(segments: Sequence[tuple], max_order: int) -> list[tuple[float, float] | None] | None:
     """:func:`order_fit` of orders 1..max_order of flights ``(time_s, driven_angle_rad, angle_rad)``
-    (None without a flight of :data:`MIN_FLIGHT_SAMPLES`)."""
+    (None without a flight of :data:`MIN_FLIGHT_SAMPLES`); the orders' refinements share their
+    products with the design."""
     design = flight_design(segments, max_order)
     if design is None:
         return None
-    return [order_fit(design, k) for k in range(1, max_order + 1)]
+    return _order_fits(design, range(1, max_order + 1))
