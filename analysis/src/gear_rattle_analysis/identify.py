@@ -32,13 +32,12 @@ import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import partial
 
 import numpy as np
 
+from .flight_sums import flight_sums
 from .fourier_sums import fourier_normal_equations, harmonic_columns, harmonic_series
-from .threads import RecentResults
-from .trig_tables import fourier_design, twice_integrated_harmonic
+from .trig_tables import fourier_design
 
 __all__ = [
     "ToothErrorProfile",
@@ -64,7 +63,6 @@ __all__ = [
     "compare_drag_hypotheses",
     "friction_at_fixed_damping",
     "free_flight_segments",
-    "flight_end_speeds",
     "identify_free_flight",
 ]
 
@@ -679,79 +677,20 @@ def free_flight_segments(
     return out
 
 
-def _cumtrapz(y: np.ndarray, t: np.ndarray) -> np.ndarray:
-    out = np.zeros_like(y)
-    out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))
-    return out
-
-
 def _free_flight_normal_equations(segments, fit_gravity: bool = True):
     """Per segment ``(G^T G, G^T y, y^T y)`` of :func:`identify_free_flight`'s regression (the
-    per-segment start angle and speed projected out), with the sample count and the speeds covered."""
-    mats = []
-    samples = 0
-    speeds: list[float] = []
+    per-segment start angle and speed projected out; :func:`gear_rattle_analysis.flight_sums.flight_sums`),
+    with the sample count and the speeds covered (each segment's start and end speed)."""
+    used = []
     for seg in segments:
         t = np.asarray(seg[0], dtype=float)
-        th = np.asarray(seg[1], dtype=float)
-        th_g = np.asarray(seg[2], dtype=float) if len(seg) > 2 else th
         if t.size < 8:
             continue
-        key = _segment_key(t, th, th_g, fit_gravity)
-        mat, seg_speeds = _SEGMENT_EQUATIONS.get(key, partial(_segment_normal_equations, t, th, th_g, fit_gravity))
-        mats.append(mat)
-        samples += t.size
-        speeds.extend(seg_speeds)
-    return mats, samples, speeds
-
-
-# A flight is fitted on all runs and again in its fold's training runs (and the drag hypotheses): its
-# part of the normal equations is computed once while among the last SEGMENT_EQUATIONS_ENTRIES
-# (keyed by a digest of its samples).
-SEGMENT_EQUATIONS_ENTRIES = 32768  # ~0.4 kB each
-_SEGMENT_EQUATIONS: RecentResults[bytes, tuple] = RecentResults(SEGMENT_EQUATIONS_ENTRIES)
-
-
-def _segment_key(t: np.ndarray, th: np.ndarray, th_g: np.ndarray, fit_gravity: bool) -> bytes:
-    h = hashlib.blake2b(digest_size=20)
-    h.update(np.array([t.size, th.size, th_g.size, int(fit_gravity)]).tobytes())
-    for a in (t, th, th_g):
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.digest()
-
-
-def _segment_normal_equations(t: np.ndarray, th: np.ndarray, th_g: np.ndarray, fit_gravity: bool) -> tuple:
-    """One segment's ``((G^T G, G^T y, y^T y), (start speed, end speed))`` of
-    :func:`_free_flight_normal_equations`."""
-    s = t - t[0]
-    cols = [-_cumtrapz(th - th[0], s), -0.5 * s * s]
-    if fit_gravity:  # cos and sin of the angle integrated twice, as _cumtrapz(_cumtrapz(.)) forms them
-        cols.extend(twice_integrated_harmonic(th_g, 1, np.diff(s)))
-    g = np.column_stack(cols)
-    nuis = np.column_stack([np.ones_like(s), s])
-    q, _ = np.linalg.qr(nuis)
-    g_p = g - q @ (q.T @ g)
-    y_p = th - q @ (q.T @ th)
-    for a in (g_p, y_p):
-        a.flags.writeable = False
-    gtg, gty = g_p.T @ g_p, g_p.T @ y_p
-    gtg.flags.writeable = False
-    gty.flags.writeable = False
-    return (gtg, gty, float(y_p @ y_p)), flight_end_speeds(t, th)
-
-
-def flight_end_speeds(time_s: np.ndarray, angle_rad: np.ndarray) -> tuple[float, float]:
-    """The speeds [rad/s] at the start and the end of a flight from its least-squares quadratic in
-    time, as ``np.polyfit(t - t[0], angle, 2)`` fits it: here with the time scaled to [-1, 1] over
-    the flight and the angle's mean removed, so the 3 x 3 normal equations are well conditioned (the
-    same speeds to ~1e-12 relative, 1.6x faster).  Needs 3 samples and a duration."""
-    s = np.asarray(time_s, dtype=float) - float(time_s[0])
-    th = np.asarray(angle_rad, dtype=float)
-    half = 0.5 * float(s[-1])
-    u = s / half - 1.0
-    design = np.column_stack([np.ones_like(u), u, u * u])
-    _, c1, c2 = np.linalg.solve(design.T @ design, design.T @ (th - th.mean()))
-    return float((c1 - 2.0 * c2) / half), float((c1 + 2.0 * c2) / half)
+        th = np.asarray(seg[1], dtype=float)
+        used.append((t, th, np.asarray(seg[2], dtype=float) if len(seg) > 2 else th))
+    sums = flight_sums(used, fit_gravity)
+    mats = [(sums.gtg[i], sums.gty[i], float(sums.yty[i])) for i in range(len(used))]
+    return mats, sum(t.size for t, _, _ in used), sums.end_speeds_rad_per_s.ravel().tolist()
 
 
 def identify_free_flight(

@@ -43,9 +43,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import dte, identify, threads
+from . import dte, threads
 from .discrepancy import DiscrepancyResult
 from .discrepancy.thresholds import COMBINED_MIN_DROP, COMBINED_TOLERANCE, MIN_GAIN
+from .flight_sums import flight_sums
 from .maps import AmplitudeMap, plot_map, scattered_map_grid
 
 __all__ = ["write_report", "FIGURES_IN_CHILD"]
@@ -261,20 +262,22 @@ def _fig_ste(result: DiscrepancyResult, path: Path, data_dir: Path) -> None:
 def _flight_quadratic_fits(flights) -> tuple[np.ndarray, np.ndarray]:
     """Speed [rad/s] at mid-flight and deceleration [rad/s^2] of each free flight ``(t_s, angle_rad, ...)``.
 
-    Both from the least-squares quadratic in time of the flight's angle
-    (:func:`gear_rattle_analysis.identify.flight_end_speeds`: the speed is linear in time, so at
+    Both from the least-squares quadratic in time of the flight's angle (its end speeds from
+    :func:`gear_rattle_analysis.flight_sums.flight_sums`: the speed is linear in time, so at
     mid-flight it is the mean of the ends' and the deceleration their difference over the
     duration).  A flight with fewer than 3 samples or no duration is left to ``np.polyfit``.
     """
     speed, decel = np.empty(len(flights)), np.empty(len(flights))
-    for i, f in enumerate(flights):
-        t, th = np.asarray(f[0], dtype=float), np.asarray(f[1], dtype=float)
-        if t.size >= 3 and t[-1] > t[0]:
-            v_start, v_end = identify.flight_end_speeds(t, th)
-            speed[i], decel[i] = 0.5 * (v_start + v_end), (v_start - v_end) / (t[-1] - t[0])
-        else:
-            c = np.polyfit(t - t[0], th, 2)
-            speed[i], decel[i] = c[1] + c[0] * (t[-1] - t[0]), -2.0 * c[0]
+    arrays = [(np.asarray(f[0], dtype=float), np.asarray(f[1], dtype=float)) for f in flights]
+    fitted = [i for i, (t, _) in enumerate(arrays) if t.size >= 3 and t[-1] > t[0]]
+    ends = flight_sums([(*arrays[i], arrays[i][1]) for i in fitted], fit_gravity=False).end_speeds_rad_per_s
+    for i, (v_start, v_end) in zip(fitted, ends, strict=True):
+        t = arrays[i][0]
+        speed[i], decel[i] = 0.5 * (v_start + v_end), (v_start - v_end) / (t[-1] - t[0])
+    for i in sorted(set(range(len(flights))) - set(fitted)):
+        t, th = arrays[i]
+        c = np.polyfit(t - t[0], th, 2)
+        speed[i], decel[i] = c[1] + c[0] * (t[-1] - t[0]), -2.0 * c[0]
     return speed, decel
 
 

@@ -29,6 +29,8 @@ from dataclasses import dataclass, replace
 import numba
 import numpy as np
 
+from ..flight_sums import flight_columns_into
+
 __all__ = ["GRAM_MAX_CONDITION", "FlightDesign", "flight_design", "order_fits", "order_fit_qr"]
 
 # the largest condition number of an order's scaled Gram matrix solved by its Cholesky factor
@@ -39,76 +41,8 @@ MIN_FLIGHT_SAMPLES = 8
 
 @numba.njit(cache=True, nogil=True)
 def _fill_design(time_s, driven_rad, angle_rad, starts, ends, max_order, out):  # pragma: no cover - compiled
-    # columns: 0 drag -J[theta2 - theta2_0], 1 Coulomb -s^2/2, 2 + 2 (k - 1) / 3 + 2 (k - 1) the order k
-    # regressors (k = 1..max_order), last the driven angle; each flight's start angle and speed projected out.
-    # cos and sin of k psi by the angle-addition recurrence from cos psi and sin psi (one cos and sin per
-    # sample; ~k ulp from the direct values), each order's two trapezoid running sums as numpy forms them
-    n_cols = out.shape[1]
-    c_prev = np.empty(max_order)
-    s_prev = np.empty(max_order)
-    c_once = np.empty(max_order)
-    s_once = np.empty(max_order)
-    c_twice = np.empty(max_order)
-    s_twice = np.empty(max_order)
     for f in range(starts.size):
-        a, b = starts[f], ends[f]
-        n = b - a
-        s = np.empty(n)
-        ds = np.empty(n - 1)
-        t0 = time_s[a]
-        for i in range(n):
-            s[i] = time_s[a + i] - t0
-        for i in range(n - 1):
-            ds[i] = s[i + 1] - s[i]
-        th0 = driven_rad[a]
-        acc = 0.0
-        out[a, 0] = -0.0
-        for i in range(1, n):
-            acc += 0.5 * ((driven_rad[a + i] - th0) + (driven_rad[a + i - 1] - th0)) * ds[i - 1]
-            out[a + i, 0] = -acc
-        for i in range(n):
-            out[a + i, 1] = -0.5 * s[i] * s[i]
-            out[a + i, n_cols - 1] = driven_rad[a + i]
-        cb, sb = math.cos(angle_rad[a]), math.sin(angle_rad[a])
-        ck, sk = cb, sb
-        for k in range(max_order):
-            c_prev[k], s_prev[k] = ck, sk
-            c_once[k] = s_once[k] = c_twice[k] = s_twice[k] = 0.0
-            out[a, 2 + 2 * k] = 0.0
-            out[a, 3 + 2 * k] = 0.0
-            ck, sk = ck * cb - sk * sb, sk * cb + ck * sb
-        for i in range(1, n):
-            step = ds[i - 1]
-            cb, sb = math.cos(angle_rad[a + i]), math.sin(angle_rad[a + i])
-            ck, sk = cb, sb
-            for k in range(max_order):
-                c_was, s_was = c_once[k], s_once[k]
-                c_once[k] = c_was + 0.5 * (ck + c_prev[k]) * step
-                s_once[k] = s_was + 0.5 * (sk + s_prev[k]) * step
-                c_twice[k] = c_twice[k] + 0.5 * (c_once[k] + c_was) * step
-                s_twice[k] = s_twice[k] + 0.5 * (s_once[k] + s_was) * step
-                out[a + i, 2 + 2 * k] = c_twice[k]
-                out[a + i, 3 + 2 * k] = s_twice[k]
-                c_prev[k], s_prev[k] = ck, sk
-                ck, sk = ck * cb - sk * sb, sk * cb + ck * sb
-        # project out span{1, s}: subtract each column's mean and its slope on the centred s
-        s_mean = 0.0
-        for i in range(n):
-            s_mean += s[i]
-        s_mean /= n
-        ss = 0.0
-        for i in range(n):
-            ss += (s[i] - s_mean) * (s[i] - s_mean)
-        for c in range(n_cols):
-            mean = 0.0
-            slope = 0.0
-            for i in range(n):
-                mean += out[a + i, c]
-                slope += (s[i] - s_mean) * out[a + i, c]
-            mean /= n
-            slope /= ss
-            for i in range(n):
-                out[a + i, c] -= mean + slope * (s[i] - s_mean)
+        flight_columns_into(time_s, driven_rad, angle_rad, starts[f], ends[f], max_order, out[starts[f]:ends[f]])
 
 
 class FlightDesign:
