@@ -34,6 +34,7 @@ class _Structure:
     order: int
     statistic: float
     significant: bool
+    amplitude_rad_per_s2: float = 4.6
 
 
 #: a departure ten times its detection limit: strong enough to name a cause on direct evidence alone
@@ -169,6 +170,20 @@ def test_free_flight_structure_overrules_a_partial_explanation():
     good = _set(damping=(min(UNEXPLAINED_MAX_GAIN + 0.1, 0.99), True, True))
     d = decide(good, ERROR_BASELINE_RAD, {}, NOISY, structure=ripple)
     assert d.cause == "damping" and "may stand in for it" in d.notes[-1]
+    # the same extension inferred from the amplitudes alone (too few free flights to measure the drag)
+    inferred = _set(damping=(min(UNEXPLAINED_MAX_GAIN + 0.1, 0.99), True, False))
+    d = decide(inferred, ERROR_BASELINE_RAD, {}, NOISY, structure=ripple)
+    assert d.cause == "unexplained" and "rests on the amplitudes alone" in d.notes[-1], d.notes
+    assert decide(inferred, ERROR_BASELINE_RAD, {}, NOISY, structure=_Structure(5, 1.0, False)).cause == "damping"
+
+
+def test_a_torque_no_candidate_models_is_named_in_the_unexplained_note():
+    """No candidate significant (the drags measured with the torque fitted alongside): unexplained,
+    and the note gives the torque's order, amplitude and statistic."""
+    d = decide(_set(), ERROR_BASELINE_RAD, {}, NOISY, structure=_Structure(4, 388.0, True))
+    assert d.cause == "unexplained" and d.causes == ()
+    assert "no candidate is significant" in d.notes[-1] and "order 4" in d.notes[-1] and "4.6 rad/s^2" in d.notes[-1]
+    assert "torque" not in decide(_set(), ERROR_BASELINE_RAD, {}, NOISY, structure=_Structure(4, 3.0, False)).notes[-1]
 
 
 def test_residual_structure_needs_both_its_statistic_and_its_amplitude():

@@ -142,8 +142,10 @@ def test_torque_ripple_on_the_independent_simulator_is_unexplained(tmp_path):
     msg = f"report {report['cause']} gain {report['gain']:.3f}; {report['discrepancy']['free_flight_residual_peak']}"
     peak = report["discrepancy"]["free_flight_residual_peak"]
     assert peak["significant"] and peak["order"] == order, msg
-    if report["cause"] != "unexplained":
-        # known shortfall: the ripple lowers the onset and a lower damping fitted in the free flights predicts
-        # it (gain 0.93 here, above UNEXPLAINED_MAX_GAIN); the report names the unmodelled torque in a note
-        assert any("may stand in for it" in n for n in report["notes"]), msg
-        pytest.xfail(f"named {report['cause']} instead of unexplained: {msg}")
+    # the drags are measured in the free flights with the order-4 torque fitted alongside: without it the
+    # flights give a negative c/I (unusable), the amplitudes then fit a lower damping that stands in for
+    # the ripple (held-out gain 0.93)
+    assert report["cause"] == "unexplained" and report["causes"] == [], msg
+    damping = report["candidates"]["damping"]
+    assert "order-4 torque" in damping["evidence"] and not damping["significant"], damping["evidence"]
+    assert any("order 4" in n and "unexplained" in n for n in report["notes"]), report["notes"]

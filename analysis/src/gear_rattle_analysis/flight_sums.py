@@ -1,12 +1,12 @@
 """Every free flight's least-squares sums in one compiled pass: the normal equations of the drag and
 gravity regression of :func:`gear_rattle_analysis.identify.identify_free_flight`, and the speeds at
-the flight's ends from its quadratic in time (:func:`gear_rattle_analysis.identify.flight_end_speeds`).
+the flight's ends from its quadratic in time.
 
 Per flight (``s = t - t0``; ``J`` the cumulative trapezoid integral, as
 ``out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(s))`` forms it) the regressors are
-``-J[theta2 - theta2_0]``, ``-s^2 / 2`` and, with gravity, ``J[J[cos psi]]`` and ``J[J[sin psi]]``
-(``psi`` the gravity angle); they and the angle are projected onto the complement of ``span{1, s}``
-(each column less its mean and its slope on the centred ``s``: the flight's start angle and speed),
+``-J[theta2 - theta2_0]``, ``-s^2 / 2``, with gravity ``J[J[cos psi]]`` and ``J[J[sin psi]]`` (``psi``
+the gravity angle) and with an extra order ``k`` ``J[J[cos k psi]]`` and ``J[J[sin k psi]]``; they and
+the angle are projected onto the complement of ``span{1, s}`` (each column less its mean and its slope on the centred ``s``: the flight's start angle and speed),
 and the flight's ``G'G``, ``G'y`` and ``y'y`` are summed from the projected columns.  The angle is
 taken from its first sample before the projection (which removes constants), so a large angle loses
 no digits.  The end speeds are those of the quadratic fitted to the angle less its mean over the
@@ -122,18 +122,27 @@ def flight_columns_into(time_s, driven_rad, angle_rad, a, b, max_order, out):  #
 
 
 @numba.njit(cache=True, nogil=True)
-def _fill(time_s, angle_rad, gravity_rad, starts, ends, gtg, gty, yty, speeds):  # pragma: no cover - compiled
+def _fill(time_s, angle_rad, gravity_rad, starts, ends, orders, gtg, gty, yty, speeds):  # pragma: no cover - compiled
+    # the regressors: drag, Coulomb and cos / sin of each of ``orders`` (ascending), then the angle
     n_g = gtg.shape[1]
+    max_order = orders[-1] if orders.size else 0
+    sel = np.empty(n_g + 1, dtype=np.int64)
+    sel[0], sel[1] = 0, 1
+    for j in range(orders.size):
+        sel[2 + 2 * j] = 2 * orders[j]
+        sel[3 + 2 * j] = 2 * orders[j] + 1
+    sel[n_g] = 2 + 2 * max_order
     for f in range(starts.size):
         a, b = starts[f], ends[f]
         n = b - a
-        cols = np.empty((n, n_g + 1))
-        flight_columns_into(time_s, angle_rad, gravity_rad, a, b, (n_g - 2) // 2, cols)
+        cols = np.empty((n, 3 + 2 * max_order))
+        flight_columns_into(time_s, angle_rad, gravity_rad, a, b, max_order, cols)
         for p in range(n_g + 1):
             for q in range(p, n_g + 1):
                 acc = 0.0
+                cp, cq = sel[p], sel[q]
                 for i in range(n):
-                    acc += cols[i, p] * cols[i, q]
+                    acc += cols[i, cp] * cols[i, cq]
                 if q < n_g:
                     gtg[f, p, q] = acc
                     gtg[f, q, p] = acc
@@ -170,9 +179,10 @@ def _fill(time_s, angle_rad, gravity_rad, starts, ends, gtg, gty, yty, speeds): 
 
 
 class FlightSums:
-    """The flights' sums (one row per flight, in order): ``gtg`` (flights x p x p, p = 4 with gravity,
-    else 2), ``gty`` (flights x p), ``yty`` (flights) and ``end_speeds_rad_per_s`` (flights x 2: start,
-    end).  Read-only: kept results are shared."""
+    """The flights' sums (one row per flight, in order): ``gtg`` (flights x p x p), ``gty`` (flights x p),
+    ``yty`` (flights) and ``end_speeds_rad_per_s`` (flights x 2: start, end); the p regressors are the
+    drag, Coulomb, then cos and sin of each harmonic order fitted (gravity's order 1 first where
+    fitted, then the extra order).  Read-only: kept results are shared."""
 
     def __init__(self, gtg: np.ndarray, gty: np.ndarray, yty: np.ndarray, end_speeds_rad_per_s: np.ndarray) -> None:
         for arr in (gtg, gty, yty, end_speeds_rad_per_s):
@@ -180,19 +190,27 @@ class FlightSums:
         self.gtg, self.gty, self.yty, self.end_speeds_rad_per_s = gtg, gty, yty, end_speeds_rad_per_s
 
 
-def flight_sums(flights: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], fit_gravity: bool) -> FlightSums:
+def flight_sums(flights: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], fit_gravity: bool,
+                extra_order: int | None = None) -> FlightSums:
     """The :class:`FlightSums` of flights ``(time_s, driven_angle_rad, gravity_angle_rad)``, each of at
-    least 3 samples and a positive duration (the caller's filter: :func:`identify_free_flight` needs 8)."""
+    least 3 samples and a positive duration (the caller's filter: :func:`identify_free_flight` needs 8).
+
+    ``extra_order``: a harmonic order from 2 up of the gravity angle fitted alongside (a torque on the
+    driven shaft at that order of its rotation), its cos and sin the last two regressors."""
     sizes = np.array([np.asarray(fl[0]).size for fl in flights], dtype=np.int64)
     if np.any(sizes < 3):
         raise ValueError(f"flight_sums needs 3 samples per flight, got {int(sizes.min())}")
+    if extra_order is not None and int(extra_order) < 2:
+        raise ValueError(f"flight_sums: extra_order must be 2 or more (order 1 is gravity), got {extra_order!r}")
+    orders = np.array(([1] if fit_gravity else []) + ([int(extra_order)] if extra_order is not None else []),
+                      dtype=np.int64)
     ends = np.cumsum(sizes)
     starts = ends - sizes
-    n_g = 4 if fit_gravity else 2
+    n_g = 2 + 2 * orders.size
     n_f = sizes.size
     gtg, gty, yty, speeds = np.empty((n_f, n_g, n_g)), np.empty((n_f, n_g)), np.empty(n_f), np.empty((n_f, 2))
     if n_f:
         cat = [np.ascontiguousarray(np.concatenate([np.asarray(fl[j], dtype=float) for fl in flights]))
                for j in range(3)]
-        _fill(cat[0], cat[1], cat[2], starts, ends, gtg, gty, yty, speeds)
+        _fill(cat[0], cat[1], cat[2], starts, ends, orders, gtg, gty, yty, speeds)
     return FlightSums(gtg, gty, yty, speeds)

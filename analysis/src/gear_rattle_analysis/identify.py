@@ -608,6 +608,10 @@ class FreeFlightFit:
     gravity_cos_sigma: float = float("nan")
     gravity_sin_sigma: float = float("nan")
     gravity_held: bool = False  # g_c, g_s held at given values (``gravity_fixed``), not measured
+    # the harmonic torque fitted alongside (``torque_order`` of the gravity angle, from 2 up; None: none)
+    # and its amplitude [rad/s^2]
+    torque_order: int | None = None
+    torque_amplitude_rad_per_s2: float = 0.0
 
     def gravity_phasor(self) -> tuple[float, float, float, float]:
         """``(amplitude, phase, amplitude_sigma, phase_sigma)`` of ``g_c cos + g_s sin = g cos(theta - phase)``.
@@ -677,10 +681,11 @@ def free_flight_segments(
     return out
 
 
-def _free_flight_normal_equations(segments, fit_gravity: bool = True):
+def _free_flight_normal_equations(segments, fit_gravity: bool = True, torque_order: int | None = None):
     """Per segment ``(G^T G, G^T y, y^T y)`` of :func:`identify_free_flight`'s regression (the
     per-segment start angle and speed projected out; :func:`gear_rattle_analysis.flight_sums.flight_sums`),
-    with the sample count and the speeds covered (each segment's start and end speed)."""
+    with the sample count and the speeds covered (each segment's start and end speed); ``torque_order``
+    adds the cos and sin of that order of the gravity angle as the last two regressors."""
     used = []
     for seg in segments:
         t = np.asarray(seg[0], dtype=float)
@@ -688,7 +693,7 @@ def _free_flight_normal_equations(segments, fit_gravity: bool = True):
             continue
         th = np.asarray(seg[1], dtype=float)
         used.append((t, th, np.asarray(seg[2], dtype=float) if len(seg) > 2 else th))
-    sums = flight_sums(used, fit_gravity)
+    sums = flight_sums(used, fit_gravity, torque_order)
     mats = [(sums.gtg[i], sums.gty[i], float(sums.yty[i])) for i in range(len(used))]
     return mats, sum(t.size for t, _, _ in used), sums.end_speeds_rad_per_s.ravel().tolist()
 
@@ -699,6 +704,7 @@ def identify_free_flight(
     seed: int = 0,
     fit_gravity: bool = True,
     gravity_fixed: tuple[float, float] | None = None,
+    torque_order: int | None = None,
 ) -> FreeFlightFit | None:
     """Least-squares identification of ``a, b`` (and gravity) from free-flight segments.
 
@@ -713,6 +719,12 @@ def identify_free_flight(
         cover a narrow range of angles (one forcing phase) the constant ``b`` and the gravity terms
         are nearly collinear and a free fit trades them (0.90 +- 0.13 rad/s^2 of "friction" on
         friction-free data).
+    torque_order : int, optional
+        Fit a torque at this order (2 and up) of the gravity angle alongside, ``h_c IIcos(k psi) +
+        h_s IIsin(k psi)``: a harmonic torque on the driven shaft that the flights show (the
+        free-flight spectrum's significant order) would otherwise be absorbed by the drags and
+        gravity (an order-4 ripple of 4.6 rad/s^2 on the independent simulator's flights: c/I at
+        -1.02 x the rig file's without it, 0.98 with it).
 
     Returns
     -------
@@ -725,8 +737,8 @@ def identify_free_flight(
     ``p0, v0`` are projected out per segment (their absorption of ``a (theta2(0) - p0) s`` makes the
     noisy start angle harmless).  Checked in the tests on synthetic flights with known a, b.
     """
-    n_glob = 4 if fit_gravity else 2
-    mats, samples, speeds = _free_flight_normal_equations(segments, fit_gravity)
+    n_glob = (4 if fit_gravity else 2) + (2 if torque_order is not None else 0)
+    mats, samples, speeds = _free_flight_normal_equations(segments, fit_gravity, torque_order)
     resid_ss = 0.0
     if len(mats) < 2:
         return None
@@ -751,10 +763,11 @@ def identify_free_flight(
     sd = np.std(boots, axis=0, ddof=1) if len(boots) > 2 else np.full(n_glob, np.nan)
     gc, gs = (float(sol[2]), float(sol[3])) if fit_gravity else (0.0, 0.0)
     sgc, sgs = (float(sd[2]), float(sd[3])) if fit_gravity and not held else (float("nan"), float("nan"))
+    torque = float(np.hypot(sol[-2], sol[-1])) if torque_order is not None else 0.0
     return FreeFlightFit(
         float(sol[0]), float(sol[1]), gc, gs, float(sd[0]), float(sd[1]), n, samples,
         (float(np.min(speeds)), float(np.max(speeds))), float(math.sqrt(max(resid_ss, 0.0) / max(samples, 1))),
-        sgc, sgs, bool(held),
+        sgc, sgs, bool(held), torque_order, torque,
     )
 
 
@@ -845,7 +858,8 @@ def _solve_with_fixed(ata: np.ndarray, atb: np.ndarray, fixed: dict[int, float])
 
 def friction_at_fixed_damping(segments, a_per_s: float, n_bootstrap: int = 200, seed: int = 0,
                               fit_gravity: bool = True,
-                              gravity_fixed: tuple[float, float] | None = None) -> tuple[float, float] | None:
+                              gravity_fixed: tuple[float, float] | None = None,
+                              torque_order: int | None = None) -> tuple[float, float] | None:
     """``(b, b_sigma)`` [rad/s^2]: the free flights' dry deceleration with ``a = c / I`` held at ``a_per_s``.
 
     The regression of :func:`identify_free_flight` with ``a`` fixed (gravity free); ``b_sigma`` by
@@ -855,9 +869,9 @@ def friction_at_fixed_damping(segments, a_per_s: float, n_bootstrap: int = 200, 
     friction hypothesis ("dry friction, damping as in the rig file") is this fit, and it is what the
     model that uses the rig file's damping needs.  Measured: foreign variant T_f/I
     2.11 / 2.23 jointly (c/I 1.6 / 1.1 % low) against the true 1.71 / 1.97.  None with fewer than two
-    segments.
+    segments.  ``torque_order`` as in :func:`identify_free_flight`.
     """
-    mats, _, _ = _free_flight_normal_equations(segments, fit_gravity)
+    mats, _, _ = _free_flight_normal_equations(segments, fit_gravity, torque_order)
     if len(mats) < 2:
         return None
     mat_a = np.array([m[0] for m in mats])
@@ -874,7 +888,8 @@ def friction_at_fixed_damping(segments, a_per_s: float, n_bootstrap: int = 200, 
 
 
 def compare_drag_hypotheses(segments, a_nominal_per_s: float, fit_gravity: bool = True,
-                            gravity_fixed: tuple[float, float] | None = None) -> DragHypotheses | None:
+                            gravity_fixed: tuple[float, float] | None = None,
+                            torque_order: int | None = None) -> DragHypotheses | None:
     """Fit the free flights twice, damping only (``b = 0``) and friction only (``a = a_nominal``).
 
     For flights too few or too short to separate ``a`` and ``b`` jointly (their regressors are
@@ -884,13 +899,14 @@ def compare_drag_hypotheses(segments, a_nominal_per_s: float, fit_gravity: bool 
     :func:`identify_free_flight` (gravity terms free in both); the residual difference is
     measured in units of the full fit's residual variance, per segment and in total.  Checked in
     ``tests/analysis/test_identify.py`` on synthetic flights (friction only, damping only,
-    neither).  Returns None with fewer than two segments.
+    neither).  Returns None with fewer than two segments.  ``torque_order`` as in
+    :func:`identify_free_flight` (fitted in both).
     """
-    mats, samples, _ = _free_flight_normal_equations(segments, fit_gravity)
+    mats, samples, _ = _free_flight_normal_equations(segments, fit_gravity, torque_order)
     if len(mats) < 2:
         return None
     held = _gravity_held(fit_gravity, gravity_fixed)
-    n_glob = (4 if fit_gravity else 2) - len(held)
+    n_glob = (4 if fit_gravity else 2) + (2 if torque_order is not None else 0) - len(held)
     ata = sum(m[0] for m in mats)
     atb = sum(m[1] for m in mats)
 

@@ -1,8 +1,11 @@
 """The identification stages, computed once into one context that every candidate reads.
 
 In order: each run's own analysis (:func:`~.run_analysis.analyse_run`); the contact stiffness
-(:mod:`.contact`); the folds (:mod:`.scoring`); the free-flight fits on all runs and per training
-fold, with gravity held where the flights cannot tell it from a constant drag (:mod:`.gravity`);
+(:mod:`.contact`); the folds (:mod:`.scoring`); the driven flights' spectrum and its strongest order
+from 2 up (:mod:`.flight_spectrum`); the free-flight fits on all runs and per training fold, with
+gravity held where the flights cannot tell it from a constant drag (:mod:`.gravity`) and that order
+fitted alongside where it is significant (a torque no candidate models, which the drags would
+otherwise absorb);
 the gravity registration; the baseline model's predictions (the paper's Eq. 43, stiff contact,
 rig-file damping, the commanded Eq. 1 forcing and each run's own eccentricity sinusoid) and the
 back flank (:mod:`.back_flank`), which may replace some of them.
@@ -21,6 +24,7 @@ from ..predict import RunModelInputs, predict_run
 from ..threads import map_in_threads
 from .back_flank import BackFlankTest, back_flank_test, backlash_time_phase
 from .contact import ContactChoice, choose_contact
+from .flight_spectrum import ResidualStructure, free_flight_spectrum, residual_structure, structure_floor_rad_per_s2
 from .gravity import GravityRegistration, gravity_hold, gravity_registration
 from .run_analysis import MeasuredRun, RunAnalysis, analyse_run, model_inputs
 from .scoring import FOLDS, Folds, Predictions, make_folds, rms_error
@@ -43,6 +47,8 @@ class FreeFlights:
     hold_fold: Mapping[int, tuple[float, float] | None]
     fit_fold: Mapping[int, identify.FreeFlightFit | None]
     damping_per_inertia_nominal: float
+    # the order of the torque the flights hold and no candidate models, fitted with the drags (None: none)
+    torque_order: int | None = None
 
     def usable(self, ff: identify.FreeFlightFit | None) -> bool:
         """Whether a joint fit measures the drags: enough segments, c/I to 2 % of the rig file's, and
@@ -72,6 +78,8 @@ class AnalysisContext:
     error_baseline_rad: float
     notes: tuple[str, ...]
     n_steady_periods: int
+    driven_spectrum: Mapping  # the driven flights' spectrum (flight_spectrum.free_flight_spectrum)
+    structure: ResidualStructure | None  # its strongest order from 2 up
     progress: Progress | None = None
 
     @property
@@ -81,7 +89,7 @@ class AnalysisContext:
     @property
     def rotation_hz(self) -> float:
         """The runs' median rotation rate."""
-        return float(np.median([a.run.rotation_hz for a in self.analyses]))
+        return _median_rotation_hz(self.analyses)
 
     def tick(self, stage: str, done: int, total: int) -> None:
         if self.progress is not None:
@@ -96,6 +104,10 @@ class AnalysisContext:
         return _predict_all(self.analyses, self.folds, self.n_steady_periods, self.tick, stage, make)
 
 
+def _median_rotation_hz(analyses: Sequence[RunAnalysis]) -> float:
+    return float(np.median([a.run.rotation_hz for a in analyses]))
+
+
 def _predict_all(analyses, folds: Folds, n_steady_periods: int, tick, stage: str, make) -> Predictions:
     """Every run predicted (independent: side by side in threads), in the runs' order."""
     inputs = [make(a, folds.fold_of[a.run.id]) for a in analyses]
@@ -104,15 +116,17 @@ def _predict_all(analyses, folds: Folds, n_steady_periods: int, tick, stage: str
     return {a.run.id: p for a, p in zip(analyses, preds, strict=True)}
 
 
-def _free_flights(analyses: Sequence[RunAnalysis], folds: Folds, rig: GearRig, choices: ModelChoices) -> FreeFlights:
+def _free_flights(analyses: Sequence[RunAnalysis], folds: Folds, rig: GearRig, choices: ModelChoices,
+                  torque_order: int | None) -> FreeFlights:
     flights_all = tuple(fl for a in analyses for fl in a.flights)
     hold_all = gravity_hold(flights_all, rig, choices)
-    ff_all = identify.identify_free_flight(list(flights_all), gravity_fixed=hold_all)
+    ff_all = identify.identify_free_flight(list(flights_all), gravity_fixed=hold_all, torque_order=torque_order)
     flights_fold = {f: tuple(fl for a in folds.training[f] for fl in a.flights) for f in FOLDS}
     hold_fold = {f: gravity_hold(flights_fold[f], rig, choices) for f in FOLDS}
-    ff_fold = {f: identify.identify_free_flight(list(flights_fold[f]), gravity_fixed=hold_fold[f]) for f in FOLDS}
+    ff_fold = {f: identify.identify_free_flight(list(flights_fold[f]), gravity_fixed=hold_fold[f],
+                                                torque_order=torque_order) for f in FOLDS}
     return FreeFlights(flights_all, hold_all, ff_all, flights_fold, hold_fold, ff_fold,
-                       rig.damping_nms_per_rad / rig.driven_inertia_kgm2)
+                       rig.damping_nms_per_rad / rig.driven_inertia_kgm2, torque_order)
 
 
 def _gravity_notes(ff: FreeFlights, gravity: GravityRegistration) -> list[str]:
@@ -145,7 +159,12 @@ def build_context(runs: Sequence[MeasuredRun], rig: GearRig, choices: ModelChoic
     contact = choose_contact(analyses, rig, choices or ModelChoices(), identify_contact)
     choices = contact.choices
     folds = make_folds(analyses)
-    ff = _free_flights(analyses, folds, rig, choices)
+    # a torque the flights hold at an order no candidate models is fitted with the drags, which would
+    # otherwise absorb it
+    spectrum = free_flight_spectrum(analyses, "driven")
+    structure = residual_structure(spectrum, structure_floor_rad_per_s2(rig, _median_rotation_hz(analyses)))
+    ff = _free_flights(analyses, folds, rig, choices, structure.order if structure is not None and structure.significant
+                       else None)
     gravity = gravity_registration(ff.fit_all, rig, choices)
     if gravity.source == "free flight":
         for a in analyses:
@@ -161,6 +180,6 @@ def build_context(runs: Sequence[MeasuredRun], rig: GearRig, choices: ModelChoic
         baseline.update(varied)
     notes = (*contact.notes, *_gravity_notes(ff, gravity))
     return AnalysisContext(rig, choices, tuple(analyses), folds, contact, ff, gravity, baseline, back_flank,
-                           rms_error(baseline, analyses), notes, n_steady_periods, progress)
+                           rms_error(baseline, analyses), notes, n_steady_periods, spectrum, structure, progress)
 
 

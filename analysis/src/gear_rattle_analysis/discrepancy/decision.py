@@ -29,9 +29,11 @@ worse by more than ``MIN_GAIN``, with a note that its extension does not confirm
   a discrepancy that no candidate, alone or combined, explains;
 * and where the free flights' residual holds a torque no candidate models (``structure``: a
   significant order from 2 up of the driven angle), a significant discrepancy whose best extension
-  (single or combined) explains less than ``UNEXPLAINED_MAX_GAIN`` is ``unexplained`` too: the
-  cause named would be the nearest candidate, not the effect; where it explains more, the cause is
-  named with a note that it may stand in for that torque.
+  (single or combined) explains less than ``UNEXPLAINED_MAX_GAIN``, or whose cause (or one of whose
+  causes) rests on the amplitudes alone (not measured directly: the torque moves the amplitudes as
+  well), is ``unexplained`` too: the cause named would be the nearest candidate, not the effect;
+  where a directly measured cause explains more, it is named with a note that it may stand in for
+  that torque.
 """
 
 from __future__ import annotations
@@ -249,26 +251,34 @@ def decide(candidates: Mapping[str, CandidateResult], error_baseline_rad: float,
     ``combinations``: frozenset of member names -> record, for the subsets of :func:`combination_pool`
     with two or more members; ``discrepancy``: None treats the discrepancy as within the noise (the
     single-cause rule alone); ``structure``: the free-flight residual's strongest order
-    (:class:`.unexplained.ResidualStructure`, anything with ``order``, ``statistic`` and ``significant``)."""
+    (:class:`.flight_spectrum.ResidualStructure`, anything with ``order``, ``statistic``,
+    ``amplitude_rad_per_s2`` and ``significant``)."""
     pool = combination_pool(candidates, drag_preference, close_score)
     multi, notes = _combined(candidates, combinations or {}, pool, min_gain, min_drop, tolerance)
     significant = discrepancy is not None and discrepancy.significant
     unmodelled = significant and structure is not None and structure.significant
-    if multi is not None and not (unmodelled and multi.gain < max_gain_unexplained):
+    # under a torque no candidate models, a cause inferred from the amplitudes alone may be the torque's
+    amplitude_only = {m for m, c in candidates.items() if not c.direct} if unmodelled else set()
+    if multi is not None and not (unmodelled and (multi.gain < max_gain_unexplained
+                                                  or amplitude_only.intersection(multi.causes))):
         return replace(multi, notes=(*multi.notes, *_stand_in_note(structure, unmodelled)))
     single = name_cause(candidates, error_baseline_rad, drag_preference, min_gain, close_score)
     single = replace(single, notes=(*single.notes, *notes))
     confirmed = single.cause != "none" and single.gain >= min_gain
-    if confirmed and unmodelled and max(single.gain, multi.gain if multi else -math.inf) < max_gain_unexplained:
+    best_gain = max(single.gain, multi.gain if multi else -math.inf)
+    if confirmed and unmodelled and (best_gain < max_gain_unexplained or single.cause in amplitude_only):
         best = multi if multi is not None and multi.gain > single.gain else single
         best_names = " + ".join(best.causes or (best.cause,))
+        why = (f"explains only {best.gain:.0%} of the error, under the {max_gain_unexplained:.0%} that would let it "
+               "stand for the discrepancy" if best_gain < max_gain_unexplained else
+               f"explains {best.gain:.0%} of the error but rests on the amplitudes alone (its parameter is not "
+               "measured directly in the data), which the torque moves as well: it may stand in for the torque")
         return Decision("unexplained", 0.0, error_baseline_rad, (*notes, (
             f"unexplained: the baseline's held-out error {1e3 * error_baseline_rad:.3f} mrad is "
             f"{discrepancy.ratio:.1f}x what the measurement noise explains; the free flights hold a torque no "
             f"candidate models (order {structure.order} of the driven shaft's rotation, "
-            f"{structure.statistic:.1f} standard errors), and the best extension ({best_names}) "
-            f"explains only {best.gain:.0%} of the error, under the {max_gain_unexplained:.0%} that would let it "
-            "stand for the discrepancy"),))
+            f"{structure.amplitude_rad_per_s2:.3g} rad/s^2, {structure.statistic:.1f} standard errors), and the "
+            f"best extension ({best_names}) {why}"),))
     if confirmed:
         return replace(single, causes=(single.cause,), contributions={single.cause: 1.0},
                        drops={single.cause: single.gain}, notes=(*single.notes, *_stand_in_note(structure, unmodelled)))
@@ -278,10 +288,13 @@ def decide(candidates: Mapping[str, CandidateResult], error_baseline_rad: float,
                 else "no candidate is significant in the data")
         direct = (f"; {single.cause} is measured directly in the data beyond its detection limit but is not named: "
                   "its extension does not explain the discrepancy" if single.cause != "none" else "")
+        torque = (f"; the free flights hold a torque no candidate models (order {structure.order} of the driven "
+                  f"shaft's rotation, {structure.amplitude_rad_per_s2:.3g} rad/s^2, {structure.statistic:.1f} standard "
+                  "errors)" if unmodelled else "")
         return Decision("unexplained", 0.0, error_baseline_rad, (*notes, (
             f"unexplained: the baseline's held-out error {1e3 * error_baseline_rad:.3f} mrad is "
             f"{discrepancy.ratio:.1f}x what the measurement noise explains ({1e3 * discrepancy.noise_floor_rad:.3f} mrad), "
-            f"and {what}, under the {min_gain:.0%} that would name a cause{direct}"),))
+            f"and {what}, under the {min_gain:.0%} that would name a cause{direct}{torque}"),))
     if single.cause == "none":
         return single
     return replace(single, causes=(single.cause,), contributions={single.cause: 1.0},

@@ -158,8 +158,11 @@ def _from_free_flight(ctx: AnalysisContext) -> _DragState:
                       sigma_factor=SIGMA_FACTOR_DAMPING)
     det_f = Detection(ff.b_rad_per_s2 / drag, ff.b_sigma / drag, SYSTEMATIC_FRICTION_SHARE, FRICTION_UNIT, DETECTION_Z,
                       sigma_factor=SIGMA_FACTOR_FRICTION)
+    torque = ("" if ff.torque_order is None else
+              f", with the order-{ff.torque_order} torque they hold ({ff.torque_amplitude_rad_per_s2:.3g} rad/s^2, "
+              "modelled by no candidate) fitted alongside")
     ev_d = (f"free flight over {ff.n_segments} disconnections ({ff.n_samples} samples, driven speed "
-            f"{ff.speed_range_rad_per_s[0]:.2f}-{ff.speed_range_rad_per_s[1]:.2f} rad/s): "
+            f"{ff.speed_range_rad_per_s[0]:.2f}-{ff.speed_range_rad_per_s[1]:.2f} rad/s{torque}): "
             f"c/I = {ff.a_per_s:.4f} +- {ff.a_sigma:.4f} 1/s against {a_nom:.4f} from the rig file "
             f"(ratio {ratio:.4f}; z {det_d.z:.1f} with the standard error x {SIGMA_FACTOR_DAMPING:g} and a systematic "
             f"{SYSTEMATIC_DAMPING_SHARE:.2%}, threshold "
@@ -245,7 +248,8 @@ def _friction_at_rig_damping(ctx: AnalysisContext, s: _DragState) -> bool:
     if not (ff.usable_all and s.sig_f and not s.sig_d):
         return False
     inertia, _, a_nom, _ = _drag_scales(ctx)
-    fixed = identify.friction_at_fixed_damping(list(ff.flights_all), a_nom, gravity_fixed=ff.hold_all)
+    fixed = identify.friction_at_fixed_damping(list(ff.flights_all), a_nom, gravity_fixed=ff.hold_all,
+                                             torque_order=ff.torque_order)
     if fixed is None:
         return False
     s.t_all, s.t_sigma = max(fixed[0], 0.0) * inertia, fixed[1] * inertia
@@ -267,7 +271,8 @@ def measure_drags(ctx: AnalysisContext) -> DragMeasurement:
     def hypotheses() -> identify.DragHypotheses | None:
         """identify.compare_drag_hypotheses over all runs' flights (computed once)."""
         if not hyp_all:
-            hyp_all.append(identify.compare_drag_hypotheses(list(ff.flights_all), a_nom, gravity_fixed=ff.hold_all))
+            hyp_all.append(identify.compare_drag_hypotheses(list(ff.flights_all), a_nom, gravity_fixed=ff.hold_all,
+                                                         torque_order=ff.torque_order))
         return hyp_all[0]
 
     pref, hyp_fold = None, {}
@@ -275,7 +280,8 @@ def measure_drags(ctx: AnalysisContext) -> DragMeasurement:
         pref = _apply_preference(ctx, s, hypotheses())
         if pref is not None:
             hyp_fold = {f: identify.compare_drag_hypotheses(list(ff.flights_fold[f]), a_nom,
-                                                            gravity_fixed=ff.hold_fold[f]) for f in FOLDS}
+                                                            gravity_fixed=ff.hold_fold[f],
+                                                            torque_order=ff.torque_order) for f in FOLDS}
     fixed_a = _friction_at_rig_damping(ctx, s)
     tie = DragPreference.of(hypotheses()) if s.sig_d and s.sig_f else None
     return DragMeasurement(s, pref, hyp_fold, fixed_a, tie)
@@ -347,7 +353,8 @@ class CoulombFrictionCandidate(_DragCandidate):
         a_nom = ctx.rig.damping_nms_per_rad / inertia
         if self.drags.friction_at_rig_damping and ff.usable(ff.fit_fold[fold]):
             fixed_f = identify.friction_at_fixed_damping(list(ff.flights_fold[fold]), a_nom, n_bootstrap=0,
-                                                         gravity_fixed=ff.hold_fold[fold])
+                                                         gravity_fixed=ff.hold_fold[fold],
+                                                         torque_order=ff.torque_order)
             if fixed_f is not None:
                 return max(fixed_f[0], 0.0) * inertia
         if ff.usable_all and ff.usable(ff.fit_fold[fold]):

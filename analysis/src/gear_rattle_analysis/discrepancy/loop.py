@@ -16,13 +16,7 @@ from .result import DiscrepancyResult
 from .run_analysis import MeasuredRun
 from .servo_tracking import ServoTrackingCandidate
 from .tooth_errors import ToothErrorsCandidate
-from .unexplained import (
-    describe_residual,
-    free_flight_spectrum,
-    noise_floor_rad,
-    residual_structure,
-    structure_floor_rad_per_s2,
-)
+from .unexplained import describe_residual, noise_floor_rad
 
 __all__ = ["CANDIDATES", "analyse_runs", "candidate_set"]
 
@@ -71,7 +65,7 @@ def _result(ctx: AnalysisContext, results: dict[str, CandidateResult], drags: Dr
             combos: dict) -> DiscrepancyResult:
     discrepancy = DiscrepancySignificance(ctx.error_baseline_rad, noise_floor_rad(ctx, ctx.baseline),
                                           ctx.rig.backlash_rad)
-    structure = residual_structure(free_flight_spectrum(ctx, "driven"), structure_floor_rad_per_s2(ctx))
+    structure = ctx.structure
     decision = decide(results, ctx.error_baseline_rad, {k: v.record for k, v in combos.items()}, discrepancy,
                       drags.tie_preference, structure)
     notes = [*ctx.notes, *(n for r in results.values() for n in r.notes), *decision.notes]

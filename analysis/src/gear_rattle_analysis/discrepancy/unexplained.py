@@ -20,15 +20,14 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
+from . import flight_spectrum
 from .context import AnalysisContext
-from .flight_orders import order_fits
+from .flight_spectrum import ResidualStructure, residual_structure
 from .scoring import Predictions, signed_error
-from .thresholds import RESIDUAL_MAX_ORDER, RESIDUAL_STRUCTURE_MIN_SHARE, RESIDUAL_STRUCTURE_SIGMA
+from .thresholds import RESIDUAL_MAX_ORDER
 
 __all__ = ["noise_floor_rad", "ResidualStructure", "free_flight_spectrum", "residual_structure",
            "structure_floor_rad_per_s2", "period_residual", "map_residual", "describe_residual"]
@@ -47,59 +46,17 @@ def noise_floor_rad(ctx: AnalysisContext, predictions: Predictions) -> float:
     return float(math.sqrt(np.mean(v))) if v else float("nan")
 
 
-@dataclass(frozen=True)
-class ResidualStructure:
-    """The free-flight residual's strongest order (2 and up) of the driven angle: ``statistic`` its
-    amplitude over its standard error; significant beyond ``threshold`` and where the amplitude is at
-    least ``min_amplitude_rad_per_s2`` (a share of the viscous deceleration at the gross speed: the
-    standard errors assume uncorrelated residuals, so over many flights a negligible structure can
-    pass the statistic alone)."""
-
-    order: int
-    statistic: float
-    threshold: float
-    amplitude_rad_per_s2: float
-    min_amplitude_rad_per_s2: float = 0.0
-
-    @property
-    def significant(self) -> bool:
-        return self.statistic > self.threshold and self.amplitude_rad_per_s2 > self.min_amplitude_rad_per_s2
-
-
 def free_flight_spectrum(ctx: AnalysisContext, shaft: str = "driven", max_order: int = RESIDUAL_MAX_ORDER) -> dict:
-    """Per order 1..max_order of ``shaft``'s angle (``"driven"`` or ``"drive"``, both registered to the
-    zero common to all runs): the amplitude over its standard error of that order fitted with the
-    drags and gravity to all runs' flights, and the amplitude [rad/s^2]."""
-    segs = []
-    for a in ctx.analyses:
-        for seg in a.flights:
-            if shaft == "drive":
-                ang = np.interp(seg[0], a.run.time_s, a.run.drive_angle_rad) + a.fit.phase_rad
-            else:
-                ang = seg[-1]
-            segs.append((seg[0], seg[1], ang))
-    fits = order_fits(segs, max_order)
-    if fits is None or any(f is None for f in fits):
-        return {"shaft": shaft, "n_segments": len(segs), "orders": [], "amplitude_over_sigma": [],
-                "amplitude_rad_per_s2": []}
-    return {"shaft": shaft, "n_segments": len(segs), "orders": list(range(1, max_order + 1)),
-            "amplitude_over_sigma": [f[0] for f in fits], "amplitude_rad_per_s2": [f[1] for f in fits]}
-
-
-def residual_structure(spectrum: Mapping, min_amplitude_rad_per_s2: float = 0.0,
-                       threshold: float = RESIDUAL_STRUCTURE_SIGMA) -> ResidualStructure | None:
-    """The strongest order from 2 up of a free-flight spectrum (None without flights)."""
-    z = spectrum["amplitude_over_sigma"][1:]
-    if not z:
-        return None
-    k = int(np.argmax(z))
-    return ResidualStructure(k + 2, float(z[k]), threshold, float(spectrum["amplitude_rad_per_s2"][k + 1]),
-                             min_amplitude_rad_per_s2)
+    """:func:`.flight_spectrum.free_flight_spectrum` of the context's runs (the driven shaft's is the
+    context's own, computed once)."""
+    if shaft == "driven" and max_order == RESIDUAL_MAX_ORDER:
+        return ctx.driven_spectrum
+    return flight_spectrum.free_flight_spectrum(ctx.analyses, shaft, max_order)
 
 
 def structure_floor_rad_per_s2(ctx: AnalysisContext) -> float:
-    """``RESIDUAL_STRUCTURE_MIN_SHARE`` of the rig file's viscous deceleration at the runs' rotation rate."""
-    return RESIDUAL_STRUCTURE_MIN_SHARE * ctx.rig.damping_nms_per_rad / ctx.inertia_kgm2 * 2.0 * math.pi * ctx.rotation_hz
+    """:func:`.flight_spectrum.structure_floor_rad_per_s2` of the context's rig and rotation rate."""
+    return flight_spectrum.structure_floor_rad_per_s2(ctx.rig, ctx.rotation_hz)
 
 
 def _folded(time_s: np.ndarray, dte_rad: np.ndarray, periods, rotation_hz: float) -> np.ndarray | None:
@@ -165,7 +122,7 @@ def describe_residual(ctx: AnalysisContext, predictions: Predictions) -> dict:
     """Everything above for the report's ``unexplained`` section (``predictions``: the baseline's)."""
     driven = free_flight_spectrum(ctx, "driven")
     drive = free_flight_spectrum(ctx, "drive")
-    st = residual_structure(driven, structure_floor_rad_per_s2(ctx))
+    st = ctx.structure
     return {
         "map": map_residual(ctx, predictions),
         "forcing_period": period_residual(ctx, predictions),
