@@ -37,6 +37,39 @@ def test_free_flight_recovers_viscous_and_dry(a, b):
     assert fit.a_sigma < 0.1 and fit.b_sigma < 0.5
 
 
+def test_a_harmonic_torque_fitted_beside_the_drags_leaves_them_unbiased():
+    """Flights with gravity and a torque h sin(4 theta): fitted without the order the drags absorb
+    it (each flight sits at a few angles); with ``torque_order=4`` the drags and the torque's
+    amplitude come back."""
+    a, b, g, h = 2.7, 0.0, 0.11, 4.6
+
+    def rhs(_t, y):
+        return [y[1], -a * y[1] - b + g * math.cos(y[0] + 0.4) + h * math.sin(4 * y[0])]
+
+    rng = np.random.default_rng(9)
+    segs = []
+    for _ in range(60):
+        t = np.arange(0, rng.uniform(0.05, 0.12), 1e-3)
+        sol = solve_ivp(rhs, (0, t[-1]), [rng.uniform(0, TWO_PI), rng.uniform(3.0, 6.0)], t_eval=t, rtol=1e-10,
+                        atol=1e-12)
+        th = np.floor(sol.y[0] / RES) * RES
+        segs.append((t, th, th))
+    plain = identify.identify_free_flight(segs)
+    fitted = identify.identify_free_flight(segs, torque_order=4)
+    print(f"without the order: a {plain.a_per_s:.3f} b {plain.b_rad_per_s2:.3f}; with it: a {fitted.a_per_s:.4f} "
+          f"+- {fitted.a_sigma:.4f}, b {fitted.b_rad_per_s2:.3f} +- {fitted.b_sigma:.3f}, "
+          f"torque {fitted.torque_amplitude_rad_per_s2:.3f}")
+    assert abs(plain.a_per_s - a) > 10 * fitted.a_sigma  # the plain fit is biased
+    assert fitted.torque_order == 4 and plain.torque_order is None and plain.torque_amplitude_rad_per_s2 == 0.0
+    assert fitted.a_per_s == pytest.approx(a, abs=4 * fitted.a_sigma + 0.01)
+    assert fitted.b_rad_per_s2 == pytest.approx(b, abs=4 * fitted.b_sigma + 0.05)
+    assert fitted.torque_amplitude_rad_per_s2 == pytest.approx(h, rel=0.05)
+    hyp = identify.compare_drag_hypotheses(segs, a, torque_order=4)
+    assert hyp is not None and hyp.n_segments == 60
+    b_fixed, _ = identify.friction_at_fixed_damping(segs, a, torque_order=4)
+    assert abs(b_fixed) < 0.1
+
+
 def test_tooth_profile_detects_and_measures():
     rng = np.random.default_rng(3)
     th = TWO_PI * np.arange(8000) / 1000.0 + 0.2
