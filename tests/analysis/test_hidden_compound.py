@@ -79,6 +79,24 @@ def test_torque_ripple_is_unexplained_with_its_order(seed, other_rig, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("seed", [21, 22])
+def test_friction_the_joint_fit_trades_for_damping_is_named(seed, tmp_path):
+    """The other rig's small sets (12 runs of 10 s): the joint free-flight fit trades the dry drag for
+    ~1.7 % more damping (friction z ~3, under its threshold), but the flights fitted with one drag at a
+    time prefer friction strongly, and with the rig file's damping (which they do not contradict)
+    friction is measured: named, with its value."""
+    config = other_rig_config()
+    scenario = hidden.draw_scenario("coulomb_friction", seed, config)
+    report = _analyse(scenario, tmp_path, True)
+    msg = _msg(scenario, report)
+    assert report["cause"] == "coulomb_friction" and report["gain"] >= MIN_COMPOUND_GAIN, msg
+    evidence = report["candidates"]["coulomb_friction"]["evidence"]
+    assert "prefer friction" in evidence and "with c/I held at the rig file's" in evidence, evidence
+    name, expected = scenario.expected_parameter(config, hidden.small_sweep(True)["rotation_hz"])
+    assert report["parameters"][name] == pytest.approx(expected, rel=0.05), msg
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize(("seed", "other_rig"), [(11, False), (21, True)])
 def test_none_set_stays_none(seed, other_rig, tmp_path):
     scenario = hidden.draw_scenario("none", seed)
@@ -142,10 +160,12 @@ def test_torque_ripple_on_the_independent_simulator_is_unexplained(tmp_path):
     msg = f"report {report['cause']} gain {report['gain']:.3f}; {report['discrepancy']['free_flight_residual_peak']}"
     peak = report["discrepancy"]["free_flight_residual_peak"]
     assert peak["significant"] and peak["order"] == order, msg
-    # the drags are measured in the free flights with the order-4 torque fitted alongside: without it the
-    # flights give a negative c/I (unusable), the amplitudes then fit a lower damping that stands in for
-    # the ripple (held-out gain 0.93)
+    # the ripple spoils the plain free-flight fit (a negative c/I: unusable), and a lower damping fitted to
+    # the amplitudes predicts the ripple's lower onset (held-out gain 0.93): resting on the amplitudes
+    # alone beside a torque no candidate models, it is not named
     assert report["cause"] == "unexplained" and report["causes"] == [], msg
-    damping = report["candidates"]["damping"]
-    assert "order-4 torque" in damping["evidence"] and not damping["significant"], damping["evidence"]
-    assert any("order 4" in n and "unexplained" in n for n in report["notes"]), report["notes"]
+    assert any("order 4" in n and "rests on the amplitudes alone" in n for n in report["notes"]), report["notes"]
+    # the evidence: with the order fitted alongside, the flights read the rig file's drags
+    drags = report["unexplained"]["free_flight_drags_with_torque"]
+    assert drags["order"] == order and drags["damping_ratio"] == pytest.approx(1.0, abs=0.05), drags
+    assert abs(drags["dry_deceleration_share"]) < 0.05 and drags["torque_amplitude_rad_per_s2"] > 1.0, drags

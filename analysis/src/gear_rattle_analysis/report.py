@@ -416,6 +416,12 @@ def _unexplained_section(result: DiscrepancyResult, js: dict) -> list[str]:
     if fp["worst_bin"] is not None:
         lines.append(f"- in the forcing period: the measured and predicted DTE differ most in eighth {fp['worst_bin'] + 1} "
                      f"of {fp['bins']} from the period boundary ({100 * fp['worst_share']:.0f} % of the squared difference)")
+    dw = u.get("free_flight_drags_with_torque")
+    if dw is not None:
+        lines.append(f"- the drags with the order-{dw['order']} torque fitted alongside ({dw['n_segments']} flights; "
+                     f"torque {dw['torque_amplitude_rad_per_s2']:.3g} rad/s^2): c/I {dw['damping_ratio']:.3f} +- "
+                     f"{dw['damping_ratio_sigma']:.3f} x the rig file's, dry deceleration {dw['dry_deceleration_share']:.2%} "
+                     f"+- {dw['dry_deceleration_share_sigma']:.2%} of the viscous drag at the gross speed")
     for key, label in (("free_flight_spectrum_driven_angle", "driven"), ("free_flight_spectrum_drive_angle", "drive")):
         sp = u[key]
         if sp["orders"]:

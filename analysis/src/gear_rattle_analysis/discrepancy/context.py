@@ -3,9 +3,7 @@
 In order: each run's own analysis (:func:`~.run_analysis.analyse_run`); the contact stiffness
 (:mod:`.contact`); the folds (:mod:`.scoring`); the driven flights' spectrum and its strongest order
 from 2 up (:mod:`.flight_spectrum`); the free-flight fits on all runs and per training fold, with
-gravity held where the flights cannot tell it from a constant drag (:mod:`.gravity`) and that order
-fitted alongside where it is significant (a torque no candidate models, which the drags would
-otherwise absorb);
+gravity held where the flights cannot tell it from a constant drag (:mod:`.gravity`);
 the gravity registration; the baseline model's predictions (the paper's Eq. 43, stiff contact,
 rig-file damping, the commanded Eq. 1 forcing and each run's own eccentricity sinusoid) and the
 back flank (:mod:`.back_flank`), which may replace some of them.
@@ -47,8 +45,6 @@ class FreeFlights:
     hold_fold: Mapping[int, tuple[float, float] | None]
     fit_fold: Mapping[int, identify.FreeFlightFit | None]
     damping_per_inertia_nominal: float
-    # the order of the torque the flights hold and no candidate models, fitted with the drags (None: none)
-    torque_order: int | None = None
 
     def usable(self, ff: identify.FreeFlightFit | None) -> bool:
         """Whether a joint fit measures the drags: enough segments, c/I to 2 % of the rig file's, and
@@ -116,17 +112,15 @@ def _predict_all(analyses, folds: Folds, n_steady_periods: int, tick, stage: str
     return {a.run.id: p for a, p in zip(analyses, preds, strict=True)}
 
 
-def _free_flights(analyses: Sequence[RunAnalysis], folds: Folds, rig: GearRig, choices: ModelChoices,
-                  torque_order: int | None) -> FreeFlights:
+def _free_flights(analyses: Sequence[RunAnalysis], folds: Folds, rig: GearRig, choices: ModelChoices) -> FreeFlights:
     flights_all = tuple(fl for a in analyses for fl in a.flights)
     hold_all = gravity_hold(flights_all, rig, choices)
-    ff_all = identify.identify_free_flight(list(flights_all), gravity_fixed=hold_all, torque_order=torque_order)
+    ff_all = identify.identify_free_flight(list(flights_all), gravity_fixed=hold_all)
     flights_fold = {f: tuple(fl for a in folds.training[f] for fl in a.flights) for f in FOLDS}
     hold_fold = {f: gravity_hold(flights_fold[f], rig, choices) for f in FOLDS}
-    ff_fold = {f: identify.identify_free_flight(list(flights_fold[f]), gravity_fixed=hold_fold[f],
-                                                torque_order=torque_order) for f in FOLDS}
+    ff_fold = {f: identify.identify_free_flight(list(flights_fold[f]), gravity_fixed=hold_fold[f]) for f in FOLDS}
     return FreeFlights(flights_all, hold_all, ff_all, flights_fold, hold_fold, ff_fold,
-                       rig.damping_nms_per_rad / rig.driven_inertia_kgm2, torque_order)
+                       rig.damping_nms_per_rad / rig.driven_inertia_kgm2)
 
 
 def _gravity_notes(ff: FreeFlights, gravity: GravityRegistration) -> list[str]:
@@ -159,12 +153,9 @@ def build_context(runs: Sequence[MeasuredRun], rig: GearRig, choices: ModelChoic
     contact = choose_contact(analyses, rig, choices or ModelChoices(), identify_contact)
     choices = contact.choices
     folds = make_folds(analyses)
-    # a torque the flights hold at an order no candidate models is fitted with the drags, which would
-    # otherwise absorb it
     spectrum = free_flight_spectrum(analyses, "driven")
     structure = residual_structure(spectrum, structure_floor_rad_per_s2(rig, _median_rotation_hz(analyses)))
-    ff = _free_flights(analyses, folds, rig, choices, structure.order if structure is not None and structure.significant
-                       else None)
+    ff = _free_flights(analyses, folds, rig, choices)
     gravity = gravity_registration(ff.fit_all, rig, choices)
     if gravity.source == "free flight":
         for a in analyses:

@@ -158,11 +158,8 @@ def _from_free_flight(ctx: AnalysisContext) -> _DragState:
                       sigma_factor=SIGMA_FACTOR_DAMPING)
     det_f = Detection(ff.b_rad_per_s2 / drag, ff.b_sigma / drag, SYSTEMATIC_FRICTION_SHARE, FRICTION_UNIT, DETECTION_Z,
                       sigma_factor=SIGMA_FACTOR_FRICTION)
-    torque = ("" if ff.torque_order is None else
-              f", with the order-{ff.torque_order} torque they hold ({ff.torque_amplitude_rad_per_s2:.3g} rad/s^2, "
-              "modelled by no candidate) fitted alongside")
     ev_d = (f"free flight over {ff.n_segments} disconnections ({ff.n_samples} samples, driven speed "
-            f"{ff.speed_range_rad_per_s[0]:.2f}-{ff.speed_range_rad_per_s[1]:.2f} rad/s{torque}): "
+            f"{ff.speed_range_rad_per_s[0]:.2f}-{ff.speed_range_rad_per_s[1]:.2f} rad/s): "
             f"c/I = {ff.a_per_s:.4f} +- {ff.a_sigma:.4f} 1/s against {a_nom:.4f} from the rig file "
             f"(ratio {ratio:.4f}; z {det_d.z:.1f} with the standard error x {SIGMA_FACTOR_DAMPING:g} and a systematic "
             f"{SYSTEMATIC_DAMPING_SHARE:.2%}, threshold "
@@ -240,18 +237,45 @@ def _apply_preference(ctx: AnalysisContext, s: _DragState, hyp: identify.DragHyp
     return pref
 
 
-def _friction_at_rig_damping(ctx: AnalysisContext, s: _DragState) -> bool:
+def _strong_friction_preference(hyp: identify.DragHypotheses | None) -> bool:
+    """The one-drag fits prefer friction beyond doubt (chi-square and bootstrap share both strong)."""
+    return (hyp is not None and hyp.preferred() == "coulomb_friction"
+            and hyp.delta_chi2 ** 2 >= DRAG_PREFERENCE_STRONG_CHI2 and hyp.bootstrap_share >= DRAG_PREFERENCE_STRONG_SHARE)
+
+
+def _friction_at_rig_damping(ctx: AnalysisContext, s: _DragState,
+                             hypotheses: Callable[[], identify.DragHypotheses | None]) -> bool:
     """Friction with the rig file's damping where free flight does not contradict that damping
     (identify.friction_at_fixed_damping): the joint fit's b pairs with the joint a, the model uses
-    the rig file's; the joint one stays where damping is off as well."""
+    the rig file's; the joint one stays where damping is off as well.
+
+    Where neither drag is significant in the joint fit but the one-drag fits prefer friction
+    strongly (:func:`_strong_friction_preference`), the joint fit has traded the dry drag for a
+    little more damping (its two regressors nearly collinear over the flights' narrow speed range:
+    the other rig's friction of 6.9e-3 N m read T_f/I 0.92 +- 0.15 rad/s^2 at 1.017x the damping,
+    z 3.2): friction is then detected in the fit at the rig file's damping (1.326 +- 0.005 there,
+    true 1.332), with the same systematic and threshold."""
     ff = ctx.free_flights
-    if not (ff.usable_all and s.sig_f and not s.sig_d):
+    if not ff.usable_all or s.sig_d:
         return False
-    inertia, _, a_nom, _ = _drag_scales(ctx)
-    fixed = identify.friction_at_fixed_damping(list(ff.flights_all), a_nom, gravity_fixed=ff.hold_all,
-                                             torque_order=ff.torque_order)
+    if not s.sig_f and not _strong_friction_preference(hypotheses()):
+        return False
+    inertia, _, a_nom, drag = _drag_scales(ctx)
+    fixed = identify.friction_at_fixed_damping(list(ff.flights_all), a_nom, gravity_fixed=ff.hold_all)
     if fixed is None:
         return False
+    if not s.sig_f:
+        det = Detection(fixed[0] / drag, fixed[1] / drag, SYSTEMATIC_FRICTION_SHARE, FRICTION_UNIT, DETECTION_Z,
+                        sigma_factor=SIGMA_FACTOR_FRICTION)
+        hyp = hypotheses()
+        s.ev_f += (f"; the joint fit trades the two drags (their regressors nearly collinear over these speeds), "
+                   f"the flights fitted with one drag at a time prefer friction (chi-square {hyp.delta_chi2:+.1f}, "
+                   f"sign kept in {hyp.bootstrap_share:.0%} of bootstrap resamples) and the damping is within its "
+                   f"limit: with c/I held at the rig file's, the dry deceleration's share is {det.effect:.2%} "
+                   f"(z {det.z:.1f}, limit {det.limit:.2%})")
+        if not det.significant:
+            return False
+        s.sig_f, s.det_f = True, det
     s.t_all, s.t_sigma = max(fixed[0], 0.0) * inertia, fixed[1] * inertia
     s.ev_f += (f"; with c/I held at the rig file's {a_nom:.4f} 1/s (free flight does not contradict it): "
                f"T_f/I = {fixed[0]:.3f} +- {fixed[1]:.3f} rad/s^2 -> {s.t_all:.2e} N m")
@@ -271,8 +295,7 @@ def measure_drags(ctx: AnalysisContext) -> DragMeasurement:
     def hypotheses() -> identify.DragHypotheses | None:
         """identify.compare_drag_hypotheses over all runs' flights (computed once)."""
         if not hyp_all:
-            hyp_all.append(identify.compare_drag_hypotheses(list(ff.flights_all), a_nom, gravity_fixed=ff.hold_all,
-                                                         torque_order=ff.torque_order))
+            hyp_all.append(identify.compare_drag_hypotheses(list(ff.flights_all), a_nom, gravity_fixed=ff.hold_all))
         return hyp_all[0]
 
     pref, hyp_fold = None, {}
@@ -280,9 +303,8 @@ def measure_drags(ctx: AnalysisContext) -> DragMeasurement:
         pref = _apply_preference(ctx, s, hypotheses())
         if pref is not None:
             hyp_fold = {f: identify.compare_drag_hypotheses(list(ff.flights_fold[f]), a_nom,
-                                                            gravity_fixed=ff.hold_fold[f],
-                                                            torque_order=ff.torque_order) for f in FOLDS}
-    fixed_a = _friction_at_rig_damping(ctx, s)
+                                                            gravity_fixed=ff.hold_fold[f]) for f in FOLDS}
+    fixed_a = _friction_at_rig_damping(ctx, s, hypotheses)
     tie = DragPreference.of(hypotheses()) if s.sig_d and s.sig_f else None
     return DragMeasurement(s, pref, hyp_fold, fixed_a, tie)
 
@@ -353,8 +375,7 @@ class CoulombFrictionCandidate(_DragCandidate):
         a_nom = ctx.rig.damping_nms_per_rad / inertia
         if self.drags.friction_at_rig_damping and ff.usable(ff.fit_fold[fold]):
             fixed_f = identify.friction_at_fixed_damping(list(ff.flights_fold[fold]), a_nom, n_bootstrap=0,
-                                                         gravity_fixed=ff.hold_fold[fold],
-                                                         torque_order=ff.torque_order)
+                                                         gravity_fixed=ff.hold_fold[fold])
             if fixed_f is not None:
                 return max(fixed_f[0], 0.0) * inertia
         if ff.usable_all and ff.usable(ff.fit_fold[fold]):

@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from .. import identify
 from . import flight_spectrum
 from .context import AnalysisContext
 from .flight_spectrum import ResidualStructure, residual_structure
@@ -57,6 +58,28 @@ def free_flight_spectrum(ctx: AnalysisContext, shaft: str = "driven", max_order:
 def structure_floor_rad_per_s2(ctx: AnalysisContext) -> float:
     """:func:`.flight_spectrum.structure_floor_rad_per_s2` of the context's rig and rotation rate."""
     return flight_spectrum.structure_floor_rad_per_s2(ctx.rig, ctx.rotation_hz)
+
+
+def drags_with_torque(ctx: AnalysisContext) -> dict | None:
+    """Where the free flights hold a significant torque no candidate models: the drags fitted with that
+    order alongside (all runs' flights, :func:`gear_rattle_analysis.identify.identify_free_flight`
+    ``torque_order``), as shares of the rig file's damping and of its viscous deceleration at the
+    gross speed, and the torque's amplitude; None otherwise (or where the fit fails).  Evidence for
+    the report only: a spurious order (coarse encoders read some at 7-8 standard errors on ``none``
+    sets) fitted into the drag measurement itself moved their z across the thresholds."""
+    st = ctx.structure
+    ff = ctx.free_flights
+    if st is None or not st.significant:
+        return None
+    fit = identify.identify_free_flight(list(ff.flights_all), gravity_fixed=ff.hold_all, torque_order=st.order)
+    if fit is None:
+        return None
+    a_nom = ctx.rig.damping_nms_per_rad / ctx.inertia_kgm2
+    drag = a_nom * 2.0 * math.pi * ctx.rotation_hz
+    return {"order": st.order, "torque_amplitude_rad_per_s2": fit.torque_amplitude_rad_per_s2,
+            "damping_ratio": fit.a_per_s / a_nom, "damping_ratio_sigma": fit.a_sigma / a_nom,
+            "dry_deceleration_share": fit.b_rad_per_s2 / drag, "dry_deceleration_share_sigma": fit.b_sigma / drag,
+            "n_segments": fit.n_segments}
 
 
 def _folded(time_s: np.ndarray, dte_rad: np.ndarray, periods, rotation_hz: float) -> np.ndarray | None:
@@ -124,6 +147,7 @@ def describe_residual(ctx: AnalysisContext, predictions: Predictions) -> dict:
     drive = free_flight_spectrum(ctx, "drive")
     st = ctx.structure
     return {
+        "free_flight_drags_with_torque": drags_with_torque(ctx),
         "map": map_residual(ctx, predictions),
         "forcing_period": period_residual(ctx, predictions),
         "free_flight_spectrum_driven_angle": driven,
