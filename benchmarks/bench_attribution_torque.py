@@ -20,14 +20,11 @@ and by this tree's, each in a subprocess::
 from __future__ import annotations
 
 import argparse
-import math
 import subprocess
 import sys
 import tarfile
 import tempfile
 from pathlib import Path
-
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_attribution_compound import _analyse, _summary  # noqa: E402
@@ -47,32 +44,13 @@ RIGHT = {"driven_torque_ripple": "unexplained", "damping": "damping", "coulomb_f
          "none": "none"}
 
 
-def foreign_ripple(out: Path, ripple_nm: float, order: int, seed: int) -> Path:
-    """The independent simulator's seed rig with a driven-shaft ripple: 12 runs (0.8, 0.95, 1.05 x eps_c
-    at four phases), 4 s baseline, 1 s ramp, 10 s forcing."""
-    rig, phys = fr.Rig(), fr.Physics()
-    sim = fr.ForeignRig(rig, fr.Hidden(effect="driven_torque_ripple", driven_torque_ripple_nm=ripple_nm,
-                                       driven_torque_ripple_order=order), phys)
-    eps_c = fr.critical_eps(rig, 1.0)
-    runs, arrays = [], []
-    for i, (fe, kp) in enumerate((fe, kp) for fe in (0.8, 0.95, 1.05) for kp in range(4)):
-        run = fr.RunSpec(f"r{i:02d}", round(fe * eps_c, 4), round((0.3654 + kp * math.pi / 2) % (2 * math.pi), 4),
-                         1.0, 4.0, 1.0, 10.0)
-        rng = np.random.default_rng([seed, i])
-        t, th1, th2 = sim.simulate_true(run)
-        arrays.append((t, sim.encoder(th1, rng), sim.encoder(th2, rng)))
-        runs.append(run)
-    fr.write_runset(out, rig, runs, arrays, description="independent simulator, hidden effect")
-    return out
-
-
 def sets(quick: bool) -> list[tuple[str, str, object]]:
     """(name, hidden effect, maker of the run-set directory under a given path)."""
     out: list[tuple[str, str, object]] = []
     ripples = [(0.012, 4), (0.012, 3), (0.016, 5), (0.010, 6)] if not quick else [(0.012, 4)]
     for k, (r_nm, n) in enumerate(ripples):
         out.append((f"foreign ripple {r_nm * 1e3:.0f} mN m order {n}", "driven_torque_ripple",
-                    lambda p, r_nm=r_nm, n=n, k=k: foreign_ripple(p, r_nm, n, 7 + k)))
+                    lambda p, r_nm=r_nm, n=n, k=k: fr.write_ripple_runset(p, r_nm, n, 7 + k)))
     for effect in ("damping", "coulomb_friction", "none"):
         for seed in ((1,) if quick else (1, 2)):
             out.append((f"foreign {effect} s{seed}", effect,

@@ -134,25 +134,9 @@ def test_torque_ripple_on_the_independent_simulator_is_unexplained(tmp_path):
     """The independent simulator (``gear_rattle_analysis.simulators.foreign_rig``, its seed rig, ideal drive, stiff contact)
     with a driven-shaft ripple of 0.012 N m at order 4: 12 runs (0.8, 0.95, 1.05 x eps_c at four
     phases), 4 s baseline, 1 s ramp, 10 s forcing."""
-    import math
-
-    import numpy as np
-
     from gear_rattle_analysis.simulators import foreign_rig as fr
-    rig, phys = fr.Rig(), fr.Physics()
     order = 4
-    sim = fr.ForeignRig(rig, fr.Hidden(effect="driven_torque_ripple", driven_torque_ripple_nm=0.012,
-                                       driven_torque_ripple_order=order), phys)
-    eps_c = fr.critical_eps(rig, 1.0)
-    runs, arrays = [], []
-    for i, (fe, kp) in enumerate((fe, kp) for fe in (0.8, 0.95, 1.05) for kp in range(4)):
-        run = fr.RunSpec(f"r{i:02d}", round(fe * eps_c, 4), round((0.3654 + kp * math.pi / 2) % (2 * math.pi), 4),
-                         1.0, 4.0, 1.0, 10.0)
-        rng = np.random.default_rng([7, i])
-        t, th1, th2 = sim.simulate_true(run)
-        arrays.append((t, sim.encoder(th1, rng), sim.encoder(th2, rng)))
-        runs.append(run)
-    fr.write_runset(tmp_path / "runset", rig, runs, arrays, description="independent simulator, hidden effect")
+    fr.write_ripple_runset(tmp_path / "runset", 0.012, order, seed=7)
     assert "ripple" not in (tmp_path / "runset" / "runset.json").read_text()
     out = tmp_path / "report"
     assert cli.main(["analyse", str(tmp_path / "runset"), "--out", str(out), "--quiet", "--model-periods", "12"]) == 0

@@ -85,7 +85,7 @@ import numba
 import numpy as np
 
 __all__ = ["Rig", "Physics", "Hidden", "RunSpec", "ForeignRig", "base_radius", "eccentricity_terms",
-           "ste_ecc_table", "tooth_error_table", "write_runset", "critical_eps", "crosscheck_geometry",
+           "ste_ecc_table", "tooth_error_table", "write_runset", "write_ripple_runset", "critical_eps", "crosscheck_geometry",
            "disconnection_amplitudes"]
 
 TWO_PI = 2.0 * math.pi
@@ -458,6 +458,26 @@ def write_runset(path: Path, rig: Rig, runs: list[RunSpec], arrays: list[tuple],
             fh.write("\n")
     with open(path / "runset.json", "w") as fh:
         json.dump(index, fh, indent=1)
+
+
+def write_ripple_runset(path: Path, ripple_nm: float, order: int, seed: int) -> Path:
+    """The seed rig (ideal drive, stiff contact) with a driven-shaft ripple ``ripple_nm sin(order theta2)``
+    hidden: 12 runs (0.8, 0.95, 1.05 x eps_c at four phases from 0.3654 rad), 4 s baseline, 1 s ramp, 10 s
+    forcing, encoder noise from ``seed``; written to ``path`` (returned)."""
+    rig = Rig()
+    sim = ForeignRig(rig, Hidden(effect="driven_torque_ripple", driven_torque_ripple_nm=ripple_nm,
+                                 driven_torque_ripple_order=order), Physics())
+    eps_c = critical_eps(rig, 1.0)
+    runs, arrays = [], []
+    for i, (fe, kp) in enumerate((fe, kp) for fe in (0.8, 0.95, 1.05) for kp in range(4)):
+        run = RunSpec(f"r{i:02d}", round(fe * eps_c, 4), round((0.3654 + kp * math.pi / 2) % (2 * math.pi), 4),
+                      1.0, 4.0, 1.0, 10.0)
+        rng = np.random.default_rng([seed, i])
+        t, th1, th2 = sim.simulate_true(run)
+        arrays.append((t, sim.encoder(th1, rng), sim.encoder(th2, rng)))
+        runs.append(run)
+    write_runset(path, rig, runs, arrays, description="independent simulator, hidden effect")
+    return path
 
 
 def critical_eps(rig: Rig, rotation_hz: float, damping_factor: float = 1.0) -> float:
