@@ -232,6 +232,12 @@ def _combined(candidates: Mapping[str, CandidateResult], combinations: Mapping[f
                     rec.members), notes
 
 
+def _torque_text(structure) -> str:
+    """The unmodelled torque of the free flights, for the unexplained notes."""
+    return (f"the free flights hold a torque no candidate models (order {structure.order} of the driven shaft's "
+            f"rotation, {structure.amplitude_rad_per_s2:.3g} rad/s^2, {structure.statistic:.1f} standard errors)")
+
+
 def _stand_in_note(structure, unmodelled: bool) -> tuple[str, ...]:
     """Where a cause is named although the free flights hold a torque no candidate models."""
     if not unmodelled:
@@ -275,9 +281,7 @@ def decide(candidates: Mapping[str, CandidateResult], error_baseline_rad: float,
                "measured directly in the data), which the torque moves as well: it may stand in for the torque")
         return Decision("unexplained", 0.0, error_baseline_rad, (*notes, (
             f"unexplained: the baseline's held-out error {1e3 * error_baseline_rad:.3f} mrad is "
-            f"{discrepancy.ratio:.1f}x what the measurement noise explains; the free flights hold a torque no "
-            f"candidate models (order {structure.order} of the driven shaft's rotation, "
-            f"{structure.amplitude_rad_per_s2:.3g} rad/s^2, {structure.statistic:.1f} standard errors), and the "
+            f"{discrepancy.ratio:.1f}x what the measurement noise explains; {_torque_text(structure)}, and the "
             f"best extension ({best_names}) {why}"),))
     if confirmed:
         return replace(single, causes=(single.cause,), contributions={single.cause: 1.0},
@@ -288,9 +292,7 @@ def decide(candidates: Mapping[str, CandidateResult], error_baseline_rad: float,
                 else "no candidate is significant in the data")
         direct = (f"; {single.cause} is measured directly in the data beyond its detection limit but is not named: "
                   "its extension does not explain the discrepancy" if single.cause != "none" else "")
-        torque = (f"; the free flights hold a torque no candidate models (order {structure.order} of the driven "
-                  f"shaft's rotation, {structure.amplitude_rad_per_s2:.3g} rad/s^2, {structure.statistic:.1f} standard "
-                  "errors)" if unmodelled else "")
+        torque = f"; {_torque_text(structure)}" if unmodelled else ""
         return Decision("unexplained", 0.0, error_baseline_rad, (*notes, (
             f"unexplained: the baseline's held-out error {1e3 * error_baseline_rad:.3f} mrad is "
             f"{discrepancy.ratio:.1f}x what the measurement noise explains ({1e3 * discrepancy.noise_floor_rad:.3f} mrad), "

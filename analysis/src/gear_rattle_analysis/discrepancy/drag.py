@@ -142,7 +142,7 @@ def rubbed(ctx: AnalysisContext, a: RunAnalysis, t_nm: float) -> RunModelInputs:
     return replace(ctx.inputs(a), friction_nm=t_nm)
 
 
-def _drag_scales(ctx: AnalysisContext) -> tuple[float, float, float, float]:
+def drag_scales(ctx: AnalysisContext) -> tuple[float, float, float, float]:
     """(inertia, rig-file damping, its c/I, the viscous deceleration at the gross speed [rad/s^2])."""
     inertia = ctx.inertia_kgm2
     a_nom = ctx.rig.damping_nms_per_rad / inertia
@@ -151,7 +151,7 @@ def _drag_scales(ctx: AnalysisContext) -> tuple[float, float, float, float]:
 
 def _from_free_flight(ctx: AnalysisContext) -> _DragState:
     """Both drags measured in the joint free-flight fit of all runs."""
-    inertia, _, a_nom, drag = _drag_scales(ctx)
+    inertia, _, a_nom, drag = drag_scales(ctx)
     ff = ctx.free_flights.fit_all
     ratio = ff.a_per_s / a_nom
     det_d = Detection(abs(ratio - 1.0), ff.a_sigma / a_nom, SYSTEMATIC_DAMPING_SHARE, DAMPING_UNIT, DETECTION_Z,
@@ -174,7 +174,7 @@ def _from_free_flight(ctx: AnalysisContext) -> _DragState:
 
 def _from_amplitudes(ctx: AnalysisContext) -> _DragState:
     """Both drags fitted to the amplitudes of all runs (too few free flights)."""
-    inertia, c_nom, _, drag = _drag_scales(ctx)
+    inertia, c_nom, _, drag = drag_scales(ctx)
     ff = ctx.free_flights.fit_all
     n_seg = 0 if ff is None else ff.n_segments
     notes = [f"only {n_seg} free-flight segments: damping and friction are fitted to the amplitudes of the "
@@ -260,7 +260,7 @@ def _friction_at_rig_damping(ctx: AnalysisContext, s: _DragState,
         return False
     if not s.sig_f and not _strong_friction_preference(hypotheses()):
         return False
-    inertia, _, a_nom, drag = _drag_scales(ctx)
+    inertia, _, a_nom, drag = drag_scales(ctx)
     fixed = identify.friction_at_fixed_damping(list(ff.flights_all), a_nom, gravity_fixed=ff.hold_all)
     if fixed is None:
         return False
@@ -286,7 +286,7 @@ def measure_drags(ctx: AnalysisContext) -> DragMeasurement:
     """Both drags on all runs: from free flight when usable, else from the amplitudes (and the few
     flights' one-drag preference where both are significant)."""
     ff = ctx.free_flights
-    _, _, a_nom, _ = _drag_scales(ctx)
+    _, _, a_nom, _ = drag_scales(ctx)
     s = _from_free_flight(ctx) if ff.usable_all else _from_amplitudes(ctx)
     if min((a.min_driven_speed_rad_per_s for a in ctx.analyses), default=1.0) <= 0:
         s.notes.insert(0, "the driven shaft reverses in some runs: the Coulomb term is not a constant drag there")
@@ -383,7 +383,7 @@ class CoulombFrictionCandidate(_DragCandidate):
         hyp = self.drags.hypotheses_fold.get(fold)
         if self.drags.preference == "coulomb_friction" and hyp is not None:
             return max(hyp.b_friction_only_rad_per_s2, 0.0) * inertia
-        drag = _drag_scales(ctx)[3]
+        drag = drag_scales(ctx)[3]
         return amplitude_fit(ctx, lambda a, v: rubbed(ctx, a, v), ctx.folds.training[fold],
                              0.0, 0.5 * drag * inertia, 0.0)[0]
 

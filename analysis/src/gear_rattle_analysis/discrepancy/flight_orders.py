@@ -114,6 +114,11 @@ def order_fit_qr(design: FlightDesign, order: int) -> tuple[float, float] | None
     return _statistic(r_aug[:n_par, :n_par], r_aug[:n_par, n_par], float(r_aug[n_par, n_par] ** 2), n_dof, scale)
 
 
+def _normal_solve(r: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``x`` with ``R'R x = rhs`` (``R`` upper triangular)."""
+    return np.linalg.solve(r, np.linalg.solve(r.T, rhs))
+
+
 @dataclass(frozen=True)
 class _CholeskyFit:
     """One order's fit on the way: its columns, their unit scales, the Cholesky factor of their
@@ -124,9 +129,6 @@ class _CholeskyFit:
     r: np.ndarray
     n_dof: int
     sol: np.ndarray
-
-    def normal_solve(self, rhs: np.ndarray) -> np.ndarray:
-        return np.linalg.solve(self.r, np.linalg.solve(self.r.T, rhs))
 
     def residual_weights(self, n_cols: int) -> np.ndarray:
         """``w`` with ``columns @ w`` the residual ``y - G sol`` of the scaled columns ``G``."""
@@ -155,8 +157,7 @@ def _cholesky_fit(design: FlightDesign, order: int) -> _CholeskyFit | str | None
         r = np.linalg.cholesky(scaled[:n_par, :n_par]).T  # upper: G'G = R'R for the scaled columns G
     except np.linalg.LinAlgError:
         return "qr"
-    fit = _CholeskyFit(cols, scale, r, n_dof, np.zeros(n_par))
-    return replace(fit, sol=fit.normal_solve(scaled[:n_par, n_par]))
+    return _CholeskyFit(cols, scale, r, n_dof, _normal_solve(r, scaled[:n_par, n_par]))
 
 
 def _residuals(design: FlightDesign, fits: list[_CholeskyFit]) -> np.ndarray:
@@ -173,7 +174,7 @@ def _refined_statistics(design: FlightDesign, fits: list[_CholeskyFit]) -> list[
     if not fits:
         return []
     corrections = design.columns.T @ _residuals(design, fits)
-    fits = [replace(f, sol=f.sol + f.normal_solve(corrections[f.cols[:-1], i] / f.scale)) for i, f in enumerate(fits)]
+    fits = [replace(f, sol=f.sol + _normal_solve(f.r, corrections[f.cols[:-1], i] / f.scale)) for i, f in enumerate(fits)]
     left = _residuals(design, fits)
     left_ss = np.einsum("ij,ij->j", left, left)
     return [_statistic(f.r, f.r @ f.sol, float(ss), f.n_dof, f.scale) for f, ss in zip(fits, left_ss)]

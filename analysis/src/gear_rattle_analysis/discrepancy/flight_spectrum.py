@@ -5,8 +5,8 @@ The flights of all runs, on the angle registered to their common zero, are fitte
 gravity and one order ``k`` of the shaft's rotation (:mod:`.flight_orders`), for ``k`` up to
 ``RESIDUAL_MAX_ORDER``; each order's amplitude over its standard error.  Order 1 is the driven gear's
 gravity, which the models carry; a significant order from 2 up (:class:`ResidualStructure`) is a
-torque no candidate models, which the free-flight drag fits then carry alongside
-(:mod:`.context`).
+torque no candidate models (:func:`.decision.decide` weighs it; the unexplained report gives the
+drags fitted with it alongside, :func:`.unexplained.drags_with_torque`).
 """
 
 from __future__ import annotations

@@ -26,6 +26,7 @@ import numpy as np
 from .. import identify
 from . import flight_spectrum
 from .context import AnalysisContext
+from .drag import drag_scales
 from .flight_spectrum import ResidualStructure, residual_structure
 from .scoring import Predictions, signed_error
 from .thresholds import RESIDUAL_MAX_ORDER
@@ -74,8 +75,7 @@ def drags_with_torque(ctx: AnalysisContext) -> dict | None:
     fit = identify.identify_free_flight(list(ff.flights_all), gravity_fixed=ff.hold_all, torque_order=st.order)
     if fit is None:
         return None
-    a_nom = ctx.rig.damping_nms_per_rad / ctx.inertia_kgm2
-    drag = a_nom * 2.0 * math.pi * ctx.rotation_hz
+    _, _, a_nom, drag = drag_scales(ctx)
     return {"order": st.order, "torque_amplitude_rad_per_s2": fit.torque_amplitude_rad_per_s2,
             "damping_ratio": fit.a_per_s / a_nom, "damping_ratio_sigma": fit.a_sigma / a_nom,
             "dry_deceleration_share": fit.b_rad_per_s2 / drag, "dry_deceleration_share_sigma": fit.b_sigma / drag,
